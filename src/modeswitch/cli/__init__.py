@@ -1,0 +1,45 @@
+"""The ``modeswitch`` command-line tool: one subcommand group per concern."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from modeswitch import __version__
+from modeswitch.errors import ModeswitchError
+
+# Each module exposes ``register(subparsers)``; its parsers set ``func`` to a handler(args) -> int.
+_GROUPS = ("dataset",)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="modeswitch",
+        description="Intelligent mode-switching framework for teleoperation.",
+    )
+    parser.add_argument("--version", action="version", version=f"modeswitch {__version__}")
+    subparsers = parser.add_subparsers(dest="group", metavar="COMMAND")
+    subparsers.required = True
+    import importlib
+
+    for name in _GROUPS:
+        importlib.import_module(f"modeswitch.cli.{name}").register(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ModeswitchError as exc:
+        print(f"modeswitch: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("modeswitch: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

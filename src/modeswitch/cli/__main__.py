@@ -1,0 +1,5 @@
+import sys
+
+from modeswitch.cli import main
+
+sys.exit(main())

@@ -1,0 +1,44 @@
+"""The one exception type the command-line tool turns into a clear message and exit code 2."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class ModeswitchError(Exception):
+    """A user-facing error: bad input, a bad file or a bad parameter.
+
+    The message names the file, the field (row, column, key) and what was expected.
+    """
+
+
+class DataError(ModeswitchError):
+    """A data set or recording that cannot be read or does not follow the format."""
+
+    def __init__(
+        self,
+        path: str | Path | None,
+        problem: str,
+        *,
+        row: int | None = None,
+        column: str | None = None,
+        field: str | None = None,
+    ) -> None:
+        where = []
+        if path is not None:
+            where.append(str(path))
+        if row is not None:
+            where.append(f"row {row}")
+        if column is not None:
+            where.append(f"column {column!r}")
+        if field is not None:
+            where.append(f"field {field!r}")
+        self.path = path
+        self.row = row
+        self.column = column
+        self.field = field
+        super().__init__(f"{', '.join(where)}: {problem}" if where else problem)
+
+
+class ModelFileError(ModeswitchError):
+    """A model file that is missing, corrupt, truncated or does not match what is expected."""
