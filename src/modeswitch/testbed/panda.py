@@ -1,0 +1,357 @@
+"""A Franka Panda in PyBullet holding a spring-loaded pen that writes on a table.
+
+The pen sits in a compliant holder: a prismatic joint along the hand's approach axis with a
+linear spring (stiffness ``pen_stiffness_n_per_m``, preload ``pen_preload_m``), the way pen
+plotters and force-controlled writing end effectors keep a bounded normal force while a stiff
+position-controlled arm follows a path. The operator's reference commands the pen tip slightly
+below the paper surface (``press_depth_m``) while writing; the spring turns that into a normal
+force of a few newtons.
+
+Every slot the recorder logs the commanded channels of k_t: joint angles q, joint velocities v,
+joint accelerations a (finite difference of v over the slot), and the wrist force/torque sensor
+(the reaction at the flange, tared in free air before the task, like a real F/T sensor).
+"""
+
+from __future__ import annotations
+
+import functools
+import re
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+ARM_JOINTS = tuple(range(7))
+HAND_LINK = 8
+FINGER_JOINTS = (9, 10)
+GRASP_OFFSET_M = 0.105
+REST_POSE = (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785)
+
+
+@dataclass(frozen=True)
+class TestbedConfig:
+    """Physical parameters of the writing testbed (SI units)."""
+
+    slot_period_s: float = 0.01
+    substeps: int = 5
+    paper_origin: tuple[float, float, float] = (0.55, 0.0, 0.10)
+    pen_length_m: float = 0.10
+    pen_mass_kg: float = 0.05
+    pen_stiffness_n_per_m: float = 500.0
+    pen_damping_n_s_per_m: float = 8.0
+    pen_preload_m: float = 0.002
+    pen_travel_m: float = 0.02
+    press_depth_m: float = 0.004
+    press_zone_m: float = 0.003
+    arm_position_gain: float = 0.3
+    arm_velocity_gain: float = 1.0
+    ik_iterations: int = 60
+    approach_s: float = 0.4
+    settle_s: float = 0.2
+
+    def __post_init__(self) -> None:
+        if self.slot_period_s <= 0 or self.substeps < 1:
+            raise ValueError("slot_period_s must be positive and substeps at least 1")
+
+    @property
+    def physics_dt(self) -> float:
+        return self.slot_period_s / self.substeps
+
+    @property
+    def tip_offset_m(self) -> float:
+        """Distance from the hand frame to the pen tip along the approach axis, pen at rest."""
+        return GRASP_OFFSET_M + self.pen_length_m
+
+
+@dataclass(frozen=True)
+class Recording:
+    """What the testbed records, one row per slot."""
+
+    t: np.ndarray  # (T,)
+    q: np.ndarray  # (T, 7)
+    v: np.ndarray  # (T, 7)
+    a: np.ndarray  # (T, 7)
+    wrench: np.ndarray  # (T, 6) wrist force (N) and torque (N*m), tared, in the hand frame
+    tip: np.ndarray  # (T, 3) pen tip, world frame, metres
+    contact_force: np.ndarray  # (T,) pen-paper normal force, N
+    pen_down: np.ndarray  # (T,) operator intent
+
+    def channels(self) -> np.ndarray:
+        """k_t as (27, T): q, v, a, wrist force, wrist torque."""
+        return np.concatenate([self.q, self.v, self.a, self.wrench], axis=1).T
+
+
+@functools.cache
+def pen_panda_urdf(pen_length_m: float, pen_mass_kg: float, pen_travel_m: float) -> str:
+    """Write the Panda URDF from pybullet_data with a spring-loaded pen added; return its path."""
+    import pybullet_data
+
+    source = Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
+    text = source.read_text()
+    text = re.sub(r'filename="package://', f'filename="{source.parent}/', text)
+    tip_radius = 0.003
+    pen = f"""
+  <joint name="pen_joint" type="prismatic">
+    <parent link="panda_hand"/>
+    <child link="pen"/>
+    <origin rpy="0 0 0" xyz="0 0 {GRASP_OFFSET_M}"/>
+    <axis xyz="0 0 1"/>
+    <limit effort="200" lower="{-pen_travel_m}" upper="0.0" velocity="2.0"/>
+  </joint>
+  <link name="pen">
+    <inertial>
+      <origin rpy="0 0 0" xyz="0 0 {pen_length_m / 2}"/>
+      <mass value="{pen_mass_kg}"/>
+      <inertia ixx="4e-5" ixy="0" ixz="0" iyy="4e-5" iyz="0" izz="1e-6"/>
+    </inertial>
+    <visual>
+      <origin rpy="0 0 0" xyz="0 0 {pen_length_m / 2}"/>
+      <geometry><cylinder length="{pen_length_m}" radius="0.005"/></geometry>
+    </visual>
+    <collision>
+      <origin rpy="0 0 0" xyz="0 0 {pen_length_m - tip_radius}"/>
+      <geometry><sphere radius="{tip_radius}"/></geometry>
+    </collision>
+  </link>
+  <joint name="pen_tip_joint" type="fixed">
+    <parent link="pen"/>
+    <child link="pen_tip"/>
+    <origin rpy="0 0 0" xyz="0 0 {pen_length_m}"/>
+  </joint>
+  <link name="pen_tip">
+    <inertial><mass value="0.001"/><inertia ixx="1e-8" ixy="0" ixz="0" iyy="1e-8" iyz="0" izz="1e-8"/></inertial>
+  </link>
+</robot>"""
+    text = text.replace("</robot>", pen)
+    folder = Path(tempfile.gettempdir()) / "modeswitch-urdf"
+    folder.mkdir(parents=True, exist_ok=True)
+    target = folder / f"panda_pen_{pen_length_m:.4f}_{pen_mass_kg:.4f}_{pen_travel_m:.4f}.urdf"
+    if not target.exists() or target.read_text() != text:
+        tmp = target.with_suffix(f".{np.random.default_rng().integers(1 << 30)}.tmp")
+        tmp.write_text(text)
+        tmp.replace(target)
+    return str(target)
+
+
+class PandaWriter:
+    """One PyBullet DIRECT world: the Panda, its pen and a table. Not thread-safe."""
+
+    def __init__(self, config: TestbedConfig | None = None) -> None:
+        import pybullet
+
+        self.config = config or TestbedConfig()
+        self._p = pybullet
+        self._client = pybullet.connect(pybullet.DIRECT)
+        self._down = pybullet.getQuaternionFromEuler((np.pi, 0.0, 0.0))
+        self._build_world()
+
+    def close(self) -> None:
+        if self._client >= 0:
+            self._p.disconnect(physicsClientId=self._client)
+            self._client = -1
+
+    def __enter__(self) -> PandaWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ---- world ---------------------------------------------------------------------------
+    def _build_world(self) -> None:
+        p, cid, cfg = self._p, self._client, self.config
+        p.resetSimulation(physicsClientId=cid)
+        p.setGravity(0, 0, -9.81, physicsClientId=cid)
+        p.setTimeStep(cfg.physics_dt, physicsClientId=cid)
+        p.setPhysicsEngineParameter(numSolverIterations=50, deterministicOverlappingPairs=1,
+                                    physicsClientId=cid)
+        self.robot = p.loadURDF(
+            pen_panda_urdf(cfg.pen_length_m, cfg.pen_mass_kg, cfg.pen_travel_m),
+            useFixedBase=True, flags=p.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT,
+            physicsClientId=cid)
+        joint_names = [p.getJointInfo(self.robot, j, physicsClientId=cid)[1].decode()
+                       for j in range(p.getNumJoints(self.robot, physicsClientId=cid))]
+        self.pen_joint = joint_names.index("pen_joint")
+        self.tip_link = joint_names.index("pen_tip_joint")
+        top = cfg.paper_origin[2]
+        half = (0.25, 0.35, top / 2)
+        shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=cid)
+        self.table = p.createMultiBody(0, shape, basePosition=(cfg.paper_origin[0], 0.0, top / 2),
+                                       physicsClientId=cid)
+        p.changeDynamics(self.table, -1, lateralFriction=0.15, physicsClientId=cid)
+        p.changeDynamics(self.robot, self.pen_joint, lateralFriction=0.15, jointDamping=0.0,
+                         physicsClientId=cid)
+        downstream = [HAND_LINK, *FINGER_JOINTS, self.pen_joint, self.tip_link]
+        self._payload_kg = sum(p.getDynamicsInfo(self.robot, j, physicsClientId=cid)[0]
+                               for j in downstream)
+        # The pen joint is driven by the spring in torque mode: switch its default motor off.
+        p.setJointMotorControl2(self.robot, self.pen_joint, p.VELOCITY_CONTROL, force=0.0,
+                                physicsClientId=cid)
+
+    def _reset_arm(self, q: np.ndarray, v: np.ndarray | None = None) -> None:
+        p, cid = self._p, self._client
+        v = np.zeros(7) if v is None else v
+        for j, (qj, vj) in zip(ARM_JOINTS, zip(q, v, strict=True), strict=True):
+            p.resetJointState(self.robot, j, float(qj), float(vj), physicsClientId=cid)
+        for j in FINGER_JOINTS:
+            p.resetJointState(self.robot, j, 0.005, physicsClientId=cid)
+        p.resetJointState(self.robot, self.pen_joint, 0.0, physicsClientId=cid)
+
+    # ---- kinematics ----------------------------------------------------------------------
+    def hand_target(self, tip: np.ndarray) -> np.ndarray:
+        """Hand position that puts the resting pen tip at ``tip`` with the pen vertical."""
+        return np.asarray(tip, dtype=float) + np.array([0.0, 0.0, self.config.tip_offset_m])
+
+    def inverse_kinematics(self, tip: np.ndarray) -> np.ndarray:
+        """Joint angles (7,) for a vertical pen with its tip at ``tip``, from the current state."""
+        solution = self._p.calculateInverseKinematics(
+            self.robot, HAND_LINK, self.hand_target(tip).tolist(), self._down,
+            restPoses=[*REST_POSE, 0.005, 0.005, 0.0],
+            maxNumIterations=self.config.ik_iterations, residualThreshold=1e-6,
+            physicsClientId=self._client)
+        return np.asarray(solution[:7])
+
+    def tip_position(self) -> np.ndarray:
+        state = self._p.getLinkState(self.robot, self.tip_link, computeForwardKinematics=True,
+                                     physicsClientId=self._client)
+        return np.asarray(state[4])
+
+    # ---- stepping ------------------------------------------------------------------------
+    def _command_arm(self, q_target: np.ndarray) -> None:
+        cfg = self.config
+        self._p.setJointMotorControlArray(
+            self.robot, list(ARM_JOINTS), self._p.POSITION_CONTROL,
+            targetPositions=q_target.tolist(), forces=[87.0] * 4 + [12.0] * 3,
+            positionGains=[cfg.arm_position_gain] * 7, velocityGains=[cfg.arm_velocity_gain] * 7,
+            physicsClientId=self._client)
+        self._p.setJointMotorControlArray(
+            self.robot, list(FINGER_JOINTS), self._p.POSITION_CONTROL,
+            targetPositions=[0.005, 0.005], forces=[20.0, 20.0], physicsClientId=self._client)
+
+    def _step_physics(self) -> None:
+        p, cid, cfg = self._p, self._client, self.config
+        s, s_dot = p.getJointState(self.robot, self.pen_joint, physicsClientId=cid)[:2]
+        spring = cfg.pen_stiffness_n_per_m * (cfg.pen_preload_m - s) - cfg.pen_damping_n_s_per_m * s_dot
+        p.setJointMotorControl2(self.robot, self.pen_joint, p.TORQUE_CONTROL, force=spring,
+                                physicsClientId=cid)
+        p.stepSimulation(physicsClientId=cid)
+
+    def _read(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """Joint angles, joint velocities, the wrist wrench (untared) and the pen normal force."""
+        p, cid = self._p, self._client
+        states = p.getJointStates(self.robot, list(ARM_JOINTS), physicsClientId=cid)
+        q = np.array([s[0] for s in states])
+        v = np.array([s[1] for s in states])
+        hand = p.getLinkState(self.robot, HAND_LINK, computeLinkVelocity=1,
+                              computeForwardKinematics=True, physicsClientId=cid)
+        origin, rotation = np.asarray(hand[4]), np.asarray(p.getMatrixFromQuaternion(hand[5]))
+        rotation = rotation.reshape(3, 3)
+        force, torque, normal = np.zeros(3), np.zeros(3), 0.0
+        for c in p.getContactPoints(self.robot, self.table, physicsClientId=cid):
+            on_pen = (c[9] * np.asarray(c[7]) + c[10] * np.asarray(c[11])
+                      + c[12] * np.asarray(c[13]))
+            force += on_pen
+            torque += np.cross(np.asarray(c[5]) - origin, on_pen)
+            normal += c[9]
+        velocity = np.asarray(hand[6])
+        wrench = np.concatenate([rotation.T @ force, rotation.T @ torque])
+        return q, v, wrench, normal, velocity
+
+    def _tip_command(self, xyz: np.ndarray) -> np.ndarray:
+        """World-frame tip command for a paper-frame reference point: press while touching."""
+        cfg = self.config
+        press = cfg.press_depth_m * np.clip(1.0 - xyz[2] / cfg.press_zone_m, 0.0, 1.0)
+        return np.asarray(cfg.paper_origin) + np.array([xyz[0], xyz[1], xyz[2] - press])
+
+    def _hover_and_approach(self, start_xyz: np.ndarray, lift_m: float) -> None:
+        """Put the arm at rest above the start point, settle, then descend to the start."""
+        cfg = self.config
+        above = np.array([start_xyz[0], start_xyz[1], max(start_xyz[2], lift_m)])
+        self._reset_arm(np.asarray(REST_POSE))
+        for _ in range(3):  # IK from the rest pose converges in a few refinements
+            q = self.inverse_kinematics(self._tip_command(above))
+            self._reset_arm(q)
+        n_settle = max(1, round(cfg.settle_s / cfg.slot_period_s))
+        for _ in range(n_settle * cfg.substeps):
+            self._command_arm(q)
+            self._step_physics()
+        n_approach = max(1, round(cfg.approach_s / cfg.slot_period_s))
+        for s in _min_jerk(n_approach):
+            q = self.inverse_kinematics(self._tip_command(above + s * (start_xyz - above)))
+            for _ in range(cfg.substeps):
+                self._command_arm(q)
+                self._step_physics()
+
+    def write(self, t: np.ndarray, xyz: np.ndarray, pen_down: np.ndarray,
+              lift_m: float = 0.01) -> Recording:
+        """Follow a paper-frame pen-tip reference (T, 3) slot by slot and record every slot."""
+        self._build_world()
+        self._hover_and_approach(np.asarray(xyz[0], dtype=float), lift_m)
+        return self._record(len(t), lambda i: self.inverse_kinematics(self._tip_command(xyz[i])),
+                            np.asarray(t), np.asarray(pen_down, dtype=bool))
+
+    def execute(self, q_start: np.ndarray, v_start: np.ndarray, q_targets: np.ndarray) -> Recording:
+        """Start from a recorded joint state and track joint-space targets (T, 7) slot by slot.
+
+        This is how the robot finishes a task on its own: the predicted joint trajectory is
+        executed by the same controllers and physics that recorded the operator's part.
+        """
+        self._build_world()
+        self._reset_arm(np.asarray(q_start), np.asarray(v_start))
+        n = len(q_targets)
+        t = np.arange(n) * self.config.slot_period_s
+        return self._record(n, lambda i: np.asarray(q_targets[i]), t, np.ones(n, dtype=bool))
+
+    def _record(self, n: int, target_at: Callable[[int], np.ndarray], t: np.ndarray,
+                pen_down: np.ndarray) -> Recording:
+        cfg = self.config
+        q_log, v_log, a_log = np.zeros((n, 7)), np.zeros((n, 7)), np.zeros((n, 7))
+        w_log = np.zeros((n, 6))
+        tip_log, f_log = np.zeros((n, 3)), np.zeros(n)
+        _, v_prev, _, _, hand_v_prev = self._read()
+        for i in range(n):
+            q_target = target_at(i)
+            for _ in range(cfg.substeps):
+                self._command_arm(q_target)
+                self._step_physics()
+            q, v, wrench, force, hand_v = self._read()
+            hand_a = (hand_v - hand_v_prev) / cfg.slot_period_s
+            wrench[:3] -= self._payload_kg * (self._hand_rotation().T @ hand_a)
+            q_log[i], v_log[i], w_log[i], f_log[i] = q, v, wrench, force
+            a_log[i] = (v - v_prev) / cfg.slot_period_s
+            v_prev, hand_v_prev = v, hand_v
+            tip_log[i] = self.tip_position()
+        return Recording(t=t, q=q_log, v=v_log, a=a_log, wrench=w_log, tip=tip_log,
+                         contact_force=f_log, pen_down=pen_down)
+
+    def _hand_rotation(self) -> np.ndarray:
+        quat = self._p.getLinkState(self.robot, HAND_LINK, physicsClientId=self._client)[5]
+        return np.asarray(self._p.getMatrixFromQuaternion(quat)).reshape(3, 3)
+
+
+def _min_jerk(n: int) -> np.ndarray:
+    s = np.arange(1, n + 1) / n
+    return 10 * s**3 - 15 * s**4 + 6 * s**5
+
+
+class PandaKinematics:
+    """Forward kinematics of the pen tip (pen at rest) for joint angles, in its own world."""
+
+    def __init__(self, config: TestbedConfig | None = None) -> None:
+        self._writer = PandaWriter(config)
+
+    def close(self) -> None:
+        self._writer.close()
+
+    def tip_path(self, q: np.ndarray) -> np.ndarray:
+        """Pen-tip positions (3, T) for joint angles shaped (7, T)."""
+        q = np.asarray(q, dtype=float)
+        if q.ndim != 2 or q.shape[0] != 7:
+            raise ValueError(f"joint angles must be shaped (7, time), got {q.shape}")
+        w = self._writer
+        out = np.zeros((3, q.shape[1]))
+        for i in range(q.shape[1]):
+            w._reset_arm(q[:, i])
+            out[:, i] = w.tip_position()
+        return out
