@@ -116,7 +116,8 @@ class Dataset:
 
     def subset(self, indices: Sequence[int] | np.ndarray) -> Dataset:
         return Dataset(
-            [self.episodes[int(i)] for i in indices], self.channels, self.classes, dict(self.metadata)
+            [self.episodes[int(i)] for i in indices], self.channels, self.classes,
+            dict(self.metadata),
         )
 
     def save(self, path: str | Path) -> None:
@@ -134,7 +135,8 @@ def check_dataset(dataset: Dataset, path: str | Path | None = None) -> None:
     for i, e in enumerate(dataset.episodes):
         where = f"episode {i}"
         if e.label not in dataset.classes:
-            raise DataError(path, f"{where}: label {e.label!r} is not one of {list(dataset.classes)}",
+            raise DataError(path, f"{where}: label {e.label!r} is not one of "
+                            f"{list(dataset.classes)}",
                             field="labels")
         if e.k.ndim != 2 or e.k.shape[0] != dataset.n_channels:
             raise DataError(path, f"{where}: k has shape {e.k.shape}, expected "
@@ -154,7 +156,8 @@ def check_dataset(dataset: Dataset, path: str | Path | None = None) -> None:
             raise DataError(path, f"{where}: slot period {e.slot_period_s} must be positive",
                             field="slot_period_s")
         if (e.ee is not None) != has_ee or (e.pen_down is not None) != has_pen:
-            raise DataError(path, f"{where}: every episode must have ee/pen_down or none", field="ee")
+            raise DataError(path, f"{where}: every episode must have ee/pen_down or none",
+                            field="ee")
         if e.ee is not None and (e.ee.shape != (3, e.length) or not np.all(np.isfinite(e.ee))):
             raise DataError(path, f"{where}: ee must be finite with shape (3, {e.length})",
                             field="ee")

@@ -44,7 +44,7 @@ class TestbedConfig:
     pen_preload_m: float = 0.002
     pen_travel_m: float = 0.02
     press_depth_m: float = 0.004
-    press_zone_m: float = 0.003
+    press_ramp_s: float = 0.06
     arm_position_gain: float = 0.3
     arm_velocity_gain: float = 1.0
     ik_iterations: int = 60
@@ -121,7 +121,10 @@ def pen_panda_urdf(pen_length_m: float, pen_mass_kg: float, pen_travel_m: float)
     <origin rpy="0 0 0" xyz="0 0 {pen_length_m}"/>
   </joint>
   <link name="pen_tip">
-    <inertial><mass value="0.001"/><inertia ixx="1e-8" ixy="0" ixz="0" iyy="1e-8" iyz="0" izz="1e-8"/></inertial>
+    <inertial>
+      <mass value="0.001"/>
+      <inertia ixx="1e-8" ixy="0" ixz="0" iyy="1e-8" iyz="0" izz="1e-8"/>
+    </inertial>
   </link>
 </robot>"""
     text = text.replace("</robot>", pen)
@@ -232,7 +235,8 @@ class PandaWriter:
     def _step_physics(self) -> None:
         p, cid, cfg = self._p, self._client, self.config
         s, s_dot = p.getJointState(self.robot, self.pen_joint, physicsClientId=cid)[:2]
-        spring = cfg.pen_stiffness_n_per_m * (cfg.pen_preload_m - s) - cfg.pen_damping_n_s_per_m * s_dot
+        spring = (cfg.pen_stiffness_n_per_m * (cfg.pen_preload_m - s)
+                  - cfg.pen_damping_n_s_per_m * s_dot)
         p.setJointMotorControl2(self.robot, self.pen_joint, p.TORQUE_CONTROL, force=spring,
                                 physicsClientId=cid)
         p.stepSimulation(physicsClientId=cid)
@@ -258,13 +262,23 @@ class PandaWriter:
         wrench = np.concatenate([rotation.T @ force, rotation.T @ torque])
         return q, v, wrench, normal, velocity
 
-    def _tip_command(self, xyz: np.ndarray) -> np.ndarray:
-        """World-frame tip command for a paper-frame reference point: press while touching."""
-        cfg = self.config
-        press = cfg.press_depth_m * np.clip(1.0 - xyz[2] / cfg.press_zone_m, 0.0, 1.0)
-        return np.asarray(cfg.paper_origin) + np.array([xyz[0], xyz[1], xyz[2] - press])
+    def _tip_command(self, xyz: np.ndarray, press: float = 0.0) -> np.ndarray:
+        """World-frame tip command for a paper-frame point pressed ``press`` (0..1) into paper."""
+        depth = self.config.press_depth_m * press
+        return np.asarray(self.config.paper_origin) + np.array([xyz[0], xyz[1], xyz[2] - depth])
 
-    def _hover_and_approach(self, start_xyz: np.ndarray, lift_m: float) -> None:
+    def press_profile(self, pen_down: np.ndarray) -> np.ndarray:
+        """How far (0..1) to press per slot: pen_down smoothed over ``press_ramp_s``.
+
+        Ramping the press over a few slots keeps touch-down and lift-off free of force steps.
+        """
+        pen = np.asarray(pen_down, dtype=float)
+        half = max(1, round(self.config.press_ramp_s / self.config.slot_period_s / 2))
+        window = np.hanning(2 * half + 3)[1:-1]
+        padded = np.pad(pen, half, mode="edge")
+        return np.convolve(padded, window / window.sum(), mode="valid")
+
+    def _hover_and_approach(self, start_xyz: np.ndarray, lift_m: float, press: float) -> None:
         """Put the arm at rest above the start point, settle, then descend to the start."""
         cfg = self.config
         above = np.array([start_xyz[0], start_xyz[1], max(start_xyz[2], lift_m)])
@@ -278,7 +292,8 @@ class PandaWriter:
             self._step_physics()
         n_approach = max(1, round(cfg.approach_s / cfg.slot_period_s))
         for s in _min_jerk(n_approach):
-            q = self.inverse_kinematics(self._tip_command(above + s * (start_xyz - above)))
+            q = self.inverse_kinematics(
+                self._tip_command(above + s * (start_xyz - above), s * press))
             for _ in range(cfg.substeps):
                 self._command_arm(q)
                 self._step_physics()
@@ -287,9 +302,11 @@ class PandaWriter:
               lift_m: float = 0.01) -> Recording:
         """Follow a paper-frame pen-tip reference (T, 3) slot by slot and record every slot."""
         self._build_world()
-        self._hover_and_approach(np.asarray(xyz[0], dtype=float), lift_m)
-        return self._record(len(t), lambda i: self.inverse_kinematics(self._tip_command(xyz[i])),
-                            np.asarray(t), np.asarray(pen_down, dtype=bool))
+        press = self.press_profile(pen_down)
+        self._hover_and_approach(np.asarray(xyz[0], dtype=float), lift_m, press[0])
+        return self._record(
+            len(t), lambda i: self.inverse_kinematics(self._tip_command(xyz[i], press[i])),
+            np.asarray(t), np.asarray(pen_down, dtype=bool))
 
     def execute(self, q_start: np.ndarray, v_start: np.ndarray, q_targets: np.ndarray) -> Recording:
         """Start from a recorded joint state and track joint-space targets (T, 7) slot by slot.

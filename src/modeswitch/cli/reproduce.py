@@ -1,0 +1,27 @@
+"""``modeswitch reproduce``: run the paper's evaluation end to end."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("reproduce", help="run the whole pipeline and write a report")
+    parser.add_argument("--profile", default="quick", choices=("tiny", "quick", "paper"))
+    parser.add_argument("--out", type=Path, default=None, help="output folder (runs/PROFILE)")
+    parser.add_argument("--data", type=Path, default=None,
+                        help="use this data set instead of building the testbed's")
+    parser.add_argument("--seed", type=int, default=None)
+    parser.set_defaults(func=_reproduce)
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from modeswitch.experiments.reproduce import reproduce
+
+    out = args.out or Path("runs") / args.profile
+    results = reproduce(args.profile, out, data=args.data, seed=args.seed)
+    print(json.dumps({"out": str(out), "timings_s": results["timings_s"],
+                      "figures": results["figures"]}, indent=2))
+    return 0

@@ -1,0 +1,126 @@
+"""The data set file format: round trip, padded view and rejection of bad files."""
+
+import json
+import zipfile
+
+import numpy as np
+import pytest
+
+from modeswitch.atomic import save_npz
+from modeswitch.data import FORMAT_VERSION, Dataset, Episode, load_dataset
+from modeswitch.errors import DataError
+
+
+def make_dataset(lengths=(5, 8, 6), channels=("c0", "c1"), with_ee=True) -> Dataset:
+    rng = np.random.default_rng(0)
+    episodes = []
+    for i, n in enumerate(lengths):
+        episodes.append(Episode(
+            label="ab"[i % 2], k=rng.normal(size=(len(channels), n)),
+            t=np.arange(n) * 0.01, slot_period_s=0.01,
+            ee=rng.normal(size=(3, n)) if with_ee else None,
+            pen_down=(np.arange(n) % 3 > 0) if with_ee else None, operator=f"op{i}", seed=i))
+    return Dataset(episodes, channels, ("a", "b"), {"task_set": "test"})
+
+
+def test_round_trip_keeps_every_field(tmp_path):
+    original = make_dataset()
+    original.save(tmp_path / "d.npz")
+    loaded = load_dataset(tmp_path / "d.npz")
+    assert loaded.channels == original.channels and loaded.classes == original.classes
+    assert loaded.metadata["task_set"] == "test"
+    assert loaded.metadata["format_version"] == FORMAT_VERSION
+    for a, b in zip(original, loaded, strict=True):
+        assert a.label == b.label and a.operator == b.operator and a.seed == b.seed
+        np.testing.assert_allclose(a.k, b.k, rtol=1e-6)  # stored as float32
+        np.testing.assert_array_equal(a.t, b.t)
+        np.testing.assert_allclose(a.ee, b.ee, rtol=1e-6)
+        np.testing.assert_array_equal(a.pen_down, b.pen_down)
+
+
+def test_round_trip_without_optional_paths(tmp_path):
+    make_dataset(with_ee=False).save(tmp_path / "d.npz")
+    loaded = load_dataset(tmp_path / "d.npz")
+    assert not loaded.has_ee and loaded[0].pen_down is None
+
+
+def test_padded_view_is_cases_channels_time():
+    dataset = make_dataset(lengths=(5, 8, 6))
+    x, lengths = dataset.padded()
+    assert x.shape == (3, 2, 8) and x.dtype == np.float32
+    np.testing.assert_array_equal(lengths, [5, 8, 6])
+    np.testing.assert_allclose(x[0, :, :5], dataset[0].k, rtol=1e-6)
+    assert np.all(x[0, :, 5:] == 0)
+    np.testing.assert_array_equal(dataset.labels, [0, 1, 0])
+
+
+def test_truncated_file_is_rejected(tmp_path):
+    make_dataset().save(tmp_path / "d.npz")
+    blob = (tmp_path / "d.npz").read_bytes()
+    (tmp_path / "cut.npz").write_bytes(blob[: len(blob) // 2])
+    with pytest.raises(DataError, match=r"cut\.npz.*truncated or foreign"):
+        load_dataset(tmp_path / "cut.npz")
+
+
+def test_foreign_npz_names_the_missing_field(tmp_path):
+    save_npz(tmp_path / "other.npz", x=np.zeros(3))
+    with pytest.raises(DataError, match=r"other\.npz.*field 'format_version'"):
+        load_dataset(tmp_path / "other.npz")
+
+
+def test_not_a_zip_is_rejected(tmp_path):
+    (tmp_path / "text.npz").write_text("hello")
+    with pytest.raises(DataError, match="truncated or foreign"):
+        load_dataset(tmp_path / "text.npz")
+
+
+def _rewrite(path, **changes):
+    with np.load(path, allow_pickle=False) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    arrays.update(changes)
+    save_npz(path, **arrays)
+
+
+def test_newer_format_version_is_rejected(tmp_path):
+    path = tmp_path / "d.npz"
+    make_dataset().save(path)
+    _rewrite(path, format_version=np.array(FORMAT_VERSION + 1))
+    with pytest.raises(DataError, match="newer than this modeswitch reads"):
+        load_dataset(path)
+
+
+def test_inconsistent_shapes_are_rejected(tmp_path):
+    path = tmp_path / "d.npz"
+    make_dataset().save(path)
+    _rewrite(path, lengths=np.array([5, 8, 7]))
+    with pytest.raises(DataError, match="field 'k'"):
+        load_dataset(path)
+
+
+def test_nan_in_stored_channels_is_rejected(tmp_path):
+    path = tmp_path / "d.npz"
+    make_dataset().save(path)
+    with np.load(path, allow_pickle=False) as npz:
+        k = npz["k"].copy()
+    k[1, 3] = np.nan
+    _rewrite(path, k=k)
+    with pytest.raises(DataError, match="NaN"):
+        load_dataset(path)
+
+
+def test_object_arrays_are_never_written(tmp_path):
+    with pytest.raises(TypeError, match="pickle"):
+        save_npz(tmp_path / "x.npz", bad=np.array([{"a": 1}], dtype=object))
+
+
+def test_metadata_is_plain_json(tmp_path):
+    make_dataset().save(tmp_path / "d.npz")
+    with zipfile.ZipFile(tmp_path / "d.npz") as archive:
+        assert "metadata_json.npy" in archive.namelist()
+    with np.load(tmp_path / "d.npz", allow_pickle=False) as npz:
+        assert json.loads(str(npz["metadata_json"]))["task_set"] == "test"
+
+
+def test_dataset_rejects_unknown_labels():
+    with pytest.raises(DataError, match="label 'z'"):
+        Dataset([Episode("z", np.zeros((1, 5)), np.arange(5.0), 0.01)], ("c",), ("a",))
