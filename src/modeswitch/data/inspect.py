@@ -87,25 +87,35 @@ def _plot_paths(dataset: Dataset, target: Path, per_class: int) -> Path:
     classes = dataset.classes
     fig, axes = plt.subplots(len(classes), per_class, figsize=(1.4 * per_class, 1.5 * len(classes)),
                              squeeze=False)
+    shown = {name: [e for e in dataset if e.label == name][:per_class] for name in classes}
+    episodes = [e for members in shown.values() for e in members]
+    half = 100 * max(np.abs(e.ee[:2] - _centre(e)[:, None]).max() for e in episodes)
     for row, name in enumerate(classes):
-        members = [e for e in dataset if e.label == name][:per_class]
         for col in range(per_class):
             ax = axes[row, col]
             ax.set_xticks([])
             ax.set_yticks([])
             ax.set_aspect("equal")
-            if col < len(members):
-                _draw_path(ax, members[col])
+            ax.set_xlim(-half, half)
+            ax.set_ylim(-half, half)
+            if col < len(shown[name]):
+                _draw_path(ax, shown[name][col])
             if col == 0:
                 ax.set_ylabel(name, rotation=0, labelpad=14, fontsize=12)
-    fig.suptitle("Paths drawn by the end effector (ink: pen down; grey: pen lifted)")
+    fig.suptitle(f"Paths drawn by the end effector, common scale: each box is {2 * half:.1f} cm "
+                 "wide (ink: pen down; grey: pen lifted)", fontsize=9)
     save_figure(fig, target)
     plt.close(fig)
     return target
 
 
+def _centre(episode: Any) -> np.ndarray:
+    """Centre of the episode's bounding box in the paper plane."""
+    return (episode.ee[:2].min(axis=1) + episode.ee[:2].max(axis=1)) / 2
+
+
 def _draw_path(ax: Any, episode: Any) -> None:
-    x, y = episode.ee[0] - episode.ee[0].mean(), episode.ee[1] - episode.ee[1].mean()
+    x, y = episode.ee[:2] - _centre(episode)[:, None]
     down = episode.pen_down if episode.pen_down is not None else np.ones(episode.length, bool)
     ax.plot(x * 100, y * 100, color="0.8", lw=0.6)
     ink_x, ink_y = np.where(down, x, np.nan) * 100, np.where(down, y, np.nan) * 100

@@ -1,0 +1,362 @@
+"""Human-like handwriting of a, b, c, d: the operator's reference for the ``letters`` task.
+
+Geometry: the Hershey glyph (:mod:`.glyphs`), deformed per sample by a smooth random field (the
+hand never draws the same shape twice), then slanted, stretched, scaled and placed; each stroke
+becomes a smooth Catmull-Rom path, resampled by arc length.
+
+Kinematics: the sigma-lognormal model of Plamondon's kinematic theory. A stroke is a chain of
+overlapping sub-movements, each with a lognormal speed profile
+``v_i(t) = D_i / (sigma_i sqrt(2 pi) (t - t0_i)) exp(-(ln(t - t0_i) - mu_i)^2 / (2 sigma_i^2))``,
+and the pen moves along the stroke's path with the summed speed; the distance travelled is the
+sum of the lognormal CDFs, so it is smooth and never goes backwards. Between strokes the pen
+lifts (minimum-jerk rise, in-air move, minimum-jerk descent). Physiological tremor (8-12 Hz) and a
+slow drift of the hand are added to x and y; z is exactly 0 wherever the pen is down.
+
+The paper frame: x right, y up the page, z above the paper, metres. The origin is the centre of
+the nominal letter box (glyph centre, halfway between the baseline and the ascender line), so
+every letter lies within about +-3.5 cm of it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import ndtr
+
+from modeswitch.errors import ModeswitchError
+from modeswitch.testbed.glyphs import letter_strokes, smooth_path
+from modeswitch.testbed.operators import OperatorProfile
+from modeswitch.testbed.reference import Reference, check_slot_period, slot_times
+
+LETTERS: tuple[str, ...] = ("a", "b", "c", "d")
+
+X_HEIGHT_M = 0.035  # nominal x-height: "a", "c" are 3.5 cm tall, "b", "d" 5.25 cm
+ASCENDER = 1.5  # ascender line in x-heights (Hershey simplex)
+PATH_SPACING_M = 1e-4  # arc-length resolution of the pen paths
+PATH_SMOOTHING_M = 0.002  # low-pass width along the path (rounds the font's polygon corners)
+LIFT_HEIGHT_M = (0.004, 0.009)  # range of the pen-lift height
+TREMOR_HZ = (8.0, 12.0)
+_LOGNORMAL_SPAN = 3.0  # a sub-movement lasts from -3 to +3 sigma of its log-time (99.7 %)
+MAX_PEN_SPEED_M_S = 0.15  # fastest planned pen speed, writing or in the air (before tremor)
+_LIFT_RISE = 0.3  # fraction of a pen lift spent rising (and as much descending)
+_LIFT_MOVE = (0.15, 0.85)  # fraction of a pen lift during which the pen moves sideways
+
+# A piece of the timeline: tau (seconds since the piece began) -> (xy (n, 2), z (n,)).
+_Motion = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+@dataclass(frozen=True)
+class _Style:
+    """One sample's way of writing: drawn once per letter from the operator profile."""
+
+    x_height_m: float
+    aspect: float
+    slant_rad: float
+    rotation_rad: float
+    offset_m: np.ndarray
+    speed_m_s: float
+    lift_speed_m_s: float
+    lift_height_m: float
+
+
+@dataclass(frozen=True)
+class _Piece:
+    start_s: float
+    duration_s: float
+    motion: _Motion
+
+
+def min_jerk(u: np.ndarray) -> np.ndarray:
+    """The minimum-jerk position profile 10u^3 - 15u^4 + 6u^5 on [0, 1], held outside."""
+    u = np.clip(u, 0.0, 1.0)
+    return u**3 * (10.0 - 15.0 * u + 6.0 * u * u)
+
+
+def _sample_style(rng: np.random.Generator, profile: OperatorProfile) -> _Style:
+    speed_factor = float(np.exp(rng.normal(0.0, profile.speed_cv)))
+    slant_mean, slant_sd = profile.slant_deg
+    return _Style(
+        x_height_m=X_HEIGHT_M * float(np.exp(rng.normal(0.0, profile.size_cv))),
+        aspect=float(np.exp(rng.normal(0.0, profile.aspect_sd))),
+        slant_rad=float(np.deg2rad(rng.normal(slant_mean, slant_sd))),
+        rotation_rad=float(np.deg2rad(rng.normal(0.0, 0.5 * slant_sd))),
+        offset_m=rng.normal(0.0, 0.002, size=2),
+        speed_m_s=0.01 * profile.speed_cm_s * speed_factor,
+        lift_speed_m_s=0.01 * profile.lift_speed_cm_s * speed_factor,
+        lift_height_m=float(rng.uniform(*LIFT_HEIGHT_M)),
+    )
+
+
+def _smooth_field(rng: np.random.Generator, amplitude: float) -> Callable[[np.ndarray], np.ndarray]:
+    """A random, spatially smooth displacement field (x-height units) made of a few plane waves."""
+    modes = 3
+    angles = rng.uniform(0.0, 2.0 * np.pi, size=(2, modes))
+    wavenumbers = rng.uniform(0.8, 2.0, size=(2, modes))
+    phases = rng.uniform(0.0, 2.0 * np.pi, size=(2, modes))
+    gains = rng.normal(0.0, amplitude / np.sqrt(modes / 2.0), size=(2, modes))
+    directions = np.stack([np.cos(angles), np.sin(angles)], axis=-1) * wavenumbers[..., None]
+
+    def displace(points: np.ndarray) -> np.ndarray:
+        arguments = np.einsum("nd,amd->nam", points, directions) + phases
+        return np.sum(gains * np.sin(arguments), axis=-1)
+
+    return displace
+
+
+def _letter_paths(
+    letter: str, style: _Style, profile: OperatorProfile, rng: np.random.Generator
+) -> list[np.ndarray]:
+    """The sample's pen-down paths in metres, paper frame, each equally spaced by arc length."""
+    field = _smooth_field(rng, profile.shape_noise)
+    shear = np.array([[style.aspect, np.tan(style.slant_rad)], [0.0, 1.0]])
+    cos, sin = np.cos(style.rotation_rad), np.sin(style.rotation_rad)
+    rotation = np.array([[cos, -sin], [sin, cos]])
+    centre = np.array([0.0, 0.5 * ASCENDER])
+    paths = []
+    for stroke in letter_strokes(letter):
+        jitter = rng.normal(0.0, 0.2 * profile.shape_noise, size=stroke.shape)
+        vertices = stroke + field(stroke) + jitter - centre
+        vertices = vertices @ (rotation @ shear).T * style.x_height_m + style.offset_m
+        paths.append(smooth_path(vertices, PATH_SPACING_M, PATH_SMOOTHING_M))
+    return paths
+
+
+@dataclass(frozen=True)
+class _Submovements:
+    """A stroke's lognormal sub-movements: effective starts and spans (s), log-time spreads
+    and lengths (m)."""
+
+    starts: np.ndarray
+    spans: np.ndarray
+    sigmas: np.ndarray
+    distances: np.ndarray
+
+    def slowed(self, factor: float) -> _Submovements:
+        return _Submovements(self.starts * factor, self.spans * factor, self.sigmas, self.distances)
+
+    @property
+    def duration_s(self) -> float:
+        return float(np.max(self.starts + self.spans))
+
+    def cumulative(self, tau: np.ndarray) -> np.ndarray:
+        """Summed lognormal CDFs: the distance covered by time ``tau``."""
+        mus = np.log(self.spans / (2.0 * np.sinh(_LOGNORMAL_SPAN * self.sigmas)))
+        onsets = self.starts - np.exp(mus - _LOGNORMAL_SPAN * self.sigmas)
+        lag = np.maximum(tau[:, None] - onsets, 1e-12)
+        return np.sum(self.distances * ndtr((np.log(lag) - mus) / self.sigmas), axis=1)
+
+    def progress(self, tau: np.ndarray) -> np.ndarray:
+        """Distance along the stroke, from exactly 0 at tau = 0 to its length at the end."""
+        duration = self.duration_s
+        begin, end = self.cumulative(np.array([0.0, duration]))
+        scaled = (self.cumulative(np.clip(tau, 0.0, duration)) - begin) / (end - begin)
+        return self.distances.sum() * np.clip(scaled, 0.0, 1.0)
+
+    def peak_speed(self) -> float:
+        tau = np.linspace(0.0, self.duration_s, 400)
+        return float(np.max(np.diff(self.progress(tau)) / np.diff(tau)))
+
+
+def _submovements(
+    length_m: float, style: _Style, profile: OperatorProfile, rng: np.random.Generator
+) -> _Submovements:
+    """Plan a stroke as overlapping lognormal sub-movements (sigma-lognormal model).
+
+    The stroke takes about ``length / speed``; a sub-movement may overlap the next by the
+    profile's fraction, or, in a hesitation, the next one waits. A plan faster than the speed
+    limit is slowed down uniformly.
+    """
+    count = max(2, round(length_m / (0.01 * profile.submovement_cm)))
+    overlaps = rng.uniform(*profile.overlap, size=count - 1)
+    gaps = np.zeros(count - 1)
+    if rng.random() < profile.hesitation_prob:
+        where = int(rng.integers(count - 1))
+        gaps[where] = rng.gamma(4.0, profile.hesitation_s / 4.0)
+        overlaps[where] = 0.0
+    target_s = length_m / style.speed_m_s
+    base_s = target_s / (1.0 + np.sum(1.0 - overlaps))
+    spans = base_s * np.exp(rng.normal(0.0, 0.1, size=count))
+    plan = _Submovements(
+        starts=np.r_[0.0, np.cumsum(spans[:-1] * (1.0 - overlaps) + gaps)],
+        spans=spans,
+        sigmas=rng.uniform(*profile.lognormal_sigma, size=count),
+        distances=length_m * spans / spans.sum(),
+    )
+    peak = plan.peak_speed()
+    return plan.slowed(peak / MAX_PEN_SPEED_M_S) if peak > MAX_PEN_SPEED_M_S else plan
+
+
+def _along(path: np.ndarray, distance: np.ndarray) -> np.ndarray:
+    """Points at the given arc-length distances on an equally spaced path."""
+    position = np.clip(distance / PATH_SPACING_M, 0.0, len(path) - 1.0)
+    low = np.minimum(np.floor(position).astype(int), len(path) - 2)
+    fraction = (position - low)[:, None]
+    return path[low] * (1.0 - fraction) + path[low + 1] * fraction
+
+
+def _stroke_motion(path: np.ndarray, plan: _Submovements) -> _Motion:
+    def motion(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return _along(path, plan.progress(tau)), np.zeros(len(tau))
+
+    return motion
+
+
+def _hold(point: np.ndarray, height_m: float) -> _Motion:
+    def motion(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return np.tile(point, (len(tau), 1)), np.full(len(tau), height_m)
+
+    return motion
+
+
+def _vertical(point: np.ndarray, from_m: float, to_m: float, duration_s: float) -> _Motion:
+    def motion(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        z = from_m + (to_m - from_m) * min_jerk(tau / duration_s)
+        return np.tile(point, (len(tau), 1)), z
+
+    return motion
+
+
+def _pen_lift(start: np.ndarray, end: np.ndarray, height_m: float, duration_s: float) -> _Motion:
+    """Rise, move through the air and descend; the move starts only once the pen is clear."""
+
+    def motion(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        u = tau / duration_s
+        z = height_m * (min_jerk(u / _LIFT_RISE) - min_jerk((u - 1.0 + _LIFT_RISE) / _LIFT_RISE))
+        begin, finish = _LIFT_MOVE
+        xy = start + np.outer(min_jerk((u - begin) / (finish - begin)), end - start)
+        return xy, z
+
+    return motion
+
+
+def _lift_duration(start: np.ndarray, end: np.ndarray, style: _Style) -> float:
+    """Long enough to rise and descend, and for a minimum-jerk move at the in-air peak speed."""
+    peak_speed = min(style.lift_speed_m_s, MAX_PEN_SPEED_M_S)
+    move_s = 1.875 * float(np.linalg.norm(end - start)) / peak_speed
+    return max(0.3, move_s / (_LIFT_MOVE[1] - _LIFT_MOVE[0]))
+
+
+def _jittered(rng: np.random.Generator, mean_s: float) -> float:
+    """A positive duration around ``mean_s`` (gamma, shape 6: about +-40 %)."""
+    return float(rng.gamma(6.0, mean_s / 6.0))
+
+
+def _timeline(
+    paths: list[np.ndarray], style: _Style, profile: OperatorProfile, rng: np.random.Generator
+) -> list[_Piece]:
+    pieces: list[_Piece] = []
+    clock = 0.0
+
+    def add(duration_s: float, motion: _Motion) -> None:
+        nonlocal clock
+        pieces.append(_Piece(clock, duration_s, motion))
+        clock += duration_s
+
+    lift = style.lift_height_m
+    descent_s = 0.12 + 0.4 * _jittered(rng, profile.settle_s)
+    add(_jittered(rng, 0.3 * profile.settle_s), _hold(paths[0][0], lift))
+    add(descent_s, _vertical(paths[0][0], lift, 0.0, descent_s))
+    add(_jittered(rng, 0.2 * profile.settle_s), _hold(paths[0][0], 0.0))
+    for index, path in enumerate(paths):
+        length = PATH_SPACING_M * (len(path) - 1)
+        plan = _submovements(length, style, profile, rng)
+        add(plan.duration_s, _stroke_motion(path, plan))
+        add(_jittered(rng, profile.pause_s), _hold(path[-1], 0.0))
+        if index + 1 < len(paths):
+            target = paths[index + 1][0]
+            lift_s = _lift_duration(path[-1], target, style)
+            add(lift_s, _pen_lift(path[-1], target, lift, lift_s))
+            add(_jittered(rng, 0.3 * profile.pause_s), _hold(target, 0.0))
+    rise_s = 0.12 + 0.4 * _jittered(rng, profile.settle_s)
+    add(rise_s, _vertical(paths[-1][-1], 0.0, lift, rise_s))
+    add(_jittered(rng, 0.3 * profile.settle_s), _hold(paths[-1][-1], lift))
+    return pieces
+
+
+def _evaluate(pieces: list[_Piece], t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    starts = np.array([piece.start_s for piece in pieces])
+    owner = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(pieces) - 1)
+    xy = np.empty((len(t), 2))
+    z = np.empty(len(t))
+    for index, piece in enumerate(pieces):
+        mask = owner == index
+        if mask.any():
+            xy[mask], z[mask] = piece.motion(np.minimum(t[mask] - piece.start_s, piece.duration_s))
+    return xy, z
+
+
+def _narrowband(
+    rng: np.random.Generator, t: np.ndarray, band_hz: tuple[float, float], rms: float
+) -> np.ndarray:
+    """A smooth random (T, 2) signal: a few sinusoids in ``band_hz``, slowly amplitude-modulated."""
+    components = 3
+    frequencies = rng.uniform(*band_hz, size=(components, 2))
+    phases = rng.uniform(0.0, 2.0 * np.pi, size=(components, 2))
+    weights = rng.rayleigh(1.0, size=(components, 2))
+    envelope_hz = rng.uniform(0.3, 1.2, size=(components, 2))
+    envelope_phase = rng.uniform(0.0, 2.0 * np.pi, size=(components, 2))
+    angle = 2.0 * np.pi * t[:, None, None] * frequencies + phases
+    envelope = 1.0 + 0.5 * np.sin(2.0 * np.pi * t[:, None, None] * envelope_hz + envelope_phase)
+    signal = np.sum(weights * envelope * np.sin(angle), axis=1)
+    expected_rms = np.sqrt(0.5 * 1.125 * np.sum(weights**2, axis=0))
+    return signal * (rms / expected_rms)
+
+
+def physiological_tremor(rng: np.random.Generator, t: np.ndarray, rms_m: float) -> np.ndarray:
+    """Physiological tremor (8-12 Hz, narrow band, waxing and waning) in x and y, (T, 2) metres."""
+    return _narrowband(rng, t, TREMOR_HZ, rms_m)
+
+
+def slow_drift(rng: np.random.Generator, t: np.ndarray, rms_m: float) -> np.ndarray:
+    """The hand's slow wandering (0.1-0.8 Hz) in x and y, (T, 2) metres."""
+    return _narrowband(rng, t, (0.1, 0.8), rms_m)
+
+
+def _check_letter(letter: str) -> None:
+    if letter not in LETTERS:
+        raise ModeswitchError(f"unknown letter {letter!r}; expected one of {list(LETTERS)}")
+
+
+def letter_reference(
+    letter: str,
+    rng: np.random.Generator,
+    profile: OperatorProfile,
+    slot_period_s: float = 0.01,
+) -> Reference:
+    """One handwritten sample of ``letter`` by an operator of ``profile``, one row per slot.
+
+    Everything random comes from ``rng``: the same generator state gives identical arrays.
+    """
+    _check_letter(letter)
+    if not isinstance(profile, OperatorProfile):
+        raise ModeswitchError(f"profile must be an OperatorProfile, got {type(profile).__name__}")
+    period = check_slot_period(slot_period_s)
+    style = _sample_style(rng, profile)
+    paths = _letter_paths(letter, style, profile, rng)
+    pieces = _timeline(paths, style, profile, rng)
+    t = slot_times(pieces[-1].start_s + pieces[-1].duration_s, period)
+    xy, z = _evaluate(pieces, t)
+    xy += physiological_tremor(rng, t, 1e-3 * profile.tremor_rms_mm)
+    xy += slow_drift(rng, t, 1e-3 * profile.drift_rms_mm)
+    pen_down = z <= 0.0
+    z[pen_down] = 0.0
+    return Reference(
+        label=letter,
+        t=t,
+        xyz=np.column_stack([xy, z]),
+        pen_down=pen_down,
+        slot_period_s=period,
+        operator=profile.name,
+    )
+
+
+def nominal_letter_path(letter: str, x_height_m: float = X_HEIGHT_M) -> list[np.ndarray]:
+    """The undeformed glyph's pen paths in metres, paper frame (for templates and plots)."""
+    _check_letter(letter)
+    centre = np.array([0.0, 0.5 * ASCENDER])
+    return [
+        smooth_path((stroke - centre) * x_height_m, PATH_SPACING_M, PATH_SMOOTHING_M)
+        for stroke in letter_strokes(letter)
+    ]
