@@ -28,7 +28,7 @@ class Profile:
 
 PROFILES = {
     "tiny": Profile("tiny", samples=16),
-    "quick": Profile("quick", samples=200),
+    "quick": Profile("quick", samples=600),
     "paper": Profile("paper", samples=600),
 }
 

@@ -192,6 +192,14 @@ class PandaWriter:
         p.setJointMotorControl2(self.robot, self.pen_joint, p.VELOCITY_CONTROL, force=0.0,
                                 physicsClientId=cid)
 
+    def _seat_pen_on_paper(self) -> None:
+        """Compress the pen spring so a tip placed below the paper rests on its surface instead."""
+        below = self.config.paper_origin[2] - self.tip_position()[2]
+        if below > 0:
+            travel = min(below, self.config.pen_travel_m)
+            self._p.resetJointState(self.robot, self.pen_joint, -travel,
+                                    physicsClientId=self._client)
+
     def _reset_arm(self, q: np.ndarray, v: np.ndarray | None = None) -> None:
         p, cid = self._p, self._client
         v = np.zeros(7) if v is None else v
@@ -316,6 +324,7 @@ class PandaWriter:
         """
         self._build_world()
         self._reset_arm(np.asarray(q_start), np.asarray(v_start))
+        self._seat_pen_on_paper()
         n = len(q_targets)
         t = np.arange(n) * self.config.slot_period_s
         return self._record(n, lambda i: np.asarray(q_targets[i]), t, np.ones(n, dtype=bool))

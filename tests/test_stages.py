@@ -1,0 +1,44 @@
+"""Cached stages: finished stages are skipped, a changed configuration reruns, partial work is
+never mistaken for finished work."""
+
+import pytest
+
+from modeswitch.experiments.stages import run_stage
+
+
+def test_finished_stage_is_skipped_and_changed_config_reruns(tmp_path):
+    calls = []
+
+    def body(work):
+        calls.append(work)
+        (work / "out.txt").write_text("done")
+        return {"value": len(calls)}
+
+    first = run_stage(tmp_path, "s", {"a": 1}, {}, body)
+    again = run_stage(tmp_path, "s", {"a": 1}, {}, body)
+    changed = run_stage(tmp_path, "s", {"a": 2}, {}, body)
+    assert len(calls) == 2
+    assert not first.cached and again.cached and not changed.cached
+    assert again.summary == {"value": 1} and changed.summary == {"value": 2}
+    assert (first.folder / "out.txt").read_text() == "done"
+    assert first.folder != changed.folder
+
+
+def test_interrupted_stage_leaves_no_finished_folder(tmp_path):
+    def crash(work):
+        (work / "half.txt").write_text("half")
+        raise RuntimeError("killed")
+
+    with pytest.raises(RuntimeError):
+        run_stage(tmp_path, "s", {"a": 1}, {}, crash)
+    finished = [p for p in (tmp_path / "stages").iterdir() if not p.name.startswith(".")]
+    assert finished == []
+    result = run_stage(tmp_path, "s", {"a": 1}, {}, lambda work: {"ok": True})
+    assert not result.cached and result.summary == {"ok": True}
+    assert not (result.folder / "half.txt").exists()
+
+
+def test_changed_inputs_rerun(tmp_path):
+    a = run_stage(tmp_path, "s", {"a": 1}, {"data": "hash1"}, lambda w: {})
+    b = run_stage(tmp_path, "s", {"a": 1}, {"data": "hash2"}, lambda w: {})
+    assert a.key != b.key and not b.cached
