@@ -1,0 +1,239 @@
+"""``modeswitch agent train|eval|plot|synth-beliefs``: the mode-switching DQN and its baselines."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from modeswitch.atomic import write_bytes, write_json
+from modeswitch.completion import CompletionModel, ErrorCurve
+from modeswitch.errors import ModeswitchError
+from modeswitch.switching import EnvConfig, EpisodeTable
+from modeswitch.switching.baselines import (
+    ThresholdPolicy,
+    conventional_policy,
+    fit_threshold,
+    oracle_results,
+)
+from modeswitch.switching.dqn import DQNConfig, load_agent, save_agent, train
+from modeswitch.switching.evaluate import (
+    detection_failure_rate,
+    evaluate_policies,
+    trace_episode,
+)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("agent", help="train and evaluate the mode-switching agent")
+    sub = parser.add_subparsers(dest="command", metavar="ACTION")
+    sub.required = True
+    _register_train(sub)
+    p = sub.add_parser("eval", help="DQN and baselines on the held-out episodes")
+    p.add_argument("--agent", required=True, type=Path)
+    p.add_argument("--beliefs", type=Path, help="override the belief table the agent trained on")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_eval)
+    p = sub.add_parser("plot", help="training curve and one task example (PNG)")
+    p.add_argument("--agent", required=True, type=Path)
+    p.add_argument("--out", type=Path, help="folder for the PNGs (default: the agent folder)")
+    p.add_argument("--episode", type=int, default=0, help="index into the held-out episodes")
+    p.set_defaults(func=cmd_plot)
+    p = sub.add_parser("synth-beliefs", help="a synthetic belief table and error curves")
+    p.add_argument("--out", required=True, type=Path, help="belief table NPZ to write")
+    p.add_argument("--episodes", type=int, default=600)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--curves", type=Path, help="folder for realistic eps_c.json and eps_t.json")
+    p.set_defaults(func=cmd_synth)
+
+
+def _register_train(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="train the DQN (resumes from --out's last checkpoint)")
+    src = p.add_argument_group("inputs: a belief table and error curves, or the upstream models")
+    src.add_argument("--beliefs", type=Path, help="belief table NPZ (EpisodeTable.save)")
+    src.add_argument("--eps-c", type=Path, help="eps_c curve JSON (default: measured from the "
+                     "training split's beliefs)")
+    src.add_argument("--eps-t", type=Path, help="eps_t curve JSON")
+    src.add_argument("--data", type=Path, help="data set NPZ (with --intent)")
+    src.add_argument("--intent", type=Path, help="intention recogniser model")
+    src.add_argument("--trajectory", type=Path, help="trajectory predictor model")
+    p.add_argument("--out", required=True, type=Path, help="agent folder to write")
+    p.add_argument("--eps-f", type=float, help="error-detection failure probability (default: "
+                   "measured on the training split)")
+    p.add_argument("--rho", type=float, default=0.85)
+    p.add_argument("--eps-d", type=float, default=1e-5)
+    p.add_argument("--eps-q", type=float, default=1e-5)
+    p.add_argument("--psi", type=float, default=0.85)
+    p.add_argument("--outcome", choices=("analytic", "sampled"), default="analytic")
+    p.add_argument("--slot-reward", type=float, default=1.0)
+    p.add_argument("--detection-margin", type=float, default=0.0)
+    p.add_argument("--steps", type=int, default=DQNConfig.total_steps)
+    p.add_argument("--num-envs", type=int, default=DQNConfig.num_envs)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--test-fraction", type=float, default=0.2)
+    p.add_argument("--no-resume", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_train)
+
+
+def _load_inputs(args: argparse.Namespace) -> tuple[EpisodeTable, dict[str, Any]]:
+    if args.beliefs is not None:
+        return EpisodeTable.load(args.beliefs), {"beliefs": str(args.beliefs)}
+    if args.data is None or args.intent is None:
+        raise ModeswitchError("give --beliefs NPZ, or --data PATH with --intent MODEL")
+    from modeswitch.data import load_dataset
+
+    try:
+        from modeswitch.intent import IntentRecognizer  # type: ignore[attr-defined]
+    except ImportError:
+        raise ModeswitchError("the intention recogniser (modeswitch.intent) is not available; "
+                              "pass --beliefs NPZ instead") from None
+    dataset = load_dataset(args.data)
+    recogniser = IntentRecognizer.load(args.intent)
+    beliefs = recogniser.belief_trajectories(dataset)
+    table = EpisodeTable.from_trajectories(beliefs, dataset.labels, dataset.classes)
+    return table, {"data": str(args.data), "intent": str(args.intent)}
+
+
+def _curves(args: argparse.Namespace, train_table: EpisodeTable) -> tuple[ErrorCurve, ErrorCurve]:
+    from modeswitch.switching.synthetic import measured_belief_error
+
+    if args.eps_t is None:
+        raise ModeswitchError("--eps-t JSON is required (the trajectory stage's eps_t curve; "
+                              "loading it from --trajectory is not wired yet)")
+    eps_t = ErrorCurve.load(args.eps_t)
+    if args.eps_c is not None:
+        return ErrorCurve.load(args.eps_c), eps_t
+    pct = np.arange(10.0, 101.0, 10.0)
+    eps_c = ErrorCurve("eps_c", pct, measured_belief_error(train_table, pct),
+                       source="measured from the training split's beliefs")
+    return eps_c, eps_t
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    table, sources = _load_inputs(args)
+    train_table, _ = table.split(args.test_fraction, args.seed)
+    eps_c, eps_t = _curves(args, train_table)
+    eps_f = args.eps_f
+    if eps_f is None:
+        measured = detection_failure_rate(train_table, args.detection_margin)
+        eps_f = 0.0 if np.isnan(measured) else measured
+    model = CompletionModel(eps_c, eps_t, eps_f, rho=args.rho, eps_d=args.eps_d, eps_q=args.eps_q)
+    env_config = EnvConfig(psi=args.psi, outcome=args.outcome, slot_reward=args.slot_reward,
+                           detection_margin=args.detection_margin,
+                           reference_length=train_table.mean_length)
+    config = DQNConfig(total_steps=args.steps, num_envs=args.num_envs, seed=args.seed)
+    policy, log = train(config, train_table, model, env_config, out_dir=args.out,
+                        resume=not args.no_resume, eval_table=None, progress=not args.quiet)
+    fit = fit_threshold(train_table, model, env_config, seed=args.seed)
+    extra = {
+        "inputs": sources, "split": {"test_fraction": args.test_fraction, "seed": args.seed},
+        "completion": {"eps_c": eps_c.to_dict(), "eps_t": eps_t.to_dict(), "eps_f": eps_f,
+                       "rho": args.rho, "eps_d": args.eps_d, "eps_q": args.eps_q},
+        "threshold": {"tau": fit.tau, "min_time": fit.min_time, "feasible": fit.feasible,
+                      "train_comm_load_reduction": fit.comm_load_reduction,
+                      "train_task_completion": fit.task_completion},
+        "classes": list(table.classes),
+    }
+    save_agent(args.out, policy, config, env_config, extra)
+    write_json(args.out / "training_log.json", log)
+    write_bytes(args.out / "training_log.csv", _csv(log).encode())
+    print(f"wrote {args.out} ({len(log)} log rows, eps_f = {eps_f:.4f}, threshold tau = "
+          f"{fit.tau}, min_time = {fit.min_time})")
+    return 0
+
+
+def _csv(rows: list[dict[str, float]]) -> str:
+    keys = sorted({k for row in rows for k in row}, key=lambda k: (k != "step", k))
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=keys)
+    writer.writeheader()
+    writer.writerows(rows)
+    return buf.getvalue()
+
+
+def _agent_context(agent: Path, beliefs: Path | None):
+    policy, meta = load_agent(agent)
+    path = beliefs or Path(meta.get("inputs", {}).get("beliefs", ""))
+    if not path or not path.is_file():
+        raise ModeswitchError(f"{agent}: pass --beliefs NPZ (the table the agent trained on "
+                              f"is not at {str(path)!r})")
+    table = EpisodeTable.load(path)
+    _, test_table = table.split(meta["split"]["test_fraction"], meta["split"]["seed"])
+    c = meta["completion"]
+    model = CompletionModel(ErrorCurve.from_dict(c["eps_c"]), ErrorCurve.from_dict(c["eps_t"]),
+                            c["eps_f"], rho=c["rho"], eps_d=c["eps_d"], eps_q=c["eps_q"])
+    env_config = EnvConfig.from_dict(meta["env"])
+    return policy, meta, test_table, model, env_config
+
+
+def evaluate_agent(agent: Path, beliefs: Path | None = None) -> dict[str, Any]:
+    """The eval report: per policy summaries on the held-out episodes, and the goals."""
+    policy, meta, test_table, model, env_config = _agent_context(agent, beliefs)
+    threshold = ThresholdPolicy(meta["threshold"]["tau"], meta["threshold"]["min_time"],
+                                test_table.n_classes)
+    policies = {"dqn": policy, "conventional": conventional_policy, "threshold": threshold,
+                "oracle": oracle_results(test_table, model, env_config)}
+    results = evaluate_policies(policies, test_table, model, env_config)
+    dqn, oracle = results["dqn"], results["oracle"]
+    goals = {
+        "dqn_half_load_removed": dqn["comm_load_reduction"] >= 0.5,
+        "dqn_p_o_at_least_psi": dqn["task_completion_probability"] >= env_config.psi,
+        "dqn_vs_oracle_reduction": dqn["comm_load_reduction"]
+        / max(oracle["comm_load_reduction"], 1e-12),
+    }
+    return {"episodes": test_table.n_episodes, "psi": env_config.psi,
+            "outcome": env_config.outcome, "policies": results, "goals": goals}
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    report = evaluate_agent(args.agent, args.beliefs)
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    print(f"{report['episodes']} held-out episodes, psi = {report['psi']}, outcome "
+          f"{report['outcome']}")
+    print(f"{'policy':<13}{'load red.':>10}{'P_o':>8}{'success':>9}{'switches':>10}"
+          f"{'fallbacks':>10}")
+    for name, r in report["policies"].items():
+        print(f"{name:<13}{r['comm_load_reduction']:>10.3f}{r['task_completion_probability']:>8.3f}"
+              f"{r['success_rate']:>9.3f}{r['switches']:>10.2f}{r['fallbacks']:>10.2f}")
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from modeswitch.switching.plots import plot_task_example, plot_training_curve
+
+    policy, _, test_table, model, env_config = _agent_context(args.agent, None)
+    out = args.out or args.agent
+    log_path = args.agent / "training_log.json"
+    if not log_path.is_file():
+        raise ModeswitchError(f"{log_path}: no training log (train the agent first)")
+    plot_training_curve(json.loads(log_path.read_text()), out / "training_curve.png",
+                        env_config.psi)
+    if not 0 <= args.episode < test_table.n_episodes:
+        raise ModeswitchError(f"--episode must be in [0, {test_table.n_episodes})")
+    trace = trace_episode(policy, test_table, model, env_config, args.episode)
+    plot_task_example(trace, out / "task_example.png")
+    print(f"wrote {out / 'training_curve.png'} and {out / 'task_example.png'}")
+    return 0
+
+
+def cmd_synth(args: argparse.Namespace) -> int:
+    from modeswitch.switching import synthetic
+
+    synthetic.SyntheticBeliefs().table(args.episodes, args.seed).save(args.out)
+    if args.curves is not None:
+        ErrorCurve("eps_c", np.array(synthetic.REALISTIC_EPS_C_PCT),
+                   np.array(synthetic.REALISTIC_EPS_C), source="synthetic").save(
+            args.curves / "eps_c.json")
+        ErrorCurve("eps_t", np.array(synthetic.PAPER_EPS_T_PCT), np.array(synthetic.PAPER_EPS_T),
+                   mapping="rrmse", source="paper table (LSTM testing RRMSE)").save(
+            args.curves / "eps_t.json")
+    print(f"wrote {args.out}")
+    return 0

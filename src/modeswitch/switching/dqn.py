@@ -1,0 +1,511 @@
+"""DQN for mode switching: the paper's Algorithm 1, CleanRL-style, in one readable file.
+
+Main network Q and target network Q~, replay buffer of capacity kappa, epsilon-greedy with a
+linear decay, target copy every C gradient steps, mean-squared Bellman error
+Y = R + gamma max_a Q~(S', a) (Y = R at the end of a task). Written for speed: many environments
+stepped at once by ``ModeSwitchVectorEnv`` and one gradient step per vector step (so the update
+to data ratio is 1 / num_envs), a numpy replay buffer, a small MLP on the CPU. Double DQN and the
+Huber loss are options, off by default as in the paper.
+
+Checkpoints (``<out>/checkpoints/step-<N>/``) hold the networks and Adam state as safetensors,
+the replay buffer and environment state as NPZ and the counters, RNG states and log as JSON; a
+checkpoint is written to a temporary folder, renamed, and only then named in ``latest.json``, so
+a run killed at any moment (kill -9) resumes from the last complete checkpoint.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+from torch import nn
+from tqdm import tqdm
+
+from modeswitch.atomic import atomic_path, save_npz, write_json
+from modeswitch.errors import ModelFileError, ModeswitchError
+from modeswitch.switching.env import CompletionLike, EnvArrays, EnvConfig
+from modeswitch.switching.episodes import EpisodeTable
+from modeswitch.switching.vector_env import ModeSwitchVectorEnv
+
+CHECKPOINT_VERSION = 1
+LOSSES = ("mse", "huber")
+
+
+@dataclass(frozen=True)
+class DQNConfig:
+    """Every hyper-parameter of the agent and its training run (steps count env steps)."""
+
+    total_steps: int = 300_000
+    num_envs: int = 32
+    learning_rate: float = 5e-4
+    buffer_size: int = 100_000  # kappa
+    gamma: float = 0.99
+    target_update_interval: int = 250  # C, in gradient steps
+    batch_size: int = 256
+    start_epsilon: float = 1.0
+    end_epsilon: float = 0.02
+    exploration_fraction: float = 0.4
+    learning_starts: int = 10_000
+    updates_per_step: int = 1
+    hidden_sizes: tuple[int, ...] = (64, 64)
+    loss: str = "mse"
+    double_dqn: bool = False
+    reward_scale: float = 0.01
+    max_grad_norm: float | None = None  # None: no clipping (the paper's plain SGD update)
+    seed: int = 0
+    torch_threads: int = 1
+    log_interval: int = 10_000
+    eval_interval: int = 0  # 0: no greedy evaluation during training
+    checkpoint_interval: int = 50_000
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+        positive = ("total_steps", "num_envs", "buffer_size", "target_update_interval",
+                    "batch_size", "updates_per_step", "log_interval", "checkpoint_interval",
+                    "torch_threads")
+        for name in positive:
+            if int(getattr(self, name)) < 1:
+                raise ModeswitchError(f"DQNConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.loss not in LOSSES:
+            raise ModeswitchError(f"DQNConfig.loss must be one of {list(LOSSES)}, got "
+                                  f"{self.loss!r}")
+        if not 0.0 <= self.gamma <= 1.0 or not 0.0 < self.exploration_fraction <= 1.0:
+            raise ModeswitchError("DQNConfig.gamma must be in [0, 1] and exploration_fraction in "
+                                  "(0, 1]")
+        if not 0.0 <= self.end_epsilon <= self.start_epsilon <= 1.0:
+            raise ModeswitchError("DQNConfig needs 0 <= end_epsilon <= start_epsilon <= 1")
+        if self.learning_rate <= 0 or self.reward_scale <= 0 or not self.hidden_sizes:
+            raise ModeswitchError("DQNConfig.learning_rate and reward_scale must be > 0 and "
+                                  "hidden_sizes non-empty")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> DQNConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ModeswitchError(f"unknown DQN option(s) {sorted(unknown)}; known: "
+                                  f"{sorted(known)}")
+        return cls(**{k: tuple(v) if k == "hidden_sizes" else v for k, v in data.items()})
+
+    def to_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["hidden_sizes"] = list(self.hidden_sizes)
+        return out
+
+    def epsilon(self, step: int) -> float:
+        duration = self.exploration_fraction * self.total_steps
+        slope = (self.end_epsilon - self.start_epsilon) / duration
+        return max(slope * step + self.start_epsilon, self.end_epsilon)
+
+
+class QNetwork(nn.Module):
+    """Q(S, .) for the two actions from the flat state [L(t), T(t), M(t)]."""
+
+    def __init__(self, obs_dim: int, hidden_sizes: tuple[int, ...], n_actions: int = 2) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        width = obs_dim
+        for h in hidden_sizes:
+            layers += [nn.Linear(width, h), nn.ReLU()]
+            width = h
+        layers.append(nn.Linear(width, n_actions))
+        self.net = nn.Sequential(*layers)
+        self.obs_dim = obs_dim
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(obs)
+
+
+class ReplayBuffer:
+    """Circular numpy buffer of transitions <S, A, R, S', done> with capacity kappa."""
+
+    def __init__(self, capacity: int, obs_dim: int) -> None:
+        self.capacity = capacity
+        self.obs = np.zeros((capacity, obs_dim), dtype=np.float32)
+        self.next_obs = np.zeros((capacity, obs_dim), dtype=np.float32)
+        self.actions = np.zeros(capacity, dtype=np.int64)
+        self.rewards = np.zeros(capacity, dtype=np.float32)
+        self.dones = np.zeros(capacity, dtype=np.float32)
+        self.pos = 0
+        self.size = 0
+
+    def add(self, obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
+            next_obs: np.ndarray, dones: np.ndarray) -> None:
+        n = obs.shape[0]
+        idx = (self.pos + np.arange(n)) % self.capacity
+        self.obs[idx], self.next_obs[idx] = obs, next_obs
+        self.actions[idx], self.rewards[idx], self.dones[idx] = actions, rewards, dones
+        self.pos = int((self.pos + n) % self.capacity)
+        self.size = min(self.size + n, self.capacity)
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> tuple[torch.Tensor, ...]:
+        idx = rng.integers(0, self.size, size=batch_size)
+        return (torch.from_numpy(self.obs[idx]), torch.from_numpy(self.actions[idx]),
+                torch.from_numpy(self.rewards[idx]), torch.from_numpy(self.next_obs[idx]),
+                torch.from_numpy(self.dones[idx]))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        n = self.size
+        return {"obs": self.obs[:n], "next_obs": self.next_obs[:n], "actions": self.actions[:n],
+                "rewards": self.rewards[:n], "dones": self.dones[:n],
+                "pos": np.array(self.pos), "size": np.array(self.size)}
+
+    def restore(self, arrays: dict[str, np.ndarray]) -> None:
+        n = int(arrays["size"])
+        for name in ("obs", "next_obs", "actions", "rewards", "dones"):
+            getattr(self, name)[:n] = arrays[name]
+        self.pos, self.size = int(arrays["pos"]), n
+
+
+class DQNPolicy:
+    """The trained agent: greedy actions argmax_a Q(S, a) for a batch of observations."""
+
+    def __init__(self, q_network: QNetwork) -> None:
+        self.q_network = q_network.eval()
+
+    @torch.no_grad()
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        q = self.q_network(torch.as_tensor(obs, dtype=torch.float32))
+        return q.argmax(dim=1).numpy()
+
+    @torch.no_grad()
+    def q_values(self, obs: np.ndarray) -> np.ndarray:
+        return self.q_network(torch.as_tensor(obs, dtype=torch.float32)).numpy()
+
+
+@dataclass
+class TrainingState:
+    """Counters and running statistics that a checkpoint carries besides the big arrays."""
+
+    vector_step: int = 0
+    gradient_steps: int = 0
+    wall_s: float = 0.0
+    log: list[dict[str, float]] = field(default_factory=list)
+    window: dict[str, list[float]] = field(default_factory=dict)
+    running_return: np.ndarray | None = None
+
+    @property
+    def env_steps(self) -> int:
+        return self.vector_step
+
+
+def train(
+    config: DQNConfig,
+    table: EpisodeTable,
+    completion: CompletionLike,
+    env_config: EnvConfig | None = None,
+    *,
+    out_dir: str | Path | None = None,
+    resume: bool = True,
+    eval_table: EpisodeTable | None = None,
+    progress: bool = True,
+    stop_after_steps: int | None = None,
+) -> tuple[DQNPolicy, list[dict[str, float]]]:
+    """Train a DQN on the episodes of ``table``; returns the greedy policy and the log rows.
+
+    With ``out_dir`` it checkpoints every ``checkpoint_interval`` env steps and, with
+    ``resume``, continues from the latest complete checkpoint there. ``stop_after_steps``
+    simulates an interruption: the run stops once it has made that many env steps, with no final
+    checkpoint (what a kill leaves behind).
+    """
+    torch.set_num_threads(config.torch_threads)
+    env_config = env_config or EnvConfig()
+    torch.manual_seed(config.seed)
+    envs = ModeSwitchVectorEnv(table, completion, config.num_envs, env_config)
+    obs, _ = envs.reset(seed=config.seed)
+    obs_dim = envs.single_observation_space.shape[0]
+    q = QNetwork(obs_dim, config.hidden_sizes)
+    target = QNetwork(obs_dim, config.hidden_sizes)
+    target.load_state_dict(q.state_dict())
+    optimizer = torch.optim.Adam(q.parameters(), lr=config.learning_rate, fused=True)
+    buffer = ReplayBuffer(config.buffer_size, obs_dim)
+    rng = np.random.default_rng(config.seed)
+    state = TrainingState()
+    ckpt_dir = Path(out_dir) / "checkpoints" if out_dir is not None else None
+    if ckpt_dir is not None and resume and (ckpt_dir / "latest.json").is_file():
+        obs = load_checkpoint(ckpt_dir, config, q, target, optimizer, buffer, envs, state, rng)
+    evaluator = _make_evaluator(eval_table, completion, env_config, envs.arrays)
+    n = config.num_envs
+    bar = tqdm(total=config.total_steps, initial=state.env_steps, unit="step", desc="DQN",
+               disable=not progress, mininterval=0.5)
+    started = time.perf_counter() - state.wall_s
+    while state.env_steps < config.total_steps:
+        if stop_after_steps is not None and state.env_steps >= stop_after_steps:
+            break
+        epsilon = config.epsilon(state.env_steps)
+        actions = _epsilon_greedy(q, obs, epsilon, rng)
+        next_obs, rewards, terminated, _, infos = envs.step(actions)
+        real_next = np.where(terminated[:, None], infos.get("final_obs", next_obs), next_obs)
+        buffer.add(obs, actions, rewards * config.reward_scale, real_next,
+                   terminated.astype(np.float32))
+        obs = next_obs
+        state.vector_step += n
+        _record_episodes(state, rewards, terminated, infos)
+        if state.env_steps >= config.learning_starts:
+            for _ in range(config.updates_per_step):
+                loss = _gradient_step(config, q, target, optimizer, buffer, rng)
+                state.gradient_steps += 1
+                state.window.setdefault("loss", []).append(loss)
+                if state.gradient_steps % config.target_update_interval == 0:
+                    target.load_state_dict(q.state_dict())
+        bar.update(n)
+        state.wall_s = time.perf_counter() - started
+        if _crossed(state.env_steps, n, config.log_interval) or state.env_steps >= \
+                config.total_steps:
+            row = _log_row(state, epsilon, evaluator, q, config)
+            bar.set_postfix(P_o=f"{row.get('P_o', float('nan')):.3f}",
+                            eps=f"{epsilon:.2f}")
+        if ckpt_dir is not None and _crossed(state.env_steps, n, config.checkpoint_interval):
+            save_checkpoint(ckpt_dir, config, q, target, optimizer, buffer, envs, state, rng,
+                            obs)
+    bar.close()
+    return DQNPolicy(q), state.log
+
+
+def _crossed(step: int, increment: int, interval: int) -> bool:
+    return step // interval > (step - increment) // interval
+
+
+@torch.no_grad()
+def _epsilon_greedy(q: QNetwork, obs: np.ndarray, epsilon: float,
+                    rng: np.random.Generator) -> np.ndarray:
+    greedy = q(torch.from_numpy(obs)).argmax(dim=1).numpy()
+    explore = rng.random(obs.shape[0]) < epsilon
+    random_actions = rng.integers(0, 2, size=obs.shape[0])
+    return np.where(explore, random_actions, greedy)
+
+
+def _gradient_step(config: DQNConfig, q: QNetwork, target: QNetwork,
+                   optimizer: torch.optim.Optimizer, buffer: ReplayBuffer,
+                   rng: np.random.Generator) -> float:
+    obs, actions, rewards, next_obs, dones = buffer.sample(config.batch_size, rng)
+    with torch.no_grad():
+        next_target = target(next_obs)
+        if config.double_dqn:
+            best = q(next_obs).argmax(dim=1, keepdim=True)
+            next_value = next_target.gather(1, best).squeeze(1)
+        else:
+            next_value = next_target.max(dim=1).values
+        y = rewards + config.gamma * next_value * (1.0 - dones)
+    predicted = q(obs).gather(1, actions[:, None]).squeeze(1)
+    if config.loss == "mse":
+        loss = torch.nn.functional.mse_loss(predicted, y)
+    else:
+        loss = torch.nn.functional.smooth_l1_loss(predicted, y)
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    if config.max_grad_norm is not None:
+        nn.utils.clip_grad_norm_(q.parameters(), config.max_grad_norm)
+    optimizer.step()
+    return float(loss.detach())
+
+
+_EPISODE_KEYS = ("P_o", "success", "load_reduction", "switches", "fallbacks")
+
+
+def _record_episodes(state: TrainingState, rewards: np.ndarray, terminated: np.ndarray,
+                     infos: dict[str, Any]) -> None:
+    if state.running_return is None:
+        state.running_return = np.zeros(rewards.shape[0])
+    state.running_return += rewards
+    if not terminated.any():
+        return
+    done = np.flatnonzero(terminated)
+    state.window.setdefault("return", []).extend(state.running_return[done].tolist())
+    state.running_return[done] = 0.0
+    for key in _EPISODE_KEYS:
+        state.window.setdefault(key, []).extend(np.asarray(infos[key][done], float).tolist())
+
+
+def _log_row(state: TrainingState, epsilon: float,
+             evaluator: Callable[[DQNPolicy], dict[str, float]] | None, q: QNetwork,
+             config: DQNConfig) -> dict[str, float]:
+    w = state.window
+    row: dict[str, float] = {"step": state.env_steps, "epsilon": epsilon,
+                             "gradient_steps": state.gradient_steps,
+                             "wall_s": round(state.wall_s, 3),
+                             "steps_per_s": state.env_steps / max(state.wall_s, 1e-9),
+                             "episodes": len(w.get("return", []))}
+    for key in ("loss", "return", *_EPISODE_KEYS):
+        values = w.get(key, [])
+        row[key] = float(np.mean(values)) if values else float("nan")
+    if evaluator is not None and config.eval_interval and (
+            _crossed(state.env_steps, config.num_envs, config.eval_interval)
+            or state.env_steps >= config.total_steps):
+        row.update({f"eval_{k}": v for k, v in evaluator(DQNPolicy(q)).items()})
+        q.train()
+    for key in ("loss", "return", *_EPISODE_KEYS):
+        w.pop(key, None)
+    state.log.append(row)
+    return row
+
+
+def _make_evaluator(table: EpisodeTable | None, completion: CompletionLike,
+                    env_config: EnvConfig, train_arrays: EnvArrays
+                    ) -> Callable[[DQNPolicy], dict[str, float]] | None:
+    if table is None:
+        return None
+    from modeswitch.switching.evaluate import rollout, summarize
+
+    config = EnvConfig.from_dict({**env_config.to_dict(),
+                                  "reference_length": train_arrays.reference_length})
+
+    def evaluate(policy: DQNPolicy) -> dict[str, float]:
+        result = summarize(rollout(policy, table, completion, config))
+        return {k: result[k] for k in ("mean_return", "task_completion_probability",
+                                       "success_rate", "comm_load_reduction")}
+
+    return evaluate
+
+
+# ---------------------------------------------------------------------------------------------
+# Checkpoints
+
+
+def save_checkpoint(ckpt_dir: Path, config: DQNConfig, q: QNetwork, target: QNetwork,
+                    optimizer: torch.optim.Optimizer, buffer: ReplayBuffer,
+                    envs: ModeSwitchVectorEnv, state: TrainingState, rng: np.random.Generator,
+                    obs: np.ndarray, keep: int = 2) -> Path:
+    """Write a complete checkpoint folder, then point ``latest.json`` at it (both atomic)."""
+    name = f"step-{state.env_steps:012d}"
+    final = ckpt_dir / name
+    tmp = ckpt_dir / f".{name}.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    tensors = {f"q.{k}": v.contiguous() for k, v in q.state_dict().items()}
+    tensors.update({f"target.{k}": v.contiguous() for k, v in target.state_dict().items()})
+    save_file(tensors, str(tmp / "networks.safetensors"))
+    opt_tensors, opt_meta = _flatten_optimizer(optimizer)
+    save_file(opt_tensors, str(tmp / "optimizer.safetensors"))
+    env_state = envs.get_state()
+    save_npz(tmp / "replay.npz", **buffer.arrays())
+    save_npz(tmp / "env.npz", obs=obs, **{f"env.{k}": v for k, v in env_state["arrays"].items()})
+    write_json(tmp / "state.json", {
+        "version": CHECKPOINT_VERSION, "config": config.to_dict(),
+        "vector_step": state.vector_step, "gradient_steps": state.gradient_steps,
+        "wall_s": state.wall_s, "log": state.log, "window": state.window,
+        "running_return": None if state.running_return is None else state.running_return.tolist(),
+        "optimizer": opt_meta, "rng": rng.bit_generator.state, "env_rngs": env_state["rngs"],
+    })
+    shutil.rmtree(final, ignore_errors=True)
+    tmp.rename(final)
+    write_json(ckpt_dir / "latest.json", {"checkpoint": name, "step": state.env_steps})
+    for old in sorted(ckpt_dir.glob("step-*"))[:-keep]:
+        shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+def load_checkpoint(ckpt_dir: Path, config: DQNConfig, q: QNetwork, target: QNetwork,
+                    optimizer: torch.optim.Optimizer, buffer: ReplayBuffer,
+                    envs: ModeSwitchVectorEnv, state: TrainingState,
+                    rng: np.random.Generator) -> np.ndarray:
+    """Restore everything ``save_checkpoint`` wrote; returns the current observations."""
+    try:
+        latest = json.loads((ckpt_dir / "latest.json").read_text())
+        folder = ckpt_dir / latest["checkpoint"]
+        meta = json.loads((folder / "state.json").read_text())
+        nets = load_file(str(folder / "networks.safetensors"))
+        opt_tensors = load_file(str(folder / "optimizer.safetensors"))
+        with np.load(folder / "replay.npz", allow_pickle=False) as npz:
+            replay = {k: npz[k] for k in npz.files}
+        with np.load(folder / "env.npz", allow_pickle=False) as npz:
+            env_arrays = {k: npz[k] for k in npz.files}
+    except (OSError, KeyError, ValueError, SafetensorError, json.JSONDecodeError) as exc:
+        raise ModelFileError(f"{ckpt_dir}: cannot read the latest checkpoint ({exc})") from None
+    if meta.get("version") != CHECKPOINT_VERSION:
+        raise ModelFileError(f"{folder}: checkpoint version {meta.get('version')}, expected "
+                             f"{CHECKPOINT_VERSION}")
+    saved = DQNConfig.from_dict(meta["config"])
+    if _resume_key(saved) != _resume_key(config):
+        raise ModeswitchError(f"{folder}: the checkpoint was trained with a different "
+                              f"configuration; use a fresh --out or the same options")
+    q.load_state_dict({k[2:]: v for k, v in nets.items() if k.startswith("q.")})
+    target.load_state_dict({k[7:]: v for k, v in nets.items() if k.startswith("target.")})
+    optimizer.load_state_dict(_unflatten_optimizer(opt_tensors, meta["optimizer"]))
+    buffer.restore(replay)
+    envs.set_state({"arrays": {k[4:]: v for k, v in env_arrays.items() if k.startswith("env.")},
+                    "rngs": meta["env_rngs"]})
+    rng.bit_generator.state = meta["rng"]
+    state.vector_step, state.gradient_steps = meta["vector_step"], meta["gradient_steps"]
+    state.wall_s, state.log, state.window = meta["wall_s"], meta["log"], meta["window"]
+    if meta.get("running_return") is not None:
+        state.running_return = np.array(meta["running_return"], dtype=np.float64)
+    return env_arrays["obs"]
+
+
+def _resume_key(config: DQNConfig) -> dict[str, Any]:
+    """A resumed run may change how long it runs and how it logs, nothing else."""
+    out = config.to_dict()
+    for name in ("total_steps", "log_interval", "eval_interval", "checkpoint_interval"):
+        out.pop(name)
+    return out
+
+
+def _flatten_optimizer(optimizer: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor],
+                                                                   dict[str, Any]]:
+    sd = optimizer.state_dict()
+    tensors: dict[str, torch.Tensor] = {}
+    for index, slots in sd["state"].items():
+        for key, value in slots.items():
+            tensors[f"{index}.{key}"] = torch.as_tensor(value).contiguous()
+    return tensors, {"param_groups": sd["param_groups"]}
+
+
+def _unflatten_optimizer(tensors: dict[str, torch.Tensor], meta: dict[str, Any]
+                         ) -> dict[str, Any]:
+    state: dict[int, dict[str, torch.Tensor]] = {}
+    for name, value in tensors.items():
+        index, key = name.split(".", 1)
+        state.setdefault(int(index), {})[key] = value
+    return {"state": state, "param_groups": meta["param_groups"]}
+
+
+# ---------------------------------------------------------------------------------------------
+# Agent files
+
+
+def save_agent(path: str | Path, policy: DQNPolicy, config: DQNConfig, env_config: EnvConfig,
+               extra: dict[str, Any] | None = None) -> None:
+    """An agent folder: ``q_network.safetensors`` (weights only) and ``agent.json``."""
+    folder = Path(path)
+    folder.mkdir(parents=True, exist_ok=True)
+    weights = {k: v.contiguous() for k, v in policy.q_network.state_dict().items()}
+    with atomic_path(folder / "q_network.safetensors", suffix=".safetensors") as tmp:
+        save_file(weights, str(tmp))
+    write_json(folder / "agent.json", {
+        "format": "modeswitch-dqn-agent", "version": CHECKPOINT_VERSION,
+        "obs_dim": policy.q_network.obs_dim, "dqn": config.to_dict(),
+        "env": env_config.to_dict(), **(extra or {}),
+    })
+
+
+def load_agent(path: str | Path) -> tuple[DQNPolicy, dict[str, Any]]:
+    folder = Path(path)
+    meta_path, weights_path = folder / "agent.json", folder / "q_network.safetensors"
+    try:
+        meta = json.loads(meta_path.read_text())
+    except FileNotFoundError:
+        raise ModelFileError(f"{meta_path}: no agent here (expected agent.json from "
+                             f"'modeswitch agent train')") from None
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ModelFileError(f"{meta_path}: not a readable agent description ({exc})") from None
+    if meta.get("format") != "modeswitch-dqn-agent":
+        raise ModelFileError(f"{meta_path}: field 'format' is {meta.get('format')!r}, expected "
+                             f"'modeswitch-dqn-agent'")
+    try:
+        config = DQNConfig.from_dict(meta["dqn"])
+        q = QNetwork(int(meta["obs_dim"]), config.hidden_sizes)
+        q.load_state_dict(load_file(str(weights_path)))
+    except (OSError, KeyError, RuntimeError, ValueError, SafetensorError, ModeswitchError) as exc:
+        raise ModelFileError(f"{weights_path}: weights missing, corrupt or not matching "
+                             f"agent.json ({exc.__class__.__name__}: {exc})") from None
+    return DQNPolicy(q), meta

@@ -1,0 +1,307 @@
+"""The mode-switching MDP of the paper's section III-C as a Gymnasium environment.
+
+One episode is one task trajectory. Slot 0 is always teleoperated; at decision index t
+(t = 0 .. Z-2) the agent sees S(t) = [L(t) (K beliefs), T(t) (observation length), M(t) (mode)]
+and its action (0 stay, 1 switch) sets the mode of slot t+1. The reward is the paper's equation:
+1 for a slot in autonomous mode, 0 in teleoperation, plus (Z-d)/Z x 100 after the last slot when
+the task completes (analytic: P_o > psi; sampled: this episode succeeded). Error detection: while
+autonomous, when the belief L(t+1) moves away from the intention that was switched on (its
+leader beats that intention by more than ``detection_margin``) the system falls back to
+teleoperation. See docs/switching.md for every choice the paper leaves open.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+from typing import Any, ClassVar, Protocol
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import ArrayLike
+
+from modeswitch.errors import ModeswitchError
+from modeswitch.switching.episodes import EpisodeTable
+
+TELE, AUTO = 0, 1
+OUTCOMES = ("analytic", "sampled")
+TIME_FEATURES = ("mean_fraction", "slots")
+NETWORK_ERRORS = ("task", "packet")
+EPISODE_ORDERS = ("random", "sequential")
+N_UNIFORMS = 3  # per episode: which regime decides the outcome, tele draw, completion draw
+
+
+class CompletionLike(Protocol):
+    """What the environment needs from ``modeswitch.completion.CompletionModel``."""
+
+    rho: float
+    eps_d: float
+    eps_q: float
+
+    def eps_t(self, observation_fraction: ArrayLike) -> Any: ...
+
+    def success_probability(self, p_tele: ArrayLike, switch_fraction: ArrayLike) -> Any: ...
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Environment options; defaults follow the paper where it says something."""
+
+    psi: float = 0.85
+    outcome: str = "analytic"
+    slot_reward: float = 1.0
+    bonus_scale: float = 100.0
+    error_detection: bool = True
+    detection_margin: float = 0.0
+    time_feature: str = "mean_fraction"
+    reference_length: float | None = None
+    max_time_feature: float = 3.0
+    network_errors: str = "task"
+    episode_order: str = "random"
+
+    def __post_init__(self) -> None:
+        _check_choice("outcome", self.outcome, OUTCOMES)
+        _check_choice("time_feature", self.time_feature, TIME_FEATURES)
+        _check_choice("network_errors", self.network_errors, NETWORK_ERRORS)
+        _check_choice("episode_order", self.episode_order, EPISODE_ORDERS)
+        if not 0.0 <= self.psi <= 1.0:
+            raise ModeswitchError(f"EnvConfig.psi must be in [0, 1], got {self.psi}")
+        if not 0.0 <= self.detection_margin < 1.0:
+            raise ModeswitchError(f"EnvConfig.detection_margin must be in [0, 1), got "
+                                  f"{self.detection_margin}")
+        if self.reference_length is not None and not self.reference_length > 0:
+            raise ModeswitchError(f"EnvConfig.reference_length must be > 0, got "
+                                  f"{self.reference_length}")
+        if not self.max_time_feature > 0 or not self.bonus_scale >= 0 or not self.slot_reward >= 0:
+            raise ModeswitchError("EnvConfig.max_time_feature must be > 0, bonus_scale and "
+                                  "slot_reward >= 0")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> EnvConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ModeswitchError(f"unknown environment option(s) {sorted(unknown)}; known: "
+                                  f"{sorted(known)}")
+        return cls(**data)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise ModeswitchError(f"EnvConfig.{name} must be one of {list(choices)}, got {value!r}")
+
+
+class EnvArrays:
+    """Everything a step or an episode end looks up, precomputed per slot of every episode.
+
+    Index j = offsets[i] + t addresses decision index t of episode i. A switch to autonomy at
+    decision t leaves t+1 slots observed, so its observation fraction is x = (t+1)/Z.
+    """
+
+    def __init__(self, table: EpisodeTable, completion: CompletionLike, config: EnvConfig) -> None:
+        self.table, self.config = table, config
+        self.beliefs = np.clip(table.beliefs, 0.0, 1.0).astype(np.float32)
+        self.offsets = table.offsets
+        self.lengths = table.lengths
+        self.labels = table.labels
+        self.n_classes = table.n_classes
+        self.argmax = np.argmax(self.beliefs, axis=1)
+        self.reference_length = float(config.reference_length or table.mean_length)
+        episode_of_slot = np.repeat(np.arange(table.n_episodes), self.lengths)
+        slot = np.arange(self.beliefs.shape[0]) - self.offsets[episode_of_slot]
+        self.switch_fraction = (slot + 1) / self.lengths[episode_of_slot]
+        self.p_mu = float(completion.success_probability(1.0, 1.0))
+        self.p_sigma_at = np.asarray(completion.success_probability(0.0, self.switch_fraction),
+                                     dtype=np.float64)
+        self.completion_fail_at = np.asarray(completion.eps_t(self.switch_fraction),
+                                             dtype=np.float64)
+        self.completion_ok_at = self._measured_completion(table, episode_of_slot)
+        self.link_success = (1.0 - float(completion.eps_d)) * (1.0 - float(completion.eps_q))
+        self.rho = float(completion.rho)
+
+    def _measured_completion(self, table: EpisodeTable, episode_of_slot: np.ndarray
+                             ) -> np.ndarray | None:
+        """Closed-loop result at the largest grid fraction <= x (False below the grid)."""
+        if table.completion_ok is None or table.completion_grid is None:
+            return None
+        col = np.searchsorted(table.completion_grid, self.switch_fraction + 1e-9, side="right") - 1
+        ok = table.completion_ok[episode_of_slot, np.maximum(col, 0)]
+        return np.where(col >= 0, ok, False)
+
+    def observation(self, episode: np.ndarray, t: np.ndarray, mode: np.ndarray) -> np.ndarray:
+        """Observation rows [L(t), T(t), M(t)] for arrays of episodes, decision indices, modes."""
+        j = self.offsets[episode] + t
+        if self.config.time_feature == "slots":
+            length = (t + 1).astype(np.float32)
+        else:
+            length = np.minimum((t + 1) / self.reference_length, self.config.max_time_feature)
+        return np.concatenate([self.beliefs[j], length[:, None].astype(np.float32),
+                               mode[:, None].astype(np.float32)], axis=1)
+
+    def observation_space(self) -> gym.spaces.Box:
+        k = self.n_classes
+        high_t = (float(self.lengths.max()) * 10 if self.config.time_feature == "slots"
+                  else self.config.max_time_feature)
+        low = np.zeros(k + 2, dtype=np.float32)
+        high = np.concatenate([np.ones(k), [high_t, 1.0]]).astype(np.float32)
+        return gym.spaces.Box(low, high, dtype=np.float32)
+
+    def outcome(self, episode: np.ndarray, d: np.ndarray, anchor: np.ndarray,
+                last_switch: np.ndarray, uniforms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """P_o (analytic) and success (sampled) at the end of episodes, vectorised.
+
+        d tele slots; ``anchor`` the flat index of the first switch to autonomy since the last
+        error-detection fallback (-1 when the episode ended teleoperated after a fallback, or
+        never switched); ``last_switch`` the last switch to autonomy (-1: never);
+        ``uniforms`` (n, 3) the episode's pre-drawn U(0, 1) numbers.
+        """
+        z = self.lengths[episode].astype(np.float64)
+        p_tele = d / z
+        switched = last_switch >= 0
+        by_fallback = switched & (anchor < 0)
+        js = np.where(anchor >= 0, anchor, np.maximum(last_switch, 0))
+        p_sigma = np.where(switched, self.p_sigma_at[js], 0.0)
+        p_o = np.where(switched, p_tele * self.p_mu + (1.0 - p_tele) * p_sigma, self.p_mu)
+        if self.config.network_errors == "packet":
+            tele_success = self.rho * self.link_success ** d
+        else:
+            tele_success = np.full(d.shape, self.p_mu)
+        tele_ok = uniforms[:, 1] < tele_success
+        if self.completion_ok_at is not None:
+            completed = self.completion_ok_at[js]
+        else:
+            completed = uniforms[:, 2] >= self.completion_fail_at[js]
+        right = self.argmax[js] == self.labels[episode]
+        auto_ok = by_fallback | (right & completed)
+        tele_decides = uniforms[:, 0] < p_tele
+        success = np.where(switched & ~tele_decides, auto_ok, tele_ok)
+        return p_o, success
+
+    def judged_switch(self, anchor: np.ndarray, last_switch: np.ndarray) -> np.ndarray:
+        return np.where(anchor >= 0, anchor, last_switch)
+
+    def bonus(self, episode: np.ndarray, d: np.ndarray, p_o: np.ndarray, success: np.ndarray
+              ) -> np.ndarray:
+        z = self.lengths[episode].astype(np.float64)
+        earned = p_o > self.config.psi if self.config.outcome == "analytic" else success
+        return np.where(earned, self.config.bonus_scale * (z - d) / z, 0.0)
+
+
+class ModeSwitchEnv(gym.Env):
+    """One teleoperation task per episode; see the module docstring and docs/switching.md.
+
+    Written slot by slot in plain Python as the reference for ``ModeSwitchVectorEnv``.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+
+    def __init__(self, table: EpisodeTable, completion: CompletionLike,
+                 config: EnvConfig | None = None, *, episode_offset: int = 0,
+                 episode_stride: int = 1, arrays: EnvArrays | None = None,
+                 **options: Any) -> None:
+        config = replace(config or EnvConfig(), **options) if options else (config or EnvConfig())
+        self.arrays = arrays if arrays is not None else EnvArrays(table, completion, config)
+        self.config = self.arrays.config
+        self.observation_space = self.arrays.observation_space()
+        self.action_space = gym.spaces.Discrete(2)
+        self._next_sequential = episode_offset
+        self._stride = episode_stride
+        self._episode = -1
+
+    @property
+    def n_episodes(self) -> int:
+        return int(self.arrays.labels.shape[0])
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        self._episode = self._choose_episode(options)
+        self._uniforms = self.np_random.random(N_UNIFORMS)
+        self._t, self._mode, self._intention, self._d = 0, TELE, -1, 1
+        self._last_switch, self._anchor = -1, -1
+        self._switches = self._fallbacks = self._wrong_switches = self._caught = 0
+        self._z = int(self.arrays.lengths[self._episode])
+        return self._obs(), {"episode": self._episode, "slots": 1, "Z": self._z}
+
+    def _choose_episode(self, options: dict[str, Any] | None) -> int:
+        drawn = int(self.np_random.integers(self.n_episodes))
+        if options and "episode" in options:
+            return int(options["episode"]) % self.n_episodes
+        if self.config.episode_order == "sequential":
+            episode = self._next_sequential % self.n_episodes
+            self._next_sequential += self._stride
+            return episode
+        return drawn
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if self._episode < 0:
+            raise RuntimeError("call reset() before step()")
+        a = int(action)
+        if a not in (0, 1):
+            raise ValueError(f"action must be 0 (stay) or 1 (switch), got {action!r}")
+        j = int(self.arrays.offsets[self._episode]) + self._t
+        if a == 1:
+            self._toggle_mode(j)
+        reward = self.config.slot_reward if self._mode == AUTO else 0.0
+        self._d += self._mode == TELE
+        self._t += 1
+        terminated = self._t == self._z - 1
+        if not terminated and self._mode == AUTO and self.config.error_detection:
+            self._detect_error(j + 1)
+        info: dict[str, Any] = {"slots": self._t + 1, "mode": self._mode}
+        obs = self._obs()
+        if terminated:
+            reward += self._finish(info)
+            self._episode = -1
+        return obs, reward, terminated, False, info
+
+    def _toggle_mode(self, j: int) -> None:
+        self._switches += 1
+        if self._mode == AUTO:
+            self._mode = TELE
+            return
+        self._mode = AUTO
+        self._intention = int(self.arrays.argmax[j])
+        self._last_switch = j
+        if self._anchor < 0:
+            self._anchor = j
+        self._wrong_switches += self._intention != int(self.arrays.labels[self._episode])
+
+    def _detect_error(self, j: int) -> None:
+        belief = self.arrays.beliefs[j]
+        if belief[self.arrays.argmax[j]] - belief[self._intention] > self.config.detection_margin:
+            self._mode = TELE
+            self._fallbacks += 1
+            self._anchor = -1
+            self._caught += self._intention != int(self.arrays.labels[self._episode])
+
+    def _finish(self, info: dict[str, Any]) -> float:
+        ep = np.array([self._episode])
+        d = np.array([float(self._d)])
+        p_o, success = self.arrays.outcome(ep, d, np.array([self._anchor]),
+                                           np.array([self._last_switch]), self._uniforms[None, :])
+        bonus = float(self.arrays.bonus(ep, d, p_o, success)[0])
+        last = self._anchor if self._anchor >= 0 else self._last_switch
+        info.update(episode_summary(
+            episode=self._episode, d=self._d, z=self._z, switches=self._switches,
+            fallbacks=self._fallbacks, p_o=float(p_o[0]), success=bool(success[0]),
+            final_mode=self._mode,
+            switch_fraction=float(self.arrays.switch_fraction[last]) if last >= 0 else 1.0,
+            wrong_switches=self._wrong_switches, caught=self._caught, bonus=bonus))
+        return bonus
+
+    def _obs(self) -> np.ndarray:
+        return self.arrays.observation(np.array([self._episode]), np.array([self._t]),
+                                       np.array([self._mode]))[0]
+
+
+def episode_summary(*, episode: int, d: int, z: int, switches: int, fallbacks: int, p_o: float,
+                    success: bool, final_mode: int, switch_fraction: float, wrong_switches: int,
+                    caught: int, bonus: float) -> dict[str, Any]:
+    """The info a finished episode reports (the vector env reports the same keys as arrays)."""
+    return {"episode": episode, "d": d, "Z": z, "load_reduction": 1.0 - d / z,
+            "switches": switches, "fallbacks": fallbacks, "P_o": p_o, "success": success,
+            "final_mode": final_mode, "switch_fraction": switch_fraction,
+            "wrong_switches": wrong_switches, "caught_wrong_switches": caught, "bonus": bonus}

@@ -1,0 +1,172 @@
+"""N mode-switching environments stepped at once in numpy, with same-step auto-reset.
+
+Sub-environment i behaves exactly like ``ModeSwitchEnv`` reset with seed ``seed + i`` (and, in
+sequential order, episode offset i and stride N): the same draws from the same generator in the
+same order, so the transitions are identical (tested). When a sub-environment finishes, the
+returned observation is already the first one of its next episode; the last observation of the
+finished episode is in ``infos["final_obs"]`` and the finished episode's summary (the keys of
+``episode_summary``) in ``infos`` as arrays, valid where ``infos["episode_done"]`` is True.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode
+
+from modeswitch.switching.env import AUTO, N_UNIFORMS, TELE, CompletionLike, EnvArrays, EnvConfig
+from modeswitch.switching.episodes import EpisodeTable
+
+_COUNTERS = ("switches", "fallbacks", "wrong_switches", "caught")
+_STATE = ("episode", "t", "mode", "intention", "d", "last_switch", "anchor",
+          "uniforms", "next_sequential", *_COUNTERS)
+
+
+class ModeSwitchVectorEnv(gym.vector.VectorEnv):
+    metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": AutoresetMode.SAME_STEP,
+                                          "render_modes": []}
+
+    def __init__(self, table: EpisodeTable, completion: CompletionLike, num_envs: int,
+                 config: EnvConfig | None = None, *, arrays: EnvArrays | None = None,
+                 **options: Any) -> None:
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        config = replace(config or EnvConfig(), **options) if options else (config or EnvConfig())
+        self.arrays = arrays if arrays is not None else EnvArrays(table, completion, config)
+        self.config = self.arrays.config
+        self.num_envs = num_envs
+        self.single_observation_space = self.arrays.observation_space()
+        self.single_action_space = gym.spaces.Discrete(2)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space,
+                                                              num_envs)
+        self.action_space = gym.spaces.MultiDiscrete(np.full(num_envs, 2))
+        self._rngs: list[np.random.Generator] = []
+        n = num_envs
+        self.episode = np.zeros(n, dtype=np.int64)
+        self.t = np.zeros(n, dtype=np.int64)
+        self.mode = np.zeros(n, dtype=np.int64)
+        self.intention = np.full(n, -1, dtype=np.int64)
+        self.d = np.ones(n, dtype=np.int64)
+        self.last_switch = np.full(n, -1, dtype=np.int64)
+        self.anchor = np.full(n, -1, dtype=np.int64)
+        self.uniforms = np.zeros((n, N_UNIFORMS))
+        self.next_sequential = np.arange(n, dtype=np.int64)
+        for name in _COUNTERS:
+            setattr(self, name, np.zeros(n, dtype=np.int64))
+
+    @property
+    def n_episodes(self) -> int:
+        return int(self.arrays.labels.shape[0])
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[np.ndarray, dict[str, Any]]:
+        if seed is not None or not self._rngs:
+            self._rngs = [seeding.np_random(None if seed is None else seed + i)[0]
+                          for i in range(self.num_envs)]
+        self.next_sequential = np.arange(self.num_envs, dtype=np.int64)
+        for i in range(self.num_envs):
+            self._reset_one(i)
+        obs = self.arrays.observation(self.episode, self.t, self.mode)
+        return obs, {"episode": self.episode.copy()}
+
+    def _reset_one(self, i: int) -> None:
+        rng = self._rngs[i]
+        drawn = int(rng.integers(self.n_episodes))
+        if self.config.episode_order == "sequential":
+            self.episode[i] = self.next_sequential[i] % self.n_episodes
+            self.next_sequential[i] += self.num_envs
+        else:
+            self.episode[i] = drawn
+        self.uniforms[i] = rng.random(N_UNIFORMS)
+        self.t[i], self.mode[i], self.intention[i], self.d[i] = 0, TELE, -1, 1
+        self.last_switch[i], self.anchor[i] = -1, -1
+        for name in _COUNTERS:
+            getattr(self, name)[i] = 0
+
+    def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                          dict[str, Any]]:
+        a = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
+        if np.any((a < 0) | (a > 1)):
+            raise ValueError("actions must be 0 (stay) or 1 (switch)")
+        ar = self.arrays
+        label = ar.labels[self.episode]
+        j = ar.offsets[self.episode] + self.t
+        self._apply_switches(a, j, label)
+        reward = (self.mode == AUTO) * self.config.slot_reward
+        self.d += self.mode == TELE
+        self.t += 1
+        terminated = self.t == ar.lengths[self.episode] - 1
+        if self.config.error_detection:
+            self._detect_errors(j + 1, label, terminated)
+        obs = ar.observation(self.episode, self.t, self.mode)
+        infos: dict[str, Any] = {"episode_done": terminated}
+        if terminated.any():
+            done = np.flatnonzero(terminated)
+            reward[done] += self._finish(done, infos, obs)
+            for i in done:
+                self._reset_one(int(i))
+            obs[done] = ar.observation(self.episode[done], self.t[done], self.mode[done])
+        return obs, reward, terminated, np.zeros(self.num_envs, dtype=bool), infos
+
+    def _apply_switches(self, a: np.ndarray, j: np.ndarray, label: np.ndarray) -> None:
+        toggle = a == 1
+        on = toggle & (self.mode == TELE)
+        self.mode = np.where(toggle, 1 - self.mode, self.mode)
+        guess = self.arrays.argmax[j]
+        self.intention = np.where(on, guess, self.intention)
+        self.last_switch = np.where(on, j, self.last_switch)
+        self.anchor = np.where(on & (self.anchor < 0), j, self.anchor)
+        self.switches += toggle
+        self.wrong_switches += on & (guess != label)
+
+    def _detect_errors(self, j: np.ndarray, label: np.ndarray, terminated: np.ndarray) -> None:
+        ar = self.arrays
+        live = (self.mode == AUTO) & ~terminated
+        lead = ar.beliefs[j, ar.argmax[j]]
+        own = ar.beliefs[j, np.maximum(self.intention, 0)]
+        fire = live & (lead - own > self.config.detection_margin)
+        self.mode[fire] = TELE
+        self.fallbacks += fire
+        self.anchor[fire] = -1
+        self.caught += fire & (self.intention != label)
+
+    def _finish(self, done: np.ndarray, infos: dict[str, Any], obs: np.ndarray) -> np.ndarray:
+        ar = self.arrays
+        ep, d = self.episode[done], self.d[done].astype(np.float64)
+        last = ar.judged_switch(self.anchor[done], self.last_switch[done])
+        p_o, success = ar.outcome(ep, d, self.anchor[done], self.last_switch[done],
+                                  self.uniforms[done])
+        bonus = ar.bonus(ep, d, p_o, success)
+        z = ar.lengths[ep]
+        columns = {
+            "episode": ep, "d": self.d[done], "Z": z, "load_reduction": 1.0 - d / z,
+            "switches": self.switches[done], "fallbacks": self.fallbacks[done], "P_o": p_o,
+            "success": success, "final_mode": self.mode[done],
+            "switch_fraction": np.where(last >= 0, ar.switch_fraction[np.maximum(last, 0)], 1.0),
+            "wrong_switches": self.wrong_switches[done],
+            "caught_wrong_switches": self.caught[done], "bonus": bonus,
+        }
+        for key, values in columns.items():
+            full = np.zeros(self.num_envs, dtype=np.asarray(values).dtype)
+            full[done] = values
+            infos[key] = full
+        infos["final_obs"] = obs.copy()
+        return bonus
+
+    def get_state(self) -> dict[str, Any]:
+        """Everything needed to continue exactly where this vector env is (for checkpoints)."""
+        return {"arrays": {name: getattr(self, name).copy() for name in _STATE},
+                "rngs": [rng.bit_generator.state for rng in self._rngs]}
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        for name in _STATE:
+            setattr(self, name, np.array(state["arrays"][name]).copy())
+        self._rngs = []
+        for rng_state in state["rngs"]:
+            rng = np.random.Generator(np.random.PCG64())
+            rng.bit_generator.state = rng_state
+            self._rngs.append(rng)
