@@ -95,3 +95,54 @@ __all__ = [
     "uniform_jitter",
     "unscheduled_fraction",
 ]
+
+# Runtime pipeline and sessions (appended).
+from modeswitch.runtime.pipeline import (
+    AUTO,
+    PANDA_JOINT_VELOCITY_LIMITS,
+    TELE,
+    ControlResult,
+    OperatorSide,
+    Packet,
+    RuntimeConfig,
+    RuntimeEvent,
+    RuntimeParameterError,
+    Teleoperator,
+    run_control_loop,
+)
+from modeswitch.runtime.session import (
+    PandaSessionExecutor,
+    SessionError,
+    SessionModels,
+    SessionReport,
+    channel_config,
+    plot_sweep,
+    plot_timeline,
+    run_sessions,
+    success_vs_loss,
+    success_vs_rho,
+)
+
+__all__ += [
+    "AUTO",
+    "PANDA_JOINT_VELOCITY_LIMITS",
+    "TELE",
+    "ControlResult",
+    "OperatorSide",
+    "Packet",
+    "PandaSessionExecutor",
+    "RuntimeConfig",
+    "RuntimeEvent",
+    "RuntimeParameterError",
+    "SessionError",
+    "SessionModels",
+    "SessionReport",
+    "Teleoperator",
+    "channel_config",
+    "plot_sweep",
+    "plot_timeline",
+    "run_control_loop",
+    "run_sessions",
+    "success_vs_loss",
+    "success_vs_rho",
+]

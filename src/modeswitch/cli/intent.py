@@ -1,0 +1,149 @@
+"""``modeswitch intent``: train, evaluate and plot the user intention recogniser.
+
+- ``intent train --data PATH --out MODEL``: train on the whole data set, write the model file.
+- ``intent eval --data PATH [--folds K]``: k-fold cross-validation by episode (retrains per fold).
+- ``intent eval --data PATH --model MODEL``: evaluate a trained model on a (held-out) data set.
+  With ``--model`` and ``--folds`` both, CV retrains with the model's recorded hyper-parameters.
+- ``intent plot --results JSON --out PNG``: accuracy against observation length with std band.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from typing import Any
+
+from modeswitch.atomic import write_json
+from modeswitch.errors import ModeswitchError
+
+
+def register(subparsers: Any) -> None:
+    parser = subparsers.add_parser("intent", description=__doc__,
+                                   help="user intention recogniser (task-level predictor)",
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+    commands = parser.add_subparsers(dest="intent_command", metavar="ACTION")
+    commands.required = True
+
+    train = commands.add_parser("train", help="train on a data set and write a model file")
+    train.add_argument("--data", required=True, help="data set NPZ")
+    train.add_argument("--out", required=True, help="model file to write (.safetensors)")
+    _add_training_options(train)
+    train.set_defaults(func=_train)
+
+    evaluate = commands.add_parser(
+        "eval", help="accuracy per observation length (CV, or a trained model on a data set)")
+    evaluate.add_argument("--data", required=True, help="data set NPZ")
+    evaluate.add_argument("--model", help="evaluate this trained model on --data (no retraining)")
+    evaluate.add_argument("--folds", type=int, default=None,
+                          help="k-fold cross-validation by episode (default 5 without --model)")
+    evaluate.add_argument("--json", action="store_true", help="print the result as JSON")
+    evaluate.add_argument("--out", help="write the result JSON here (input of 'intent plot')")
+    evaluate.add_argument("--curve-out", help="write the error curve eps_c(x) JSON here")
+    _add_training_options(evaluate)
+    evaluate.set_defaults(func=_eval)
+
+    plot = commands.add_parser("plot", help="accuracy vs observation length PNG")
+    plot.add_argument("--results", required=True, nargs="+",
+                      help="result JSON(s) of 'intent eval --out' or eps_c curves")
+    plot.add_argument("--out", required=True, help="PNG to write")
+    plot.set_defaults(func=_plot)
+
+
+def _add_training_options(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("training (defaults: the paper's settings)")
+    group.add_argument("--seed", type=int, default=0)
+    group.add_argument("--epochs", type=int, default=None, help="maximum epochs (default 200)")
+    group.add_argument("--patience", type=int, default=None, help="early stopping (default 10)")
+    group.add_argument("--batch-size", type=int, default=None, help="default 64")
+    group.add_argument("--learning-rate", type=float, default=None, help="Adam, default 1e-3")
+    group.add_argument("--filters", type=int, default=None, help="per conv layer, default 128")
+    group.add_argument("--kernels", default=None, help="conv kernel sizes, default 8,5,3")
+    group.add_argument("--dilations", default=None, help="conv dilations, default 1,1,1")
+    group.add_argument("--threads", type=int, default=None, help="torch threads (default: all)")
+    group.add_argument("--no-progress", action="store_true", help="hide progress bars")
+
+
+def _params(args: argparse.Namespace, base: Any = None) -> Any:
+    from modeswitch.intent import IntentParams
+
+    values = (base or IntentParams()).to_dict()
+    overrides = {"max_epochs": args.epochs, "patience": args.patience,
+                 "batch_size": args.batch_size, "learning_rate": args.learning_rate,
+                 "filters": args.filters, "kernel_sizes": _int_list(args.kernels, "--kernels"),
+                 "dilations": _int_list(args.dilations, "--dilations")}
+    values.update({k: v for k, v in overrides.items() if v is not None})
+    if args.kernels is not None and args.dilations is None:
+        values["dilations"] = [1] * len(values["kernel_sizes"])
+    return IntentParams.from_dict(values)
+
+
+def _int_list(text: str | None, flag: str) -> list[int] | None:
+    if text is None:
+        return None
+    try:
+        return [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ModeswitchError(f"{flag} must be comma-separated integers, got {text!r}") from None
+
+
+def _set_threads(args: argparse.Namespace) -> None:
+    if args.threads is not None:
+        import torch
+
+        if args.threads < 1:
+            raise ModeswitchError(f"--threads must be >= 1, got {args.threads}")
+        torch.set_num_threads(args.threads)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from modeswitch.data import load_dataset
+    from modeswitch.intent import IntentRecognizer
+
+    _set_threads(args)
+    dataset = load_dataset(args.data)
+    model = IntentRecognizer(_params(args)).fit(dataset, seed=args.seed,
+                                                progress=not args.no_progress)
+    model.save(args.out)
+    info = model.training_info_
+    print(f"wrote {args.out}: {len(dataset)} episodes, {len(model.classes_)} classes, "
+          f"{info['epochs']} epochs (best {info['best_epoch'] + 1}), {info['seconds']:.1f} s")
+    return 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from modeswitch.data import load_dataset
+    from modeswitch.intent import IntentRecognizer, cross_validate, evaluate_model
+
+    _set_threads(args)
+    dataset = load_dataset(args.data)
+    started = time.perf_counter()
+    model = IntentRecognizer.load(args.model) if args.model else None
+    if model is not None and args.folds is None:
+        result = evaluate_model(model, dataset, source=f"model {args.model} on {args.data}")
+    else:
+        folds = 5 if args.folds is None else args.folds
+        params = _params(args, model.params if model is not None else None)
+        result = cross_validate(dataset, params, folds=folds, seed=args.seed,
+                                progress=not args.no_progress,
+                                source=f"{folds}-fold CV on {args.data}")
+    result.info["data"] = str(args.data)
+    result.info["wall_seconds"] = round(time.perf_counter() - started, 2)
+    if args.out:
+        write_json(args.out, result.to_json())
+    if args.curve_out:
+        write_json(args.curve_out, result.error_curve())
+    if args.json:
+        print(json.dumps(result.to_json(), indent=2))
+    else:
+        print(f"{result.source} ({result.info['wall_seconds']:.1f} s)")
+        print(result.table())
+    return 0
+
+
+def _plot(args: argparse.Namespace) -> int:
+    from modeswitch.intent.plots import plot_accuracy, read_accuracy_json
+
+    plot_accuracy([read_accuracy_json(p) for p in args.results], args.out)
+    print(f"wrote {args.out}")
+    return 0

@@ -1,0 +1,186 @@
+"""``modeswitch session run``: closed-loop sessions, conventional against the proposed framework."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from modeswitch.errors import ModeswitchError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    group = subparsers.add_parser("session", help="simulated teleoperation sessions")
+    sub = group.add_subparsers(dest="session_command", metavar="SUBCOMMAND")
+    sub.required = True
+    p = sub.add_parser("run", help="conventional and proposed on the same operators and network")
+    p.add_argument("--data", type=Path, default=Path("runs/data/letters.npz"))
+    p.add_argument("--intent", type=Path, required=True, help="intention recogniser model file")
+    p.add_argument("--trajectory", type=Path, required=True, help="trajectory predictor folder")
+    p.add_argument("--agent", type=Path, required=True, help="agent folder (agent train --out)")
+    p.add_argument("--episodes", type=int, default=None,
+                   help="how many held-out episodes (default: all of them)")
+    p.add_argument("--episodes-from", type=Path, default=None,
+                   help="file of episode indices (JSON list, or integers separated by spaces, "
+                        "commas or newlines); default: the agent's held-out split")
+    p.add_argument("--loss", type=float, default=None,
+                   help="packet loss probability (default: the finite-blocklength eps_d, 1e-5)")
+    p.add_argument("--burst", type=float, default=None,
+                   help="mean burst length in slots (> 1: Gilbert-Elliott loss)")
+    p.add_argument("--latency", type=int, default=0, help="fixed delay, slots")
+    p.add_argument("--jitter", type=int, default=0, help="uniform extra delay 0..MAX slots")
+    p.add_argument("--delay-bound", type=int, default=None, help="D_max, slots (eps_q)")
+    p.add_argument("--rho", type=float, default=0.85, help="operator coefficient")
+    p.add_argument("--lost-packet", choices=("hold", "extrapolate"), default="hold")
+    p.add_argument("--stall-budget", type=float, default=None,
+                   help="seconds per slot before a stall falls back (default: off in simulation)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=1, help="processes for the PyBullet execution")
+    p.add_argument("--json", action="store_true", help="print the full report as JSON")
+    p.add_argument("--timeline", type=Path, default=None, help="PNG timeline of one session")
+    p.add_argument("--timeline-episode", type=int, default=0)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_run)
+
+
+def read_indices(path: Path) -> list[int]:
+    """Episode indices from a JSON list or a text file of integers."""
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ModeswitchError(f"{path}: cannot read the episode index file ({exc})") from None
+    try:
+        values = json.loads(text)
+    except json.JSONDecodeError:
+        values = [v for v in re.split(r"[\s,]+", text.strip()) if v]
+    if isinstance(values, dict):
+        values = values.get("indices", values.get("test", []))
+    try:
+        out = [int(v) for v in values]
+    except (TypeError, ValueError):
+        raise ModeswitchError(f"{path}: expected a list of integer episode indices") from None
+    if not out:
+        raise ModeswitchError(f"{path}: holds no episode indices")
+    return out
+
+
+def held_out(dataset: Any, meta: dict[str, Any], args: argparse.Namespace) -> tuple[np.ndarray,
+                                                                                      str]:
+    """(indices, how they were chosen): index file, else the agent's split, else the last N."""
+    if args.episodes_from is not None:
+        index, how = np.asarray(read_indices(args.episodes_from)), f"from {args.episodes_from}"
+    elif isinstance(meta.get("split"), dict) and "test_fraction" in meta["split"]:
+        from modeswitch.switching import split_indices
+
+        split = meta["split"]
+        index = split_indices(dataset.labels, float(split["test_fraction"]), int(split["seed"]))[1]
+        how = f"the agent's held-out split (test_fraction {split['test_fraction']}, seed " \
+              f"{split['seed']})"
+    else:
+        n = args.episodes or len(dataset)
+        index, how = np.arange(max(0, len(dataset) - n), len(dataset)), f"the last {n} episodes"
+    if args.episodes is not None:
+        if args.episodes < 1:
+            raise ModeswitchError(f"--episodes must be >= 1, got {args.episodes}")
+        index = index[: args.episodes]
+    bad = index[(index < 0) | (index >= len(dataset))]
+    if bad.size:
+        raise ModeswitchError(f"episode index {int(bad[0])} is outside the data set's "
+                              f"0..{len(dataset) - 1}")
+    return index.astype(np.int64), how
+
+
+def _completion(meta: dict[str, Any]) -> Any:
+    c = meta.get("completion")
+    if not isinstance(c, dict):
+        return None
+    from modeswitch.completion import CompletionModel, ErrorCurve
+
+    return CompletionModel(ErrorCurve.from_dict(c["eps_c"]), ErrorCurve.from_dict(c["eps_t"]),
+                           c["eps_f"], rho=c.get("rho", 0.85))
+
+
+def _check_args(args: argparse.Namespace) -> None:
+    if args.loss is not None and not 0.0 <= args.loss <= 1.0:
+        raise ModeswitchError(f"--loss must be a probability in [0, 1], got {args.loss}")
+    if args.burst is not None and not args.burst >= 1.0:
+        raise ModeswitchError(f"--burst must be a mean burst length >= 1 slot, got {args.burst}")
+    if not 0.0 <= args.rho <= 1.0:
+        raise ModeswitchError(f"--rho must lie in [0, 1], got {args.rho}")
+    if args.latency < 0 or args.jitter < 0:
+        raise ModeswitchError("--latency and --jitter must be >= 0 slots")
+    if args.workers < 1:
+        raise ModeswitchError(f"--workers must be >= 1, got {args.workers}")
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    _check_args(args)
+    from modeswitch.data import load_dataset
+    from modeswitch.intent import IntentRecognizer
+    from modeswitch.runtime import OperatorSkill, RuntimeConfig, default_loss_probability
+    from modeswitch.runtime.session import (
+        PandaSessionExecutor,
+        SessionModels,
+        channel_config,
+        plot_timeline,
+        run_sessions,
+    )
+    from modeswitch.switching.dqn import load_agent
+    from modeswitch.trajectory import load_predictor, nearest_template_classifier
+
+    dataset = load_dataset(args.data)
+    recogniser = IntentRecognizer.load(args.intent)
+    predictor = load_predictor(args.trajectory)
+    policy, meta = load_agent(args.agent)
+    if tuple(recogniser.channels_) != tuple(dataset.channels):
+        raise ModeswitchError(f"{args.intent}: the recogniser's channels differ from "
+                              f"{args.data}'s")
+    index, how = held_out(dataset, meta, args)
+    train = np.setdiff1d(np.arange(len(dataset)), index)
+    classifier = nearest_template_classifier(dataset.subset(train if train.size else index))
+    loss = default_loss_probability() if args.loss is None else args.loss
+    stall = math.inf if args.stall_budget is None else args.stall_budget
+    runtime = RuntimeConfig.from_agent_meta(meta, stall_budget_s=stall,
+                                            lost_packet=args.lost_packet,
+                                            slot_period_s=float(dataset[0].slot_period_s))
+    models = SessionModels(recogniser, policy, predictor, tuple(recogniser.classes_))
+    report = run_sessions(
+        dataset, index, models, PandaSessionExecutor(dataset.channels),
+        network=channel_config(loss, args.burst, args.latency, args.jitter, args.delay_bound),
+        skill=OperatorSkill(rho=args.rho), runtime=runtime, completion=_completion(meta),
+        classifier=classifier, seed=args.seed, workers=args.workers, progress=not args.quiet)
+    summary = {**report.summary, "episode_selection": how,
+               "inputs": {"data": str(args.data), "intent": str(args.intent),
+                          "trajectory": str(args.trajectory), "agent": str(args.agent)}}
+    if args.timeline is not None:
+        plot_timeline(report, args.timeline, args.timeline_episode)
+        summary["timeline"] = str(args.timeline)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+        return 0
+    _print(summary)
+    return 0
+
+
+def _print(summary: dict[str, Any]) -> None:
+    net = summary["network"]
+    print(f"{summary['episodes']} episodes ({summary['episode_selection']}), rho = "
+          f"{summary['rho']}, loss {net['mean_loss_rate']:.3g} ({net['loss_model']}), latency "
+          f"{net['latency_slots']}, jitter 0..{net['max_jitter_slots']}")
+    print(f"{'system':<13} {'load':>6} {'bits/slot':>9} {'success':>8} {'95% CI':>13} "
+          f"{'analytic':>8} {'switch/ep':>9} {'fallb/ep':>8}")
+    for name, row in summary["systems"].items():
+        analytic = "-" if row["analytic_p_o"] is None else f"{row['analytic_p_o']:.3f}"
+        low, high = row["success_ci95"]
+        print(f"{name:<13} {row['comm_load']:>6.3f} {row['bits_per_slot']:>9.1f} "
+              f"{row['success_rate']:>8.3f} {f'[{low:.2f}, {high:.2f}]':>13} {analytic:>8} "
+              f"{row['switches_per_episode']:>9.2f} {row['fallbacks_per_episode']:>8.2f}")
+    cell = summary["cell"]
+    print(f"load reduction {summary['load_reduction']:.1%}; one 20 MHz cell sustains "
+          f"{cell['conventional']['max_operators']} conventional / "
+          f"{cell['switching']['max_operators']} switching operators at 1 - 1e-5")

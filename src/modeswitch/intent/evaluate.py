@@ -1,0 +1,166 @@
+"""Accuracy against observation length: k-fold cross-validation by episode and the eps_c curve.
+
+Observation length x % of an episode of L slots is the prefix of max(1, ceil(x L / 100)) slots:
+each held-out episode is cut at a fraction of its own length, as in the paper's figure.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from modeswitch.atomic import write_json
+from modeswitch.data import Dataset
+from modeswitch.errors import ModeswitchError
+from modeswitch.intent.inputs import check_dataset_matches
+from modeswitch.intent.model import IntentParams, IntentRecognizer
+
+OBSERVATION_PCT: tuple[int, ...] = (10, 20, 30, 40, 50, 60, 70, 80, 90, 100)
+
+
+def prefix_lengths(lengths: np.ndarray, observation_pct: Sequence[float]) -> np.ndarray:
+    """(cases, len(observation_pct)) prefix lengths in slots, each in [1, length]."""
+    pct = np.asarray(observation_pct, dtype=np.float64)
+    if pct.ndim != 1 or np.any(pct <= 0) or np.any(pct > 100):
+        raise ModeswitchError(f"observation percentages must lie in (0, 100], got {pct.tolist()}")
+    raw = np.ceil(np.asarray(lengths, dtype=np.float64)[:, None] * pct[None, :] / 100.0 - 1e-9)
+    return np.clip(raw.astype(np.int64), 1, np.asarray(lengths)[:, None])
+
+
+def accuracy_at_observation(beliefs: Sequence[np.ndarray], labels: np.ndarray,
+                            observation_pct: Sequence[float] = OBSERVATION_PCT) -> np.ndarray:
+    """Accuracy of argmax L at each observation percentage, from per-slot belief trajectories."""
+    lengths = np.array([len(b) for b in beliefs])
+    cuts = prefix_lengths(lengths, observation_pct)
+    predicted = np.array([[np.argmax(b[n - 1]) for n in row] for b, row in zip(beliefs, cuts,
+                                                                             strict=True)])
+    return (predicted == np.asarray(labels)[:, None]).mean(axis=0)
+
+
+def stratified_folds(labels: np.ndarray, folds: int, seed: int) -> list[np.ndarray]:
+    """Test indices of each fold; every class is spread evenly over the folds."""
+    labels = np.asarray(labels)
+    if folds < 2:
+        raise ModeswitchError(f"cross-validation needs at least 2 folds, got {folds}")
+    counts = np.bincount(labels)
+    if folds > len(labels) or counts[counts > 0].min() < folds:
+        raise ModeswitchError(f"{folds} folds need at least {folds} episodes of every class; the "
+                              f"smallest class has {counts[counts > 0].min()}")
+    rng = np.random.default_rng(seed)
+    assignment = np.empty(len(labels), dtype=np.int64)
+    position = 0
+    for c in np.flatnonzero(counts):
+        members = rng.permutation(np.flatnonzero(labels == c))
+        assignment[members] = (position + np.arange(len(members))) % folds
+        position += len(members)
+    return [np.flatnonzero(assignment == f) for f in range(folds)]
+
+
+def model_label_indices(dataset: Dataset, classes: Sequence[str]) -> np.ndarray:
+    """Each episode's label as an index into the model's ``classes``."""
+    index = {name: i for i, name in enumerate(classes)}
+    return np.array([index[e.label] for e in dataset.episodes], dtype=np.int64)
+
+
+@dataclass
+class IntentEvaluation:
+    """Accuracy per observation percentage, per fold (one row for a single model)."""
+
+    observation_pct: list[float]
+    accuracy: np.ndarray  # (folds, len(observation_pct))
+    mode: str  # "cross-validation" or "model"
+    source: str
+    info: dict[str, Any] = field(default_factory=dict)
+    models: list[IntentRecognizer] = field(default_factory=list, repr=False)
+
+    @property
+    def accuracy_mean(self) -> np.ndarray:
+        return self.accuracy.mean(axis=0)
+
+    @property
+    def accuracy_std(self) -> np.ndarray:
+        """Sample std over folds (ddof=1); 0 for a single model."""
+        if len(self.accuracy) < 2:
+            return np.zeros(self.accuracy.shape[1])
+        return self.accuracy.std(axis=0, ddof=1)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "name": "intent_accuracy", "mode": self.mode, "source": self.source,
+            "observation_pct": list(self.observation_pct),
+            "accuracy_mean": _rounded(self.accuracy_mean),
+            "accuracy_std": _rounded(self.accuracy_std),
+            "accuracy_per_fold": [_rounded(row) for row in self.accuracy],
+            **self.info,
+        }
+
+    def error_curve(self) -> dict[str, Any]:
+        """eps_c(x) = 1 - accuracy, in the schema modeswitch.completion.ErrorCurve reads."""
+        return {"name": "eps_c", "observation_pct": list(self.observation_pct),
+                "error_mean": _rounded(1.0 - self.accuracy_mean),
+                "error_std": _rounded(self.accuracy_std), "source": self.source}
+
+    def table(self) -> str:
+        rows = ["observation %  accuracy mean  std"]
+        rows += [f"{p:>12g}  {m:>13.4f}  {s:.4f}" for p, m, s in
+                 zip(self.observation_pct, self.accuracy_mean, self.accuracy_std, strict=True)]
+        return "\n".join(rows)
+
+
+def _rounded(values: np.ndarray) -> list[float]:
+    return [round(float(v), 6) for v in values]
+
+
+def write_error_curve(path: str | Path, evaluation: IntentEvaluation) -> None:
+    write_json(path, evaluation.error_curve())
+
+
+def evaluate_model(model: IntentRecognizer, dataset: Dataset, source: str = "",
+                   observation_pct: Sequence[float] = OBSERVATION_PCT) -> IntentEvaluation:
+    """Accuracy of a trained model on ``dataset`` (meaningful when it was not trained on it)."""
+    check_dataset_matches(dataset, model.channels_, model.classes_)
+    beliefs = model.belief_trajectories(dataset)
+    acc = accuracy_at_observation(beliefs, model_label_indices(dataset, model.classes_),
+                                  observation_pct)
+    return IntentEvaluation(list(observation_pct), acc[None, :], "model",
+                            source or "trained model", {"episodes": len(dataset)})
+
+
+def cross_validate(dataset: Dataset, params: IntentParams | None = None, folds: int = 5,
+                   seed: int = 0, observation_pct: Sequence[float] = OBSERVATION_PCT,
+                   progress: bool = True, source: str = "",
+                   keep_models: bool = False) -> IntentEvaluation:
+    """k-fold CV by episode: train on k-1 folds (normalisation included), test on the rest.
+
+    ``keep_models`` keeps each fold's trained recogniser in the result's ``models``.
+    """
+    params = params or IntentParams()
+    test_folds = stratified_folds(dataset.labels, folds, seed)
+    rows, fold_info, models = [], [], []
+    for f, test_idx in enumerate(tqdm(test_folds, desc="intent CV", unit="fold",
+                                      disable=not progress)):
+        train_idx = np.setdiff1d(np.arange(len(dataset)), test_idx)
+        started = time.perf_counter()
+        model = IntentRecognizer(params).fit(dataset.subset(train_idx), seed=seed + f,
+                                             progress=progress)
+        test = dataset.subset(test_idx)
+        acc = accuracy_at_observation(model.belief_trajectories(test), test.labels,
+                                      observation_pct)
+        rows.append(acc)
+        if keep_models:
+            models.append(model)
+        fold_info.append({"fold": f, "test_episodes": len(test_idx),
+                          "epochs": model.training_info_["epochs"],
+                          "best_epoch": model.training_info_["best_epoch"],
+                          "seconds": round(time.perf_counter() - started, 2)})
+    info = {"folds": folds, "seed": seed, "episodes": len(dataset), "params": params.to_dict(),
+            "fold_details": fold_info,
+            "train_seconds_total": round(sum(d["seconds"] for d in fold_info), 2)}
+    return IntentEvaluation(list(observation_pct), np.array(rows), "cross-validation",
+                            source or f"{folds}-fold cross-validation", info, models)

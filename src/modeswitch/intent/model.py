@@ -1,0 +1,259 @@
+"""The user intention recogniser (task-level predictor, paper section III-A).
+
+``IntentRecognizer(params).fit(dataset)`` trains one causal FCN for every observation length;
+``belief_trajectories`` gives L(t) at every slot of every episode in one batched pass;
+``stream(n)`` gives a constant-cost slot-by-slot recogniser with the same outputs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from modeswitch.data import Dataset
+from modeswitch.errors import ModelFileError, ModeswitchError
+from modeswitch.intent.inputs import as_batch, check_dataset_matches
+from modeswitch.intent.io import (
+    check_state_dict,
+    float_vector,
+    read_model_file,
+    require,
+    write_model_file,
+)
+from modeswitch.intent.network import Architecture, CausalFCN
+from modeswitch.intent.streaming import StreamingRecognizer, StreamWeights
+from modeswitch.intent.train import History, TrainingParams, train_network
+
+_INFERENCE_BATCH = 64
+
+
+class IntentParamError(ModeswitchError, ValueError):
+    """An invalid hyper-parameter."""
+
+
+@dataclass(frozen=True)
+class IntentParams:
+    """Hyper-parameters: architecture (paper: 128 filters, LeakyReLU, GAP, two dense layers)
+    and training (paper: batch 64, early stopping with patience 10)."""
+
+    filters: int = 128
+    kernel_sizes: tuple[int, ...] = (8, 5, 3)
+    dilations: tuple[int, ...] = (1, 1, 1)
+    dense_units: int = 128
+    negative_slope: float = 0.01
+    batch_size: int = 64
+    learning_rate: float = 1e-3
+    max_epochs: int = 200
+    patience: int = 10
+    validation_fraction: float = 0.1
+    min_prefix_fraction: float = 0.05
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "kernel_sizes", tuple(int(k) for k in self.kernel_sizes))
+        object.__setattr__(self, "dilations", tuple(int(d) for d in self.dilations))
+        try:
+            self.architecture(1, 2)
+            self.training()
+        except ValueError as exc:
+            raise IntentParamError(f"invalid intent hyper-parameter: {exc}") from None
+
+    def architecture(self, n_channels: int, n_classes: int) -> Architecture:
+        return Architecture(n_channels, n_classes, self.filters, self.kernel_sizes,
+                            self.dilations, self.dense_units, self.negative_slope)
+
+    def training(self) -> TrainingParams:
+        return TrainingParams(self.batch_size, self.learning_rate, self.max_epochs,
+                              self.patience, self.validation_fraction, self.min_prefix_fraction)
+
+    def to_dict(self) -> dict[str, Any]:
+        out = dataclasses.asdict(self)
+        out["kernel_sizes"] = list(self.kernel_sizes)
+        out["dilations"] = list(self.dilations)
+        return out
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> IntentParams:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise IntentParamError(f"unknown intent hyper-parameter(s) {unknown}")
+        return cls(**values)
+
+
+class IntentRecognizer:
+    """Classifies a partial trajectory k_{0:t} into one of the tasks; outputs L(t)."""
+
+    def __init__(self, params: IntentParams | None = None) -> None:
+        if params is not None and not isinstance(params, IntentParams):
+            raise IntentParamError(f"params must be an IntentParams, got {type(params).__name__}")
+        self.params = params or IntentParams()
+        self.network_: CausalFCN | None = None
+        self.classes_: tuple[str, ...] = ()
+        self.channels_: tuple[str, ...] = ()
+        self.mean_ = np.zeros(0, dtype=np.float32)
+        self.std_ = np.ones(0, dtype=np.float32)
+        self.history_: History | None = None
+        self.training_info_: dict[str, Any] = {}
+
+    # ----------------------------------------------------------------------------- training
+    def fit(self, dataset: Dataset, seed: int = 0, progress: bool = False) -> IntentRecognizer:
+        """Fit normalisation and network on ``dataset`` (all of it is training data)."""
+        if not isinstance(dataset, Dataset):
+            raise ModeswitchError(f"fit needs a modeswitch Dataset, got {type(dataset).__name__}")
+        if len(set(dataset.labels.tolist())) < 2:
+            raise ModeswitchError("fit needs episodes of at least two classes")
+        started = time.perf_counter()
+        X, lengths = dataset.padded(np.float32)
+        self.classes_, self.channels_ = tuple(dataset.classes), tuple(dataset.channels)
+        self.mean_, self.std_ = channel_statistics(X, lengths)
+        arch = self.params.architecture(dataset.n_channels, len(dataset.classes))
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            self.network_ = CausalFCN(arch)
+        self.history_ = train_network(self.network_, self._normalise(X, lengths), lengths,
+                                      dataset.labels, self.params.training(), seed, progress)
+        self.training_info_ = {
+            "seed": int(seed), "episodes": len(dataset), "epochs": self.history_.epochs,
+            "best_epoch": self.history_.best_epoch,
+            "best_val_loss": float(min(self.history_.val_loss)),
+            "seconds": round(time.perf_counter() - started, 3),
+        }
+        return self
+
+    # ---------------------------------------------------------------------------- inference
+    def predict_proba(self, X: Any, lengths: Any | None = None) -> np.ndarray:
+        """L at the end of each given prefix: (cases, classes). ``X`` a Dataset or an array
+        (cases, channels, time) with ``lengths`` (None: the whole time axis)."""
+        xs, lens = self._inputs(X, lengths)
+        out = np.empty((len(lens), len(self.classes_)), dtype=np.float32)
+        for rows, beliefs in self._batched_beliefs(xs, lens):
+            out[rows] = beliefs[np.arange(len(rows)), lens[rows] - 1]
+        return out
+
+    def predict(self, X: Any, lengths: Any | None = None) -> np.ndarray:
+        """Index into ``classes_`` of the most likely task for each prefix."""
+        return np.argmax(self.predict_proba(X, lengths), axis=1)
+
+    def belief_trajectories(self, X: Any, lengths: Any | None = None) -> list[np.ndarray]:
+        """L(t) at every slot: one (length_i, classes) float32 array per case."""
+        xs, lens = self._inputs(X, lengths)
+        out: list[np.ndarray] = [np.empty(0)] * len(lens)
+        for rows, beliefs in self._batched_beliefs(xs, lens):
+            for j, row in enumerate(rows):
+                out[row] = beliefs[j, : lens[row]].copy()
+        return out
+
+    def stream(self, n_streams: int = 1) -> StreamingRecognizer:
+        """A slot-by-slot recogniser for ``n_streams`` streams with the same outputs."""
+        return StreamingRecognizer(self._stream_weights(), n_streams)
+
+    # --------------------------------------------------------------------------- model files
+    def save(self, path: str | Path) -> None:
+        net = self._require_fitted()
+        meta = {
+            "architecture": {**self.params.to_dict(), "n_channels": len(self.channels_),
+                             "n_classes": len(self.classes_)},
+            "params": self.params.to_dict(),
+            "classes": list(self.classes_), "channels": list(self.channels_),
+            "normalisation": {"mean": self.mean_.tolist(), "std": self.std_.tolist()},
+            "training": self.training_info_,
+        }
+        write_model_file(path, net.state_dict(), meta)
+
+    @classmethod
+    def load(cls, path: str | Path) -> IntentRecognizer:
+        tensors, meta = read_model_file(path)
+        try:
+            params = IntentParams.from_dict(require(meta, "params", dict, path))
+        except (IntentParamError, TypeError) as exc:
+            raise ModelFileError(f"{path}: field 'params' is not valid ({exc})") from None
+        classes = [str(c) for c in require(meta, "classes", list, path)]
+        channels = [str(c) for c in require(meta, "channels", list, path)]
+        norm = require(meta, "normalisation", dict, path)
+        if len(classes) < 2 or len(channels) < 1:
+            raise ModelFileError(f"{path}: needs >= 2 classes and >= 1 channel, got "
+                                 f"{len(classes)} and {len(channels)}")
+        arch = require(meta, "architecture", dict, path)
+        if arch.get("n_channels") != len(channels) or arch.get("n_classes") != len(classes):
+            raise ModelFileError(f"{path}: the architecture's n_channels/n_classes do not match "
+                                 f"its {len(channels)} channels and {len(classes)} classes")
+        model = cls(params)
+        model.classes_, model.channels_ = tuple(classes), tuple(channels)
+        model.mean_ = float_vector(norm, "mean", len(channels), path).astype(np.float32)
+        model.std_ = float_vector(norm, "std", len(channels), path).astype(np.float32)
+        if np.any(model.std_ <= 0):
+            raise ModelFileError(f"{path}: field 'std' must be positive")
+        net = CausalFCN(params.architecture(len(channels), len(classes)))
+        check_state_dict(path, tensors, net.state_dict())
+        net.load_state_dict(tensors)
+        model.network_ = net.eval()
+        model.training_info_ = dict(meta.get("training") or {})
+        return model
+
+    # ------------------------------------------------------------------------------ helpers
+    def _require_fitted(self) -> CausalFCN:
+        if self.network_ is None:
+            raise ModeswitchError("the intent recogniser is not fitted; call fit() or load()")
+        return self.network_
+
+    def _inputs(self, X: Any, lengths: Any | None) -> tuple[np.ndarray, np.ndarray]:
+        self._require_fitted()
+        if isinstance(X, Dataset):
+            if lengths is not None:
+                raise ModeswitchError("pass lengths only with an array, not with a Dataset")
+            check_dataset_matches(X, self.channels_)
+            X, lengths = X.padded(np.float32)
+        xs, lens = as_batch(X, lengths, len(self.channels_))
+        return self._normalise(xs, lens), lens
+
+    def _normalise(self, X: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+        out = (X - self.mean_[None, :, None]) / self.std_[None, :, None]
+        out *= (np.arange(X.shape[2])[None, :] < lengths[:, None])[:, None, :]
+        return out.astype(np.float32, copy=False)
+
+    def _batched_beliefs(self, xs: np.ndarray, lens: np.ndarray):
+        """Yield (rows, beliefs (rows, time, classes)) in batches of similar length."""
+        net = self._require_fitted()
+        net.eval()
+        order = np.argsort(lens, kind="stable")
+        with torch.no_grad():
+            for start in range(0, len(order), _INFERENCE_BATCH):
+                rows = order[start:start + _INFERENCE_BATCH]
+                horizon = int(lens[rows].max())
+                logits = net(torch.from_numpy(xs[rows, :, :horizon]))
+                yield rows, torch.softmax(logits, dim=2).numpy()
+
+    def _stream_weights(self) -> StreamWeights:
+        net = self._require_fitted()
+        arch = net.arch
+
+        def array(t: torch.Tensor) -> np.ndarray:
+            return np.ascontiguousarray(t.detach().cpu().numpy(), dtype=np.float32)
+
+        return StreamWeights(
+            mean=self.mean_.astype(np.float32), scale=(1.0 / self.std_).astype(np.float32),
+            # (out, in, kernel) -> rows ordered tap-major, matching the (tap, in) stream window
+            conv_w=tuple(array(c.weight.permute(2, 1, 0).reshape(-1, c.out_channels))
+                         for c in net.convs),
+            conv_b=tuple(array(c.bias) for c in net.convs),
+            kernels=arch.kernel_sizes, dilations=arch.dilations,
+            dense_w=array(net.dense.weight.T), dense_b=array(net.dense.bias),
+            head_w=array(net.head.weight.T), head_b=array(net.head.bias),
+            negative_slope=float(arch.negative_slope),
+        )
+
+
+def channel_statistics(X: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-channel mean and std over the valid slots; a constant channel gets std 1."""
+    valid = np.arange(X.shape[2])[None, :] < lengths[:, None]
+    slots = X.transpose(1, 0, 2)[:, valid].astype(np.float64)  # (channels, valid slots)
+    mean = slots.mean(axis=1)
+    std = slots.std(axis=1)
+    std[~(std > 1e-8 * np.maximum(1.0, np.abs(mean)))] = 1.0
+    return mean.astype(np.float32), std.astype(np.float32)

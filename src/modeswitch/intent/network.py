@@ -1,0 +1,83 @@
+"""The causal fully convolutional network (FCN family) behind the intention recogniser.
+
+Causal convolutions (left padding only) make the feature at slot t depend on slots <= t, and the
+global average pooling of the prefix ending at t is the running mean of the features up to t. So
+one forward pass over a whole episode yields the class logits for every prefix length at once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+@dataclass(frozen=True)
+class Architecture:
+    """Everything needed to rebuild the network (stored in the model file)."""
+
+    n_channels: int
+    n_classes: int
+    filters: int = 128
+    kernel_sizes: tuple[int, ...] = (8, 5, 3)
+    dilations: tuple[int, ...] = (1, 1, 1)
+    dense_units: int = 128
+    negative_slope: float = 0.01
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "kernel_sizes", tuple(int(k) for k in self.kernel_sizes))
+        object.__setattr__(self, "dilations", tuple(int(d) for d in self.dilations))
+        if self.n_channels < 1 or self.n_classes < 2:
+            raise ValueError(f"need at least 1 channel and 2 classes, got {self.n_channels} "
+                             f"channels and {self.n_classes} classes")
+        if not self.kernel_sizes or len(self.kernel_sizes) != len(self.dilations):
+            raise ValueError(f"kernel_sizes {self.kernel_sizes} and dilations {self.dilations} "
+                             "must be non-empty and of equal length")
+        if min(self.kernel_sizes) < 1 or min(self.dilations) < 1:
+            raise ValueError("kernel sizes and dilations must be >= 1")
+        if self.filters < 1 or self.dense_units < 1:
+            raise ValueError("filters and dense_units must be >= 1")
+        if not 0.0 <= self.negative_slope < 1.0:
+            raise ValueError(f"negative_slope must be in [0, 1), got {self.negative_slope}")
+
+    @property
+    def receptive_field(self) -> int:
+        return 1 + sum((k - 1) * d for k, d in zip(self.kernel_sizes, self.dilations, strict=True))
+
+
+class CausalFCN(nn.Module):
+    """Causal conv layers + LeakyReLU, running-mean pooling, two dense layers.
+
+    ``forward`` maps normalised inputs (batch, channels, time) to logits (batch, time, classes):
+    the logits at index t classify the prefix of t + 1 slots. Softmax is applied by the caller
+    (cross-entropy on logits in training, softmax at inference).
+    """
+
+    def __init__(self, arch: Architecture) -> None:
+        super().__init__()
+        self.arch = arch
+        widths = [arch.n_channels] + [arch.filters] * len(arch.kernel_sizes)
+        self.convs = nn.ModuleList(
+            nn.Conv1d(widths[i], widths[i + 1], k, dilation=d)
+            for i, (k, d) in enumerate(zip(arch.kernel_sizes, arch.dilations, strict=True))
+        )
+        self.dense = nn.Linear(arch.filters, arch.dense_units)
+        self.head = nn.Linear(arch.dense_units, arch.n_classes)
+
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        """Per-slot conv features (batch, filters, time), each depending only on the past."""
+        h = x
+        for conv in self.convs:
+            left = (conv.kernel_size[0] - 1) * conv.dilation[0]
+            h = F.leaky_relu(conv(F.pad(h, (left, 0))), self.arch.negative_slope)
+        return h
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = self.features(x)
+        # float64 running sum: the streaming recogniser accumulates the same way, so both agree
+        count = torch.arange(1, h.shape[2] + 1, device=h.device, dtype=torch.float64)
+        pooled = (torch.cumsum(h.double(), dim=2) / count).to(h.dtype).transpose(1, 2)
+        z = F.leaky_relu(self.dense(pooled), self.arch.negative_slope)
+        return self.head(z)

@@ -1,0 +1,150 @@
+"""Training loop: Adam on the cross-entropy averaged over many prefix lengths per episode.
+
+One forward pass gives logits for every prefix; the loss of an episode is the mean cross-entropy
+over its prefixes of at least ``min_prefix_fraction`` of its length (padding masked out), so the
+single model learns every observation length. Early stopping on a stratified validation split
+restores the best weights after ``patience`` epochs without improvement.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm.auto import tqdm
+
+from modeswitch.intent.network import CausalFCN
+
+
+@dataclass(frozen=True)
+class TrainingParams:
+    batch_size: int = 64
+    learning_rate: float = 1e-3
+    max_epochs: int = 200
+    patience: int = 10
+    validation_fraction: float = 0.1
+    min_prefix_fraction: float = 0.05
+
+    def __post_init__(self) -> None:
+        if self.batch_size < 1 or self.max_epochs < 1 or self.patience < 1:
+            raise ValueError("batch_size, max_epochs and patience must be >= 1")
+        if not self.learning_rate > 0:
+            raise ValueError(f"learning_rate must be positive, got {self.learning_rate}")
+        if not 0.0 <= self.validation_fraction < 1.0:
+            raise ValueError(f"validation_fraction must be in [0, 1), got "
+                             f"{self.validation_fraction}")
+        if not 0.0 <= self.min_prefix_fraction <= 1.0:
+            raise ValueError(f"min_prefix_fraction must be in [0, 1], got "
+                             f"{self.min_prefix_fraction}")
+
+
+@dataclass
+class History:
+    train_loss: list[float] = field(default_factory=list)
+    val_loss: list[float] = field(default_factory=list)
+    best_epoch: int = 0
+
+    @property
+    def epochs(self) -> int:
+        return len(self.train_loss)
+
+
+def stratified_split(labels: np.ndarray, fraction: float,
+                     rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(train, validation) indices; each class with >= 2 cases gives about ``fraction`` of them."""
+    val: list[int] = []
+    for c in np.unique(labels):
+        members = rng.permutation(np.flatnonzero(labels == c))
+        n_val = round(fraction * len(members)) if len(members) >= 2 else 0
+        if fraction > 0 and len(members) >= 2:
+            n_val = max(1, n_val)
+        val.extend(members[:n_val].tolist())
+    val_idx = np.array(sorted(val), dtype=np.int64)
+    train_idx = np.setdiff1d(np.arange(len(labels)), val_idx)
+    return train_idx, val_idx
+
+
+def prefix_mask(lengths: torch.Tensor, time: int, min_fraction: float) -> torch.Tensor:
+    """(batch, time) float mask of the prefixes that enter the loss."""
+    start = torch.clamp(torch.ceil(lengths.double() * min_fraction).long() - 1, min=0)
+    t = torch.arange(time)[None, :]
+    return ((t >= start[:, None]) & (t < lengths[:, None])).float()
+
+
+def prefix_loss(net: CausalFCN, x: torch.Tensor, lengths: torch.Tensor, y: torch.Tensor,
+                min_fraction: float) -> torch.Tensor:
+    """Mean over episodes of the mean cross-entropy over each episode's prefixes."""
+    time = int(lengths.max())
+    logits = net(x[:, :, :time])
+    ce = F.cross_entropy(logits.transpose(1, 2), y[:, None].expand(-1, time), reduction="none")
+    mask = prefix_mask(lengths, time, min_fraction)
+    return ((ce * mask).sum(1) / mask.sum(1)).mean()
+
+
+def length_batches(indices: np.ndarray, lengths: np.ndarray, batch_size: int,
+                   rng: np.random.Generator, jitter: float = 0.1) -> list[np.ndarray]:
+    """Shuffled batches of similar length: little padding, different batches every epoch.
+
+    Episodes are sorted by length times a random factor in [1 - jitter, 1 + jitter], cut into
+    batches, and the batches shuffled.
+    """
+    keys = lengths[indices] * rng.uniform(1 - jitter, 1 + jitter, len(indices))
+    ordered = indices[np.argsort(keys, kind="stable")]
+    batches = [ordered[i:i + batch_size] for i in range(0, len(ordered), batch_size)]
+    return [batches[i] for i in rng.permutation(len(batches))]
+
+
+def _mean_loss(net: CausalFCN, x: torch.Tensor, lengths: torch.Tensor, y: torch.Tensor,
+               params: TrainingParams) -> float:
+    net.eval()
+    total = 0.0
+    order = torch.argsort(lengths)
+    with torch.no_grad():
+        for start in range(0, len(y), params.batch_size):
+            sl = order[start:start + params.batch_size]
+            loss = prefix_loss(net, x[sl], lengths[sl], y[sl], params.min_prefix_fraction)
+            total += float(loss) * len(sl)
+    return total / len(y)
+
+
+def train_network(net: CausalFCN, x: np.ndarray, lengths: np.ndarray, y: np.ndarray,
+                  params: TrainingParams, seed: int, progress: bool = True) -> History:
+    """Train ``net`` in place on normalised inputs; returns the loss history."""
+    rng = np.random.default_rng(seed)
+    train_idx, val_idx = stratified_split(y, params.validation_fraction, rng)
+    xt, lt, yt = (torch.from_numpy(a) for a in (x, lengths, y))
+    optimiser = torch.optim.Adam(net.parameters(), lr=params.learning_rate)
+    history = History()
+    best = (math.inf, copy.deepcopy(net.state_dict()))
+    stale = 0
+    bar = tqdm(range(params.max_epochs), desc="intent train", unit="epoch", disable=not progress,
+               leave=False)
+    for epoch in bar:
+        net.train()
+        losses = []
+        for batch_idx in length_batches(train_idx, lengths, params.batch_size, rng):
+            batch = torch.from_numpy(batch_idx)
+            loss = prefix_loss(net, xt[batch], lt[batch], yt[batch], params.min_prefix_fraction)
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+            losses.append(float(loss.detach()) * len(batch))
+        history.train_loss.append(sum(losses) / len(train_idx))
+        monitor_idx = val_idx if len(val_idx) else train_idx
+        monitor = _mean_loss(net, xt[monitor_idx], lt[monitor_idx], yt[monitor_idx], params)
+        history.val_loss.append(monitor)
+        bar.set_postfix(loss=f"{history.train_loss[-1]:.4f}", val=f"{monitor:.4f}")
+        if monitor < best[0]:
+            best, stale, history.best_epoch = (monitor, copy.deepcopy(net.state_dict())), 0, epoch
+        else:
+            stale += 1
+            if stale >= params.patience:
+                break
+    bar.close()
+    net.load_state_dict(best[1])
+    net.eval()
+    return history

@@ -1,0 +1,65 @@
+"""``modeswitch intent train / eval / plot`` end to end on a small data set file."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from modeswitch.cli import main
+from modeswitch.data import Dataset, Episode
+
+FAST = ["--filters", "8", "--batch-size", "8", "--epochs", "3", "--no-progress"]
+
+
+@pytest.fixture(scope="module")
+def data_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    rng = np.random.default_rng(0)
+    episodes = []
+    for i in range(12):
+        n = int(rng.integers(15, 25))
+        k = rng.standard_normal((2, n)) + (i % 3)
+        episodes.append(Episode(label="abc"[i % 3], k=k, t=0.02 * np.arange(n), slot_period_s=0.02))
+    path = tmp_path_factory.mktemp("data") / "set.npz"
+    Dataset(episodes, ("u", "w"), ("a", "b", "c")).save(path)
+    return path
+
+
+def test_train_then_eval_the_model(data_file: Path, tmp_path: Path,
+                                   capsys: pytest.CaptureFixture[str]) -> None:
+    model = tmp_path / "m.safetensors"
+    assert main(["intent", "train", "--data", str(data_file), "--out", str(model), *FAST]) == 0
+    assert model.is_file()
+    capsys.readouterr()
+    assert main(["intent", "eval", "--data", str(data_file), "--model", str(model), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["mode"] == "model" and len(result["accuracy_mean"]) == 10
+    assert all(0.0 <= a <= 1.0 for a in result["accuracy_mean"])
+
+
+def test_cross_validation_writes_results_curve_and_plot(data_file: Path, tmp_path: Path) -> None:
+    results, curve, png = tmp_path / "r.json", tmp_path / "eps_c.json", tmp_path / "acc.png"
+    assert main(["intent", "eval", "--data", str(data_file), "--folds", "3", "--out", str(results),
+                 "--curve-out", str(curve), *FAST]) == 0
+    saved = json.loads(results.read_text())
+    assert saved["mode"] == "cross-validation" and len(saved["accuracy_per_fold"]) == 3
+    eps_c = json.loads(curve.read_text())
+    assert eps_c["name"] == "eps_c" and len(eps_c["error_std"]) == 10
+    assert main(["intent", "plot", "--results", str(results), str(curve), "--out", str(png)]) == 0
+    assert png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_user_errors_exit_2_with_a_message(data_file: Path, tmp_path: Path,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"not a model")
+    assert main(["intent", "eval", "--data", str(data_file), "--model", str(bad)]) == 2
+    assert "bad.safetensors" in capsys.readouterr().err
+    assert main(["intent", "eval", "--data", str(data_file), "--folds", "5", *FAST]) == 2
+    assert "folds" in capsys.readouterr().err
+    assert main(["intent", "train", "--data", str(data_file), "--out", str(bad),
+                 "--kernels", "3,x"]) == 2
+    assert main(["intent", "plot", "--results", str(tmp_path / "none.json"),
+                 "--out", str(tmp_path / "p.png")]) == 2

@@ -1,0 +1,134 @@
+"""Intent model files: round trip, and clear errors for truncated, corrupt or mismatched files."""
+
+from __future__ import annotations
+
+import json
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import save as save_safetensors
+
+from modeswitch.data import Dataset, Episode
+from modeswitch.errors import ModelFileError
+from modeswitch.intent import IntentParams, IntentRecognizer
+
+
+def tiny_dataset() -> Dataset:
+    rng = np.random.default_rng(0)
+    episodes = [Episode(label=str(i % 2), k=rng.standard_normal((3, 12)) + i % 2,
+                        t=0.01 * np.arange(12), slot_period_s=0.01) for i in range(8)]
+    return Dataset(episodes, ("x", "y", "z"), ("0", "1"))
+
+
+@pytest.fixture(scope="module")
+def model() -> IntentRecognizer:
+    params = IntentParams(filters=4, dense_units=4, kernel_sizes=(3, 2), dilations=(1, 2),
+                          max_epochs=1)
+    return IntentRecognizer(params).fit(tiny_dataset(), seed=0)
+
+
+@pytest.fixture()
+def saved(model: IntentRecognizer, tmp_path: Path) -> Path:
+    path = tmp_path / "intent.safetensors"
+    model.save(path)
+    return path
+
+
+def _rewrite(path: Path, edit_meta=None, edit_tensors=None) -> None:
+    """Rewrite a model file with its JSON and/or tensors changed."""
+    data = path.read_bytes()
+    (n,) = struct.unpack("<Q", data[:8])
+    meta = json.loads(json.loads(data[8:8 + n])["__metadata__"]["modeswitch_intent"])
+    from safetensors.torch import load
+    tensors = load(data)
+    if edit_meta:
+        edit_meta(meta)
+    if edit_tensors:
+        edit_tensors(tensors)
+    path.write_bytes(save_safetensors(tensors, metadata={"modeswitch_intent": json.dumps(meta)}))
+
+
+def test_round_trip_keeps_everything(model: IntentRecognizer, saved: Path) -> None:
+    loaded = IntentRecognizer.load(saved)
+    data = tiny_dataset()
+    np.testing.assert_array_equal(loaded.predict_proba(data), model.predict_proba(data))
+    assert loaded.classes_ == model.classes_ and loaded.channels_ == model.channels_
+    assert loaded.params == model.params
+    np.testing.assert_array_equal(loaded.mean_, model.mean_)
+
+
+def test_the_file_is_plain_safetensors_with_a_json_description(saved: Path) -> None:
+    data = saved.read_bytes()
+    (n,) = struct.unpack("<Q", data[:8])
+    meta = json.loads(json.loads(data[8:8 + n])["__metadata__"]["modeswitch_intent"])
+    assert meta["format"] == "modeswitch-intent" and meta["format_version"] == 1
+    assert meta["classes"] == ["0", "1"] and meta["channels"] == ["x", "y", "z"]
+    assert len(meta["normalisation"]["mean"]) == 3
+
+
+def test_missing_file(tmp_path: Path) -> None:
+    with pytest.raises(ModelFileError, match="no such model file"):
+        IntentRecognizer.load(tmp_path / "nothing.safetensors")
+
+
+@pytest.mark.parametrize("keep", [0, 5, 40, -10])
+def test_truncated_file(saved: Path, keep: int) -> None:
+    data = saved.read_bytes()
+    saved.write_bytes(data[:keep])
+    with pytest.raises(ModelFileError, match=str(saved.name)):
+        IntentRecognizer.load(saved)
+
+
+def test_foreign_file(tmp_path: Path) -> None:
+    path = tmp_path / "foreign.safetensors"
+    path.write_bytes(save_safetensors({"w": torch.zeros(2)}))
+    with pytest.raises(ModelFileError, match="missing or not valid JSON"):
+        IntentRecognizer.load(path)
+    path.write_bytes(b"PK\x03\x04 this is a zip, not a model" * 4)
+    with pytest.raises(ModelFileError, match="not a modeswitch intent model"):
+        IntentRecognizer.load(path)
+
+
+def test_corrupt_json(saved: Path) -> None:
+    data = bytearray(saved.read_bytes())
+    start = data.index(b'"modeswitch_intent":"{') + len(b'"modeswitch_intent":"')
+    data[start:start + 1] = b"@"  # the description's opening brace
+    saved.write_bytes(bytes(data))
+    with pytest.raises(ModelFileError, match="not valid JSON"):
+        IntentRecognizer.load(saved)
+
+
+@pytest.mark.parametrize("edit,message", [
+    (lambda m: m.update(format_version=99), "newer"),
+    (lambda m: m.update(format="something-else"), "format"),
+    (lambda m: m.pop("classes"), "'classes' is missing"),
+    (lambda m: m["normalisation"].update(mean=[0.0, 1.0]), "'mean' must hold 3"),
+    (lambda m: m["normalisation"].update(std=[1.0, 0.0, 1.0]), "'std' must be positive"),
+    (lambda m: m["params"].update(filters=8), "weight .* has shape"),
+    (lambda m: m["params"].update(bogus=1), "'params' is not valid"),
+    (lambda m: m.update(channels=["x", "y"]), "n_channels"),
+])
+def test_mismatched_description(saved: Path, edit, message: str) -> None:
+    _rewrite(saved, edit_meta=edit)
+    with pytest.raises(ModelFileError, match=message):
+        IntentRecognizer.load(saved)
+
+
+@pytest.mark.parametrize("edit,message", [
+    (lambda t: t.pop("head.bias"), "missing"),
+    (lambda t: t.update({"head.bias": torch.zeros(3)}), "shape"),
+    (lambda t: t.update({"head.bias": torch.zeros(2, dtype=torch.float64)}), "dtype"),
+    (lambda t: t.update({"head.bias": torch.full((2,), float("nan"))}), "NaN"),
+])
+def test_mismatched_weights(saved: Path, edit, message: str) -> None:
+    _rewrite(saved, edit_tensors=edit)
+    with pytest.raises(ModelFileError, match=message):
+        IntentRecognizer.load(saved)
+
+
+def test_save_is_atomic_and_overwrites(model: IntentRecognizer, saved: Path) -> None:
+    model.save(saved)
+    assert [p.name for p in saved.parent.iterdir()] == [saved.name]

@@ -1,0 +1,190 @@
+"""The intention recogniser: learning, streaming equals batch, determinism, checks at the door."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from modeswitch.data import Dataset, Episode
+from modeswitch.errors import ModeswitchError
+from modeswitch.intent import (
+    IntentParamError,
+    IntentParams,
+    IntentRecognizer,
+    accuracy_at_observation,
+    cross_validate,
+    prefix_lengths,
+    stratified_folds,
+)
+
+SMALL = IntentParams(filters=16, dense_units=16, batch_size=16, max_epochs=60, patience=10)
+
+
+def curves(n_per_class: int = 20, n_classes: int = 3, n_channels: int = 4, seed: int = 0,
+           lengths: tuple[int, int] = (40, 60), onset: float = 0.3) -> Dataset:
+    """Noisy multichannel curves whose classes differ only after ``onset`` of each episode."""
+    rng = np.random.default_rng(seed)
+    episodes = []
+    for c in range(n_classes):
+        for _ in range(n_per_class):
+            n = int(rng.integers(lengths[0], lengths[1] + 1))
+            u = np.linspace(0.0, 1.0, n)
+            base = np.stack([np.sin(2 * np.pi * (u + ch / n_channels)) for ch in range(n_channels)])
+            bump = np.where(u > onset, np.sin(np.pi * (u - onset) / (1 - onset)), 0.0)
+            signature = 2.0 * np.cos(np.arange(n_channels) * (c + 1))[:, None]
+            k = base + bump[None, :] * signature + 0.3 * rng.standard_normal(base.shape)
+            episodes.append(Episode(label=f"class{c}", k=k, t=0.01 * np.arange(n),
+                                    slot_period_s=0.01))
+    return Dataset(episodes, tuple(f"ch{i}" for i in range(n_channels)),
+                   tuple(f"class{c}" for c in range(n_classes)))
+
+
+@pytest.fixture(scope="module")
+def trained() -> IntentRecognizer:
+    return IntentRecognizer(SMALL).fit(curves(), seed=0)
+
+
+def test_learns_well_above_chance_once_classes_differ(trained: IntentRecognizer) -> None:
+    test = curves(seed=1)
+    acc = accuracy_at_observation(trained.belief_trajectories(test), test.labels, (20, 60, 100))
+    assert acc[1] >= 0.9 and acc[2] >= 0.9  # chance is 1/3
+    assert acc[0] < 0.7  # at 20 % the classes are identical: nothing to learn
+
+
+def test_predict_proba_is_the_belief_at_the_prefix_end(trained: IntentRecognizer) -> None:
+    test = curves(n_per_class=3, seed=2)
+    X, lengths = test.padded()
+    cut = np.maximum(1, lengths // 2)
+    proba = trained.predict_proba(X, cut)
+    beliefs = trained.belief_trajectories(test)
+    np.testing.assert_allclose(proba, [b[n - 1] for b, n in zip(beliefs, cut, strict=True)],
+                               atol=1e-6)
+    np.testing.assert_allclose(proba.sum(axis=1), 1.0, atol=1e-5)
+    assert [len(b) for b in beliefs] == lengths.tolist()
+
+
+@pytest.mark.parametrize("kernels,dilations", [((8, 5, 3), (1, 1, 1)), ((3, 3), (2, 4))])
+def test_streaming_equals_batch_on_every_prefix(kernels: tuple[int, ...],
+                                                 dilations: tuple[int, ...]) -> None:
+    data = curves(n_per_class=4, lengths=(30, 300))
+    params = IntentParams(filters=16, dense_units=8, kernel_sizes=kernels, dilations=dilations,
+                          max_epochs=2)
+    model = IntentRecognizer(params).fit(data, seed=3)
+    X, lengths = data.padded()
+    beliefs = model.belief_trajectories(data)
+    stream = model.stream(len(data))
+    worst = 0.0
+    for t in range(X.shape[2]):
+        out = stream.update(X[:, :, t])
+        live = np.flatnonzero(lengths > t)
+        worst = max(worst, float(np.abs(out[live] - np.stack([beliefs[i][t] for i in live])).max()))
+    assert worst < 1e-5
+
+
+def test_stream_reset_restarts_one_stream_only(trained: IntentRecognizer) -> None:
+    data = curves(n_per_class=1)
+    X, _ = data.padded()
+    stream = trained.stream(2)
+    for t in range(10):
+        stream.update(np.stack([X[0, :, t], X[1, :, t]]))
+    stream.reset(1)
+    assert stream.slots_seen.tolist() == [10, 0]
+    out = stream.update(np.stack([X[0, :, 10], X[1, :, 0]]))
+    np.testing.assert_allclose(out[1], trained.belief_trajectories(X[1:2], [1])[0][0], atol=1e-5)
+    np.testing.assert_allclose(out[0], trained.belief_trajectories(X[0:1], [11])[0][10], atol=1e-5)
+
+
+def test_same_seed_same_model_different_seed_different_model() -> None:
+    data = curves(n_per_class=6)
+    params = IntentParams(filters=8, dense_units=8, batch_size=8, max_epochs=3)
+    a = IntentRecognizer(params).fit(data, seed=5).predict_proba(data)
+    b = IntentRecognizer(params).fit(data, seed=5).predict_proba(data)
+    c = IntentRecognizer(params).fit(data, seed=6).predict_proba(data)
+    np.testing.assert_array_equal(a, b)
+    assert np.abs(a - c).max() > 1e-4
+
+
+def test_normalisation_is_fitted_on_the_training_data_only() -> None:
+    data = curves(n_per_class=4)
+    model = IntentRecognizer(IntentParams(filters=4, dense_units=4, max_epochs=1)).fit(data)
+    slots = np.concatenate([e.k for e in data.episodes], axis=1)
+    np.testing.assert_allclose(model.mean_, slots.mean(axis=1), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(model.std_, slots.std(axis=1), rtol=1e-4)
+
+
+def test_cross_validation_folds_are_stratified_and_disjoint() -> None:
+    labels = np.repeat([0, 1, 2], [10, 12, 8])
+    folds = stratified_folds(labels, 5, seed=0)
+    assert sorted(np.concatenate(folds).tolist()) == list(range(30))
+    for fold in folds:
+        assert np.bincount(labels[fold], minlength=3).min() >= 1
+    with pytest.raises(ModeswitchError, match="folds"):
+        stratified_folds(labels, 9, seed=0)
+
+
+def test_cross_validate_reports_every_observation_length() -> None:
+    data = curves(n_per_class=6, n_classes=2)
+    params = IntentParams(filters=8, dense_units=8, batch_size=8, max_epochs=2)
+    result = cross_validate(data, params, folds=3, seed=0, progress=False)
+    assert result.accuracy.shape == (3, 10)
+    curve = result.error_curve()
+    assert set(curve) == {"name", "observation_pct", "error_mean", "error_std", "source"}
+    assert curve["name"] == "eps_c" and curve["observation_pct"][-1] == 100
+    np.testing.assert_allclose(curve["error_mean"], 1 - result.accuracy.mean(axis=0), atol=1e-6)
+
+
+def test_prefix_lengths_cut_each_episode_at_its_own_length() -> None:
+    cuts = prefix_lengths(np.array([10, 331, 1]), (10, 50, 100))
+    assert cuts.tolist() == [[1, 5, 10], [34, 166, 331], [1, 1, 1]]
+
+
+def test_any_channel_and_class_count_works() -> None:
+    data = curves(n_per_class=3, n_classes=5, n_channels=1, lengths=(8, 20))
+    model = IntentRecognizer(IntentParams(filters=4, dense_units=4, max_epochs=1)).fit(data)
+    assert model.predict_proba(data).shape == (15, 5)
+
+
+@pytest.mark.parametrize("X,lengths,message", [
+    (np.zeros((2, 4)), None, "dimension"),
+    (np.zeros((2, 3, 10)), None, "3 channels"),
+    (np.full((1, 4, 10), np.nan), None, "NaN"),
+    (np.zeros((2, 4, 10)), [5, 11], r"\[1, 10\]"),
+    (np.zeros((2, 4, 10)), [5], "shape"),
+    (np.zeros((2, 4, 10)), [2.5, 3], "integers"),
+    (np.array([[["a"] * 10] * 4]), None, "real numbers"),
+])
+def test_bad_inputs_are_rejected_at_the_door(trained: IntentRecognizer, X: np.ndarray,
+                                             lengths: list | None, message: str) -> None:
+    with pytest.raises(ModeswitchError, match=message):
+        trained.predict_proba(X, lengths)
+
+
+def test_nan_after_the_prefix_is_ignored(trained: IntentRecognizer) -> None:
+    X = np.zeros((1, 4, 10), dtype=np.float32)
+    X[0, :, 6:] = np.nan
+    assert np.isfinite(trained.predict_proba(X, [6])).all()
+
+
+def test_bad_stream_slots_are_rejected(trained: IntentRecognizer) -> None:
+    stream = trained.stream(3)
+    with pytest.raises(ModeswitchError, match=r"\(3, 4\)"):
+        stream.update(np.zeros((3, 5)))
+    with pytest.raises(ModeswitchError, match="NaN"):
+        stream.update(np.full((3, 4), np.inf))
+    with pytest.raises(ModeswitchError, match="stream_index"):
+        stream.reset(3)
+
+
+def test_dataset_with_other_channels_is_rejected(trained: IntentRecognizer) -> None:
+    other = curves(n_per_class=2, n_channels=5)
+    with pytest.raises(ModeswitchError, match="channels"):
+        trained.belief_trajectories(other)
+
+
+def test_invalid_hyper_parameters_are_rejected() -> None:
+    with pytest.raises(IntentParamError, match="kernel_sizes"):
+        IntentParams(kernel_sizes=(8, 5), dilations=(1,))
+    with pytest.raises(IntentParamError, match="learning_rate"):
+        IntentParams(learning_rate=0.0)
+    with pytest.raises(ModeswitchError, match="not fitted"):
+        IntentRecognizer().predict_proba(np.zeros((1, 4, 5)))

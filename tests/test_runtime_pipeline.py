@@ -1,0 +1,243 @@
+"""The per-slot runtime: fail-safe fallbacks, hold/extrapolate, rate limits, the real Panda."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from modeswitch.runtime import (
+    AUTO,
+    TELE,
+    BernoulliLoss,
+    ChannelConfig,
+    PacketChannel,
+    RuntimeConfig,
+    RuntimeParameterError,
+    run_control_loop,
+)
+from modeswitch.runtime.pipeline import Packet, Teleoperator
+
+CHANNELS = tuple(f"{p}{i}" for p in "qv" for i in range(1, 8))
+K = 3
+LIMITS = (50.0,) * 7
+
+
+class UniformRecogniser:
+    """Beliefs favouring class 0 with a fixed confidence; raises at chosen slots."""
+
+    def __init__(self, n, raise_at=(), lead=0):
+        self.n, self.raise_at, self.lead, self.slot = n, set(raise_at), lead, 0
+
+    def reset(self, stream_index=None):
+        self.slot = 0
+
+    def update(self, k_t):
+        self.slot += 1
+        if self.slot - 1 in self.raise_at:
+            raise RuntimeError("boom")
+        out = np.full((self.n, K), 0.1, dtype=np.float32)
+        out[:, self.lead if np.isscalar(self.lead) else 0] = 0.8
+        return out
+
+
+class LinePredictor:
+    """Continues each joint at its last rate: a smooth, valid plan."""
+
+    channels_ = tuple(f"q{i}" for i in range(1, 8))
+
+    def __init__(self, horizon=20):
+        self.horizon = horizon
+
+    def predict_many(self, prefixes, labels, horizons=None):
+        return [p[:7, -1:] + (p[:7, -1:] - p[:7, -2:-1]) * np.arange(1, self.horizon + 1)
+                for p in prefixes]
+
+
+def commands(length=60, n=1):
+    t = np.arange(length) * 0.01
+    q = 0.1 * np.sin(t[None, :] * np.arange(1, 8)[:, None]) + 0.3
+    v = np.gradient(q, 0.01, axis=1)
+    return [np.concatenate([q, v]) for _ in range(n)]
+
+
+def channels(n=1, loss=0.0, **kw):
+    return [PacketChannel(ChannelConfig(loss=BernoulliLoss(loss), **kw), seed=i) for i in range(n)]
+
+
+def config(**kw):
+    base = dict(reference_length=60.0, joint_velocity_limits=LIMITS, stall_budget_s=float("inf"))
+    return RuntimeConfig(**{**base, **kw})
+
+
+def always_switch(obs):
+    return ((obs[:, -1] == TELE) & (obs[:, -2] >= 0.2)).astype(np.int64)
+
+
+def kinds(result):
+    return [e.kind for e in result.events]
+
+
+def test_bad_inputs_mid_stream_are_logged_and_fall_back():
+    rows = list(commands()[0].T)
+    rows[20] = rows[20].copy()
+    rows[20][3] = np.nan
+    rows[30] = None
+    rows[40] = np.zeros(5)
+    rows[45] = "not a command"
+    result = run_control_loop([rows], channels(), UniformRecogniser(1), always_switch,
+                              LinePredictor(), CHANNELS, K, config())[0]
+    bad = [(e.slot, e.message) for e in result.events if e.kind == "bad_input"]
+    assert [s for s, _ in bad] == [20, 30, 40, 45]
+    assert "NaN" in bad[0][1] and "missing" in bad[1][1] and "shape" in bad[2][1]
+    assert result.slots == 60
+    for slot in (21, 31, 41, 46):  # the slot after a bad input is teleoperated
+        assert result.mode[slot] == TELE
+    assert not result.sent[[20, 30, 40, 45]].any()  # nothing valid to send
+    assert np.all(np.isfinite(result.q_targets))
+
+
+def test_model_errors_fall_back_and_the_loop_goes_on():
+    def flaky_policy(obs):
+        flaky_policy.calls += 1
+        if flaky_policy.calls == 30:
+            raise ValueError("policy exploded")
+        return always_switch(obs)
+
+    flaky_policy.calls = 0
+    result = run_control_loop(commands(), channels(), UniformRecogniser(1, raise_at=(25,)),
+                              flaky_policy, LinePredictor(), CHANNELS, K, config())[0]
+    errors = [(e.slot, e.message) for e in result.events if e.kind == "model_error"]
+    assert [m.split(":")[0] for _, m in errors] == ["recogniser", "policy"]
+    assert result.mode[26] == TELE
+    assert result.slots == 60
+
+
+def test_predictor_failure_returns_the_operator_to_teleoperation():
+    class Broken(LinePredictor):
+        def predict_many(self, prefixes, labels, horizons=None):
+            return [np.full((7, 5), np.nan)]
+
+    result = run_control_loop(commands(), channels(), UniformRecogniser(1), always_switch,
+                              Broken(), CHANNELS, K, config())[0]
+    assert "prediction_error" in kinds(result)
+    first = next(e for e in result.events if e.kind == "prediction_error")
+    assert result.mode[first.slot + 1] == TELE and result.sent[first.slot + 1]
+    assert np.all(result.robot_mode == TELE)
+
+
+def test_stall_falls_back_with_an_injected_clock():
+    ticks = iter(np.cumsum([0.0] + [0.001, 0.0] * 200).tolist())
+    stalled = {"slot": 0}
+
+    def clock():
+        value = next(ticks)
+        stalled["slot"] += 1
+        return value + (1.0 if stalled["slot"] == 2 * 35 else 0.0)
+
+    result = run_control_loop(commands(), channels(), UniformRecogniser(1), always_switch,
+                              LinePredictor(), CHANNELS, K, config(stall_budget_s=0.01),
+                              clock=clock)[0]
+    stall = [e.slot for e in result.events if e.kind == "stall"]
+    assert stall == [34]
+    assert result.mode[35] == TELE
+
+
+def test_switch_stops_packets_and_error_detection_falls_back():
+    class Drifting(UniformRecogniser):
+        def update(self, k_t):
+            out = super().update(k_t)
+            if self.slot > 40:
+                out[:] = [0.1, 0.8, 0.1]
+            return out
+
+    once = {"done": False}
+
+    def switch_once(obs):
+        go = (obs[:, -1] == TELE) & (obs[:, -2] >= 0.2) & (not once["done"])
+        once["done"] |= bool(go.any())
+        return go.astype(np.int64)
+
+    result = run_control_loop(commands(), channels(), Drifting(1), switch_once, LinePredictor(),
+                              CHANNELS, K, config())[0]
+    switch = next(e.slot for e in result.events if e.kind == "switch")
+    fallback = next(e.slot for e in result.events if e.kind == "detection_fallback")
+    assert fallback == 40  # the first slot whose belief moved away from intention 0
+    assert not result.sent[switch + 1:fallback + 1].any()
+    assert result.sent[fallback + 1:].all()
+    assert result.robot_mode[switch] == AUTO and result.robot_mode[fallback + 1] == TELE
+
+
+def test_hold_and_extrapolate_over_lost_packets_and_rate_limit():
+    q0 = np.zeros(7)
+    limits = (1.0,) * 7
+    robot = Teleoperator(CHANNELS, q0, config(lost_packet="extrapolate",
+                                              joint_velocity_limits=limits))
+    k = np.concatenate([np.full(7, 0.005), np.full(7, 0.5)])
+    robot.receive([Packet(0, k, TELE, -1)])
+    first = robot.target()
+    assert np.allclose(first, 0.005)
+    robot.receive([])
+    assert np.allclose(robot.target(), 0.005 + 0.5 * 0.01)  # extrapolated one slot
+    far = np.concatenate([np.full(7, 1.0), np.zeros(7)])
+    robot.receive([Packet(2, far, TELE, -1)])
+    jump = robot.target()
+    assert np.allclose(jump - (0.005 + 0.005), 0.01)  # at most 1 rad/s x 10 ms
+    hold = Teleoperator(CHANNELS, q0, config())
+    hold.receive([Packet(0, k, TELE, -1)])
+    hold.target()
+    hold.receive([])
+    assert np.allclose(hold.target(), 0.005)
+
+
+def test_lost_switch_command_leaves_the_robot_holding():
+    lossy = channels(loss=1.0)
+    result = run_control_loop(commands(), lossy, UniformRecogniser(1), always_switch,
+                              LinePredictor(), CHANNELS, K, config())[0]
+    assert np.all(result.robot_mode == TELE)
+    assert lossy[0].stats.sent == result.packets_sent == int(result.sent.sum())
+    assert lossy[0].stats.lost == result.packets_sent
+
+
+def test_sessions_in_lockstep_match_sessions_alone():
+    cmds = commands(n=3)
+    cmds[1] = cmds[1][:, :45]
+    together = run_control_loop(cmds, channels(3, loss=0.3, latency_slots=1), UniformRecogniser(3),
+                                always_switch, LinePredictor(), CHANNELS, K, config())
+    for i in range(3):
+        alone = run_control_loop([cmds[i]], [channels(3, loss=0.3, latency_slots=1)[i]],
+                                 UniformRecogniser(1), always_switch, LinePredictor(), CHANNELS,
+                                 K, config())[0]
+        assert np.array_equal(together[i].sent, alone.sent)
+        assert np.array_equal(together[i].delivered, alone.delivered)
+        assert np.allclose(together[i].q_targets, alone.q_targets)
+
+
+def test_bad_configuration_is_a_clear_error():
+    with pytest.raises(RuntimeParameterError, match="lost_packet"):
+        RuntimeConfig(lost_packet="guess")
+    with pytest.raises(RuntimeParameterError, match="one channel per session"):
+        run_control_loop(commands(n=2), channels(1), UniformRecogniser(2), always_switch, None,
+                         CHANNELS, K, config())
+    with pytest.raises(RuntimeParameterError, match="joint_velocity_limits"):
+        Teleoperator(CHANNELS, np.zeros(7), config(joint_velocity_limits=(1.0, 1.0)))
+
+
+def test_real_panda_executes_a_short_teleoperated_session():
+    pytest.importorskip("pybullet")
+    from modeswitch.data import Episode
+    from modeswitch.data.format import PANDA_CHANNELS as names
+    from modeswitch.runtime import PandaSessionExecutor
+    from modeswitch.testbed.panda import REST_POSE
+
+    length = 40
+    q = np.asarray(REST_POSE)[:, None] + 0.05 * np.sin(np.linspace(0, 1, length))[None, :]
+    v = np.gradient(q, 0.01, axis=1)
+    k = np.concatenate([q, v, np.zeros((13, length))])
+    episode = Episode("a", k, np.arange(length) * 0.01, 0.01, ee=np.zeros((3, length)),
+                      pen_down=np.ones(length, dtype=bool))
+    result = run_control_loop([k], channels(), UniformRecogniser(1), lambda o: np.zeros(1, int),
+                              None, names, K, config())[0]
+    execution = PandaSessionExecutor(names)(episode, result.q_targets)
+    assert execution.ee.shape == (3, length)
+    assert np.all(np.isfinite(execution.ee))
+    assert np.ptp(execution.ee, axis=1).max() > 0.01  # the arm followed the commands

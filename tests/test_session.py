@@ -1,0 +1,226 @@
+"""Simulated sessions: both systems on the same operators and network, counted not computed."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from modeswitch.intent import IntentParams, IntentRecognizer
+from modeswitch.runtime import (
+    OperatorSkill,
+    SessionModels,
+    channel_config,
+    plot_timeline,
+    run_sessions,
+    success_vs_loss,
+)
+from modeswitch.runtime.session import PandaSessionExecutor, SessionError
+from modeswitch.trajectory import Execution
+from modeswitch.trajectory.synthetic import planar_fk, synthetic_dataset
+
+torch.set_num_threads(1)
+PERFECT = OperatorSkill(rho=1.0)
+LIMITS = (50.0,) * 7
+
+
+@pytest.fixture(scope="module")
+def data():
+    return synthetic_dataset(n_per_class=6, n_classes=3, n_joints=7, seed=1)
+
+
+@pytest.fixture(scope="module")
+def recogniser(data):
+    params = IntentParams(filters=8, kernel_sizes=(3, 3), dilations=(1, 1), dense_units=8,
+                          max_epochs=2)
+    return IntentRecognizer(params).fit(data, seed=0)
+
+
+class TruthPredictor:
+    """The true remainder of whichever episode the prefix belongs to (perfect prediction)."""
+
+    channels_ = tuple(f"q{i}" for i in range(1, 8))
+
+    def __init__(self, data):
+        self.data = data
+
+    def predict_many(self, prefixes, labels, horizons=None):
+        out = []
+        for prefix in prefixes:
+            n = prefix.shape[1]
+            episode = min(self.data, key=lambda e: np.abs(e.k[:, :n] - prefix).sum()
+                          if e.length >= n else np.inf)
+            out.append(episode.k[:7, n:])
+        return out
+
+
+def switch_at(fraction_of_reference):
+    def policy(obs):
+        return ((obs[:, -2] >= fraction_of_reference) & (obs[:, -1] == 0)).astype(np.int64)
+    return policy
+
+
+def fk_executor(episode, q_targets):
+    return Execution(ee=planar_fk(np.asarray(q_targets).T),
+                     pen_contact=np.ones(len(q_targets), dtype=bool))
+
+
+def models(data, recogniser, policy):
+    return SessionModels(recogniser, policy, TruthPredictor(data), tuple(data.classes))
+
+
+def runtime():
+    from modeswitch.runtime import RuntimeConfig
+
+    return RuntimeConfig(reference_length=110.0, joint_velocity_limits=LIMITS,
+                         error_detection=False, stall_budget_s=float("inf"))
+
+
+def test_perfect_network_and_operator_complete(data, recogniser):
+    report = run_sessions(data, range(6), models(data, recogniser, switch_at(0.5)),
+                          fk_executor, network=channel_config(0.0), skill=PERFECT,
+                          runtime=runtime(), progress=False)
+    for system in ("conventional", "proposed"):
+        assert report.summary["systems"][system]["success_rate"] == 1.0
+    conv, prop = report.summary["systems"]["conventional"], report.summary["systems"]["proposed"]
+    assert conv["comm_load"] == 1.0
+    assert prop["comm_load"] < 0.7
+    assert prop["switches_per_episode"] == 1.0
+    assert report.summary["load_reduction"] == pytest.approx(1 - prop["comm_load"])
+    json.dumps(report.summary)  # JSON-ready
+
+
+def test_total_loss_fails_conventional_and_proposed_never_leaves_the_operator(data, recogniser):
+    report = run_sessions(data, range(6), models(data, recogniser, switch_at(0.5)),
+                          fk_executor, network=channel_config(1.0), skill=PERFECT,
+                          runtime=runtime(), progress=False)
+    conv = report.summary["systems"]["conventional"]
+    prop = report.summary["systems"]["proposed"]
+    assert conv["success_rate"] == 0.0
+    assert conv["packets_delivered"] == 0
+    assert prop["lost_switch_commands"] == 6  # every switch command lost: the robot never moved
+    for run in report.runs.values():
+        for result in run.results:
+            assert np.all(np.isfinite(result.q_targets))
+            assert np.allclose(result.q_targets, result.q_targets[0])  # held its start posture
+
+
+def test_measured_load_equals_packets_sent_and_channel_counts(data, recogniser):
+    report = run_sessions(data, range(6), models(data, recogniser, switch_at(0.4)),
+                          fk_executor, network=channel_config(0.2, burst=3.0), skill=PERFECT,
+                          runtime=runtime(), seed=3, progress=False)
+    for name, run in report.runs.items():
+        row = report.summary["systems"][name]
+        sent = sum(int(r.sent.sum()) for r in run.results)
+        slots = sum(r.slots for r in run.results)
+        assert row["packets_sent"] == sent
+        assert row["comm_load"] == sent / slots
+        assert row["bits_per_slot"] == pytest.approx(256 * sent / slots)
+        # Sent only in teleoperation, and exactly the slots the operator side was teleoperating.
+        for r in run.results:
+            assert np.array_equal(r.sent, r.mode == 0)
+
+
+def test_same_network_draws_for_both_systems_and_deterministic(data, recogniser):
+    kwargs = dict(network=channel_config(0.3), skill=OperatorSkill(rho=0.5), runtime=runtime(),
+                  seed=7, progress=False)
+    first = run_sessions(data, range(6), models(data, recogniser, switch_at(0.5)), fk_executor,
+                         **kwargs)
+    again = run_sessions(data, range(6), models(data, recogniser, switch_at(0.5)), fk_executor,
+                         **kwargs)
+    assert first.summary == again.summary
+    conv, prop = first.runs["conventional"].results, first.runs["proposed"].results
+    for c, p in zip(conv, prop, strict=True):
+        both = c.sent & p.sent
+        assert np.array_equal(c.delivered[both], p.delivered[both])  # same fate, same slot
+
+
+def test_operator_error_reaching_the_robot_fails_the_task(data, recogniser):
+    report = run_sessions(data, range(6), models(data, recogniser, switch_at(10.0)),
+                          fk_executor, network=channel_config(0.0), skill=OperatorSkill(rho=0.0),
+                          runtime=runtime(), progress=False)
+    run = report.runs["conventional"]
+    assert run.operator_error_reached.all()
+    assert report.summary["systems"]["conventional"]["success_rate"] == 0.0
+
+
+def test_sweep_and_timeline_png(data, recogniser, tmp_path):
+    m = models(data, recogniser, switch_at(0.5))
+    sweep = success_vs_loss(data, range(3), m, fk_executor, losses=(0.0, 1.0), rho=1.0,
+                            png=tmp_path / "loss.png", progress=False, runtime=runtime())
+    assert sweep["conventional"]["success"] == [1.0, 0.0]
+    assert sweep["conventional"]["analytic_p_o"] == pytest.approx([1.0, 0.0])
+    assert all(lo <= s <= hi for s, lo, hi in zip(sweep["proposed"]["success"],
+                                                  sweep["proposed"]["ci95_low"],
+                                                  sweep["proposed"]["ci95_high"], strict=True))
+    assert (tmp_path / "loss.png").stat().st_size > 1000
+    report = run_sessions(data, range(2), m, fk_executor, network=channel_config(0.1),
+                          skill=PERFECT, runtime=runtime(), progress=False)
+    plot_timeline(report, tmp_path / "timeline.png", episode=1)
+    assert (tmp_path / "timeline.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_bad_session_inputs_are_clear_errors(data, recogniser):
+    m = models(data, recogniser, switch_at(0.5))
+    with pytest.raises(SessionError, match="empty"):
+        run_sessions(data, [], m, fk_executor, progress=False)
+    with pytest.raises(SessionError, match=r"0\.\.17"):
+        run_sessions(data, [99], m, fk_executor, progress=False)
+    with pytest.raises(SessionError, match=r"q1\.\.q7"):
+        PandaSessionExecutor(("q1", "q2"))
+
+
+@pytest.fixture(scope="module")
+def model_files(data, recogniser, tmp_path_factory):
+    from modeswitch.switching import EnvConfig
+    from modeswitch.switching.dqn import DQNConfig, DQNPolicy, QNetwork, save_agent
+    from modeswitch.trajectory import TrajectoryPredictor, save_predictor
+
+    folder = tmp_path_factory.mktemp("models")
+    data.save(folder / "data.npz")
+    recogniser.save(folder / "intent.safetensors")
+    predictor = TrajectoryPredictor(hidden=8, max_epochs=2, prefix_points=12, recent_slots=4,
+                                    output_points=8).fit(data, progress=False)
+    save_predictor(predictor, folder / "trajectory")
+    torch.manual_seed(0)
+    policy = DQNPolicy(QNetwork(len(data.classes) + 2, (8,)))
+    save_agent(folder / "agent", policy, DQNConfig(hidden_sizes=(8,)),
+               EnvConfig(reference_length=110.0),
+               {"split": {"test_fraction": 0.2, "seed": 0}, "classes": list(data.classes)})
+    return folder
+
+
+def _cli(folder, *extra):
+    from modeswitch.cli import main
+
+    return main(["session", "run", "--data", str(folder / "data.npz"), "--intent",
+                 str(folder / "intent.safetensors"), "--trajectory", str(folder / "trajectory"),
+                 "--agent", str(folder / "agent"), "--quiet", *extra])
+
+
+def test_cli_session_run_json_reports_both_systems(model_files, capsys):
+    (model_files / "idx.txt").write_text("2, 7\n")
+    code = _cli(model_files, "--episodes-from", str(model_files / "idx.txt"), "--loss", "0.1",
+                "--burst", "2", "--rho", "0.9", "--json", "--timeline",
+                str(model_files / "t.png"))
+    assert code == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["indices"] == [2, 7]
+    assert report["network"]["loss_model"] == "GilbertElliottLoss"
+    for system in ("conventional", "proposed"):
+        row = report["systems"][system]
+        assert 0.0 <= row["success_rate"] <= 1.0
+        assert row["comm_load"] == row["packets_sent"] / row["slots"]
+    assert report["systems"]["conventional"]["comm_load"] == 1.0
+    assert "switching" in report["cell"]
+    assert (model_files / "t.png").is_file()
+
+
+def test_cli_bad_inputs_are_clear_errors(model_files, capsys):
+    assert _cli(model_files, "--loss", "1.5") == 2
+    assert "--loss must be a probability" in capsys.readouterr().err
+    (model_files / "bad.txt").write_text("[999]")
+    assert _cli(model_files, "--episodes-from", str(model_files / "bad.txt")) == 2
+    assert "outside the data set's 0..17" in capsys.readouterr().err
