@@ -22,6 +22,7 @@ def _reproduce(args: argparse.Namespace) -> int:
 
     out = args.out or Path("runs") / args.profile
     results = reproduce(args.profile, out, data=args.data, seed=args.seed)
-    print(json.dumps({"out": str(out), "timings_s": results["timings_s"],
-                      "figures": results["figures"]}, indent=2))
+    print(json.dumps({"out": str(out), "report": str(out / "report.html"),
+                      "results": str(out / "results.json"),
+                      "timings_s": results["timings_s"]}, indent=2))
     return 0

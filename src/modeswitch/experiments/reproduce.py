@@ -1,50 +1,109 @@
-"""``modeswitch reproduce``: the whole pipeline, stage by stage, cached and resumable."""
+"""``modeswitch reproduce``: the whole pipeline, stage by stage, cached and resumable.
+
+data set -> intent CV (fig. 3, eps_c, out-of-fold beliefs) -> trajectory CV (table II, eps_t in
+both mappings) -> agent (figs. 4, 5, headline) -> analytic sweeps (figs. 6-9) -> report.html.
+Each stage's folder is keyed by a hash of its configuration and of its inputs' keys, so a rerun
+skips finished stages and a changed stage reruns with everything downstream of it.
+"""
 
 from __future__ import annotations
 
 import platform
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
+from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
+from tqdm import tqdm
+
 from modeswitch import __version__
 from modeswitch.atomic import write_json
+from modeswitch.completion import CompletionModel, ErrorCurve
 from modeswitch.data.build import BuildSpec, build_dataset
-from modeswitch.data.format import load_dataset
+from modeswitch.data.format import Dataset, load_dataset
 from modeswitch.data.inspect import plot_dataset, summarize
 from modeswitch.errors import ModeswitchError
+from modeswitch.experiments.agent_stage import AgentStageConfig, belief_table, run_agent_stage
+from modeswitch.experiments.analytic import analytic_results, plot_analytic
+from modeswitch.experiments.intent_stage import (
+    IntentStageConfig,
+    fold_indices,
+    load_oof_beliefs,
+    run_intent_stage,
+)
+from modeswitch.experiments.report import write_report
 from modeswitch.experiments.stages import StageResult, run_stage
+from modeswitch.experiments.trajectory_stage import TrajectoryStageConfig, run_trajectory_stage
 
 
 @dataclass(frozen=True)
 class Profile:
-    """Sizes of every stage. ``paper`` follows the paper; ``quick`` fits 10 minutes on 2 cores."""
+    """Sizes of every stage. ``paper`` follows the paper; ``quick`` aims at 10 minutes on 2
+    cores; ``tiny`` is for the test suite."""
 
     name: str
     samples: int
     seed: int = 0
+    intent: IntentStageConfig = field(default_factory=IntentStageConfig)
+    trajectory: TrajectoryStageConfig = field(default_factory=TrajectoryStageConfig)
+    agent: AgentStageConfig = field(default_factory=AgentStageConfig)
 
 
 PROFILES = {
-    "tiny": Profile("tiny", samples=16),
-    "quick": Profile("quick", samples=600),
-    "paper": Profile("paper", samples=600),
+    "tiny": Profile(
+        "tiny", samples=16,
+        intent=IntentStageConfig(folds=2, max_epochs=2, patience=2, filters=8),
+        trajectory=TrajectoryStageConfig(folds=2, max_epochs=2, executed_episodes=2,
+                                         executed_pct=(50, 80)),
+        agent=AgentStageConfig(dqn={"total_steps": 4000, "num_envs": 8, "learning_starts": 500,
+                                    "log_interval": 1000, "checkpoint_interval": 2000,
+                                    "batch_size": 32})),
+    "quick": Profile(
+        "quick", samples=600,
+        intent=IntentStageConfig(folds=3, max_epochs=30, patience=6, filters=64),
+        trajectory=TrajectoryStageConfig(folds=3, max_epochs=60, executed_episodes=16),
+        agent=AgentStageConfig(dqn={"total_steps": 150_000})),
+    "paper": Profile(
+        "paper", samples=600,
+        intent=IntentStageConfig(folds=5, max_epochs=200, patience=10, filters=128),
+        trajectory=TrajectoryStageConfig(folds=5, max_epochs=1000, executed_episodes=60),
+        agent=AgentStageConfig(dqn={"total_steps": 300_000})),
 }
 
+DIFFERENCES = [
+    "Data: the paper's 600 trajectories came from a physical testbed and are not public; ours "
+    "come from a simulated Franka Panda writing a, b, c, d with a spring-loaded pen, driven by a "
+    "sigma-lognormal handwriting model on Hershey glyphs (docs/testbed.md). In our letters a, c "
+    "and d start with the same bowl, so no recogniser can tell them apart before the stem.",
+    "Accuracy is measured at x % of each episode's own length, by k-fold cross-validation by "
+    "episode; the recogniser is one causal CNN for every prefix length.",
+    "RRMSE is not defined in the paper; ours is the RMSE over the predicted horizon divided by "
+    "each joint's range over the episode, averaged over the joint angles (docs/metrics.md).",
+    "eps_t below 50 % observation is not in the paper; we measure it down to 10 %.",
+    "The paper does not give eps_f; we measure it from the recogniser's beliefs: the share of "
+    "wrong-intention switches that error detection never catches.",
+    "The agent is trained on out-of-fold beliefs and evaluated on a held-out fold.",
+]
 
-def resolve_profile(name: str, **overrides: Any) -> Profile:
+
+def resolve_profile(name: str, seed: int | None = None) -> Profile:
     if name not in PROFILES:
         raise ModeswitchError(f"profile {name!r} is unknown; expected one of {', '.join(PROFILES)}")
-    return replace(PROFILES[name], **{k: v for k, v in overrides.items() if v is not None})
+    profile = PROFILES[name]
+    return profile if seed is None else replace(profile, seed=seed)
 
 
 def _dataset_stage(root: Path, profile: Profile, data: Path | None) -> tuple[StageResult, Path]:
     if data is not None:
         dataset = load_dataset(data)
-        result = run_stage(root, "dataset", {"imported": str(data.resolve())},
-                           {"file_mtime": str(data.stat().st_mtime_ns)},
-                           lambda work: _copy_dataset(dataset, work))
+        config = {"imported": str(data.resolve()), "mtime_ns": data.stat().st_mtime_ns}
+
+        def copy(work: Path) -> dict[str, Any]:
+            dataset.save(work / "dataset.npz")
+            return summarize(dataset)
+
+        result = run_stage(root, "dataset", config, {}, copy)
         return result, result.folder / "dataset.npz"
     spec = BuildSpec(task_set="letters", samples=profile.samples, seed=profile.seed)
     config = {"task_set": spec.task_set, "samples": spec.samples, "seed": spec.seed,
@@ -59,31 +118,117 @@ def _dataset_stage(root: Path, profile: Profile, data: Path | None) -> tuple[Sta
     return result, result.folder / "dataset.npz"
 
 
-def _copy_dataset(dataset: Any, work: Path) -> dict[str, Any]:
-    dataset.save(work / "dataset.npz")
-    return summarize(dataset)
+@dataclass
+class _Run:
+    root: Path
+    profile: Profile
+    progress: bool
+    timings: dict[str, float] = field(default_factory=dict)
+    keys: dict[str, str] = field(default_factory=dict)
+
+    def stage(self, name: str, config: dict[str, Any], inputs: tuple[str, ...],
+              body: Any) -> StageResult:
+        result = run_stage(self.root, name, config, {k: self.keys[k] for k in inputs}, body)
+        self.keys[name] = result.key
+        self.timings[name] = result.seconds
+        return result
 
 
-def reproduce(profile_name: str, out: Path, data: Path | None = None,
-              seed: int | None = None) -> dict[str, Any]:
+def reproduce(profile_name: str, out: Path, data: Path | None = None, seed: int | None = None,
+              progress: bool = True) -> dict[str, Any]:
     """Run every stage of the profile into ``out``; return the results dictionary."""
-    profile = resolve_profile(profile_name, seed=seed)
+    profile = resolve_profile(profile_name, seed)
     out.mkdir(parents=True, exist_ok=True)
-    timings: dict[str, float] = {}
+    run = _Run(out, profile, progress)
+    stages = tqdm(total=6, desc=f"reproduce ({profile.name})", unit="stage", disable=not progress)
+
     data_stage, data_path = _dataset_stage(out, profile, data)
-    timings["dataset"] = data_stage.seconds
+    run.keys["dataset"], run.timings["dataset"] = data_stage.key, data_stage.seconds
     dataset = load_dataset(data_path)
+    figures = {path.stem: path for path in plot_dataset(dataset, out / "figures")}
+    stages.update()
+
+    intent = run.stage("intent", asdict(profile.intent), ("dataset",),
+                       lambda work: run_intent_stage(dataset, profile.intent, work, progress))
+    figures["fig3"] = intent.folder / "fig3_accuracy_vs_observation.png"
+    stages.update()
+
+    test_idx = fold_indices(dataset, profile.intent.folds, profile.intent.seed)[0]
+    trajectory = _trajectory(run, dataset, test_idx)
+    stages.update()
+
+    eps_c = ErrorCurve.load(intent.folder / "eps_c.json")
+    mapping = profile.agent.eps_t_mapping
+    eps_t = (ErrorCurve.load(trajectory.folder / f"eps_t_{mapping}.json") if trajectory
+             else _paper_eps_t())
+    agent = run.stage("agent", asdict(profile.agent), ("intent", "trajectory"),
+                      lambda work: _agent_body(work, intent.folder, eps_c, eps_t, profile,
+                                               progress))
+    figures["fig4"] = agent.folder / "fig4_dqn_training.png"
+    figures["fig5"] = agent.folder / "fig5_task_example.png"
+    stages.update()
+
     start = time.perf_counter()
-    figures = [str(p.relative_to(out)) for p in plot_dataset(dataset, out / "figures")]
-    timings["dataset_plots"] = time.perf_counter() - start
-    results = {
+    model = CompletionModel(eps_c, eps_t, agent.summary["eps_f"], rho=profile.agent.rho,
+                            eps_d=profile.agent.eps_d, eps_q=profile.agent.eps_q)
+    analytic = analytic_results(model)
+    figures.update(plot_analytic(analytic, out / "figures", agent.summary["psi"]))
+    run.timings["analytic"] = time.perf_counter() - start
+    stages.update()
+
+    results = _results(profile, data, data_stage, dataset, intent, trajectory, agent, analytic,
+                       run)
+    write_json(out / "results.json", results)
+    write_report(results, figures, out / "report.html", DIFFERENCES)
+    stages.update()
+    stages.close()
+    return results
+
+
+def _trajectory(run: _Run, dataset: Dataset, test_idx: Any) -> StageResult | None:
+    if not all(f"q{i}" in dataset.channels for i in range(1, 8)) or not dataset.has_ee:
+        return None  # executing on the Panda needs its joint angles and the pen path
+    profile = run.profile
+    return run.stage("trajectory", asdict(profile.trajectory), ("dataset",),
+                     lambda work: run_trajectory_stage(dataset, test_idx, profile.trajectory,
+                                                       work, run.progress))
+
+
+def _paper_eps_t() -> ErrorCurve:
+    return ErrorCurve("eps_t", [50, 60, 70, 80, 90, 100],
+                      [0.1093, 0.0984, 0.0748, 0.0493, 0.0242, 0.0], mapping="rrmse",
+                      source="the paper's LSTM testing RRMSE (no trajectory stage ran)")
+
+
+def _agent_body(work: Path, intent_folder: Path, eps_c: ErrorCurve, eps_t: ErrorCurve,
+                profile: Profile, progress: bool) -> dict[str, Any]:
+    beliefs, labels, fold, classes = load_oof_beliefs(intent_folder / "oof_beliefs.npz")
+    table = belief_table(beliefs, labels, classes)
+    return run_agent_stage(table, fold, eps_c, eps_t, profile.agent, work, progress)
+
+
+def _results(profile: Profile, data: Path | None, data_stage: StageResult, dataset: Dataset,
+             intent: StageResult, trajectory: StageResult | None, agent: StageResult,
+             analytic: dict[str, Any], run: _Run) -> dict[str, Any]:
+    return {
         "profile": profile.name,
         "config": {"profile": asdict(profile), "data": str(data) if data else None},
-        "dataset": {**data_stage.summary, "path": str(data_path.relative_to(out)),
-                    "cached": data_stage.cached},
-        "figures": figures,
-        "timings_s": timings,
-        "software": {"modeswitch": __version__, "python": platform.python_version()},
+        "dataset": {**data_stage.summary, "cached": data_stage.cached},
+        "intent": intent.summary,
+        "trajectory": trajectory.summary if trajectory else None,
+        "agent": agent.summary,
+        "analytic": analytic,
+        "timings_s": run.timings,
+        "stage_keys": run.keys,
+        "software": _software(),
     }
-    write_json(out / "results.json", results)
-    return results
+
+
+def _software() -> dict[str, str]:
+    import gymnasium
+    import numpy
+    import torch
+
+    return {"modeswitch": __version__, "python": platform.python_version(),
+            "numpy": numpy.__version__, "torch": torch.__version__,
+            "gymnasium": gymnasium.__version__, "pybullet": version("pybullet")}

@@ -27,6 +27,8 @@ from modeswitch.trajectory.execution import (
     Execution,
     check_completion,
     executed_failure_curve,
+    nearest_template_classifier,
+    panda_executor,
 )
 from modeswitch.trajectory.io import load_predictor, save_predictor
 from modeswitch.trajectory.metrics import channel_scale, duration_error, rrmse
@@ -52,6 +54,8 @@ __all__ = [
     "executed_failure_curve",
     "kfold_splits",
     "load_predictor",
+    "nearest_template_classifier",
+    "panda_executor",
     "prefix_cases",
     "rrmse",
     "rrmse_curve",

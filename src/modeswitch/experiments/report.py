@@ -1,0 +1,198 @@
+"""The self-contained HTML report: every figure embedded, our numbers beside the paper's."""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import os
+import platform
+from pathlib import Path
+from typing import Any
+
+from modeswitch.atomic import atomic_open
+
+PAPER_ACCURACY_NOTE = "more than 90 % accuracy after 60 % of the task"
+PAPER_RRMSE = {
+    "lstm": {"train": [10.66, 9.37, 6.61, 4.24, 1.99], "test": [10.93, 9.84, 7.48, 4.93, 2.42]},
+    "cnn": {"train": [11.04, 9.49, 6.94, 5.01, 1.93], "test": [11.08, 9.91, 7.68, 5.30, 2.50]},
+}
+PAPER_HEADLINE = "up to 50 % communication load reduction with improved task completion"
+
+_CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;max-width:1000px;
+margin:2em auto;padding:0 1em;color:#222;line-height:1.45}
+h1{font-size:1.7em}h2{border-bottom:1px solid #ddd;padding-bottom:.2em;margin-top:1.8em}
+table{border-collapse:collapse;margin:.8em 0;font-size:.92em}
+td,th{border:1px solid #ccc;padding:.25em .6em;text-align:right}th{background:#f3f3f3}
+td:first-child,th:first-child{text-align:left}
+figure{margin:1em 0}figure img{max-width:100%;border:1px solid #eee}
+figcaption{font-size:.9em;color:#555}.ok{color:#17702a;font-weight:600}.no{color:#a33;font-weight:600}
+.note{background:#f8f8f0;border-left:4px solid #cc9;padding:.5em 1em}
+pre{background:#f6f6f6;padding:.8em;overflow-x:auto;font-size:.8em}
+"""
+
+
+def _img(path: Path, caption: str) -> str:
+    if not path.is_file():
+        return f"<p class='no'>missing figure: {html.escape(str(path.name))}</p>"
+    data = base64.b64encode(path.read_bytes()).decode()
+    return (f"<figure><img alt='{html.escape(caption)}' src='data:image/png;base64,{data}'>"
+            f"<figcaption>{html.escape(caption)}</figcaption></figure>")
+
+
+def _table(header: list[str], rows: list[list[Any]]) -> str:
+    head = "".join(f"<th>{html.escape(str(h))}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{_cell(c)}</td>" for c in row) + "</tr>"
+                   for row in rows)
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
+def _cell(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.3f}" if abs(value) < 100 else f"{value:.1f}"
+    return html.escape(str(value))
+
+
+def _verdict(ok: bool, text: str) -> str:
+    return f"<span class='{'ok' if ok else 'no'}'>{'✔' if ok else '✘'} {html.escape(text)}</span>"
+
+
+def _intent_section(results: dict[str, Any], figures: dict[str, Path]) -> str:
+    intent = results.get("intent")
+    if not intent:
+        return ""
+    pct = intent["observation_pct"]
+    acc = [100 * a for a in intent["accuracy_mean"]]
+    std = [100 * s for s in intent["accuracy_std"]]
+    from_60 = [a for p, a in zip(pct, acc, strict=True) if p >= 60]
+    ok = bool(from_60) and min(from_60) > 90
+    rows = [[f"{p:g} %", a, s] for p, a, s in zip(pct, acc, std, strict=True)]
+    return (
+        "<h2>Task-level prediction: intention recognition (paper fig. 3)</h2>"
+        + _img(figures["fig3"], "Accuracy against observation length, mean and std over folds")
+        + _table(["observation", "accuracy % (mean)", "std"], rows)
+        + f"<p>Paper: {PAPER_ACCURACY_NOTE}. Ours: "
+        + _verdict(ok, f"minimum from 60 % on = {min(from_60):.1f} %" if from_60 else "n/a")
+        + "</p>")
+
+
+def _trajectory_section(results: dict[str, Any], figures: dict[str, Path]) -> str:
+    traj = results.get("trajectory")
+    if not traj:
+        return ""
+    rows = []
+    for i, pct in enumerate(traj["observation_pct"]):
+        for split in ("train", "test"):
+            row = [f"{pct:g} %", split]
+            for name in ("lstm", "cnn"):
+                ours = traj[name][f"{split}_rrmse_pct"][i]
+                row += [ours, PAPER_RRMSE[name][split][i]]
+            rows.append(row)
+    out = ("<h2>Trajectory-level prediction (paper table II)</h2>"
+           + _table(["observation", "RRMSE", "LSTM (ours)", "LSTM (paper)", "CNN (ours)",
+                     "CNN (paper)"], rows)
+           + "<p>RRMSE in % (definition in docs/metrics.md: per channel RMSE over the "
+             "predicted horizon divided by the channel's range over the episode, averaged over "
+             "the joint-angle channels). Mean over folds.</p>")
+    if "fig_trajectory" in figures:
+        out += _img(figures["fig_trajectory"], "Observed, predicted, executed and true paths")
+    if traj.get("eps_t_executed"):
+        ex = traj["eps_t_executed"]
+        out += _table(["observation", "eps_t (rrmse)", "eps_t (executed)"],
+                      [[f"{p:g} %", r, e] for p, r, e in zip(
+                          ex["observation_pct"], traj["eps_t_rrmse"]["error_mean"],
+                          ex["error_mean"], strict=False)])
+    return out
+
+
+def _agent_section(results: dict[str, Any], figures: dict[str, Path]) -> str:
+    agent = results.get("agent")
+    if not agent:
+        return ""
+    psi = agent["psi"]
+    rows = [[name, r["comm_load_reduction"], r["task_completion_probability"],
+             r["success_rate"], r["switches"], r["fallbacks"]]
+            for name, r in agent["policies"].items()]
+    dqn = agent["policies"]["dqn"]
+    ok_load = dqn["comm_load_reduction"] >= 0.5
+    ok_po = dqn["task_completion_probability"] >= psi
+    return (
+        "<h2>The mode-switching agent (paper figs. 4 and 5, and the headline)</h2>"
+        + _img(figures["fig4"], "DQN training: task completion probability against steps")
+        + _img(figures["fig5"], "One held-out task: mode over time, switches and fallbacks")
+        + _table(["policy", "load reduction (1 - d/Z)", "P_o", "sampled success",
+                  "switches / episode", "fallbacks / episode"], rows)
+        + f"<p>Paper: {PAPER_HEADLINE}. Ours (held-out episodes, ψ = {psi}): "
+        + _verdict(ok_load and ok_po,
+                   f"DQN removes {100 * dqn['comm_load_reduction']:.1f} % of the load at "
+                   f"P_o = {dqn['task_completion_probability']:.3f}")
+        + f"; {100 * agent['dqn_vs_oracle_reduction']:.0f} % of the oracle's reduction.</p>")
+
+
+def _analytic_section(figures: dict[str, Path]) -> str:
+    captions = {
+        "fig6": "Task completion probability and communication load against P_t "
+                "(ρ = 0.85, b = 256 bits/slot, ε_d = ε_q = 1e-5)",
+        "fig7": "Task completion probability against P_t for several ρ",
+        "fig8": "Task completion probability against packet loss probability (P_t = 0.7, "
+                "ρ = 0.85)",
+        "fig9": "Task completion probability against ρ (P_t = 0.7, ε = 1e-5)",
+    }
+    body = "".join(_img(figures[k], c) for k, c in captions.items() if k in figures)
+    return "<h2>Overall results (paper figs. 6-9, analytic model)</h2>" + body
+
+
+def _sessions_section(results: dict[str, Any], figures: dict[str, Path]) -> str:
+    sessions = results.get("sessions")
+    if not sessions:
+        return ""
+    body = "<h2>Closed-loop sessions: measured, not computed</h2>"
+    for key, caption in (("fig8_measured", "Measured task success against packet loss"),
+                         ("fig9_measured", "Measured task success against ρ"),
+                         ("timeline", "One session: mode, packets, losses, pen path")):
+        if key in figures:
+            body += _img(figures[key], caption)
+    return body + f"<pre>{html.escape(json.dumps(sessions.get('summary', {}), indent=2))}</pre>"
+
+
+def _environment(results: dict[str, Any]) -> str:
+    software = results.get("software", {})
+    machine = {"platform": platform.platform(), "processor": platform.machine(),
+               "cpu_count": os.cpu_count()}
+    rows = [[k, v] for k, v in {**software, **machine}.items()]
+    timings = [[k, round(v, 1)] for k, v in results.get("timings_s", {}).items()]
+    return ("<h2>Configuration, software, machine</h2>" + _table(["item", "value"], rows)
+            + _table(["stage", "seconds"], timings)
+            + f"<pre>{html.escape(json.dumps(results.get('config', {}), indent=2))}</pre>")
+
+
+def write_report(results: dict[str, Any], figures: dict[str, Path], target: Path,
+                 differences: list[str]) -> Path:
+    """Write ``report.html`` with every figure embedded as a data URI."""
+    dataset = results.get("dataset", {})
+    parts = [
+        "<!doctype html><html lang='en'><head><meta charset='utf-8'>",
+        "<title>modeswitch: reproduction report</title>",
+        f"<style>{_CSS}</style></head><body>",
+        "<h1>Intelligent mode-switching for teleoperation: reproduction report</h1>",
+        f"<p>Profile <b>{html.escape(str(results.get('profile')))}</b>; data set: "
+        f"{dataset.get('episodes', '?')} episodes, classes "
+        f"{html.escape(', '.join(dataset.get('classes', {})))}, "
+        f"{len(dataset.get('channels', []))} channels, mean "
+        f"{dataset.get('length', {}).get('mean', float('nan')):.0f} slots.</p>",
+        "<h2>Where and why our results differ from the paper</h2><div class='note'><ul>",
+        *[f"<li>{html.escape(d)}</li>" for d in differences],
+        "</ul></div>",
+        "<h2>The data set</h2>",
+    ]
+    for key, caption in (("letters", "Letters as the simulated pen drew them"),
+                         ("channels", "One episode's channels k_t over time")):
+        if key in figures:
+            parts.append(_img(figures[key], caption))
+    parts += [_intent_section(results, figures), _trajectory_section(results, figures),
+              _agent_section(results, figures), _analytic_section(figures),
+              _sessions_section(results, figures), _environment(results), "</body></html>"]
+    with atomic_open(target, "w") as handle:
+        handle.write("\n".join(parts))
+    return target

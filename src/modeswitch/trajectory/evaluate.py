@@ -1,0 +1,198 @@
+"""Cross-validated RRMSE of trajectory predictors and the eps_t(x) curve of the ``rrmse`` mapping.
+
+Folds are by episode, stratified by class and seeded. For each fold every method is fitted on the
+training episodes and measured at each observation length x (a prefix of round(x T) slots, at
+least 2 and at most T - 1): training RRMSE on the training episodes, testing RRMSE on the held-out
+ones, with the true remaining length (``oracle``, the paper's evaluation) and with the method's
+own estimate (``estimated``, as at run time), plus the duration error of that estimate.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+from tqdm import tqdm
+
+from modeswitch.atomic import write_json
+from modeswitch.data import Dataset
+from modeswitch.errors import ModeswitchError
+from modeswitch.trajectory.metrics import channel_scale, duration_error, rrmse
+
+OBSERVATION_PCT = (50, 60, 70, 80, 90)
+CURVE_PCT = (10, 20, 30, 40, 50, 60, 70, 80, 90)
+PAPER_RRMSE_PCT = {
+    "lstm": {"train": [10.66, 9.37, 6.61, 4.24, 1.99], "test": [10.93, 9.84, 7.48, 4.93, 2.42]},
+    "cnn": {"train": [11.04, 9.49, 6.94, 5.01, 1.93], "test": [11.08, 9.91, 7.68, 5.30, 2.50]},
+}
+
+
+class Predictor(Protocol):
+    name: str
+    channels_: tuple[str, ...]
+
+    def fit(self, dataset: Dataset, progress: bool = ...) -> Any: ...
+
+    def predict_many(self, prefixes: Sequence[np.ndarray], labels: Sequence[int | str] | np.ndarray,
+                     horizons: Sequence[int] | np.ndarray | None = ...) -> list[np.ndarray]: ...
+
+    def estimate_horizon(self, prefixes: Sequence[np.ndarray],
+                         labels: Sequence[int | str] | np.ndarray) -> np.ndarray: ...
+
+
+@dataclass
+class PrefixCases:
+    """Each episode cut at one observation fraction: prefixes (all channels) and the truth."""
+
+    prefixes: list[np.ndarray]
+    labels: np.ndarray
+    horizons: np.ndarray
+    lengths: np.ndarray
+    remainders: list[np.ndarray]  # true remainder of the predicted channels
+    scales: list[np.ndarray]  # per-channel RRMSE scale of the whole true episode
+
+
+def prefix_length(length: int, fraction: float) -> int:
+    return int(np.clip(round(fraction * length), 2, length - 1))
+
+
+def prefix_cases(dataset: Dataset, indices: Sequence[int] | np.ndarray, fraction: float,
+                 channels: Sequence[str], normaliser: str = "episode_range") -> PrefixCases:
+    rows = [dataset.channels.index(c) for c in channels]
+    episodes = [dataset.episodes[int(i)] for i in indices]
+    cut = [prefix_length(e.length, fraction) for e in episodes]
+    return PrefixCases(
+        prefixes=[e.k[:, :n] for e, n in zip(episodes, cut, strict=True)],
+        labels=dataset.labels[np.asarray(indices, dtype=np.int64)],
+        horizons=np.array([e.length - n for e, n in zip(episodes, cut, strict=True)]),
+        lengths=np.array([e.length for e in episodes]),
+        remainders=[e.k[rows, n:] for e, n in zip(episodes, cut, strict=True)],
+        scales=[channel_scale(e.k[rows], normaliser) for e in episodes],
+    )
+
+
+def kfold_splits(labels: np.ndarray, folds: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(train, test) episode indices per fold; each class is spread evenly over the folds."""
+    labels = np.asarray(labels)
+    if folds < 2:
+        raise ModeswitchError(f"folds must be at least 2, got {folds}")
+    if folds > len(labels):
+        raise ModeswitchError(f"{folds} folds need at least {folds} episodes, got {len(labels)}")
+    rng = np.random.default_rng(seed)
+    fold_of = np.empty(len(labels), dtype=np.int64)
+    start = 0
+    for c in np.unique(labels):
+        members = rng.permutation(np.flatnonzero(labels == c))
+        fold_of[members] = (start + np.arange(len(members))) % folds
+        start += len(members)
+    return [(np.flatnonzero(fold_of != f), np.flatnonzero(fold_of == f)) for f in range(folds)]
+
+
+def mean_rrmse(predictor: Predictor, cases: PrefixCases, oracle: bool = True) -> float:
+    horizons = cases.horizons if oracle else None
+    predicted = predictor.predict_many(cases.prefixes, cases.labels, horizons)
+    return float(np.mean([rrmse(p, t, s) for p, t, s in
+                          zip(predicted, cases.remainders, cases.scales, strict=True)]))
+
+
+def measure_fold(predictor: Predictor, dataset: Dataset, train: np.ndarray, test: np.ndarray,
+                  observation_pct: Sequence[int], curve_pct: Sequence[int],
+                  normaliser: str) -> dict[str, list[float]]:
+    out: dict[str, list[float]] = {k: [] for k in (
+        "train", "test", "curve", "estimated", "dur_slots", "dur_pct_remaining", "dur_pct_task")}
+    channels = predictor.channels_
+    for pct in observation_pct:
+        out["train"].append(mean_rrmse(predictor, prefix_cases(dataset, train, pct / 100,
+                                                               channels, normaliser)))
+        cases = prefix_cases(dataset, test, pct / 100, channels, normaliser)
+        out["estimated"].append(mean_rrmse(predictor, cases, oracle=False))
+        err = duration_error(predictor.estimate_horizon(cases.prefixes, cases.labels),
+                             cases.horizons, cases.lengths)
+        out["dur_slots"].append(err["mae_slots"])
+        out["dur_pct_remaining"].append(err["mae_pct_of_remaining"])
+        out["dur_pct_task"].append(err["mae_pct_of_task"])
+    for pct in curve_pct:
+        out["curve"].append(mean_rrmse(predictor, prefix_cases(dataset, test, pct / 100,
+                                                               channels, normaliser)))
+    out["test"] = [out["curve"][list(curve_pct).index(p)] if p in curve_pct else
+                   mean_rrmse(predictor, prefix_cases(dataset, test, p / 100, channels, normaliser))
+                   for p in observation_pct]
+    return out
+
+
+def _summarise(per_fold: list[dict[str, list[float]]], fit_times: list[float],
+               epochs: list[int | None]) -> dict[str, Any]:
+    def stat(key: str) -> tuple[list[float], list[float]]:
+        values = np.array([f[key] for f in per_fold])
+        return values.mean(axis=0).round(4).tolist(), values.std(axis=0).round(4).tolist()
+
+    names = {"train": "train_rrmse_pct", "test": "test_rrmse_pct",
+             "curve": "curve_test_rrmse_pct", "estimated": "estimated_test_rrmse_pct",
+             "dur_slots": "duration_mae_slots",
+             "dur_pct_remaining": "duration_mae_pct_of_remaining",
+             "dur_pct_task": "duration_mae_pct_of_task"}
+    out: dict[str, Any] = {}
+    for key, name in names.items():
+        out[name], out[f"{name}_std"] = stat(key)
+    out["fit_time_s"] = [round(t, 3) for t in fit_times]
+    out["epochs"] = epochs
+    return out
+
+
+def cross_validate(dataset: Dataset, methods: dict[str, Callable[[], Predictor]], *,
+                   folds: int = 5, seed: int = 0,
+                   observation_pct: Sequence[int] = OBSERVATION_PCT,
+                   curve_pct: Sequence[int] = CURVE_PCT, normaliser: str = "episode_range",
+                   progress: bool = True) -> dict[str, Any]:
+    """RRMSE of each method (a factory of unfitted predictors) on the same seeded folds."""
+    splits = kfold_splits(dataset.labels, folds, seed)
+    per_method: dict[str, list[dict[str, list[float]]]] = {name: [] for name in methods}
+    fit_times: dict[str, list[float]] = {name: [] for name in methods}
+    epochs: dict[str, list[int | None]] = {name: [] for name in methods}
+    bar = tqdm(total=folds * len(methods), desc="cross-validation", unit="fit",
+               disable=not progress)
+    for train, test in splits:
+        train_set = dataset.subset(train)
+        for name, make in methods.items():
+            bar.set_postfix(method=name)
+            start = time.perf_counter()
+            predictor = make().fit(train_set, progress=progress)
+            fit_times[name].append(time.perf_counter() - start)
+            history = getattr(predictor, "history_", None)
+            epochs[name].append(len(history.val_loss) if history is not None else None)
+            per_method[name].append(measure_fold(predictor, dataset, train, test,
+                                                  observation_pct, curve_pct, normaliser))
+            bar.update()
+    bar.close()
+    return {
+        "observation_pct": list(observation_pct), "curve_pct": list(curve_pct),
+        "folds": folds, "seed": seed, "normaliser": normaliser, "episodes": len(dataset),
+        "methods": {name: _summarise(per_method[name], fit_times[name], epochs[name])
+                    for name in methods},
+        "paper_rrmse_pct": PAPER_RRMSE_PCT,
+    }
+
+
+def rrmse_curve(results: dict[str, Any], method: str = "lstm", source: str = "") -> dict[str, Any]:
+    """eps_t(x) in the ``rrmse`` mapping: the test RRMSE (oracle horizon) as a probability, with
+    eps_t(100 %) = 0 (nothing is left to predict)."""
+    if method not in results["methods"]:
+        raise ModeswitchError(f"no results for method {method!r}; have {list(results['methods'])}")
+    m = results["methods"][method]
+    pct = [*results["curve_pct"], 100]
+    return {
+        "name": "eps_t", "mapping": "rrmse", "observation_pct": pct,
+        "error_mean": [round(v / 100, 6) for v in m["curve_test_rrmse_pct"]] + [0.0],
+        "error_std": [round(v / 100, 6) for v in m["curve_test_rrmse_pct_std"]] + [0.0],
+        "source": source or (f"modeswitch trajectory eval: {method} test RRMSE (oracle horizon), "
+                             f"{results['folds']}-fold CV by episode, seed {results['seed']}, "
+                             f"{results['episodes']} episodes"),
+    }
+
+
+def write_curve(path: str | Path, curve: dict[str, Any]) -> None:
+    write_json(path, curve)

@@ -1,0 +1,169 @@
+"""Trajectory predictor model files: a folder with ``weights.safetensors`` and ``model.json``.
+
+The JSON holds the format name and version, the hyper-parameters, the channels, the classes,
+the slot period and the SHA-256 of the weights file; the safetensors file holds the network's
+state dict (``net.*``), the channel normalisation (``norm.*``) and the class templates
+(``templates.*``). Nothing is unpickled. Any corrupt, truncated, foreign or mismatched file
+raises ``ModelFileError`` naming the file and what was expected.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+
+from modeswitch.atomic import write_json
+from modeswitch.errors import ModelFileError
+from modeswitch.trajectory.models import build_network
+from modeswitch.trajectory.templates import ClassTemplates
+from modeswitch.trajectory.train import PredictorConfig, TrainingHistory, TrajectoryPredictor
+
+FORMAT_NAME = "modeswitch-trajectory-predictor"
+FORMAT_VERSION = 1
+MANIFEST, WEIGHTS = "model.json", "weights.safetensors"
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _tensors(predictor: TrajectoryPredictor) -> dict[str, torch.Tensor]:
+    out = {f"net.{k}": v.detach().contiguous() for k, v in predictor.net_.state_dict().items()}
+    arrays = {"norm.mean": predictor.mean_, "norm.std": predictor.std_,
+              "norm.scale": predictor.scale_,
+              "templates.templates": predictor.templates_.templates,
+              "templates.mean_length": predictor.templates_.mean_length}
+    out.update({k: torch.from_numpy(np.ascontiguousarray(v, dtype=np.float64))
+                for k, v in arrays.items()})
+    return out
+
+
+def save_predictor(predictor: TrajectoryPredictor, out_dir: str | Path) -> Path:
+    """Write the model folder atomically: it appears complete or not at all."""
+    predictor._check_fitted()
+    out_dir = Path(out_dir)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    try:
+        save_file(_tensors(predictor), str(tmp / WEIGHTS))
+        h = predictor.history_
+        write_json(tmp / MANIFEST, {
+            "format": FORMAT_NAME, "format_version": FORMAT_VERSION,
+            "config": predictor.config.to_dict(),
+            "input_channels": list(predictor.input_channels_),
+            "channels": list(predictor.channels_), "classes": list(predictor.classes_),
+            "slot_period_s": predictor.slot_period_s_, "mean_length": predictor.mean_length_,
+            "training": {"epochs": len(h.val_loss), "best_epoch": h.best_epoch,
+                         "best_val_loss": min(h.val_loss) if h.val_loss else None,
+                         "train_time_s": h.train_time_s},
+            "weights_sha256": _sha256(tmp / WEIGHTS),
+        })
+        _replace_dir(tmp, out_dir)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp)
+    return out_dir
+
+
+def _replace_dir(new: Path, target: Path) -> None:
+    if target.exists() and not target.is_dir():
+        raise ModelFileError(f"{target}: exists and is not a model folder")
+    old = None
+    if target.exists():
+        old = target.with_name(f".{target.name}.old-{os.getpid()}")
+        os.replace(target, old)
+    os.replace(new, target)
+    if old is not None:
+        shutil.rmtree(old)
+
+
+def _read_manifest(path: Path) -> dict[str, Any]:
+    manifest_path = path / MANIFEST
+    if not manifest_path.is_file():
+        raise ModelFileError(f"{path}: not a trajectory model folder (no {MANIFEST})")
+    try:
+        manifest = json.loads(manifest_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ModelFileError(f"{manifest_path}: not valid JSON ({exc})") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_NAME:
+        raise ModelFileError(f"{manifest_path}: field 'format' must be {FORMAT_NAME!r}")
+    version = manifest.get("format_version")
+    if not isinstance(version, int) or not 1 <= version <= FORMAT_VERSION:
+        raise ModelFileError(f"{manifest_path}: field 'format_version' is {version!r}; this "
+                             f"modeswitch reads versions 1..{FORMAT_VERSION}")
+    for key in ("config", "input_channels", "channels", "classes", "slot_period_s",
+                "mean_length", "weights_sha256"):
+        if key not in manifest:
+            raise ModelFileError(f"{manifest_path}: missing field {key!r}")
+    return manifest
+
+
+def load_predictor(path: str | Path) -> TrajectoryPredictor:
+    """Read a model folder written by ``save_predictor``."""
+    path = Path(path)
+    manifest = _read_manifest(path)
+    weights_path = path / WEIGHTS
+    if not weights_path.is_file():
+        raise ModelFileError(f"{weights_path}: missing weights file")
+    if _sha256(weights_path) != manifest["weights_sha256"]:
+        raise ModelFileError(f"{weights_path}: contents do not match the checksum in {MANIFEST} "
+                             "(corrupt, truncated or from another model)")
+    try:
+        tensors = load_file(str(weights_path))
+        config = PredictorConfig.from_dict(manifest["config"])
+    except (SafetensorError, OSError, ValueError, TypeError, KeyError) as exc:
+        raise ModelFileError(f"{path}: unreadable model "
+                             f"({exc.__class__.__name__}: {exc})") from None
+    return _assemble(path, manifest, config, tensors)
+
+
+def _assemble(path: Path, manifest: dict[str, Any], config: PredictorConfig,
+              tensors: dict[str, torch.Tensor]) -> TrajectoryPredictor:
+    channels, classes = tuple(manifest["channels"]), tuple(manifest["classes"])
+    predictor = TrajectoryPredictor(config)
+    predictor.input_channels_ = tuple(manifest["input_channels"])
+    predictor.channels_, predictor.classes_ = channels, classes
+    predictor.slot_period_s_ = float(manifest["slot_period_s"])
+    predictor.mean_length_ = float(manifest["mean_length"])
+    try:
+        predictor.mean_ = tensors["norm.mean"].numpy()
+        predictor.std_ = tensors["norm.std"].numpy()
+        predictor.scale_ = tensors["norm.scale"].numpy()
+        templates = tensors["templates.templates"].numpy()
+        mean_length = tensors["templates.mean_length"].numpy()
+        expected = {"norm.mean": (len(channels),), "norm.std": (len(channels),),
+                    "norm.scale": (len(channels),),
+                    "templates.templates": (len(classes), len(channels), templates.shape[-1]),
+                    "templates.mean_length": (len(classes),)}
+        actual = {"norm.mean": predictor.mean_.shape, "norm.std": predictor.std_.shape,
+                  "norm.scale": predictor.scale_.shape,
+                  "templates.templates": templates.shape,
+                  "templates.mean_length": mean_length.shape}
+        for key, shape in expected.items():
+            if tuple(actual[key]) != shape:
+                raise ModelFileError(f"{path}: tensor {key!r} has shape {tuple(actual[key])}, "
+                                     f"expected {shape}")
+        predictor.templates_ = ClassTemplates(templates, mean_length, predictor.std_)
+        net = build_network(config.arch, len(channels), len(classes), config.output_points,
+                            config.prefix_points, config.hidden, config.kernel_size)
+        net.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})
+    except KeyError as exc:
+        raise ModelFileError(f"{path}: missing tensor {exc}") from None
+    except RuntimeError as exc:
+        raise ModelFileError(f"{path}: weights do not match the architecture in {MANIFEST} "
+                             f"({str(exc).splitlines()[0]})") from None
+    predictor.net_ = net.eval()
+    training = manifest.get("training", {})
+    predictor.history_ = TrainingHistory(best_epoch=int(training.get("best_epoch", 0)),
+                                         train_time_s=float(training.get("train_time_s", 0.0)))
+    return predictor
