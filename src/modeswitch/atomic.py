@@ -64,9 +64,8 @@ def save_npz(target: str | Path, **arrays: np.ndarray) -> None:
     for key, value in arrays.items():
         if np.asarray(value).dtype == object:
             raise TypeError(f"array {key!r} has dtype object; it could only be read with pickle")
-    with atomic_path(target, suffix=".npz") as tmp:
-        with open(tmp, "wb") as handle:
-            np.savez_compressed(handle, **arrays)
+    with atomic_path(target, suffix=".npz") as tmp, open(tmp, "wb") as handle:
+        np.savez_compressed(handle, **arrays)
 
 
 def save_figure(fig: Any, target: str | Path, dpi: int = 120) -> None:
