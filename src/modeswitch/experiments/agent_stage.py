@@ -36,6 +36,11 @@ class AgentStageConfig:
     eps_q: float = 1e-5
     eps_t_mapping: str = "rrmse"
     test_fold: int = 0
+    # The paper pays 1 per autonomous slot; over ~340 slots that outweighs its terminal bonus of
+    # at most 100, and the agent learns to ignore P_o > psi. Scaling the slot reward so that a
+    # whole episode's slot rewards add up to at most ``slot_reward_total`` keeps the bonus
+    # decisive; None restores the paper's 1 per slot.
+    slot_reward_total: float | None = 10.0
 
 
 def belief_table(beliefs: list[np.ndarray], labels: np.ndarray, classes: tuple[str, ...],
@@ -59,7 +64,10 @@ def run_agent_stage(table: EpisodeTable, fold: np.ndarray, eps_c: ErrorCurve, ep
     test_idx = np.flatnonzero(fold == config.test_fold)
     train_idx = np.flatnonzero(fold != config.test_fold)
     train_table, test_table = table.subset(train_idx), table.subset(test_idx)
-    env_config = EnvConfig(**{"reference_length": train_table.mean_length, **config.env})
+    slot_reward = (1.0 if config.slot_reward_total is None
+                   else config.slot_reward_total / train_table.mean_length)
+    env_config = EnvConfig(**{"reference_length": train_table.mean_length,
+                              "slot_reward": slot_reward, **config.env})
     model = completion_model(eps_c, eps_t, train_table, config, env_config.detection_margin)
     dqn_config = DQNConfig(**config.dqn)
     agent_dir = work / "agent"

@@ -1,0 +1,73 @@
+"""The tiny profile runs the whole pipeline end to end, writes the documented results keys, and
+its cache skips finished stages and reruns a stage whose configuration changed."""
+
+import json
+from dataclasses import replace
+
+import pytest
+
+from modeswitch.experiments import reproduce as rep
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("tiny")
+    results = rep.reproduce("tiny", out, progress=False)
+    return out, results
+
+
+def test_results_json_has_the_documented_keys(tiny_run):
+    out, _ = tiny_run
+    results = json.loads((out / "results.json").read_text())
+    intent = results["intent"]
+    assert len(intent["observation_pct"]) == len(intent["accuracy_mean"]) == 10
+    assert all(0.0 <= a <= 1.0 for a in intent["accuracy_mean"])
+    assert all(s >= 0.0 for s in intent["accuracy_std"])
+    traj = results["trajectory"]
+    assert traj["observation_pct"] == [50, 60, 70, 80, 90]
+    for name in ("lstm", "cnn"):
+        for key in ("train_rrmse_pct", "test_rrmse_pct"):
+            assert len(traj[name][key]) == 5 and all(v > 0 for v in traj[name][key])
+    policies = results["agent"]["policies"]
+    for name in ("dqn", "conventional", "threshold", "oracle"):
+        assert 0.0 <= policies[name]["comm_load_reduction"] <= 1.0
+        assert 0.0 <= policies[name]["task_completion_probability"] <= 1.0
+    assert policies["conventional"]["comm_load_reduction"] == 0.0
+    assert policies["conventional"]["task_completion_probability"] == pytest.approx(
+        0.85 * (1 - 1e-5) ** 2)
+    assert results["config"]["profile"]["name"] == "tiny"
+    assert set(results["timings_s"]) >= {"dataset", "intent", "trajectory", "agent"}
+
+
+def test_report_embeds_every_figure(tiny_run):
+    out, _ = tiny_run
+    page = (out / "report.html").read_text()
+    assert page.count("data:image/png;base64,") >= 9
+    assert "missing figure" not in page
+    assert "Where and why our results differ" in page
+
+
+def test_rerun_skips_finished_stages_and_reruns_a_changed_one(tiny_run, monkeypatch):
+    out, first = tiny_run
+    calls = []
+    original = rep.run_agent_stage
+
+    def counting(*args, **kwargs):
+        calls.append(1)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(rep, "run_agent_stage", counting)
+    again = rep.reproduce("tiny", out, progress=False)
+    assert calls == [] and again["stage_keys"] == first["stage_keys"]
+    tiny = rep.PROFILES["tiny"]
+    changed = replace(tiny, agent=replace(tiny.agent, rho=0.9))
+    monkeypatch.setitem(rep.PROFILES, "tiny", changed)
+    third = rep.reproduce("tiny", out, progress=False)
+    assert calls == [1]
+    assert third["stage_keys"]["intent"] == first["stage_keys"]["intent"]
+    assert third["stage_keys"]["agent"] != first["stage_keys"]["agent"]
+
+
+def test_unknown_profile_is_a_clear_error():
+    with pytest.raises(rep.ModeswitchError, match="profile 'huge' is unknown"):
+        rep.resolve_profile("huge")
