@@ -7,6 +7,7 @@ from dataclasses import replace
 import pytest
 
 from modeswitch.experiments import reproduce as rep
+from modeswitch.experiments.browser_check import check_report_in_browser, find_chromium
 
 
 @pytest.fixture(scope="module")
@@ -45,6 +46,13 @@ def test_report_embeds_every_figure(tiny_run):
     assert page.count("data:image/png;base64,") >= 9
     assert "missing figure" not in page
     assert "Where and why our results differ" in page
+
+
+@pytest.mark.skipif(find_chromium() is None, reason="Chromium is not installed")
+def test_report_renders_in_a_real_browser(tiny_run):
+    out, _ = tiny_run
+    counts = check_report_in_browser(out / "report.html")
+    assert counts["images"] >= 9 and counts["loaded"] == counts["images"]
 
 
 def test_rerun_skips_finished_stages_and_reruns_a_changed_one(tiny_run, monkeypatch):

@@ -100,6 +100,8 @@ def _plot_paths(dataset: Dataset, target: Path, per_class: int) -> Path:
             ax.set_ylim(-half, half)
             if col < len(shown[name]):
                 _draw_path(ax, shown[name][col])
+            else:
+                ax.axis("off")
             if col == 0:
                 ax.set_ylabel(name, rotation=0, labelpad=14, fontsize=12)
     fig.suptitle(f"Paths drawn by the end effector, common scale: each box is {2 * half:.1f} cm "

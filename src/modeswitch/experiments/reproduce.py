@@ -9,6 +9,7 @@ skips finished stages and a changed stage reruns with everything downstream of i
 from __future__ import annotations
 
 import platform
+import subprocess
 import time
 from dataclasses import asdict, dataclass, field, replace
 from importlib.metadata import version
@@ -26,6 +27,7 @@ from modeswitch.data.inspect import plot_dataset, summarize
 from modeswitch.errors import ModeswitchError
 from modeswitch.experiments.agent_stage import AgentStageConfig, belief_table, run_agent_stage
 from modeswitch.experiments.analytic import analytic_results, plot_analytic
+from modeswitch.experiments.browser_check import check_report_in_browser, find_chromium
 from modeswitch.experiments.intent_stage import (
     IntentStageConfig,
     fold_indices,
@@ -178,11 +180,22 @@ def reproduce(profile_name: str, out: Path, data: Path | None = None, seed: int 
 
     results = _results(profile, data, data_stage, dataset, intent, trajectory, agent, analytic,
                        run)
-    write_json(out / "results.json", results)
     write_report(results, figures, out / "report.html", DIFFERENCES)
+    results["report_check"] = _browser_check(out / "report.html")
+    write_json(out / "results.json", results)
     stages.update()
     stages.close()
     return results
+
+
+def _browser_check(report: Path) -> dict[str, Any]:
+    """Render the report in headless Chromium when it is installed: does every image load?"""
+    if find_chromium() is None:
+        return {"checked": False, "reason": "Chromium is not installed"}
+    try:
+        return {"checked": True, **check_report_in_browser(report)}
+    except (ModeswitchError, OSError, subprocess.SubprocessError) as exc:
+        return {"checked": False, "reason": str(exc)}
 
 
 def _trajectory(run: _Run, dataset: Dataset, test_idx: Any) -> StageResult | None:
