@@ -48,9 +48,12 @@ class DQNConfig:
     num_envs: int = 32
     learning_rate: float = 5e-4
     buffer_size: int = 100_000  # kappa
-    gamma: float = 0.99
+    gamma: float = 1.0  # episodic task: the completion bonus at the end must not be discounted away
     target_update_interval: int = 250  # C, in gradient steps
     batch_size: int = 256
+    # A random exploratory action switches modes with this probability (1/50: a random run
+    # switches about every 50 slots, spreading first switches over the whole task).
+    explore_switch_probability: float = 0.02
     start_epsilon: float = 1.0
     end_epsilon: float = 0.02
     exploration_fraction: float = 0.4
@@ -81,6 +84,9 @@ class DQNConfig:
         if not 0.0 <= self.gamma <= 1.0 or not 0.0 < self.exploration_fraction <= 1.0:
             raise ModeswitchError("DQNConfig.gamma must be in [0, 1] and exploration_fraction in "
                                   "(0, 1]")
+        if not 0.0 < self.explore_switch_probability <= 1.0:
+            raise ModeswitchError("DQNConfig.explore_switch_probability must be in (0, 1], got "
+                                  f"{self.explore_switch_probability}")
         if not 0.0 <= self.end_epsilon <= self.start_epsilon <= 1.0:
             raise ModeswitchError("DQNConfig needs 0 <= end_epsilon <= start_epsilon <= 1")
         if self.learning_rate <= 0 or self.reward_scale <= 0 or not self.hidden_sizes:
@@ -242,7 +248,7 @@ def train(
         if stop_after_steps is not None and state.env_steps >= stop_after_steps:
             break
         epsilon = config.epsilon(state.env_steps)
-        actions = _epsilon_greedy(q, obs, epsilon, rng)
+        actions = _epsilon_greedy(q, obs, epsilon, rng, config.explore_switch_probability)
         next_obs, rewards, terminated, _, infos = envs.step(actions)
         real_next = np.where(terminated[:, None], infos.get("final_obs", next_obs), next_obs)
         buffer.add(obs, actions, rewards * config.reward_scale, real_next,
@@ -277,10 +283,13 @@ def _crossed(step: int, increment: int, interval: int) -> bool:
 
 @torch.no_grad()
 def _epsilon_greedy(q: QNetwork, obs: np.ndarray, epsilon: float,
-                    rng: np.random.Generator) -> np.ndarray:
+                    rng: np.random.Generator, switch_probability: float = 0.5) -> np.ndarray:
+    """Greedy actions, or with probability epsilon a random one that is "switch" with
+    ``switch_probability``: with 0.5 a random policy toggles the mode every other slot, so it
+    never meets an episode that switched once and completed, and never sees the bonus."""
     greedy = q(torch.from_numpy(obs)).argmax(dim=1).numpy()
     explore = rng.random(obs.shape[0]) < epsilon
-    random_actions = rng.integers(0, 2, size=obs.shape[0])
+    random_actions = (rng.random(obs.shape[0]) < switch_probability).astype(greedy.dtype)
     return np.where(explore, random_actions, greedy)
 
 
