@@ -35,6 +35,7 @@ from modeswitch.experiments.intent_stage import (
     run_intent_stage,
 )
 from modeswitch.experiments.report import write_report
+from modeswitch.experiments.session_stage import SessionStageConfig, run_session_stage
 from modeswitch.experiments.stages import StageResult, run_stage
 from modeswitch.experiments.trajectory_stage import TrajectoryStageConfig, run_trajectory_stage
 
@@ -50,6 +51,7 @@ class Profile:
     intent: IntentStageConfig = field(default_factory=IntentStageConfig)
     trajectory: TrajectoryStageConfig = field(default_factory=TrajectoryStageConfig)
     agent: AgentStageConfig = field(default_factory=AgentStageConfig)
+    sessions: SessionStageConfig = field(default_factory=SessionStageConfig)
 
 
 PROFILES = {
@@ -60,17 +62,21 @@ PROFILES = {
                                          executed_pct=(50, 80)),
         agent=AgentStageConfig(dqn={"total_steps": 4000, "num_envs": 8, "learning_starts": 500,
                                     "log_interval": 1000, "checkpoint_interval": 2000,
-                                    "batch_size": 32})),
+                                    "batch_size": 32}),
+        sessions=SessionStageConfig(episodes=2, losses=(1e-5, 0.5), rhos=(0.85,), workers=1)),
     "quick": Profile(
         "quick", samples=600,
         intent=IntentStageConfig(folds=3, max_epochs=30, patience=6, filters=64),
         trajectory=TrajectoryStageConfig(folds=3, max_epochs=60, executed_episodes=16),
-        agent=AgentStageConfig(dqn={"total_steps": 150_000})),
+        agent=AgentStageConfig(dqn={"total_steps": 150_000}),
+        sessions=SessionStageConfig(episodes=24)),
     "paper": Profile(
         "paper", samples=600,
         intent=IntentStageConfig(folds=5, max_epochs=200, patience=10, filters=128),
         trajectory=TrajectoryStageConfig(folds=5, max_epochs=1000, executed_episodes=60),
-        agent=AgentStageConfig(dqn={"total_steps": 300_000})),
+        agent=AgentStageConfig(dqn={"total_steps": 300_000}),
+        sessions=SessionStageConfig(episodes=60, losses=(1e-5, 0.01, 0.05, 0.1, 0.2, 0.3, 0.5),
+                                    rhos=(0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 1.0))),
 }
 
 DIFFERENCES = [
@@ -142,7 +148,7 @@ def reproduce(profile_name: str, out: Path, data: Path | None = None, seed: int 
     profile = resolve_profile(profile_name, seed)
     out.mkdir(parents=True, exist_ok=True)
     run = _Run(out, profile, progress)
-    stages = tqdm(total=6, desc=f"reproduce ({profile.name})", unit="stage", disable=not progress)
+    stages = tqdm(total=7, desc=f"reproduce ({profile.name})", unit="stage", disable=not progress)
 
     data_stage, data_path = _dataset_stage(out, profile, data)
     run.keys["dataset"], run.timings["dataset"] = data_stage.key, data_stage.seconds
@@ -157,6 +163,8 @@ def reproduce(profile_name: str, out: Path, data: Path | None = None, seed: int 
 
     test_idx = fold_indices(dataset, profile.intent.folds, profile.intent.seed)[0]
     trajectory = _trajectory(run, dataset, test_idx)
+    if trajectory is not None:
+        figures["fig_trajectory"] = trajectory.folder / "closed_loop_50pct.png"
     stages.update()
 
     eps_c = ErrorCurve.load(intent.folder / "eps_c.json")
@@ -170,9 +178,22 @@ def reproduce(profile_name: str, out: Path, data: Path | None = None, seed: int 
     figures["fig5"] = agent.folder / "fig5_task_example.png"
     stages.update()
 
-    start = time.perf_counter()
     model = CompletionModel(eps_c, eps_t, agent.summary["eps_f"], rho=profile.agent.rho,
                             eps_d=profile.agent.eps_d, eps_q=profile.agent.eps_q)
+    sessions = None
+    if trajectory is not None:
+        sessions = run.stage("sessions", asdict(profile.sessions),
+                             ("intent", "trajectory", "agent"),
+                             lambda work: run_session_stage(
+                                 dataset, test_idx, intent.folder / "intent_fold0.safetensors",
+                                 trajectory.folder / "lstm_fold0", agent.folder / "agent", model,
+                                 profile.sessions, work, progress))
+        figures["fig8_measured"] = sessions.folder / "fig8_measured_success_vs_loss.png"
+        figures["fig9_measured"] = sessions.folder / "fig9_measured_success_vs_rho.png"
+        figures["timeline"] = sessions.folder / "session_timeline.png"
+    stages.update()
+
+    start = time.perf_counter()
     analytic = analytic_results(model)
     figures.update(plot_analytic(analytic, out / "figures", agent.summary["psi"]))
     run.timings["analytic"] = time.perf_counter() - start
@@ -180,6 +201,7 @@ def reproduce(profile_name: str, out: Path, data: Path | None = None, seed: int 
 
     results = _results(profile, data, data_stage, dataset, intent, trajectory, agent, analytic,
                        run)
+    results["sessions"] = sessions.summary if sessions is not None else None
     write_report(results, figures, out / "report.html", DIFFERENCES)
     results["report_check"] = _browser_check(out / "report.html")
     write_json(out / "results.json", results)

@@ -15,7 +15,7 @@ import numpy as np
 
 from modeswitch.atomic import write_json
 from modeswitch.data import Dataset
-from modeswitch.testbed.panda import PandaWriter
+from modeswitch.testbed.panda import PandaKinematics, PandaWriter
 from modeswitch.trajectory import (
     PredictorConfig,
     TrajectoryPredictor,
@@ -25,6 +25,7 @@ from modeswitch.trajectory import (
     save_predictor,
 )
 from modeswitch.trajectory.execution import nearest_template_classifier, panda_executor
+from modeswitch.trajectory.plots import plot_predictions
 
 
 @dataclass(frozen=True)
@@ -59,6 +60,7 @@ def run_trajectory_stage(dataset: Dataset, test_idx: np.ndarray, config: Traject
             classifier=nearest_template_classifier(dataset.subset(train_idx)),
             indices=chosen, observation_pct=config.executed_pct, progress=progress,
             details=details)
+    _closed_loop_figure(predictor, dataset, chosen[:4], work / "closed_loop_50pct.png")
     write_json(work / "eps_t_executed.json", curve_executed)
     write_json(work / "executed_details.json", details)
     summary: dict[str, Any] = {"observation_pct": cv["observation_pct"], "folds": config.folds,
@@ -70,6 +72,27 @@ def run_trajectory_stage(dataset: Dataset, test_idx: np.ndarray, config: Traject
                                            "estimated_test_rrmse_pct",
                                            "duration_mae_pct_of_remaining", "fit_time_s")}
     return summary
+
+
+def _closed_loop_figure(predictor: TrajectoryPredictor, dataset: Dataset, indices: np.ndarray,
+                        target: Path, fraction: float = 0.5) -> None:
+    """Observed, predicted, executed and true parts of a few letters switched at ``fraction``."""
+    from modeswitch.trajectory.evaluate import prefix_length
+
+    executed = {}
+    with PandaWriter() as writer:
+        execute = panda_executor(writer, dataset.channels)
+        for i in indices:
+            episode = dataset.episodes[int(i)]
+            switch = prefix_length(episode.length, fraction)
+            predicted = predictor.predict(episode.k[:, :switch], episode.label)
+            executed[int(i)] = execute(episode, switch, predicted, predictor.channels_).ee
+    kinematics = PandaKinematics()
+    try:
+        plot_predictions(predictor, dataset, [int(i) for i in indices], fraction, target,
+                         fk=kinematics.tip_path, oracle_horizon=False, executed=executed)
+    finally:
+        kinematics.close()
 
 
 def _spread(indices: np.ndarray, n: int) -> np.ndarray:
