@@ -1,60 +1,97 @@
 """modeswitch's DQN against Stable-Baselines3's DQN on the same environment, episodes and seed.
 
-Both train on ``modeswitch/ModeSwitch-v0`` (synthetic belief table, realistic error curves); every
-``EVAL_EVERY`` env steps the greedy policy is scored on the held-out episodes with the same
-evaluator (mean return; evaluation time excluded). Reported: env steps/s, final quality, and the
-training wall time until each reaches 95 % of SB3's final mean return.
-Sizes: MODESWITCH_BENCH_STEPS (default 200000 for ours, SB3 gets the same number of env steps).
+Both train on ``modeswitch/ModeSwitch-v0`` built exactly as the pipeline's agent stage builds it:
+the out-of-fold beliefs of the letters data set (episodes outside fold 0 train, fold 0 is held
+out), eps_c from the intent stage, eps_t from the trajectory stage, eps_f measured, the slot
+reward scaled by ``AgentStageConfig.slot_reward_total``. SB3 gets our hyper-parameters wherever it
+has them: the same network, learning rate, buffer, batch, gamma, epsilon schedule, the same
+update-to-data ratio (one gradient step per 32 env steps), the same target interval in env steps
+and the same switch-biased exploration (a random action switches with probability
+``explore_switch_probability``). Differences that remain: SB3's loss is Huber (ours MSE) and SB3
+steps one environment at a time (ours steps 32 in numpy).
+
+Every ``EVAL_EVERY`` env steps the greedy policy is scored on the held-out episodes with the same
+evaluator (mean return; evaluation time is excluded from the training wall time). Reported: env
+steps/s, final quality (mean return, load reduction, P_o), and the training wall time until each
+first reaches 95 % of the lower of the two final mean returns.
+
+Inputs: MODESWITCH_BENCH_OOF (default runs/oof40), MODESWITCH_BENCH_EPS_T (default
+runs/trajectory/eps_t.json). Size: MODESWITCH_BENCH_STEPS (default 300000 env steps for both).
 """
 
 from __future__ import annotations
 
 import os
 import time
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 
 from benchmarks.common import write_result
-from modeswitch.completion import CompletionModel, ErrorCurve
+from modeswitch.completion import ErrorCurve
+from modeswitch.experiments.agent_stage import AgentStageConfig, belief_table, completion_model
+from modeswitch.experiments.intent_stage import load_oof_beliefs
 from modeswitch.switching import EnvConfig
 from modeswitch.switching.dqn import DQNConfig, train
 from modeswitch.switching.evaluate import evaluate_policies
-from modeswitch.switching.synthetic import (
-    PAPER_EPS_T,
-    PAPER_EPS_T_PCT,
-    REALISTIC_EPS_C,
-    REALISTIC_EPS_C_PCT,
-    SyntheticBeliefs,
-)
 
-STEPS = int(os.environ.get("MODESWITCH_BENCH_STEPS", "200000"))
+STEPS = int(os.environ.get("MODESWITCH_BENCH_STEPS", "300000"))
+OOF = Path(os.environ.get("MODESWITCH_BENCH_OOF", "runs/oof40"))
+EPS_T = Path(os.environ.get("MODESWITCH_BENCH_EPS_T", "runs/trajectory/eps_t.json"))
 EVAL_EVERY = max(STEPS // 10, 1000)
+QUALITY_KEYS = ("mean_return", "comm_load_reduction", "task_completion_probability")
 
 
 def _setup():
-    table = SyntheticBeliefs().table(600, seed=0)
-    train_t, test_t = table.split(0.2, seed=0)
-    model = CompletionModel(
-        ErrorCurve("eps_c", np.array(REALISTIC_EPS_C_PCT), np.array(REALISTIC_EPS_C)),
-        ErrorCurve("eps_t", np.array(PAPER_EPS_T_PCT), np.array(PAPER_EPS_T)), eps_f=0.05)
-    return train_t, test_t, model, EnvConfig(reference_length=train_t.mean_length)
+    beliefs, labels, fold, classes = load_oof_beliefs(OOF / "oof_beliefs.npz")
+    table = belief_table(beliefs, labels, classes)
+    train_t = table.subset(np.flatnonzero(fold != 0))
+    test_t = table.subset(np.flatnonzero(fold == 0))
+    stage = AgentStageConfig()
+    env_config = EnvConfig(reference_length=train_t.mean_length,
+                           slot_reward=stage.slot_reward_total / train_t.mean_length)
+    model = completion_model(ErrorCurve.load(OOF / "eps_c.json"), ErrorCurve.load(EPS_T), train_t,
+                             stage, env_config.detection_margin)
+    return train_t, test_t, model, env_config
 
 
-def _ours(train_t, test_t, model, env_config):
-    config = DQNConfig(total_steps=STEPS, eval_interval=EVAL_EVERY, log_interval=EVAL_EVERY)
-    _, log = train(config, train_t, model, env_config, eval_table=test_t, progress=False)
-    return [(row["wall_s"], row["step"], row["eval_mean_return"]) for row in log
-            if "eval_mean_return" in row]
+def _score(policy: Any, test_t, model, env_config) -> dict[str, float]:
+    result = evaluate_policies({"p": policy}, test_t, model, env_config)["p"]
+    return {k: result[k] for k in QUALITY_KEYS}
 
 
-def _sb3(train_t, test_t, model, env_config):
+def _ours(config: DQNConfig, train_t, test_t, model, env_config) -> list[dict[str, float]]:
+    points = []
+    run = DQNConfig(**{**config.to_dict(), "eval_interval": EVAL_EVERY,
+                       "log_interval": EVAL_EVERY})
+    _, log = train(run, train_t, model, env_config, eval_table=test_t, progress=False)
+    for row in log:
+        if "eval_mean_return" in row:
+            points.append({"wall_s": row["wall_s"], "step": row["step"],
+                           **{k: row[f"eval_{k}"] for k in ("mean_return", "comm_load_reduction",
+                                                            "task_completion_probability")}})
+    return points
+
+
+def _sb3(config: DQNConfig, train_t, test_t, model, env_config) -> list[dict[str, float]]:
     import gymnasium as gym
     from stable_baselines3 import DQN
     from stable_baselines3.common.callbacks import BaseCallback
 
     env = gym.make("modeswitch/ModeSwitch-v0", table=train_t, completion=model, config=env_config)
-    points: list[tuple[float, int, float]] = []
+    points: list[dict[str, float]] = []
+    switch_p = config.explore_switch_probability
+
+    class BiasedDQN(DQN):
+        """SB3's DQN with our exploration: a random action switches with probability p."""
+
+        def predict(self, observation, state=None, episode_start=None, deterministic=False):
+            actions, state = super().predict(observation, state, episode_start, True)
+            if not deterministic and np.random.rand() < self.exploration_rate:
+                actions = np.asarray(np.random.rand(*np.shape(actions)) < switch_p, dtype=int)
+            return actions, state
 
     class Score(BaseCallback):
         def _on_training_start(self) -> None:
@@ -64,38 +101,48 @@ def _sb3(train_t, test_t, model, env_config):
             if self.num_timesteps % EVAL_EVERY == 0:
                 self.train_s += time.perf_counter() - self.mark
                 policy = lambda obs: self.model.predict(obs, deterministic=True)[0]  # noqa: E731
-                score = evaluate_policies({"sb3": policy}, test_t, model, env_config)["sb3"]
-                points.append((self.train_s, self.num_timesteps, score["mean_return"]))
+                points.append({"wall_s": self.train_s, "step": self.num_timesteps,
+                               **_score(policy, test_t, model, env_config)})
                 self.mark = time.perf_counter()
             return True
 
-    agent = DQN("MlpPolicy", env, learning_rate=5e-4, buffer_size=100_000, learning_starts=10_000,
-                batch_size=256, gamma=0.99, target_update_interval=1000, train_freq=4,
-                exploration_fraction=0.4, exploration_final_eps=0.02, seed=0, device="cpu",
-                policy_kwargs={"net_arch": [64, 64]})
+    np.random.seed(config.seed)
+    agent = BiasedDQN(
+        "MlpPolicy", env, learning_rate=config.learning_rate, buffer_size=config.buffer_size,
+        learning_starts=config.learning_starts, batch_size=config.batch_size, gamma=config.gamma,
+        train_freq=config.num_envs, gradient_steps=config.updates_per_step,
+        target_update_interval=config.target_update_interval * config.num_envs,
+        exploration_fraction=config.exploration_fraction,
+        exploration_initial_eps=config.start_epsilon, exploration_final_eps=config.end_epsilon,
+        max_grad_norm=config.max_grad_norm or 1e9, seed=config.seed, device="cpu",
+        policy_kwargs={"net_arch": list(config.hidden_sizes)})
     agent.learn(total_timesteps=STEPS, callback=Score())
     return points
 
 
-def _time_to(points, target):
-    for wall, _, score in points:
-        if score >= target:
-            return wall
+def _time_to(points: list[dict[str, float]], target: float) -> float | None:
+    for point in points:
+        if point["mean_return"] >= target:
+            return point["wall_s"]
     return None
+
+
+def _summary(points: list[dict[str, float]]) -> dict[str, Any]:
+    last = points[-1]
+    return {"final": {k: last[k] for k in QUALITY_KEYS}, "train_wall_s": last["wall_s"],
+            "steps_per_s": last["step"] / last["wall_s"], "curve": points}
 
 
 def main() -> None:
     torch.set_num_threads(1)
     data = _setup()
-    ours = _ours(*data)
-    sb3 = _sb3(*data)
-    target = 0.95 * sb3[-1][2]
-    result = {
-        "env_steps": STEPS,
-        "ours": {"final_mean_return": ours[-1][2], "train_wall_s": ours[-1][0],
-                 "steps_per_s": ours[-1][1] / ours[-1][0], "curve": ours},
-        "sb3": {"final_mean_return": sb3[-1][2], "train_wall_s": sb3[-1][0],
-                "steps_per_s": sb3[-1][1] / sb3[-1][0], "curve": sb3},
+    config = DQNConfig(total_steps=STEPS)
+    ours = _ours(config, *data)
+    sb3 = _sb3(config, *data)
+    target = 0.95 * min(ours[-1]["mean_return"], sb3[-1]["mean_return"])
+    result: dict[str, Any] = {
+        "env_steps": STEPS, "inputs": {"oof": str(OOF), "eps_t": str(EPS_T)},
+        "dqn_config": config.to_dict(), "ours": _summary(ours), "sb3": _summary(sb3),
         "quality_target_mean_return": target,
         "ours_time_to_target_s": _time_to(ours, target),
         "sb3_time_to_target_s": _time_to(sb3, target),
@@ -104,9 +151,9 @@ def main() -> None:
     if ours_s and sb3_s:
         result["speedup_to_target"] = sb3_s / ours_s
     write_result("agent", result)
-    print({k: v for k, v in result.items() if k not in ("ours", "sb3")})
-    print("ours", {k: v for k, v in result["ours"].items() if k != "curve"})
-    print("sb3", {k: v for k, v in result["sb3"].items() if k != "curve"})
+    print({k: v for k, v in result.items() if k not in ("ours", "sb3", "dqn_config")})
+    for name in ("ours", "sb3"):
+        print(name, {k: v for k, v in result[name].items() if k != "curve"})
 
 
 if __name__ == "__main__":

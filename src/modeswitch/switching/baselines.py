@@ -5,9 +5,10 @@
   environment's time feature: by default observed slots over the training set's mean length);
   tuned by grid search on the training split to maximise load reduction subject to the task
   completion requirement (mean P_o >= psi, or success rate >= psi in the sampled outcome mode).
-- ``oracle_results``: per episode, the earliest switch from which staying autonomous completes
-  the task (analytic: P_o > psi and the intention right; sampled: this episode's draws succeed),
-  error detection ignored: the upper bound on load reduction.
+- ``oracle_results``: in hindsight, per episode, the best of every "teleoperate until s, then
+  switch" policy (staying teleoperated after a fallback, or switching straight back) played in
+  the environment with its error detection: the largest load reduction that still completes the
+  task (analytic: P_o > psi; sampled: this episode's draws succeed).
 """
 
 from __future__ import annotations
@@ -16,10 +17,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from gymnasium.utils import seeding
+from tqdm import tqdm
 
-from modeswitch.switching.env import AUTO, N_UNIFORMS, TELE, CompletionLike, EnvArrays, EnvConfig
+from modeswitch.switching.env import N_UNIFORMS, TELE, CompletionLike, EnvArrays, EnvConfig
 from modeswitch.switching.episodes import EpisodeTable
-from modeswitch.switching.evaluate import rollout, summarize
+from modeswitch.switching.evaluate import SUMMARY_KEYS, rollout, summarize
+from modeswitch.switching.vector_env import ModeSwitchVectorEnv
 
 
 def conventional_policy(obs: np.ndarray) -> np.ndarray:
@@ -100,45 +103,54 @@ def episode_uniforms(n_episodes: int, seed: int) -> np.ndarray:
 
 
 def oracle_results(table: EpisodeTable, completion: CompletionLike,
-                   env_config: EnvConfig | None = None, *, seed: int = 0
-                   ) -> dict[str, np.ndarray]:
-    """Per-episode results (the keys of ``rollout``) of the hindsight oracle."""
-    config = env_config or EnvConfig()
-    arrays = EnvArrays(table, completion, config)
+                   env_config: EnvConfig | None = None, *, seed: int = 0,
+                   progress: bool = False) -> dict[str, np.ndarray]:
+    """Per-episode results (the keys of ``rollout``) of the hindsight oracle.
+
+    For each episode it plays, in the environment itself (error detection included), every
+    policy of the family "teleoperate until decision s, then switch", for every s, in two
+    variants: *keep* (after an error-detection fallback stay teleoperated) and *persist* (switch
+    straight back after every fallback, which is what a confident threshold rule or the DQN does).
+    It keeps, per episode, the one with the largest load reduction among those that complete the
+    task (analytic: P_o > psi; sampled: this episode's own draws, the draws every evaluated policy
+    faces, succeed), ties broken by the higher P_o; conventional teleoperation when none does.
+    """
+    config = replace(env_config or EnvConfig(), episode_order="sequential")
+    if config.reference_length is None:
+        config = replace(config, reference_length=table.mean_length)
     uniforms = episode_uniforms(table.n_episodes, seed)
-    rows = [_oracle_episode(arrays, i, uniforms[i]) for i in range(table.n_episodes)]
+    rows = [_oracle_episode(table.subset([i]), completion, config, uniforms[i], i)
+            for i in tqdm(range(table.n_episodes), desc="oracle", disable=not progress)]
     return {key: np.array([row[key] for row in rows]) for key in rows[0]}
 
 
-def _oracle_episode(arrays: EnvArrays, i: int, u: np.ndarray) -> dict[str, float]:
-    z = int(arrays.lengths[i])
-    s = np.arange(z - 1)
-    j = arrays.offsets[i] + s
-    d = (s + 1).astype(np.float64)
-    ep = np.full(s.shape, i)
-    guess = arrays.argmax[j]
-    p_o, success = arrays.outcome(ep, d, j, j, np.broadcast_to(u, (s.size, N_UNIFORMS)))
-    if arrays.config.outcome == "analytic":
-        good = (p_o > arrays.config.psi) & (guess == arrays.labels[i])
+def _oracle_episode(episode: EpisodeTable, completion: CompletionLike, config: EnvConfig,
+                    u: np.ndarray, index: int) -> dict[str, float]:
+    decisions = int(episode.lengths[0]) - 1
+    first = np.concatenate([np.arange(decisions), np.arange(decisions), [decisions]])
+    persist = np.arange(first.size) >= decisions  # the last candidate never switches
+    envs = ModeSwitchVectorEnv(episode, completion, first.size, config)
+    obs, _ = envs.reset(seed=0)
+    envs.uniforms[:] = u
+    results: dict[str, np.ndarray] = {}
+    returns = np.zeros(first.size)
+    for t in range(decisions):
+        tele = obs[:, -1] == TELE
+        actions = (tele & ((first == t) | (persist & (first <= t)))).astype(np.int64)
+        obs, rewards, terminated, _, infos = envs.step(actions)
+        returns += rewards
+        if terminated.all():
+            results = {key: np.asarray(infos[key]) for key in SUMMARY_KEYS}
+    if config.outcome == "analytic":
+        good = results["P_o"] > config.psi
     else:
-        good = success
-    if not good.any():
-        never_p, never_ok = arrays.outcome(np.array([i]), np.array([float(z)]), np.array([-1]),
-                                           np.array([-1]), u[None, :])
-        return _row(i, z, z, 0, float(never_p[0]), bool(never_ok[0]), TELE, 1.0, 0, 0.0, 0.0)
-    k = int(np.argmax(good))
-    bonus = float(arrays.bonus(ep[k:k + 1], d[k:k + 1], p_o[k:k + 1], success[k:k + 1])[0])
-    return _row(i, z, int(d[k]), 1, float(p_o[k]), bool(success[k]), AUTO,
-                float(arrays.switch_fraction[j[k]]), int(guess[k] != arrays.labels[i]),
-                bonus, (z - d[k]) * arrays.config.slot_reward + bonus)
-
-
-def _row(i: int, z: int, d: int, switches: int, p_o: float, success: bool, final_mode: int,
-         switch_fraction: float, wrong: int, bonus: float, ret: float) -> dict[str, float]:
-    return {"episode": i, "d": d, "Z": z, "load_reduction": 1.0 - d / z, "switches": switches,
-            "fallbacks": 0, "P_o": p_o, "success": success, "final_mode": final_mode,
-            "switch_fraction": switch_fraction, "wrong_switches": wrong,
-            "caught_wrong_switches": 0, "bonus": bonus, "return": ret}
+        good = results["success"].astype(bool)
+    good[-1] = True
+    score = np.where(good, results["load_reduction"], -np.inf)
+    best = int(np.lexsort((-results["P_o"], -score))[0])
+    row = {key: results[key][best] for key in SUMMARY_KEYS}
+    row["episode"], row["return"] = index, returns[best]
+    return row
 
 
 def oracle_summary(table: EpisodeTable, completion: CompletionLike,

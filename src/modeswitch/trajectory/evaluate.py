@@ -21,6 +21,7 @@ from tqdm import tqdm
 from modeswitch.atomic import write_json
 from modeswitch.data import Dataset
 from modeswitch.errors import ModeswitchError
+from modeswitch.intent.evaluate import stratified_folds
 from modeswitch.trajectory.metrics import channel_scale, duration_error, rrmse
 
 OBSERVATION_PCT = (50, 60, 70, 80, 90)
@@ -76,20 +77,11 @@ def prefix_cases(dataset: Dataset, indices: Sequence[int] | np.ndarray, fraction
 
 
 def kfold_splits(labels: np.ndarray, folds: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(train, test) episode indices per fold; each class is spread evenly over the folds."""
-    labels = np.asarray(labels)
-    if folds < 2:
-        raise ModeswitchError(f"folds must be at least 2, got {folds}")
-    if folds > len(labels):
-        raise ModeswitchError(f"{folds} folds need at least {folds} episodes, got {len(labels)}")
-    rng = np.random.default_rng(seed)
-    fold_of = np.empty(len(labels), dtype=np.int64)
-    start = 0
-    for c in np.unique(labels):
-        members = rng.permutation(np.flatnonzero(labels == c))
-        fold_of[members] = (start + np.arange(len(members))) % folds
-        start += len(members)
-    return [(np.flatnonzero(fold_of != f), np.flatnonzero(fold_of == f)) for f in range(folds)]
+    """(train, test) episode indices per fold: the intent stage's stratified folds, so both
+    stages hold out the same episodes for the same seed."""
+    everything = np.arange(len(labels))
+    return [(np.setdiff1d(everything, test), test)
+            for test in stratified_folds(labels, folds, seed)]
 
 
 def mean_rrmse(predictor: Predictor, cases: PrefixCases, oracle: bool = True) -> float:
