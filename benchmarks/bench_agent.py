@@ -6,9 +6,9 @@ out), eps_c from the intent stage, eps_t from the trajectory stage, eps_f measur
 reward scaled by ``AgentStageConfig.slot_reward_total``. SB3 gets our hyper-parameters wherever it
 has them: the same network, learning rate, buffer, batch, gamma, epsilon schedule, the same
 update-to-data ratio (one gradient step per 32 env steps), the same target interval in env steps
-and the same switch-biased exploration (a random action switches with probability
-``explore_switch_probability``). Differences that remain: SB3's loss is Huber (ours MSE) and SB3
-steps one environment at a time (ours steps 32 in numpy).
+and the same switch-biased exploration, warm-up included (a random action switches with
+probability ``explore_switch_probability``). Differences that remain: SB3's loss is Huber
+(ours MSE) and SB3 steps one environment at a time (ours steps 32 in numpy).
 
 Every ``EVAL_EVERY`` env steps the greedy policy is scored on the held-out episodes with the same
 evaluator (mean return; evaluation time is excluded from the training wall time). Reported: env
@@ -92,6 +92,12 @@ def _sb3(config: DQNConfig, train_t, test_t, model, env_config) -> list[dict[str
             if not deterministic and np.random.rand() < self.exploration_rate:
                 actions = np.asarray(np.random.rand(*np.shape(actions)) < switch_p, dtype=int)
             return actions, state
+
+        def _sample_action(self, learning_starts, action_noise=None, n_envs=1):
+            if self.num_timesteps < learning_starts:  # warm-up: our exploration, not uniform
+                actions = (np.random.rand(n_envs) < switch_p).astype(np.int64)
+                return actions, actions
+            return super()._sample_action(learning_starts, action_noise, n_envs)
 
     class Score(BaseCallback):
         def _on_training_start(self) -> None:

@@ -80,3 +80,18 @@ def test_agent_file_round_trip_and_bad_files(tmp_path, tables):
         load_agent(tmp_path / "agent")
     with pytest.raises(ModelFileError, match=r"agent\.json"):
         load_agent(tmp_path / "nothing")
+
+
+def test_oracle_is_an_upper_bound_on_per_episode_load_reduction(tables):
+    from modeswitch.switching.baselines import ThresholdPolicy, oracle_results
+    from modeswitch.switching.evaluate import rollout
+
+    _, test_t = tables
+    config = EnvConfig(reference_length=test_t.mean_length)
+    oracle = oracle_results(test_t, MODEL, config)
+    switched = oracle["switches"] > 0
+    assert switched.any() and np.all(oracle["P_o"][switched] > config.psi)
+    for tau, min_time in ((0.5, 0.0), (0.7, 0.3), (0.9, 0.6)):
+        rule = rollout(ThresholdPolicy(tau, min_time, test_t.n_classes), test_t, MODEL, config)
+        completes = rule["P_o"] > config.psi
+        assert np.all(oracle["load_reduction"][completes] >= rule["load_reduction"][completes])
