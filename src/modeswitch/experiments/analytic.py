@@ -74,62 +74,67 @@ def analytic_results(model: CompletionModel, bits_per_slot: float = 256.0) -> di
             "fig8": sweep_packet_loss(model), "fig9": sweep_operator(model)}
 
 
-def plot_analytic(results: dict[str, Any], out_dir: Path, psi: float = 0.85) -> dict[str, Path]:
+def plot_analytic(variants: dict[str, dict[str, Any]], out_dir: Path, psi: float = 0.85
+                  ) -> dict[str, Path]:
+    """Figs. 6-9, one line style per variant (e.g. the eps_t mappings ``rrmse`` and
+    ``executed``), each the output of ``analytic_results``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    first = next(iter(variants.values()))
+    styles = ("-", "--", ":", "-.")
     paths = {}
-    fig6 = results["fig6"]
     fig, ax = plt.subplots(figsize=(6, 4))
-    ax.plot(fig6["p_tele"], fig6["task_completion_probability"], "o-", color="C0",
-            label="task completion probability (proposed)")
-    ax.axhline(fig6["conventional_task_completion_probability"], color="C0", ls=":",
-               label="conventional teleoperation")
+    for (name, res), ls in zip(variants.items(), styles, strict=False):
+        ax.plot(res["fig6"]["p_tele"], res["fig6"]["task_completion_probability"], "o",
+                ls=ls, color="C0", ms=4, label=f"P_o, proposed (eps_t: {name})")
+    ax.axhline(first["fig6"]["conventional_task_completion_probability"], color="C2", ls=":",
+               label="P_o, conventional teleoperation")
     ax.axhline(psi, color="0.5", ls="--", lw=0.8, label=f"ψ = {psi}")
     ax.set_xlabel("P_t, probability of teleoperation mode")
     ax.set_ylabel("task completion probability P_o")
     load_ax = ax.twinx()
-    load_ax.plot(fig6["p_tele"], fig6["communication_load_bits_per_slot"], "s-", color="C3",
-                 ms=3, label="communication load")
+    load_ax.plot(first["fig6"]["p_tele"], first["fig6"]["communication_load_bits_per_slot"], "s-",
+                 color="C3", ms=3, label="communication load")
     load_ax.set_ylabel("communication load D [bits/slot]", color="C3")
     lines = ax.get_legend_handles_labels()[0] + load_ax.get_legend_handles_labels()[0]
     ax.legend(lines, [h.get_label() for h in lines], fontsize=7, loc="lower right")
-    ax.set_title(f"ρ = {fig6['rho']}, b = {fig6['bits_per_slot']:g} bits/slot, "
-                 f"ε_d = ε_q = {fig6['eps_d']:g}", fontsize=9)
+    f6 = first["fig6"]
+    ax.set_title(f"ρ = {f6['rho']}, b = {f6['bits_per_slot']:g} bits/slot, "
+                 f"ε_d = ε_q = {f6['eps_d']:g}", fontsize=9)
     paths["fig6"] = _save(fig, out_dir / "fig6_completion_and_load_vs_pt.png")
 
-    fig7 = results["fig7"]
     fig, ax = plt.subplots(figsize=(6, 4))
-    for rho, values in fig7["task_completion_probability"].items():
-        ax.plot(fig7["p_tele"], values, "o-", ms=3, label=f"ρ = {rho}")
+    for (name, res), ls in zip(variants.items(), styles, strict=False):
+        for c, (rho, values) in enumerate(res["fig7"]["task_completion_probability"].items()):
+            ax.plot(res["fig7"]["p_tele"], values, "o", ls=ls, ms=3, color=f"C{c}",
+                    label=f"ρ = {rho} ({name})")
     ax.set_xlabel("P_t, probability of teleoperation mode")
     ax.set_ylabel("task completion probability P_o")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=6, ncol=2)
     ax.set_title("Task completion vs P_t for several operator coefficients", fontsize=9)
     paths["fig7"] = _save(fig, out_dir / "fig7_completion_vs_pt_rho.png")
 
-    fig8 = results["fig8"]
-    fig, ax = plt.subplots(figsize=(6, 4))
-    ax.semilogx(fig8["packet_loss_probability"], fig8["proposed"], "o-", label="proposed")
-    ax.semilogx(fig8["packet_loss_probability"], fig8["conventional"], "s--",
+    for key, xkey, xlabel, log, filename in (
+            ("fig8", "packet_loss_probability", "packet loss probability ε_d", True,
+             "fig8_completion_vs_loss.png"),
+            ("fig9", "rho", "operator experience coefficient ρ", False,
+             "fig9_completion_vs_rho.png")):
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for (name, res), ls in zip(variants.items(), styles, strict=False):
+            ax.plot(res[key][xkey], res[key]["proposed"], "o", ls=ls, color="C0", ms=4,
+                    label=f"proposed (eps_t: {name})")
+        ax.plot(first[key][xkey], first[key]["conventional"], "s--", color="C2", ms=4,
                 label="conventional teleoperation")
-    ax.set_xlabel("packet loss probability ε_d")
-    ax.set_ylabel("task completion probability P_o")
-    ax.set_title(f"P_t = {fig8['p_tele']}, ρ = {fig8['rho']}", fontsize=9)
-    ax.legend(fontsize=8)
-    paths["fig8"] = _save(fig, out_dir / "fig8_completion_vs_loss.png")
-
-    fig9 = results["fig9"]
-    fig, ax = plt.subplots(figsize=(6, 4))
-    ax.plot(fig9["rho"], fig9["proposed"], "o-", label="proposed")
-    ax.plot(fig9["rho"], fig9["conventional"], "s--", label="conventional teleoperation")
-    ax.set_xlabel("operator experience coefficient ρ")
-    ax.set_ylabel("task completion probability P_o")
-    ax.set_title(f"P_t = {fig9['p_tele']}, ε = {fig9['eps_d']:g}", fontsize=9)
-    ax.legend(fontsize=8)
-    paths["fig9"] = _save(fig, out_dir / "fig9_completion_vs_rho.png")
+        if log:
+            ax.set_xscale("log")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("task completion probability P_o")
+        ax.set_title(f"P_t = {first[key]['p_tele']}", fontsize=9)
+        ax.legend(fontsize=8)
+        paths[key] = _save(fig, out_dir / filename)
     return paths
 
 

@@ -194,7 +194,11 @@ def reproduce(profile_name: str, out: Path, data: Path | None = None, seed: int 
     stages.update()
 
     start = time.perf_counter()
-    analytic = analytic_results(model)
+    analytic = {mapping: analytic_results(model)}
+    if trajectory is not None:
+        other = "executed" if mapping == "rrmse" else "rrmse"
+        analytic[other] = analytic_results(
+            replace(model, eps_t=ErrorCurve.load(trajectory.folder / f"eps_t_{other}.json")))
     figures.update(plot_analytic(analytic, out / "figures", agent.summary["psi"]))
     run.timings["analytic"] = time.perf_counter() - start
     stages.update()
