@@ -72,12 +72,15 @@ def read_indices(path: Path) -> list[int]:
 def held_out(dataset: Any, meta: dict[str, Any], args: argparse.Namespace) -> tuple[np.ndarray,
                                                                                       str]:
     """(indices, how they were chosen): index file, else the agent's split, else the last N."""
+    split = meta.get("split") if isinstance(meta.get("split"), dict) else {}
     if args.episodes_from is not None:
         index, how = np.asarray(read_indices(args.episodes_from)), f"from {args.episodes_from}"
-    elif isinstance(meta.get("split"), dict) and "test_fraction" in meta["split"]:
+    elif "test_episodes" in split:
+        index = np.asarray(split["test_episodes"], dtype=np.int64)
+        how = f"the agent's held-out episodes (fold {split.get('test_fold', '?')})"
+    elif "test_fraction" in split:
         from modeswitch.switching import split_indices
 
-        split = meta["split"]
         index = split_indices(dataset.labels, float(split["test_fraction"]), int(split["seed"]))[1]
         how = f"the agent's held-out split (test_fraction {split['test_fraction']}, seed " \
               f"{split['seed']})"
