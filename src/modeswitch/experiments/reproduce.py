@@ -79,6 +79,10 @@ PROFILES = {
                                     rhos=(0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 1.0))),
 }
 
+# A stage's cache key covers its configuration, not its code: bump its version here whenever a
+# change to the code would change what the stage writes, so old cached results are not reused.
+STAGE_VERSIONS = {"dataset": 1, "intent": 1, "trajectory": 1, "agent": 1, "sessions": 1}
+
 DIFFERENCES = [
     "Data: the paper's 600 trajectories came from a physical testbed and are not public; ours "
     "come from a simulated Franka Panda writing a, b, c, d with a spring-loaded pen, driven by a "
@@ -115,7 +119,8 @@ def _dataset_stage(root: Path, profile: Profile, data: Path | None) -> tuple[Sta
         return result, result.folder / "dataset.npz"
     spec = BuildSpec(task_set="letters", samples=profile.samples, seed=profile.seed)
     config = {"task_set": spec.task_set, "samples": spec.samples, "seed": spec.seed,
-              "testbed": asdict(spec.testbed), "version": __version__}
+              "testbed": asdict(spec.testbed), "version": __version__,
+              "stage_version": STAGE_VERSIONS["dataset"]}
 
     def body(work: Path) -> dict[str, Any]:
         dataset = build_dataset(spec)
@@ -136,7 +141,8 @@ class _Run:
 
     def stage(self, name: str, config: dict[str, Any], inputs: tuple[str, ...],
               body: Any) -> StageResult:
-        result = run_stage(self.root, name, config, {k: self.keys[k] for k in inputs}, body)
+        versioned = {**config, "stage_version": STAGE_VERSIONS[name], "modeswitch": __version__}
+        result = run_stage(self.root, name, versioned, {k: self.keys[k] for k in inputs}, body)
         self.keys[name] = result.key
         self.timings[name] = result.seconds
         return result
