@@ -66,10 +66,10 @@ PROFILES = {
         sessions=SessionStageConfig(episodes=2, losses=(1e-5, 0.5), rhos=(0.85,), workers=1)),
     "quick": Profile(
         "quick", samples=600,
-        intent=IntentStageConfig(folds=3, max_epochs=30, patience=8, filters=128),
-        trajectory=TrajectoryStageConfig(folds=3, max_epochs=30, executed_episodes=12),
-        agent=AgentStageConfig(dqn={"total_steps": 150_000}),
-        sessions=SessionStageConfig(episodes=16, losses=(1e-5, 0.1, 0.3), rhos=(0.6, 0.85, 1.0))),
+        intent=IntentStageConfig(folds=3, max_epochs=24, patience=8, filters=128),
+        trajectory=TrajectoryStageConfig(folds=3, max_epochs=24, executed_episodes=10),
+        agent=AgentStageConfig(dqn={"total_steps": 120_000}),
+        sessions=SessionStageConfig(episodes=12, losses=(1e-5, 0.1, 0.3), rhos=(0.6, 0.85, 1.0))),
     "paper": Profile(
         "paper", samples=600,
         intent=IntentStageConfig(folds=5, max_epochs=200, patience=10, filters=128),
