@@ -17,9 +17,8 @@ from modeswitch.data.inspect import pen_force_summary
 SAMPLES = int(os.environ.get("MODESWITCH_BENCH_SAMPLES", "600"))
 
 
-def _tracking_error_mm(dataset, origin) -> dict[str, float]:
-    """Pen-tip distance from the operator's reference is not stored; use the tip's height error
-    while writing (the tip must sit on the paper) as the contact-tracking figure."""
+def _pen_height_error_mm(dataset, origin) -> dict[str, float]:
+    """The pen tip's height above the paper while the pen is down (it should sit on it)."""
     heights = np.concatenate([e.ee[2, e.pen_down] - origin[2] for e in dataset])
     return {"pen_down_height_mean_mm": float(1e3 * heights.mean()),
             "pen_down_height_abs_p99_mm": float(1e3 * np.percentile(np.abs(heights), 99))}
@@ -48,7 +47,7 @@ def main() -> None:
         "slots_total": int(lengths.sum()),
         "slots_mean": float(lengths.mean()),
         "pen_force_n": pen_force_summary(dataset),
-        **_tracking_error_mm(dataset, spec.testbed.paper_origin),
+        **_pen_height_error_mm(dataset, spec.testbed.paper_origin),
     }
     write_result("dataset", result)
     print(f"built {SAMPLES} episodes in {wall:.1f} s on {workers} workers "

@@ -141,7 +141,7 @@ def build_dataset(spec: BuildSpec, workers: int | None = None, progress: bool = 
     jobs = letters_jobs(spec) if spec.task_set == "letters" else lasa_jobs(spec)
     workers = min(workers or os.cpu_count() or 1, len(jobs))
     episodes = list(_run_jobs(jobs, workers, progress))
-    classes = tuple(dict.fromkeys(job.label for job in sorted(jobs, key=lambda j: j.label)))
+    classes = tuple(sorted({job.label for job in jobs}))
     return Dataset(episodes, PANDA_CHANNELS, classes, build_metadata(spec, len(episodes)))
 
 

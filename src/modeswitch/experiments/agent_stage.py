@@ -87,9 +87,8 @@ def run_agent_stage(table: EpisodeTable, fold: np.ndarray, eps_c: ErrorCurve, ep
     save_agent(agent_dir, policy, dqn_config, env_config, extra)
     write_json(work / "training_log.json", log)
     plot_training_curve(log, work / "fig4_dqn_training.png", env_config.psi)
-    example = _example_episode(policy, test_table, model, env_config)
-    plot_task_example(trace_episode(policy, test_table, model, env_config, example),
-                      work / "fig5_task_example.png")
+    example, trace = _example_episode(policy, test_table, model, env_config)
+    plot_task_example(trace, work / "fig5_task_example.png")
     oracle = results["oracle"]["comm_load_reduction"]
     return {"policies": results, "psi": env_config.psi, "eps_f": model.eps_f,
             "test_episodes": int(test_idx.size), "train_episodes": int(train_idx.size),
@@ -100,13 +99,15 @@ def run_agent_stage(table: EpisodeTable, fold: np.ndarray, eps_c: ErrorCurve, ep
 
 
 def _example_episode(policy: Any, table: EpisodeTable, model: CompletionModel,
-                     env_config: EnvConfig) -> int:
-    """The first held-out episode with an error-detection fallback, as in the paper's fig. 5."""
+                     env_config: EnvConfig) -> tuple[int, dict[str, Any]]:
+    """The first held-out episode with an error-detection fallback, as in the paper's fig. 5
+    (episode 0 when none has one), and its trace."""
+    first = trace_episode(policy, table, model, env_config, 0)
     for i in range(table.n_episodes):
-        trace = trace_episode(policy, table, model, env_config, i)
+        trace = first if i == 0 else trace_episode(policy, table, model, env_config, i)
         if trace["fallback"].any():
-            return i
-    return 0
+            return i, trace
+    return 0, first
 
 
 def load_log(work: Path) -> list[dict[str, float]]:

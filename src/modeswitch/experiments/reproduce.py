@@ -106,31 +106,6 @@ def resolve_profile(name: str, seed: int | None = None) -> Profile:
     return profile if seed is None else replace(profile, seed=seed)
 
 
-def _dataset_stage(root: Path, profile: Profile, data: Path | None) -> tuple[StageResult, Path]:
-    if data is not None:
-        dataset = load_dataset(data)
-        config = {"imported": str(data.resolve()), "mtime_ns": data.stat().st_mtime_ns}
-
-        def copy(work: Path) -> dict[str, Any]:
-            dataset.save(work / "dataset.npz")
-            return summarize(dataset)
-
-        result = run_stage(root, "dataset", config, {}, copy)
-        return result, result.folder / "dataset.npz"
-    spec = BuildSpec(task_set="letters", samples=profile.samples, seed=profile.seed)
-    config = {"task_set": spec.task_set, "samples": spec.samples, "seed": spec.seed,
-              "testbed": asdict(spec.testbed), "version": __version__,
-              "stage_version": STAGE_VERSIONS["dataset"]}
-
-    def body(work: Path) -> dict[str, Any]:
-        dataset = build_dataset(spec)
-        dataset.save(work / "dataset.npz")
-        return summarize(dataset)
-
-    result = run_stage(root, "dataset", config, {}, body)
-    return result, result.folder / "dataset.npz"
-
-
 @dataclass
 class _Run:
     root: Path
@@ -148,6 +123,29 @@ class _Run:
         return result
 
 
+def _dataset_stage(run: _Run, data: Path | None) -> tuple[StageResult, Path]:
+    if data is not None:
+        dataset = load_dataset(data)
+        config: dict[str, Any] = {"imported": str(data.resolve()),
+                                  "mtime_ns": data.stat().st_mtime_ns}
+
+        def body(work: Path) -> dict[str, Any]:
+            dataset.save(work / "dataset.npz")
+            return summarize(dataset)
+    else:
+        spec = BuildSpec(task_set="letters", samples=run.profile.samples, seed=run.profile.seed)
+        config = {"task_set": spec.task_set, "samples": spec.samples, "seed": spec.seed,
+                  "testbed": asdict(spec.testbed)}
+
+        def body(work: Path) -> dict[str, Any]:
+            built = build_dataset(spec)
+            built.save(work / "dataset.npz")
+            return summarize(built)
+
+    result = run.stage("dataset", config, (), body)
+    return result, result.folder / "dataset.npz"
+
+
 def reproduce(profile_name: str, out: Path, data: Path | None = None, seed: int | None = None,
               progress: bool = True) -> dict[str, Any]:
     """Run every stage of the profile into ``out``; return the results dictionary."""
@@ -156,8 +154,7 @@ def reproduce(profile_name: str, out: Path, data: Path | None = None, seed: int 
     run = _Run(out, profile, progress)
     stages = tqdm(total=7, desc=f"reproduce ({profile.name})", unit="stage", disable=not progress)
 
-    data_stage, data_path = _dataset_stage(out, profile, data)
-    run.keys["dataset"], run.timings["dataset"] = data_stage.key, data_stage.seconds
+    data_stage, data_path = _dataset_stage(run, data)
     dataset = load_dataset(data_path)
     figures = {path.stem: path for path in plot_dataset(dataset, out / "figures")}
     stages.update()

@@ -249,8 +249,9 @@ class PandaWriter:
                                 physicsClientId=cid)
         p.stepSimulation(physicsClientId=cid)
 
-    def _read(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-        """Joint angles, joint velocities, the wrist wrench (untared) and the pen normal force."""
+    def _read(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, np.ndarray, np.ndarray]:
+        """Joint angles, joint velocities, the wrist wrench from the contacts (hand frame), the
+        pen normal force, and the hand's linear velocity and rotation (world frame)."""
         p, cid = self._p, self._client
         states = p.getJointStates(self.robot, list(ARM_JOINTS), physicsClientId=cid)
         q = np.array([s[0] for s in states])
@@ -268,7 +269,7 @@ class PandaWriter:
             normal += c[9]
         velocity = np.asarray(hand[6])
         wrench = np.concatenate([rotation.T @ force, rotation.T @ torque])
-        return q, v, wrench, normal, velocity
+        return q, v, wrench, normal, velocity, rotation
 
     def _tip_command(self, xyz: np.ndarray, press: float = 0.0) -> np.ndarray:
         """World-frame tip command for a paper-frame point pressed ``press`` (0..1) into paper."""
@@ -335,25 +336,21 @@ class PandaWriter:
         q_log, v_log, a_log = np.zeros((n, 7)), np.zeros((n, 7)), np.zeros((n, 7))
         w_log = np.zeros((n, 6))
         tip_log, f_log = np.zeros((n, 3)), np.zeros(n)
-        _, v_prev, _, _, hand_v_prev = self._read()
+        _, v_prev, _, _, hand_v_prev, _ = self._read()
         for i in range(n):
             q_target = target_at(i)
             for _ in range(cfg.substeps):
                 self._command_arm(q_target)
                 self._step_physics()
-            q, v, wrench, force, hand_v = self._read()
+            q, v, wrench, force, hand_v, rotation = self._read()
             hand_a = (hand_v - hand_v_prev) / cfg.slot_period_s
-            wrench[:3] -= self._payload_kg * (self._hand_rotation().T @ hand_a)
+            wrench[:3] -= self._payload_kg * (rotation.T @ hand_a)
             q_log[i], v_log[i], w_log[i], f_log[i] = q, v, wrench, force
             a_log[i] = (v - v_prev) / cfg.slot_period_s
             v_prev, hand_v_prev = v, hand_v
             tip_log[i] = self.tip_position()
         return Recording(t=t, q=q_log, v=v_log, a=a_log, wrench=w_log, tip=tip_log,
                          contact_force=f_log, pen_down=pen_down)
-
-    def _hand_rotation(self) -> np.ndarray:
-        quat = self._p.getLinkState(self.robot, HAND_LINK, physicsClientId=self._client)[5]
-        return np.asarray(self._p.getMatrixFromQuaternion(quat)).reshape(3, 3)
 
 
 def _min_jerk(n: int) -> np.ndarray:
