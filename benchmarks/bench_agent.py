@@ -7,8 +7,8 @@ reward scaled by ``AgentStageConfig.slot_reward_total``. SB3 gets our hyper-para
 has them: the same network, learning rate, buffer, batch, gamma, epsilon schedule, the same
 update-to-data ratio (one gradient step per 32 env steps), the same target interval in env steps
 and the same switch-biased exploration, warm-up included (a random action switches with
-probability ``explore_switch_probability``). Differences that remain: SB3's loss is Huber
-(ours MSE) and SB3 steps one environment at a time (ours steps 32 in numpy).
+probability ``explore_switch_probability``), the same Huber loss. The difference that remains:
+SB3 steps one environment at a time (ours steps ``num_envs`` in numpy).
 
 Every ``EVAL_EVERY`` env steps the greedy policy is scored on the held-out episodes with the same
 evaluator (mean return; evaluation time is excluded from the training wall time). Reported: env
@@ -16,7 +16,8 @@ steps/s, final quality (mean return, load reduction, P_o), and the training wall
 first reaches 95 % of the lower of the two final mean returns.
 
 Inputs: MODESWITCH_BENCH_OOF (default runs/oof40), MODESWITCH_BENCH_EPS_T (default
-runs/trajectory/eps_t.json). Size: MODESWITCH_BENCH_STEPS (default 300000 env steps for both).
+runs/trajectory/eps_t.json). Size: MODESWITCH_BENCH_STEPS (default 100000 env steps for both),
+MODESWITCH_BENCH_EVAL_EVERY (default STEPS / 40).
 """
 
 from __future__ import annotations
@@ -37,10 +38,10 @@ from modeswitch.switching import EnvConfig
 from modeswitch.switching.dqn import DQNConfig, train
 from modeswitch.switching.evaluate import evaluate_policies
 
-STEPS = int(os.environ.get("MODESWITCH_BENCH_STEPS", "300000"))
+STEPS = int(os.environ.get("MODESWITCH_BENCH_STEPS", "100000"))
 OOF = Path(os.environ.get("MODESWITCH_BENCH_OOF", "runs/oof40"))
 EPS_T = Path(os.environ.get("MODESWITCH_BENCH_EPS_T", "runs/trajectory/eps_t.json"))
-EVAL_EVERY = max(STEPS // 10, 1000)
+EVAL_EVERY = int(os.environ.get("MODESWITCH_BENCH_EVAL_EVERY", str(max(STEPS // 40, 1000))))
 QUALITY_KEYS = ("mean_return", "comm_load_reduction", "task_completion_probability")
 
 

@@ -12,7 +12,7 @@ from modeswitch.completion import CompletionModel, ErrorCurve
 from modeswitch.errors import ModelFileError
 from modeswitch.switching import EnvConfig
 from modeswitch.switching.baselines import conventional_policy
-from modeswitch.switching.dqn import DQNConfig, load_agent, save_agent, train
+from modeswitch.switching.dqn import DQNConfig, NStepWindow, load_agent, save_agent, train
 from modeswitch.switching.evaluate import evaluate_policies
 from modeswitch.switching.synthetic import (
     PAPER_EPS_T,
@@ -49,10 +49,49 @@ def test_dqn_beats_never_switching(tables):
     assert dqn["mean_return"] > conventional["mean_return"] + 20
 
 
-def test_resume_after_interruption_gives_the_uninterrupted_result(tmp_path, tables):
+def test_n_step_window_sums_rewards_within_episodes_only():
+    gamma = 0.5
+    window = NStepWindow(3, 2, 1, gamma)
+    # env 0 runs 5 steps and ends; env 1 ends after 2 steps, then runs on.
+    rewards = np.array([[1.0, 10.0], [2.0, 20.0], [3.0, 30.0], [4.0, 40.0], [5.0, 50.0]])
+    ends = np.array([[False, False], [False, True], [False, False], [False, False], [True, False]])
+    emitted = []
+    for step in range(5):
+        obs = np.array([[step], [100 + step]], dtype=np.float32)
+        nxt = obs + 1
+        o, _, ret, n_obs, done, disc = window.push(obs, np.zeros(2, np.int64), rewards[step], nxt,
+                                                   ends[step])
+        emitted += [(float(a[0]), float(r), float(b[0]), float(d), float(g))
+                    for a, r, b, d, g in zip(o, ret, n_obs, done, disc, strict=True)]
+    expected = {
+        (100.0, 10 + gamma * 20, 102.0, 1.0, 0.0), (101.0, 20.0, 102.0, 1.0, 0.0),
+        (0.0, 1 + gamma * 2 + gamma**2 * 3, 3.0, 0.0, gamma**3),
+        (1.0, 2 + gamma * 3 + gamma**2 * 4, 4.0, 0.0, gamma**3),
+        (2.0, 3 + gamma * 4 + gamma**2 * 5, 5.0, 1.0, 0.0),
+        (3.0, 4 + gamma * 5, 5.0, 1.0, 0.0), (4.0, 5.0, 5.0, 1.0, 0.0),
+        (102.0, 30 + gamma * 40 + gamma**2 * 50, 105.0, 0.0, gamma**3),
+    }
+    assert {tuple(round(v, 6) for v in e) for e in emitted} == {
+        tuple(round(v, 6) for v in e) for e in expected}
+    assert len(emitted) == len(expected)
+
+
+def test_one_step_window_passes_transitions_through():
+    window = NStepWindow(1, 3, 2, 0.9)
+    obs = np.arange(6, dtype=np.float32).reshape(3, 2)
+    out = window.push(obs, np.array([0, 1, 0]), np.array([1.0, 2.0, 3.0]), obs + 1,
+                      np.array([False, True, False]))
+    np.testing.assert_array_equal(out[0], obs)
+    np.testing.assert_array_equal(out[2], [1.0, 2.0, 3.0])
+    np.testing.assert_allclose(out[5], [0.9, 0.0, 0.9])
+
+
+@pytest.mark.parametrize("n_step", [1, 4])
+def test_resume_after_interruption_gives_the_uninterrupted_result(tmp_path, tables, n_step):
     train_t, _ = tables
     config = EnvConfig(reference_length=train_t.mean_length)
-    short = DQNConfig(**{**SMALL.to_dict(), "total_steps": 12_000, "checkpoint_interval": 4_000})
+    short = DQNConfig(**{**SMALL.to_dict(), "total_steps": 12_000, "checkpoint_interval": 4_000,
+                         "n_step": n_step, "dueling": n_step > 1})
     straight, log_a = train(short, train_t, MODEL, config, progress=False)
     out = tmp_path / "run"
     train(short, train_t, MODEL, config, out_dir=out, progress=False, stop_after_steps=9_000)

@@ -167,7 +167,8 @@ def test_vector_env_transitions_equal_scalar_envs(synthetic_table):
     n, seed = 5, 11
     cases = [({"outcome": "analytic"}, realistic_model()),
              ({"outcome": "sampled", "network_errors": "packet", "detection_margin": 0.1},
-              realistic_model(eps_f=0.2))]
+              realistic_model(eps_f=0.2)),
+             ({"decision_interval": 7}, realistic_model())]
     for options, model in cases:
         config = EnvConfig(**options)
         vec = ModeSwitchVectorEnv(synthetic_table, model, n, config)
@@ -191,6 +192,19 @@ def test_vector_env_transitions_equal_scalar_envs(synthetic_table):
                     obs, _ = env.reset()
                 np.testing.assert_array_equal(obs, obs_v[i])
         assert finished >= 2 * n
+
+
+def test_decision_interval_covers_k_slots_per_step_and_sums_their_rewards():
+    config = EnvConfig(psi=0.0, slot_reward=1.0, bonus_scale=0.0, decision_interval=4)
+    env = ModeSwitchEnv(EpisodeTable.from_trajectories([constant_episode(11)], [0]), flat_model(),
+                        config)
+    env.reset(seed=0)
+    _, r0, term, _, info = env.step(1)  # slots 1..4 autonomous
+    assert (r0, term, info["slots"], info["slot_modes"]) == (4.0, False, 5, [1, 1, 1, 1])
+    _, r1, term, _, info = env.step(0)
+    assert (r1, term, info["slots"]) == (4.0, False, 9)
+    _, r2, term, _, info = env.step(1)  # back to teleoperation; only slots 9, 10 remain
+    assert (r2, term, info["slot_modes"], info["d"]) == (0.0, True, [0, 0], 3)
 
 
 def test_vector_state_round_trip_continues_identically(synthetic_table):

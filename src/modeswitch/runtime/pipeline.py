@@ -105,6 +105,7 @@ class RuntimeConfig:
     max_time_feature: float = 3.0
     error_detection: bool = True
     detection_margin: float = 0.0
+    decision_interval: int = 1
     stall_budget_s: float | None = None
     lost_packet: str = "hold"
     max_extrapolation_slots: int = 10
@@ -123,6 +124,9 @@ class RuntimeConfig:
         if not 0.0 <= self.detection_margin < 1.0:
             raise RuntimeParameterError(f"RuntimeConfig.detection_margin must be in [0, 1), got "
                                         f"{self.detection_margin!r}")
+        if not (isinstance(self.decision_interval, int) and self.decision_interval >= 1):
+            raise RuntimeParameterError(f"RuntimeConfig.decision_interval must be an integer >= "
+                                        f"1, got {self.decision_interval!r}")
         if self.stall_budget_s is not None and not self.stall_budget_s > 0:
             raise RuntimeParameterError(f"RuntimeConfig.stall_budget_s must be > 0 or None, got "
                                         f"{self.stall_budget_s!r}")
@@ -144,7 +148,8 @@ class RuntimeConfig:
     def from_agent_meta(cls, meta: dict[str, Any], **overrides: Any) -> RuntimeConfig:
         """The switching options the agent was trained with (``agent.json``'s ``env``)."""
         env = dict(meta.get("env") or {})
-        keys = ("time_feature", "max_time_feature", "error_detection", "detection_margin")
+        keys = ("time_feature", "max_time_feature", "error_detection", "detection_margin",
+                "decision_interval")
         values: dict[str, Any] = {k: env[k] for k in keys if k in env}
         if env.get("reference_length"):
             values["reference_length"] = float(env["reference_length"])
@@ -220,7 +225,8 @@ class OperatorSide:
         failsafe |= active & ~ok
         if self.config.error_detection:
             self._detect_errors(beliefs, active & ok & (mode_now == AUTO))
-        actions = self._decide(beliefs, active & ok & valid)
+        deciding = self.slot % self.config.decision_interval == 0
+        actions = self._decide(beliefs, active & ok & valid & deciding)
         failsafe |= active & (actions < 0)
         self._apply(actions, beliefs, active & ~failsafe)
         self.mode[failsafe] = TELE

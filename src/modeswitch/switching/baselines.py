@@ -108,14 +108,16 @@ def oracle_results(table: EpisodeTable, completion: CompletionLike,
     """Per-episode results (the keys of ``rollout``) of the hindsight oracle.
 
     For each episode it plays, in the environment itself (error detection included), every
-    policy of the family "teleoperate until decision s, then switch", for every s, in two
+    policy of the family "teleoperate until slot s, then switch", for every s, in two
     variants: *keep* (after an error-detection fallback stay teleoperated) and *persist* (switch
     straight back after every fallback, which is what a confident threshold rule or the DQN does).
     It keeps, per episode, the one with the largest load reduction among those that complete the
     task (analytic: P_o > psi; sampled: this episode's own draws, the draws every evaluated policy
     faces, succeed), ties broken by the higher P_o; conventional teleoperation when none does.
     """
-    config = replace(env_config or EnvConfig(), episode_order="sequential")
+    # Every slot is a decision for the oracle, whatever the agents' interval: the bound holds
+    # for any policy.
+    config = replace(env_config or EnvConfig(), episode_order="sequential", decision_interval=1)
     if config.reference_length is None:
         config = replace(config, reference_length=table.mean_length)
     uniforms = episode_uniforms(table.n_episodes, seed)

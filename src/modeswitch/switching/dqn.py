@@ -4,8 +4,19 @@ Main network Q and target network Q~, replay buffer of capacity kappa, epsilon-g
 linear decay, target copy every C gradient steps, mean-squared Bellman error
 Y = R + gamma max_a Q~(S', a) (Y = R at the end of a task). Written for speed: many environments
 stepped at once by ``ModeSwitchVectorEnv`` and one gradient step per vector step (so the update
-to data ratio is 1 / num_envs), a numpy replay buffer, a small MLP on the CPU. Double DQN and the
-Huber loss are options, off by default as in the paper.
+to data ratio is 1 / num_envs), a numpy replay buffer, a small MLP on the CPU.
+
+The loss is the Huber loss on the Bellman error by default (the "error clipping" of Mnih et
+al. 2015, and SB3's default), on unscaled rewards. The paper's mean-squared Bellman error is
+``loss="mse"``: measured on the default data set it never settled (held-out load reduction
+swinging between 0.03 and 0.99 from one evaluation to the next, three seeds, with or without
+reward scaling or gradient clipping), while the Huber loss holds the oracle's 0.997 from 30k
+steps on (docs/switching.md). Double DQN, dueling heads and n-step targets are options, off by
+default. ``n_step`` > 1 bootstraps from the state
+n slots later, Y = r_t + ... + gamma^(n-1) r_(t+n-1) + gamma^n max_a Q~(S_(t+n), a) (the n-step
+return of Rainbow): with gamma = 1 and the completion bonus paid only after the last of ~340
+slots, one-step targets move the bonus back one slot per target copy, too slowly for the values
+at the start of a task to converge in the paper's 100k steps.
 
 Checkpoints (``<out>/checkpoints/step-<N>/``) hold the networks and Adam state as safetensors,
 the replay buffer and environment state as NPZ and the counters, RNG states and log as JSON; a
@@ -36,7 +47,7 @@ from modeswitch.switching.env import CompletionLike, EnvArrays, EnvConfig
 from modeswitch.switching.episodes import EpisodeTable
 from modeswitch.switching.vector_env import ModeSwitchVectorEnv
 
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2
 LOSSES = ("mse", "huber")
 
 
@@ -60,9 +71,11 @@ class DQNConfig:
     learning_starts: int = 10_000
     updates_per_step: int = 1
     hidden_sizes: tuple[int, ...] = (64, 64)
-    loss: str = "mse"
+    loss: str = "huber"
     double_dqn: bool = False
-    reward_scale: float = 0.01
+    n_step: int = 1  # 1: the paper's one-step target
+    dueling: bool = False
+    reward_scale: float = 1.0
     max_grad_norm: float | None = None  # None: no clipping (the paper's plain SGD update)
     seed: int = 0
     torch_threads: int = 1
@@ -74,7 +87,7 @@ class DQNConfig:
         object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
         positive = ("total_steps", "num_envs", "buffer_size", "target_update_interval",
                     "batch_size", "updates_per_step", "log_interval", "checkpoint_interval",
-                    "torch_threads")
+                    "torch_threads", "n_step")
         for name in positive:
             if int(getattr(self, name)) < 1:
                 raise ModeswitchError(f"DQNConfig.{name} must be >= 1, got {getattr(self, name)}")
@@ -114,21 +127,31 @@ class DQNConfig:
 
 
 class QNetwork(nn.Module):
-    """Q(S, .) for the two actions from the flat state [L(t), T(t), M(t)]."""
+    """Q(S, .) for the two actions from the flat state [L(t), T(t), M(t)].
 
-    def __init__(self, obs_dim: int, hidden_sizes: tuple[int, ...], n_actions: int = 2) -> None:
+    ``dueling``: Q = V(S) + A(S, a) - mean_a A(S, a) (Wang et al. 2016). Switching one slot
+    earlier or later changes the return by about 1/Z of it, so the action gap is tiny next to
+    the value; a separate advantage head learns it without fighting the value's scale.
+    """
+
+    def __init__(self, obs_dim: int, hidden_sizes: tuple[int, ...], n_actions: int = 2,
+                 dueling: bool = False) -> None:
         super().__init__()
         layers: list[nn.Module] = []
         width = obs_dim
         for h in hidden_sizes:
             layers += [nn.Linear(width, h), nn.ReLU()]
             width = h
-        layers.append(nn.Linear(width, n_actions))
-        self.net = nn.Sequential(*layers)
-        self.obs_dim = obs_dim
+        self.body = nn.Sequential(*layers)
+        self.head = nn.Linear(width, n_actions + 1 if dueling else n_actions)
+        self.obs_dim, self.dueling = obs_dim, dueling
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.net(obs)
+        out = self.head(self.body(obs))
+        if not self.dueling:
+            return out
+        value, advantage = out[:, :1], out[:, 1:]
+        return value + advantage - advantage.mean(dim=1, keepdim=True)
 
 
 class ReplayBuffer:
@@ -141,15 +164,19 @@ class ReplayBuffer:
         self.actions = np.zeros(capacity, dtype=np.int64)
         self.rewards = np.zeros(capacity, dtype=np.float32)
         self.dones = np.zeros(capacity, dtype=np.float32)
+        self.discounts = np.zeros(capacity, dtype=np.float32)  # gamma^k of the bootstrap
         self.pos = 0
         self.size = 0
 
     def add(self, obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
-            next_obs: np.ndarray, dones: np.ndarray) -> None:
+            next_obs: np.ndarray, dones: np.ndarray, discounts: np.ndarray) -> None:
         n = obs.shape[0]
+        if n == 0:
+            return
         idx = (self.pos + np.arange(n)) % self.capacity
         self.obs[idx], self.next_obs[idx] = obs, next_obs
         self.actions[idx], self.rewards[idx], self.dones[idx] = actions, rewards, dones
+        self.discounts[idx] = discounts
         self.pos = int((self.pos + n) % self.capacity)
         self.size = min(self.size + n, self.capacity)
 
@@ -157,19 +184,73 @@ class ReplayBuffer:
         idx = rng.integers(0, self.size, size=batch_size)
         return (torch.from_numpy(self.obs[idx]), torch.from_numpy(self.actions[idx]),
                 torch.from_numpy(self.rewards[idx]), torch.from_numpy(self.next_obs[idx]),
-                torch.from_numpy(self.dones[idx]))
+                torch.from_numpy(self.dones[idx]), torch.from_numpy(self.discounts[idx]))
 
     def arrays(self) -> dict[str, np.ndarray]:
         n = self.size
         return {"obs": self.obs[:n], "next_obs": self.next_obs[:n], "actions": self.actions[:n],
                 "rewards": self.rewards[:n], "dones": self.dones[:n],
-                "pos": np.array(self.pos), "size": np.array(self.size)}
+                "discounts": self.discounts[:n], "pos": np.array(self.pos),
+                "size": np.array(self.size)}
 
     def restore(self, arrays: dict[str, np.ndarray]) -> None:
         n = int(arrays["size"])
-        for name in ("obs", "next_obs", "actions", "rewards", "dones"):
+        for name in ("obs", "next_obs", "actions", "rewards", "dones", "discounts"):
             getattr(self, name)[:n] = arrays[name]
         self.pos, self.size = int(arrays["pos"]), n
+
+
+class NStepWindow:
+    """The last n transitions of every environment, turned into n-step transitions.
+
+    ``push`` takes one vector step and returns the transitions it completes: for each
+    environment whose window is full, the oldest entry with its n-step return and S_(t+n); for
+    each environment whose episode just ended, every pending entry with its partial return and
+    done = 1. Entries never span two episodes. With n = 1 it returns the step unchanged.
+    """
+
+    def __init__(self, n: int, num_envs: int, obs_dim: int, gamma: float) -> None:
+        self.n, self.gamma = n, gamma
+        self.obs = np.zeros((n, num_envs, obs_dim), dtype=np.float32)
+        self.actions = np.zeros((n, num_envs), dtype=np.int64)
+        self.rewards = np.zeros((n, num_envs), dtype=np.float64)
+        self.pending = np.zeros(num_envs, dtype=np.int64)  # entries waiting, <= n - 1 between steps
+        self.head = 0  # ring slot the next push writes
+
+    def push(self, obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
+             next_obs: np.ndarray, terminated: np.ndarray) -> tuple[np.ndarray, ...]:
+        n, h = self.n, self.head
+        self.obs[h], self.actions[h], self.rewards[h] = obs, actions, rewards
+        self.pending += 1
+        self.head = (h + 1) % n
+        out_env, out_age = [], []
+        for age in range(n):  # age 0: the entry just pushed
+            ready = (self.pending > age) & (terminated | ((age == n - 1) & ~terminated))
+            envs = np.flatnonzero(ready)
+            out_env.append(envs)
+            out_age.append(np.full(envs.shape, age))
+        env = np.concatenate(out_env)
+        age = np.concatenate(out_age)
+        slot = (h - age) % n
+        returns = np.zeros(env.shape, dtype=np.float64)
+        for k in range(n):  # the reward k slots after each entry, while within its age
+            within = k <= age
+            returns += np.where(within, self.gamma ** k * self.rewards[(slot + k) % n, env], 0.0)
+        dones = terminated[env].astype(np.float32)
+        discounts = np.where(dones > 0, 0.0, self.gamma ** (age + 1)).astype(np.float32)
+        self.pending = np.where(terminated, 0, np.minimum(self.pending, n - 1))
+        return (self.obs[slot, env], self.actions[slot, env], returns.astype(np.float32),
+                next_obs[env], dones, discounts)
+
+    def state(self) -> dict[str, np.ndarray]:
+        return {"obs": self.obs, "actions": self.actions, "rewards": self.rewards,
+                "pending": self.pending, "head": np.array(self.head)}
+
+    def restore(self, arrays: dict[str, np.ndarray]) -> None:
+        self.obs[:], self.actions[:], self.rewards[:] = (arrays["obs"], arrays["actions"],
+                                                         arrays["rewards"])
+        self.pending[:] = arrays["pending"]
+        self.head = int(arrays["head"])
 
 
 class DQNPolicy:
@@ -229,16 +310,18 @@ def train(
     envs = ModeSwitchVectorEnv(table, completion, config.num_envs, env_config)
     obs, _ = envs.reset(seed=config.seed)
     obs_dim = envs.single_observation_space.shape[0]
-    q = QNetwork(obs_dim, config.hidden_sizes)
-    target = QNetwork(obs_dim, config.hidden_sizes)
+    q = QNetwork(obs_dim, config.hidden_sizes, dueling=config.dueling)
+    target = QNetwork(obs_dim, config.hidden_sizes, dueling=config.dueling)
     target.load_state_dict(q.state_dict())
     optimizer = torch.optim.Adam(q.parameters(), lr=config.learning_rate, fused=True)
     buffer = ReplayBuffer(config.buffer_size, obs_dim)
+    window = NStepWindow(config.n_step, config.num_envs, obs_dim, config.gamma)
     rng = np.random.default_rng(config.seed)
     state = TrainingState()
     ckpt_dir = Path(out_dir) / "checkpoints" if out_dir is not None else None
     if ckpt_dir is not None and resume and (ckpt_dir / "latest.json").is_file():
-        obs = load_checkpoint(ckpt_dir, config, q, target, optimizer, buffer, envs, state, rng)
+        obs = load_checkpoint(ckpt_dir, config, q, target, optimizer, buffer, window, envs,
+                              state, rng)
     evaluator = _make_evaluator(eval_table, completion, env_config, envs.arrays)
     n = config.num_envs
     bar = tqdm(total=config.total_steps, initial=state.env_steps, unit="step", desc="DQN",
@@ -251,8 +334,8 @@ def train(
         actions = _epsilon_greedy(q, obs, epsilon, rng, config.explore_switch_probability)
         next_obs, rewards, terminated, _, infos = envs.step(actions)
         real_next = np.where(terminated[:, None], infos.get("final_obs", next_obs), next_obs)
-        buffer.add(obs, actions, rewards * config.reward_scale, real_next,
-                   terminated.astype(np.float32))
+        buffer.add(*window.push(obs, actions, rewards * config.reward_scale, real_next,
+                                terminated))
         obs = next_obs
         state.vector_step += n
         _record_episodes(state, rewards, terminated, infos)
@@ -267,12 +350,14 @@ def train(
         state.wall_s = time.perf_counter() - started
         if _crossed(state.env_steps, n, config.log_interval) or state.env_steps >= \
                 config.total_steps:
+            logging_started = time.perf_counter()
             row = _log_row(state, epsilon, evaluator, q, config)
+            started += time.perf_counter() - logging_started  # wall_s excludes evaluations
             bar.set_postfix(P_o=f"{row.get('P_o', float('nan')):.3f}",
                             eps=f"{epsilon:.2f}")
         if ckpt_dir is not None and _crossed(state.env_steps, n, config.checkpoint_interval):
-            save_checkpoint(ckpt_dir, config, q, target, optimizer, buffer, envs, state, rng,
-                            obs)
+            save_checkpoint(ckpt_dir, config, q, target, optimizer, buffer, window, envs, state,
+                            rng, obs)
     bar.close()
     return DQNPolicy(q), state.log
 
@@ -287,8 +372,10 @@ def _epsilon_greedy(q: QNetwork, obs: np.ndarray, epsilon: float,
     """Greedy actions, or with probability epsilon a random one that is "switch" with
     ``switch_probability``: with 0.5 a random policy toggles the mode every other slot, so it
     never meets an episode that switched once and completed, and never sees the bonus."""
-    greedy = q(torch.from_numpy(obs)).argmax(dim=1).numpy()
     explore = rng.random(obs.shape[0]) < epsilon
+    if explore.all():  # the warm-up: no need to ask the network
+        return (rng.random(obs.shape[0]) < switch_probability).astype(np.int64)
+    greedy = q(torch.from_numpy(obs)).argmax(dim=1).numpy()
     random_actions = (rng.random(obs.shape[0]) < switch_probability).astype(greedy.dtype)
     return np.where(explore, random_actions, greedy)
 
@@ -296,7 +383,7 @@ def _epsilon_greedy(q: QNetwork, obs: np.ndarray, epsilon: float,
 def _gradient_step(config: DQNConfig, q: QNetwork, target: QNetwork,
                    optimizer: torch.optim.Optimizer, buffer: ReplayBuffer,
                    rng: np.random.Generator) -> float:
-    obs, actions, rewards, next_obs, dones = buffer.sample(config.batch_size, rng)
+    obs, actions, rewards, next_obs, dones, discounts = buffer.sample(config.batch_size, rng)
     with torch.no_grad():
         next_target = target(next_obs)
         if config.double_dqn:
@@ -304,7 +391,7 @@ def _gradient_step(config: DQNConfig, q: QNetwork, target: QNetwork,
             next_value = next_target.gather(1, best).squeeze(1)
         else:
             next_value = next_target.max(dim=1).values
-        y = rewards + config.gamma * next_value * (1.0 - dones)
+        y = rewards + discounts * next_value * (1.0 - dones)
     predicted = q(obs).gather(1, actions[:, None]).squeeze(1)
     if config.loss == "mse":
         loss = torch.nn.functional.mse_loss(predicted, y)
@@ -381,7 +468,7 @@ def _make_evaluator(table: EpisodeTable | None, completion: CompletionLike,
 
 
 def save_checkpoint(ckpt_dir: Path, config: DQNConfig, q: QNetwork, target: QNetwork,
-                    optimizer: torch.optim.Optimizer, buffer: ReplayBuffer,
+                    optimizer: torch.optim.Optimizer, buffer: ReplayBuffer, window: NStepWindow,
                     envs: ModeSwitchVectorEnv, state: TrainingState, rng: np.random.Generator,
                     obs: np.ndarray, keep: int = 2) -> Path:
     """Write a complete checkpoint folder, then point ``latest.json`` at it (both atomic)."""
@@ -397,7 +484,8 @@ def save_checkpoint(ckpt_dir: Path, config: DQNConfig, q: QNetwork, target: QNet
     save_file(opt_tensors, str(tmp / "optimizer.safetensors"))
     env_state = envs.get_state()
     save_npz(tmp / "replay.npz", **buffer.arrays())
-    save_npz(tmp / "env.npz", obs=obs, **{f"env.{k}": v for k, v in env_state["arrays"].items()})
+    save_npz(tmp / "env.npz", obs=obs, **{f"env.{k}": v for k, v in env_state["arrays"].items()},
+             **{f"nstep.{k}": v for k, v in window.state().items()})
     write_json(tmp / "state.json", {
         "version": CHECKPOINT_VERSION, "config": config.to_dict(),
         "vector_step": state.vector_step, "gradient_steps": state.gradient_steps,
@@ -414,7 +502,7 @@ def save_checkpoint(ckpt_dir: Path, config: DQNConfig, q: QNetwork, target: QNet
 
 
 def load_checkpoint(ckpt_dir: Path, config: DQNConfig, q: QNetwork, target: QNetwork,
-                    optimizer: torch.optim.Optimizer, buffer: ReplayBuffer,
+                    optimizer: torch.optim.Optimizer, buffer: ReplayBuffer, window: NStepWindow,
                     envs: ModeSwitchVectorEnv, state: TrainingState,
                     rng: np.random.Generator) -> np.ndarray:
     """Restore everything ``save_checkpoint`` wrote; returns the current observations."""
@@ -441,6 +529,7 @@ def load_checkpoint(ckpt_dir: Path, config: DQNConfig, q: QNetwork, target: QNet
     target.load_state_dict({k[7:]: v for k, v in nets.items() if k.startswith("target.")})
     optimizer.load_state_dict(_unflatten_optimizer(opt_tensors, meta["optimizer"]))
     buffer.restore(replay)
+    window.restore({k[6:]: v for k, v in env_arrays.items() if k.startswith("nstep.")})
     envs.set_state({"arrays": {k[4:]: v for k, v in env_arrays.items() if k.startswith("env.")},
                     "rngs": meta["env_rngs"]})
     rng.bit_generator.state = meta["rng"]
@@ -512,7 +601,7 @@ def load_agent(path: str | Path) -> tuple[DQNPolicy, dict[str, Any]]:
                              f"'modeswitch-dqn-agent'")
     try:
         config = DQNConfig.from_dict(meta["dqn"])
-        q = QNetwork(int(meta["obs_dim"]), config.hidden_sizes)
+        q = QNetwork(int(meta["obs_dim"]), config.hidden_sizes, dueling=config.dueling)
         q.load_state_dict(load_file(str(weights_path)))
     except (OSError, KeyError, RuntimeError, ValueError, SafetensorError, ModeswitchError) as exc:
         raise ModelFileError(f"{weights_path}: weights missing, corrupt or not matching "

@@ -7,7 +7,10 @@ and its action (0 stay, 1 switch) sets the mode of slot t+1. The reward is the p
 the task completes (analytic: P_o > psi; sampled: this episode succeeded). Error detection: while
 autonomous, when the belief L(t+1) moves away from the intention that was switched on (its
 leader beats that intention by more than ``detection_margin``) the system falls back to
-teleoperation. See docs/switching.md for every choice the paper leaves open.
+teleoperation. With ``decision_interval`` k > 1 the agent decides every k slots: one step covers
+k slots (fewer at the end of the task), its action applies at the first, error detection still
+runs every slot and the reward is the sum over the k slots. See docs/switching.md for every
+choice the paper leaves open.
 """
 
 from __future__ import annotations
@@ -50,6 +53,9 @@ class EnvConfig:
     outcome: str = "analytic"
     slot_reward: float = 1.0
     bonus_scale: float = 100.0
+    # Paid (negative) at the end when the task is judged not completed; 0: the paper's reward,
+    # under which a policy that misses psi on most episodes can out-earn one that meets it.
+    miss_penalty: float = 0.0
     error_detection: bool = True
     detection_margin: float = 0.0
     time_feature: str = "mean_fraction"
@@ -57,6 +63,10 @@ class EnvConfig:
     max_time_feature: float = 3.0
     network_errors: str = "task"
     episode_order: str = "random"
+    decision_interval: int = 1  # slots per agent decision; 1: every slot, as the paper
+    # Append T at the judged switch (the first switch to autonomy since the last fallback; 0 when
+    # there is none) to S(t). The outcome depends on it and the paper's S(t) cannot tell it.
+    observe_switch: bool = False
 
     def __post_init__(self) -> None:
         _check_choice("outcome", self.outcome, OUTCOMES)
@@ -68,12 +78,16 @@ class EnvConfig:
         if not 0.0 <= self.detection_margin < 1.0:
             raise ModeswitchError(f"EnvConfig.detection_margin must be in [0, 1), got "
                                   f"{self.detection_margin}")
+        if not (isinstance(self.decision_interval, int) and self.decision_interval >= 1):
+            raise ModeswitchError(f"EnvConfig.decision_interval must be an integer >= 1, got "
+                                  f"{self.decision_interval!r}")
         if self.reference_length is not None and not self.reference_length > 0:
             raise ModeswitchError(f"EnvConfig.reference_length must be > 0, got "
                                   f"{self.reference_length}")
-        if not self.max_time_feature > 0 or not self.bonus_scale >= 0 or not self.slot_reward >= 0:
-            raise ModeswitchError("EnvConfig.max_time_feature must be > 0, bonus_scale and "
-                                  "slot_reward >= 0")
+        if not self.max_time_feature > 0 or min(self.bonus_scale, self.slot_reward,
+                                                 self.miss_penalty) < 0:
+            raise ModeswitchError("EnvConfig.max_time_feature must be > 0, bonus_scale, "
+                                  "slot_reward and miss_penalty >= 0")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> EnvConfig:
@@ -130,23 +144,34 @@ class EnvArrays:
         ok = table.completion_ok[episode_of_slot, np.maximum(col, 0)]
         return np.where(col >= 0, ok, False)
 
-    def observation(self, episode: np.ndarray, t: np.ndarray, mode: np.ndarray) -> np.ndarray:
-        """Observation rows [L(t), T(t), M(t)] for arrays of episodes, decision indices, modes."""
-        j = self.offsets[episode] + t
+    def time_feature(self, t: np.ndarray) -> np.ndarray:
+        """T for decision indices t: t+1 slots observed, in slots or in mean task lengths."""
         if self.config.time_feature == "slots":
-            length = (t + 1).astype(np.float32)
-        else:
-            length = np.minimum((t + 1) / self.reference_length, self.config.max_time_feature)
-        return np.concatenate([self.beliefs[j], length[:, None].astype(np.float32),
-                               mode[:, None].astype(np.float32)], axis=1)
+            return (t + 1).astype(np.float32)
+        return np.minimum((t + 1) / self.reference_length,
+                          self.config.max_time_feature).astype(np.float32)
+
+    def observation(self, episode: np.ndarray, t: np.ndarray, mode: np.ndarray,
+                    anchor: np.ndarray | None = None) -> np.ndarray:
+        """Observation rows [L(t), T(t), M(t)] (and, with ``observe_switch``, T at the judged
+        switch, from the flat indices ``anchor``, -1 for none) for arrays of episodes, decision
+        indices and modes."""
+        j = self.offsets[episode] + t
+        columns = [self.beliefs[j], self.time_feature(t)[:, None],
+                   mode[:, None].astype(np.float32)]
+        if self.config.observe_switch:
+            anchor = np.full(t.shape, -1) if anchor is None else anchor
+            judged = self.time_feature(np.maximum(anchor - self.offsets[episode], 0))
+            columns.append(np.where(anchor >= 0, judged, 0.0).astype(np.float32)[:, None])
+        return np.concatenate(columns, axis=1)
 
     def observation_space(self) -> gym.spaces.Box:
         k = self.n_classes
         high_t = (float(self.lengths.max()) * 10 if self.config.time_feature == "slots"
                   else self.config.max_time_feature)
-        low = np.zeros(k + 2, dtype=np.float32)
-        high = np.concatenate([np.ones(k), [high_t, 1.0]]).astype(np.float32)
-        return gym.spaces.Box(low, high, dtype=np.float32)
+        extra = [high_t] if self.config.observe_switch else []
+        high = np.concatenate([np.ones(k), [high_t, 1.0], extra]).astype(np.float32)
+        return gym.spaces.Box(np.zeros_like(high), high, dtype=np.float32)
 
     def outcome(self, episode: np.ndarray, d: np.ndarray, anchor: np.ndarray,
                 last_switch: np.ndarray, uniforms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -186,7 +211,7 @@ class EnvArrays:
               ) -> np.ndarray:
         z = self.lengths[episode].astype(np.float64)
         earned = p_o > self.config.psi if self.config.outcome == "analytic" else success
-        return np.where(earned, self.config.bonus_scale * (z - d) / z, 0.0)
+        return np.where(earned, self.config.bonus_scale * (z - d) / z, -self.config.miss_penalty)
 
 
 class ModeSwitchEnv(gym.Env):
@@ -241,16 +266,27 @@ class ModeSwitchEnv(gym.Env):
         a = int(action)
         if a not in (0, 1):
             raise ValueError(f"action must be 0 (stay) or 1 (switch), got {action!r}")
-        j = int(self.arrays.offsets[self._episode]) + self._t
-        if a == 1:
-            self._toggle_mode(j)
-        reward = self.config.slot_reward if self._mode == AUTO else 0.0
-        self._d += self._mode == TELE
-        self._t += 1
-        terminated = self._t == self._z - 1
-        if not terminated and self._mode == AUTO and self.config.error_detection:
-            self._detect_error(j + 1)
-        info: dict[str, Any] = {"slots": self._t + 1, "mode": self._mode}
+        reward, terminated = 0.0, False
+        slot_modes, slot_fallbacks = [], []
+        for sub in range(self.config.decision_interval):
+            j = int(self.arrays.offsets[self._episode]) + self._t
+            if sub == 0 and a == 1:
+                self._toggle_mode(j)
+            slot_modes.append(self._mode)
+            reward += self.config.slot_reward if self._mode == AUTO else 0.0
+            self._d += self._mode == TELE
+            self._t += 1
+            terminated = self._t == self._z - 1
+            fallbacks = self._fallbacks
+            if not terminated and self._mode == AUTO and self.config.error_detection:
+                self._detect_error(j + 1)
+            slot_fallbacks.append(self._fallbacks > fallbacks)
+            if terminated:
+                break
+        # slot_modes: the mode of each covered slot t+1 as the action left it, before error
+        # detection acts; slot_fallbacks: whether detection fired after that slot.
+        info: dict[str, Any] = {"slots": self._t + 1, "mode": self._mode,
+                                "slot_modes": slot_modes, "slot_fallbacks": slot_fallbacks}
         obs = self._obs()
         if terminated:
             reward += self._finish(info)
@@ -294,7 +330,7 @@ class ModeSwitchEnv(gym.Env):
 
     def _obs(self) -> np.ndarray:
         return self.arrays.observation(np.array([self._episode]), np.array([self._t]),
-                                       np.array([self._mode]))[0]
+                                       np.array([self._mode]), np.array([self._anchor]))[0]
 
 
 def episode_summary(*, episode: int, d: int, z: int, switches: int, fallbacks: int, p_o: float,

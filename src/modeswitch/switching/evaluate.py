@@ -95,12 +95,11 @@ def trace_episode(policy: Policy, table: EpisodeTable, completion: CompletionLik
     modes, actions, fallbacks = [0], [], []
     while True:
         a = int(policy(obs[None, :])[0])
-        before = env._fallbacks
         obs, _, terminated, _, info = env.step(a)
-        actions.append(a)
-        fallbacks.append(env._fallbacks > before)
-        # The mode of slot t+1 is the one set by the action, before error detection acts.
-        modes.append(1 if env._fallbacks > before else info["mode"])
+        covered = len(info["slot_modes"])
+        actions.extend([a] + [0] * (covered - 1))
+        fallbacks.extend(info["slot_fallbacks"])
+        modes.extend(info["slot_modes"])
         if terminated:
             break
     return {"beliefs": table.episode_beliefs(episode), "label": int(table.labels[episode]),

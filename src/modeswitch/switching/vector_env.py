@@ -70,7 +70,7 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
         self.next_sequential = np.arange(self.num_envs, dtype=np.int64)
         for i in range(self.num_envs):
             self._reset_one(i)
-        obs = self.arrays.observation(self.episode, self.t, self.mode)
+        obs = self.arrays.observation(self.episode, self.t, self.mode, self.anchor)
         return obs, {"episode": self.episode.copy()}
 
     def _reset_one(self, i: int) -> None:
@@ -94,22 +94,32 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
             raise ValueError("actions must be 0 (stay) or 1 (switch)")
         ar = self.arrays
         label = ar.labels[self.episode]
-        j = ar.offsets[self.episode] + self.t
-        self._apply_switches(a, j, label)
-        reward = (self.mode == AUTO) * self.config.slot_reward
-        self.d += self.mode == TELE
-        self.t += 1
-        terminated = self.t == ar.lengths[self.episode] - 1
-        if self.config.error_detection:
-            self._detect_errors(j + 1, label, terminated)
-        obs = ar.observation(self.episode, self.t, self.mode)
+        reward = np.zeros(self.num_envs)
+        terminated = np.zeros(self.num_envs, dtype=bool)
+        last_row = ar.beliefs.shape[0] - 1
+        for sub in range(self.config.decision_interval):
+            live = ~terminated
+            j = ar.offsets[self.episode] + self.t
+            self._apply_switches(np.where(live, a, 0) if sub == 0 else np.zeros_like(a), j,
+                                 label)
+            reward += live * (self.mode == AUTO) * self.config.slot_reward
+            self.d += live & (self.mode == TELE)
+            self.t += live
+            ended = live & (self.t == ar.lengths[self.episode] - 1)
+            terminated |= ended
+            if self.config.error_detection:
+                self._detect_errors(np.minimum(j + 1, last_row), label, ~live | ended)
+            if terminated.all():
+                break
+        obs = ar.observation(self.episode, self.t, self.mode, self.anchor)
         infos: dict[str, Any] = {"episode_done": terminated}
         if terminated.any():
             done = np.flatnonzero(terminated)
             reward[done] += self._finish(done, infos, obs)
             for i in done:
                 self._reset_one(int(i))
-            obs[done] = ar.observation(self.episode[done], self.t[done], self.mode[done])
+            obs[done] = ar.observation(self.episode[done], self.t[done], self.mode[done],
+                                       self.anchor[done])
         return obs, reward, terminated, np.zeros(self.num_envs, dtype=bool), infos
 
     def _apply_switches(self, a: np.ndarray, j: np.ndarray, label: np.ndarray) -> None:
@@ -123,9 +133,9 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
         self.switches += toggle
         self.wrong_switches += on & (guess != label)
 
-    def _detect_errors(self, j: np.ndarray, label: np.ndarray, terminated: np.ndarray) -> None:
+    def _detect_errors(self, j: np.ndarray, label: np.ndarray, skip: np.ndarray) -> None:
         ar = self.arrays
-        live = (self.mode == AUTO) & ~terminated
+        live = (self.mode == AUTO) & ~skip
         lead = ar.beliefs[j, ar.argmax[j]]
         own = ar.beliefs[j, np.maximum(self.intention, 0)]
         fire = live & (lead - own > self.config.detection_margin)
