@@ -17,7 +17,8 @@ first reaches 95 % of the lower of the two final mean returns.
 
 Inputs: MODESWITCH_BENCH_OOF (default runs/oof40), MODESWITCH_BENCH_EPS_T (default
 runs/trajectory/eps_t.json). Size: MODESWITCH_BENCH_STEPS (default 100000 env steps for both),
-MODESWITCH_BENCH_EVAL_EVERY (default STEPS / 40).
+MODESWITCH_BENCH_EVAL_EVERY (default STEPS / 40). MODESWITCH_BENCH_DQN: "key=value,..." DQNConfig
+overrides for both (for example num_envs=128: SB3 then also trains every 128 env steps).
 """
 
 from __future__ import annotations
@@ -41,6 +42,9 @@ from modeswitch.switching.evaluate import evaluate_policies
 STEPS = int(os.environ.get("MODESWITCH_BENCH_STEPS", "100000"))
 OOF = Path(os.environ.get("MODESWITCH_BENCH_OOF", "runs/oof40"))
 EPS_T = Path(os.environ.get("MODESWITCH_BENCH_EPS_T", "runs/trajectory/eps_t.json"))
+# "key=value,key=value" DQNConfig overrides for both (SB3 gets them wherever it has them)
+OVERRIDES = dict(item.split("=", 1)
+                 for item in os.environ.get("MODESWITCH_BENCH_DQN", "").split(",") if item)
 EVAL_EVERY = int(os.environ.get("MODESWITCH_BENCH_EVAL_EVERY", str(max(STEPS // 40, 1000))))
 QUALITY_KEYS = ("mean_return", "comm_load_reduction", "task_completion_probability")
 
@@ -143,7 +147,8 @@ def _summary(points: list[dict[str, float]]) -> dict[str, Any]:
 def main() -> None:
     torch.set_num_threads(1)
     data = _setup()
-    config = DQNConfig(total_steps=STEPS)
+    config = DQNConfig(total_steps=STEPS, **{k: type(getattr(DQNConfig, k))(v)
+                                             for k, v in OVERRIDES.items()})
     ours = _ours(config, *data)
     sb3 = _sb3(config, *data)
     target = 0.95 * min(ours[-1]["mean_return"], sb3[-1]["mean_return"])

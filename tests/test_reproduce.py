@@ -38,6 +38,11 @@ def test_results_json_has_the_documented_keys(tiny_run):
         0.85 * (1 - 1e-5) ** 2)
     assert results["config"]["profile"]["name"] == "tiny"
     assert set(results["timings_s"]) >= {"dataset", "intent", "trajectory", "agent"}
+    sessions = results["sessions"]
+    variant = sessions["variants"]["threshold_executed"]
+    assert 0.0 <= variant["comm_load"] <= 1.0 and 0.0 <= variant["success_rate"] <= 1.0
+    conventional = sessions["summary"]["systems"]["conventional"]
+    assert conventional["comm_load"] == pytest.approx(1.0, abs=0.02)
 
 
 def test_report_embeds_every_figure(tiny_run):
@@ -46,6 +51,7 @@ def test_report_embeds_every_figure(tiny_run):
     assert page.count("data:image/png;base64,") >= 9
     assert "missing figure" not in page
     assert "Where and why our results differ" in page
+    assert "proposed (threshold_executed)" in page
 
 
 @pytest.mark.skipif(find_chromium() is None, reason="Chromium is not installed")

@@ -153,7 +153,33 @@ def _sessions_section(results: dict[str, Any], figures: dict[str, Path]) -> str:
                          ("timeline", "One session: mode, packets, losses, pen path")):
         if key in figures:
             body += _img(figures[key], caption)
-    return body + f"<pre>{html.escape(json.dumps(sessions.get('summary', {}), indent=2))}</pre>"
+    return (body + _sessions_table(sessions)
+            + f"<pre>{html.escape(json.dumps(sessions.get('summary', {}), indent=2))}</pre>")
+
+
+def _sessions_table(sessions: dict[str, Any]) -> str:
+    """Measured load and success beside the analytic P_o, one row per system."""
+    systems = dict(sessions.get("summary", {}).get("systems", {}))
+    systems.update({f"proposed ({name})": row
+                    for name, row in (sessions.get("variants") or {}).items()})
+    if not systems:
+        return ""
+    rows = []
+    for name, r in systems.items():
+        low, high = r.get("success_ci95", [float("nan")] * 2)
+        analytic = r.get("analytic_p_o")
+        rows.append(f"<tr><td>{html.escape(name)}</td><td>{r['comm_load']:.3f}</td>"
+                    f"<td>{r['success_rate']:.3f} [{low:.2f}, {high:.2f}]</td>"
+                    f"<td>{'-' if analytic is None else f'{analytic:.3f}'}</td>"
+                    f"<td>{r['switches_per_episode']:.1f}</td>"
+                    f"<td>{r['fallbacks_per_episode']:.1f}</td></tr>")
+    return ("<p>Packets sent per slot, measured task success (95 % Wilson interval) and the "
+            "analytic P_o from each session's own teleoperated fraction and switch time. "
+            "<em>proposed</em> is the DQN of the agent stage; <em>threshold_executed</em> is the "
+            "threshold rule tuned to the closed-loop eps_t, the completion curve this robot "
+            "actually has.</p><table><tr><th>system</th><th>packets / slot</th>"
+            "<th>measured success</th><th>analytic P_o</th><th>switches / episode</th>"
+            "<th>fallbacks / episode</th></tr>" + "".join(rows) + "</table>")
 
 
 def _environment(results: dict[str, Any]) -> str:

@@ -25,7 +25,12 @@ from modeswitch.data.build import BuildSpec, build_dataset
 from modeswitch.data.format import Dataset, load_dataset
 from modeswitch.data.inspect import plot_dataset, summarize
 from modeswitch.errors import ModeswitchError
-from modeswitch.experiments.agent_stage import AgentStageConfig, belief_table, run_agent_stage
+from modeswitch.experiments.agent_stage import (
+    AgentStageConfig,
+    belief_table,
+    run_agent_stage,
+    threshold_policy,
+)
 from modeswitch.experiments.analytic import analytic_results, plot_analytic
 from modeswitch.experiments.browser_check import check_report_in_browser, find_chromium
 from modeswitch.experiments.intent_stage import (
@@ -81,7 +86,7 @@ PROFILES = {
 
 # A stage's cache key covers its configuration, not its code: bump its version here whenever a
 # change to the code would change what the stage writes, so old cached results are not reused.
-STAGE_VERSIONS = {"dataset": 1, "intent": 1, "trajectory": 1, "agent": 1, "sessions": 1}
+STAGE_VERSIONS = {"dataset": 1, "intent": 1, "trajectory": 1, "agent": 2, "sessions": 2}
 
 DIFFERENCES = [
     "Data: the paper's 600 trajectories came from a physical testbed and are not public; ours "
@@ -185,12 +190,15 @@ def reproduce(profile_name: str, out: Path, data: Path | None = None, seed: int 
                             eps_d=profile.agent.eps_d, eps_q=profile.agent.eps_q)
     sessions = None
     if trajectory is not None:
+        variants = {"threshold_executed": _executed_threshold(intent.folder, trajectory.folder,
+                                                              eps_c, profile,
+                                                              agent.summary["eps_f"])}
         sessions = run.stage("sessions", asdict(profile.sessions),
                              ("intent", "trajectory", "agent"),
                              lambda work: run_session_stage(
                                  dataset, test_idx, intent.folder / "intent_fold0.safetensors",
                                  trajectory.folder / "lstm_fold0", agent.folder / "agent", model,
-                                 profile.sessions, work, progress))
+                                 profile.sessions, work, progress, variants))
         figures["fig8_measured"] = sessions.folder / "fig8_measured_success_vs_loss.png"
         figures["fig9_measured"] = sessions.folder / "fig9_measured_success_vs_rho.png"
         figures["timeline"] = sessions.folder / "session_timeline.png"
@@ -247,6 +255,17 @@ def _agent_body(work: Path, intent_folder: Path, eps_c: ErrorCurve, eps_t: Error
     beliefs, labels, fold, classes = load_oof_beliefs(intent_folder / "oof_beliefs.npz")
     table = belief_table(beliefs, labels, classes)
     return run_agent_stage(table, fold, eps_c, eps_t, profile.agent, work, progress)
+
+
+def _executed_threshold(intent_folder: Path, trajectory_folder: Path, eps_c: ErrorCurve,
+                        profile: Profile, eps_f: float) -> tuple[Any, CompletionModel]:
+    """The threshold rule tuned to the closed-loop (executed) eps_t: a proposed system whose
+    analytic P_o the sessions can measure on the same robot."""
+    beliefs, labels, fold, classes = load_oof_beliefs(intent_folder / "oof_beliefs.npz")
+    executed = ErrorCurve.load(trajectory_folder / "eps_t_executed.json")
+    policy, model, _ = threshold_policy(belief_table(beliefs, labels, classes), fold, eps_c,
+                                        executed, profile.agent, eps_f)
+    return policy, model
 
 
 def _results(profile: Profile, data: Path | None, data_stage: StageResult, dataset: Dataset,

@@ -6,7 +6,7 @@ episodes) and the agent is the one the agent stage trained; the robot is the sim
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -43,8 +43,11 @@ class SessionStageConfig:
 
 def run_session_stage(dataset: Dataset, test_idx: np.ndarray, intent_model: Path,
                       predictor_dir: Path, agent_dir: Path, completion: CompletionModel,
-                      config: SessionStageConfig, work: Path, progress: bool = True
+                      config: SessionStageConfig, work: Path, progress: bool = True,
+                      variants: dict[str, tuple[Any, CompletionModel]] | None = None
                       ) -> dict[str, Any]:
+    """``variants``: more proposed systems, name -> (policy, the completion model its analytic
+    P_o is computed with), each run on the same operators and network draws (no sweeps)."""
     policy, meta = load_agent(agent_dir)
     recogniser = IntentRecognizer.load(intent_model)
     models = SessionModels(recogniser, policy, load_predictor(predictor_dir),
@@ -65,7 +68,13 @@ def run_session_stage(dataset: Dataset, test_idx: np.ndarray, intent_model: Path
     by_rho = success_vs_rho(dataset, chosen, models, executor, config.rhos,
                             png=work / "fig9_measured_success_vs_rho.png", progress=progress,
                             **common)
+    others = {}
+    for name, (variant, model) in (variants or {}).items():
+        run = run_sessions(dataset, chosen, replace(models, policy=variant), executor,
+                           network=channel_config(config.loss), skill=OperatorSkill(rho=config.rho),
+                           progress=progress, **{**common, "completion": model})
+        others[name] = run.summary["systems"]["proposed"]
     summary = {"summary": report.summary, "success_vs_loss": by_loss, "success_vs_rho": by_rho,
-               "episodes": [int(i) for i in chosen]}
+               "variants": others, "episodes": [int(i) for i in chosen]}
     write_json(work / "sessions.json", summary)
     return summary

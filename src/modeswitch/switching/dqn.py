@@ -56,7 +56,7 @@ class DQNConfig:
     """Every hyper-parameter of the agent and its training run (steps count env steps)."""
 
     total_steps: int = 300_000
-    num_envs: int = 32
+    num_envs: int = 128
     learning_rate: float = 5e-4
     buffer_size: int = 100_000  # kappa
     gamma: float = 1.0  # episodic task: the completion bonus at the end must not be discounted away
