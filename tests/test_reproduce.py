@@ -38,6 +38,9 @@ def test_results_json_has_the_documented_keys(tiny_run):
         0.85 * (1 - 1e-5) ** 2)
     assert results["config"]["profile"]["name"] == "tiny"
     assert set(results["timings_s"]) >= {"dataset", "intent", "trajectory", "agent"}
+    assert results["agent"]["eps_t_mapping"] == "rrmse"
+    other = results["agent_other_mapping"]
+    assert other["eps_t_mapping"] == "executed" and set(other["policies"]) >= {"dqn", "oracle"}
     sessions = results["sessions"]
     variant = sessions["variants"]["threshold_executed"]
     assert 0.0 <= variant["comm_load"] <= 1.0 and 0.0 <= variant["success_rate"] <= 1.0
@@ -77,7 +80,7 @@ def test_rerun_skips_finished_stages_and_reruns_a_changed_one(tiny_run, monkeypa
     changed = replace(tiny, agent=replace(tiny.agent, rho=0.9))
     monkeypatch.setitem(rep.PROFILES, "tiny", changed)
     third = rep.reproduce("tiny", out, progress=False)
-    assert calls == [1]
+    assert calls == [1, 1]  # the agent stage and its rerun with the other eps_t mapping
     assert third["stage_keys"]["intent"] == first["stage_keys"]["intent"]
     assert third["stage_keys"]["agent"] != first["stage_keys"]["agent"]
 

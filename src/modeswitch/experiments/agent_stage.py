@@ -109,6 +109,7 @@ def run_agent_stage(table: EpisodeTable, fold: np.ndarray, eps_c: ErrorCurve, ep
     plot_task_example(trace, work / "fig5_task_example.png")
     oracle = results["oracle"]["comm_load_reduction"]
     return {"policies": results, "psi": env_config.psi, "eps_f": model.eps_f,
+            "eps_t_mapping": eps_t.mapping,
             "test_episodes": int(test_idx.size), "train_episodes": int(train_idx.size),
             "example_episode": int(test_idx[example]), "training_log_rows": len(log),
             "dqn_vs_oracle_reduction": results["dqn"]["comm_load_reduction"] / max(oracle, 1e-12),

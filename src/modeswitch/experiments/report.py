@@ -127,7 +127,30 @@ def _agent_section(results: dict[str, Any], figures: dict[str, Path]) -> str:
         + _verdict(ok_load and ok_po,
                    f"DQN removes {100 * dqn['comm_load_reduction']:.1f} % of the load at "
                    f"P_o = {dqn['task_completion_probability']:.3f}")
-        + f"; {100 * agent['dqn_vs_oracle_reduction']:.0f} % of the oracle's reduction.</p>")
+        + f"; {100 * agent['dqn_vs_oracle_reduction']:.0f} % of the oracle's reduction.</p>"
+        + _other_mapping(results.get("agent_other_mapping"), agent))
+
+
+def _other_mapping(other: dict[str, Any] | None, agent: dict[str, Any]) -> str:
+    """The same agent stage under the other eps_t mapping (executed: closed-loop completions)."""
+    if not other:
+        return ""
+    mapping = other.get("eps_t_mapping", "other")
+    rows = [[name, r["comm_load_reduction"], r["task_completion_probability"],
+             r["success_rate"], r["switches"], r["fallbacks"]]
+            for name, r in other["policies"].items()]
+    dqn = other["policies"]["dqn"]
+    return (f"<h3>The same stage with the {html.escape(str(mapping))} eps_t</h3>"
+            + _table(["policy", "load reduction (1 - d/Z)", "P_o", "sampled success",
+                      "switches / episode", "fallbacks / episode"], rows)
+            + "<p>"
+            + _verdict(dqn["task_completion_probability"] >= other["psi"],
+                       f"DQN: {100 * dqn['comm_load_reduction']:.1f} % less load at "
+                       f"P_o = {dqn['task_completion_probability']:.3f}")
+            + ". With the closed-loop eps_t an early autonomous completion usually fails, so "
+              "waiting pays; the paper's reward pays its bonus per episode whenever that "
+              "episode's P_o exceeds ψ, under which switching at once earns about as much as "
+              "the threshold rule that meets ψ on average (docs/switching.md).</p>")
 
 
 def _analytic_section(figures: dict[str, Path]) -> str:

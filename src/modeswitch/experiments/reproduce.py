@@ -86,7 +86,8 @@ PROFILES = {
 
 # A stage's cache key covers its configuration, not its code: bump its version here whenever a
 # change to the code would change what the stage writes, so old cached results are not reused.
-STAGE_VERSIONS = {"dataset": 1, "intent": 1, "trajectory": 1, "agent": 2, "sessions": 2}
+STAGE_VERSIONS = {"dataset": 1, "intent": 1, "trajectory": 1, "agent": 2,
+                  "agent_other_mapping": 1, "sessions": 2}
 
 DIFFERENCES = [
     "Data: the paper's 600 trajectories came from a physical testbed and are not public; ours "
@@ -184,6 +185,16 @@ def reproduce(profile_name: str, out: Path, data: Path | None = None, seed: int 
                                                progress))
     figures["fig4"] = agent.folder / "fig4_dqn_training.png"
     figures["fig5"] = agent.folder / "fig5_task_example.png"
+    other_agent = None
+    if trajectory is not None:
+        other_mapping = "executed" if mapping == "rrmse" else "rrmse"
+        other_eps_t = ErrorCurve.load(trajectory.folder / f"eps_t_{other_mapping}.json")
+        other_profile = replace(profile, agent=replace(profile.agent,
+                                                       eps_t_mapping=other_mapping))
+        other_agent = run.stage("agent_other_mapping", asdict(other_profile.agent),
+                                ("intent", "trajectory"),
+                                lambda work: _agent_body(work, intent.folder, eps_c, other_eps_t,
+                                                         other_profile, progress))
     stages.update()
 
     model = CompletionModel(eps_c, eps_t, agent.summary["eps_f"], rho=profile.agent.rho,
@@ -217,6 +228,7 @@ def reproduce(profile_name: str, out: Path, data: Path | None = None, seed: int 
     results = _results(profile, data, data_stage, dataset, intent, trajectory, agent, analytic,
                        run)
     results["sessions"] = sessions.summary if sessions is not None else None
+    results["agent_other_mapping"] = other_agent.summary if other_agent is not None else None
     write_report(results, figures, out / "report.html", DIFFERENCES)
     results["report_check"] = _browser_check(out / "report.html")
     write_json(out / "results.json", results)
