@@ -224,3 +224,22 @@ def test_cli_bad_inputs_are_clear_errors(model_files, capsys):
     (model_files / "bad.txt").write_text("[999]")
     assert _cli(model_files, "--episodes-from", str(model_files / "bad.txt")) == 2
     assert "outside the data set's 0..17" in capsys.readouterr().err
+    assert _cli(model_files, "--policy", "threshold") == 2  # this agent.json has no rule
+    assert "field 'threshold'" in capsys.readouterr().err
+
+
+def test_cli_threshold_policy_switches_where_its_rule_says(model_files, capsys):
+    meta_path = model_files / "agent" / "agent.json"
+    meta = json.loads(meta_path.read_text())
+    (model_files / "idx2.txt").write_text("3")
+    try:
+        meta_path.write_text(json.dumps({**meta, "threshold": {"tau": 0.0, "min_time": 0.5}}))
+        assert _cli(model_files, "--episodes-from", str(model_files / "idx2.txt"), "--policy",
+                    "threshold", "--json") == 0
+    finally:
+        meta_path.write_text(json.dumps(meta))
+    report = json.loads(capsys.readouterr().out)
+    proposed = report["systems"]["proposed"]
+    assert report["inputs"]["policy"] == "threshold"
+    # tau 0 switches at the first slot with T >= 0.5, so about half the slots go unsent
+    assert proposed["switches_per_episode"] >= 1 and proposed["comm_load"] < 0.7

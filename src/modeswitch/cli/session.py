@@ -23,6 +23,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--intent", type=Path, required=True, help="intention recogniser model file")
     p.add_argument("--trajectory", type=Path, required=True, help="trajectory predictor folder")
     p.add_argument("--agent", type=Path, required=True, help="agent folder (agent train --out)")
+    p.add_argument("--policy", choices=("dqn", "threshold"), default="dqn",
+                   help="the proposed system's switching policy: the agent's DQN, or the "
+                        "threshold rule tuned beside it (agent.json's 'threshold')")
     p.add_argument("--episodes", type=int, default=None,
                    help="how many held-out episodes (default: all of them)")
     p.add_argument("--episodes-from", type=Path, default=None,
@@ -60,6 +63,8 @@ def read_indices(path: Path) -> list[int]:
         values = [v for v in re.split(r"[\s,]+", text.strip()) if v]
     if isinstance(values, dict):
         values = values.get("indices", values.get("test", []))
+    if isinstance(values, int):  # a file holding one index
+        values = [values]
     try:
         out = [int(v) for v in values]
     except (TypeError, ValueError):
@@ -108,6 +113,17 @@ def _completion(meta: dict[str, Any]) -> Any:
                            c["eps_f"], rho=c.get("rho", 0.85))
 
 
+def _threshold(meta: dict[str, Any], agent: Path, n_classes: int) -> Any:
+    from modeswitch.switching.baselines import ThresholdPolicy
+
+    rule = meta.get("threshold")
+    if not isinstance(rule, dict) or not {"tau", "min_time"} <= set(rule):
+        raise ModeswitchError(f"{agent / 'agent.json'}: field 'threshold' with 'tau' and "
+                              f"'min_time' is missing; train the agent with 'modeswitch agent "
+                              f"train' to tune one")
+    return ThresholdPolicy(float(rule["tau"]), float(rule["min_time"]), n_classes)
+
+
 def _check_args(args: argparse.Namespace) -> None:
     if args.loss is not None and not 0.0 <= args.loss <= 1.0:
         raise ModeswitchError(f"--loss must be a probability in [0, 1], got {args.loss}")
@@ -140,6 +156,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     recogniser = IntentRecognizer.load(args.intent)
     predictor = load_predictor(args.trajectory)
     policy, meta = load_agent(args.agent)
+    if args.policy == "threshold":
+        policy = _threshold(meta, args.agent, len(dataset.classes))
     if tuple(recogniser.channels_) != tuple(dataset.channels):
         raise ModeswitchError(f"{args.intent}: the recogniser's channels differ from "
                               f"{args.data}'s")
@@ -159,7 +177,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         classifier=classifier, seed=args.seed, workers=args.workers, progress=not args.quiet)
     summary = {**report.summary, "episode_selection": how,
                "inputs": {"data": str(args.data), "intent": str(args.intent),
-                          "trajectory": str(args.trajectory), "agent": str(args.agent)}}
+                          "trajectory": str(args.trajectory), "agent": str(args.agent),
+                          "policy": args.policy}}
     if args.timeline is not None:
         plot_timeline(report, args.timeline, args.timeline_episode)
         summary["timeline"] = str(args.timeline)
