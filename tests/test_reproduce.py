@@ -85,6 +85,18 @@ def test_rerun_skips_finished_stages_and_reruns_a_changed_one(tiny_run, monkeypa
     assert third["stage_keys"]["agent"] != first["stage_keys"]["agent"]
 
 
+def test_agent_eval_cli_reads_a_pipeline_agent(tiny_run, capsys):
+    from modeswitch.cli import main
+
+    out, results = tiny_run
+    agent = out / "stages" / f"agent-{results['stage_keys']['agent']}" / "agent"
+    assert main(["agent", "eval", "--agent", str(agent), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["episodes"] == results["agent"]["test_episodes"]
+    assert set(report["policies"]) == {"dqn", "conventional", "threshold", "oracle"}
+    assert report["policies"]["dqn"] == pytest.approx(results["agent"]["policies"]["dqn"])
+
+
 def test_unknown_profile_is_a_clear_error():
     with pytest.raises(rep.ModeswitchError, match="profile 'huge' is unknown"):
         rep.resolve_profile("huge")

@@ -159,12 +159,20 @@ def _csv(rows: list[dict[str, float]]) -> str:
 
 def _agent_context(agent: Path, beliefs: Path | None):
     policy, meta = load_agent(agent)
-    path = beliefs or Path(meta.get("inputs", {}).get("beliefs", ""))
-    if not path or not path.is_file():
+    recorded = meta.get("inputs", {}).get("beliefs", "")
+    # as recorded (relative to where training ran), else relative to the agent folder
+    candidates = [beliefs] if beliefs else [Path(recorded), Path(agent) / recorded] if recorded \
+        else []
+    path = next((p for p in candidates if p.is_file()), candidates[0] if candidates else None)
+    if path is None or not path.is_file():
         raise ModeswitchError(f"{agent}: pass --beliefs NPZ (the table the agent trained on "
                               f"is not at {str(path)!r})")
     table = EpisodeTable.load(path)
-    _, test_table = table.split(meta["split"]["test_fraction"], meta["split"]["seed"])
+    split = meta["split"]
+    if "test_episodes" in split:  # the reproduce pipeline's held-out fold
+        test_table = table.subset(np.asarray(split["test_episodes"], dtype=np.int64))
+    else:
+        _, test_table = table.split(split["test_fraction"], split["seed"])
     c = meta["completion"]
     model = CompletionModel(ErrorCurve.from_dict(c["eps_c"]), ErrorCurve.from_dict(c["eps_t"]),
                             c["eps_f"], rho=c["rho"], eps_d=c["eps_d"], eps_q=c["eps_q"])

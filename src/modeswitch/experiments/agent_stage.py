@@ -96,7 +96,10 @@ def run_agent_stage(table: EpisodeTable, fold: np.ndarray, eps_c: ErrorCurve, ep
                 "threshold": ThresholdPolicy(fit.tau, fit.min_time, test_table.n_classes),
                 "oracle": oracle_results(test_table, model, env_config)}
     results = evaluate_policies(policies, test_table, model, env_config)
+    agent_dir.mkdir(parents=True, exist_ok=True)
+    table.save(agent_dir / "beliefs.npz")  # so that 'modeswitch agent eval' finds its episodes
     extra = {"split": {"test_fold": config.test_fold, "test_episodes": test_idx.tolist()},
+             "inputs": {"beliefs": "beliefs.npz"},
              "completion": {"eps_c": eps_c.to_dict(), "eps_t": eps_t.to_dict(),
                             "eps_f": model.eps_f, "rho": model.rho, "eps_d": model.eps_d,
                             "eps_q": model.eps_q},

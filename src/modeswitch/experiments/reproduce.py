@@ -86,8 +86,8 @@ PROFILES = {
 
 # A stage's cache key covers its configuration, not its code: bump its version here whenever a
 # change to the code would change what the stage writes, so old cached results are not reused.
-STAGE_VERSIONS = {"dataset": 1, "intent": 1, "trajectory": 1, "agent": 2,
-                  "agent_other_mapping": 1, "sessions": 2}
+STAGE_VERSIONS = {"dataset": 1, "intent": 1, "trajectory": 1, "agent": 3,
+                  "agent_other_mapping": 2, "sessions": 2}
 
 DIFFERENCES = [
     "Data: the paper's 600 trajectories came from a physical testbed and are not public; ours "
