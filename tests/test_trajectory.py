@@ -125,9 +125,14 @@ def test_kfold_splits_partition_the_episodes_by_class():
 
 
 def test_cross_validation_reports_the_table_and_the_curve(data):
+    fits = []
     results = cross_validate(data, {"constant_velocity": ConstantVelocity,
                                     "class_template": ClassMeanTemplate},
-                             folds=3, seed=0, progress=False)
+                             folds=3, seed=0, progress=False,
+                             on_fit=lambda name, test, p: fits.append((name, test.tolist(), p)))
+    assert [(n, t) for n, t, _ in fits][::2] == [
+        ("constant_velocity", t.tolist()) for _, t in kfold_splits(data.labels, 3, 0)]
+    assert all(isinstance(p, ClassMeanTemplate) for n, _, p in fits if n == "class_template")
     m = results["methods"]["class_template"]
     assert len(m["test_rrmse_pct"]) == 5 and len(m["train_rrmse_pct_std"]) == 5
     assert m["test_rrmse_pct"][-1] < m["test_rrmse_pct"][0]

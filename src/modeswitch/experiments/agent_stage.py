@@ -58,24 +58,6 @@ def completion_model(eps_c: ErrorCurve, eps_t: ErrorCurve, train_table: EpisodeT
                            eps_q=config.eps_q)
 
 
-def threshold_policy(table: EpisodeTable, fold: np.ndarray, eps_c: ErrorCurve,
-                     eps_t: ErrorCurve, config: AgentStageConfig, eps_f: float
-                     ) -> tuple[ThresholdPolicy, CompletionModel, dict[str, Any]]:
-    """The threshold rule tuned on the training folds under ``eps_t``, its completion model and
-    the fit (for a second proposed system, tuned to another eps_t mapping)."""
-    train_table = table.subset(np.flatnonzero(fold != config.test_fold))
-    slot_reward = (1.0 if config.slot_reward_total is None
-                   else config.slot_reward_total / train_table.mean_length)
-    env_config = EnvConfig(**{"reference_length": train_table.mean_length,
-                              "slot_reward": slot_reward, **config.env})
-    model = CompletionModel(eps_c, eps_t, eps_f, rho=config.rho, eps_d=config.eps_d,
-                            eps_q=config.eps_q)
-    fit = fit_threshold(train_table, model, env_config, seed=DQNConfig(**config.dqn).seed)
-    policy = ThresholdPolicy(fit.tau, fit.min_time, table.n_classes)
-    return policy, model, {"tau": fit.tau, "min_time": fit.min_time, "feasible": fit.feasible,
-                           "mapping": eps_t.mapping}
-
-
 def run_agent_stage(table: EpisodeTable, fold: np.ndarray, eps_c: ErrorCurve, eps_t: ErrorCurve,
                     config: AgentStageConfig, work: Path, progress: bool = True
                     ) -> dict[str, Any]:

@@ -29,7 +29,6 @@ from modeswitch.experiments.agent_stage import (
     AgentStageConfig,
     belief_table,
     run_agent_stage,
-    threshold_policy,
 )
 from modeswitch.experiments.analytic import analytic_results, plot_analytic
 from modeswitch.experiments.browser_check import check_report_in_browser, find_chromium
@@ -43,6 +42,7 @@ from modeswitch.experiments.report import write_report
 from modeswitch.experiments.session_stage import SessionStageConfig, run_session_stage
 from modeswitch.experiments.stages import StageResult, run_stage
 from modeswitch.experiments.trajectory_stage import TrajectoryStageConfig, run_trajectory_stage
+from modeswitch.switching.baselines import ThresholdPolicy
 
 
 @dataclass(frozen=True)
@@ -86,8 +86,8 @@ PROFILES = {
 
 # A stage's cache key covers its configuration, not its code: bump its version here whenever a
 # change to the code would change what the stage writes, so old cached results are not reused.
-STAGE_VERSIONS = {"dataset": 1, "intent": 1, "trajectory": 1, "agent": 3,
-                  "agent_other_mapping": 2, "sessions": 2}
+STAGE_VERSIONS = {"dataset": 1, "intent": 1, "trajectory": 2, "agent": 4,
+                  "agent_other_mapping": 3, "sessions": 3}
 
 DIFFERENCES = [
     "Data: the paper's 600 trajectories came from a physical testbed and are not public; ours "
@@ -201,11 +201,11 @@ def reproduce(profile_name: str, out: Path, data: Path | None = None, seed: int 
                             eps_d=profile.agent.eps_d, eps_q=profile.agent.eps_q)
     sessions = None
     if trajectory is not None:
-        variants = {"threshold_executed": _executed_threshold(intent.folder, trajectory.folder,
-                                                              eps_c, profile,
-                                                              agent.summary["eps_f"])}
+        executed = agent if mapping == "executed" else other_agent
+        variants = {"threshold_executed": _executed_threshold(
+            trajectory.folder, eps_c, profile, executed.summary, len(dataset.classes))}
         sessions = run.stage("sessions", asdict(profile.sessions),
-                             ("intent", "trajectory", "agent"),
+                             ("intent", "trajectory", "agent", "agent_other_mapping"),
                              lambda work: run_session_stage(
                                  dataset, test_idx, intent.folder / "intent_fold0.safetensors",
                                  trajectory.folder / "lstm_fold0", agent.folder / "agent", model,
@@ -269,15 +269,16 @@ def _agent_body(work: Path, intent_folder: Path, eps_c: ErrorCurve, eps_t: Error
     return run_agent_stage(table, fold, eps_c, eps_t, profile.agent, work, progress)
 
 
-def _executed_threshold(intent_folder: Path, trajectory_folder: Path, eps_c: ErrorCurve,
-                        profile: Profile, eps_f: float) -> tuple[Any, CompletionModel]:
-    """The threshold rule tuned to the closed-loop (executed) eps_t: a proposed system whose
-    analytic P_o the sessions can measure on the same robot."""
-    beliefs, labels, fold, classes = load_oof_beliefs(intent_folder / "oof_beliefs.npz")
+def _executed_threshold(trajectory_folder: Path, eps_c: ErrorCurve, profile: Profile,
+                        executed_agent: dict[str, Any], n_classes: int
+                        ) -> tuple[Any, CompletionModel]:
+    """The threshold rule the agent stage tuned to the closed-loop (executed) eps_t: a proposed
+    system whose analytic P_o the sessions can measure on the same robot."""
     executed = ErrorCurve.load(trajectory_folder / "eps_t_executed.json")
-    policy, model, _ = threshold_policy(belief_table(beliefs, labels, classes), fold, eps_c,
-                                        executed, profile.agent, eps_f)
-    return policy, model
+    rule = executed_agent["threshold"]
+    model = CompletionModel(eps_c, executed, executed_agent["eps_f"], rho=profile.agent.rho,
+                            eps_d=profile.agent.eps_d, eps_q=profile.agent.eps_q)
+    return ThresholdPolicy(rule["tau"], rule["min_time"], n_classes), model
 
 
 def _results(profile: Profile, data: Path | None, data_stage: StageResult, dataset: Dataset,

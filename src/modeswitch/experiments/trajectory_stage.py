@@ -44,13 +44,21 @@ def run_trajectory_stage(dataset: Dataset, test_idx: np.ndarray, config: Traject
                          work: Path, progress: bool = True) -> dict[str, Any]:
     methods = {arch: (lambda a=arch: TrajectoryPredictor(config.predictor(a)))
                for arch in ("lstm", "cnn")}
-    cv = cross_validate(dataset, methods, folds=config.folds, seed=config.seed, progress=progress)
+    kept: dict[str, TrajectoryPredictor] = {}
+
+    def keep_held_out_lstm(name: str, test: np.ndarray, predictor: Any) -> None:
+        if name == "lstm" and np.array_equal(np.sort(test), np.sort(test_idx)):
+            kept["lstm"] = predictor
+
+    cv = cross_validate(dataset, methods, folds=config.folds, seed=config.seed, progress=progress,
+                        on_fit=keep_held_out_lstm)
     write_json(work / "rrmse.json", cv)
     curve_rrmse = rrmse_curve(cv, "lstm")
     write_json(work / "eps_t_rrmse.json", curve_rrmse)
     train_idx = np.setdiff1d(np.arange(len(dataset)), test_idx)
-    predictor = TrajectoryPredictor(config.predictor("lstm")).fit(dataset.subset(train_idx),
-                                                                  progress=progress)
+    # The CV's LSTM for the held-out fold when the folds agree, else one trained for it.
+    predictor = kept.get("lstm") or TrajectoryPredictor(config.predictor("lstm")).fit(
+        dataset.subset(train_idx), progress=progress)
     save_predictor(predictor, work / "lstm_fold0")
     chosen = _spread(test_idx, config.executed_episodes)
     details: list[dict[str, Any]] = []

@@ -65,7 +65,7 @@ def fit_threshold(table: EpisodeTable, completion: CompletionLike,
     """Grid search of (tau, min_time) on ``table``: max load reduction with P_o >= psi."""
     config = env_config or EnvConfig()
     taus = np.round(np.linspace(0.3, 0.99, 12), 3) if taus is None else np.asarray(taus, float)
-    min_times = (np.round(np.arange(0.0, 1.21, 0.05), 3) if min_times is None
+    min_times = (np.round(np.arange(0.0, 1.21, 0.1), 3) if min_times is None
                  else np.asarray(min_times, float))
     grid_tau, grid_time = (a.ravel() for a in np.meshgrid(taus, min_times, indexing="ij"))
     reduction = np.empty(grid_tau.size)

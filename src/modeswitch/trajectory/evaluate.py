@@ -139,8 +139,12 @@ def cross_validate(dataset: Dataset, methods: dict[str, Callable[[], Predictor]]
                    folds: int = 5, seed: int = 0,
                    observation_pct: Sequence[int] = OBSERVATION_PCT,
                    curve_pct: Sequence[int] = CURVE_PCT, normaliser: str = "episode_range",
-                   progress: bool = True) -> dict[str, Any]:
-    """RRMSE of each method (a factory of unfitted predictors) on the same seeded folds."""
+                   progress: bool = True,
+                   on_fit: Callable[[str, np.ndarray, Predictor], None] | None = None
+                   ) -> dict[str, Any]:
+    """RRMSE of each method (a factory of unfitted predictors) on the same seeded folds.
+
+    ``on_fit(method, test_indices, predictor)`` sees every fitted predictor (to keep one)."""
     splits = kfold_splits(dataset.labels, folds, seed)
     per_method: dict[str, list[dict[str, list[float]]]] = {name: [] for name in methods}
     fit_times: dict[str, list[float]] = {name: [] for name in methods}
@@ -158,6 +162,8 @@ def cross_validate(dataset: Dataset, methods: dict[str, Callable[[], Predictor]]
             epochs[name].append(len(history.val_loss) if history is not None else None)
             per_method[name].append(measure_fold(predictor, dataset, train, test,
                                                   observation_pct, curve_pct, normaliser))
+            if on_fit is not None:
+                on_fit(name, test, predictor)
             bar.update()
     bar.close()
     return {
