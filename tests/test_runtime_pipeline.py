@@ -241,3 +241,11 @@ def test_real_panda_executes_a_short_teleoperated_session():
     assert execution.ee.shape == (3, length)
     assert np.all(np.isfinite(execution.ee))
     assert np.ptp(execution.ee, axis=1).max() > 0.01  # the arm followed the commands
+
+
+def test_agent_meta_with_a_feature_the_runtime_lacks_is_rejected():
+    from modeswitch.runtime.pipeline import RuntimeConfig, RuntimeParameterError
+
+    with pytest.raises(RuntimeParameterError, match="observe_switch"):
+        RuntimeConfig.from_agent_meta({"env": {"observe_switch": True}})
+    assert RuntimeConfig.from_agent_meta({"env": {"decision_interval": 3}}).decision_interval == 3

@@ -157,16 +157,22 @@ def _csv(rows: list[dict[str, float]]) -> str:
     return buf.getvalue()
 
 
+def _recorded_beliefs(agent: Path, recorded: str) -> Path | None:
+    """agent.json's belief table: as recorded (relative to where training ran), else relative to
+    the agent folder (the pipeline writes it there)."""
+    if not recorded:
+        return None
+    as_recorded = Path(recorded)
+    return as_recorded if as_recorded.is_file() else agent / recorded
+
+
 def _agent_context(agent: Path, beliefs: Path | None):
     policy, meta = load_agent(agent)
-    recorded = meta.get("inputs", {}).get("beliefs", "")
-    # as recorded (relative to where training ran), else relative to the agent folder
-    candidates = [beliefs] if beliefs else [Path(recorded), Path(agent) / recorded] if recorded \
-        else []
-    path = next((p for p in candidates if p.is_file()), candidates[0] if candidates else None)
+    path = beliefs or _recorded_beliefs(Path(agent), meta.get("inputs", {}).get("beliefs", ""))
     if path is None or not path.is_file():
+        where = f"is not at {str(path)!r}" if path else "is not named in agent.json"
         raise ModeswitchError(f"{agent}: pass --beliefs NPZ (the table the agent trained on "
-                              f"is not at {str(path)!r})")
+                              f"{where})")
     table = EpisodeTable.load(path)
     split = meta["split"]
     if "test_episodes" in split:  # the reproduce pipeline's held-out fold

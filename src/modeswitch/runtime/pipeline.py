@@ -148,6 +148,9 @@ class RuntimeConfig:
     def from_agent_meta(cls, meta: dict[str, Any], **overrides: Any) -> RuntimeConfig:
         """The switching options the agent was trained with (``agent.json``'s ``env``)."""
         env = dict(meta.get("env") or {})
+        if env.get("observe_switch"):
+            raise RuntimeParameterError("the agent was trained with observe_switch=True, which "
+                                        "the runtime does not provide; retrain it without")
         keys = ("time_feature", "max_time_feature", "error_detection", "detection_margin",
                 "decision_interval")
         values: dict[str, Any] = {k: env[k] for k in keys if k in env}
