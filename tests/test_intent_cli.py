@@ -63,3 +63,21 @@ def test_user_errors_exit_2_with_a_message(data_file: Path, tmp_path: Path,
                  "--kernels", "3,x"]) == 2
     assert main(["intent", "plot", "--results", str(tmp_path / "none.json"),
                  "--out", str(tmp_path / "p.png")]) == 2
+
+
+def test_one_fold_of_the_split_with_a_training_option(data_file: Path, tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    results = tmp_path / "fold1.json"
+    assert main(["intent", "eval", "--data", str(data_file), "--folds", "3", "--fold", "1",
+                 "--min-prefix-fraction", "0.5", "--out", str(results), *FAST]) == 0
+    saved = json.loads(results.read_text())
+    assert len(saved["accuracy_per_fold"]) == 1 and saved["folds_run"] == [1]
+    assert saved["params"]["min_prefix_fraction"] == 0.5
+    assert "fold 1" in saved["source"]
+    capsys.readouterr()
+    assert main(["intent", "eval", "--data", str(data_file), "--folds", "3", "--fold", "3",
+                 *FAST]) == 2
+    assert "0..2" in capsys.readouterr().err
+    assert main(["intent", "eval", "--data", str(data_file), "--min-prefix-fraction", "1.5",
+                 *FAST]) == 2
+    assert "min_prefix_fraction" in capsys.readouterr().err

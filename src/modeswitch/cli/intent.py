@@ -37,6 +37,9 @@ def register(subparsers: Any) -> None:
     evaluate.add_argument("--model", help="evaluate this trained model on --data (no retraining)")
     evaluate.add_argument("--folds", type=int, default=None,
                           help="k-fold cross-validation by episode (default 5 without --model)")
+    evaluate.add_argument("--fold", type=int, action="append", default=None, metavar="I",
+                          help="run only fold I of the k-fold split (repeatable; fold I "
+                          "trains with seed + I, as in the full CV)")
     evaluate.add_argument("--json", action="store_true", help="print the result as JSON")
     evaluate.add_argument("--out", help="write the result JSON here (input of 'intent plot')")
     evaluate.add_argument("--curve-out", help="write the error curve eps_c(x) JSON here")
@@ -60,6 +63,9 @@ def _add_training_options(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--filters", type=int, default=None, help="per conv layer, default 128")
     group.add_argument("--kernels", default=None, help="conv kernel sizes, default 8,5,3")
     group.add_argument("--dilations", default=None, help="conv dilations, default 1,1,1")
+    group.add_argument("--min-prefix-fraction", type=float, default=None,
+                       help="shortest training prefix, as a fraction of its episode "
+                       "(default 0.05)")
     group.add_argument("--threads", type=int, default=None, help="torch threads (default: all)")
     group.add_argument("--no-progress", action="store_true", help="hide progress bars")
 
@@ -71,7 +77,8 @@ def _params(args: argparse.Namespace, base: Any = None) -> Any:
     overrides = {"max_epochs": args.epochs, "patience": args.patience,
                  "batch_size": args.batch_size, "learning_rate": args.learning_rate,
                  "filters": args.filters, "kernel_sizes": _int_list(args.kernels, "--kernels"),
-                 "dilations": _int_list(args.dilations, "--dilations")}
+                 "dilations": _int_list(args.dilations, "--dilations"),
+                 "min_prefix_fraction": args.min_prefix_fraction}
     values.update({k: v for k, v in overrides.items() if v is not None})
     if args.kernels is not None and args.dilations is None:
         values["dilations"] = [1] * len(values["kernel_sizes"])
@@ -119,14 +126,16 @@ def _eval(args: argparse.Namespace) -> int:
     dataset = load_dataset(args.data)
     started = time.perf_counter()
     model = IntentRecognizer.load(args.model) if args.model else None
+    if args.fold is not None and model is not None and args.folds is None:
+        raise ModeswitchError("--fold picks folds of a cross-validation: give --folds too")
     if model is not None and args.folds is None:
         result = evaluate_model(model, dataset, source=f"model {args.model} on {args.data}")
     else:
         folds = 5 if args.folds is None else args.folds
         params = _params(args, model.params if model is not None else None)
         result = cross_validate(dataset, params, folds=folds, seed=args.seed,
-                                progress=not args.no_progress,
-                                source=f"{folds}-fold CV on {args.data}")
+                                progress=not args.no_progress, only_folds=args.fold,
+                                source=_cv_source(folds, args.fold, args.data))
     result.info["data"] = str(args.data)
     result.info["wall_seconds"] = round(time.perf_counter() - started, 2)
     if args.out:
@@ -139,6 +148,11 @@ def _eval(args: argparse.Namespace) -> int:
         print(f"{result.source} ({result.info['wall_seconds']:.1f} s)")
         print(result.table())
     return 0
+
+
+def _cv_source(folds: int, only: list[int] | None, data: str) -> str:
+    picked = "" if only is None else f" (fold {', '.join(map(str, sorted(set(only))))})"
+    return f"{folds}-fold CV{picked} on {data}"
 
 
 def _plot(args: argparse.Namespace) -> int:

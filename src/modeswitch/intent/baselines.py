@@ -7,8 +7,14 @@ training fold's channel statistics: the same folds and prefixes as our recognise
 Streaming protocol (the information our recogniser has: the prefix, in raw 10 ms slots, but not
 what fraction of the task it is; one model for every prefix length):
 
-- ``minirocket``: one MiniRocket classifier trained on the training episodes' prefixes at every
-  observation percentage, each prefix padded with its last value to a common length.
+- ``minirocket``: one MiniRocket classifier trained on ``prefixes_per_episode`` prefixes of every
+  training episode, cut at fractions drawn uniformly from [5 %, 100 %] (seeded: the prefixes a
+  streaming recogniser meets, as our recogniser is trained), each padded with its last value to a
+  common length.
+- ``minirocket_grid``: the same classifier trained on the prefixes at exactly the evaluated
+  observation percentages. The padding shows the prefix length n, and a classifier that only
+  ever saw n = x L at x on the grid learns which (n, shape) pairs occur there: a reference that
+  knows the evaluation grid, not a streaming method.
 - ``dtw_1nn``: 1-nearest neighbour with (dependent, multivariate) DTW, Sakoe-Chiba window 10 %,
   between a held-out prefix of n slots and the first n slots of every training episode (every
   ``dtw_stride``-th slot of both, documented in the result).
@@ -24,6 +30,9 @@ linearly resampled to m_x = ceil(x M / 100) points, M = ``points``):
   to M points (its estimator at point m_x sees their first m_x points, all inside the x % prefix).
   At x it reports the decision it committed to at the first point where its probability reached
   the threshold; before any commitment, its forced prediction at x.
+- ``teaser_per_pct``: aeon's TEASER (Schafer and Leser 2020: a one-class SVM per point decides
+  whether to trust the estimator, two consecutive agreeing decisions commit) with the same
+  MiniRocket + logistic regression estimator and classification points; reported the same way.
 
 Resampling a prefix of x % to a number of points proportional to x tells the classifier how far
 through the task it is (a letter written slowly and a short letter cut at 10 % look different):
@@ -43,8 +52,12 @@ from modeswitch.intent.evaluate import prefix_lengths
 from modeswitch.intent.model import channel_statistics
 
 STREAMING_BASELINES = ("minirocket", "dtw_1nn")
-PER_PCT_BASELINES = ("minirocket_per_pct", "dtw_1nn_per_pct", "early_threshold_per_pct")
-BASELINES = STREAMING_BASELINES + PER_PCT_BASELINES
+GRID_BASELINES = ("minirocket_grid",)
+PER_PCT_BASELINES = ("minirocket_per_pct", "dtw_1nn_per_pct", "early_threshold_per_pct",
+                     "teaser_per_pct")
+BASELINES = STREAMING_BASELINES + GRID_BASELINES + PER_PCT_BASELINES
+PREFIXES_PER_EPISODE = 10
+MIN_PREFIX_FRACTION = 0.05
 
 
 def require_aeon() -> Any:
@@ -88,10 +101,12 @@ def evaluate_baseline(name: str, train: Dataset, test: Dataset,
         raise ModeswitchError(f"unknown baseline {name!r}; choose from {list(BASELINES)}")
     X, lengths = train.padded(np.float32)
     mean, std = channel_statistics(X, lengths)
-    if name == "early_threshold_per_pct":
-        return _early_threshold(train, test, mean, std, observation_pct, points, seed)
-    if name == "minirocket":
-        return _minirocket_pooled(train, test, mean, std, observation_pct, seed)
+    if name in ("early_threshold_per_pct", "teaser_per_pct"):
+        return _early_classifier(name, train, test, mean, std, observation_pct, points, seed)
+    if name in ("minirocket", "minirocket_grid"):
+        train_cuts = (prefix_lengths(train.lengths, observation_pct) if name == "minirocket_grid"
+                      else random_prefix_lengths(train.lengths, PREFIXES_PER_EPISODE, seed))
+        return _minirocket_pooled(train, test, mean, std, train_cuts, observation_pct, seed)
     if name == "dtw_1nn":
         return _dtw_prefix(train, test, mean, std, observation_pct, dtw_window, dtw_stride)
     train_sets = prefix_sets(train, mean, std, observation_pct, points)
@@ -101,6 +116,14 @@ def evaluate_baseline(name: str, train: Dataset, test: Dataset,
         clf = _classifier(name, seed, dtw_window).fit(x_train, train.labels)
         acc.append(float(np.mean(clf.predict(x_test) == test.labels)))
     return np.array(acc)
+
+
+def random_prefix_lengths(lengths: np.ndarray, per_episode: int, seed: int,
+                          min_fraction: float = MIN_PREFIX_FRACTION) -> np.ndarray:
+    """(cases, per_episode) prefix lengths at fractions drawn uniformly from [min_fraction, 1]."""
+    rng = np.random.default_rng(seed)
+    fractions = rng.uniform(min_fraction, 1.0, (len(lengths), per_episode))
+    return np.clip(np.ceil(fractions * lengths[:, None]).astype(np.int64), 1, lengths[:, None])
 
 
 def _normalised(dataset: Dataset, mean: np.ndarray, std: np.ndarray) -> list[np.ndarray]:
@@ -120,14 +143,14 @@ def _padded_prefixes(series: list[np.ndarray], cuts: np.ndarray, length: int) ->
 
 
 def _minirocket_pooled(train: Dataset, test: Dataset, mean: np.ndarray, std: np.ndarray,
-                       observation_pct: Sequence[float], seed: int) -> np.ndarray:
+                       train_cuts: np.ndarray, observation_pct: Sequence[float],
+                       seed: int) -> np.ndarray:
     from aeon.classification.convolution_based import MiniRocketClassifier
 
-    train_cuts = prefix_lengths(train.lengths, observation_pct)
     test_cuts = prefix_lengths(test.lengths, observation_pct)
     length = int(max(train_cuts.max(), test_cuts.max()))
     x_train = _padded_prefixes(_normalised(train, mean, std), train_cuts, length)
-    y_train = np.repeat(train.labels, len(observation_pct))
+    y_train = np.repeat(train.labels, train_cuts.shape[1])
     clf = MiniRocketClassifier(random_state=seed).fit(x_train, y_train)
     del x_train
     x_test = _padded_prefixes(_normalised(test, mean, std), test_cuts, length)
@@ -167,10 +190,14 @@ def _classifier(name: str, seed: int, dtw_window: float) -> Any:
     raise ModeswitchError(f"{name!r} is not a per-percentage classifier")
 
 
-def _early_threshold(train: Dataset, test: Dataset, mean: np.ndarray, std: np.ndarray,
-                     observation_pct: Sequence[float], points: int, seed: int) -> np.ndarray:
+def _early_classifier(name: str, train: Dataset, test: Dataset, mean: np.ndarray,
+                      std: np.ndarray, observation_pct: Sequence[float], points: int,
+                      seed: int) -> np.ndarray:
     from aeon.classification.convolution_based import MiniRocketClassifier
-    from aeon.classification.early_classification import ProbabilityThresholdEarlyClassifier
+    from aeon.classification.early_classification import (
+        TEASER,
+        ProbabilityThresholdEarlyClassifier,
+    )
     from sklearn.linear_model import LogisticRegression
     from sklearn.pipeline import make_pipeline
     from sklearn.preprocessing import StandardScaler
@@ -183,19 +210,17 @@ def _early_threshold(train: Dataset, test: Dataset, mean: np.ndarray, std: np.nd
     estimator = MiniRocketClassifier(
         random_state=seed,
         estimator=make_pipeline(StandardScaler(), LogisticRegression(C=0.1, max_iter=2000)))
-    clf = ProbabilityThresholdEarlyClassifier(estimator=estimator, classification_points=cps,
-                                              random_state=seed)
+    early = TEASER if name == "teaser_per_pct" else ProbabilityThresholdEarlyClassifier
+    clf = early(estimator=estimator, classification_points=cps, random_state=seed)
     clf.fit(whole(train), train.labels)
     # The first m_x points of the resampled episode lie inside its first x % (no peeking ahead).
     x_test = whole(test)
-    committed = np.full(len(test), -1)
     acc = []
     for cp in cps:
-        estimator_at_cp = clf.estimators_[clf._classification_point_dictionary[cp]]
-        probas = estimator_at_cp.predict_proba(x_test[:, :, :cp])
-        forced = clf.classes_[np.argmax(probas, axis=1)]
-        confident = (probas.max(axis=1) >= clf.probability_threshold) & (committed < 0)
-        committed[confident] = forced[confident]
-        answer = np.where(committed >= 0, committed, forced)
+        probas, accepted = clf.predict_proba(x_test[:, :, :cp])
+        index = clf._classification_point_dictionary[cp]
+        forced = clf.estimators_[index].predict(x_test[:, :, :cp])
+        committed = clf.classes_[np.argmax(probas, axis=1)]
+        answer = np.where(accepted, committed, forced)
         acc.append(float(np.mean(answer == test.labels)))
     return np.array(acc)

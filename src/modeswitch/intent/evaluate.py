@@ -135,16 +135,21 @@ def evaluate_model(model: IntentRecognizer, dataset: Dataset, source: str = "",
 def cross_validate(dataset: Dataset, params: IntentParams | None = None, folds: int = 5,
                    seed: int = 0, observation_pct: Sequence[float] = OBSERVATION_PCT,
                    progress: bool = True, source: str = "",
-                   keep_models: bool = False) -> IntentEvaluation:
+                   keep_models: bool = False,
+                   only_folds: Sequence[int] | None = None) -> IntentEvaluation:
     """k-fold CV by episode: train on k-1 folds (normalisation included), test on the rest.
 
-    ``keep_models`` keeps each fold's trained recogniser in the result's ``models``.
+    ``keep_models`` keeps each fold's trained recogniser in the result's ``models``;
+    ``only_folds`` runs just those folds of the same seeded split (fold f trains with seed + f).
     """
     params = params or IntentParams()
     test_folds = stratified_folds(dataset.labels, folds, seed)
+    run = list(range(folds)) if only_folds is None else sorted(set(only_folds))
+    if not run or not all(0 <= f < folds for f in run):
+        raise ModeswitchError(f"folds to run must be in 0..{folds - 1}, got {only_folds}")
     rows, fold_info, models = [], [], []
-    for f, test_idx in enumerate(tqdm(test_folds, desc="intent CV", unit="fold",
-                                      disable=not progress)):
+    for f in tqdm(run, desc="intent CV", unit="fold", disable=not progress):
+        test_idx = test_folds[f]
         train_idx = np.setdiff1d(np.arange(len(dataset)), test_idx)
         started = time.perf_counter()
         model = IntentRecognizer(params).fit(dataset.subset(train_idx), seed=seed + f,
@@ -160,6 +165,7 @@ def cross_validate(dataset: Dataset, params: IntentParams | None = None, folds: 
                           "best_epoch": model.training_info_["best_epoch"],
                           "seconds": round(time.perf_counter() - started, 2)})
     info = {"folds": folds, "seed": seed, "episodes": len(dataset), "params": params.to_dict(),
+            **({} if only_folds is None else {"folds_run": run}),
             "fold_details": fold_info,
             "train_seconds_total": round(sum(d["seconds"] for d in fold_info), 2)}
     return IntentEvaluation(list(observation_pct), np.array(rows), "cross-validation",
