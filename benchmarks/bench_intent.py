@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from benchmarks.common import BENCH_DIR, write_result
-from modeswitch.atomic import atomic_open
+from modeswitch.atomic import atomic_open, write_json
 from modeswitch.data import load_dataset
 from modeswitch.intent import (
     OBSERVATION_PCT,
@@ -143,6 +143,37 @@ def _timing_model(args: argparse.Namespace, dataset: Any) -> Any:
     return IntentRecognizer(IntentParams(max_epochs=1)).fit(subset, seed=args.seed)
 
 
+def baseline_accuracy(name: str, dataset: Any, test_folds: list[np.ndarray],
+                      args: argparse.Namespace) -> np.ndarray:
+    """(folds, pct) accuracy of one baseline; each fold is cached under ``args.cache`` (JSON
+    keyed by the data file, seed and settings), so an interrupted run resumes."""
+    rows = []
+    for f, test_idx in enumerate(test_folds):
+        cache = _cache_file(args, name, f)
+        if cache is not None and cache.is_file():
+            rows.append(np.array(json.loads(cache.read_text())["accuracy"]))
+            print(f"  {name} fold {f} (cached {cache}): {np.round(100 * rows[-1], 1).tolist()}")
+            continue
+        train_idx = np.setdiff1d(np.arange(len(dataset)), test_idx)
+        started = time.perf_counter()
+        rows.append(evaluate_baseline(name, dataset.subset(train_idx), dataset.subset(test_idx),
+                                      OBSERVATION_PCT, args.baseline_points, args.seed + f,
+                                      dtw_stride=args.dtw_stride))
+        if cache is not None:
+            write_json(cache, {"baseline": name, "fold": f, "accuracy": rows[-1].tolist(),
+                               "seconds": round(time.perf_counter() - started, 1)})
+        print(f"  {name} fold {f}: {np.round(100 * rows[-1], 1).tolist()}")
+    return np.array(rows)
+
+
+def _cache_file(args: argparse.Namespace, name: str, fold: int) -> Path | None:
+    if args.cache is None:
+        return None
+    key = (f"{Path(args.data).stem}_k{args.folds}_s{args.seed}_p{args.baseline_points}"
+           f"_d{args.dtw_stride}")
+    return Path(args.cache) / key / f"{name}_fold{fold}.json"
+
+
 def run(args: argparse.Namespace, baselines: tuple[str, ...]) -> dict[str, Any]:
     data, folds, seed, points = args.data, args.folds, args.seed, args.baseline_points
     dataset = load_dataset(data)
@@ -151,14 +182,7 @@ def run(args: argparse.Namespace, baselines: tuple[str, ...]) -> dict[str, Any]:
     test_folds = stratified_folds(dataset.labels, folds, seed)
     for name in baselines:
         start = time.perf_counter()
-        rows = []
-        for f, test_idx in enumerate(test_folds):
-            train_idx = np.setdiff1d(np.arange(len(dataset)), test_idx)
-            rows.append(evaluate_baseline(name, dataset.subset(train_idx),
-                                          dataset.subset(test_idx), OBSERVATION_PCT, points,
-                                          seed + f, dtw_stride=args.dtw_stride))
-            print(f"  {name} fold {f}: {np.round(100 * rows[-1], 1).tolist()}")
-        accuracy[name] = _summary(np.array(rows))
+        accuracy[name] = _summary(baseline_accuracy(name, dataset, test_folds, args))
         timings[name] = round(time.perf_counter() - start, 1)
     our_rows, epochs, model = _our_accuracy(args, dataset, timings)
     accuracy = {"modeswitch": _summary(our_rows), **accuracy}
@@ -189,6 +213,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--dtw-stride", type=int, default=1, help="dtw_1nn uses every n-th slot")
     parser.add_argument("--baselines", default=",".join(BASELINES))
     parser.add_argument("--skip-baselines", action="store_true")
+    parser.add_argument("--cache", type=Path, default=BENCH_DIR / "intent_baselines",
+                        help="per-fold baseline results (resume); 'none' to disable")
     parser.add_argument("--ours-results", type=Path, default=None,
                         help="reuse our CV from 'intent eval --out' (same folds and seed); "
                         "read after the baselines have run")
@@ -199,6 +225,8 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"{args.data}: no data set; build it first with "
                          "'modeswitch dataset build --task-set letters "
                          "--out runs/data/letters.npz'")
+    if args.cache is not None and str(args.cache) == "none":
+        args.cache = None
     baselines = () if args.skip_baselines else tuple(b for b in args.baselines.split(",") if b)
     started = time.perf_counter()
     result = run(args, baselines)

@@ -63,12 +63,13 @@ def test_predict_proba_is_the_belief_at_the_prefix_end(trained: IntentRecognizer
     assert [len(b) for b in beliefs] == lengths.tolist()
 
 
-@pytest.mark.parametrize("kernels,dilations", [((8, 5, 3), (1, 1, 1)), ((3, 3), (2, 4))])
+@pytest.mark.parametrize("kernels,dilations,window", [
+    ((8, 5, 3), (1, 1, 1), 0), ((3, 3), (2, 4), 0), ((8, 5, 3), (1, 1, 1), 16)])
 def test_streaming_equals_batch_on_every_prefix(kernels: tuple[int, ...],
-                                                 dilations: tuple[int, ...]) -> None:
+                                                 dilations: tuple[int, ...], window: int) -> None:
     data = curves(n_per_class=4, lengths=(30, 300))
     params = IntentParams(filters=16, dense_units=8, kernel_sizes=kernels, dilations=dilations,
-                          max_epochs=2)
+                          recent_window=window, max_epochs=2)
     model = IntentRecognizer(params).fit(data, seed=3)
     X, lengths = data.padded()
     beliefs = model.belief_trajectories(data)
@@ -92,6 +93,22 @@ def test_stream_reset_restarts_one_stream_only(trained: IntentRecognizer) -> Non
     out = stream.update(np.stack([X[0, :, 10], X[1, :, 0]]))
     np.testing.assert_allclose(out[1], trained.belief_trajectories(X[1:2], [1])[0][0], atol=1e-5)
     np.testing.assert_allclose(out[0], trained.belief_trajectories(X[0:1], [11])[0][10], atol=1e-5)
+
+
+def test_stream_reset_also_clears_the_recent_window() -> None:
+    data = curves(n_per_class=2)
+    params = IntentParams(filters=8, dense_units=8, recent_window=5, max_epochs=1)
+    model = IntentRecognizer(params).fit(data, seed=0)
+    X, _ = data.padded()
+    stream = model.stream(2)
+    for t in range(23):  # stream 1 wraps its ring buffer several times, then restarts
+        stream.update(np.stack([X[0, :, t], X[1, :, t]]))
+    stream.reset(1)
+    outs = [stream.update(np.stack([X[0, :, 23 + t], X[1, :, t]])) for t in range(12)]
+    expected_1 = model.belief_trajectories(X[1:2], [12])[0]
+    expected_0 = model.belief_trajectories(X[0:1], [35])[0][23:]
+    np.testing.assert_allclose([o[1] for o in outs], expected_1, atol=1e-5)
+    np.testing.assert_allclose([o[0] for o in outs], expected_0, atol=1e-5)
 
 
 def test_same_seed_same_model_different_seed_different_model() -> None:
@@ -186,5 +203,9 @@ def test_invalid_hyper_parameters_are_rejected() -> None:
         IntentParams(kernel_sizes=(8, 5), dilations=(1,))
     with pytest.raises(IntentParamError, match="learning_rate"):
         IntentParams(learning_rate=0.0)
+    with pytest.raises(IntentParamError, match="recent_window"):
+        IntentParams(recent_window=-1)
+    with pytest.raises(IntentParamError, match="lr_factor"):
+        IntentParams(lr_patience=3, lr_factor=1.0)
     with pytest.raises(ModeswitchError, match="not fitted"):
         IntentRecognizer().predict_proba(np.zeros((1, 4, 5)))

@@ -47,12 +47,15 @@ class IntentParams:
     dilations: tuple[int, ...] = (1, 1, 1)
     dense_units: int = 128
     negative_slope: float = 0.01
+    recent_window: int = 0
     batch_size: int = 64
     learning_rate: float = 1e-3
     max_epochs: int = 200
     patience: int = 10
     validation_fraction: float = 0.1
     min_prefix_fraction: float = 0.05
+    lr_patience: int = 0
+    lr_factor: float = 0.5
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "kernel_sizes", tuple(int(k) for k in self.kernel_sizes))
@@ -65,11 +68,13 @@ class IntentParams:
 
     def architecture(self, n_channels: int, n_classes: int) -> Architecture:
         return Architecture(n_channels, n_classes, self.filters, self.kernel_sizes,
-                            self.dilations, self.dense_units, self.negative_slope)
+                            self.dilations, self.dense_units, self.negative_slope,
+                            self.recent_window)
 
     def training(self) -> TrainingParams:
         return TrainingParams(self.batch_size, self.learning_rate, self.max_epochs,
-                              self.patience, self.validation_fraction, self.min_prefix_fraction)
+                              self.patience, self.validation_fraction, self.min_prefix_fraction,
+                              self.lr_patience, self.lr_factor)
 
     def to_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)
@@ -245,7 +250,7 @@ class IntentRecognizer:
             kernels=arch.kernel_sizes, dilations=arch.dilations,
             dense_w=array(net.dense.weight.T), dense_b=array(net.dense.bias),
             head_w=array(net.head.weight.T), head_b=array(net.head.bias),
-            negative_slope=float(arch.negative_slope),
+            negative_slope=float(arch.negative_slope), recent_window=arch.recent_window,
         )
 
 

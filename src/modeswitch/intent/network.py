@@ -25,6 +25,7 @@ class Architecture:
     dilations: tuple[int, ...] = (1, 1, 1)
     dense_units: int = 128
     negative_slope: float = 0.01
+    recent_window: int = 0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "kernel_sizes", tuple(int(k) for k in self.kernel_sizes))
@@ -39,8 +40,15 @@ class Architecture:
             raise ValueError("kernel sizes and dilations must be >= 1")
         if self.filters < 1 or self.dense_units < 1:
             raise ValueError("filters and dense_units must be >= 1")
+        if self.recent_window < 0:
+            raise ValueError(f"recent_window must be >= 0 (0: global pooling only), got "
+                             f"{self.recent_window}")
         if not 0.0 <= self.negative_slope < 1.0:
             raise ValueError(f"negative_slope must be in [0, 1), got {self.negative_slope}")
+
+    @property
+    def pooled_width(self) -> int:
+        return self.filters * (2 if self.recent_window else 1)
 
     @property
     def receptive_field(self) -> int:
@@ -49,6 +57,10 @@ class Architecture:
 
 class CausalFCN(nn.Module):
     """Causal conv layers + LeakyReLU, running-mean pooling, two dense layers.
+
+    With ``recent_window`` W > 0 the dense layers also see the mean of the features over the
+    last W slots (all slots while fewer have been seen), next to the global mean: an event in
+    the latest slots then weighs 1/W, not 1/t, of what the dense layers read.
 
     ``forward`` maps normalised inputs (batch, channels, time) to logits (batch, time, classes):
     the logits at index t classify the prefix of t + 1 slots. Softmax is applied by the caller
@@ -63,7 +75,7 @@ class CausalFCN(nn.Module):
             nn.Conv1d(widths[i], widths[i + 1], k, dilation=d)
             for i, (k, d) in enumerate(zip(arch.kernel_sizes, arch.dilations, strict=True))
         )
-        self.dense = nn.Linear(arch.filters, arch.dense_units)
+        self.dense = nn.Linear(arch.pooled_width, arch.dense_units)
         self.head = nn.Linear(arch.dense_units, arch.n_classes)
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
@@ -78,6 +90,13 @@ class CausalFCN(nn.Module):
         h = self.features(x)
         # float64 running sum: the streaming recogniser accumulates the same way, so both agree
         count = torch.arange(1, h.shape[2] + 1, device=h.device, dtype=torch.float64)
-        pooled = (torch.cumsum(h.double(), dim=2) / count).to(h.dtype).transpose(1, 2)
+        running = torch.cumsum(h.double(), dim=2)
+        pooled = running / count
+        window = self.arch.recent_window
+        if window:
+            earlier = F.pad(running, (window, 0))[:, :, : running.shape[2]]
+            recent = (running - earlier) / torch.clamp(count, max=window)
+            pooled = torch.cat([pooled, recent], dim=1)
+        pooled = pooled.to(h.dtype).transpose(1, 2)
         z = F.leaky_relu(self.dense(pooled), self.arch.negative_slope)
         return self.head(z)

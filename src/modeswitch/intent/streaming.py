@@ -32,6 +32,7 @@ class StreamWeights:
     head_w: np.ndarray             # (units, classes)
     head_b: np.ndarray
     negative_slope: float
+    recent_window: int = 0
 
 
 class StreamingRecognizer:
@@ -50,6 +51,9 @@ class StreamingRecognizer:
         ]
         self._sum = np.zeros((self.n_streams, widths[-1]), dtype=np.float64)
         self._count = np.zeros(self.n_streams, dtype=np.int64)
+        # the last W features and their sum, for the recent-window mean
+        self._recent = np.zeros((self.n_streams, weights.recent_window, widths[-1]))
+        self._recent_sum = np.zeros((self.n_streams, widths[-1]), dtype=np.float64)
 
     @property
     def slots_seen(self) -> np.ndarray:
@@ -63,6 +67,8 @@ class StreamingRecognizer:
             window[index] = 0.0
         self._sum[index] = 0.0
         self._count[index] = 0
+        self._recent[index] = 0.0
+        self._recent_sum[index] = 0.0
 
     def update(self, k_t: Any) -> np.ndarray:
         """Feed one slot (n_streams, channels); return L(t) as (n_streams, classes) float32."""
@@ -77,7 +83,10 @@ class StreamingRecognizer:
             h = np.maximum(h, w.negative_slope * h)
         self._sum += h
         self._count += 1
-        pooled = (self._sum / self._count[:, None]).astype(np.float32)
+        pooled = self._sum / self._count[:, None]
+        if w.recent_window:
+            pooled = np.concatenate([pooled, self._recent_mean(h)], axis=1)
+        pooled = pooled.astype(np.float32)
         z = pooled @ w.dense_w
         z += w.dense_b
         z = np.maximum(z, w.negative_slope * z)
@@ -87,6 +96,16 @@ class StreamingRecognizer:
         np.exp(logits, out=logits)
         logits /= logits.sum(axis=1, keepdims=True)
         return logits
+
+    def _recent_mean(self, h: np.ndarray) -> np.ndarray:
+        """Mean of the last W features: a ring buffer per stream, overwritten oldest first."""
+        window = self._w.recent_window
+        rows = np.arange(self.n_streams)
+        slot = (self._count - 1) % window  # the count already includes this slot
+        self._recent_sum += h
+        self._recent_sum -= self._recent[rows, slot]
+        self._recent[rows, slot] = h
+        return self._recent_sum / np.minimum(self._count, window)[:, None]
 
     def _check_index(self, stream_index: Any) -> np.ndarray:
         index = np.atleast_1d(np.asarray(stream_index))

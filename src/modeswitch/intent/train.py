@@ -28,6 +28,8 @@ class TrainingParams:
     patience: int = 10
     validation_fraction: float = 0.1
     min_prefix_fraction: float = 0.05
+    lr_patience: int = 0
+    lr_factor: float = 0.5
 
     def __post_init__(self) -> None:
         if self.batch_size < 1 or self.max_epochs < 1 or self.patience < 1:
@@ -40,6 +42,11 @@ class TrainingParams:
         if not 0.0 <= self.min_prefix_fraction <= 1.0:
             raise ValueError(f"min_prefix_fraction must be in [0, 1], got "
                              f"{self.min_prefix_fraction}")
+        if self.lr_patience < 0:
+            raise ValueError(f"lr_patience must be >= 0 (0: constant rate), got "
+                             f"{self.lr_patience}")
+        if not 0.0 < self.lr_factor < 1.0:
+            raise ValueError(f"lr_factor must be in (0, 1), got {self.lr_factor}")
 
 
 @dataclass
@@ -118,6 +125,10 @@ def train_network(net: CausalFCN, x: np.ndarray, lengths: np.ndarray, y: np.ndar
     train_idx, val_idx = stratified_split(y, params.validation_fraction, rng)
     xt, lt, yt = (torch.from_numpy(a) for a in (x, lengths, y))
     optimiser = torch.optim.Adam(net.parameters(), lr=params.learning_rate)
+    # Wang et al.'s FCN recipe: scale the rate down when the monitored loss stops improving.
+    scheduler = (torch.optim.lr_scheduler.ReduceLROnPlateau(
+        optimiser, factor=params.lr_factor, patience=params.lr_patience)
+        if params.lr_patience else None)
     history = History()
     best = (math.inf, copy.deepcopy(net.state_dict()))
     stale = 0
@@ -137,6 +148,8 @@ def train_network(net: CausalFCN, x: np.ndarray, lengths: np.ndarray, y: np.ndar
         monitor_idx = val_idx if len(val_idx) else train_idx
         monitor = _mean_loss(net, xt[monitor_idx], lt[monitor_idx], yt[monitor_idx], params)
         history.val_loss.append(monitor)
+        if scheduler is not None:
+            scheduler.step(monitor)
         bar.set_postfix(loss=f"{history.train_loss[-1]:.4f}", val=f"{monitor:.4f}")
         if monitor < best[0]:
             best, stale, history.best_epoch = (monitor, copy.deepcopy(net.state_dict())), 0, epoch
