@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
+import torch.nn.functional as F
 
 from modeswitch.data import Dataset, Episode
 from modeswitch.errors import ModeswitchError
@@ -16,6 +18,8 @@ from modeswitch.intent import (
     prefix_lengths,
     stratified_folds,
 )
+from modeswitch.intent.network import Architecture, CausalFCN
+from modeswitch.intent.train import prefix_loss
 
 SMALL = IntentParams(filters=16, dense_units=16, batch_size=16, max_epochs=60, patience=10)
 
@@ -209,3 +213,41 @@ def test_invalid_hyper_parameters_are_rejected() -> None:
         IntentParams(lr_patience=3, lr_factor=1.0)
     with pytest.raises(ModeswitchError, match="not fitted"):
         IntentRecognizer().predict_proba(np.zeros((1, 4, 5)))
+
+
+def _hand_loss(net: CausalFCN, x: torch.Tensor, lengths: list[int], y: list[int],
+               min_fraction: float, power: float) -> float:
+    logits = net(x)
+    per_episode = []
+    for i, n in enumerate(lengths):
+        start = max(int(np.ceil(n * min_fraction)), 1)
+        terms = [(t / n) ** power * float(F.cross_entropy(logits[i, t - 1][None],
+                                                          torch.tensor([y[i]])))
+                 for t in range(start, n + 1)]
+        weights = [(t / n) ** power for t in range(start, n + 1)]
+        per_episode.append(sum(terms) / sum(weights))
+    return float(np.mean(per_episode))
+
+
+def test_prefix_loss_weights_each_prefix_by_its_fraction_of_the_episode() -> None:
+    torch.manual_seed(0)
+    net = CausalFCN(Architecture(2, 3, filters=4, kernel_sizes=(3,), dilations=(1,),
+                                 dense_units=4)).eval()
+    x = torch.randn(2, 2, 9)
+    lengths, y = [9, 5], [2, 0]
+    with torch.no_grad():
+        for power in (0.0, 1.0, 2.0):
+            got = float(prefix_loss(net, x, torch.tensor(lengths), torch.tensor(y), 0.2, power))
+            assert abs(got - _hand_loss(net, x, lengths, y, 0.2, power)) < 1e-5
+
+
+def test_weight_averaging_changes_the_kept_weights_and_stays_seeded() -> None:
+    data = curves(n_per_class=4)
+    base = dict(filters=8, dense_units=8, batch_size=4, max_epochs=3)
+    plain = IntentRecognizer(IntentParams(**base)).fit(data, seed=1)
+    averaged = [IntentRecognizer(IntentParams(**base, weight_ema=0.9)).fit(data, seed=1)
+                for _ in range(2)]
+    X, lengths = data.padded()
+    p = [m.predict_proba(X, lengths) for m in (plain, *averaged)]
+    np.testing.assert_array_equal(p[1], p[2])
+    assert np.abs(p[0] - p[1]).max() > 1e-4

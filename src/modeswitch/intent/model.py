@@ -56,6 +56,8 @@ class IntentParams:
     min_prefix_fraction: float = 0.05
     lr_patience: int = 0
     lr_factor: float = 0.5
+    prefix_weight_power: float = 0.0
+    weight_ema: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "kernel_sizes", tuple(int(k) for k in self.kernel_sizes))
@@ -74,7 +76,8 @@ class IntentParams:
     def training(self) -> TrainingParams:
         return TrainingParams(self.batch_size, self.learning_rate, self.max_epochs,
                               self.patience, self.validation_fraction, self.min_prefix_fraction,
-                              self.lr_patience, self.lr_factor)
+                              self.lr_patience, self.lr_factor, self.prefix_weight_power,
+                              self.weight_ema)
 
     def to_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)

@@ -51,9 +51,14 @@ class StreamingRecognizer:
         ]
         self._sum = np.zeros((self.n_streams, widths[-1]), dtype=np.float64)
         self._count = np.zeros(self.n_streams, dtype=np.int64)
-        # the last W features and their sum, for the recent-window mean
-        self._recent = np.zeros((self.n_streams, weights.recent_window, widths[-1]))
+        # The last W features of every stream and their sum, for the recent-window mean. Every
+        # update feeds all streams one slot, so one ring position serves them all; a reset
+        # stream's zeroed entries subtract nothing until they are overwritten.
+        self._ring = np.zeros((weights.recent_window, self.n_streams, widths[-1]))
+        self._ring_position = 0
         self._recent_sum = np.zeros((self.n_streams, widths[-1]), dtype=np.float64)
+        self._pooled = np.zeros((self.n_streams, widths[-1] * (2 if weights.recent_window else 1)),
+                                dtype=np.float32)
 
     @property
     def slots_seen(self) -> np.ndarray:
@@ -67,7 +72,7 @@ class StreamingRecognizer:
             window[index] = 0.0
         self._sum[index] = 0.0
         self._count[index] = 0
-        self._recent[index] = 0.0
+        self._ring[:, index] = 0.0
         self._recent_sum[index] = 0.0
 
     def update(self, k_t: Any) -> np.ndarray:
@@ -83,10 +88,10 @@ class StreamingRecognizer:
             h = np.maximum(h, w.negative_slope * h)
         self._sum += h
         self._count += 1
-        pooled = self._sum / self._count[:, None]
+        pooled, filters = self._pooled, h.shape[1]
+        np.divide(self._sum, self._count[:, None], out=pooled[:, :filters], casting="same_kind")
         if w.recent_window:
-            pooled = np.concatenate([pooled, self._recent_mean(h)], axis=1)
-        pooled = pooled.astype(np.float32)
+            self._recent_mean(h, out=pooled[:, filters:])
         z = pooled @ w.dense_w
         z += w.dense_b
         z = np.maximum(z, w.negative_slope * z)
@@ -97,15 +102,16 @@ class StreamingRecognizer:
         logits /= logits.sum(axis=1, keepdims=True)
         return logits
 
-    def _recent_mean(self, h: np.ndarray) -> np.ndarray:
-        """Mean of the last W features: a ring buffer per stream, overwritten oldest first."""
+    def _recent_mean(self, h: np.ndarray, out: np.ndarray) -> None:
+        """Mean of each stream's last W features (all of them while fewer were seen)."""
         window = self._w.recent_window
-        rows = np.arange(self.n_streams)
-        slot = (self._count - 1) % window  # the count already includes this slot
+        oldest = self._ring[self._ring_position]
         self._recent_sum += h
-        self._recent_sum -= self._recent[rows, slot]
-        self._recent[rows, slot] = h
-        return self._recent_sum / np.minimum(self._count, window)[:, None]
+        self._recent_sum -= oldest
+        oldest[:] = h
+        self._ring_position = (self._ring_position + 1) % window
+        np.divide(self._recent_sum, np.minimum(self._count, window)[:, None], out=out,
+                  casting="same_kind")
 
     def _check_index(self, stream_index: Any) -> np.ndarray:
         index = np.atleast_1d(np.asarray(stream_index))

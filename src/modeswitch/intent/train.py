@@ -30,6 +30,8 @@ class TrainingParams:
     min_prefix_fraction: float = 0.05
     lr_patience: int = 0
     lr_factor: float = 0.5
+    prefix_weight_power: float = 0.0
+    weight_ema: float = 0.0
 
     def __post_init__(self) -> None:
         if self.batch_size < 1 or self.max_epochs < 1 or self.patience < 1:
@@ -45,6 +47,11 @@ class TrainingParams:
         if self.lr_patience < 0:
             raise ValueError(f"lr_patience must be >= 0 (0: constant rate), got "
                              f"{self.lr_patience}")
+        if not 0.0 <= self.prefix_weight_power <= 4.0:
+            raise ValueError(f"prefix_weight_power must be in [0, 4], got "
+                             f"{self.prefix_weight_power}")
+        if not 0.0 <= self.weight_ema < 1.0:
+            raise ValueError(f"weight_ema must be in [0, 1) (0: off), got {self.weight_ema}")
         if not 0.0 < self.lr_factor < 1.0:
             raise ValueError(f"lr_factor must be in (0, 1), got {self.lr_factor}")
 
@@ -83,13 +90,19 @@ def prefix_mask(lengths: torch.Tensor, time: int, min_fraction: float) -> torch.
 
 
 def prefix_loss(net: CausalFCN, x: torch.Tensor, lengths: torch.Tensor, y: torch.Tensor,
-                min_fraction: float) -> torch.Tensor:
-    """Mean over episodes of the mean cross-entropy over each episode's prefixes."""
+                min_fraction: float, weight_power: float = 0.0) -> torch.Tensor:
+    """Mean over episodes of the weighted mean cross-entropy over each episode's prefixes.
+
+    The prefix of t slots of an episode of L slots weighs (t / L) ** weight_power (0: all equal).
+    """
     time = int(lengths.max())
     logits = net(x[:, :, :time])
     ce = F.cross_entropy(logits.transpose(1, 2), y[:, None].expand(-1, time), reduction="none")
-    mask = prefix_mask(lengths, time, min_fraction)
-    return ((ce * mask).sum(1) / mask.sum(1)).mean()
+    weight = prefix_mask(lengths, time, min_fraction)
+    if weight_power:
+        fraction = torch.arange(1, time + 1)[None, :] / lengths[:, None].double()
+        weight = weight * fraction.float() ** weight_power
+    return ((ce * weight).sum(1) / weight.sum(1)).mean()
 
 
 def length_batches(indices: np.ndarray, lengths: np.ndarray, batch_size: int,
@@ -113,7 +126,8 @@ def _mean_loss(net: CausalFCN, x: torch.Tensor, lengths: torch.Tensor, y: torch.
     with torch.no_grad():
         for start in range(0, len(y), params.batch_size):
             sl = order[start:start + params.batch_size]
-            loss = prefix_loss(net, x[sl], lengths[sl], y[sl], params.min_prefix_fraction)
+            loss = prefix_loss(net, x[sl], lengths[sl], y[sl], params.min_prefix_fraction,
+                               params.prefix_weight_power)
             total += float(loss) * len(sl)
     return total / len(y)
 
@@ -130,6 +144,11 @@ def train_network(net: CausalFCN, x: np.ndarray, lengths: np.ndarray, y: np.ndar
         optimiser, factor=params.lr_factor, patience=params.lr_patience)
         if params.lr_patience else None)
     history = History()
+    # Polyak averaging: validate (and keep) an exponential moving average of the weights
+    averaged = (torch.optim.swa_utils.AveragedModel(
+        net, multi_avg_fn=torch.optim.swa_utils.get_ema_multi_avg_fn(params.weight_ema))
+        if params.weight_ema else None)
+    monitored = net if averaged is None else averaged.module
     best = (math.inf, copy.deepcopy(net.state_dict()))
     stale = 0
     bar = tqdm(range(params.max_epochs), desc="intent train", unit="epoch", disable=not progress,
@@ -139,20 +158,24 @@ def train_network(net: CausalFCN, x: np.ndarray, lengths: np.ndarray, y: np.ndar
         losses = []
         for batch_idx in length_batches(train_idx, lengths, params.batch_size, rng):
             batch = torch.from_numpy(batch_idx)
-            loss = prefix_loss(net, xt[batch], lt[batch], yt[batch], params.min_prefix_fraction)
+            loss = prefix_loss(net, xt[batch], lt[batch], yt[batch], params.min_prefix_fraction,
+                               params.prefix_weight_power)
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()
+            if averaged is not None:
+                averaged.update_parameters(net)
             losses.append(float(loss.detach()) * len(batch))
         history.train_loss.append(sum(losses) / len(train_idx))
         monitor_idx = val_idx if len(val_idx) else train_idx
-        monitor = _mean_loss(net, xt[monitor_idx], lt[monitor_idx], yt[monitor_idx], params)
+        monitor = _mean_loss(monitored, xt[monitor_idx], lt[monitor_idx], yt[monitor_idx], params)
         history.val_loss.append(monitor)
         if scheduler is not None:
             scheduler.step(monitor)
         bar.set_postfix(loss=f"{history.train_loss[-1]:.4f}", val=f"{monitor:.4f}")
         if monitor < best[0]:
-            best, stale, history.best_epoch = (monitor, copy.deepcopy(net.state_dict())), 0, epoch
+            best = (monitor, copy.deepcopy(monitored.state_dict()))
+            stale, history.best_epoch = 0, epoch
         else:
             stale += 1
             if stale >= params.patience:
