@@ -35,7 +35,12 @@ from modeswitch.intent import (
     cross_validate,
     stratified_folds,
 )
-from modeswitch.intent.baselines import BASELINES, evaluate_baseline
+from modeswitch.intent.baselines import (
+    BASELINES,
+    GRID_BASELINES,
+    PER_PCT_BASELINES,
+    evaluate_baseline,
+)
 
 DEFAULT_DATA = Path(os.environ.get("MODESWITCH_INTENT_DATA", "runs/data/letters.npz"))
 
@@ -90,12 +95,12 @@ def markdown(result: dict[str, Any]) -> str:
     pct = result["observation_pct"]
     lines = ["### Intention recogniser: accuracy (%) on held-out episodes, mean ± std over "
              f"{result['folds']} folds", "",
-             "| method | " + " | ".join(f"{p:g} %" for p in pct) + " |",
-             "|---" * (len(pct) + 1) + "|"]
+             "| method | information | " + " | ".join(f"{p:g} %" for p in pct) + " |",
+             "|---" * (len(pct) + 2) + "|"]
     for name, acc in result["accuracy"].items():
         cells = [f"{100 * m:.1f} ± {100 * s:.1f}" for m, s in zip(acc["mean"], acc["std"],
                                                                    strict=True)]
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        lines.append(f"| {name} | {_information(name)} | " + " | ".join(cells) + " |")
     lat = result["latency_us"]
     lines += ["", "### Streaming recogniser, one thread", "",
               "| observation length | p50 (µs) | p99 (µs) |", "|---|---|---|"]
@@ -106,6 +111,14 @@ def markdown(result: dict[str, Any]) -> str:
     lines += ["", "| stage | seconds |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in result["timings_s"].items()]
     return "\n".join(lines) + "\n"
+
+
+def _information(name: str) -> str:
+    if name in PER_PCT_BASELINES:
+        return "knows x"
+    if name in GRID_BASELINES:
+        return "knows the grid"
+    return "streaming"
 
 
 def _summary(rows: np.ndarray) -> dict[str, list[float]]:
