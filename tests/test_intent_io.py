@@ -132,3 +132,19 @@ def test_mismatched_weights(saved: Path, edit, message: str) -> None:
 def test_save_is_atomic_and_overwrites(model: IntentRecognizer, saved: Path) -> None:
     model.save(saved)
     assert [p.name for p in saved.parent.iterdir()] == [saved.name]
+
+
+def test_a_file_from_before_the_new_fields_loads_as_trained(model: IntentRecognizer,
+                                                           saved: Path) -> None:
+    newer = ("recent_window", "lr_patience", "lr_factor", "prefix_weight_power", "weight_ema")
+
+    def drop_new_fields(meta: dict) -> None:
+        for key in newer:
+            meta["params"].pop(key)
+            meta["architecture"].pop(key, None)
+
+    _rewrite(saved, edit_meta=drop_new_fields)
+    loaded = IntentRecognizer.load(saved)
+    assert loaded.params.recent_window == 0 and loaded.params.prefix_weight_power == 0.0
+    np.testing.assert_array_equal(loaded.predict_proba(tiny_dataset()),
+                                  model.predict_proba(tiny_dataset()))

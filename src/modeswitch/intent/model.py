@@ -31,6 +31,9 @@ from modeswitch.intent.streaming import StreamingRecognizer, StreamWeights
 from modeswitch.intent.train import History, TrainingParams, train_network
 
 _INFERENCE_BATCH = 64
+# Fields added after format version 1 was first written: files without them were trained so.
+_FIELDS_BEFORE_THEY_EXISTED = {"recent_window": 0, "lr_patience": 0, "lr_factor": 0.5,
+                               "prefix_weight_power": 0.0, "weight_ema": 0.0}
 
 
 class IntentParamError(ModeswitchError, ValueError):
@@ -178,7 +181,8 @@ class IntentRecognizer:
     def load(cls, path: str | Path) -> IntentRecognizer:
         tensors, meta = read_model_file(path)
         try:
-            params = IntentParams.from_dict(require(meta, "params", dict, path))
+            params = IntentParams.from_dict({**_FIELDS_BEFORE_THEY_EXISTED,
+                                             **require(meta, "params", dict, path)})
         except (IntentParamError, TypeError) as exc:
             raise ModelFileError(f"{path}: field 'params' is not valid ({exc})") from None
         classes = [str(c) for c in require(meta, "classes", list, path)]
