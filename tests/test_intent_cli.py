@@ -69,10 +69,13 @@ def test_one_fold_of_the_split_with_a_training_option(data_file: Path, tmp_path:
                                                       capsys: pytest.CaptureFixture[str]) -> None:
     results = tmp_path / "fold1.json"
     assert main(["intent", "eval", "--data", str(data_file), "--folds", "3", "--fold", "1",
-                 "--min-prefix-fraction", "0.5", "--out", str(results), *FAST]) == 0
+                 "--min-prefix-fraction", "0.5", "--recent-window", "4", "--prefix-weight-power",
+                 "2", "--out", str(results), *FAST]) == 0
     saved = json.loads(results.read_text())
     assert len(saved["accuracy_per_fold"]) == 1 and saved["folds_run"] == [1]
     assert saved["params"]["min_prefix_fraction"] == 0.5
+    assert saved["params"]["recent_window"] == 4
+    assert saved["params"]["prefix_weight_power"] == 2.0
     assert "fold 1" in saved["source"]
     capsys.readouterr()
     assert main(["intent", "eval", "--data", str(data_file), "--folds", "3", "--fold", "3",

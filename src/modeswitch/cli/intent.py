@@ -66,6 +66,10 @@ def _add_training_options(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--min-prefix-fraction", type=float, default=None,
                        help="shortest training prefix, as a fraction of its episode "
                        "(default 0.05)")
+    group.add_argument("--prefix-weight-power", type=float, default=None,
+                       help="a prefix of t of L slots weighs (t/L)^p in the loss")
+    group.add_argument("--recent-window", type=int, default=None,
+                       help="also pool the features of the last W slots (0: global mean only)")
     group.add_argument("--threads", type=int, default=None, help="torch threads (default: all)")
     group.add_argument("--no-progress", action="store_true", help="hide progress bars")
 
@@ -78,7 +82,9 @@ def _params(args: argparse.Namespace, base: Any = None) -> Any:
                  "batch_size": args.batch_size, "learning_rate": args.learning_rate,
                  "filters": args.filters, "kernel_sizes": _int_list(args.kernels, "--kernels"),
                  "dilations": _int_list(args.dilations, "--dilations"),
-                 "min_prefix_fraction": args.min_prefix_fraction}
+                 "min_prefix_fraction": args.min_prefix_fraction,
+                 "prefix_weight_power": args.prefix_weight_power,
+                 "recent_window": args.recent_window}
     values.update({k: v for k, v in overrides.items() if v is not None})
     if args.kernels is not None and args.dilations is None:
         values["dilations"] = [1] * len(values["kernel_sizes"])
