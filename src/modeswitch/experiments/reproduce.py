@@ -86,7 +86,7 @@ PROFILES = {
 
 # A stage's cache key covers its configuration, not its code: bump its version here whenever a
 # change to the code would change what the stage writes, so old cached results are not reused.
-STAGE_VERSIONS = {"dataset": 1, "intent": 1, "trajectory": 2, "agent": 4,
+STAGE_VERSIONS = {"dataset": 1, "intent": 2, "trajectory": 2, "agent": 4,
                   "agent_other_mapping": 3, "sessions": 3}
 
 DIFFERENCES = [

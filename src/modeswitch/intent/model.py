@@ -59,7 +59,7 @@ class IntentParams:
     min_prefix_fraction: float = 0.05
     lr_patience: int = 0
     lr_factor: float = 0.5
-    prefix_weight_power: float = 0.0
+    prefix_weight_power: float = 2.0
     weight_ema: float = 0.0
 
     def __post_init__(self) -> None:
