@@ -134,17 +134,21 @@ def test_save_is_atomic_and_overwrites(model: IntentRecognizer, saved: Path) -> 
     assert [p.name for p in saved.parent.iterdir()] == [saved.name]
 
 
-def test_a_file_from_before_the_new_fields_loads_as_trained(model: IntentRecognizer,
-                                                           saved: Path) -> None:
+def test_a_file_from_before_the_new_fields_loads_as_trained(tmp_path: Path) -> None:
     newer = ("recent_window", "lr_patience", "lr_factor", "prefix_weight_power", "weight_ema")
+    legacy = IntentRecognizer(IntentParams(filters=4, dense_units=4, max_epochs=1,
+                                           recent_window=0, prefix_weight_power=0.0))
+    legacy.fit(tiny_dataset(), seed=0)
+    path = tmp_path / "legacy.safetensors"
+    legacy.save(path)
 
     def drop_new_fields(meta: dict) -> None:
         for key in newer:
             meta["params"].pop(key)
             meta["architecture"].pop(key, None)
 
-    _rewrite(saved, edit_meta=drop_new_fields)
-    loaded = IntentRecognizer.load(saved)
+    _rewrite(path, edit_meta=drop_new_fields)
+    loaded = IntentRecognizer.load(path)
     assert loaded.params.recent_window == 0 and loaded.params.prefix_weight_power == 0.0
     np.testing.assert_array_equal(loaded.predict_proba(tiny_dataset()),
-                                  model.predict_proba(tiny_dataset()))
+                                  legacy.predict_proba(tiny_dataset()))

@@ -50,7 +50,7 @@ class IntentParams:
     dilations: tuple[int, ...] = (1, 1, 1)
     dense_units: int = 128
     negative_slope: float = 0.01
-    recent_window: int = 0
+    recent_window: int = 16
     batch_size: int = 64
     learning_rate: float = 1e-3
     max_epochs: int = 200
