@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -54,19 +55,25 @@ def _lengths(lengths: Any | None, cases: int, time: int) -> np.ndarray:
 
 
 def check_slot(x: Any, n_streams: int, n_channels: int) -> np.ndarray:
-    """One slot for every stream: (n_streams, channels) finite reals -> float32."""
-    arr = np.asarray(x)
+    """One slot for every stream: (n_streams, channels) finite reals -> float32.
+
+    Runs every slot, so the usual case is kept to a few cheap operations: one float64 sum is
+    finite exactly when every value is (float32 values cannot overflow a float64 sum).
+    """
+    arr = x if isinstance(x, np.ndarray) else np.asarray(x)
     if arr.shape != (n_streams, n_channels):
         if arr.shape == (n_channels,) and n_streams == 1:
             arr = arr[None, :]
         else:
             raise ModeswitchError(f"a slot must have shape ({n_streams}, {n_channels}) "
                                   f"(streams, channels), got {arr.shape}")
-    if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
+    if arr.dtype.kind not in "fiu":
         raise ModeswitchError(f"a slot must hold real numbers, got dtype {arr.dtype}")
-    if not np.all(np.isfinite(arr)):
-        raise ModeswitchError("a slot holds NaN or infinite values")
-    return arr.astype(np.float32, copy=False)
+    if arr.dtype != np.float32:
+        arr = arr.astype(np.float32)
+    if not math.isfinite(float(arr.sum(dtype=np.float64))):
+        raise ModeswitchError("a slot holds NaN or infinite values (or values beyond float32)")
+    return arr
 
 
 def check_dataset_matches(dataset: Dataset, channels: tuple[str, ...],
