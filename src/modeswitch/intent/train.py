@@ -1,8 +1,9 @@
 """Training loop: Adam on the cross-entropy averaged over many prefix lengths per episode.
 
-One forward pass gives logits for every prefix; the loss of an episode is the mean cross-entropy
-over its prefixes of at least ``min_prefix_fraction`` of its length (padding masked out), so the
-single model learns every observation length. Early stopping on a stratified validation split
+One forward pass gives logits for every prefix; the loss of an episode is the cross-entropy over
+its prefixes of at least ``min_prefix_fraction`` of its length (padding masked out), the prefix
+of t of L slots weighted (t / L) ** ``prefix_weight_power``, so the single model learns every
+observation length. Early stopping on a stratified validation split
 restores the best weights after ``patience`` epochs without improvement.
 """
 
