@@ -49,7 +49,7 @@ import numpy as np
 from modeswitch.data import Dataset
 from modeswitch.errors import ModeswitchError
 from modeswitch.intent.evaluate import prefix_lengths
-from modeswitch.intent.model import channel_statistics
+from modeswitch.intent.model import IntentParams, channel_statistics
 
 STREAMING_BASELINES = ("minirocket", "dtw_1nn")
 GRID_BASELINES = ("minirocket_grid",)
@@ -57,7 +57,6 @@ PER_PCT_BASELINES = ("minirocket_per_pct", "dtw_1nn_per_pct", "early_threshold_p
                      "teaser_per_pct")
 BASELINES = STREAMING_BASELINES + GRID_BASELINES + PER_PCT_BASELINES
 PREFIXES_PER_EPISODE = 10
-MIN_PREFIX_FRACTION = 0.05
 
 
 def require_aeon() -> Any:
@@ -119,8 +118,11 @@ def evaluate_baseline(name: str, train: Dataset, test: Dataset,
 
 
 def random_prefix_lengths(lengths: np.ndarray, per_episode: int, seed: int,
-                          min_fraction: float = MIN_PREFIX_FRACTION) -> np.ndarray:
-    """(cases, per_episode) prefix lengths at fractions drawn uniformly from [min_fraction, 1]."""
+                          min_fraction: float | None = None) -> np.ndarray:
+    """(cases, per_episode) prefix lengths at fractions drawn uniformly from [min_fraction, 1]
+    (default: the shortest prefix our recogniser trains on)."""
+    if min_fraction is None:
+        min_fraction = IntentParams().min_prefix_fraction
     rng = np.random.default_rng(seed)
     fractions = rng.uniform(min_fraction, 1.0, (len(lengths), per_episode))
     return np.clip(np.ceil(fractions * lengths[:, None]).astype(np.int64), 1, lengths[:, None])

@@ -57,8 +57,7 @@ class StreamingRecognizer:
         self._ring = np.zeros((weights.recent_window, self.n_streams, widths[-1]))
         self._ring_position = 0
         self._recent_sum = np.zeros((self.n_streams, widths[-1]), dtype=np.float64)
-        self._pooled = np.zeros((self.n_streams, widths[-1] * (2 if weights.recent_window else 1)),
-                                dtype=np.float32)
+        self._pooled = np.zeros((self.n_streams, weights.dense_w.shape[0]), dtype=np.float32)
 
     @property
     def slots_seen(self) -> np.ndarray:
