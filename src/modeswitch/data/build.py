@@ -160,3 +160,31 @@ def build_metadata(spec: BuildSpec, n_episodes: int) -> dict[str, Any]:
         "lasa_augment": spec.lasa_augment,
         "testbed": asdict(spec.testbed),
     }
+
+
+def second_human(episode: Episode, switch_slot: int, variant: int = 1,
+                 metadata: dict[str, Any] | None = None) -> Any:
+    """The reference a second human of the same writer would have followed: identical to the
+    one that recorded ``episode`` before ``switch_slot``, the same letter written on with fresh
+    randomness from there (``testbed.handwriting.letter_continuation``; ``variant`` seeds it).
+
+    Only letters built by this testbed can be regenerated: the episode's seed and operator
+    profile must reproduce it (checked against the recorded operator's name).
+    """
+    from modeswitch.testbed.handwriting import LETTERS, letter_continuation
+    from modeswitch.testbed.operators import sample_profile
+
+    if metadata is not None and metadata.get("task_set") != "letters":
+        raise ModeswitchError("a second human can only be regenerated for the simulated letters "
+                              f"(task set {metadata.get('task_set')!r})")
+    if episode.label not in LETTERS or episode.seed < 0:
+        raise ModeswitchError(f"episode {episode.label!r} (seed {episode.seed}) was not written by "
+                              "the simulated testbed; no second human can be regenerated")
+    rng = np.random.default_rng(episode.seed)
+    profile = sample_profile(rng)
+    if profile.name != episode.operator:
+        raise ModeswitchError(f"seed {episode.seed} gives operator {profile.name!r}, but the "
+                              f"episode was written by {episode.operator!r}: not this testbed's")
+    future = np.random.default_rng([episode.seed, int(variant)])
+    return letter_continuation(episode.label, rng, profile, switch_slot, future,
+                               slot_period_s=episode.slot_period_s)

@@ -166,6 +166,43 @@ def _analytic_section(figures: dict[str, Path]) -> str:
     return "<h2>Overall results (paper figs. 6-9, analytic model)</h2>" + body
 
 
+def _completion_section(results: dict[str, Any], figures: dict[str, Path]) -> str:
+    """Does autonomy finish the task: failure against observation, both criteria, with the
+    second-human floor and the task criterion's calibration."""
+    completion = (results.get("trajectory") or {}).get("completion")
+    if not completion:
+        return ""
+    body = ("<h2>Does autonomy finish the task? Closed-loop completions (measured)</h2>"
+            f"<p>{completion['episodes']} held-out letters, each finished by the robot from "
+            "each observation length with the right intention given and the remaining duration "
+            "estimated. <b>task</b>: the finished letter is a legible instance of the intended "
+            "one (named by a classifier of complete letters, within the human range of shape "
+            "and place, continuous at the hand-over); <b>strict</b>: the robot reproduced the "
+            "operator's own remainder (Hausdorff within 10 % of the letter's size). The second "
+            "human (same past, same writer, fresh randomness in the future) is the floor of "
+            "strict. Default method (used by the agent and the sessions): "
+            f"<b>{html.escape(completion['default_method'])}</b>.</p>")
+    if "fig_completion" in figures:
+        body += _img(figures["fig_completion"], "Failure rate against observation length")
+    pct = completion["task"][completion["default_method"]]["observation_pct"]
+    rows = []
+    for criterion in ("task", "strict", "task_recognised_intention",
+                      "strict_recognised_intention"):
+        for name, table in (completion.get(criterion) or {}).items():
+            rows.append([criterion.replace("_", " "), name, *table["failure_rate"]])
+    body += _table(["criterion", "method", *[f"{p} %" for p in pct]], rows)
+    cal = completion["calibration"]
+    body += ("<p>Calibration of <b>task</b> on held-out letters (fitted on the training "
+             "letters only):</p>" + _table(
+                 ["held-out letters", "count", "share", "goal"],
+                 [["genuine, accepted", cal["genuine_letters"], cal["genuine_accepted"], ">= 0.97"],
+                  ["with an operator slip, rejected", cal["slipped_letters"], cal["slip_rejected"],
+                   ">= 0.97"],
+                  ["finished as another class, rejected", cal["swapped_letters"],
+                   cal["swapped_rejected"], ">= 0.99"]]))
+    return body
+
+
 def _sessions_section(results: dict[str, Any], figures: dict[str, Path]) -> str:
     sessions = results.get("sessions")
     if not sessions:
@@ -196,7 +233,9 @@ def _sessions_table(sessions: dict[str, Any]) -> str:
                     f"<td>{'-' if analytic is None else f'{analytic:.3f}'}</td>"
                     f"<td>{r['switches_per_episode']:.1f}</td>"
                     f"<td>{r['fallbacks_per_episode']:.1f}</td></tr>")
-    return ("<p>Packets sent per slot, measured task success (95 % Wilson interval) and the "
+    criterion = sessions.get("summary", {}).get("criterion", "strict")
+    return (f"<p>Success criterion: <b>{html.escape(str(criterion))}</b>. "
+            "Packets sent per slot, measured task success (95 % Wilson interval) and the "
             "analytic P_o from each session's own teleoperated fraction and switch time. "
             "<em>proposed</em> is the DQN of the agent stage; <em>threshold_executed</em> is the "
             "threshold rule tuned to the closed-loop eps_t, the completion curve this robot "
@@ -240,6 +279,7 @@ def write_report(results: dict[str, Any], figures: dict[str, Path], target: Path
         if key in figures:
             parts.append(_img(figures[key], caption))
     parts += [_intent_section(results, figures), _trajectory_section(results, figures),
+              _completion_section(results, figures),
               _agent_section(results, figures), _analytic_section(figures),
               _sessions_section(results, figures), _environment(results), "</body></html>"]
     with atomic_open(target, "w") as handle:

@@ -63,8 +63,8 @@ PROFILES = {
     "tiny": Profile(
         "tiny", samples=16,
         intent=IntentStageConfig(folds=2, max_epochs=2, patience=2, filters=8),
-        trajectory=TrajectoryStageConfig(folds=2, max_epochs=2, executed_episodes=2,
-                                         executed_pct=(50, 80)),
+        trajectory=TrajectoryStageConfig(folds=2, max_epochs=2, executed_episodes=4,
+                                         executed_pct=(50, 80), workers=1),
         agent=AgentStageConfig(dqn={"total_steps": 4000, "num_envs": 8, "learning_starts": 500,
                                     "log_interval": 1000, "checkpoint_interval": 2000,
                                     "batch_size": 32}),
@@ -72,13 +72,14 @@ PROFILES = {
     "quick": Profile(
         "quick", samples=600,
         intent=IntentStageConfig(folds=3, max_epochs=24, patience=8, filters=128),
-        trajectory=TrajectoryStageConfig(folds=3, max_epochs=24, executed_episodes=10),
+        trajectory=TrajectoryStageConfig(folds=3, max_epochs=24, executed_episodes=40,
+                                         executed_pct=(10, 30, 50, 70, 90)),
         agent=AgentStageConfig(dqn={"total_steps": 120_000}),
         sessions=SessionStageConfig(episodes=12, losses=(1e-5, 0.1, 0.3), rhos=(0.6, 0.85, 1.0))),
     "paper": Profile(
         "paper", samples=600,
         intent=IntentStageConfig(folds=5, max_epochs=200, patience=10, filters=128),
-        trajectory=TrajectoryStageConfig(folds=5, max_epochs=1000, executed_episodes=60),
+        trajectory=TrajectoryStageConfig(folds=5, max_epochs=1000, executed_episodes=120),
         agent=AgentStageConfig(dqn={"total_steps": 300_000}),
         sessions=SessionStageConfig(episodes=60, losses=(1e-5, 0.01, 0.05, 0.1, 0.2, 0.3, 0.5),
                                     rhos=(0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 1.0))),
@@ -86,8 +87,8 @@ PROFILES = {
 
 # A stage's cache key covers its configuration, not its code: bump its version here whenever a
 # change to the code would change what the stage writes, so old cached results are not reused.
-STAGE_VERSIONS = {"dataset": 1, "intent": 2, "trajectory": 2, "agent": 4,
-                  "agent_other_mapping": 3, "sessions": 3}
+STAGE_VERSIONS = {"dataset": 1, "intent": 2, "trajectory": 3, "agent": 5,
+                  "agent_other_mapping": 4, "sessions": 4}
 
 DIFFERENCES = [
     "Data: the paper's 600 trajectories came from a physical testbed and are not public; ours "
@@ -171,9 +172,10 @@ def reproduce(profile_name: str, out: Path, data: Path | None = None, seed: int 
     stages.update()
 
     test_idx = fold_indices(dataset, profile.intent.folds, profile.intent.seed)[0]
-    trajectory = _trajectory(run, dataset, test_idx)
+    trajectory = _trajectory(run, dataset, test_idx, intent.folder)
     if trajectory is not None:
         figures["fig_trajectory"] = trajectory.folder / "closed_loop_50pct.png"
+        figures["fig_completion"] = trajectory.folder / "completion_failure.png"
     stages.update()
 
     eps_c = ErrorCurve.load(intent.folder / "eps_c.json")
@@ -208,7 +210,8 @@ def reproduce(profile_name: str, out: Path, data: Path | None = None, seed: int 
                              ("intent", "trajectory", "agent", "agent_other_mapping"),
                              lambda work: run_session_stage(
                                  dataset, test_idx, intent.folder / "intent_fold0.safetensors",
-                                 trajectory.folder / "lstm_fold0", agent.folder / "agent", model,
+                                 trajectory.folder / "completion_model", agent.folder / "agent",
+                                 model,
                                  profile.sessions, work, progress, variants))
         figures["fig8_measured"] = sessions.folder / "fig8_measured_success_vs_loss.png"
         figures["fig9_measured"] = sessions.folder / "fig9_measured_success_vs_rho.png"
@@ -247,13 +250,18 @@ def _browser_check(report: Path) -> dict[str, Any]:
         return {"checked": False, "reason": str(exc)}
 
 
-def _trajectory(run: _Run, dataset: Dataset, test_idx: Any) -> StageResult | None:
+def _trajectory(run: _Run, dataset: Dataset, test_idx: Any,
+                intent_folder: Path) -> StageResult | None:
     if not all(f"q{i}" in dataset.channels for i in range(1, 8)) or not dataset.has_ee:
         return None  # executing on the Panda needs its joint angles and the pen path
     profile = run.profile
-    return run.stage("trajectory", asdict(profile.trajectory), ("dataset",),
-                     lambda work: run_trajectory_stage(dataset, test_idx, profile.trajectory,
-                                                       work, run.progress))
+
+    def body(work: Path) -> dict[str, Any]:
+        beliefs = load_oof_beliefs(intent_folder / "oof_beliefs.npz")[0]
+        return run_trajectory_stage(dataset, test_idx, profile.trajectory, work, run.progress,
+                                    beliefs)
+
+    return run.stage("trajectory", asdict(profile.trajectory), ("dataset", "intent"), body)
 
 
 def _paper_eps_t() -> ErrorCurve:

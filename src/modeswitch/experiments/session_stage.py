@@ -15,6 +15,7 @@ import numpy as np
 from modeswitch.atomic import write_json
 from modeswitch.completion import CompletionModel
 from modeswitch.data import Dataset
+from modeswitch.experiments.completions import fit_letter_judge
 from modeswitch.intent import IntentRecognizer
 from modeswitch.runtime import OperatorSkill, RuntimeConfig
 from modeswitch.runtime.session import (
@@ -56,7 +57,8 @@ def run_session_stage(dataset: Dataset, test_idx: np.ndarray, intent_model: Path
     train = np.setdiff1d(np.arange(len(dataset)), test_idx)
     common = {"runtime": RuntimeConfig.from_agent_meta(meta, stall_budget_s=float("inf")),
               "completion": completion, "seed": config.seed, "workers": config.workers,
-              "classifier": nearest_template_classifier(dataset.subset(train))}
+              "classifier": nearest_template_classifier(dataset.subset(train)),
+              "letters": fit_letter_judge(dataset.subset(train))}
     executor = PandaSessionExecutor(dataset.channels)
     report = run_sessions(dataset, chosen, models, executor,
                           network=channel_config(config.loss),

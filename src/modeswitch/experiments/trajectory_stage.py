@@ -1,8 +1,10 @@
-"""The trajectory stage: RRMSE table (paper table II), eps_t(x) in both mappings.
+"""The trajectory stage: RRMSE table (paper table II), closed-loop completions, eps_t(x).
 
 ``rrmse``: the test RRMSE of the LSTM as a failure probability (the paper's evident reading).
 ``executed``: the failure rate of closed-loop completions on the simulated Panda, for held-out
-episodes of the test fold, with the predictor trained on the other folds.
+episodes of the test fold, with the completion methods fitted on the other folds, under the
+``task`` criterion of the default method (``eps_t_executed.json``) and under ``strict``
+(``eps_t_executed_strict.json``); ``experiments.completions`` runs and judges them.
 """
 
 from __future__ import annotations
@@ -13,19 +15,20 @@ from typing import Any
 
 import numpy as np
 
-from modeswitch.atomic import write_json
+from modeswitch.atomic import save_figure, write_json
 from modeswitch.data import Dataset
+from modeswitch.experiments.completions import SECOND_HUMAN, CompletionStudy, run_completions
 from modeswitch.testbed.panda import PandaKinematics, PandaWriter
 from modeswitch.trajectory import (
     PredictorConfig,
     TrajectoryPredictor,
     cross_validate,
-    executed_failure_curve,
     rrmse_curve,
     save_predictor,
 )
-from modeswitch.trajectory.execution import nearest_template_classifier, panda_executor
+from modeswitch.trajectory.execution import failure_curve, panda_executor
 from modeswitch.trajectory.plots import plot_predictions
+from modeswitch.trajectory.task_space import TaskSpaceCompletion
 
 
 @dataclass(frozen=True)
@@ -35,13 +38,17 @@ class TrajectoryStageConfig:
     max_epochs: int = 1000
     executed_episodes: int = 40
     executed_pct: tuple[int, ...] = (10, 20, 30, 40, 50, 60, 70, 80, 90)
+    workers: int = 2
 
     def predictor(self, arch: str) -> PredictorConfig:
         return PredictorConfig(arch=arch, max_epochs=self.max_epochs, seed=self.seed)
 
 
 def run_trajectory_stage(dataset: Dataset, test_idx: np.ndarray, config: TrajectoryStageConfig,
-                         work: Path, progress: bool = True) -> dict[str, Any]:
+                         work: Path, progress: bool = True,
+                         beliefs: list[np.ndarray] | None = None) -> dict[str, Any]:
+    """``beliefs``: the recogniser's out-of-fold beliefs per episode (T, K), for the curves
+    with the recognised intention (None: only with the right intention given)."""
     methods = {arch: (lambda a=arch: TrajectoryPredictor(config.predictor(a)))
                for arch in ("lstm", "cnn")}
     kept: dict[str, TrajectoryPredictor] = {}
@@ -60,20 +67,29 @@ def run_trajectory_stage(dataset: Dataset, test_idx: np.ndarray, config: Traject
     predictor = kept.get("lstm") or TrajectoryPredictor(config.predictor("lstm")).fit(
         dataset.subset(train_idx), progress=progress)
     save_predictor(predictor, work / "lstm_fold0")
-    chosen = _spread(test_idx, config.executed_episodes)
-    details: list[dict[str, Any]] = []
-    with PandaWriter() as writer:
-        curve_executed = executed_failure_curve(
-            predictor, dataset, panda_executor(writer, dataset.channels),
-            classifier=nearest_template_classifier(dataset.subset(train_idx)),
-            indices=chosen, observation_pct=config.executed_pct, progress=progress,
-            details=details)
-    _closed_loop_figure(predictor, dataset, chosen[:4], work / "closed_loop_50pct.png")
+    task_space = TaskSpaceCompletion().fit(dataset.subset(train_idx), progress=progress)
+    save_predictor(task_space, work / "task_space_fold0")
+    methods = {"task_space": task_space, "lstm": predictor}
+    study = CompletionStudy(_spread(test_idx, config.executed_episodes), config.executed_pct,
+                            config.seed)
+    completion, rows = run_completions(dataset, train_idx, methods, study, beliefs,
+                                       config.workers, progress)
+    default = completion["default_method"]
+    save_predictor(methods[default], work / "completion_model")
+    source = (f"closed-loop completions of {completion['episodes']} held-out episodes by "
+              f"{default}, estimated horizon, right intention")
+    curve_executed = failure_curve(completion["task"][default], f"{source}; criterion task")
     write_json(work / "eps_t_executed.json", curve_executed)
-    write_json(work / "executed_details.json", details)
+    write_json(work / "eps_t_executed_strict.json",
+               failure_curve(completion["strict"][default], f"{source}; criterion strict"))
+    write_json(work / "executed_details.json", rows)
+    plot_completion_failures(completion, work / "completion_failure.png")
+    _closed_loop_figure(methods[default], dataset, study.episodes[:4],
+                        work / "closed_loop_50pct.png")
     summary: dict[str, Any] = {"observation_pct": cv["observation_pct"], "folds": config.folds,
                                "eps_t_rrmse": curve_rrmse, "eps_t_executed": curve_executed,
-                               "executed_episodes": [int(i) for i in chosen]}
+                               "executed_episodes": [int(i) for i in study.episodes],
+                               "completion": completion}
     for name, m in cv["methods"].items():
         summary[name] = {k: m[k] for k in ("train_rrmse_pct", "train_rrmse_pct_std",
                                            "test_rrmse_pct", "test_rrmse_pct_std",
@@ -82,7 +98,37 @@ def run_trajectory_stage(dataset: Dataset, test_idx: np.ndarray, config: Traject
     return summary
 
 
-def _closed_loop_figure(predictor: TrajectoryPredictor, dataset: Dataset, indices: np.ndarray,
+def plot_completion_failures(completion: dict[str, Any], target: Path) -> None:
+    """Failure against observation: each method and the second human, both criteria."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    for ax, criterion in zip(axes, ("task", "strict"), strict=True):
+        for name, table in completion[criterion].items():
+            x = np.asarray(table["observation_pct"])
+            y = np.asarray(table["failure_rate"])
+            ci = np.asarray(table["ci95"])
+            style = {"linestyle": "--", "color": "black"} if name == SECOND_HUMAN else {}
+            label = "second human (floor)" if name == SECOND_HUMAN else name
+            if name == completion["default_method"]:
+                label += " (default)"
+            ax.plot(x, y, marker="o", label=label, **style)
+            ax.fill_between(x, ci[:, 0], ci[:, 1], alpha=0.15, color=style.get("color"))
+        ax.set_title(f"criterion: {criterion}")
+        ax.set_xlabel("observed before the hand-over (% of the task)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[0].set_ylabel(f"failure rate ({completion['episodes']} held-out letters, 95 % CI)")
+    axes[0].set_ylim(-0.02, 1.02)
+    fig.tight_layout()
+    save_figure(fig, target)
+    plt.close(fig)
+
+
+def _closed_loop_figure(predictor: Any, dataset: Dataset, indices: np.ndarray,
                         target: Path, fraction: float = 0.5) -> None:
     """Observed, predicted, executed and true parts of a few letters switched at ``fraction``."""
     from modeswitch.trajectory.evaluate import prefix_length

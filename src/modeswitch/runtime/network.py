@@ -31,6 +31,7 @@ from numpy.typing import ArrayLike
 
 from modeswitch.comms import NRLinkParameters
 from modeswitch.errors import ModeswitchError
+from modeswitch.stats import binomial_interval  # noqa: F401  (re-exported)
 
 BLOCK_SLOTS = 4096
 
@@ -528,17 +529,6 @@ class PacketChannel:
         outcome[stale] = STALE
         if self.config.drop_stale:
             arrival[stale] = -1
-
-
-def binomial_interval(successes: int, trials: int, z: float = 4.0) -> tuple[float, float]:
-    """Wilson score interval for a binomial proportion (z = 4: about 1 - 6e-5 coverage)."""
-    if trials <= 0:
-        raise NetworkParameterError(f"trials must be > 0, got {trials}")
-    p = successes / trials
-    denominator = 1.0 + z * z / trials
-    centre = (p + z * z / (2 * trials)) / denominator
-    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denominator
-    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 def loss_runs(lost: Sequence[bool] | np.ndarray) -> np.ndarray:

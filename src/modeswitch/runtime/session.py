@@ -47,8 +47,10 @@ from modeswitch.runtime.pipeline import (
     run_control_loop,
 )
 from modeswitch.switching.baselines import conventional_policy
+from modeswitch.trajectory.criteria import LetterJudge, TaskCheck
 from modeswitch.trajectory.execution import CompletionCheck, CompletionTolerance, Execution
 from modeswitch.trajectory.execution import check_completion as _check_completion
+from modeswitch.trajectory.ink import Ink
 
 SYSTEMS = ("conventional", "proposed")
 BITS_PER_SLOT = 256
@@ -119,13 +121,17 @@ class PandaSessionExecutor:
 
 @dataclass
 class SystemRun:
-    """One system's sessions: control results, executions, checks, success per episode."""
+    """One system's sessions: control results, executions, checks, success per episode
+    (``success``: by the session's criterion; ``success_strict``: by ``strict``)."""
 
     results: list[ControlResult]
     executions: list[Execution]
     checks: list[CompletionCheck]
     operator_error_reached: np.ndarray
     success: np.ndarray
+    criterion: str = "strict"
+    success_strict: np.ndarray | None = None
+    task_checks: list[TaskCheck] | None = None
 
 
 @dataclass
@@ -152,6 +158,7 @@ def run_sessions(
     completion: CompletionModel | None = None,
     classifier: PathClassifier | None = None,
     tolerance: CompletionTolerance | None = None,
+    letters: LetterJudge | None = None,
     seed: int = 0,
     batch_size: int = 64,
     workers: int = 1,
@@ -159,7 +166,11 @@ def run_sessions(
     cell_bandwidth_hz: float = 20e6,
     progress: bool = True,
 ) -> SessionReport:
-    """Sessions of both systems on episodes ``indices`` of ``dataset`` (module docstring)."""
+    """Sessions of both systems on episodes ``indices`` of ``dataset`` (module docstring).
+
+    ``letters``: a fitted ``LetterJudge``; success is then judged by the ``task`` criterion
+    (the whole executed letter is a legible instance of the episode's letter) and ``strict``
+    is reported beside it; without it ``strict`` is the criterion."""
     index = _check_inputs(dataset, indices, models)
     network = network or ChannelConfig()
     skill = skill or OperatorSkill()
@@ -177,7 +188,7 @@ def run_sessions(
         results = _control(operators, seeds, network, models, policy, dataset.channels,
                            runtime, batch_size)
         executions = _execute(episodes, results, executor, cache, workers, bar)
-        runs[system] = _judge(operators, results, executions, classifier, tolerance)
+        runs[system] = _judge(operators, results, executions, classifier, tolerance, letters)
     bar.close()
     report = SessionReport(index, tuple(dataset.classes), episodes, errors, runs)
     report.summary = summarise(report, network, skill, completion, bits_per_slot,
@@ -238,7 +249,7 @@ def _execute(episodes: list[Episode], results: list[ControlResult], executor: Se
 
 def _judge(operators: list[EpisodeOperator], results: list[ControlResult],
            executions: list[Execution], classifier: PathClassifier | None,
-           tolerance: CompletionTolerance | None) -> SystemRun:
+           tolerance: CompletionTolerance | None, letters: LetterJudge | None) -> SystemRun:
     checks, reached = [], []
     for op, result, execution in zip(operators, results, executions, strict=True):
         episode = op.episode
@@ -246,8 +257,13 @@ def _judge(operators: list[EpisodeOperator], results: list[ControlResult],
                                         episode.pen_down, classifier, tolerance))
         reached.append(op.error_reaches_robot(result.executed_command))
     reached_arr = np.asarray(reached, dtype=bool)
-    success = np.array([c.success for c in checks], dtype=bool) & ~reached_arr
-    return SystemRun(results, executions, checks, reached_arr, success)
+    strict = np.array([c.success for c in checks], dtype=bool) & ~reached_arr
+    if letters is None:
+        return SystemRun(results, executions, checks, reached_arr, strict, "strict", strict)
+    task_checks = [letters.judge(Ink.from_path(x.ee, x.pen_contact), op.episode.label)
+                   for op, x in zip(operators, executions, strict=True)]
+    task = np.array([c.success for c in task_checks], dtype=bool) & ~reached_arr
+    return SystemRun(results, executions, checks, reached_arr, task, "task", strict, task_checks)
 
 
 # ------------------------------------------------------------------------------------ summary
@@ -267,6 +283,7 @@ def summarise(report: SessionReport, network: ChannelConfig, skill: OperatorSkil
                         total_bandwidth_hz=cell_bandwidth_hz).to_dict()
     return {
         "episodes": len(report.episodes), "indices": report.indices.tolist(), "seed": seed,
+        "criterion": report.runs["proposed"].criterion,
         "rho": skill.rho, "operator_failures": int(report.errors.failed.sum()),
         "network": {"loss_model": type(network.loss).__name__,
                     "mean_loss_rate": eps_d, "latency_slots": network.latency_slots,
@@ -293,8 +310,13 @@ def _system_summary(report: SessionReport, run: SystemRun, bits_per_slot: int) -
         "bits_per_slot": sent / slots * bits_per_slot,
         "packets_delivered": int(delivered), "measured_loss_rate": 1 - delivered / sent
         if sent else 0.0,
+        "criterion": run.criterion,
         "success_rate": successes / n, "success_ci95": [low, high], "successes": successes,
+        "success_rate_strict": float(np.mean(run.success_strict))
+        if run.success_strict is not None else successes / n,
         "path_failures": int(sum(not c.success for c in run.checks)),
+        "letter_failures": None if run.task_checks is None
+        else int(sum(not c.success for c in run.task_checks)),
         "operator_errors_reaching_robot": int(run.operator_error_reached.sum()),
         "switches_per_episode": counts["switch"] / n,
         "fallbacks_per_episode": (counts["detection_fallback"] + counts["switch_back"]) / n,

@@ -66,6 +66,15 @@ class _Piece:
     start_s: float
     duration_s: float
     motion: _Motion
+    # tau -> how far through the piece (0..1); None: tau / duration (time is progress)
+    fraction: Callable[[np.ndarray], np.ndarray] | None = None
+
+    def progress(self, tau: np.ndarray) -> np.ndarray:
+        if self.fraction is not None:
+            return self.fraction(tau)
+        if self.duration_s <= 0:
+            return np.ones_like(tau)
+        return np.clip(tau / self.duration_s, 0.0, 1.0)
 
 
 def min_jerk(u: np.ndarray) -> np.ndarray:
@@ -106,10 +115,13 @@ def _smooth_field(rng: np.random.Generator, amplitude: float) -> Callable[[np.nd
 
 
 def _letter_paths(
-    letter: str, style: _Style, profile: OperatorProfile, rng: np.random.Generator
+    letter: str,
+    style: _Style,
+    profile: OperatorProfile,
+    field: Callable[[np.ndarray], np.ndarray],
+    rng: np.random.Generator,
 ) -> list[np.ndarray]:
     """The sample's pen-down paths in metres, paper frame, each equally spaced by arc length."""
-    field = _smooth_field(rng, profile.shape_noise)
     shear = np.array([[style.aspect, np.tan(style.slant_rad)], [0.0, 1.0]])
     cos, sin = np.cos(style.rotation_rad), np.sin(style.rotation_rad)
     rotation = np.array([[cos, -sin], [sin, cos]])
@@ -249,9 +261,9 @@ def _timeline(
     pieces: list[_Piece] = []
     clock = 0.0
 
-    def add(duration_s: float, motion: _Motion) -> None:
+    def add(duration_s: float, motion: _Motion, fraction: Callable | None = None) -> None:
         nonlocal clock
-        pieces.append(_Piece(clock, duration_s, motion))
+        pieces.append(_Piece(clock, duration_s, motion, fraction))
         clock += duration_s
 
     lift = style.lift_height_m
@@ -262,7 +274,8 @@ def _timeline(
     for index, path in enumerate(paths):
         length = PATH_SPACING_M * (len(path) - 1)
         plan = _submovements(length, style, profile, rng)
-        add(plan.duration_s, _stroke_motion(path, plan))
+        add(plan.duration_s, _stroke_motion(path, plan),
+            lambda tau, plan=plan, length=length: plan.progress(tau) / max(length, 1e-12))
         add(_jittered(rng, profile.pause_s), _hold(path[-1], 0.0))
         if index + 1 < len(paths):
             target = paths[index + 1][0]
@@ -287,31 +300,94 @@ def _evaluate(pieces: list[_Piece], t: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return xy, z
 
 
-def _narrowband(
-    rng: np.random.Generator, t: np.ndarray, band_hz: tuple[float, float], rms: float
-) -> np.ndarray:
-    """A smooth random (T, 2) signal: a few sinusoids in ``band_hz``, slowly amplitude-modulated."""
+def _narrowband_signal(
+    rng: np.random.Generator, band_hz: tuple[float, float], rms: float
+) -> Callable[[np.ndarray], np.ndarray]:
+    """A smooth random signal t -> (T, 2): a few sinusoids in ``band_hz``, slowly
+    amplitude-modulated. Everything random is drawn now, so it can be evaluated at any times."""
     components = 3
     frequencies = rng.uniform(*band_hz, size=(components, 2))
     phases = rng.uniform(0.0, 2.0 * np.pi, size=(components, 2))
     weights = rng.rayleigh(1.0, size=(components, 2))
     envelope_hz = rng.uniform(0.3, 1.2, size=(components, 2))
     envelope_phase = rng.uniform(0.0, 2.0 * np.pi, size=(components, 2))
-    angle = 2.0 * np.pi * t[:, None, None] * frequencies + phases
-    envelope = 1.0 + 0.5 * np.sin(2.0 * np.pi * t[:, None, None] * envelope_hz + envelope_phase)
-    signal = np.sum(weights * envelope * np.sin(angle), axis=1)
     expected_rms = np.sqrt(0.5 * 1.125 * np.sum(weights**2, axis=0))
-    return signal * (rms / expected_rms)
+
+    def signal(t: np.ndarray) -> np.ndarray:
+        angle = 2.0 * np.pi * t[:, None, None] * frequencies + phases
+        envelope = 1.0 + 0.5 * np.sin(2.0 * np.pi * t[:, None, None] * envelope_hz + envelope_phase)
+        return np.sum(weights * envelope * np.sin(angle), axis=1) * (rms / expected_rms)
+
+    return signal
 
 
 def physiological_tremor(rng: np.random.Generator, t: np.ndarray, rms_m: float) -> np.ndarray:
     """Physiological tremor (8-12 Hz, narrow band, waxing and waning) in x and y, (T, 2) metres."""
-    return _narrowband(rng, t, TREMOR_HZ, rms_m)
+    return _narrowband_signal(rng, TREMOR_HZ, rms_m)(t)
 
 
 def slow_drift(rng: np.random.Generator, t: np.ndarray, rms_m: float) -> np.ndarray:
     """The hand's slow wandering (0.1-0.8 Hz) in x and y, (T, 2) metres."""
-    return _narrowband(rng, t, (0.1, 0.8), rms_m)
+    return _narrowband_signal(rng, (0.1, 0.8), rms_m)(t)
+
+
+@dataclass(frozen=True)
+class _Writing:
+    """One sample written out: its timeline and its hand noise, evaluable at any time."""
+
+    pieces: list[_Piece]
+    tremor: Callable[[np.ndarray], np.ndarray]
+    drift: Callable[[np.ndarray], np.ndarray]
+
+    @property
+    def duration_s(self) -> float:
+        return self.pieces[-1].start_s + self.pieces[-1].duration_s
+
+    def at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pen xy (T, 2) with the hand's noise, and height z (T,) at times ``t``."""
+        xy, z = _evaluate(self.pieces, t)
+        xy += self.tremor(t)
+        xy += self.drift(t)
+        return xy, z
+
+    def progress(self, t: float) -> float:
+        """Piece index plus the fraction of that piece done at time ``t``."""
+        starts = np.array([piece.start_s for piece in self.pieces])
+        index = int(np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(starts) - 1))
+        piece = self.pieces[index]
+        tau = np.array([min(max(t - piece.start_s, 0.0), piece.duration_s)])
+        return index + float(piece.progress(tau)[0])
+
+    def time_at(self, progress: float) -> float:
+        """The first time this writing reaches ``progress`` (see ``progress``)."""
+        index = int(np.clip(np.floor(progress), 0, len(self.pieces) - 1))
+        piece = self.pieces[index]
+        wanted = min(max(progress - index, 0.0), 1.0)
+        taus = np.linspace(0.0, piece.duration_s, 2001)
+        done = np.maximum.accumulate(piece.progress(taus))
+        return piece.start_s + float(np.interp(wanted, done, taus))
+
+
+def _write(
+    letter: str,
+    style: _Style,
+    field: Callable[[np.ndarray], np.ndarray],
+    profile: OperatorProfile,
+    rng: np.random.Generator,
+) -> _Writing:
+    paths = _letter_paths(letter, style, profile, field, rng)
+    pieces = _timeline(paths, style, profile, rng)
+    tremor = _narrowband_signal(rng, TREMOR_HZ, 1e-3 * profile.tremor_rms_mm)
+    drift = _narrowband_signal(rng, (0.1, 0.8), 1e-3 * profile.drift_rms_mm)
+    return _Writing(pieces, tremor, drift)
+
+
+def _reference(letter: str, t: np.ndarray, xy: np.ndarray, z: np.ndarray, period: float,
+               profile: OperatorProfile) -> Reference:
+    pen_down = z <= 0.0
+    z = np.where(pen_down, 0.0, z)
+    return Reference(label=letter, t=t, xyz=np.column_stack([xy, z]), pen_down=pen_down,
+                     slot_period_s=period, operator=profile.name)
 
 
 def _check_letter(letter: str) -> None:
@@ -334,22 +410,48 @@ def letter_reference(
         raise ModeswitchError(f"profile must be an OperatorProfile, got {type(profile).__name__}")
     period = check_slot_period(slot_period_s)
     style = _sample_style(rng, profile)
-    paths = _letter_paths(letter, style, profile, rng)
-    pieces = _timeline(paths, style, profile, rng)
-    t = slot_times(pieces[-1].start_s + pieces[-1].duration_s, period)
-    xy, z = _evaluate(pieces, t)
-    xy += physiological_tremor(rng, t, 1e-3 * profile.tremor_rms_mm)
-    xy += slow_drift(rng, t, 1e-3 * profile.drift_rms_mm)
-    pen_down = z <= 0.0
-    z[pen_down] = 0.0
-    return Reference(
-        label=letter,
-        t=t,
-        xyz=np.column_stack([xy, z]),
-        pen_down=pen_down,
-        slot_period_s=period,
-        operator=profile.name,
-    )
+    writing = _write(letter, style, _smooth_field(rng, profile.shape_noise), profile, rng)
+    t = slot_times(writing.duration_s, period)
+    xy, z = writing.at(t)
+    return _reference(letter, t, xy, z, period, profile)
+
+
+def letter_continuation(
+    letter: str,
+    rng: np.random.Generator,
+    profile: OperatorProfile,
+    switch_slot: int,
+    future_rng: np.random.Generator,
+    slot_period_s: float = 0.01,
+    blend_s: float = 0.3,
+) -> Reference:
+    """A second human: the sample ``letter_reference(letter, rng, profile)`` would give, slot
+    for slot, before ``switch_slot``; from there the same letter, by the same writer (style and
+    glyph deformation), written on with fresh randomness from ``future_rng`` (the vertices'
+    jitter, the sub-movements, pauses, tremor and drift).
+
+    The second sample is entered at the same point of the writing (the same piece of the
+    timeline, the same fraction of it); the difference between the two writers' pens there
+    fades out along a minimum-jerk profile over ``blend_s``, so the pen path is continuous.
+    """
+    _check_letter(letter)
+    period = check_slot_period(slot_period_s)
+    style = _sample_style(rng, profile)
+    field = _smooth_field(rng, profile.shape_noise)
+    first = _write(letter, style, field, profile, rng)
+    t_first = slot_times(first.duration_s, period)
+    if not 1 <= switch_slot < len(t_first):
+        raise ModeswitchError(f"switch_slot must be in 1..{len(t_first) - 1}, got {switch_slot}")
+    second = _write(letter, style, field, profile, future_rng)
+    entry = second.time_at(first.progress(float(t_first[switch_slot])))
+    past_xy, past_z = first.at(t_first[:switch_slot + 1])
+    steps = np.arange(int(np.floor((second.duration_s - entry) / period)) + 1)
+    future_xy, future_z = second.at(entry + steps * period)
+    fade = 1.0 - min_jerk(steps * period / blend_s)
+    future_xy += np.outer(fade, past_xy[-1] - future_xy[0])
+    xy = np.vstack([past_xy[:-1], future_xy])
+    z = np.concatenate([past_z[:-1], future_z])
+    return _reference(letter, np.arange(len(z)) * period, xy, z, period, profile)
 
 
 def nominal_letter_path(letter: str, x_height_m: float = X_HEIGHT_M) -> list[np.ndarray]:

@@ -192,6 +192,15 @@ class PandaWriter:
         p.setJointMotorControl2(self.robot, self.pen_joint, p.VELOCITY_CONTROL, force=0.0,
                                 physicsClientId=cid)
 
+    def _fresh_world(self) -> None:
+        """The world as ``_build_world`` leaves it, restored from a snapshot taken after the
+        first build (loading the Panda's meshes again costs ~0.2 s per execution)."""
+        if getattr(self, "_snapshot", None) is None:
+            self._build_world()
+            self._snapshot = self._p.saveState(physicsClientId=self._client)
+        else:
+            self._p.restoreState(self._snapshot, physicsClientId=self._client)
+
     def _seat_pen_on_paper(self) -> None:
         """Compress the pen spring so a tip placed below the paper rests on its surface instead."""
         below = self.config.paper_origin[2] - self.tip_position()[2]
@@ -311,6 +320,7 @@ class PandaWriter:
               lift_m: float = 0.01) -> Recording:
         """Follow a paper-frame pen-tip reference (T, 3) slot by slot and record every slot."""
         self._build_world()
+        self._snapshot = None
         press = self.press_profile(pen_down)
         self._hover_and_approach(np.asarray(xyz[0], dtype=float), lift_m, press[0])
         return self._record(
@@ -323,7 +333,7 @@ class PandaWriter:
         This is how the robot finishes a task on its own: the predicted joint trajectory is
         executed by the same controllers and physics that recorded the operator's part.
         """
-        self._build_world()
+        self._fresh_world()
         self._reset_arm(np.asarray(q_start), np.asarray(v_start))
         self._seat_pen_on_paper()
         n = len(q_targets)
@@ -367,14 +377,56 @@ class PandaKinematics:
     def close(self) -> None:
         self._writer.close()
 
+    @property
+    def config(self) -> TestbedConfig:
+        return self._writer.config
+
+    def _set_arm(self, q: np.ndarray) -> None:
+        """Joint angles only (the pen at rest, as set at start-up): the fast path of FK/IK."""
+        w = self._writer
+        w._p.resetJointStatesMultiDof(w.robot, list(ARM_JOINTS), [[float(v)] for v in q],
+                                      physicsClientId=w._client)
+
     def tip_path(self, q: np.ndarray) -> np.ndarray:
         """Pen-tip positions (3, T) for joint angles shaped (7, T)."""
         q = np.asarray(q, dtype=float)
         if q.ndim != 2 or q.shape[0] != 7:
             raise ValueError(f"joint angles must be shaped (7, time), got {q.shape}")
         w = self._writer
+        if q.shape[1]:
+            w._reset_arm(q[:, 0])
         out = np.zeros((3, q.shape[1]))
         for i in range(q.shape[1]):
-            w._reset_arm(q[:, i])
+            self._set_arm(q[:, i])
             out[:, i] = w.tip_position()
         return out
+
+    def joint_path(self, tips: np.ndarray, q_start: np.ndarray, stride: int = 2) -> np.ndarray:
+        """Joint angles (7, H) that put the resting pen tip, vertical, at each world point of
+        ``tips`` (3, H), each solved from the previous solution (the first from ``q_start``),
+        the way the recorder's controller follows a tip reference. Every ``stride``-th slot
+        (and the last) is solved; the joint angles between are interpolated linearly."""
+        tips = np.asarray(tips, dtype=float)
+        if tips.ndim != 2 or tips.shape[0] != 3:
+            raise ValueError(f"tip targets must be shaped (3, time), got {tips.shape}")
+        horizon = tips.shape[1]
+        solved = np.unique(np.r_[np.arange(0, horizon, max(1, stride)), horizon - 1])
+        w = self._writer
+        w._reset_arm(np.asarray(q_start, dtype=float))
+        q = np.asarray(q_start, dtype=float)
+        at = np.zeros((7, solved.size))
+        for j, i in enumerate(solved):
+            self._set_arm(q)
+            q = w.inverse_kinematics(tips[:, i])
+            at[:, j] = q
+        if solved.size == horizon:
+            return at
+        return np.stack([np.interp(np.arange(horizon), solved, row) for row in at])
+
+    def paper_to_tip_commands(self, xyz: np.ndarray, pen_down: np.ndarray) -> np.ndarray:
+        """World tip commands (3, T) for a paper-frame reference (T, 3) with its pen state,
+        pressed into the paper where the pen is down exactly as the recorder does."""
+        w = self._writer
+        press = w.press_profile(pen_down)
+        return np.stack([w._tip_command(point, p) for point, p in zip(xyz, press, strict=True)],
+                        axis=1)

@@ -147,58 +147,151 @@ def _aligned_contact(contact: np.ndarray | None, reference: np.ndarray | None
     return contact[idx]
 
 
+# judge(episode, switch slot, execution) -> a check with ``success`` and ``reasons``
+Judge = Callable[[Episode, int, Execution], Any]
+
+
+def strict_judge(classifier: PathClassifier | None = None,
+                 tolerance: CompletionTolerance | None = None) -> Judge:
+    """The ``strict`` criterion: the execution reproduces the operator's own remainder."""
+
+    def judge(episode: Episode, switch: int, execution: Execution) -> CompletionCheck:
+        return check_completion(episode.ee[:, :switch], execution, episode.ee, episode.label,
+                                episode.pen_down, classifier, tolerance)
+
+    return judge
+
+
+def task_judge(letters: Any) -> Judge:
+    """The ``task`` criterion: the finished letter (the operator's ink up to the switch, then
+    the executed ink) is a legible instance of the episode's letter (a fitted
+    ``criteria.LetterJudge``)."""
+    from modeswitch.trajectory.ink import Ink
+
+    def judge(episode: Episode, switch: int, execution: Execution) -> Any:
+        pen = None if episode.pen_down is None else episode.pen_down[:switch]
+        ink = Ink.from_path(episode.ee[:, :switch], pen).then(
+            Ink.from_path(execution.ee, execution.pen_contact))
+        return letters.judge(ink, episode.label, handover=switch)
+
+    return judge
+
+
+@dataclass
+class _Failed:
+    """A completion that could not be judged: it never ran or left the workspace."""
+
+    reasons: list[str]
+    success: bool = False
+
+
+def _outcome(predictor: Predictor, episode: Episode, switch: int, label: str, executor: Executor,
+             judges: dict[str, Judge], channels: tuple[str, ...], oracle_horizon: bool,
+             workspace: float) -> dict[str, Any]:
+    """Each judge's check of one completion; a completion that raises, is not finite or leaves
+    the workspace (goes farther than ``workspace`` letter sizes from the hand-over point)
+    fails every judge, with the reason."""
+    horizon = [episode.length - switch] if oracle_horizon else None
+    try:
+        predicted = predictor.predict_many([episode.k[:, :switch]], [label], horizon)[0]
+        if not np.all(np.isfinite(predicted)):
+            raise ModeswitchError("the predicted remainder holds NaN or infinite values")
+        execution = executor(episode, switch, predicted, channels)
+        far = float(np.max(np.linalg.norm(execution.ee - episode.ee[:, switch - 1:switch],
+                                          axis=0)))
+        limit = workspace * max(float(np.max(np.ptp(episode.ee[:2], axis=1))), 1e-9)
+        if not np.isfinite(far) or far > limit:
+            raise ModeswitchError(f"the execution left the workspace ({far:.3g} from the "
+                                  f"hand-over point > {limit:.3g}, {workspace} letter sizes)")
+    except Exception as exc:  # a failed completion is a failed task, never a crash
+        failed = _Failed([f"completion failed: {type(exc).__name__}: {exc}"])
+        return dict.fromkeys(judges, failed)
+    return {name: judge(episode, switch, execution) for name, judge in judges.items()}
+
+
+def closed_loop_outcomes(predictor: Predictor, dataset: Dataset, executor: Executor,
+                         judges: dict[str, Judge], *,
+                         indices: Sequence[int] | np.ndarray | None = None,
+                         observation_pct: Sequence[int] = CURVE_PCT,
+                         intentions: dict[tuple[int, int], str] | None = None,
+                         oracle_horizon: bool = False, workspace: float = 3.0,
+                         progress: bool = True) -> list[dict[str, Any]]:
+    """Execute the predictor's completion of each held-out episode (``indices``) at each
+    observation length and judge it by every judge; one row per (episode, pct) with
+    ``success`` and ``reasons`` per judge. ``intentions[(episode, pct)]`` is the label the
+    completion is conditioned on (default: the episode's own, the right intention)."""
+    if not dataset.has_ee:
+        raise ModeswitchError("closed-loop completions need a data set with pen paths (ee); "
+                              "this one has none")
+    chosen = np.arange(len(dataset)) if indices is None else np.asarray(indices, dtype=np.int64)
+    channels = tuple(predictor.channels_)
+    rows = []
+    bar = tqdm(total=len(observation_pct) * len(chosen), desc="closed-loop completions",
+               unit="run", disable=not progress)
+    for pct in observation_pct:
+        for i in chosen:
+            episode = dataset.episodes[int(i)]
+            switch = prefix_length(episode.length, pct / 100)
+            label = (intentions or {}).get((int(i), int(pct)), episode.label)
+            checks = _outcome(predictor, episode, switch, label, executor, judges, channels,
+                              oracle_horizon, workspace)
+            rows.append({"episode": int(i), "observation_pct": int(pct), "intention": label,
+                         **{name: {"success": bool(c.success), "reasons": list(c.reasons)}
+                            for name, c in checks.items()}})
+            bar.update()
+    bar.close()
+    return rows
+
+
+def failure_table(rows: Sequence[dict[str, Any]], judge: str) -> dict[str, Any]:
+    """Failure rate per observation length of one judge, with 95 % Wilson intervals."""
+    from modeswitch.stats import binomial_interval
+
+    pct = sorted({int(r["observation_pct"]) for r in rows})
+    rates, ci = [], []
+    for p in pct:
+        outcomes = [not r[judge]["success"] for r in rows if r["observation_pct"] == p]
+        failures = int(np.sum(outcomes))
+        rates.append(round(failures / len(outcomes), 6))
+        low, high = binomial_interval(failures, len(outcomes), z=1.96)
+        ci.append([round(low, 6), round(high, 6)])
+    return {"observation_pct": pct, "failure_rate": rates, "ci95": ci,
+            "episodes": len({r["episode"] for r in rows})}
+
+
+def failure_curve(table: dict[str, Any], source: str) -> dict[str, Any]:
+    """An eps_t curve (mapping ``executed``) from a ``failure_table``, with eps_t(100 %) = 0."""
+    n = table["episodes"]
+    stds = [round(float(np.sqrt(p * (1 - p) / n)), 6) for p in table["failure_rate"]]
+    return {"name": "eps_t", "mapping": "executed",
+            "observation_pct": [*table["observation_pct"], 100],
+            "error_mean": [*table["failure_rate"], 0.0], "error_std": [*stds, 0.0],
+            "source": source}
+
+
 def executed_failure_curve(predictor: Predictor, dataset: Dataset, executor: Executor, *,
                            classifier: PathClassifier | None = None,
                            tolerance: CompletionTolerance | None = None,
                            indices: Sequence[int] | np.ndarray | None = None,
                            observation_pct: Sequence[int] = CURVE_PCT,
                            oracle_horizon: bool = False, progress: bool = True,
-                           source: str = "", details: list[dict[str, Any]] | None = None
-                           ) -> dict[str, Any]:
-    """eps_t(x) in the ``executed`` mapping: the failure rate of closed-loop completions.
-
-    For each held-out episode (``indices``, default all) and observation length, the predictor
-    predicts the remainder (estimated horizon unless ``oracle_horizon``), the executor runs it
-    and ``check_completion`` judges it. error_std is the binomial standard error of the rate.
-    Each check's outcome and reasons are appended to ``details`` when given.
-    """
-    if not dataset.has_ee:
-        raise ModeswitchError("the executed mapping needs a data set with end-effector paths")
-    chosen = np.arange(len(dataset)) if indices is None else np.asarray(indices, dtype=np.int64)
-    channels = tuple(predictor.channels_)
-    means, stds = [], []
-    bar = tqdm(total=len(observation_pct) * len(chosen), desc="closed-loop completions",
-               unit="run", disable=not progress)
-    for pct in observation_pct:
-        failures = []
-        for i in chosen:
-            episode = dataset.episodes[int(i)]
-            check = _complete_one(predictor, episode, pct, executor, classifier, tolerance,
-                                  channels, oracle_horizon)
-            failures.append(0.0 if check.success else 1.0)
-            if details is not None:
-                details.append({"episode": int(i), "observation_pct": pct, "success": check.success,
-                                "reasons": check.reasons})
-            bar.update()
-        p = float(np.mean(failures))
-        means.append(round(p, 6))
-        stds.append(round(float(np.sqrt(p * (1 - p) / len(failures))), 6))
-    bar.close()
-    return {"name": "eps_t", "mapping": "executed", "observation_pct": [*observation_pct, 100],
-            "error_mean": [*means, 0.0], "error_std": [*stds, 0.0],
-            "source": source or (f"closed-loop completions of {len(chosen)} episodes, "
-                                 f"{'oracle' if oracle_horizon else 'estimated'} horizon")}
-
-
-def _complete_one(predictor: Predictor, episode: Episode, pct: int, executor: Executor,
-                  classifier: PathClassifier | None, tolerance: CompletionTolerance | None,
-                  channels: tuple[str, ...], oracle_horizon: bool) -> CompletionCheck:
-    switch = prefix_length(episode.length, pct / 100)
-    horizon = [episode.length - switch] if oracle_horizon else None
-    predicted = predictor.predict_many([episode.k[:, :switch]], [episode.label], horizon)[0]
-    execution = executor(episode, switch, predicted, channels)
-    return check_completion(episode.ee[:, :switch], execution, episode.ee, episode.label,
-                            episode.pen_down, classifier, tolerance)
+                           source: str = "", details: list[dict[str, Any]] | None = None,
+                           judge: Judge | None = None) -> dict[str, Any]:
+    """eps_t(x) in the ``executed`` mapping: the failure rate of closed-loop completions under
+    one criterion (``judge``; default ``strict`` with ``classifier`` and ``tolerance``).
+    error_std is the binomial standard error of the rate; each outcome and its reasons are
+    appended to ``details`` when given."""
+    judges = {"check": judge or strict_judge(classifier, tolerance)}
+    rows = closed_loop_outcomes(predictor, dataset, executor, judges, indices=indices,
+                                observation_pct=observation_pct, oracle_horizon=oracle_horizon,
+                                progress=progress)
+    if details is not None:
+        details.extend({"episode": r["episode"], "observation_pct": r["observation_pct"],
+                        **r["check"]} for r in rows)
+    table = failure_table(rows, "check")
+    return failure_curve(table, source or (
+        f"closed-loop completions of {table['episodes']} episodes, "
+        f"{'oracle' if oracle_horizon else 'estimated'} horizon"))
 
 
 def nearest_template_classifier(dataset: Dataset, points: int = 64,

@@ -10,6 +10,7 @@ raises ``ModelFileError`` naming the file and what was expected.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import os
 import shutil
@@ -23,13 +24,15 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from modeswitch.atomic import write_json
-from modeswitch.errors import ModelFileError
+from modeswitch.errors import ModelFileError, ModeswitchError
 from modeswitch.trajectory.models import build_network
+from modeswitch.trajectory.task_space import TaskSpaceCompletion, TaskSpaceConfig
 from modeswitch.trajectory.templates import ClassTemplates
 from modeswitch.trajectory.train import PredictorConfig, TrainingHistory, TrajectoryPredictor
 
 FORMAT_NAME = "modeswitch-trajectory-predictor"
 FORMAT_VERSION = 1
+TASK_SPACE_FORMAT = "modeswitch-task-space-completion"
 MANIFEST, WEIGHTS = "model.json", "weights.safetensors"
 
 
@@ -48,13 +51,18 @@ def _tensors(predictor: TrajectoryPredictor) -> dict[str, torch.Tensor]:
     return out
 
 
-def save_predictor(predictor: TrajectoryPredictor, out_dir: str | Path) -> Path:
+def save_predictor(predictor: TrajectoryPredictor | TaskSpaceCompletion,
+                   out_dir: str | Path) -> Path:
     """Write the model folder atomically: it appears complete or not at all."""
     predictor._check_fitted()
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
     try:
+        if isinstance(predictor, TaskSpaceCompletion):
+            _write_task_space(predictor, tmp)
+            _replace_dir(tmp, out_dir)
+            return out_dir
         save_file(_tensors(predictor), str(tmp / WEIGHTS))
         h = predictor.history_
         write_json(tmp / MANIFEST, {
@@ -87,6 +95,42 @@ def _replace_dir(new: Path, target: Path) -> None:
         shutil.rmtree(old)
 
 
+def _write_task_space(model: TaskSpaceCompletion, folder: Path) -> None:
+    tips = np.concatenate(model.tips_, axis=1)
+    lengths = np.array([t.shape[1] for t in model.tips_], dtype=np.int64)
+    save_file({"bank.tips": torch.from_numpy(np.ascontiguousarray(tips)),
+               "bank.lengths": torch.from_numpy(lengths),
+               "bank.labels": torch.from_numpy(model.labels_.astype(np.int64))},
+              str(folder / WEIGHTS))
+    write_json(folder / MANIFEST, {
+        "format": TASK_SPACE_FORMAT, "format_version": 1, "config": model.config.to_dict(),
+        "input_channels": list(model.input_channels_), "channels": list(model.channels_),
+        "classes": list(model.classes_), "slot_period_s": model.slot_period_s_,
+        "mean_length": model.mean_length_, "weights_sha256": _sha256(folder / WEIGHTS)})
+
+
+def _assemble_task_space(path: Path, manifest: dict[str, Any],
+                         tensors: dict[str, torch.Tensor]) -> TaskSpaceCompletion:
+    try:
+        tips, lengths = tensors["bank.tips"].numpy(), tensors["bank.lengths"].numpy()
+        labels = tensors["bank.labels"].numpy()
+    except KeyError as exc:
+        raise ModelFileError(f"{path}: missing tensor {exc}") from None
+    if (tips.ndim != 2 or tips.shape[0] != 3 or lengths.shape != labels.shape
+            or int(lengths.sum()) != tips.shape[1] or np.any(lengths < 2)):
+        raise ModelFileError(f"{path}: the letter bank's tensors do not fit together "
+                             f"(tips {tips.shape}, {lengths.size} lengths summing to "
+                             f"{int(lengths.sum())})")
+    classes = tuple(manifest["classes"])
+    if np.any((labels < 0) | (labels >= len(classes))):
+        raise ModelFileError(f"{path}: bank labels must index the {len(classes)} classes")
+    bounds = np.concatenate([[0], np.cumsum(lengths)])
+    model = TaskSpaceCompletion(TaskSpaceConfig.from_dict(manifest["config"]))
+    return model._set_bank([tips[:, a:b] for a, b in itertools.pairwise(bounds)],
+                           labels, classes, manifest["input_channels"],
+                           float(manifest["slot_period_s"]))
+
+
 def _read_manifest(path: Path) -> dict[str, Any]:
     manifest_path = path / MANIFEST
     if not manifest_path.is_file():
@@ -95,8 +139,10 @@ def _read_manifest(path: Path) -> dict[str, Any]:
         manifest = json.loads(manifest_path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ModelFileError(f"{manifest_path}: not valid JSON ({exc})") from None
-    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_NAME:
-        raise ModelFileError(f"{manifest_path}: field 'format' must be {FORMAT_NAME!r}")
+    if not isinstance(manifest, dict) or manifest.get("format") not in (FORMAT_NAME,
+                                                                         TASK_SPACE_FORMAT):
+        raise ModelFileError(f"{manifest_path}: field 'format' must be {FORMAT_NAME!r} or "
+                             f"{TASK_SPACE_FORMAT!r}")
     version = manifest.get("format_version")
     if not isinstance(version, int) or not 1 <= version <= FORMAT_VERSION:
         raise ModelFileError(f"{manifest_path}: field 'format_version' is {version!r}; this "
@@ -108,7 +154,7 @@ def _read_manifest(path: Path) -> dict[str, Any]:
     return manifest
 
 
-def load_predictor(path: str | Path) -> TrajectoryPredictor:
+def load_predictor(path: str | Path) -> TrajectoryPredictor | TaskSpaceCompletion:
     """Read a model folder written by ``save_predictor``."""
     path = Path(path)
     manifest = _read_manifest(path)
@@ -118,12 +164,21 @@ def load_predictor(path: str | Path) -> TrajectoryPredictor:
     if _sha256(weights_path) != manifest["weights_sha256"]:
         raise ModelFileError(f"{weights_path}: contents do not match the checksum in {MANIFEST} "
                              "(corrupt, truncated or from another model)")
+    task_space = manifest["format"] == TASK_SPACE_FORMAT
     try:
         tensors = load_file(str(weights_path))
-        config = PredictorConfig.from_dict(manifest["config"])
+        config = None if task_space else PredictorConfig.from_dict(manifest["config"])
     except (SafetensorError, OSError, ValueError, TypeError, KeyError) as exc:
         raise ModelFileError(f"{path}: unreadable model "
                              f"({exc.__class__.__name__}: {exc})") from None
+    if task_space:
+        try:
+            return _assemble_task_space(path, manifest, tensors)
+        except ModelFileError:
+            raise
+        except (ModeswitchError, ValueError, TypeError) as exc:
+            raise ModelFileError(f"{path}: unreadable model ({exc})") from None
+    assert config is not None
     return _assemble(path, manifest, config, tensors)
 
 

@@ -1,0 +1,229 @@
+"""Does autonomy finish the task? Closed-loop completions judged by both success criteria.
+
+For the held-out episodes, each completion method (the paper's joint-space LSTM, the task-space
+completion) finishes each letter from each observation length on the simulated Panda, with the
+right intention given and the remaining duration estimated; ``task`` and ``strict``
+(docs/trajectory.md) judge every execution. Beside them:
+
+- the floor of ``strict``: a second human (``data.build.second_human``: the same past, the
+  same writer, fresh randomness in the future) executed the same way, judged the same way;
+- the calibration of ``task`` on held-out letters: genuine, carrying an operator slip, finished
+  as another class;
+- the default method's curves with the recogniser's intention (its out-of-fold belief at the
+  switch) instead of the right one.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from modeswitch.data import Dataset, Episode
+from modeswitch.data.build import second_human
+from modeswitch.runtime.operators import OperatorSkill, slip
+from modeswitch.testbed.panda import PandaKinematics, PandaWriter
+from modeswitch.trajectory.criteria import LetterJudge, calibration_table, swapped_letters
+from modeswitch.trajectory.evaluate import prefix_length
+from modeswitch.trajectory.execution import (
+    Execution,
+    closed_loop_outcomes,
+    failure_table,
+    nearest_template_classifier,
+    panda_executor,
+    strict_judge,
+    task_judge,
+)
+from modeswitch.trajectory.ink import Ink
+
+SWAP_FRACTIONS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7)
+SECOND_HUMAN = "second_human"
+
+
+@dataclass(frozen=True)
+class CompletionStudy:
+    """What to run: held-out episodes and observation lengths, the seed of the calibration
+    draws."""
+
+    episodes: np.ndarray
+    observation_pct: tuple[int, ...]
+    seed: int = 0
+
+
+def episode_ink(episode: Episode) -> Ink:
+    return Ink.from_path(episode.ee, episode.pen_down)
+
+
+def fit_letter_judge(train: Dataset) -> LetterJudge:
+    """The ``task`` criterion fitted on the training episodes' complete letters."""
+    return LetterJudge().fit([episode_ink(e) for e in train], [e.label for e in train])
+
+
+def calibrate(judge: LetterJudge, held_out: Dataset, seed: int) -> dict[str, Any]:
+    """The calibration table on held-out letters (genuine, slipped, swapped)."""
+    inks = [episode_ink(e) for e in held_out]
+    labels = [e.label for e in held_out]
+    skill = OperatorSkill(rho=0.0)
+    errors = skill.draw(held_out.episodes, np.random.default_rng([seed, 1]))
+    slipped = [Ink.from_path(slip(e, held_out.channels, errors[j], skill)[1], e.pen_down)
+               for j, e in enumerate(held_out)]
+    swapped = swapped_letters(inks, labels, SWAP_FRACTIONS, np.random.default_rng([seed, 2]))
+    table = calibration_table(judge, (inks, labels), (slipped, labels), swapped)
+    return {**table, "swap_fractions": list(SWAP_FRACTIONS)}
+
+
+class SecondHuman:
+    """A 'predictor' that knows the future's distribution: it completes an episode with a
+    second human's remainder (``data.build.second_human``), executed like a completion."""
+
+    name = SECOND_HUMAN
+    channels_ = tuple(f"q{i}" for i in range(1, 8))
+
+    def __init__(self, dataset: Dataset, kinematics: PandaKinematics) -> None:
+        self.dataset, self.kinematics = dataset, kinematics
+
+    def joint_remainder(self, episode: Episode, switch: int) -> np.ndarray:
+        reference = second_human(episode, switch, metadata=self.dataset.metadata)
+        tips = self.kinematics.paper_to_tip_commands(reference.xyz[switch:],
+                                                     reference.pen_down[switch:])
+        rows = [self.dataset.channels.index(c) for c in self.channels_]
+        return self.kinematics.joint_path(tips, episode.k[rows, switch - 1])
+
+
+def _second_human_rows(dataset: Dataset, study: CompletionStudy, judges: dict[str, Any],
+                       writer: PandaWriter, kinematics: PandaKinematics, progress: bool
+                       ) -> list[dict[str, Any]]:
+    human = SecondHuman(dataset, kinematics)
+    execute = panda_executor(writer, dataset.channels)
+    rows = []
+    cases = [(p, int(i)) for p in study.observation_pct for i in study.episodes]
+    for pct, i in tqdm(cases, desc="second human", unit="run", disable=not progress):
+        episode = dataset.episodes[i]
+        switch = prefix_length(episode.length, pct / 100)
+        execution: Execution = execute(episode, switch, human.joint_remainder(episode, switch),
+                                       human.channels_)
+        rows.append({"episode": i, "observation_pct": pct, "intention": episode.label,
+                     **{name: _row(judge(episode, switch, execution))
+                        for name, judge in judges.items()}})
+    return rows
+
+
+def _row(check: Any) -> dict[str, Any]:
+    return {"success": bool(check.success), "reasons": list(check.reasons)}
+
+
+def recognised_intentions(beliefs: Sequence[np.ndarray], dataset: Dataset,
+                          study: CompletionStudy) -> dict[tuple[int, int], str]:
+    """The recogniser's intention at each switch: the argmax of its belief in the last observed
+    slot (``beliefs[i]`` (T_i, K), out of fold)."""
+    out = {}
+    for i in study.episodes:
+        episode = dataset.episodes[int(i)]
+        for pct in study.observation_pct:
+            switch = prefix_length(episode.length, pct / 100)
+            out[(int(i), int(pct))] = dataset.classes[int(np.argmax(beliefs[int(i)][switch - 1]))]
+    return out
+
+
+def _job(args: tuple[Any, ...]) -> list[dict[str, Any]]:
+    """One worker's share: a method's completions (or the second human's), judged."""
+    kind, predictor, dataset, study, judge_letters, train_idx, intentions, progress = args
+    import torch
+
+    torch.set_num_threads(1)
+    classifier = nearest_template_classifier(dataset.subset(train_idx))
+    judges = {"task": task_judge(judge_letters), "strict": strict_judge(classifier)}
+    with PandaWriter() as writer:
+        if kind == SECOND_HUMAN:
+            kinematics = PandaKinematics()
+            try:
+                return _second_human_rows(dataset, study, judges, writer, kinematics, progress)
+            finally:
+                kinematics.close()
+        return closed_loop_outcomes(predictor, dataset, panda_executor(writer, dataset.channels),
+                                    judges, indices=study.episodes,
+                                    observation_pct=study.observation_pct,
+                                    intentions=intentions, progress=progress)
+
+
+def run_completions(dataset: Dataset, train_idx: np.ndarray, predictors: dict[str, Any],
+                    study: CompletionStudy, beliefs: Sequence[np.ndarray] | None,
+                    workers: int = 2, progress: bool = True
+                    ) -> tuple[dict[str, Any], dict[str, list[dict[str, Any]]]]:
+    """Every method's curves under both criteria, the second-human floor, the calibration and
+    the default method (lowest mean ``task`` failure from 50 % observed) with the recognised
+    intention. Returns the summary for results.json and every judged row, by run."""
+    judge = fit_letter_judge(dataset.subset(train_idx))
+    calibration = calibrate(judge, dataset.subset(study.episodes), study.seed)
+    runs = {**predictors, SECOND_HUMAN: None}
+    # one job per (run, observation length): the workers stay busy to the end
+    jobs = {(name, pct): (name, p, dataset, replace(study, observation_pct=(pct,)), judge,
+                          train_idx, None, False)
+            for name, p in runs.items() for pct in study.observation_pct}
+    done = _run_jobs(jobs, workers, progress)
+    rows = {name: [r for pct in study.observation_pct for r in done[(name, pct)]]
+            for name in runs}
+    tables = {c: {name: failure_table(r, c) for name, r in rows.items()}
+              for c in ("task", "strict")}
+    default = min(predictors, key=lambda name: _late_failure(tables["task"][name]))
+    summary: dict[str, Any] = {
+        "default_method": default, "methods": list(predictors), "criterion": "task",
+        "episodes": len(study.episodes), "calibration": calibration, **tables,
+        "judge": {"thresholds": judge.thresholds_, "criterion": vars(judge.criterion)}}
+    if beliefs is not None:
+        recognised = _with_recognised_intention(
+            rows[default], recognised_intentions(beliefs, dataset, study),
+            (default, predictors[default], dataset, study, judge, train_idx))
+        rows[f"{default}_recognised_intention"] = recognised
+        for c in ("task", "strict"):
+            summary[f"{c}_recognised_intention"] = {default: failure_table(recognised, c)}
+    return summary, rows
+
+
+def _with_recognised_intention(right: list[dict[str, Any]],
+                               intentions: dict[tuple[int, int], str], job: tuple[Any, ...]
+                               ) -> list[dict[str, Any]]:
+    """The rows with the recogniser's intention: where it is the right one the completion is
+    the same as with the right intention given, so only the others are executed."""
+    kind, predictor, dataset, study, judge, train_idx = job
+    out = []
+    for row in right:
+        key = (row["episode"], row["observation_pct"])
+        if intentions[key] == row["intention"]:
+            out.append(row)
+            continue
+        one = CompletionStudy(np.array([key[0]]), (key[1],), study.seed)
+        out.extend(_job((kind, predictor, dataset, one, judge, train_idx,
+                         {key: intentions[key]}, False)))
+    return out
+
+
+def _late_failure(table: dict[str, Any]) -> float:
+    """Mean failure rate from 50 % observed on (where the paper evaluates completions)."""
+    rates = [r for p, r in zip(table["observation_pct"], table["failure_rate"], strict=True)
+             if p >= 50]
+    return float(np.mean(rates)) if rates else float(np.mean(table["failure_rate"]))
+
+
+def _run_jobs(jobs: dict[Any, tuple[Any, ...]], workers: int, progress: bool
+              ) -> dict[Any, list[dict[str, Any]]]:
+    names = list(jobs)
+    bar = tqdm(total=len(names), desc="closed-loop completions", unit="job",
+               disable=not progress)
+    out: dict[Any, list[dict[str, Any]]] = {}
+    if workers <= 1 or len(names) == 1:
+        for name in names:
+            out[name] = _job(jobs[name])
+            bar.update()
+    else:
+        # spawn, not fork: a forked child of a process that has run torch's thread pool can hang
+        with multiprocessing.get_context("spawn").Pool(min(workers, len(names))) as pool:
+            for name, rows in zip(names, pool.imap(_job, [jobs[n] for n in names]), strict=True):
+                out[name] = rows
+                bar.update()
+    bar.close()
+    return out

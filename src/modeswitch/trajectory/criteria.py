@@ -1,0 +1,244 @@
+"""The ``task`` success criterion: is the finished letter a legible instance of the intended one?
+
+``strict`` (``execution.check_completion``) asks whether the robot reproduced the operator's own
+future hand motion. ``task`` asks what a reader of the page would: the finished letter (the
+operator's ink, then the robot's) is judged by a ``LetterJudge`` fitted on complete human
+letters of the training episodes only:
+
+1. Named: a k-nearest-neighbour vote over the training letters' shapes (``ink.letter_shape``)
+   names the intended letter. This classifier sees complete pen paths; it is not the intention
+   recogniser.
+2. Human range: the mean shape distance to the ``shape_neighbours`` nearest training letters of
+   the intended class is at most that class's threshold, the ``percentile`` of the same
+   statistic over the training letters themselves (each left out of its own neighbours).
+3. In its place: the ink's centroid lies inside the region that holds ``placement_level`` of
+   the class's training letters' centroids, under a Gaussian fitted to them (Mahalanobis
+   distance against the chi-square quantile with 2 degrees of freedom). A slip that carries
+   the rest of the letter away from where it began moves the letter off its place on the line.
+   Set ``placement_level`` to None for recordings whose letters lie anywhere on the page.
+4. Continuous at the hand-over: the robot's first pen position is within ``max_gap_fraction``
+   of the letter's size of the operator's last one, and no step of the robot's path jumps by
+   more than that.
+5. Pen in contact where it writes: ink is where the pen touched the paper (the executed pen-paper
+   force), so a floating pen leaves a letter without its strokes and a dragged one adds a line;
+   both fail 1, 2 or 3.
+
+``calibration_table`` reports how the judge treats held-out genuine letters, letters carrying an
+operator slip and letters finished as another class. See docs/trajectory.md.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from modeswitch.errors import ModeswitchError
+from modeswitch.trajectory.ink import Ink, letter_shape, shape_distance
+
+CRITERIA = ("task", "strict")
+
+
+@dataclass(frozen=True)
+class TaskCriterion:
+    """Settings of the ``task`` criterion (module docstring)."""
+
+    points: int = 64
+    vote_neighbours: int = 5
+    shape_neighbours: int = 1
+    percentile: float = 98.0
+    placement_level: float | None = 0.995
+    max_gap_fraction: float = 0.1
+    smoothing_slots: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.points < 8 or self.vote_neighbours < 1 or self.shape_neighbours < 1:
+            raise ModeswitchError("TaskCriterion needs points >= 8 and neighbours >= 1")
+        if not 50.0 <= self.percentile <= 100.0:
+            raise ModeswitchError(f"TaskCriterion.percentile must be in [50, 100], got "
+                                  f"{self.percentile}")
+        if self.placement_level is not None and not 0.5 <= self.placement_level < 1.0:
+            raise ModeswitchError(f"TaskCriterion.placement_level must be in [0.5, 1) or None, "
+                                  f"got {self.placement_level}")
+        if not 0.0 < self.max_gap_fraction < 1.0:
+            raise ModeswitchError(f"TaskCriterion.max_gap_fraction must be in (0, 1), got "
+                                  f"{self.max_gap_fraction}")
+
+
+@dataclass
+class TaskCheck:
+    """The verdict of the ``task`` criterion on one finished letter."""
+
+    success: bool
+    recognised: str | None
+    shape_distance: float
+    threshold: float
+    gap_m: float
+    displacement_m: float
+    reasons: list[str] = field(default_factory=list)
+
+
+class LetterJudge:
+    """The ``task`` criterion, fitted on complete genuine letters (module docstring)."""
+
+    def __init__(self, criterion: TaskCriterion | None = None) -> None:
+        self.criterion = criterion or TaskCriterion()
+
+    def shape(self, ink: Ink) -> np.ndarray | None:
+        c = self.criterion
+        return letter_shape(ink, c.points, c.smoothing_slots)
+
+    def fit(self, inks: Sequence[Ink], labels: Sequence[str]) -> LetterJudge:
+        shapes, kept, centres = [], [], []
+        for ink, label in zip(inks, labels, strict=True):
+            s = self.shape(ink)
+            if s is not None:
+                shapes.append(s)
+                kept.append(str(label))
+                centres.append(ink.points.mean(axis=0))
+        self.labels_ = np.asarray(kept)
+        self.classes_ = tuple(sorted(set(kept)))
+        need = self.criterion.shape_neighbours + 1
+        for name in self.classes_:
+            if np.sum(self.labels_ == name) < need:
+                raise ModeswitchError(f"the task criterion needs at least {need} genuine letters "
+                                      f"of class {name!r}, got {int(np.sum(self.labels_ == name))}")
+        self.shapes_ = np.stack(shapes)
+        self.thresholds_ = {name: float(np.percentile(self._left_out_distances(name),
+                                                      self.criterion.percentile))
+                            for name in self.classes_}
+        centres_arr = np.asarray(centres)
+        self.centres_ = {name: centres_arr[self.labels_ == name].mean(axis=0)
+                         for name in self.classes_}
+        self.precisions_ = {name: np.linalg.pinv(np.cov(centres_arr[self.labels_ == name].T))
+                            for name in self.classes_}
+        level = self.criterion.placement_level
+        # chi-square quantile, 2 degrees of freedom: -2 ln(1 - level)
+        self.placement_limit_ = float("inf") if level is None else float(-2 * np.log(1 - level))
+        return self
+
+    def placement(self, ink: Ink, label: str) -> float:
+        """Squared Mahalanobis distance of the ink's centroid from where ``label`` is written."""
+        offset = ink.points.mean(axis=0) - self.centres_[label]
+        return float(offset @ self.precisions_[label] @ offset)
+
+    def _left_out_distances(self, name: str) -> np.ndarray:
+        members = self.shapes_[self.labels_ == name]
+        k = self.criterion.shape_neighbours
+        out = np.empty(len(members))
+        for i, s in enumerate(members):
+            d = np.delete(shape_distance(members, s), i)
+            out[i] = np.mean(np.partition(d, k - 1)[:k])
+        return out
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "shapes_"):
+            raise ModeswitchError("the LetterJudge is not fitted: call fit(inks, labels) first")
+
+    def classify(self, shape: np.ndarray) -> str:
+        """The majority label of the ``vote_neighbours`` nearest training letters (ties: the
+        label of the nearest among the tied)."""
+        self._check_fitted()
+        d = shape_distance(self.shapes_, shape)
+        k = min(self.criterion.vote_neighbours, len(d))
+        nearest = np.argsort(d)[:k]
+        votes = {name: int(np.sum(self.labels_[nearest] == name)) for name in self.classes_}
+        top = max(votes.values())
+        return str(next(self.labels_[i] for i in nearest if votes[self.labels_[i]] == top))
+
+    def distance(self, shape: np.ndarray, label: str) -> float:
+        """Mean distance to the ``shape_neighbours`` nearest training letters of ``label``."""
+        self._check_fitted()
+        members = self.shapes_[self.labels_ == label]
+        d = shape_distance(members, shape)
+        k = min(self.criterion.shape_neighbours, len(d))
+        return float(np.mean(np.partition(d, k - 1)[:k]))
+
+    def judge(self, ink: Ink, label: str, handover: int | None = None) -> TaskCheck:
+        """Judge a finished letter; ``handover`` is the slot of ``ink`` where the robot took
+        over (None: the whole ink is one writer's, nothing to check at a hand-over)."""
+        self._check_fitted()
+        if label not in self.thresholds_:
+            raise ModeswitchError(f"no genuine letters of class {label!r} to judge against; "
+                                  f"the judge knows {list(self.classes_)}")
+        threshold = self.thresholds_[label]
+        gap = _handover_gap(ink, handover)
+        shape = self.shape(ink)
+        reasons = []
+        if shape is None:
+            return TaskCheck(False, None, float("inf"), threshold, gap, float("inf"),
+                             ["no ink on the paper"])
+        recognised = self.classify(shape)
+        distance = self.distance(shape, label)
+        if recognised != label:
+            reasons.append(f"reads as {recognised!r}, intended {label!r}")
+        if distance > threshold:
+            reasons.append(f"shape distance {distance:.3f} > {threshold:.3f}, outside the human "
+                           f"range of {label!r}")
+        displacement = float(np.linalg.norm(ink.points.mean(axis=0) - self.centres_[label]))
+        if self.placement(ink, label) > self.placement_limit_:
+            reasons.append(f"{displacement * 1000:.1f} mm from where {label!r} is written, "
+                           f"outside the human range")
+        allowed = self.criterion.max_gap_fraction * ink.size
+        if gap > allowed:
+            reasons.append(f"jump of {gap * 1000:.1f} mm at or after the hand-over > "
+                           f"{allowed * 1000:.1f} mm")
+        return TaskCheck(not reasons, recognised, distance, threshold, gap, displacement, reasons)
+
+
+def _handover_gap(ink: Ink, handover: int | None) -> float:
+    """The largest step of the pen path from the slot before the hand-over on (0 without one)."""
+    if handover is None or handover < 1 or handover >= ink.path.shape[1]:
+        return 0.0
+    tail = ink.path[:, handover - 1:]
+    return float(np.max(np.linalg.norm(np.diff(tail, axis=1), axis=0)))
+
+
+def failure_rates(inks: Sequence[Ink], labels: Sequence[str], judge: LetterJudge,
+                  handovers: Sequence[int | None] | None = None) -> float:
+    """Share of ``inks`` the judge rejects as their ``labels``."""
+    if not len(inks):
+        return float("nan")
+    handovers = handovers if handovers is not None else [None] * len(inks)
+    rejected = [not judge.judge(i, lab, h).success
+                for i, lab, h in zip(inks, labels, handovers, strict=True)]
+    return float(np.mean(rejected))
+
+
+def swapped_letters(inks: Sequence[Ink], labels: Sequence[str], fractions: Sequence[float],
+                    rng: np.random.Generator) -> tuple[list[Ink], list[str], list[int]]:
+    """Letters finished as another class: each letter's ink up to each fraction of its slots,
+    then the remainder of a letter of another class (drawn by ``rng``), moved to start where the
+    first one stopped. Returns the inks, the intended (first) labels and the hand-over slots."""
+    labels = [str(lab) for lab in labels]
+    out, intended, handovers = [], [], []
+    for i, (ink, label) in enumerate(zip(inks, labels, strict=True)):
+        others = [j for j, other in enumerate(labels) if other != label and j != i]
+        if not others:
+            continue
+        for fraction in fractions:
+            donor = inks[others[int(rng.integers(len(others)))]]
+            cut = int(np.clip(round(fraction * ink.path.shape[1]), 1, ink.path.shape[1] - 1))
+            at = int(np.clip(round(fraction * donor.path.shape[1]), 1, donor.path.shape[1] - 1))
+            moved = donor.path[:, at:] - donor.path[:, at - 1:at] + ink.path[:, cut - 1:cut]
+            head = Ink(ink.path[:, :cut], ink.down[:cut])
+            out.append(head.then(Ink(moved, donor.down[at:])))
+            intended.append(label)
+            handovers.append(cut)
+    return out, intended, handovers
+
+
+def calibration_table(judge: LetterJudge, genuine: tuple[Sequence[Ink], Sequence[str]],
+                      slipped: tuple[Sequence[Ink], Sequence[str]],
+                      swapped: tuple[Sequence[Ink], Sequence[str], Sequence[int]]
+                      ) -> dict[str, float | int]:
+    """How the judge treats held-out letters: genuine ones accepted, slipped and swapped ones
+    rejected (fractions), with the number of letters of each kind."""
+    return {
+        "genuine_accepted": 1.0 - failure_rates(genuine[0], genuine[1], judge),
+        "slip_rejected": failure_rates(slipped[0], slipped[1], judge),
+        "swapped_rejected": failure_rates(swapped[0], swapped[1], judge, swapped[2]),
+        "genuine_letters": len(genuine[0]), "slipped_letters": len(slipped[0]),
+        "swapped_letters": len(swapped[0]),
+    }

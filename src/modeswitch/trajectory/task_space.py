@@ -1,0 +1,305 @@
+"""Task-space completion: the robot finishes the letter a human of the training set would have.
+
+The paper's predictors (LSTM, CNN) extrapolate the joint angles; an error of a few per cent of a
+joint's range is several millimetres at the pen, and the letter goes wrong. ``TaskSpaceCompletion``
+works on the pen path instead:
+
+1. Fit: every training episode's pen-tip path (forward kinematics of its recorded joint angles,
+   so the pen's press into the paper is in its height) is kept, per class, with its prefixes at
+   ``phase_candidates`` cut points, each resampled to ``match_points`` points along its path.
+2. Match: the observed prefix (forward kinematics of the received joint angles) is resampled the
+   same way and compared with every candidate prefix of the intended class after a least-squares
+   fit of scale and position. The cost adds four squared, dimensionless terms, each divided by
+   the spread it tolerates: the shape residual (``shape_tolerance`` of the letter's size), the
+   path length so far (``length_tolerance``), the elapsed-time ratio (``time_tolerance``, log)
+   and the scale (``scale_tolerance``, log).
+3. Complete: the best candidate's remainder, scaled by the fitted scale and moved to start at
+   the robot's pen (continuity at the hand-over), with its own pen lifts and presses, at the
+   observed speed: the remaining duration is the candidate's remaining time divided by the
+   observed elapsed-time ratio (a nearest-neighbour estimate learned from the training letters).
+4. Execute: the pen targets become joint targets by the testbed's inverse kinematics, solved
+   slot by slot from the last observed posture, so the completion plugs into the same executor
+   and runtime as the joint-space predictors.
+
+With ``neighbours`` > 1 the remainders of the best candidates of that many distinct letters are
+averaged (each scaled and moved, on normalised remaining time). See docs/trajectory.md.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d
+from tqdm import tqdm
+
+from modeswitch.data import Dataset
+from modeswitch.errors import ModeswitchError
+
+JOINT_CHANNELS = tuple(f"q{i}" for i in range(1, 8))
+
+
+class Kinematics(Protocol):
+    """What the completion needs from the robot model (the testbed's ``PandaKinematics``)."""
+
+    def tip_path(self, q: np.ndarray) -> np.ndarray: ...
+
+    def joint_path(self, tips: np.ndarray, q_start: np.ndarray) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class TaskSpaceConfig:
+    """Settings of ``TaskSpaceCompletion`` (module docstring)."""
+
+    match_points: int = 32
+    phase_candidates: int = 80
+    smoothing_slots: float = 3.0
+    shape_tolerance: float = 0.02
+    length_tolerance: float = 0.1
+    time_tolerance: float = 0.3
+    scale_tolerance: float = 0.12
+    scale_range: tuple[float, float] = (0.7, 1.4)
+    time_ratio_range: tuple[float, float] = (0.67, 1.5)
+    neighbours: int = 1
+
+    def __post_init__(self) -> None:
+        if self.match_points < 4 or self.phase_candidates < 2 or self.neighbours < 1:
+            raise ModeswitchError("TaskSpaceConfig needs match_points >= 4, phase_candidates >= 2"
+                                  " and neighbours >= 1")
+        for name in ("shape_tolerance", "length_tolerance", "time_tolerance", "scale_tolerance"):
+            if not getattr(self, name) > 0:
+                raise ModeswitchError(f"TaskSpaceConfig.{name} must be > 0")
+        for name in ("scale_range", "time_ratio_range"):
+            low, high = getattr(self, name)
+            if not 0 < low <= 1 <= high:
+                raise ModeswitchError(f"TaskSpaceConfig.{name} must satisfy 0 < low <= 1 <= high")
+        object.__setattr__(self, "scale_range", tuple(float(v) for v in self.scale_range))
+        object.__setattr__(self, "time_ratio_range",
+                           tuple(float(v) for v in self.time_ratio_range))
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> TaskSpaceConfig:
+        known = cls.__dataclass_fields__
+        unknown = sorted(set(values) - set(known))
+        if unknown:
+            raise ModeswitchError(f"unknown task-space completion settings {unknown}")
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+
+
+@dataclass
+class _Candidates:
+    """One class's candidate prefixes: (M, P, 2) shapes, and per candidate the letter index,
+    the cut slot, the path length to the cut and the letter's size."""
+
+    shapes: np.ndarray
+    letter: np.ndarray
+    cut: np.ndarray
+    length: np.ndarray
+    size: np.ndarray
+
+
+@dataclass
+class _Match:
+    letter: int
+    cut: int
+    scale: float
+    time_ratio: float
+    cost: float
+
+
+def _smooth(xy: np.ndarray, slots: float) -> np.ndarray:
+    return gaussian_filter1d(xy, slots, axis=1, mode="nearest") if slots > 0 else xy
+
+
+def _arc(xy: np.ndarray) -> np.ndarray:
+    return np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(xy, axis=1), axis=0))]
+
+
+def _resample(xy: np.ndarray, arc: np.ndarray, end: int, points: int) -> np.ndarray:
+    """``xy[:, :end]`` at ``points`` points equally spaced along its path (P, 2)."""
+    along = arc[:end]
+    if along[-1] <= 1e-12:
+        return np.repeat(xy[:, end - 1][None], points, axis=0)
+    where = np.linspace(0.0, along[-1], points)
+    keep = np.r_[np.diff(along) > 0, True]
+    return np.stack([np.interp(where, along[keep], xy[a, :end][keep]) for a in range(2)], axis=1)
+
+
+@dataclass
+class TaskSpaceCompletion:
+    """Finish the task along the pen path of the best-matching training letter (module
+    docstring). Predicts the joint angles q1..q7 like the joint-space predictors."""
+
+    config: TaskSpaceConfig = field(default_factory=TaskSpaceConfig)
+    kinematics: Kinematics | None = None
+    name: str = "task_space"
+
+    def __post_init__(self) -> None:
+        self.channels_ = JOINT_CHANNELS
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Picklable for worker processes: the robot model is rebuilt there on first use."""
+        return {**self.__dict__, "kinematics": None}
+
+    # ---- fitting -------------------------------------------------------------------------
+    def _robot(self) -> Kinematics:
+        if self.kinematics is None:
+            from modeswitch.testbed.panda import PandaKinematics
+
+            self.kinematics = PandaKinematics()
+        return self.kinematics
+
+    def fit(self, dataset: Dataset, progress: bool = True) -> TaskSpaceCompletion:
+        missing = [c for c in JOINT_CHANNELS if c not in dataset.channels]
+        if missing:
+            raise ModeswitchError(f"task-space completion needs the joint angles q1..q7 to find "
+                                  f"the pen path; the data set lacks {missing}")
+        rows = [dataset.channels.index(c) for c in JOINT_CHANNELS]
+        robot = self._robot()
+        tips = [robot.tip_path(e.k[rows]) for e in tqdm(
+            dataset.episodes, desc="task-space bank", unit="letter", disable=not progress)]
+        return self._set_bank(tips, dataset.labels, dataset.classes, dataset.channels,
+                              float(dataset.episodes[0].slot_period_s))
+
+    def _set_bank(self, tips: Sequence[np.ndarray], labels: np.ndarray, classes: Sequence[str],
+                  input_channels: Sequence[str], slot_period_s: float) -> TaskSpaceCompletion:
+        self.tips_ = [np.asarray(t, dtype=np.float64) for t in tips]
+        self.labels_ = np.asarray(labels, dtype=np.int64)
+        self.classes_ = tuple(classes)
+        self.input_channels_ = tuple(input_channels)
+        self.slot_period_s_ = slot_period_s
+        self.mean_length_ = float(np.mean([t.shape[1] for t in self.tips_]))
+        self._smoothed = [_smooth(t[:2], self.config.smoothing_slots) for t in self.tips_]
+        self._candidates = {c: self._class_candidates(c) for c in range(len(self.classes_))}
+        return self
+
+    def _class_candidates(self, label: int) -> _Candidates | None:
+        shapes, letter, cut, length, size = [], [], [], [], []
+        for j in np.flatnonzero(self.labels_ == label):
+            xy = self._smoothed[j]
+            arc = _arc(xy)
+            extent = float(np.max(np.ptp(xy, axis=1)))
+            for m in np.unique(np.linspace(2, xy.shape[1] - 1, self.config.phase_candidates)
+                               .round().astype(int)):
+                shapes.append(_resample(xy, arc, m, self.config.match_points))
+                letter.append(j)
+                cut.append(m)
+                length.append(arc[m - 1])
+                size.append(extent)
+        if not shapes:
+            return None
+        return _Candidates(np.stack(shapes), np.asarray(letter), np.asarray(cut),
+                           np.asarray(length), np.asarray(size))
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "tips_"):
+            raise ModeswitchError("the task-space completion is not fitted: call fit() first")
+
+    # ---- prediction ----------------------------------------------------------------------
+    def _label_index(self, label: int | str) -> int:
+        if isinstance(label, str):
+            if label not in self.classes_:
+                raise ModeswitchError(f"unknown label {label!r}; expected one of "
+                                      f"{list(self.classes_)}")
+            return self.classes_.index(label)
+        index = int(label)
+        if not 0 <= index < len(self.classes_):
+            raise ModeswitchError(f"label index {index} outside 0..{len(self.classes_) - 1}")
+        return index
+
+    def _joint_prefix(self, prefix: np.ndarray) -> np.ndarray:
+        prefix = np.asarray(prefix, dtype=np.float64)
+        if prefix.ndim != 2 or prefix.shape[0] != len(self.input_channels_) or prefix.shape[1] < 2:
+            raise ModeswitchError(f"a prefix must be ({len(self.input_channels_)} channels, >= 2 "
+                                  f"slots), got {prefix.shape}")
+        return prefix[[self.input_channels_.index(c) for c in JOINT_CHANNELS]]
+
+    def _matches(self, observed_xy: np.ndarray, label: int) -> list[_Match]:
+        """The best candidate of each of the ``neighbours`` best letters, best first."""
+        c, cfg = self._candidates.get(label), self.config
+        if c is None:
+            raise ModeswitchError(f"no training letters of class {self.classes_[label]!r}")
+        xy = _smooth(observed_xy, cfg.smoothing_slots)
+        arc = _arc(xy)
+        slots = xy.shape[1]
+        observed = _resample(xy, arc, slots, cfg.match_points)
+        q_centred = observed - observed.mean(axis=0)
+        p_centred = c.shapes - c.shapes.mean(axis=1, keepdims=True)
+        power = np.sum(p_centred**2, axis=(1, 2))
+        fitted = np.sum(p_centred * q_centred[None], axis=(1, 2)) / np.maximum(power, 1e-18)
+        scale = np.where(power > 1e-12, np.clip(fitted, *cfg.scale_range), 1.0)
+        residual = q_centred[None] - scale[:, None, None] * p_centred
+        shape_err = np.sqrt(np.mean(np.sum(residual**2, axis=2), axis=1)) / c.size
+        length_err = (arc[-1] - scale * c.length) / c.size
+        time_err = np.log(slots / c.cut)
+        cost = ((shape_err / cfg.shape_tolerance) ** 2 + (length_err / cfg.length_tolerance) ** 2
+                + (time_err / cfg.time_tolerance) ** 2
+                + (np.log(scale) / cfg.scale_tolerance) ** 2)
+        out: list[_Match] = []
+        for i in np.argsort(cost):
+            if any(m.letter == c.letter[i] for m in out):
+                continue
+            ratio = float(np.clip(slots / c.cut[i], *cfg.time_ratio_range))
+            out.append(_Match(int(c.letter[i]), int(c.cut[i]), float(scale[i]), ratio,
+                              float(cost[i])))
+            if len(out) == cfg.neighbours:
+                break
+        return out
+
+    def _horizon(self, matches: list[_Match]) -> int:
+        lengths = [(self.tips_[m.letter].shape[1] - m.cut) * m.time_ratio for m in matches]
+        return max(1, round(float(np.mean(lengths))))
+
+    def _pen_plan(self, observed_tip: np.ndarray, matches: list[_Match], horizon: int
+                  ) -> np.ndarray:
+        """World pen-tip targets (3, H): each match's remainder, scaled, moved to the robot's
+        pen and resampled to ``horizon`` slots, averaged over the matches."""
+        plans = []
+        for m in matches:
+            tip, xy = self.tips_[m.letter], self._smoothed[m.letter]
+            remaining = tip.shape[1] - m.cut
+            where = m.cut + np.arange(horizon) * remaining / horizon
+            grid = np.arange(tip.shape[1])
+            plan_xy = np.stack([np.interp(where, grid, xy[a]) for a in range(2)])
+            anchor = np.stack([np.interp(m.cut - 1, grid, xy[a]) for a in range(2)])
+            plan_xy = m.scale * (plan_xy - anchor[:, None]) + observed_tip[:2, -1:]
+            plans.append(np.vstack([plan_xy, np.interp(where, grid, tip[2])[None]]))
+        return np.mean(plans, axis=0)
+
+    def estimate_horizon(self, prefixes: Sequence[np.ndarray],
+                         labels: Sequence[int | str] | np.ndarray) -> np.ndarray:
+        """Remaining slots by the matched letters' remaining time at the observed speed."""
+        self._check_fitted()
+        robot = self._robot()
+        out = []
+        for prefix, label in zip(prefixes, labels, strict=True):
+            tip = robot.tip_path(self._joint_prefix(prefix))
+            out.append(self._horizon(self._matches(tip[:2], self._label_index(label))))
+        return np.asarray(out, dtype=np.int64)
+
+    def predict_many(self, prefixes: Sequence[np.ndarray], labels: Sequence[int | str] | np.ndarray,
+                     horizons: Sequence[int] | np.ndarray | None = None) -> list[np.ndarray]:
+        """Joint-angle remainders (7, H) for each prefix (all input channels, >= 2 slots)."""
+        self._check_fitted()
+        if horizons is not None and len(horizons) != len(prefixes):
+            raise ModeswitchError(f"{len(horizons)} horizons for {len(prefixes)} prefixes")
+        robot = self._robot()
+        out = []
+        for i, (prefix, label) in enumerate(zip(prefixes, labels, strict=True)):
+            q = self._joint_prefix(prefix)
+            tip = robot.tip_path(q)
+            matches = self._matches(tip[:2], self._label_index(label))
+            horizon = self._horizon(matches) if horizons is None else int(horizons[i])
+            if horizon < 1:
+                raise ModeswitchError(f"horizon must be at least 1 slot, got {horizon}")
+            out.append(robot.joint_path(self._pen_plan(tip, matches, horizon), q[:, -1]))
+        return out
+
+    def predict(self, prefix: np.ndarray, label: int | str,
+                horizon: int | None = None) -> np.ndarray:
+        return self.predict_many([prefix], [label], None if horizon is None else [horizon])[0]
