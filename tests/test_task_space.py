@@ -1,0 +1,112 @@
+"""Task-space completion on the simulated Panda: it finishes a recorded letter along its own
+remainder (both criteria pass), saves and loads, and a failing completion is a failed task."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from modeswitch.data import Dataset, Episode
+from modeswitch.data.build import BuildSpec, build_dataset
+from modeswitch.errors import ModelFileError, ModeswitchError
+from modeswitch.experiments.completions import fit_letter_judge
+from modeswitch.testbed.panda import PandaWriter
+from modeswitch.trajectory import load_predictor, save_predictor
+from modeswitch.trajectory.execution import (
+    closed_loop_outcomes,
+    nearest_template_classifier,
+    panda_executor,
+    strict_judge,
+    task_judge,
+)
+from modeswitch.trajectory.task_space import TaskSpaceCompletion, TaskSpaceConfig
+
+
+@pytest.fixture(scope="module")
+def letters():
+    return build_dataset(BuildSpec(task_set="letters", samples=8, seed=21), workers=2,
+                         progress=False)
+
+
+@pytest.fixture(scope="module")
+def model(letters):
+    return TaskSpaceCompletion().fit(letters, progress=False)
+
+
+def judges(letters):
+    return {"task": task_judge(fit_letter_judge(letters)),
+            "strict": strict_judge(nearest_template_classifier(letters))}
+
+
+def test_own_remainder_passes_both_criteria_on_the_panda(letters, model):
+    with PandaWriter() as writer:
+        rows = closed_loop_outcomes(model, letters, panda_executor(writer, letters.channels),
+                                    judges(letters), indices=[0, 1, 2, 3],
+                                    observation_pct=(50,), oracle_horizon=True, progress=False)
+    for row in rows:
+        assert row["task"]["success"], row
+        assert row["strict"]["success"], row
+
+
+def test_the_plan_starts_at_the_robot_and_follows_the_matched_letter(letters, model):
+    episode = letters[2]
+    switch = episode.length // 2
+    rows = [letters.channels.index(f"q{i}") for i in range(1, 8)]
+    predicted = model.predict(episode.k[:, :switch], episode.label, episode.length - switch)
+    assert predicted.shape == (7, episode.length - switch)
+    # its own letter matches at the cut: the plan is the recorded remainder, to IK accuracy
+    np.testing.assert_allclose(predicted[:, ::10], episode.k[rows, switch::10], atol=5e-3)
+    estimated = model.estimate_horizon([episode.k[:, :switch]], [episode.label])[0]
+    assert abs(estimated - (episode.length - switch)) <= 0.05 * episode.length
+
+
+def test_save_and_load_give_the_same_completion(letters, model, tmp_path):
+    folder = save_predictor(model, tmp_path / "ts")
+    loaded = load_predictor(folder)
+    assert isinstance(loaded, TaskSpaceCompletion) and loaded.config == model.config
+    episode = letters[5]
+    prefix = episode.k[:, : episode.length // 3]
+    np.testing.assert_allclose(loaded.predict(prefix, episode.label),
+                               model.predict(prefix, episode.label))
+    weights = folder / "weights.safetensors"
+    data = bytearray(weights.read_bytes())
+    data[-20] ^= 0xFF
+    weights.write_bytes(bytes(data))
+    with pytest.raises(ModelFileError, match="checksum"):
+        load_predictor(folder)
+
+
+class _NaNPredictor:
+    name, channels_ = "nan", tuple(f"q{i}" for i in range(1, 8))
+
+    def predict_many(self, prefixes, labels, horizons=None):
+        return [np.full((7, 20), np.nan) for _ in prefixes]
+
+
+def test_a_completion_that_fails_is_a_failed_task_not_a_crash(letters):
+    def never(*_):
+        raise AssertionError("a NaN plan must not be executed")
+
+    rows = closed_loop_outcomes(_NaNPredictor(), letters, never, judges(letters),
+                                indices=[0], observation_pct=(30,), progress=False)
+    assert not rows[0]["task"]["success"] and not rows[0]["strict"]["success"]
+    assert "NaN" in rows[0]["task"]["reasons"][0]
+
+
+def test_bad_inputs_get_clear_errors(letters, model):
+    no_joints = Dataset([Episode(e.label, e.k[7:], e.t, e.slot_period_s)
+                         for e in letters.episodes[:2]], letters.channels[7:], letters.classes)
+    with pytest.raises(ModeswitchError, match="lacks"):
+        TaskSpaceCompletion().fit(no_joints, progress=False)
+    with pytest.raises(ModeswitchError, match="unknown label"):
+        model.predict(letters[0].k[:, :50], "z")
+    with pytest.raises(ModeswitchError, match="prefix"):
+        model.predict(letters[0].k[:3, :50], "a")
+    with pytest.raises(ModeswitchError, match="not fitted"):
+        TaskSpaceCompletion().predict(letters[0].k[:, :50], "a")
+    with pytest.raises(ModeswitchError, match="neighbours"):
+        TaskSpaceConfig(neighbours=0)
+    no_pen = Dataset([Episode(e.label, e.k, e.t, e.slot_period_s) for e in letters.episodes[:2]],
+                     letters.channels, letters.classes)
+    with pytest.raises(ModeswitchError, match="pen paths"):
+        closed_loop_outcomes(model, no_pen, None, {}, progress=False)
