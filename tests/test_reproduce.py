@@ -46,6 +46,30 @@ def test_results_json_has_the_documented_keys(tiny_run):
     assert 0.0 <= variant["comm_load"] <= 1.0 and 0.0 <= variant["success_rate"] <= 1.0
     conventional = sessions["summary"]["systems"]["conventional"]
     assert conventional["comm_load"] == pytest.approx(1.0, abs=0.02)
+    assert sessions["summary"]["criterion"] == "task"
+    assert "success_rate_strict" in conventional
+
+
+def test_completion_results_name_both_criteria_and_the_floor(tiny_run):
+    completion = tiny_run[1]["trajectory"]["completion"]
+    assert completion["default_method"] in completion["methods"] == ["task_space", "lstm"]
+    assert set(completion["calibration"]) >= {"genuine_accepted", "slip_rejected",
+                                              "swapped_rejected"}
+    for criterion in ("task", "strict"):
+        assert set(completion[criterion]) == {"task_space", "lstm", "second_human"}
+        for table in completion[criterion].values():
+            assert table["observation_pct"] == [50, 80] and table["episodes"] == 4
+            for rate, (low, high) in zip(table["failure_rate"], table["ci95"], strict=True):
+                assert low <= rate <= high
+        recognised = completion[f"{criterion}_recognised_intention"]
+        assert list(recognised) == [completion["default_method"]]
+    # the curve the agent and the sessions use is task of the default method
+    executed = tiny_run[1]["trajectory"]["eps_t_executed"]
+    default = completion["task"][completion["default_method"]]
+    assert executed["error_mean"] == [*default["failure_rate"], 0.0]
+    details = json.loads(next(tiny_run[0].glob("stages/trajectory-*/executed_details.json"))
+                         .read_text())
+    assert len(details["second_human"]) == 8 and "reasons" in details["lstm"][0]["task"]
 
 
 def test_report_embeds_every_figure(tiny_run):

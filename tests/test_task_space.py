@@ -110,3 +110,26 @@ def test_bad_inputs_get_clear_errors(letters, model):
                      letters.channels, letters.classes)
     with pytest.raises(ModeswitchError, match="pen paths"):
         closed_loop_outcomes(model, no_pen, None, {}, progress=False)
+
+
+def test_command_line_trains_and_judges_the_task_space_completion(letters, tmp_path, capsys):
+    import json
+
+    from modeswitch.cli import main
+
+    data = tmp_path / "letters.npz"
+    letters.save(data)
+    model = tmp_path / "ts"
+    assert main(["trajectory", "train", "--data", str(data), "--model", "task_space",
+                 "--out", str(model), "--quiet"]) == 0
+    assert "a bank of 8 letters" in capsys.readouterr().out
+    curve_path = tmp_path / "eps_t.json"
+    small = tmp_path / "two.npz"
+    letters.subset([0, 1]).save(small)
+    assert main(["trajectory", "eval", "--data", str(small), "--model", str(model),
+                 "--train-data", str(data), "--executed-curve-out", str(curve_path),
+                 "--criterion", "task", "--quiet", "--threads", "1"]) == 0
+    curve = json.loads(curve_path.read_text())
+    assert curve["mapping"] == "executed" and "criterion task" in curve["source"]
+    assert len(curve["error_mean"]) == 10 and curve["error_mean"][-1] == 0.0
+    assert np.mean(curve["error_mean"][4:9]) <= 0.5

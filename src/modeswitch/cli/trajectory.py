@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 ARCHS = ("lstm", "cnn")
+TASK_SPACE = "task_space"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -18,7 +19,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     train = commands.add_parser("train", help="train a predictor on a whole data set")
     train.add_argument("--data", type=Path, required=True)
-    train.add_argument("--model", choices=ARCHS, default="lstm")
+    train.add_argument("--model", choices=(*ARCHS, TASK_SPACE), default="lstm",
+                       help="lstm or cnn (joint space, the paper's) or task_space (the pen path "
+                            "of the best-matching training letter, docs/trajectory.md)")
     train.add_argument("--out", type=Path, required=True, help="output model folder")
     _add_training_options(train)
     train.set_defaults(func=_train)
@@ -39,6 +42,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     help="with a model folder: execute its completions of every episode of "
                          "--data (held-out data) on the simulated Panda and write eps_t(x) "
                          "(mapping executed) here")
+    ev.add_argument("--criterion", choices=("task", "strict"), default="task",
+                    help="success criterion of --executed-curve-out (docs/trajectory.md)")
+    ev.add_argument("--train-data", type=Path, default=None,
+                    help="the model's training data: the complete letters the criteria judge "
+                         "against (default --data itself, which then judges letters it has seen)")
     _add_training_options(ev)
     ev.set_defaults(func=_eval)
 
@@ -86,6 +94,13 @@ def _train(args: argparse.Namespace) -> int:
 
     _set_threads(args.threads)
     dataset = load_dataset(args.data)
+    if args.model == TASK_SPACE:
+        from modeswitch.trajectory.task_space import TaskSpaceCompletion
+
+        bank = TaskSpaceCompletion().fit(dataset, progress=not args.quiet)
+        save_predictor(bank, args.out)
+        print(f"wrote {args.out}: task_space, a bank of {len(bank.tips_)} letters")
+        return 0
     predictor = TrajectoryPredictor(_config(args, args.model)).fit(dataset,
                                                                    progress=not args.quiet)
     save_predictor(predictor, args.out)
@@ -163,9 +178,9 @@ def _measure_model(args: argparse.Namespace, dataset: Any) -> dict[str, Any]:
               "duration_mae_slots": fold["dur_slots"],
               "duration_mae_pct_of_remaining": fold["dur_pct_remaining"],
               "duration_mae_pct_of_task": fold["dur_pct_task"], "model": str(args.model),
-              "arch": predictor.config.arch}
+              "arch": getattr(predictor.config, "arch", predictor.name)}
     return {"observation_pct": list(OBSERVATION_PCT), "curve_pct": list(CURVE_PCT), "folds": 1,
-            "seed": predictor.config.seed, "normaliser": "episode_range",
+            "seed": getattr(predictor.config, "seed", None), "normaliser": "episode_range",
             "episodes": len(dataset), "methods": {"model": method}}
 
 
@@ -242,21 +257,26 @@ def _execute_for_plot(args: argparse.Namespace, dataset: Any, predictor: Any,
 
 
 def _executed_curve(args: argparse.Namespace, dataset: Any) -> dict[str, Any]:
-    from modeswitch.trajectory import (
-        executed_failure_curve,
-        load_predictor,
+    from modeswitch.data import load_dataset
+    from modeswitch.experiments.completions import fit_letter_judge
+    from modeswitch.trajectory import executed_failure_curve, load_predictor, panda_executor
+    from modeswitch.trajectory.execution import (
         nearest_template_classifier,
-        panda_executor,
+        strict_judge,
+        task_judge,
     )
 
     predictor = load_predictor(args.model)
+    train = load_dataset(args.train_data) if args.train_data is not None else dataset
+    judge = (task_judge(fit_letter_judge(train)) if args.criterion == "task"
+             else strict_judge(nearest_template_classifier(train)))
     writer = _panda_writer(dataset, predictor.channels_)
     try:
         return executed_failure_curve(
-            predictor, dataset, panda_executor(writer, dataset.channels),
-            classifier=nearest_template_classifier(dataset), progress=not args.quiet,
+            predictor, dataset, panda_executor(writer, dataset.channels), judge=judge,
+            progress=not args.quiet,
             source=f"closed-loop completions on the simulated Panda by {args.model} of every "
-                   f"episode of {args.data}, estimated horizon")
+                   f"episode of {args.data}, estimated horizon, criterion {args.criterion}")
     finally:
         writer.close()
 

@@ -39,6 +39,7 @@ from modeswitch.trajectory.execution import (
     task_judge,
 )
 from modeswitch.trajectory.ink import Ink
+from modeswitch.trajectory.metrics import duration_error
 
 SWAP_FRACTIONS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7)
 SECOND_HUMAN = "second_human"
@@ -173,6 +174,8 @@ def run_completions(dataset: Dataset, train_idx: np.ndarray, predictors: dict[st
     summary: dict[str, Any] = {
         "default_method": default, "methods": list(predictors), "criterion": "task",
         "episodes": len(study.episodes), "calibration": calibration, **tables,
+        "duration_mae_pct_of_remaining": {name: duration_errors(p, dataset, study)
+                                          for name, p in predictors.items()},
         "judge": {"thresholds": judge.thresholds_, "criterion": vars(judge.criterion)}}
     if beliefs is not None:
         recognised = _with_recognised_intention(
@@ -199,6 +202,23 @@ def _with_recognised_intention(right: list[dict[str, Any]],
         one = CompletionStudy(np.array([key[0]]), (key[1],), study.seed)
         out.extend(_job((kind, predictor, dataset, one, judge, train_idx,
                          {key: intentions[key]}, False)))
+    return out
+
+
+def duration_errors(predictor: Any, dataset: Dataset, study: CompletionStudy) -> list[float]:
+    """The predictor's remaining-duration error (mean absolute, % of the true remaining time)
+    per observation length of the study."""
+    out = []
+    for pct in study.observation_pct:
+        episodes = [dataset.episodes[int(i)] for i in study.episodes]
+        cuts = [prefix_length(e.length, pct / 100) for e in episodes]
+        estimated = predictor.estimate_horizon([e.k[:, :c] for e, c in zip(episodes, cuts,
+                                                                            strict=True)],
+                                               [e.label for e in episodes])
+        error = duration_error(estimated, np.array([e.length - c for e, c in
+                                                    zip(episodes, cuts, strict=True)]),
+                               np.array([e.length for e in episodes]))
+        out.append(round(error["mae_pct_of_remaining"], 3))
     return out
 
 
