@@ -28,6 +28,7 @@ from modeswitch.trajectory import (
 )
 from modeswitch.trajectory.evaluate import prefix_length
 from modeswitch.trajectory.synthetic import synthetic_dataset
+from modeswitch.trajectory.task_space import TaskSpaceCompletion
 
 DEFAULT_DATA = Path("runs/data/letters.npz")
 LATENCY_REPEATS = 300
@@ -40,11 +41,12 @@ def _dataset() -> tuple[Any, str]:
     return synthetic_dataset(n_per_class=50, seed=0), "synthetic (no data set file found)"
 
 
-def _latency(predictor: Any, dataset: Any, oracle: bool) -> dict[str, float]:
+def _latency(predictor: Any, dataset: Any, oracle: bool,
+             repeats: int = LATENCY_REPEATS) -> dict[str, float]:
     """Per-call latency of predicting one remainder from a 50 % prefix, one thread."""
     times = []
     episodes = dataset.episodes
-    for i in range(LATENCY_REPEATS):
+    for i in range(repeats):
         episode = episodes[i % len(episodes)]
         switch = prefix_length(episode.length, 0.5)
         horizon = episode.length - switch if oracle else None
@@ -65,6 +67,11 @@ def _latencies(dataset: Any) -> dict[str, Any]:
                      "estimated": _latency(predictor, dataset, False)}
     for name, cls in BASELINES.items():
         out[name] = {"oracle": _latency(cls().fit(dataset), dataset, True)}
+    if all(f"q{i}" in dataset.channels for i in range(1, 8)):
+        # forward kinematics of the prefix, the match, inverse kinematics of the plan
+        task_space = TaskSpaceCompletion().fit(dataset, progress=False)
+        out["task_space"] = {"oracle": _latency(task_space, dataset, True, 60),
+                             "estimated": _latency(task_space, dataset, False, 60)}
     return out
 
 

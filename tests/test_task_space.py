@@ -30,7 +30,8 @@ def letters():
 
 @pytest.fixture(scope="module")
 def model(letters):
-    return TaskSpaceCompletion().fit(letters, progress=False)
+    """One neighbour: a letter of the bank is completed along its own remainder."""
+    return TaskSpaceCompletion(TaskSpaceConfig(neighbours=1)).fit(letters, progress=False)
 
 
 def judges(letters):
@@ -58,6 +59,18 @@ def test_the_plan_starts_at_the_robot_and_follows_the_matched_letter(letters, mo
     np.testing.assert_allclose(predicted[:, ::10], episode.k[rows, switch::10], atol=5e-3)
     estimated = model.estimate_horizon([episode.k[:, :switch]], [episode.label])[0]
     assert abs(estimated - (episode.length - switch)) <= 0.05 * episode.length
+
+
+def test_neighbours_average_the_matched_remainders(letters, model):
+    averaged = TaskSpaceCompletion(TaskSpaceConfig(neighbours=2)).fit(letters, progress=False)
+    episode = letters[3]
+    prefix = episode.k[:, : episode.length // 2]
+    horizon = episode.length - episode.length // 2
+    own = model.predict(prefix, episode.label, horizon)
+    mean = averaged.predict(prefix, episode.label, horizon)
+    assert mean.shape == own.shape and not np.allclose(mean, own, atol=1e-3)
+    # the start is the robot's own pen in both: the plans begin at the same posture
+    np.testing.assert_allclose(mean[:, 0], own[:, 0], atol=2e-2)
 
 
 def test_save_and_load_give_the_same_completion(letters, model, tmp_path):

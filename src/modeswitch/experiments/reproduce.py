@@ -87,7 +87,7 @@ PROFILES = {
 
 # A stage's cache key covers its configuration, not its code: bump its version here whenever a
 # change to the code would change what the stage writes, so old cached results are not reused.
-STAGE_VERSIONS = {"dataset": 1, "intent": 2, "trajectory": 3, "agent": 5,
+STAGE_VERSIONS = {"dataset": 1, "intent": 2, "trajectory": 4, "agent": 5,
                   "agent_other_mapping": 4, "sessions": 4}
 
 DIFFERENCES = [

@@ -21,8 +21,10 @@ works on the pen path instead:
    slot by slot from the last observed posture, so the completion plugs into the same executor
    and runtime as the joint-space predictors.
 
-With ``neighbours`` > 1 the remainders of the best candidates of that many distinct letters are
-averaged (each scaled and moved, on normalised remaining time). See docs/trajectory.md.
+The remainders of the best candidates of ``neighbours`` distinct letters are averaged (each
+scaled and moved, on normalised remaining time, its duration the mean of theirs): 5 by default,
+chosen on an inner split of the training letters (``task`` failure at 10-90 % observed: 0-2.5 %
+with 5, 0-12.5 % with 1). See docs/trajectory.md.
 """
 
 from __future__ import annotations
@@ -62,7 +64,7 @@ class TaskSpaceConfig:
     scale_tolerance: float = 0.12
     scale_range: tuple[float, float] = (0.7, 1.4)
     time_ratio_range: tuple[float, float] = (0.67, 1.5)
-    neighbours: int = 1
+    neighbours: int = 5
 
     def __post_init__(self) -> None:
         if self.match_points < 4 or self.phase_candidates < 2 or self.neighbours < 1:
