@@ -8,6 +8,7 @@ import pytest
 
 from modeswitch.experiments import reproduce as rep
 from modeswitch.experiments.browser_check import check_report_in_browser, find_chromium
+from modeswitch.stats import binomial_interval
 
 
 @pytest.fixture(scope="module")
@@ -52,15 +53,20 @@ def test_results_json_has_the_documented_keys(tiny_run):
 
 def test_completion_results_name_both_criteria_and_the_floor(tiny_run):
     completion = tiny_run[1]["trajectory"]["completion"]
-    assert completion["default_method"] in completion["methods"] == ["task_space", "lstm"]
+    assert completion["methods"] == ["task_space", "lstm"]
+    assert completion["default_method"] == "task_space"
+    assert isinstance(completion["default_is_best"], bool)
     assert set(completion["calibration"]) >= {"genuine_accepted", "slip_rejected",
                                               "swapped_rejected"}
     for criterion in ("task", "strict"):
-        assert set(completion[criterion]) == {"task_space", "lstm", "second_human"}
+        assert set(completion[criterion]) == {"task_space", "lstm", "second_human", "pen_lifted"}
+        assert set(completion[criterion]) >= {"pen_lifted"}
         for table in completion[criterion].values():
             assert table["observation_pct"] == [50, 80] and table["episodes"] == 4
-            for rate, (low, high) in zip(table["failure_rate"], table["ci95"], strict=True):
-                assert low <= rate <= high
+            for rate, interval in zip(table["failure_rate"], table["ci95"], strict=True):
+                failures = round(rate * 4)
+                assert rate == failures / 4
+                assert interval == pytest.approx(binomial_interval(failures, 4, z=1.96), abs=1e-6)
         recognised = completion[f"{criterion}_recognised_intention"]
         assert list(recognised) == [completion["default_method"]]
     # the curve the agent and the sessions use is task of the default method

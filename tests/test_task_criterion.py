@@ -61,10 +61,13 @@ def test_genuine_held_out_letters_pass(judge, held_out):
 
 
 def test_a_letter_with_a_slip_fails(judge, held_out):
-    for (ink, label), fraction, angle in zip(zip(*held_out, strict=True), (0.3, 0.5, 0.6, 0.45),
-                                             (0.0, 1.6, 3.1, 4.7), strict=False):
-        verdict = judge.judge(slipped(ink, fraction, angle), label)
-        assert not verdict.success, (label, fraction, angle)
+    inks, labels = held_out
+    cases = zip((0, 7, 14, 21), (0.3, 0.5, 0.6, 0.45), (0.0, 1.6, 3.1, 4.7), strict=True)
+    assert sorted(labels[i] for i in (0, 7, 14, 21)) == list(LETTERS)
+    for index, fraction, angle in cases:
+        assert judge.judge(inks[index], labels[index]).success
+        verdict = judge.judge(slipped(inks[index], fraction, angle), labels[index])
+        assert not verdict.success, (labels[index], fraction, angle)
 
 
 def test_a_letter_finished_as_another_class_fails(judge, held_out):

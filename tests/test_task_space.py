@@ -29,6 +29,13 @@ def letters():
 
 
 @pytest.fixture(scope="module")
+def others():
+    """Other letters, for judges that have not seen the letters they judge."""
+    return build_dataset(BuildSpec(task_set="letters", samples=8, seed=22), workers=2,
+                         progress=False)
+
+
+@pytest.fixture(scope="module")
 def model(letters):
     """One neighbour: a letter of the bank is completed along its own remainder."""
     return TaskSpaceCompletion(TaskSpaceConfig(neighbours=1)).fit(letters, progress=False)
@@ -39,10 +46,10 @@ def judges(letters):
             "strict": strict_judge(nearest_template_classifier(letters))}
 
 
-def test_own_remainder_passes_both_criteria_on_the_panda(letters, model):
+def test_own_remainder_passes_both_criteria_on_the_panda(letters, others, model):
     with PandaWriter() as writer:
         rows = closed_loop_outcomes(model, letters, panda_executor(writer, letters.channels),
-                                    judges(letters), indices=[0, 1, 2, 3],
+                                    judges(others), indices=[0, 1, 2, 3],
                                     observation_pct=(50,), oracle_horizon=True, progress=False)
     for row in rows:
         assert row["task"]["success"], row
@@ -97,13 +104,25 @@ class _NaNPredictor:
 
 
 def test_a_completion_that_fails_is_a_failed_task_not_a_crash(letters):
-    def never(*_):
-        raise AssertionError("a NaN plan must not be executed")
+    executed = []
 
-    rows = closed_loop_outcomes(_NaNPredictor(), letters, never, judges(letters),
+    def executor(*args):
+        executed.append(args)
+
+    rows = closed_loop_outcomes(_NaNPredictor(), letters, executor, judges(letters),
                                 indices=[0], observation_pct=(30,), progress=False)
+    assert executed == []  # a NaN plan is never executed
     assert not rows[0]["task"]["success"] and not rows[0]["strict"]["success"]
-    assert "NaN" in rows[0]["task"]["reasons"][0]
+    assert "NaN or infinite" in rows[0]["task"]["reasons"][0]
+
+
+def test_a_bug_in_a_completion_still_raises(letters, model):
+    def broken(*_):
+        raise KeyError("q8")
+
+    with pytest.raises(KeyError):
+        closed_loop_outcomes(model, letters, broken, judges(letters), indices=[0],
+                             observation_pct=(50,), progress=False)
 
 
 def test_bad_inputs_get_clear_errors(letters, model):

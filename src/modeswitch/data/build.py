@@ -171,7 +171,7 @@ def second_human(episode: Episode, switch_slot: int, variant: int = 1,
     Only letters built by this testbed can be regenerated: the episode's seed and operator
     profile must reproduce it (checked against the recorded operator's name).
     """
-    from modeswitch.testbed.handwriting import LETTERS, letter_continuation
+    from modeswitch.testbed.handwriting import LETTERS, letter_continuation, letter_reference
     from modeswitch.testbed.operators import sample_profile
 
     if metadata is not None and metadata.get("task_set") != "letters":
@@ -185,6 +185,13 @@ def second_human(episode: Episode, switch_slot: int, variant: int = 1,
     if profile.name != episode.operator:
         raise ModeswitchError(f"seed {episode.seed} gives operator {profile.name!r}, but the "
                               f"episode was written by {episode.operator!r}: not this testbed's")
+    state = rng.bit_generator.state
+    original = letter_reference(episode.label, rng, profile, slot_period_s=episode.slot_period_s)
+    if original.slots != episode.length:
+        raise ModeswitchError(f"seed {episode.seed} regenerates a {original.slots}-slot "
+                              f"{episode.label!r}, but the episode has {episode.length} slots: "
+                              "it was written by another version of the testbed")
+    rng.bit_generator.state = state
     future = np.random.default_rng([episode.seed, int(variant)])
     return letter_continuation(episode.label, rng, profile, switch_slot, future,
                                slot_period_s=episode.slot_period_s)

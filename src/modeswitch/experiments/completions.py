@@ -7,6 +7,8 @@ right intention given and the remaining duration estimated; ``task`` and ``stric
 
 - the floor of ``strict``: a second human (``data.build.second_human``: the same past, the
   same writer, fresh randomness in the future) executed the same way, judged the same way;
+- a robot that does nothing (the pen lifted at the hand-over): what each criterion credits
+  at high observation lengths, where little of the letter is left;
 - the calibration of ``task`` on held-out letters: genuine, carrying an operator slip, finished
   as another class;
 - the default method's curves with the recogniser's intention (its out-of-fold belief at the
@@ -25,6 +27,7 @@ from tqdm import tqdm
 
 from modeswitch.data import Dataset, Episode
 from modeswitch.data.build import second_human
+from modeswitch.errors import ModeswitchError
 from modeswitch.runtime.operators import OperatorSkill, slip
 from modeswitch.testbed.panda import PandaKinematics, PandaWriter
 from modeswitch.trajectory.criteria import LetterJudge, calibration_table, swapped_letters
@@ -43,6 +46,7 @@ from modeswitch.trajectory.metrics import duration_error
 
 SWAP_FRACTIONS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7)
 SECOND_HUMAN = "second_human"
+PEN_LIFTED = "pen_lifted"
 
 
 @dataclass(frozen=True)
@@ -89,24 +93,39 @@ class SecondHuman:
 
     def joint_remainder(self, episode: Episode, switch: int) -> np.ndarray:
         reference = second_human(episode, switch, metadata=self.dataset.metadata)
-        tips = self.kinematics.paper_to_tip_commands(reference.xyz[switch:],
-                                                     reference.pen_down[switch:])
+        # pressed as the recorder presses the whole reference, then cut at the switch
+        tips = self.kinematics.paper_to_tip_commands(reference.xyz, reference.pen_down)
         rows = [self.dataset.channels.index(c) for c in self.channels_]
-        return self.kinematics.joint_path(tips, episode.k[rows, switch - 1])
+        return self.kinematics.joint_path(tips[:, switch:], episode.k[rows, switch - 1])
 
 
-def _second_human_rows(dataset: Dataset, study: CompletionStudy, judges: dict[str, Any],
-                       writer: PandaWriter, kinematics: PandaKinematics, progress: bool
-                       ) -> list[dict[str, Any]]:
+def pen_lifted_remainder(episode: Episode, switch: int, channels: Sequence[str],
+                         kinematics: PandaKinematics, lift_m: float = 0.01) -> np.ndarray:
+    """The robot that does nothing: it lifts the pen off the paper at the hand-over and holds it
+    there for the rest of the episode's slots."""
+    rows = [list(channels).index(f"q{i}") for i in range(1, 8)]
+    q = episode.k[rows, switch - 1]
+    tip = kinematics.tip_path(q[:, None])[:, 0]
+    remaining = episode.length - switch
+    rise = np.clip(np.arange(1, remaining + 1) / 20.0, 0.0, 1.0)
+    tips = tip[:, None] + np.outer([0.0, 0.0, lift_m], rise * rise * (3 - 2 * rise))
+    return kinematics.joint_path(tips, q)
+
+
+def _reference_rows(kind: str, dataset: Dataset, study: CompletionStudy,
+                    judges: dict[str, Any], writer: PandaWriter, kinematics: PandaKinematics,
+                    progress: bool) -> list[dict[str, Any]]:
+    """The rows of a reference run: the second human, or the pen lifted at the hand-over."""
     human = SecondHuman(dataset, kinematics)
     execute = panda_executor(writer, dataset.channels)
     rows = []
     cases = [(p, int(i)) for p in study.observation_pct for i in study.episodes]
-    for pct, i in tqdm(cases, desc="second human", unit="run", disable=not progress):
+    for pct, i in tqdm(cases, desc=kind.replace("_", " "), unit="run", disable=not progress):
         episode = dataset.episodes[i]
         switch = prefix_length(episode.length, pct / 100)
-        execution: Execution = execute(episode, switch, human.joint_remainder(episode, switch),
-                                       human.channels_)
+        remainder = (human.joint_remainder(episode, switch) if kind == SECOND_HUMAN else
+                     pen_lifted_remainder(episode, switch, dataset.channels, kinematics))
+        execution: Execution = execute(episode, switch, remainder, human.channels_)
         rows.append({"episode": i, "observation_pct": pct, "intention": episode.label,
                      **{name: _row(judge(episode, switch, execution))
                         for name, judge in judges.items()}})
@@ -133,16 +152,14 @@ def recognised_intentions(beliefs: Sequence[np.ndarray], dataset: Dataset,
 def _job(args: tuple[Any, ...]) -> list[dict[str, Any]]:
     """One worker's share: a method's completions (or the second human's), judged."""
     kind, predictor, dataset, study, judge_letters, train_idx, intentions, progress = args
-    import torch
-
-    torch.set_num_threads(1)
     classifier = nearest_template_classifier(dataset.subset(train_idx))
     judges = {"task": task_judge(judge_letters), "strict": strict_judge(classifier)}
     with PandaWriter() as writer:
-        if kind == SECOND_HUMAN:
+        if kind in (SECOND_HUMAN, PEN_LIFTED):
             kinematics = PandaKinematics()
             try:
-                return _second_human_rows(dataset, study, judges, writer, kinematics, progress)
+                return _reference_rows(kind, dataset, study, judges, writer, kinematics,
+                                       progress)
             finally:
                 kinematics.close()
         return closed_loop_outcomes(predictor, dataset, panda_executor(writer, dataset.channels),
@@ -153,14 +170,20 @@ def _job(args: tuple[Any, ...]) -> list[dict[str, Any]]:
 
 def run_completions(dataset: Dataset, train_idx: np.ndarray, predictors: dict[str, Any],
                     study: CompletionStudy, beliefs: Sequence[np.ndarray] | None,
-                    workers: int = 2, progress: bool = True
+                    default: str, workers: int = 2, progress: bool = True
                     ) -> tuple[dict[str, Any], dict[str, list[dict[str, Any]]]]:
-    """Every method's curves under both criteria, the second-human floor, the calibration and
-    the default method (lowest mean ``task`` failure from 50 % observed) with the recognised
-    intention. Returns the summary for results.json and every judged row, by run."""
+    """Every method's curves under both criteria, the second-human floor, a pen lifted at the
+    hand-over (what the criteria credit a robot that does nothing with), the calibration and
+    the ``default`` method with the recognised intention. The default is fixed in advance, not
+    picked on these held-out letters (that would bias its curve, which the agent trains on);
+    ``default_is_best`` says whether these letters agree (lowest mean ``task`` failure from 50 %
+    observed). Returns the summary for results.json and every judged row, by run."""
+    if default not in predictors:
+        raise ModeswitchError(f"the default completion {default!r} is not one of the methods "
+                              f"{list(predictors)}")
     judge = fit_letter_judge(dataset.subset(train_idx))
     calibration = calibrate(judge, dataset.subset(study.episodes), study.seed)
-    runs = {**predictors, SECOND_HUMAN: None}
+    runs = {**predictors, SECOND_HUMAN: None, PEN_LIFTED: None}
     # one job per (run, observation length): the workers stay busy to the end
     jobs = {(name, pct): (name, p, dataset, replace(study, observation_pct=(pct,)), judge,
                           train_idx, None, False)
@@ -170,9 +193,10 @@ def run_completions(dataset: Dataset, train_idx: np.ndarray, predictors: dict[st
             for name in runs}
     tables = {c: {name: failure_table(r, c) for name, r in rows.items()}
               for c in ("task", "strict")}
-    default = min(predictors, key=lambda name: _late_failure(tables["task"][name]))
+    best = min(predictors, key=lambda name: _late_failure(tables["task"][name]))
     summary: dict[str, Any] = {
-        "default_method": default, "methods": list(predictors), "criterion": "task",
+        "default_method": default, "default_is_best": best == default,
+        "methods": list(predictors), "criterion": "task",
         "episodes": len(study.episodes), "calibration": calibration, **tables,
         "duration_mae_pct_of_remaining": {name: duration_errors(p, dataset, study)
                                           for name, p in predictors.items()},
@@ -180,7 +204,7 @@ def run_completions(dataset: Dataset, train_idx: np.ndarray, predictors: dict[st
     if beliefs is not None:
         recognised = _with_recognised_intention(
             rows[default], recognised_intentions(beliefs, dataset, study),
-            (default, predictors[default], dataset, study, judge, train_idx))
+            (default, predictors[default], dataset, study, judge, train_idx, workers, progress))
         rows[f"{default}_recognised_intention"] = recognised
         for c in ("task", "strict"):
             summary[f"{c}_recognised_intention"] = {default: failure_table(recognised, c)}
@@ -192,17 +216,18 @@ def _with_recognised_intention(right: list[dict[str, Any]],
                                ) -> list[dict[str, Any]]:
     """The rows with the recogniser's intention: where it is the right one the completion is
     the same as with the right intention given, so only the others are executed."""
-    kind, predictor, dataset, study, judge, train_idx = job
-    out = []
-    for row in right:
-        key = (row["episode"], row["observation_pct"])
-        if intentions[key] == row["intention"]:
-            out.append(row)
-            continue
-        one = CompletionStudy(np.array([key[0]]), (key[1],), study.seed)
-        out.extend(_job((kind, predictor, dataset, one, judge, train_idx,
-                         {key: intentions[key]}, False)))
-    return out
+    kind, predictor, dataset, study, judge, train_idx, workers, progress = job
+    wrong = [(r["episode"], r["observation_pct"]) for r in right
+             if intentions[(r["episode"], r["observation_pct"])] != r["intention"]]
+    jobs = {}
+    for pct in study.observation_pct:
+        episodes = np.array([i for i, p in wrong if p == pct], dtype=np.int64)
+        if episodes.size:
+            jobs[pct] = (kind, predictor, dataset, CompletionStudy(episodes, (pct,), study.seed),
+                         judge, train_idx, intentions, False)
+    redone = {(r["episode"], r["observation_pct"]): r
+              for rows in _run_jobs(jobs, workers, progress).values() for r in rows}
+    return [redone.get((r["episode"], r["observation_pct"]), r) for r in right]
 
 
 def duration_errors(predictor: Any, dataset: Dataset, study: CompletionStudy) -> list[float]:
@@ -229,9 +254,17 @@ def _late_failure(table: dict[str, Any]) -> float:
     return float(np.mean(rates)) if rates else float(np.mean(table["failure_rate"]))
 
 
+def _one_thread() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+
 def _run_jobs(jobs: dict[Any, tuple[Any, ...]], workers: int, progress: bool
               ) -> dict[Any, list[dict[str, Any]]]:
     names = list(jobs)
+    if not names:
+        return {}
     bar = tqdm(total=len(names), desc="closed-loop completions", unit="job",
                disable=not progress)
     out: dict[Any, list[dict[str, Any]]] = {}
@@ -241,7 +274,8 @@ def _run_jobs(jobs: dict[Any, tuple[Any, ...]], workers: int, progress: bool
             bar.update()
     else:
         # spawn, not fork: a forked child of a process that has run torch's thread pool can hang
-        with multiprocessing.get_context("spawn").Pool(min(workers, len(names))) as pool:
+        with multiprocessing.get_context("spawn").Pool(min(workers, len(names)),
+                                                       initializer=_one_thread) as pool:
             for name, rows in zip(names, pool.imap(_job, [jobs[n] for n in names]), strict=True):
                 out[name] = rows
                 bar.update()

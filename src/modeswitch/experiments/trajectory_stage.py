@@ -17,7 +17,12 @@ import numpy as np
 
 from modeswitch.atomic import save_figure, write_json
 from modeswitch.data import Dataset
-from modeswitch.experiments.completions import SECOND_HUMAN, CompletionStudy, run_completions
+from modeswitch.experiments.completions import (
+    PEN_LIFTED,
+    SECOND_HUMAN,
+    CompletionStudy,
+    run_completions,
+)
 from modeswitch.testbed.panda import PandaKinematics, PandaWriter
 from modeswitch.trajectory import (
     PredictorConfig,
@@ -39,6 +44,9 @@ class TrajectoryStageConfig:
     executed_episodes: int = 40
     executed_pct: tuple[int, ...] = (10, 20, 30, 40, 50, 60, 70, 80, 90)
     workers: int = 2
+    # the completion the agent and the sessions use: chosen on session 4's held-out results
+    # (docs/trajectory.md), fixed here so that this run's curve is not picked on itself
+    completion: str = "task_space"
 
     def predictor(self, arch: str) -> PredictorConfig:
         return PredictorConfig(arch=arch, max_epochs=self.max_epochs, seed=self.seed)
@@ -73,7 +81,7 @@ def run_trajectory_stage(dataset: Dataset, test_idx: np.ndarray, config: Traject
     study = CompletionStudy(_spread(test_idx, config.executed_episodes), config.executed_pct,
                             config.seed)
     completion, rows = run_completions(dataset, train_idx, methods, study, beliefs,
-                                       config.workers, progress)
+                                       config.completion, config.workers, progress)
     default = completion["default_method"]
     save_predictor(methods[default], work / "completion_model")
     source = (f"closed-loop completions of {completion['episodes']} held-out episodes by "
@@ -111,8 +119,10 @@ def plot_completion_failures(completion: dict[str, Any], target: Path) -> None:
             x = np.asarray(table["observation_pct"])
             y = np.asarray(table["failure_rate"])
             ci = np.asarray(table["ci95"])
-            style = {"linestyle": "--", "color": "black"} if name == SECOND_HUMAN else {}
-            label = "second human (floor)" if name == SECOND_HUMAN else name
+            style = {SECOND_HUMAN: {"linestyle": "--", "color": "black"},
+                     PEN_LIFTED: {"linestyle": ":", "color": "grey"}}.get(name, {})
+            label = {SECOND_HUMAN: "second human (floor)",
+                     PEN_LIFTED: "pen lifted at the hand-over"}.get(name, name)
             if name == completion["default_method"]:
                 label += " (default)"
             ax.plot(x, y, marker="o", label=label, **style)

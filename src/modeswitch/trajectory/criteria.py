@@ -37,7 +37,7 @@ import numpy as np
 from modeswitch.errors import ModeswitchError
 from modeswitch.trajectory.ink import Ink, letter_shape, shape_distance
 
-CRITERIA = ("task", "strict")
+MIN_PLACEMENT_LETTERS = 5
 
 
 @dataclass(frozen=True)
@@ -97,6 +97,9 @@ class LetterJudge:
                 shapes.append(s)
                 kept.append(str(label))
                 centres.append(ink.points.mean(axis=0))
+        if not shapes:
+            raise ModeswitchError("the task criterion needs genuine letters with ink to fit on; "
+                                  "got none")
         self.labels_ = np.asarray(kept)
         self.classes_ = tuple(sorted(set(kept)))
         need = self.criterion.shape_neighbours + 1
@@ -111,8 +114,11 @@ class LetterJudge:
         centres_arr = np.asarray(centres)
         self.centres_ = {name: centres_arr[self.labels_ == name].mean(axis=0)
                          for name in self.classes_}
-        self.precisions_ = {name: np.linalg.pinv(np.cov(centres_arr[self.labels_ == name].T))
-                            for name in self.classes_}
+        # fewer letters than this cannot estimate a 2-D spread: the place is then not judged
+        self.precisions_ = {
+            name: (np.linalg.inv(np.cov(centres_arr[self.labels_ == name].T))
+                   if np.sum(self.labels_ == name) >= MIN_PLACEMENT_LETTERS else np.zeros((2, 2)))
+            for name in self.classes_}
         level = self.criterion.placement_level
         # chi-square quantile, 2 degrees of freedom: -2 ln(1 - level)
         self.placement_limit_ = float("inf") if level is None else float(-2 * np.log(1 - level))

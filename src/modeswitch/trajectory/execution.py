@@ -203,10 +203,21 @@ def _outcome(predictor: Predictor, episode: Episode, switch: int, label: str, ex
         if not np.isfinite(far) or far > limit:
             raise ModeswitchError(f"the execution left the workspace ({far:.3g} from the "
                                   f"hand-over point > {limit:.3g}, {workspace} letter sizes)")
-    except Exception as exc:  # a failed completion is a failed task, never a crash
+    except (ModeswitchError, ArithmeticError, np.linalg.LinAlgError, _simulator_error()) as exc:
+        # a completion that fails is a failed task, never a crash (a bug still raises)
         failed = _Failed([f"completion failed: {type(exc).__name__}: {exc}"])
         return dict.fromkeys(judges, failed)
     return {name: judge(episode, switch, execution) for name, judge in judges.items()}
+
+
+def _simulator_error() -> type[Exception]:
+    """The physics simulator's own error type (pybullet.error), when it is installed."""
+    try:
+        import pybullet
+
+        return pybullet.error
+    except ImportError:  # pragma: no cover - pybullet is a dependency
+        return ModeswitchError
 
 
 def closed_loop_outcomes(predictor: Predictor, dataset: Dataset, executor: Executor,

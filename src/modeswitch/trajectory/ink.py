@@ -38,7 +38,12 @@ class Ink:
     @classmethod
     def from_path(cls, ee: np.ndarray, down: np.ndarray | None) -> Ink:
         """Ink from a (3, T) pen-tip path; ``down`` None means the pen touches throughout."""
+        if ee is None:
+            raise ModeswitchError("ink needs a pen-tip path; this episode has none (the data "
+                                  "set records no end-effector path ee)")
         ee = np.asarray(ee, dtype=np.float64)
+        if ee.ndim != 2 or ee.shape[0] < 2:
+            raise ModeswitchError(f"a pen-tip path must be shaped (3, T), got {ee.shape}")
         mask = np.ones(ee.shape[1], dtype=bool) if down is None else np.asarray(down, bool)
         return cls(ee[list(PLANE_AXES)], mask)
 

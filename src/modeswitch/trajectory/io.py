@@ -26,6 +26,7 @@ from safetensors.torch import load_file, save_file
 from modeswitch.atomic import write_json
 from modeswitch.errors import ModelFileError, ModeswitchError
 from modeswitch.trajectory.models import build_network
+from modeswitch.trajectory.task_space import JOINT_CHANNELS as TASK_SPACE_JOINTS
 from modeswitch.trajectory.task_space import TaskSpaceCompletion, TaskSpaceConfig
 from modeswitch.trajectory.templates import ClassTemplates
 from modeswitch.trajectory.train import PredictorConfig, TrainingHistory, TrajectoryPredictor
@@ -122,6 +123,10 @@ def _assemble_task_space(path: Path, manifest: dict[str, Any],
                              f"(tips {tips.shape}, {lengths.size} lengths summing to "
                              f"{int(lengths.sum())})")
     classes = tuple(manifest["classes"])
+    missing = [c for c in TASK_SPACE_JOINTS if c not in manifest["input_channels"]]
+    if missing or not isinstance(manifest["config"], dict):
+        raise ModelFileError(f"{path}: a task-space completion needs a settings object and "
+                             f"input channels q1..q7 (missing {missing})")
     if np.any((labels < 0) | (labels >= len(classes))):
         raise ModelFileError(f"{path}: bank labels must index the {len(classes)} classes")
     bounds = np.concatenate([[0], np.cumsum(lengths)])

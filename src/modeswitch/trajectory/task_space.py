@@ -13,8 +13,8 @@ works on the pen path instead:
    the spread it tolerates: the shape residual (``shape_tolerance`` of the letter's size), the
    path length so far (``length_tolerance``), the elapsed-time ratio (``time_tolerance``, log)
    and the scale (``scale_tolerance``, log).
-3. Complete: the best candidate's remainder, scaled by the fitted scale and moved to start at
-   the robot's pen (continuity at the hand-over), with its own pen lifts and presses, at the
+3. Complete: the best candidates' remainders, scaled by the fitted scale and moved to start
+   at the robot's pen (continuity at the hand-over), with their pen lifts and presses, at the
    observed speed: the remaining duration is the candidate's remaining time divided by the
    observed elapsed-time ratio (a nearest-neighbour estimate learned from the training letters).
 4. Execute: the pen targets become joint targets by the testbed's inverse kinematics, solved
@@ -22,7 +22,8 @@ works on the pen path instead:
    and runtime as the joint-space predictors.
 
 The remainders of the best candidates of ``neighbours`` distinct letters are averaged (each
-scaled and moved, on normalised remaining time, its duration the mean of theirs): 5 by default,
+scaled and moved, on normalised remaining time, its duration the mean of theirs, the pen's
+height with the path): 5 by default,
 chosen on an inner split of the training letters (``task`` failure at 10-90 % observed: 0-2.5 %
 with 5, 0-12.5 % with 1). See docs/trajectory.md.
 """
@@ -260,7 +261,9 @@ class TaskSpaceCompletion:
     def _pen_plan(self, observed_tip: np.ndarray, matches: list[_Match], horizon: int
                   ) -> np.ndarray:
         """World pen-tip targets (3, H): each match's remainder, scaled, moved to the robot's
-        pen and resampled to ``horizon`` slots, averaged over the matches."""
+        pen and resampled to ``horizon`` slots, averaged over the matches, the pen's height
+        too: its lifts then fall where the averaged path is between strokes (taking the best
+        match's height instead put the pen down off the averaged stroke: docs/trajectory.md)."""
         plans = []
         for m in matches:
             tip, xy = self.tips_[m.letter], self._smoothed[m.letter]
