@@ -274,10 +274,18 @@ def _run_jobs(jobs: dict[Any, tuple[Any, ...]], workers: int, progress: bool
             bar.update()
     else:
         # spawn, not fork: a forked child of a process that has run torch's thread pool can hang
-        with multiprocessing.get_context("spawn").Pool(min(workers, len(names)),
-                                                       initializer=_one_thread) as pool:
+        pool = multiprocessing.get_context("spawn").Pool(min(workers, len(names)),
+                                                         initializer=_one_thread)
+        try:
             for name, rows in zip(names, pool.imap(_job, [jobs[n] for n in names]), strict=True):
                 out[name] = rows
                 bar.update()
+        except BaseException:
+            pool.terminate()
+            raise
+        else:
+            pool.close()  # a clean exit: terminating a finished pool leaks its semaphores
+        finally:
+            pool.join()
     bar.close()
     return out
