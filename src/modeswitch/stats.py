@@ -1,4 +1,5 @@
-"""Small statistics shared by every stage (no modeswitch imports: any package may use it)."""
+"""Small statistics shared by every stage (it imports only modeswitch.errors, so any package may
+use it)."""
 
 from __future__ import annotations
 
