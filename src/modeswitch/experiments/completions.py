@@ -40,6 +40,7 @@ from modeswitch.trajectory.execution import (
     panda_executor,
     strict_judge,
     task_judge,
+    verdict,
 )
 from modeswitch.trajectory.ink import Ink
 from modeswitch.trajectory.metrics import duration_error
@@ -127,13 +128,9 @@ def _reference_rows(kind: str, dataset: Dataset, study: CompletionStudy,
                      pen_lifted_remainder(episode, switch, dataset.channels, kinematics))
         execution: Execution = execute(episode, switch, remainder, human.channels_)
         rows.append({"episode": i, "observation_pct": pct, "intention": episode.label,
-                     **{name: _row(judge(episode, switch, execution))
+                     **{name: verdict(judge(episode, switch, execution))
                         for name, judge in judges.items()}})
     return rows
-
-
-def _row(check: Any) -> dict[str, Any]:
-    return {"success": bool(check.success), "reasons": list(check.reasons)}
 
 
 def recognised_intentions(beliefs: Sequence[np.ndarray], dataset: Dataset,
@@ -233,9 +230,9 @@ def _with_recognised_intention(right: list[dict[str, Any]],
 def duration_errors(predictor: Any, dataset: Dataset, study: CompletionStudy) -> list[float]:
     """The predictor's remaining-duration error (mean absolute, % of the true remaining time)
     per observation length of the study."""
+    episodes = [dataset.episodes[int(i)] for i in study.episodes]
     out = []
     for pct in study.observation_pct:
-        episodes = [dataset.episodes[int(i)] for i in study.episodes]
         cuts = [prefix_length(e.length, pct / 100) for e in episodes]
         estimated = predictor.estimate_horizon([e.k[:, :c] for e, c in zip(episodes, cuts,
                                                                             strict=True)],

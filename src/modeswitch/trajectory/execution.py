@@ -247,11 +247,15 @@ def closed_loop_outcomes(predictor: Predictor, dataset: Dataset, executor: Execu
             checks = _outcome(predictor, episode, switch, label, executor, judges, channels,
                               oracle_horizon, workspace)
             rows.append({"episode": int(i), "observation_pct": int(pct), "intention": label,
-                         **{name: {"success": bool(c.success), "reasons": list(c.reasons)}
-                            for name, c in checks.items()}})
+                         **{name: verdict(c) for name, c in checks.items()}})
             bar.update()
     bar.close()
     return rows
+
+
+def verdict(check: Any) -> dict[str, Any]:
+    """A check as a JSON-ready row entry: its success and its reasons."""
+    return {"success": bool(check.success), "reasons": list(check.reasons)}
 
 
 def failure_table(rows: Sequence[dict[str, Any]], judge: str) -> dict[str, Any]:
