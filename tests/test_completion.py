@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from modeswitch.completion import (
+    IntentCalibration,
     CompletionModel,
     CompletionParameterError,
     ErrorCurve,
@@ -198,7 +199,7 @@ def test_missing_curve_file(tmp_path):
 
 
 def test_completion_model_by_hand():
-    model = CompletionModel(intent_curve(), trajectory_curve(), eps_f=0.2)
+    model = CompletionModel(intent_curve(), trajectory_curve(), eps_f=0.2, form="paper")
     p_mu = (1 - 1e-5) ** 2 * 0.85
     assert model.teleoperation_success == pytest.approx(p_mu)
     assert model.conventional_success_probability() == pytest.approx(p_mu)
@@ -207,6 +208,37 @@ def test_completion_model_by_hand():
     assert model.autonomous_success(0.7) == pytest.approx(p_sigma)
     assert model.success_probability(0.7, 0.7) == pytest.approx(0.7 * p_mu + 0.3 * p_sigma)
     assert model.success_probability(1.0, 0.3) == pytest.approx(p_mu)
+
+
+def test_corrected_model_by_hand():
+    model = CompletionModel(intent_curve(), trajectory_curve(), eps_f=0.2)
+    p_mu = (1 - 1e-5) ** 2 * 0.85
+    # at x = 0.7: eps_c = 0.068, eps_t = 0.12; a caught wrong intention is a failure too
+    p_sigma = (1 - 0.068) * (1 - 0.12)
+    assert model.autonomous_success(0.7) == pytest.approx(p_sigma)
+    assert model.success_probability(0.7, 0.7) == pytest.approx((1 - 0.7 * (1 - p_mu)) * p_sigma)
+    assert model.success_probability(1.0, 0.3) == pytest.approx(p_mu)
+    assert model.success_probability(0.0, 0.7) == pytest.approx(p_sigma)
+    calibrated = CompletionModel(intent_curve(), trajectory_curve(), eps_f=0.2,
+                                 calibration=IntentCalibration((0.5, 1.0), (0.4, 1.0)))
+    # leading belief 0.75 at the switch: P(right) = 0.7, read off the calibration, not eps_c
+    assert calibrated.autonomous_success(0.7, 0.75) == pytest.approx(0.7 * (1 - 0.12))
+    assert calibrated.autonomous_success(0.7) == pytest.approx(p_sigma)
+
+
+def test_intent_calibration_is_monotone_and_matches_the_hit_rate():
+    rng = np.random.default_rng(0)
+    confidence = rng.uniform(0.5, 1.0, 20_000)
+    truth_right = rng.random(20_000) < confidence ** 3  # overconfident beliefs
+    beliefs = np.stack([confidence, 1 - confidence], axis=1)
+    labels = np.where(truth_right, 0, 1)
+    cal = IntentCalibration.fit(beliefs, labels, bins=20)
+    assert np.all(np.diff(cal.accuracy) >= 0)
+    assert cal(np.array([0.6, 0.8, 0.95])) == pytest.approx([0.6 ** 3, 0.8 ** 3, 0.95 ** 3],
+                                                            abs=0.04)
+    assert IntentCalibration.from_dict(cal.to_dict()) == cal
+    with pytest.raises(CompletionParameterError, match="format"):
+        IntentCalibration.from_dict({"confidence": [0.5]})
 
 
 def test_completion_model_broadcasts_and_stays_a_probability():

@@ -24,7 +24,8 @@ from modeswitch.switching.synthetic import (
 
 MODEL = CompletionModel(
     ErrorCurve("eps_c", np.array(REALISTIC_EPS_C_PCT), np.array(REALISTIC_EPS_C)),
-    ErrorCurve("eps_t", np.array(PAPER_EPS_T_PCT), np.array(PAPER_EPS_T)), eps_f=0.05)
+    ErrorCurve("eps_t", np.array(PAPER_EPS_T_PCT), np.array(PAPER_EPS_T)), eps_f=0.05,
+    form="paper")
 SMALL = DQNConfig(total_steps=24_000, num_envs=16, learning_starts=2_000, buffer_size=20_000,
                   batch_size=64, target_update_interval=100, exploration_fraction=0.5,
                   log_interval=4_000, checkpoint_interval=8_000, seed=0)

@@ -27,16 +27,18 @@ from modeswitch.switching.synthetic import (
 )
 
 
-def flat_model(eps_c: float = 0.0, eps_t: float = 0.02, eps_f: float = 0.0) -> CompletionModel:
+def flat_model(eps_c: float = 0.0, eps_t: float = 0.02, eps_f: float = 0.0,
+               form: str = "paper") -> CompletionModel:
+    """The paper's formulas unless ``form="corrected"`` (tests/test_switching_rules.py)."""
     return CompletionModel(ErrorCurve("eps_c", np.array([0.0, 100.0]), np.array([eps_c, eps_c])),
                            ErrorCurve("eps_t", np.array([0.0, 100.0]), np.array([eps_t, eps_t])),
-                           eps_f)
+                           eps_f, form=form)
 
 
-def realistic_model(eps_f: float = 0.05) -> CompletionModel:
+def realistic_model(eps_f: float = 0.05, form: str = "paper") -> CompletionModel:
     return CompletionModel(
         ErrorCurve("eps_c", np.array(REALISTIC_EPS_C_PCT), np.array(REALISTIC_EPS_C)),
-        ErrorCurve("eps_t", np.array(PAPER_EPS_T_PCT), np.array(PAPER_EPS_T)), eps_f)
+        ErrorCurve("eps_t", np.array(PAPER_EPS_T_PCT), np.array(PAPER_EPS_T)), eps_f, form=form)
 
 
 def constant_episode(z: int, label: int = 0, k: int = 2) -> np.ndarray:
@@ -142,13 +144,13 @@ def test_sampled_outcome_follows_the_episode_draws():
     # Switch at decision 5 (x = 0.6) in both: right intention in episode 0, wrong in episode 1.
     ep, d, last = np.array([0, 1]), np.array([6.0, 6.0]), np.array([5, 15])
     autonomy_decides = np.array([[0.9, 0.0, 0.0], [0.9, 0.0, 0.0]])
-    _, success = arrays.outcome(ep, d, last, last, autonomy_decides)
+    _, success, _ = arrays.outcome(ep, d, last, last, autonomy_decides)
     assert success.tolist() == [True, False]
     caught = np.array([5, -1])  # episode 1 ended teleoperated after a detection fallback
-    _, success = arrays.outcome(ep, d, caught, last, autonomy_decides)
+    _, success, _ = arrays.outcome(ep, d, caught, last, autonomy_decides)
     assert success.tolist() == [True, True]
     tele_fails = np.array([[0.1, 0.99, 0.0], [0.1, 0.99, 0.0]])
-    _, success = arrays.outcome(ep, d, last, last, tele_fails)
+    _, success, _ = arrays.outcome(ep, d, last, last, tele_fails)
     assert success.tolist() == [False, False]
 
 

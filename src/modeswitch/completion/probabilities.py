@@ -4,6 +4,14 @@
     P_sigma = ((1 - eps_c) + eps_c (1 - eps_f)) (1 - eps_t)       autonomous
     P_o     = P_t P_mu + P_a P_sigma,   P_a = 1 - P_t
 
+and the corrected forms this project uses by default (docs/switching.md, "The outcome"):
+
+    P_sigma = P_right (1 - eps_t)              a wrong intention fails, caught or not: the
+                                               robot has already drawn part of another letter
+    P_o     = (1 - P_t (1 - P_mu)) P_sigma     the task needs both parts: no operator or
+                                               network failure while teleoperated, and a
+                                               completion that finishes the letter
+
 All functions broadcast their arguments like numpy ufuncs and reject values outside [0, 1].
 """
 
@@ -50,6 +58,25 @@ def overall_success(
     mu = unit_interval("p_mu", p_mu)
     sigma = unit_interval("p_sigma", p_sigma)
     return scalar_or_array(pt * mu + (1.0 - pt) * sigma)
+
+
+def corrected_autonomous_success(p_right: ArrayLike, eps_t: ArrayLike
+                                 ) -> np.ndarray | np.float64:
+    """P_sigma when only a right intention can finish the task: P_right (1 - eps_t)."""
+    right = unit_interval("p_right", p_right)
+    t = unit_interval("eps_t", eps_t)
+    return scalar_or_array(right * (1.0 - t))
+
+
+def serial_success(p_tele: ArrayLike, p_mu: ArrayLike, p_sigma: ArrayLike
+                   ) -> np.ndarray | np.float64:
+    """P_o = (1 - P_t (1 - P_mu)) P_sigma: an operator or network failure during the
+    teleoperated share P_t fails the task, and so does a failed autonomous completion. Never
+    switching, or falling back for good (P_t = 1: no autonomous part), is P_mu."""
+    pt = unit_interval("p_tele", p_tele)
+    mu = unit_interval("p_mu", p_mu)
+    sigma = unit_interval("p_sigma", p_sigma)
+    return scalar_or_array((1.0 - pt * (1.0 - mu)) * np.where(pt < 1.0, sigma, 1.0))
 
 
 def error_detection_failure_rate(

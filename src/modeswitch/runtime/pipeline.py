@@ -32,8 +32,7 @@ import numpy as np
 
 from modeswitch.errors import ModeswitchError
 from modeswitch.runtime.network import PacketChannel
-
-TELE, AUTO = 0, 1
+from modeswitch.switching.rules import AUTO, TELE, SwitchRules
 # Franka Emika Panda joint velocity limits, rad/s (datasheet).
 PANDA_JOINT_VELOCITY_LIMITS = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)
 LOST_PACKET_POLICIES = ("hold", "extrapolate")
@@ -141,6 +140,12 @@ class RuntimeConfig:
         object.__setattr__(self, "joint_velocity_limits", tuple(float(v) for v in limits))
 
     @property
+    def rules(self) -> SwitchRules:
+        """The switching rules the training environment applies (``switching.rules``)."""
+        return SwitchRules(self.reference_length, self.time_feature, self.max_time_feature,
+                           self.error_detection, self.detection_margin, self.decision_interval)
+
+    @property
     def stall_budget(self) -> float:
         return self.slot_period_s if self.stall_budget_s is None else float(self.stall_budget_s)
 
@@ -192,6 +197,7 @@ class OperatorSide:
         self.recogniser, self.policy = recogniser, policy
         self.n, self.n_channels, self.n_classes = int(n_sessions), int(n_channels), int(n_classes)
         self.config = config or RuntimeConfig()
+        self.rules = self.config.rules
         self.events: list[RuntimeEvent] = []
         self.reset()
 
@@ -226,9 +232,8 @@ class OperatorSide:
         failsafe = active & ~valid
         beliefs, ok = self._recognise(k, active)
         failsafe |= active & ~ok
-        if self.config.error_detection:
-            self._detect_errors(beliefs, active & ok & (mode_now == AUTO))
-        deciding = self.slot % self.config.decision_interval == 0
+        self._detect_errors(beliefs, active & ok & (mode_now == AUTO))
+        deciding = bool(self.rules.is_decision(self.slot))
         actions = self._decide(beliefs, active & ok & valid & deciding)
         failsafe |= active & (actions < 0)
         self._apply(actions, beliefs, active & ~failsafe)
@@ -291,10 +296,7 @@ class OperatorSide:
     def _detect_errors(self, beliefs: np.ndarray, auto: np.ndarray) -> None:
         if self.slot == 0 or not auto.any():
             return
-        rows = np.flatnonzero(auto)
-        lead = beliefs[rows].max(axis=1)
-        held = beliefs[rows, self.intention[rows]]
-        for i in rows[lead - held > self.config.detection_margin]:
+        for i in np.flatnonzero(self.rules.detection_fires(beliefs, self.intention, auto)):
             self.log(int(i), "detection_fallback",
                      f"belief moved from intention {int(self.intention[i])} to "
                      f"{int(np.argmax(beliefs[i]))}")
@@ -302,11 +304,8 @@ class OperatorSide:
             self.intention[i] = -1
 
     def observation(self, beliefs: np.ndarray) -> np.ndarray:
-        t = np.float32(self.slot + 1)
-        if self.config.time_feature == "mean_fraction":
-            t = np.float32(min(t / self.config.reference_length, self.config.max_time_feature))
-        rest = np.stack([np.full(self.n, t, dtype=np.float32), self.mode.astype(np.float32)], 1)
-        return np.concatenate([beliefs, rest], axis=1)
+        """S(t) for every session (``SwitchRules.observation``)."""
+        return self.rules.observation(beliefs, self.slot + 1, self.mode)
 
     def _decide(self, beliefs: np.ndarray, asking: np.ndarray) -> np.ndarray:
         """Actions 0/1, -1 where the policy failed for that session."""

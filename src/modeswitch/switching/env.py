@@ -24,10 +24,10 @@ from numpy.typing import ArrayLike
 
 from modeswitch.errors import ModeswitchError
 from modeswitch.switching.episodes import EpisodeTable
+from modeswitch.switching.rules import AUTO, TELE, TIME_FEATURES, SwitchRules
 
-TELE, AUTO = 0, 1
 OUTCOMES = ("analytic", "sampled")
-TIME_FEATURES = ("mean_fraction", "slots")
+REWARDS = ("paper", "constrained")
 NETWORK_ERRORS = ("task", "packet")
 EPISODE_ORDERS = ("random", "sequential")
 N_UNIFORMS = 3  # per episode: which regime decides the outcome, tele draw, completion draw
@@ -39,10 +39,18 @@ class CompletionLike(Protocol):
     rho: float
     eps_d: float
     eps_q: float
+    form: str
+
+    @property
+    def teleoperation_success(self) -> float: ...
 
     def eps_t(self, observation_fraction: ArrayLike) -> Any: ...
 
-    def success_probability(self, p_tele: ArrayLike, switch_fraction: ArrayLike) -> Any: ...
+    def autonomous_success(self, switch_fraction: ArrayLike,
+                           confidence: ArrayLike | None = None) -> Any: ...
+
+    def success_probability(self, p_tele: ArrayLike, switch_fraction: ArrayLike,
+                            confidence: ArrayLike | None = None) -> Any: ...
 
 
 @dataclass(frozen=True)
@@ -50,6 +58,10 @@ class EnvConfig:
     """Environment options; defaults follow the paper where it says something."""
 
     psi: float = 0.85
+    # "paper": 1 per autonomous slot (times slot_reward) and the bonus when the outcome says
+    # the task completed; "constrained": the slot rewards only, with the episode's task success
+    # in info["task_success"] for a learner that keeps mean task success >= psi (dqn.py).
+    reward: str = "paper"
     outcome: str = "analytic"
     slot_reward: float = 1.0
     bonus_scale: float = 100.0
@@ -69,6 +81,7 @@ class EnvConfig:
     observe_switch: bool = False
 
     def __post_init__(self) -> None:
+        _check_choice("reward", self.reward, REWARDS)
         _check_choice("outcome", self.outcome, OUTCOMES)
         _check_choice("time_feature", self.time_feature, TIME_FEATURES)
         _check_choice("network_errors", self.network_errors, NETWORK_ERRORS)
@@ -123,11 +136,18 @@ class EnvArrays:
         self.n_classes = table.n_classes
         self.argmax = np.argmax(self.beliefs, axis=1)
         self.reference_length = float(config.reference_length or table.mean_length)
+        self.rules = SwitchRules(self.reference_length, config.time_feature,
+                                 config.max_time_feature, config.error_detection,
+                                 config.detection_margin, config.decision_interval)
         episode_of_slot = np.repeat(np.arange(table.n_episodes), self.lengths)
         slot = np.arange(self.beliefs.shape[0]) - self.offsets[episode_of_slot]
         self.switch_fraction = (slot + 1) / self.lengths[episode_of_slot]
-        self.p_mu = float(completion.success_probability(1.0, 1.0))
-        self.p_sigma_at = np.asarray(completion.success_probability(0.0, self.switch_fraction),
+        self.completion = completion
+        self.form = getattr(completion, "form", "paper")
+        self.confidence = self.beliefs.max(axis=1).astype(np.float64)
+        self.p_mu = float(completion.teleoperation_success)
+        self.p_sigma_at = np.asarray(completion.autonomous_success(self.switch_fraction,
+                                                                   self.confidence),
                                      dtype=np.float64)
         self.completion_fail_at = np.asarray(completion.eps_t(self.switch_fraction),
                                              dtype=np.float64)
@@ -145,11 +165,8 @@ class EnvArrays:
         return np.where(col >= 0, ok, False)
 
     def time_feature(self, t: np.ndarray) -> np.ndarray:
-        """T for decision indices t: t+1 slots observed, in slots or in mean task lengths."""
-        if self.config.time_feature == "slots":
-            return (t + 1).astype(np.float32)
-        return np.minimum((t + 1) / self.reference_length,
-                          self.config.max_time_feature).astype(np.float32)
+        """T for decision indices t: t+1 slots observed (``SwitchRules.time``)."""
+        return self.rules.time(np.asarray(t) + 1)
 
     def observation(self, episode: np.ndarray, t: np.ndarray, mode: np.ndarray,
                     anchor: np.ndarray | None = None) -> np.ndarray:
@@ -157,8 +174,7 @@ class EnvArrays:
         switch, from the flat indices ``anchor``, -1 for none) for arrays of episodes, decision
         indices and modes."""
         j = self.offsets[episode] + t
-        columns = [self.beliefs[j], self.time_feature(t)[:, None],
-                   mode[:, None].astype(np.float32)]
+        columns = [self.rules.observation(self.beliefs[j], t + 1, mode)]
         if self.config.observe_switch:
             anchor = np.full(t.shape, -1) if anchor is None else anchor
             judged = self.time_feature(np.maximum(anchor - self.offsets[episode], 0))
@@ -174,41 +190,71 @@ class EnvArrays:
         return gym.spaces.Box(np.zeros_like(high), high, dtype=np.float32)
 
     def outcome(self, episode: np.ndarray, d: np.ndarray, anchor: np.ndarray,
-                last_switch: np.ndarray, uniforms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """P_o (analytic) and success (sampled) at the end of episodes, vectorised.
+                last_switch: np.ndarray, uniforms: np.ndarray,
+                wrong_switches: np.ndarray | None = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """P_o (analytic), success (sampled) and task success at the end of episodes.
 
         d tele slots; ``anchor`` the flat index of the first switch to autonomy since the last
         error-detection fallback (-1 when the episode ended teleoperated after a fallback, or
         never switched); ``last_switch`` the last switch to autonomy (-1: never);
-        ``uniforms`` (n, 3) the episode's pre-drawn U(0, 1) numbers.
+        ``uniforms`` (n, 3) the episode's pre-drawn U(0, 1) numbers; ``wrong_switches`` how
+        many switches went to a wrong intention.
+
+        P_o is the completion model's at the judged switch (with the leading belief there as
+        the confidence), knowing nothing of this episode's outcome. Task success is what a
+        closed-loop session of this episode succeeds with, in expectation over the operator's
+        and the network's draws: with the corrected model zero after any wrong switch (its ink
+        stays on the paper, docs/switching.md), else the teleoperated part's success times the
+        completion's (measured per episode when the table has it, else 1 - eps_t(x)). Success
+        is one draw of it (the paper form keeps its own: a caught wrong switch is a success).
         """
         z = self.lengths[episode].astype(np.float64)
         p_tele = d / z
         switched = last_switch >= 0
-        by_fallback = switched & (anchor < 0)
-        js = np.where(anchor >= 0, anchor, np.maximum(last_switch, 0))
-        p_sigma = np.where(switched, self.p_sigma_at[js], 0.0)
-        p_o = np.where(switched, p_tele * self.p_mu + (1.0 - p_tele) * p_sigma, self.p_mu)
+        js = self.judged_switch(anchor, last_switch)
+        jc = np.maximum(js, 0)
+        p_o = np.where(switched, self.completion.success_probability(
+            p_tele, self.switch_fraction[jc], self.confidence[jc]), self.p_mu)
         if self.config.network_errors == "packet":
             tele_success = self.rho * self.link_success ** d
         else:
             tele_success = np.full(d.shape, self.p_mu)
-        tele_ok = uniforms[:, 1] < tele_success
         if self.completion_ok_at is not None:
-            completed = self.completion_ok_at[js]
+            completes = self.completion_ok_at[jc].astype(np.float64)
         else:
-            completed = uniforms[:, 2] >= self.completion_fail_at[js]
-        right = self.argmax[js] == self.labels[episode]
-        auto_ok = by_fallback | (right & completed)
-        tele_decides = uniforms[:, 0] < p_tele
-        success = np.where(switched & ~tele_decides, auto_ok, tele_ok)
-        return p_o, success
+            completes = 1.0 - self.completion_fail_at[jc]
+        right = self.argmax[jc] == self.labels[episode]
+        if self.form == "paper":
+            return (p_o, *self._paper_outcome(switched & (anchor < 0), switched, right, p_tele,
+                                              tele_success, completes, uniforms))
+        wrong = (np.zeros(d.shape, dtype=bool) if wrong_switches is None
+                 else np.asarray(wrong_switches) > 0)
+        autonomous = np.where(switched & (anchor >= 0), completes, 1.0)
+        task = np.where(wrong, 0.0, (1.0 - p_tele * (1.0 - tele_success)) * autonomous)
+        task = np.where(switched, task, tele_success)
+        return p_o, uniforms[:, 0] < task, task
+
+    @staticmethod
+    def _paper_outcome(by_fallback: np.ndarray, switched: np.ndarray, right: np.ndarray,
+                       p_tele: np.ndarray, tele_success: np.ndarray, completes: np.ndarray,
+                       uniforms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The paper's regimes: teleoperation decides with probability P_t, else autonomy,
+        where a caught wrong intention counts as completed."""
+        auto_p = np.where(by_fallback, 1.0, right * completes)
+        task = np.where(switched, p_tele * tele_success + (1.0 - p_tele) * auto_p, tele_success)
+        tele_ok = uniforms[:, 1] < tele_success
+        auto_ok = by_fallback | (right & (uniforms[:, 2] >= 1.0 - completes))
+        success = np.where(switched & ~(uniforms[:, 0] < p_tele), auto_ok, tele_ok)
+        return success, task
 
     def judged_switch(self, anchor: np.ndarray, last_switch: np.ndarray) -> np.ndarray:
         return np.where(anchor >= 0, anchor, last_switch)
 
     def bonus(self, episode: np.ndarray, d: np.ndarray, p_o: np.ndarray, success: np.ndarray
               ) -> np.ndarray:
+        if self.config.reward == "constrained":
+            return np.zeros(episode.shape)
         z = self.lengths[episode].astype(np.float64)
         earned = p_o > self.config.psi if self.config.outcome == "analytic" else success
         return np.where(earned, self.config.bonus_scale * (z - d) / z, -self.config.miss_penalty)
@@ -306,8 +352,9 @@ class ModeSwitchEnv(gym.Env):
         self._wrong_switches += self._intention != int(self.arrays.labels[self._episode])
 
     def _detect_error(self, j: int) -> None:
-        belief = self.arrays.beliefs[j]
-        if belief[self.arrays.argmax[j]] - belief[self._intention] > self.config.detection_margin:
+        fires = self.arrays.rules.detection_fires(self.arrays.beliefs[j][None, :],
+                                                  np.array([self._intention]), np.array([True]))
+        if fires[0]:
             self._mode = TELE
             self._fallbacks += 1
             self._anchor = -1
@@ -316,8 +363,9 @@ class ModeSwitchEnv(gym.Env):
     def _finish(self, info: dict[str, Any]) -> float:
         ep = np.array([self._episode])
         d = np.array([float(self._d)])
-        p_o, success = self.arrays.outcome(ep, d, np.array([self._anchor]),
-                                           np.array([self._last_switch]), self._uniforms[None, :])
+        p_o, success, task = self.arrays.outcome(
+            ep, d, np.array([self._anchor]), np.array([self._last_switch]),
+            self._uniforms[None, :], np.array([self._wrong_switches]))
         bonus = float(self.arrays.bonus(ep, d, p_o, success)[0])
         last = self._anchor if self._anchor >= 0 else self._last_switch
         info.update(episode_summary(
@@ -325,7 +373,8 @@ class ModeSwitchEnv(gym.Env):
             fallbacks=self._fallbacks, p_o=float(p_o[0]), success=bool(success[0]),
             final_mode=self._mode,
             switch_fraction=float(self.arrays.switch_fraction[last]) if last >= 0 else 1.0,
-            wrong_switches=self._wrong_switches, caught=self._caught, bonus=bonus))
+            wrong_switches=self._wrong_switches, caught=self._caught, bonus=bonus,
+            task_success=float(task[0])))
         return bonus
 
     def _obs(self) -> np.ndarray:
@@ -335,9 +384,10 @@ class ModeSwitchEnv(gym.Env):
 
 def episode_summary(*, episode: int, d: int, z: int, switches: int, fallbacks: int, p_o: float,
                     success: bool, final_mode: int, switch_fraction: float, wrong_switches: int,
-                    caught: int, bonus: float) -> dict[str, Any]:
+                    caught: int, bonus: float, task_success: float) -> dict[str, Any]:
     """The info a finished episode reports (the vector env reports the same keys as arrays)."""
     return {"episode": episode, "d": d, "Z": z, "load_reduction": 1.0 - d / z,
             "switches": switches, "fallbacks": fallbacks, "P_o": p_o, "success": success,
             "final_mode": final_mode, "switch_fraction": switch_fraction,
-            "wrong_switches": wrong_switches, "caught_wrong_switches": caught, "bonus": bonus}
+            "wrong_switches": wrong_switches, "caught_wrong_switches": caught, "bonus": bonus,
+            "task_success": task_success}

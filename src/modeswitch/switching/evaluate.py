@@ -20,7 +20,7 @@ from modeswitch.switching.vector_env import ModeSwitchVectorEnv
 Policy = Callable[[np.ndarray], np.ndarray]
 SUMMARY_KEYS = ("episode", "d", "Z", "load_reduction", "switches", "fallbacks", "P_o", "success",
                 "final_mode", "switch_fraction", "wrong_switches", "caught_wrong_switches",
-                "bonus")
+                "bonus", "task_success")
 
 
 def rollout(policy: Policy, table: EpisodeTable, completion: CompletionLike,

@@ -134,11 +134,8 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
         self.wrong_switches += on & (guess != label)
 
     def _detect_errors(self, j: np.ndarray, label: np.ndarray, skip: np.ndarray) -> None:
-        ar = self.arrays
-        live = (self.mode == AUTO) & ~skip
-        lead = ar.beliefs[j, ar.argmax[j]]
-        own = ar.beliefs[j, np.maximum(self.intention, 0)]
-        fire = live & (lead - own > self.config.detection_margin)
+        fire = self.arrays.rules.detection_fires(self.arrays.beliefs[j], self.intention,
+                                                 (self.mode == AUTO) & ~skip)
         self.mode[fire] = TELE
         self.fallbacks += fire
         self.anchor[fire] = -1
@@ -148,8 +145,8 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
         ar = self.arrays
         ep, d = self.episode[done], self.d[done].astype(np.float64)
         last = ar.judged_switch(self.anchor[done], self.last_switch[done])
-        p_o, success = ar.outcome(ep, d, self.anchor[done], self.last_switch[done],
-                                  self.uniforms[done])
+        p_o, success, task = ar.outcome(ep, d, self.anchor[done], self.last_switch[done],
+                                        self.uniforms[done], self.wrong_switches[done])
         bonus = ar.bonus(ep, d, p_o, success)
         z = ar.lengths[ep]
         columns = {
@@ -158,7 +155,7 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
             "success": success, "final_mode": self.mode[done],
             "switch_fraction": np.where(last >= 0, ar.switch_fraction[np.maximum(last, 0)], 1.0),
             "wrong_switches": self.wrong_switches[done],
-            "caught_wrong_switches": self.caught[done], "bonus": bonus,
+            "caught_wrong_switches": self.caught[done], "bonus": bonus, "task_success": task,
         }
         for key, values in columns.items():
             full = np.zeros(self.num_envs, dtype=np.asarray(values).dtype)

@@ -1,0 +1,100 @@
+"""The switching rules, written once: what the agent observes, when it decides, when error
+detection falls back, and which switch an episode is judged by.
+
+The training environments (``ModeSwitchEnv``, ``ModeSwitchVectorEnv``), the runtime's operator
+side (``runtime.pipeline.OperatorSide``) and the sessions' analytic P_o all call these, so a
+policy meets in deployment exactly the problem it was trained on (tested slot by slot in
+tests/test_switching_rules.py).
+
+Timing, in slots: after observing slots 0..t the belief is L(t); when the mode of slot t is
+autonomous, error detection reads L(t) first; then, on a decision slot (t a multiple of
+``decision_interval``), the policy sees S(t) = [L(t), T(t), M(t)] and its action (0 stay,
+1 toggle) sets the mode of slot t+1. Switching on, the robot takes argmax L(t) as the intention.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from modeswitch.errors import ModeswitchError
+
+TELE, AUTO = 0, 1
+TIME_FEATURES = ("mean_fraction", "slots")
+# Runtime events after which control is back with the operator and the judged switch restarts.
+FALLBACK_EVENTS = ("detection_fallback", "bad_input", "model_error", "stall", "prediction_error")
+
+
+@dataclass(frozen=True)
+class SwitchRules:
+    """reference_length: slots that T(t) = (t + 1) / reference_length is relative to
+    (``time_feature="slots"``: T(t) = t + 1), capped at ``max_time_feature``; error detection
+    falls back when the leading belief beats the switched-on intention's by more than
+    ``detection_margin``."""
+
+    reference_length: float
+    time_feature: str = "mean_fraction"
+    max_time_feature: float = 3.0
+    error_detection: bool = True
+    detection_margin: float = 0.0
+    decision_interval: int = 1
+
+    def __post_init__(self) -> None:
+        if self.time_feature not in TIME_FEATURES:
+            raise ModeswitchError(f"time_feature must be one of {list(TIME_FEATURES)}, got "
+                                  f"{self.time_feature!r}")
+        if not (np.isfinite(self.reference_length) and self.reference_length > 0):
+            raise ModeswitchError(f"reference_length must be > 0, got {self.reference_length!r}")
+        if not self.max_time_feature > 0:
+            raise ModeswitchError(f"max_time_feature must be > 0, got {self.max_time_feature!r}")
+        if not 0.0 <= self.detection_margin < 1.0:
+            raise ModeswitchError(f"detection_margin must be in [0, 1), got "
+                                  f"{self.detection_margin!r}")
+        if not (isinstance(self.decision_interval, int) and self.decision_interval >= 1):
+            raise ModeswitchError(f"decision_interval must be an integer >= 1, got "
+                                  f"{self.decision_interval!r}")
+
+    def time(self, observed_slots: np.ndarray | int) -> np.ndarray:
+        """T for ``observed_slots`` = t + 1 slots seen so far."""
+        seen = np.asarray(observed_slots, dtype=np.float64)
+        if self.time_feature == "slots":
+            return seen.astype(np.float32)
+        return np.minimum(seen / self.reference_length, self.max_time_feature).astype(np.float32)
+
+    def observation(self, beliefs: np.ndarray, observed_slots: np.ndarray | int,
+                    mode: np.ndarray) -> np.ndarray:
+        """Rows S(t) = [L(t) (K), T(t), M(t)] for a batch: beliefs (n, K), modes (n,)."""
+        n = beliefs.shape[0]
+        t = np.broadcast_to(self.time(observed_slots), (n,))
+        return np.concatenate([np.asarray(beliefs, dtype=np.float32), t[:, None],
+                               np.asarray(mode, dtype=np.float32).reshape(n, 1)], axis=1)
+
+    def is_decision(self, slot: np.ndarray | int) -> np.ndarray:
+        return np.asarray(slot) % self.decision_interval == 0
+
+    def detection_fires(self, beliefs: np.ndarray, intention: np.ndarray,
+                        autonomous: np.ndarray) -> np.ndarray:
+        """Where autonomous mode on ``intention`` must fall back given beliefs (n, K)."""
+        if not self.error_detection:
+            return np.zeros(beliefs.shape[0], dtype=bool)
+        rows = np.arange(beliefs.shape[0])
+        held = beliefs[rows, np.maximum(intention, 0)]
+        return np.asarray(autonomous, dtype=bool) & (beliefs.max(axis=1) - held >
+                                                     self.detection_margin)
+
+
+def judged_switch(events: Iterable[tuple[int, str]]) -> int:
+    """The slot of the switch an episode is judged by, from its (slot, kind) events in order:
+    the first switch to autonomy since the last fallback to the operator, else the last switch;
+    -1 when it never switched. The training environment keeps the same anchor as it steps."""
+    anchor, last = -1, -1
+    for slot, kind in events:
+        if kind == "switch":
+            last = slot
+            if anchor < 0:
+                anchor = slot
+        elif kind in FALLBACK_EVENTS:
+            anchor = -1
+    return anchor if anchor >= 0 else last
