@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from modeswitch.completion import (
-    IntentCalibration,
     CompletionModel,
     CompletionParameterError,
     ErrorCurve,
+    IntentCalibration,
     autonomous_success,
     error_detection_failure_rate,
     overall_success,

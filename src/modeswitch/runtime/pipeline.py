@@ -33,6 +33,7 @@ import numpy as np
 from modeswitch.errors import ModeswitchError
 from modeswitch.runtime.network import PacketChannel
 from modeswitch.switching.rules import AUTO, TELE, SwitchRules
+
 # Franka Emika Panda joint velocity limits, rad/s (datasheet).
 PANDA_JOINT_VELOCITY_LIMITS = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)
 LOST_PACKET_POLICIES = ("hold", "extrapolate")
