@@ -12,9 +12,9 @@ from typing import Any
 import numpy as np
 
 from modeswitch.atomic import write_bytes, write_json
-from modeswitch.completion import CompletionModel, ErrorCurve
+from modeswitch.completion import FORMS, CompletionModel, ErrorCurve
 from modeswitch.errors import ModeswitchError
-from modeswitch.switching import EnvConfig, EpisodeTable
+from modeswitch.switching import EnvConfig, EpisodeTable, recipe
 from modeswitch.switching.baselines import (
     ThresholdPolicy,
     conventional_policy,
@@ -22,11 +22,8 @@ from modeswitch.switching.baselines import (
     oracle_results,
 )
 from modeswitch.switching.dqn import DQNConfig, load_agent, save_agent, train
-from modeswitch.switching.evaluate import (
-    detection_failure_rate,
-    evaluate_policies,
-    trace_episode,
-)
+from modeswitch.switching.env import REWARDS
+from modeswitch.switching.evaluate import evaluate_policies, trace_episode
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -61,7 +58,6 @@ def _register_train(sub: argparse._SubParsersAction) -> None:
     src.add_argument("--eps-t", type=Path, help="eps_t curve JSON")
     src.add_argument("--data", type=Path, help="data set NPZ (with --intent)")
     src.add_argument("--intent", type=Path, help="intention recogniser model")
-    src.add_argument("--trajectory", type=Path, help="trajectory predictor model")
     p.add_argument("--out", required=True, type=Path, help="agent folder to write")
     p.add_argument("--eps-f", type=float, help="error-detection failure probability (default: "
                    "measured on the training split)")
@@ -69,11 +65,17 @@ def _register_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--eps-d", type=float, default=1e-5)
     p.add_argument("--eps-q", type=float, default=1e-5)
     p.add_argument("--psi", type=float, default=0.85)
-    p.add_argument("--outcome", choices=("analytic", "sampled"), default="analytic")
-    p.add_argument("--slot-reward", type=float, default=1.0)
+    p.add_argument("--reward", choices=REWARDS, default="constrained",
+                   help="constrained: mean task success >= psi (Lagrangian); paper: the paper's")
+    p.add_argument("--form", choices=FORMS, default="corrected",
+                   help="completion model: corrected (a wrong intention fails) or the paper's")
+    p.add_argument("--outcome", choices=("analytic", "sampled"), default="analytic",
+                   help="what earns the paper reward's bonus")
+    p.add_argument("--slot-reward", type=float,
+                   help="reward per autonomous slot (default: the recipe's, switching/recipe.py)")
     p.add_argument("--detection-margin", type=float, default=0.0)
     p.add_argument("--steps", type=int, default=DQNConfig.total_steps)
-    p.add_argument("--num-envs", type=int, default=DQNConfig.num_envs)
+    p.add_argument("--num-envs", type=int, help="parallel environments (default: the recipe's)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--test-fraction", type=float, default=0.2)
     p.add_argument("--no-resume", action="store_true")
@@ -104,8 +106,8 @@ def _curves(args: argparse.Namespace, train_table: EpisodeTable) -> tuple[ErrorC
     from modeswitch.switching.synthetic import measured_belief_error
 
     if args.eps_t is None:
-        raise ModeswitchError("--eps-t JSON is required (the trajectory stage's eps_t curve; "
-                              "loading it from --trajectory is not wired yet)")
+        raise ModeswitchError("--eps-t JSON is required (the trajectory stage's eps_t curve, "
+                              "eps_t_executed.json for the closed-loop one)")
     eps_t = ErrorCurve.load(args.eps_t)
     if args.eps_c is not None:
         return ErrorCurve.load(args.eps_c), eps_t
@@ -119,22 +121,24 @@ def cmd_train(args: argparse.Namespace) -> int:
     table, sources = _load_inputs(args)
     train_table, _ = table.split(args.test_fraction, args.seed)
     eps_c, eps_t = _curves(args, train_table)
-    eps_f = args.eps_f
-    if eps_f is None:
-        measured = detection_failure_rate(train_table, args.detection_margin)
-        eps_f = 0.0 if np.isnan(measured) else measured
-    model = CompletionModel(eps_c, eps_t, eps_f, rho=args.rho, eps_d=args.eps_d, eps_q=args.eps_q)
-    env_config = EnvConfig(psi=args.psi, outcome=args.outcome, slot_reward=args.slot_reward,
-                           detection_margin=args.detection_margin,
-                           reference_length=train_table.mean_length)
-    config = DQNConfig(total_steps=args.steps, num_envs=args.num_envs, seed=args.seed)
+    options = {"psi": args.psi, "outcome": args.outcome, "detection_margin": args.detection_margin}
+    if args.slot_reward is not None:
+        options["slot_reward"] = args.slot_reward
+    env_config = recipe.env_config(train_table, args.reward, **options)
+    model = recipe.completion_model(eps_c, eps_t, train_table,
+                                    detection_margin=args.detection_margin, rho=args.rho,
+                                    eps_d=args.eps_d, eps_q=args.eps_q, form=args.form,
+                                    eps_f=args.eps_f)
+    eps_f = model.eps_f
+    sizes = {"num_envs": args.num_envs} if args.num_envs is not None else {}
+    config = DQNConfig(**recipe.dqn_overrides(env_config, total_steps=args.steps, seed=args.seed,
+                                              **sizes))
     policy, log = train(config, train_table, model, env_config, out_dir=args.out,
                         resume=not args.no_resume, eval_table=None, progress=not args.quiet)
     fit = fit_threshold(train_table, model, env_config, seed=args.seed)
     extra = {
         "inputs": sources, "split": {"test_fraction": args.test_fraction, "seed": args.seed},
-        "completion": {"eps_c": eps_c.to_dict(), "eps_t": eps_t.to_dict(), "eps_f": eps_f,
-                       "rho": args.rho, "eps_d": args.eps_d, "eps_q": args.eps_q},
+        "completion": model.describe(),
         "threshold": {"tau": fit.tau, "min_time": fit.min_time, "feasible": fit.feasible,
                       "train_comm_load_reduction": fit.comm_load_reduction,
                       "train_task_completion": fit.task_completion},
@@ -179,9 +183,7 @@ def _agent_context(agent: Path, beliefs: Path | None):
         test_table = table.subset(np.asarray(split["test_episodes"], dtype=np.int64))
     else:
         _, test_table = table.split(split["test_fraction"], split["seed"])
-    c = meta["completion"]
-    model = CompletionModel(ErrorCurve.from_dict(c["eps_c"]), ErrorCurve.from_dict(c["eps_t"]),
-                            c["eps_f"], rho=c["rho"], eps_d=c["eps_d"], eps_q=c["eps_q"])
+    model = CompletionModel.from_description(meta["completion"])
     env_config = EnvConfig.from_dict(meta["env"])
     return policy, meta, test_table, model, env_config
 

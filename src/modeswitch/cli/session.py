@@ -107,10 +107,9 @@ def _completion(meta: dict[str, Any]) -> Any:
     c = meta.get("completion")
     if not isinstance(c, dict):
         return None
-    from modeswitch.completion import CompletionModel, ErrorCurve
+    from modeswitch.completion import CompletionModel
 
-    return CompletionModel(ErrorCurve.from_dict(c["eps_c"]), ErrorCurve.from_dict(c["eps_t"]),
-                           c["eps_f"], rho=c.get("rho", 0.85))
+    return CompletionModel.from_description({"rho": 0.85, "eps_d": 1e-5, "eps_q": 1e-5, **c})
 
 
 def _threshold(meta: dict[str, Any], agent: Path, n_classes: int) -> Any:

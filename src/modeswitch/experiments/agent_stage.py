@@ -7,7 +7,7 @@ fold 0's episodes, the same held-out episodes the closed-loop sessions use.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -15,15 +15,15 @@ import numpy as np
 
 from modeswitch.atomic import write_json
 from modeswitch.completion import CompletionModel, ErrorCurve
-from modeswitch.switching import EnvConfig, EpisodeTable
+from modeswitch.switching import EnvConfig, EpisodeTable, recipe
 from modeswitch.switching.baselines import (
     ThresholdPolicy,
     conventional_policy,
     fit_threshold,
     oracle_results,
 )
-from modeswitch.switching.dqn import DQNConfig, save_agent, train
-from modeswitch.switching.evaluate import detection_failure_rate, evaluate_policies, trace_episode
+from modeswitch.switching.dqn import DQNConfig, DQNPolicy, save_agent, train
+from modeswitch.switching.evaluate import evaluate_policies, trace_episode
 from modeswitch.switching.plots import plot_task_example, plot_training_curve
 
 
@@ -34,13 +34,15 @@ class AgentStageConfig:
     rho: float = 0.85
     eps_d: float = 1e-5
     eps_q: float = 1e-5
-    eps_t_mapping: str = "rrmse"
+    # The closed-loop task failure of the completion (the trajectory stage's executed eps_t):
+    # the outcome the sessions measure; "rrmse" is the paper's mapping.
+    eps_t_mapping: str = "executed"
     test_fold: int = 0
-    # The paper pays 1 per autonomous slot; over ~340 slots that outweighs its terminal bonus of
-    # at most 100, and the agent learns to ignore P_o > psi. Scaling the slot reward so that a
-    # whole episode's slot rewards add up to at most ``slot_reward_total`` keeps the bonus
-    # decisive; None restores the paper's 1 per slot.
-    slot_reward_total: float | None = 10.0
+    # "constrained": mean task success >= psi by a learned Lagrange multiplier (switching.recipe);
+    # "paper": the paper's reward, its slot reward scaled (recipe.PAPER_SLOT_REWARD_TOTAL).
+    reward: str = "constrained"
+    form: str = "corrected"  # the completion model's: "corrected" or the paper's
+    seeds: tuple[int, ...] = (0,)  # the first is the agent the sessions use
 
 
 def belief_table(beliefs: list[np.ndarray], labels: np.ndarray, classes: tuple[str, ...],
@@ -50,12 +52,11 @@ def belief_table(beliefs: list[np.ndarray], labels: np.ndarray, classes: tuple[s
                                           completion_ok)
 
 
-def completion_model(eps_c: ErrorCurve, eps_t: ErrorCurve, train_table: EpisodeTable,
-                     config: AgentStageConfig, margin: float) -> CompletionModel:
-    measured = detection_failure_rate(train_table, margin)
-    eps_f = 0.0 if np.isnan(measured) else float(measured)
-    return CompletionModel(eps_c, eps_t, eps_f, rho=config.rho, eps_d=config.eps_d,
-                           eps_q=config.eps_q)
+def stage_model(eps_c: ErrorCurve, eps_t: ErrorCurve, train_table: EpisodeTable,
+                config: AgentStageConfig, env_config: EnvConfig) -> CompletionModel:
+    return recipe.completion_model(eps_c, eps_t, train_table,
+                                   detection_margin=env_config.detection_margin, rho=config.rho,
+                                   eps_d=config.eps_d, eps_q=config.eps_q, form=config.form)
 
 
 def run_agent_stage(table: EpisodeTable, fold: np.ndarray, eps_c: ErrorCurve, eps_t: ErrorCurve,
@@ -64,27 +65,32 @@ def run_agent_stage(table: EpisodeTable, fold: np.ndarray, eps_c: ErrorCurve, ep
     test_idx = np.flatnonzero(fold == config.test_fold)
     train_idx = np.flatnonzero(fold != config.test_fold)
     train_table, test_table = table.subset(train_idx), table.subset(test_idx)
-    slot_reward = (1.0 if config.slot_reward_total is None
-                   else config.slot_reward_total / train_table.mean_length)
-    env_config = EnvConfig(**{"reference_length": train_table.mean_length,
-                              "slot_reward": slot_reward, **config.env})
-    model = completion_model(eps_c, eps_t, train_table, config, env_config.detection_margin)
-    dqn_config = DQNConfig(**config.dqn)
+    env_config = recipe.env_config(train_table, config.reward, **config.env)
+    model = stage_model(eps_c, eps_t, train_table, config, env_config)
+    dqn_config = DQNConfig(**recipe.dqn_overrides(env_config, **config.dqn))
     agent_dir = work / "agent"
-    policy, log = train(dqn_config, train_table, model, env_config, out_dir=agent_dir,
-                        progress=progress)
     fit = fit_threshold(train_table, model, env_config, seed=dqn_config.seed)
+    oracle = oracle_results(test_table, model, env_config)
+    seeds: dict[str, dict[str, float]] = {}
+    policy, log = None, []
+    for seed in config.seeds:
+        seeded = replace(dqn_config, seed=seed)
+        trained, seed_log = train(seeded, train_table, model, env_config,
+                                  out_dir=agent_dir if seed == config.seeds[0] else
+                                  work / f"agent_seed{seed}", progress=progress)
+        held_out = evaluate_policies({"dqn": trained}, test_table, model, env_config)["dqn"]
+        seeds[str(seed)] = _seed_row(held_out, trained, oracle)
+        if policy is None:
+            policy, log, dqn_config = trained, seed_log, seeded
+    assert policy is not None
     policies = {"dqn": policy, "conventional": conventional_policy,
                 "threshold": ThresholdPolicy(fit.tau, fit.min_time, test_table.n_classes),
-                "oracle": oracle_results(test_table, model, env_config)}
+                "oracle": oracle}
     results = evaluate_policies(policies, test_table, model, env_config)
     agent_dir.mkdir(parents=True, exist_ok=True)
     table.save(agent_dir / "beliefs.npz")  # so that 'modeswitch agent eval' finds its episodes
     extra = {"split": {"test_fold": config.test_fold, "test_episodes": test_idx.tolist()},
-             "inputs": {"beliefs": "beliefs.npz"},
-             "completion": {"eps_c": eps_c.to_dict(), "eps_t": eps_t.to_dict(),
-                            "eps_f": model.eps_f, "rho": model.rho, "eps_d": model.eps_d,
-                            "eps_q": model.eps_q},
+             "inputs": {"beliefs": "beliefs.npz"}, "completion": model.describe(),
              "threshold": {"tau": fit.tau, "min_time": fit.min_time, "feasible": fit.feasible},
              "classes": list(table.classes)}
     save_agent(agent_dir, policy, dqn_config, env_config, extra)
@@ -92,14 +98,38 @@ def run_agent_stage(table: EpisodeTable, fold: np.ndarray, eps_c: ErrorCurve, ep
     plot_training_curve(log, work / "fig4_dqn_training.png", env_config.psi)
     example, trace = _example_episode(policy, test_table, model, env_config)
     plot_task_example(trace, work / "fig5_task_example.png")
-    oracle = results["oracle"]["comm_load_reduction"]
+    oracle_reduction = results["oracle"]["comm_load_reduction"]
     return {"policies": results, "psi": env_config.psi, "eps_f": model.eps_f,
-            "eps_t_mapping": eps_t.mapping,
+            "eps_t_mapping": eps_t.mapping, "reward": env_config.reward, "form": model.form,
+            "lagrange_multiplier": policy.lagrange, "completion": model.describe(),
             "test_episodes": int(test_idx.size), "train_episodes": int(train_idx.size),
             "example_episode": int(test_idx[example]), "training_log_rows": len(log),
-            "dqn_vs_oracle_reduction": results["dqn"]["comm_load_reduction"] / max(oracle, 1e-12),
+            "dqn_vs_oracle_reduction": results["dqn"]["comm_load_reduction"]
+            / max(oracle_reduction, 1e-12),
+            "seeds": seeds, "seed_spread": _spread(seeds),
             "dqn_config": dqn_config.to_dict(), "env_config": env_config.to_dict(),
             "threshold": {"tau": fit.tau, "min_time": fit.min_time}}
+
+
+def _seed_row(held_out: dict[str, float], policy: DQNPolicy,
+              oracle: dict[str, np.ndarray]) -> dict[str, float]:
+    reduction = held_out["comm_load_reduction"]
+    return {"comm_load_reduction": reduction,
+            "task_completion_probability": held_out["task_completion_probability"],
+            "task_success": held_out["task_success"],
+            "vs_oracle_reduction": reduction / max(float(np.mean(oracle["load_reduction"])),
+                                                   1e-12),
+            "lagrange_multiplier": policy.lagrange if policy.lagrange is not None
+            else float("nan")}
+
+
+def _spread(seeds: dict[str, dict[str, float]]) -> dict[str, dict[str, float]]:
+    out = {}
+    for key in ("comm_load_reduction", "task_completion_probability", "task_success"):
+        values = np.array([row[key] for row in seeds.values()])
+        out[key] = {"mean": float(values.mean()), "std": float(values.std()),
+                    "min": float(values.min()), "max": float(values.max())}
+    return out
 
 
 def _example_episode(policy: Any, table: EpisodeTable, model: CompletionModel,

@@ -74,21 +74,23 @@ PROFILES = {
         intent=IntentStageConfig(folds=3, max_epochs=24, patience=8, filters=128),
         trajectory=TrajectoryStageConfig(folds=3, max_epochs=24, executed_episodes=40,
                                          executed_pct=(10, 30, 50, 70, 90)),
-        agent=AgentStageConfig(dqn={"total_steps": 120_000}),
-        sessions=SessionStageConfig(episodes=12, losses=(1e-5, 0.1, 0.3), rhos=(0.6, 0.85, 1.0))),
+        agent=AgentStageConfig(dqn={"total_steps": 120_000}, seeds=(0, 1, 2)),
+        sessions=SessionStageConfig(episodes=40, sweep_episodes=12, losses=(1e-5, 0.3),
+                                    rhos=(0.6, 1.0))),
     "paper": Profile(
         "paper", samples=600,
         intent=IntentStageConfig(folds=5, max_epochs=200, patience=10, filters=128),
         trajectory=TrajectoryStageConfig(folds=5, max_epochs=1000, executed_episodes=120),
-        agent=AgentStageConfig(dqn={"total_steps": 300_000}),
-        sessions=SessionStageConfig(episodes=60, losses=(1e-5, 0.01, 0.05, 0.1, 0.2, 0.3, 0.5),
+        agent=AgentStageConfig(dqn={"total_steps": 300_000}, seeds=(0, 1, 2)),
+        sessions=SessionStageConfig(episodes=120, sweep_episodes=60,
+                                    losses=(1e-5, 0.01, 0.05, 0.1, 0.2, 0.3, 0.5),
                                     rhos=(0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 1.0))),
 }
 
 # A stage's cache key covers its configuration, not its code: bump its version here whenever a
 # change to the code would change what the stage writes, so old cached results are not reused.
-STAGE_VERSIONS = {"dataset": 1, "intent": 2, "trajectory": 4, "agent": 5,
-                  "agent_other_mapping": 4, "sessions": 4}
+STAGE_VERSIONS = {"dataset": 1, "intent": 2, "trajectory": 4, "agent": 6,
+                  "agent_other_mapping": 5, "sessions": 5}
 
 DIFFERENCES = [
     "Data: the paper's 600 trajectories came from a physical testbed and are not public; ours "
@@ -199,13 +201,12 @@ def reproduce(profile_name: str, out: Path, data: Path | None = None, seed: int 
                                                          other_profile, progress))
     stages.update()
 
-    model = CompletionModel(eps_c, eps_t, agent.summary["eps_f"], rho=profile.agent.rho,
-                            eps_d=profile.agent.eps_d, eps_q=profile.agent.eps_q)
+    model = CompletionModel.from_description(agent.summary["completion"])
     sessions = None
     if trajectory is not None:
-        executed = agent if mapping == "executed" else other_agent
-        variants = {"threshold_executed": _executed_threshold(
-            trajectory.folder, eps_c, profile, executed.summary, len(dataset.classes))}
+        rule = agent.summary["threshold"]
+        variants = {"threshold": (ThresholdPolicy(rule["tau"], rule["min_time"],
+                                                  len(dataset.classes)), model)}
         sessions = run.stage("sessions", asdict(profile.sessions),
                              ("intent", "trajectory", "agent", "agent_other_mapping"),
                              lambda work: run_session_stage(
@@ -219,11 +220,13 @@ def reproduce(profile_name: str, out: Path, data: Path | None = None, seed: int 
     stages.update()
 
     start = time.perf_counter()
-    analytic = {mapping: analytic_results(model)}
+    paper_model = replace(model, form="paper", calibration=None)  # the paper's figs. 6-9
+    analytic = {mapping: analytic_results(paper_model)}
     if trajectory is not None:
         other = "executed" if mapping == "rrmse" else "rrmse"
         analytic[other] = analytic_results(
-            replace(model, eps_t=ErrorCurve.load(trajectory.folder / f"eps_t_{other}.json")))
+            replace(paper_model,
+                    eps_t=ErrorCurve.load(trajectory.folder / f"eps_t_{other}.json")))
     figures.update(plot_analytic(analytic, out / "figures", agent.summary["psi"]))
     run.timings["analytic"] = time.perf_counter() - start
     stages.update()
@@ -275,18 +278,6 @@ def _agent_body(work: Path, intent_folder: Path, eps_c: ErrorCurve, eps_t: Error
     beliefs, labels, fold, classes = load_oof_beliefs(intent_folder / "oof_beliefs.npz")
     table = belief_table(beliefs, labels, classes)
     return run_agent_stage(table, fold, eps_c, eps_t, profile.agent, work, progress)
-
-
-def _executed_threshold(trajectory_folder: Path, eps_c: ErrorCurve, profile: Profile,
-                        executed_agent: dict[str, Any], n_classes: int
-                        ) -> tuple[Any, CompletionModel]:
-    """The threshold rule the agent stage tuned to the closed-loop (executed) eps_t: a proposed
-    system whose analytic P_o the sessions can measure on the same robot."""
-    executed = ErrorCurve.load(trajectory_folder / "eps_t_executed.json")
-    rule = executed_agent["threshold"]
-    model = CompletionModel(eps_c, executed, executed_agent["eps_f"], rho=profile.agent.rho,
-                            eps_d=profile.agent.eps_d, eps_q=profile.agent.eps_q)
-    return ThresholdPolicy(rule["tau"], rule["min_time"], n_classes), model
 
 
 def _results(profile: Profile, data: Path | None, data_stage: StageResult, dataset: Dataset,

@@ -33,7 +33,8 @@ from modeswitch.trajectory import load_predictor, nearest_template_classifier
 
 @dataclass(frozen=True)
 class SessionStageConfig:
-    episodes: int = 24
+    episodes: int = 40
+    sweep_episodes: int | None = None  # the first of them run the sweeps; None: all
     losses: tuple[float, ...] = (1e-5, 0.05, 0.2, 0.4)
     rhos: tuple[float, ...] = (0.6, 0.85, 1.0)
     rho: float = 0.85
@@ -55,7 +56,10 @@ def run_session_stage(dataset: Dataset, test_idx: np.ndarray, intent_model: Path
                            tuple(recogniser.classes_))
     chosen = np.asarray(test_idx)[: config.episodes]
     train = np.setdiff1d(np.arange(len(dataset)), test_idx)
-    common = {"runtime": RuntimeConfig.from_agent_meta(meta, stall_budget_s=float("inf")),
+    slot_period = float(np.median([e.slot_period_s for e in dataset.episodes]))
+    runtime = RuntimeConfig.from_agent_meta(meta, stall_budget_s=float("inf"),
+                                            slot_period_s=slot_period)
+    common = {"runtime": runtime,
               "completion": completion, "seed": config.seed, "workers": config.workers,
               "classifier": nearest_template_classifier(dataset.subset(train)),
               "letters": fit_letter_judge(dataset.subset(train))}
@@ -64,10 +68,11 @@ def run_session_stage(dataset: Dataset, test_idx: np.ndarray, intent_model: Path
                           network=channel_config(config.loss),
                           skill=OperatorSkill(rho=config.rho), progress=progress, **common)
     plot_timeline(report, work / "session_timeline.png")
-    by_loss = success_vs_loss(dataset, chosen, models, executor, config.losses, rho=config.rho,
+    swept = chosen[: config.sweep_episodes]
+    by_loss = success_vs_loss(dataset, swept, models, executor, config.losses, rho=config.rho,
                               png=work / "fig8_measured_success_vs_loss.png", progress=progress,
                               **common)
-    by_rho = success_vs_rho(dataset, chosen, models, executor, config.rhos,
+    by_rho = success_vs_rho(dataset, swept, models, executor, config.rhos,
                             png=work / "fig9_measured_success_vs_rho.png", progress=progress,
                             **common)
     others = {}

@@ -47,6 +47,7 @@ from modeswitch.runtime.pipeline import (
     run_control_loop,
 )
 from modeswitch.switching.baselines import conventional_policy
+from modeswitch.switching.rules import judged_switch
 from modeswitch.trajectory.criteria import LetterJudge, TaskCheck
 from modeswitch.trajectory.execution import CompletionCheck, CompletionTolerance, Execution
 from modeswitch.trajectory.execution import check_completion as _check_completion
@@ -359,7 +360,9 @@ def _lost_switches(results: list[ControlResult]) -> int:
 
 def _analytic(name: str, run: SystemRun, completion: CompletionModel | None, rho: float,
               eps_d: float, eps_q: float) -> float | None:
-    """The paper's P_o at this network and rho, from each episode's measured P_t and switch."""
+    """The completion model's P_o at this network and rho, from each session's teleoperated
+    share and judged switch (``switching.rules.judged_switch``: the slot and the leading belief
+    there), the same rule the agent was trained with."""
     if name == "conventional":
         return float(teleoperation_success(eps_q, eps_d, rho))
     if completion is None:
@@ -367,13 +370,13 @@ def _analytic(name: str, run: SystemRun, completion: CompletionModel | None, rho
     model = replace(completion, rho=rho, eps_d=eps_d, eps_q=eps_q)
     values = []
     for r in run.results:
-        switched = np.flatnonzero((r.mode[:-1] == TELE) & (r.mode[1:] == AUTO))
-        p_tele = float(np.mean(r.mode == TELE))
-        if switched.size == 0:
+        switch = judged_switch((e.slot, e.kind) for e in r.events)
+        if switch < 0 or switch >= r.slots:
             values.append(model.teleoperation_success)
-        else:
-            x = (switched[-1] + 1) / r.slots
-            values.append(float(model.success_probability(p_tele, x)))
+            continue
+        p_tele = float(np.mean(r.mode == TELE))
+        x = (switch + 1) / r.slots
+        values.append(float(model.success_probability(p_tele, x, float(r.beliefs[switch].max()))))
     return float(np.mean(values))
 
 

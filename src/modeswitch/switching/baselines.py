@@ -4,7 +4,8 @@
 - ``ThresholdPolicy``: in teleoperation, switch when max L(t) >= tau and T(t) >= x (T in the
   environment's time feature: by default observed slots over the training set's mean length);
   tuned by grid search on the training split to maximise load reduction subject to the task
-  completion requirement (mean P_o >= psi, or success rate >= psi in the sampled outcome mode).
+  completion requirement (mean P_o >= psi, or success rate >= psi in the sampled outcome mode;
+  mean task success >= psi for the constrained problem).
 - ``oracle_results``: in hindsight, per episode, the best of every "teleoperate until s, then
   switch" policy (staying teleoperated after a fallback, or switching straight back) played in
   the environment with its error detection: the largest load reduction that still completes the
@@ -80,7 +81,7 @@ def fit_threshold(table: EpisodeTable, completion: CompletionLike,
         res = rollout(policy, table, completion, config, copies=copies, seed=seed, arrays=arrays)
         res = {k: v.reshape(copies, -1) for k, v in res.items()}
         reduction[sl] = res["load_reduction"].mean(axis=1)
-        measure = res["P_o"] if config.outcome == "analytic" else res["success"]
+        measure = _completion_measure(res, config)
         completion_metric[sl] = measure.mean(axis=1)
     feasible = completion_metric >= config.psi
     best = int(np.argmax(np.where(feasible, reduction, -np.inf))) if feasible.any() else \
@@ -90,6 +91,14 @@ def fit_threshold(table: EpisodeTable, completion: CompletionLike,
                         {"tau": grid_tau.tolist(), "min_time": grid_time.tolist(),
                          "comm_load_reduction": reduction.tolist(),
                          "task_completion": completion_metric.tolist()})
+
+
+def _completion_measure(results: dict[str, np.ndarray], config: EnvConfig) -> np.ndarray:
+    """What the constraint is on: task success for the constrained problem, else the paper's
+    P_o (analytic) or sampled success."""
+    if config.reward == "constrained":
+        return results["task_success"]
+    return results["P_o"] if config.outcome == "analytic" else results["success"]
 
 
 def episode_uniforms(n_episodes: int, seed: int) -> np.ndarray:

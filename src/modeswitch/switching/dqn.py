@@ -18,6 +18,18 @@ return of Rainbow): with gamma = 1 and the completion bonus paid only after the 
 slots, one-step targets move the bonus back one slot per target copy, too slowly for the values
 at the start of a task to converge in the paper's 100k steps.
 
+With ``EnvConfig(reward="constrained")`` the agent solves the constrained problem "most
+autonomous slots subject to mean task success >= psi" by a Lagrangian: two Q heads, one for the
+slot rewards (load) and one for the task success the environment reports at the end of each
+episode, acting greedily on Q_load + lambda Q_task. lambda is learned by dual ascent, from a
+greedy pass over the training episodes every ``lagrange_interval`` steps once exploration has
+decayed (raised when their mean
+task success is below psi + ``constraint_margin``, lowered above), and set at the end by
+bisection to the smallest value whose greedy policy meets the target on the training episodes.
+Keeping the two returns apart means a change of lambda needs no relearning (the targets use the
+current lambda only to pick the next action), the way PPO-Lagrangian keeps a cost critic beside
+its reward critic.
+
 Checkpoints (``<out>/checkpoints/step-<N>/``) hold the networks and Adam state as safetensors,
 the replay buffer and environment state as NPZ and the counters, RNG states and log as JSON; a
 checkpoint is written to a temporary folder, renamed, and only then named in ``latest.json``, so
@@ -30,7 +42,7 @@ import json
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -47,7 +59,7 @@ from modeswitch.switching.env import CompletionLike, EnvArrays, EnvConfig
 from modeswitch.switching.episodes import EpisodeTable
 from modeswitch.switching.vector_env import ModeSwitchVectorEnv
 
-CHECKPOINT_VERSION = 2
+CHECKPOINT_VERSION = 3
 LOSSES = ("mse", "huber")
 
 
@@ -82,12 +94,18 @@ class DQNConfig:
     log_interval: int = 10_000
     eval_interval: int = 0  # 0: no greedy evaluation during training
     checkpoint_interval: int = 50_000
+    # The Lagrange multiplier (reward="constrained" only).
+    lagrange_init: float = 1.0
+    lagrange_lr: float = 1.0  # log-space step per unit of constraint violation
+    lagrange_interval: int = 5_000  # env steps between dual updates
+    lagrange_max: float = 1_000.0
+    constraint_margin: float = 0.01  # training target: mean task success >= psi + margin
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
         positive = ("total_steps", "num_envs", "buffer_size", "target_update_interval",
                     "batch_size", "updates_per_step", "log_interval", "checkpoint_interval",
-                    "torch_threads", "n_step")
+                    "torch_threads", "n_step", "lagrange_interval")
         for name in positive:
             if int(getattr(self, name)) < 1:
                 raise ModeswitchError(f"DQNConfig.{name} must be >= 1, got {getattr(self, name)}")
@@ -102,6 +120,10 @@ class DQNConfig:
                                   f"{self.explore_switch_probability}")
         if not 0.0 <= self.end_epsilon <= self.start_epsilon <= 1.0:
             raise ModeswitchError("DQNConfig needs 0 <= end_epsilon <= start_epsilon <= 1")
+        if not 0.0 < self.lagrange_init <= self.lagrange_max or self.lagrange_lr < 0 or not (
+                0.0 <= self.constraint_margin < 1.0):
+            raise ModeswitchError("DQNConfig needs 0 < lagrange_init <= lagrange_max, "
+                                  "lagrange_lr >= 0 and constraint_margin in [0, 1)")
         if self.learning_rate <= 0 or self.reward_scale <= 0 or not self.hidden_sizes:
             raise ModeswitchError("DQNConfig.learning_rate and reward_scale must be > 0 and "
                                   "hidden_sizes non-empty")
@@ -127,7 +149,8 @@ class DQNConfig:
 
 
 class QNetwork(nn.Module):
-    """Q(S, .) for the two actions from the flat state [L(t), T(t), M(t)].
+    """Q(S, .) for the two actions from the flat state [L(t), T(t), M(t)], one row of action
+    values per return (``returns`` heads on one body): output (batch, returns * actions).
 
     ``dueling``: Q = V(S) + A(S, a) - mean_a A(S, a) (Wang et al. 2016). Switching one slot
     earlier or later changes the return by about 1/Z of it, so the action gap is tiny next to
@@ -135,7 +158,7 @@ class QNetwork(nn.Module):
     """
 
     def __init__(self, obs_dim: int, hidden_sizes: tuple[int, ...], n_actions: int = 2,
-                 dueling: bool = False) -> None:
+                 dueling: bool = False, returns: int = 1) -> None:
         super().__init__()
         layers: list[nn.Module] = []
         width = obs_dim
@@ -143,26 +166,38 @@ class QNetwork(nn.Module):
             layers += [nn.Linear(width, h), nn.ReLU()]
             width = h
         self.body = nn.Sequential(*layers)
-        self.head = nn.Linear(width, n_actions + 1 if dueling else n_actions)
-        self.obs_dim, self.dueling = obs_dim, dueling
+        per_return = n_actions + 1 if dueling else n_actions
+        self.head = nn.Linear(width, returns * per_return)
+        self.obs_dim, self.dueling, self.returns = obs_dim, dueling, returns
+        self.n_actions = n_actions
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        out = self.head(self.body(obs))
-        if not self.dueling:
-            return out
-        value, advantage = out[:, :1], out[:, 1:]
-        return value + advantage - advantage.mean(dim=1, keepdim=True)
+        out = self.head(self.body(obs)).reshape(obs.shape[0], self.returns, -1)
+        if self.dueling:
+            value, advantage = out[:, :, :1], out[:, :, 1:]
+            out = value + advantage - advantage.mean(dim=2, keepdim=True)
+        return out.reshape(obs.shape[0], -1)
+
+    def per_return(self, obs: torch.Tensor) -> torch.Tensor:
+        """(batch, returns, actions)."""
+        return self.forward(obs).reshape(obs.shape[0], self.returns, self.n_actions)
+
+
+def scalarised(q_values: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """sum_h w_h Q_h(S, a) from (batch, returns * actions) values: (batch, actions)."""
+    per = q_values.reshape(q_values.shape[0], weights.shape[0], -1)
+    return (per * weights[None, :, None]).sum(dim=1)
 
 
 class ReplayBuffer:
     """Circular numpy buffer of transitions <S, A, R, S', done> with capacity kappa."""
 
-    def __init__(self, capacity: int, obs_dim: int) -> None:
+    def __init__(self, capacity: int, obs_dim: int, returns: int = 1) -> None:
         self.capacity = capacity
         self.obs = np.zeros((capacity, obs_dim), dtype=np.float32)
         self.next_obs = np.zeros((capacity, obs_dim), dtype=np.float32)
         self.actions = np.zeros(capacity, dtype=np.int64)
-        self.rewards = np.zeros(capacity, dtype=np.float32)
+        self.rewards = np.zeros((capacity, returns), dtype=np.float32)
         self.dones = np.zeros(capacity, dtype=np.float32)
         self.discounts = np.zeros(capacity, dtype=np.float32)  # gamma^k of the bootstrap
         self.pos = 0
@@ -175,7 +210,8 @@ class ReplayBuffer:
             return
         idx = (self.pos + np.arange(n)) % self.capacity
         self.obs[idx], self.next_obs[idx] = obs, next_obs
-        self.actions[idx], self.rewards[idx], self.dones[idx] = actions, rewards, dones
+        self.actions[idx], self.dones[idx] = actions, dones
+        self.rewards[idx] = np.asarray(rewards).reshape(n, -1)
         self.discounts[idx] = discounts
         self.pos = int((self.pos + n) % self.capacity)
         self.size = min(self.size + n, self.capacity)
@@ -209,18 +245,20 @@ class NStepWindow:
     done = 1. Entries never span two episodes. With n = 1 it returns the step unchanged.
     """
 
-    def __init__(self, n: int, num_envs: int, obs_dim: int, gamma: float) -> None:
+    def __init__(self, n: int, num_envs: int, obs_dim: int, gamma: float,
+                 returns: int = 1) -> None:
         self.n, self.gamma = n, gamma
         self.obs = np.zeros((n, num_envs, obs_dim), dtype=np.float32)
         self.actions = np.zeros((n, num_envs), dtype=np.int64)
-        self.rewards = np.zeros((n, num_envs), dtype=np.float64)
+        self.rewards = np.zeros((n, num_envs, returns), dtype=np.float64)
         self.pending = np.zeros(num_envs, dtype=np.int64)  # entries waiting, <= n - 1 between steps
         self.head = 0  # ring slot the next push writes
 
     def push(self, obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
              next_obs: np.ndarray, terminated: np.ndarray) -> tuple[np.ndarray, ...]:
         n, h = self.n, self.head
-        self.obs[h], self.actions[h], self.rewards[h] = obs, actions, rewards
+        self.obs[h], self.actions[h] = obs, actions
+        self.rewards[h] = np.asarray(rewards, dtype=np.float64).reshape(self.rewards.shape[1:])
         self.pending += 1
         self.head = (h + 1) % n
         out_env, out_age = [], []
@@ -232,14 +270,15 @@ class NStepWindow:
         env = np.concatenate(out_env)
         age = np.concatenate(out_age)
         slot = (h - age) % n
-        returns = np.zeros(env.shape, dtype=np.float64)
+        returns = np.zeros((env.shape[0], self.rewards.shape[2]), dtype=np.float64)
         for k in range(n):  # the reward k slots after each entry, while within its age
-            within = k <= age
+            within = (k <= age)[:, None]
             returns += np.where(within, self.gamma ** k * self.rewards[(slot + k) % n, env], 0.0)
         dones = terminated[env].astype(np.float32)
         discounts = np.where(dones > 0, 0.0, self.gamma ** (age + 1)).astype(np.float32)
         self.pending = np.where(terminated, 0, np.minimum(self.pending, n - 1))
-        return (self.obs[slot, env], self.actions[slot, env], returns.astype(np.float32),
+        out_returns = returns[:, 0] if returns.shape[1] == 1 else returns
+        return (self.obs[slot, env], self.actions[slot, env], out_returns.astype(np.float32),
                 next_obs[env], dones, discounts)
 
     def state(self) -> dict[str, np.ndarray]:
@@ -254,19 +293,30 @@ class NStepWindow:
 
 
 class DQNPolicy:
-    """The trained agent: greedy actions argmax_a Q(S, a) for a batch of observations."""
+    """The trained agent: greedy actions argmax_a Q(S, a) for a batch of observations (with
+    two returns, argmax_a Q_load(S, a) + lagrange Q_task(S, a))."""
 
-    def __init__(self, q_network: QNetwork) -> None:
+    def __init__(self, q_network: QNetwork, lagrange: float | None = None) -> None:
         self.q_network = q_network.eval()
+        self.lagrange = lagrange
+        self.weights = return_weights(q_network.returns, lagrange)
 
     @torch.no_grad()
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        q = self.q_network(torch.as_tensor(obs, dtype=torch.float32))
-        return q.argmax(dim=1).numpy()
+        return self.q_values(obs).argmax(axis=1)
 
     @torch.no_grad()
     def q_values(self, obs: np.ndarray) -> np.ndarray:
-        return self.q_network(torch.as_tensor(obs, dtype=torch.float32)).numpy()
+        q = self.q_network(torch.as_tensor(obs, dtype=torch.float32))
+        return scalarised(q, self.weights).numpy()
+
+
+def return_weights(returns: int, lagrange: float | None) -> torch.Tensor:
+    if returns == 1:
+        return torch.ones(1)
+    if lagrange is None:
+        raise ModeswitchError("a two-return Q network needs its Lagrange multiplier")
+    return torch.tensor([1.0, float(lagrange)])
 
 
 @dataclass
@@ -279,6 +329,7 @@ class TrainingState:
     log: list[dict[str, float]] = field(default_factory=list)
     window: dict[str, list[float]] = field(default_factory=dict)
     running_return: np.ndarray | None = None
+    lagrange: float | None = None
 
     @property
     def env_steps(self) -> int:
@@ -310,14 +361,17 @@ def train(
     envs = ModeSwitchVectorEnv(table, completion, config.num_envs, env_config)
     obs, _ = envs.reset(seed=config.seed)
     obs_dim = envs.single_observation_space.shape[0]
-    q = QNetwork(obs_dim, config.hidden_sizes, dueling=config.dueling)
-    target = QNetwork(obs_dim, config.hidden_sizes, dueling=config.dueling)
+    returns = 2 if env_config.reward == "constrained" else 1
+    q = QNetwork(obs_dim, config.hidden_sizes, dueling=config.dueling, returns=returns)
+    target = QNetwork(obs_dim, config.hidden_sizes, dueling=config.dueling, returns=returns)
     target.load_state_dict(q.state_dict())
     optimizer = torch.optim.Adam(q.parameters(), lr=config.learning_rate, fused=True)
-    buffer = ReplayBuffer(config.buffer_size, obs_dim)
-    window = NStepWindow(config.n_step, config.num_envs, obs_dim, config.gamma)
+    buffer = ReplayBuffer(config.buffer_size, obs_dim, returns)
+    window = NStepWindow(config.n_step, config.num_envs, obs_dim, config.gamma, returns)
     rng = np.random.default_rng(config.seed)
-    state = TrainingState()
+    state = TrainingState(lagrange=config.lagrange_init if returns == 2 else None)
+    dual_arrays = (EnvArrays(table, completion, replace(env_config, episode_order="sequential"))
+                   if returns == 2 else None)
     ckpt_dir = Path(out_dir) / "checkpoints" if out_dir is not None else None
     if ckpt_dir is not None and resume and (ckpt_dir / "latest.json").is_file():
         obs = load_checkpoint(ckpt_dir, config, q, target, optimizer, buffer, window, envs,
@@ -331,21 +385,27 @@ def train(
         if stop_after_steps is not None and state.env_steps >= stop_after_steps:
             break
         epsilon = config.epsilon(state.env_steps)
-        actions = _epsilon_greedy(q, obs, epsilon, rng, config.explore_switch_probability)
+        weights = return_weights(returns, state.lagrange)
+        actions = _epsilon_greedy(q, obs, epsilon, rng, config.explore_switch_probability,
+                                  weights)
         next_obs, rewards, terminated, _, infos = envs.step(actions)
         real_next = np.where(terminated[:, None], infos.get("final_obs", next_obs), next_obs)
-        buffer.add(*window.push(obs, actions, rewards * config.reward_scale, real_next,
-                                terminated))
+        buffer.add(*window.push(obs, actions, _reward_rows(rewards, terminated, infos, returns,
+                                                           config.reward_scale),
+                                real_next, terminated))
         obs = next_obs
         state.vector_step += n
         _record_episodes(state, rewards, terminated, infos)
-        if state.env_steps >= config.learning_starts:
+        if state.env_steps >= config.learning_starts and buffer.size >= config.batch_size:
             for _ in range(config.updates_per_step):
-                loss = _gradient_step(config, q, target, optimizer, buffer, rng)
+                loss = _gradient_step(config, q, target, optimizer, buffer, rng, weights)
                 state.gradient_steps += 1
                 state.window.setdefault("loss", []).append(loss)
                 if state.gradient_steps % config.target_update_interval == 0:
                     target.load_state_dict(q.state_dict())
+            if returns == 2 and state.env_steps >= config.exploration_fraction * \
+                    config.total_steps and _crossed(state.env_steps, n, config.lagrange_interval):
+                _dual_step(state, config, q, table, completion, env_config, dual_arrays)
         bar.update(n)
         state.wall_s = time.perf_counter() - started
         if _crossed(state.env_steps, n, config.log_interval) or state.env_steps >= \
@@ -359,7 +419,72 @@ def train(
             save_checkpoint(ckpt_dir, config, q, target, optimizer, buffer, window, envs, state,
                             rng, obs)
     bar.close()
-    return DQNPolicy(q), state.log
+    if returns == 2 and state.env_steps >= config.total_steps:
+        state.lagrange = fit_multiplier(q, table, completion, env_config,
+                                        env_config.psi + config.constraint_margin,
+                                        config.lagrange_max, dual_arrays)
+        if state.log:
+            state.log[-1]["lagrange_fitted"] = state.lagrange
+    return DQNPolicy(q, state.lagrange), state.log
+
+
+def _reward_rows(rewards: np.ndarray, terminated: np.ndarray, infos: dict[str, Any],
+                 returns: int, scale: float) -> np.ndarray:
+    """Per env the rewards of each return: [slot rewards] or [slot rewards, task success]."""
+    load = (rewards * scale)[:, None]
+    if returns == 1:
+        return load
+    task = np.where(terminated, np.asarray(infos.get("task_success", 0.0), dtype=float), 0.0)
+    return np.concatenate([load, task[:, None]], axis=1)
+
+
+def greedy_task_success(q: QNetwork, lagrange: float, table: EpisodeTable,
+                        completion: CompletionLike, env_config: EnvConfig,
+                        arrays: EnvArrays | None = None) -> tuple[float, float]:
+    """(mean task success, mean load reduction) of the greedy policy at ``lagrange`` over
+    every episode of ``table`` once."""
+    from modeswitch.switching.evaluate import rollout
+
+    was_training = q.training
+    result = rollout(DQNPolicy(q, lagrange), table, completion, env_config, arrays=arrays)
+    q.train(was_training)
+    return float(np.mean(result["task_success"])), float(np.mean(result["load_reduction"]))
+
+
+def _dual_step(state: TrainingState, config: DQNConfig, q: QNetwork, table: EpisodeTable,
+               completion: CompletionLike, env_config: EnvConfig, arrays: EnvArrays) -> None:
+    """lambda <- lambda exp(lr (target - task success)), clipped to [1e-3, lagrange_max]."""
+    assert state.lagrange is not None
+    success, _ = greedy_task_success(q, state.lagrange, table, completion, env_config, arrays)
+    gap = env_config.psi + config.constraint_margin - success
+    state.lagrange = float(np.clip(state.lagrange * np.exp(config.lagrange_lr * gap), 1e-3,
+                                   config.lagrange_max))
+    state.window.setdefault("greedy_task_success", []).append(success)
+
+
+def fit_multiplier(q: QNetwork, table: EpisodeTable, completion: CompletionLike,
+                   env_config: EnvConfig, target: float, lagrange_max: float = 1_000.0,
+                   arrays: EnvArrays | None = None, iterations: int = 14) -> float:
+    """The smallest lambda (bisection in log lambda over [1e-3, lagrange_max]) whose greedy
+    policy reaches mean task success ``target`` on ``table``: the dual step made exact for the
+    learned Q_load and Q_task. ``lagrange_max`` when even that falls short."""
+
+    def meets(lagrange: float) -> bool:
+        return greedy_task_success(q, lagrange, table, completion, env_config, arrays)[0] >= \
+            target
+
+    low, high = np.log(1e-3), np.log(lagrange_max)
+    if meets(float(np.exp(low))):
+        return float(np.exp(low))
+    if not meets(float(np.exp(high))):
+        return float(lagrange_max)
+    for _ in range(iterations):
+        mid = 0.5 * (low + high)
+        if meets(float(np.exp(mid))):
+            high = mid
+        else:
+            low = mid
+    return float(np.exp(high))
 
 
 def _crossed(step: int, increment: int, interval: int) -> bool:
@@ -368,31 +493,34 @@ def _crossed(step: int, increment: int, interval: int) -> bool:
 
 @torch.no_grad()
 def _epsilon_greedy(q: QNetwork, obs: np.ndarray, epsilon: float,
-                    rng: np.random.Generator, switch_probability: float = 0.5) -> np.ndarray:
+                    rng: np.random.Generator, switch_probability: float = 0.5,
+                    weights: torch.Tensor | None = None) -> np.ndarray:
     """Greedy actions, or with probability epsilon a random one that is "switch" with
     ``switch_probability``: with 0.5 a random policy toggles the mode every other slot, so it
     never meets an episode that switched once and completed, and never sees the bonus."""
     explore = rng.random(obs.shape[0]) < epsilon
     if explore.all():  # the warm-up: no need to ask the network
         return (rng.random(obs.shape[0]) < switch_probability).astype(np.int64)
-    greedy = q(torch.from_numpy(obs)).argmax(dim=1).numpy()
+    weights = torch.ones(1) if weights is None else weights
+    greedy = scalarised(q(torch.from_numpy(obs)), weights).argmax(dim=1).numpy()
     random_actions = (rng.random(obs.shape[0]) < switch_probability).astype(greedy.dtype)
     return np.where(explore, random_actions, greedy)
 
 
 def _gradient_step(config: DQNConfig, q: QNetwork, target: QNetwork,
                    optimizer: torch.optim.Optimizer, buffer: ReplayBuffer,
-                   rng: np.random.Generator) -> float:
+                   rng: np.random.Generator, weights: torch.Tensor | None = None) -> float:
+    """One step on every return's Bellman error; the next action is the greedy one of the
+    weighted sum (of the online network with ``double_dqn``), shared by all returns."""
     obs, actions, rewards, next_obs, dones, discounts = buffer.sample(config.batch_size, rng)
+    weights = torch.ones(1) if weights is None else weights
     with torch.no_grad():
-        next_target = target(next_obs)
-        if config.double_dqn:
-            best = q(next_obs).argmax(dim=1, keepdim=True)
-            next_value = next_target.gather(1, best).squeeze(1)
-        else:
-            next_value = next_target.max(dim=1).values
-        y = rewards + discounts * next_value * (1.0 - dones)
-    predicted = q(obs).gather(1, actions[:, None]).squeeze(1)
+        next_target = target.per_return(next_obs)  # (B, returns, actions)
+        chooser = q(next_obs) if config.double_dqn else next_target.reshape(len(obs), -1)
+        best = scalarised(chooser, weights).argmax(dim=1)
+        next_value = next_target[torch.arange(len(obs)), :, best]  # (B, returns)
+        y = rewards + (discounts * (1.0 - dones))[:, None] * next_value
+    predicted = q.per_return(obs)[torch.arange(len(obs)), :, actions]
     if config.loss == "mse":
         loss = torch.nn.functional.mse_loss(predicted, y)
     else:
@@ -405,7 +533,7 @@ def _gradient_step(config: DQNConfig, q: QNetwork, target: QNetwork,
     return float(loss.detach())
 
 
-_EPISODE_KEYS = ("P_o", "success", "load_reduction", "switches", "fallbacks")
+_EPISODE_KEYS = ("P_o", "success", "task_success", "load_reduction", "switches", "fallbacks")
 
 
 def _record_episodes(state: TrainingState, rewards: np.ndarray, terminated: np.ndarray,
@@ -431,15 +559,18 @@ def _log_row(state: TrainingState, epsilon: float,
                              "wall_s": round(state.wall_s, 3),
                              "steps_per_s": state.env_steps / max(state.wall_s, 1e-9),
                              "episodes": len(w.get("return", []))}
-    for key in ("loss", "return", *_EPISODE_KEYS):
+    logged = ("loss", "return", *_EPISODE_KEYS, "greedy_task_success")
+    for key in logged:
         values = w.get(key, [])
         row[key] = float(np.mean(values)) if values else float("nan")
+    if state.lagrange is not None:
+        row["lagrange"] = state.lagrange
     if evaluator is not None and config.eval_interval and (
             _crossed(state.env_steps, config.num_envs, config.eval_interval)
             or state.env_steps >= config.total_steps):
-        row.update({f"eval_{k}": v for k, v in evaluator(DQNPolicy(q)).items()})
+        row.update({f"eval_{k}": v for k, v in evaluator(DQNPolicy(q, state.lagrange)).items()})
         q.train()
-    for key in ("loss", "return", *_EPISODE_KEYS):
+    for key in logged:
         w.pop(key, None)
     state.log.append(row)
     return row
@@ -491,6 +622,7 @@ def save_checkpoint(ckpt_dir: Path, config: DQNConfig, q: QNetwork, target: QNet
         "vector_step": state.vector_step, "gradient_steps": state.gradient_steps,
         "wall_s": state.wall_s, "log": state.log, "window": state.window,
         "running_return": None if state.running_return is None else state.running_return.tolist(),
+        "lagrange": state.lagrange,
         "optimizer": opt_meta, "rng": rng.bit_generator.state, "env_rngs": env_state["rngs"],
     })
     shutil.rmtree(final, ignore_errors=True)
@@ -537,6 +669,7 @@ def load_checkpoint(ckpt_dir: Path, config: DQNConfig, q: QNetwork, target: QNet
     state.wall_s, state.log, state.window = meta["wall_s"], meta["log"], meta["window"]
     if meta.get("running_return") is not None:
         state.running_return = np.array(meta["running_return"], dtype=np.float64)
+    state.lagrange = meta.get("lagrange")
     return env_arrays["obs"]
 
 
@@ -581,7 +714,8 @@ def save_agent(path: str | Path, policy: DQNPolicy, config: DQNConfig, env_confi
         save_file(weights, str(tmp))
     write_json(folder / "agent.json", {
         "format": "modeswitch-dqn-agent", "version": CHECKPOINT_VERSION,
-        "obs_dim": policy.q_network.obs_dim, "dqn": config.to_dict(),
+        "obs_dim": policy.q_network.obs_dim, "returns": policy.q_network.returns,
+        "lagrange_multiplier": policy.lagrange, "dqn": config.to_dict(),
         "env": env_config.to_dict(), **(extra or {}),
     })
 
@@ -601,9 +735,11 @@ def load_agent(path: str | Path) -> tuple[DQNPolicy, dict[str, Any]]:
                              f"'modeswitch-dqn-agent'")
     try:
         config = DQNConfig.from_dict(meta["dqn"])
-        q = QNetwork(int(meta["obs_dim"]), config.hidden_sizes, dueling=config.dueling)
+        q = QNetwork(int(meta["obs_dim"]), config.hidden_sizes, dueling=config.dueling,
+                     returns=int(meta.get("returns", 1)))
         q.load_state_dict(load_file(str(weights_path)))
+        policy = DQNPolicy(q, meta.get("lagrange_multiplier"))
     except (OSError, KeyError, RuntimeError, ValueError, SafetensorError, ModeswitchError) as exc:
         raise ModelFileError(f"{weights_path}: weights missing, corrupt or not matching "
                              f"agent.json ({exc.__class__.__name__}: {exc})") from None
-    return DQNPolicy(q), meta
+    return policy, meta

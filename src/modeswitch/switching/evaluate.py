@@ -63,6 +63,7 @@ def summarize(per_episode: dict[str, np.ndarray], psi: float = 0.85) -> dict[str
         "task_completion_probability": float(np.mean(per_episode["P_o"])),
         "p_o_above_psi": float(np.mean(per_episode["P_o"] > psi)),
         "success_rate": float(np.mean(per_episode["success"])),
+        "task_success": float(np.mean(per_episode["task_success"])),
         "switches": float(np.mean(per_episode["switches"])),
         "fallbacks": float(np.mean(per_episode["fallbacks"])),
         "switch_fraction": float(np.mean(per_episode["switch_fraction"])),

@@ -17,6 +17,13 @@ def plot_training_curve(log: list[dict[str, float]], path: str | Path, psi: floa
     steps = np.array([row["step"] for row in log], dtype=float)
     fig, (ax, ax2) = plt.subplots(2, 1, figsize=(6.5, 5.5), sharex=True)
     ax.plot(steps, [row["P_o"] for row in log], label="training episodes (mean $P^o$)")
+    if any("task_success" in row for row in log):
+        ax.plot(steps, [row.get("task_success", np.nan) for row in log],
+                label="training episodes (task success)")
+    greedy = [row for row in log if np.isfinite(row.get("greedy_task_success", np.nan))]
+    if greedy:
+        ax.plot([r["step"] for r in greedy], [r["greedy_task_success"] for r in greedy], "s-",
+                label="greedy, training episodes (task success)")
     if any("eval_task_completion_probability" in row for row in log):
         rows = [row for row in log if "eval_task_completion_probability" in row]
         ax.plot([r["step"] for r in rows], [r["eval_task_completion_probability"] for r in rows],
