@@ -43,6 +43,7 @@ class AgentStageConfig:
     reward: str = "constrained"
     form: str = "corrected"  # the completion model's: "corrected" or the paper's
     seeds: tuple[int, ...] = (0,)  # the first is the agent the sessions use
+    other_mapping_seeds: int = 1  # how many of them the agent on the other eps_t mapping trains
 
 
 def belief_table(beliefs: list[np.ndarray], labels: np.ndarray, classes: tuple[str, ...],

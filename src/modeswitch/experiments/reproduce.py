@@ -81,7 +81,8 @@ PROFILES = {
         "paper", samples=600,
         intent=IntentStageConfig(folds=5, max_epochs=200, patience=10, filters=128),
         trajectory=TrajectoryStageConfig(folds=5, max_epochs=1000, executed_episodes=120),
-        agent=AgentStageConfig(dqn={"total_steps": 300_000}, seeds=(0, 1, 2)),
+        agent=AgentStageConfig(dqn={"total_steps": 300_000}, seeds=(0, 1, 2),
+                               other_mapping_seeds=3),
         sessions=SessionStageConfig(episodes=120, sweep_episodes=60,
                                     losses=(1e-5, 0.01, 0.05, 0.1, 0.2, 0.3, 0.5),
                                     rhos=(0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 1.0))),
@@ -193,8 +194,9 @@ def reproduce(profile_name: str, out: Path, data: Path | None = None, seed: int 
     if trajectory is not None:
         other_mapping = "executed" if mapping == "rrmse" else "rrmse"
         other_eps_t = ErrorCurve.load(trajectory.folder / f"eps_t_{other_mapping}.json")
-        other_profile = replace(profile, agent=replace(profile.agent,
-                                                       eps_t_mapping=other_mapping))
+        other_profile = replace(profile, agent=replace(
+            profile.agent, eps_t_mapping=other_mapping,
+            seeds=profile.agent.seeds[: profile.agent.other_mapping_seeds]))
         other_agent = run.stage("agent_other_mapping", asdict(other_profile.agent),
                                 ("intent", "trajectory"),
                                 lambda work: _agent_body(work, intent.folder, eps_c, other_eps_t,

@@ -106,6 +106,7 @@ class RuntimeConfig:
     error_detection: bool = True
     detection_margin: float = 0.0
     decision_interval: int = 1
+    observe_fallback: bool = False
     stall_budget_s: float | None = None
     lost_packet: str = "hold"
     max_extrapolation_slots: int = 10
@@ -144,7 +145,8 @@ class RuntimeConfig:
     def rules(self) -> SwitchRules:
         """The switching rules the training environment applies (``switching.rules``)."""
         return SwitchRules(self.reference_length, self.time_feature, self.max_time_feature,
-                           self.error_detection, self.detection_margin, self.decision_interval)
+                           self.error_detection, self.detection_margin, self.decision_interval,
+                           self.observe_fallback)
 
     @property
     def stall_budget(self) -> float:
@@ -158,7 +160,7 @@ class RuntimeConfig:
             raise RuntimeParameterError("the agent was trained with observe_switch=True, which "
                                         "the runtime does not provide; retrain it without")
         keys = ("time_feature", "max_time_feature", "error_detection", "detection_margin",
-                "decision_interval")
+                "decision_interval", "observe_fallback")
         values: dict[str, Any] = {k: env[k] for k in keys if k in env}
         if env.get("reference_length"):
             values["reference_length"] = float(env["reference_length"])
@@ -208,6 +210,7 @@ class OperatorSide:
         self.intention = np.full(self.n, -1, dtype=np.int64)
         self.beliefs = np.full((self.n, self.n_classes), 1.0 / self.n_classes, dtype=np.float32)
         self.last_command = np.zeros((self.n, self.n_channels), dtype=np.float32)
+        self.fallbacks = np.zeros(self.n, dtype=np.int64)
         self._forced = np.zeros(self.n, dtype=bool)
         self.recogniser.reset()
 
@@ -303,10 +306,11 @@ class OperatorSide:
                      f"{int(np.argmax(beliefs[i]))}")
             self.mode[i] = TELE
             self.intention[i] = -1
+            self.fallbacks[i] += 1
 
     def observation(self, beliefs: np.ndarray) -> np.ndarray:
         """S(t) for every session (``SwitchRules.observation``)."""
-        return self.rules.observation(beliefs, self.slot + 1, self.mode)
+        return self.rules.observation(beliefs, self.slot + 1, self.mode, self.fallbacks)
 
     def _decide(self, beliefs: np.ndarray, asking: np.ndarray) -> np.ndarray:
         """Actions 0/1, -1 where the policy failed for that session."""

@@ -57,6 +57,7 @@ from modeswitch.atomic import atomic_path, save_npz, write_json
 from modeswitch.errors import ModelFileError, ModeswitchError
 from modeswitch.switching.env import CompletionLike, EnvArrays, EnvConfig
 from modeswitch.switching.episodes import EpisodeTable
+from modeswitch.switching.rules import AUTO
 from modeswitch.switching.vector_env import ModeSwitchVectorEnv
 
 CHECKPOINT_VERSION = 3
@@ -362,6 +363,7 @@ def train(
     obs, _ = envs.reset(seed=config.seed)
     obs_dim = envs.single_observation_space.shape[0]
     returns = 2 if env_config.reward == "constrained" else 1
+    mode_column = envs.arrays.n_classes + 1
     q = QNetwork(obs_dim, config.hidden_sizes, dueling=config.dueling, returns=returns)
     target = QNetwork(obs_dim, config.hidden_sizes, dueling=config.dueling, returns=returns)
     target.load_state_dict(q.state_dict())
@@ -387,7 +389,7 @@ def train(
         epsilon = config.epsilon(state.env_steps)
         weights = return_weights(returns, state.lagrange)
         actions = _epsilon_greedy(q, obs, epsilon, rng, config.explore_switch_probability,
-                                  weights)
+                                  weights, None if returns == 1 else mode_column)
         next_obs, rewards, terminated, _, infos = envs.step(actions)
         real_next = np.where(terminated[:, None], infos.get("final_obs", next_obs), next_obs)
         buffer.add(*window.push(obs, actions, _reward_rows(rewards, terminated, infos, returns,
@@ -494,16 +496,23 @@ def _crossed(step: int, increment: int, interval: int) -> bool:
 @torch.no_grad()
 def _epsilon_greedy(q: QNetwork, obs: np.ndarray, epsilon: float,
                     rng: np.random.Generator, switch_probability: float = 0.5,
-                    weights: torch.Tensor | None = None) -> np.ndarray:
+                    weights: torch.Tensor | None = None, mode_column: int | None = None
+                    ) -> np.ndarray:
     """Greedy actions, or with probability epsilon a random one that is "switch" with
     ``switch_probability``: with 0.5 a random policy toggles the mode every other slot, so it
-    never meets an episode that switched once and completed, and never sees the bonus."""
+    never meets an episode that switched once and completed, and never sees the bonus.
+
+    With ``mode_column`` a random action never leaves autonomy: a random return to the operator
+    restarts the judged switch at a random later slot, and with Monte-Carlo targets that noise
+    lands on every earlier decision of the episode (the constrained problem)."""
+    random_actions = (rng.random(obs.shape[0]) < switch_probability).astype(np.int64)
+    if mode_column is not None:
+        random_actions[obs[:, mode_column] == AUTO] = 0
     explore = rng.random(obs.shape[0]) < epsilon
     if explore.all():  # the warm-up: no need to ask the network
-        return (rng.random(obs.shape[0]) < switch_probability).astype(np.int64)
+        return random_actions
     weights = torch.ones(1) if weights is None else weights
     greedy = scalarised(q(torch.from_numpy(obs)), weights).argmax(dim=1).numpy()
-    random_actions = (rng.random(obs.shape[0]) < switch_probability).astype(greedy.dtype)
     return np.where(explore, random_actions, greedy)
 
 

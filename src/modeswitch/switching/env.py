@@ -79,6 +79,8 @@ class EnvConfig:
     # Append T at the judged switch (the first switch to autonomy since the last fallback; 0 when
     # there is none) to S(t). The outcome depends on it and the paper's S(t) cannot tell it.
     observe_switch: bool = False
+    # Append F(t): 1 once error detection has fallen back in this task (switching.rules).
+    observe_fallback: bool = False
 
     def __post_init__(self) -> None:
         _check_choice("reward", self.reward, REWARDS)
@@ -138,7 +140,8 @@ class EnvArrays:
         self.reference_length = float(config.reference_length or table.mean_length)
         self.rules = SwitchRules(self.reference_length, config.time_feature,
                                  config.max_time_feature, config.error_detection,
-                                 config.detection_margin, config.decision_interval)
+                                 config.detection_margin, config.decision_interval,
+                                 config.observe_fallback)
         episode_of_slot = np.repeat(np.arange(table.n_episodes), self.lengths)
         slot = np.arange(self.beliefs.shape[0]) - self.offsets[episode_of_slot]
         self.switch_fraction = (slot + 1) / self.lengths[episode_of_slot]
@@ -169,12 +172,13 @@ class EnvArrays:
         return self.rules.time(np.asarray(t) + 1)
 
     def observation(self, episode: np.ndarray, t: np.ndarray, mode: np.ndarray,
-                    anchor: np.ndarray | None = None) -> np.ndarray:
+                    anchor: np.ndarray | None = None, fallbacks: np.ndarray | None = None
+                    ) -> np.ndarray:
         """Observation rows [L(t), T(t), M(t)] (and, with ``observe_switch``, T at the judged
         switch, from the flat indices ``anchor``, -1 for none) for arrays of episodes, decision
         indices and modes."""
         j = self.offsets[episode] + t
-        columns = [self.rules.observation(self.beliefs[j], t + 1, mode)]
+        columns = [self.rules.observation(self.beliefs[j], t + 1, mode, fallbacks)]
         if self.config.observe_switch:
             anchor = np.full(t.shape, -1) if anchor is None else anchor
             judged = self.time_feature(np.maximum(anchor - self.offsets[episode], 0))
@@ -185,7 +189,8 @@ class EnvArrays:
         k = self.n_classes
         high_t = (float(self.lengths.max()) * 10 if self.config.time_feature == "slots"
                   else self.config.max_time_feature)
-        extra = [high_t] if self.config.observe_switch else []
+        extra = ([1.0] if self.config.observe_fallback else []) + (
+            [high_t] if self.config.observe_switch else [])
         high = np.concatenate([np.ones(k), [high_t, 1.0], extra]).astype(np.float32)
         return gym.spaces.Box(np.zeros_like(high), high, dtype=np.float32)
 
@@ -379,7 +384,8 @@ class ModeSwitchEnv(gym.Env):
 
     def _obs(self) -> np.ndarray:
         return self.arrays.observation(np.array([self._episode]), np.array([self._t]),
-                                       np.array([self._mode]), np.array([self._anchor]))[0]
+                                       np.array([self._mode]), np.array([self._anchor]),
+                                       np.array([self._fallbacks]))[0]
 
 
 def episode_summary(*, episode: int, d: int, z: int, switches: int, fallbacks: int, p_o: float,

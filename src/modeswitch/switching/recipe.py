@@ -29,8 +29,8 @@ from modeswitch.switching.evaluate import detection_failure_rate
 
 DECISION_INTERVAL = 10
 PAPER_SLOT_REWARD_TOTAL = 10.0
-CONSTRAINED_DQN: dict[str, Any] = {"n_step": 64, "num_envs": 64,
-                                   "explore_switch_probability": 0.05}
+CONSTRAINED_DQN: dict[str, Any] = {"n_step": 64, "num_envs": 64, "updates_per_step": 4,
+                                   "explore_switch_probability": 0.05, "end_epsilon": 0.05}
 
 
 def env_config(train_table: EpisodeTable, reward: str = "constrained",
@@ -40,7 +40,8 @@ def env_config(train_table: EpisodeTable, reward: str = "constrained",
     if reward == "paper":
         base: dict[str, Any] = {"slot_reward": PAPER_SLOT_REWARD_TOTAL / length}
     else:
-        base = {"slot_reward": 1.0 / length, "decision_interval": DECISION_INTERVAL}
+        base = {"slot_reward": 1.0 / length, "decision_interval": DECISION_INTERVAL,
+                "observe_fallback": True}
     return EnvConfig(**{"reward": reward, "reference_length": length, **base, **overrides})
 
 

@@ -32,7 +32,10 @@ class SwitchRules:
     """reference_length: slots that T(t) = (t + 1) / reference_length is relative to
     (``time_feature="slots"``: T(t) = t + 1), capped at ``max_time_feature``; error detection
     falls back when the leading belief beats the switched-on intention's by more than
-    ``detection_margin``."""
+    ``detection_margin``. ``observe_fallback`` appends F(t), 1 once error detection has fallen
+    back in this task (the system's own history, known on both sides): after a wrong switch the
+    task is lost, and without F(t) a later confident belief looks the same as in a task still
+    to be won."""
 
     reference_length: float
     time_feature: str = "mean_fraction"
@@ -40,6 +43,7 @@ class SwitchRules:
     error_detection: bool = True
     detection_margin: float = 0.0
     decision_interval: int = 1
+    observe_fallback: bool = False
 
     def __post_init__(self) -> None:
         if self.time_feature not in TIME_FEATURES:
@@ -64,12 +68,17 @@ class SwitchRules:
         return np.minimum(seen / self.reference_length, self.max_time_feature).astype(np.float32)
 
     def observation(self, beliefs: np.ndarray, observed_slots: np.ndarray | int,
-                    mode: np.ndarray) -> np.ndarray:
-        """Rows S(t) = [L(t) (K), T(t), M(t)] for a batch: beliefs (n, K), modes (n,)."""
+                    mode: np.ndarray, fallbacks: np.ndarray | None = None) -> np.ndarray:
+        """Rows S(t) = [L(t) (K), T(t), M(t)] (and F(t) with ``observe_fallback``) for a
+        batch: beliefs (n, K), modes (n,), fallbacks so far (n,)."""
         n = beliefs.shape[0]
         t = np.broadcast_to(self.time(observed_slots), (n,))
-        return np.concatenate([np.asarray(beliefs, dtype=np.float32), t[:, None],
-                               np.asarray(mode, dtype=np.float32).reshape(n, 1)], axis=1)
+        columns = [np.asarray(beliefs, dtype=np.float32), t[:, None],
+                   np.asarray(mode, dtype=np.float32).reshape(n, 1)]
+        if self.observe_fallback:
+            seen = np.zeros(n) if fallbacks is None else np.asarray(fallbacks).reshape(n)
+            columns.append((seen > 0).astype(np.float32)[:, None])
+        return np.concatenate(columns, axis=1)
 
     def is_decision(self, slot: np.ndarray | int) -> np.ndarray:
         return np.asarray(slot) % self.decision_interval == 0

@@ -70,7 +70,8 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
         self.next_sequential = np.arange(self.num_envs, dtype=np.int64)
         for i in range(self.num_envs):
             self._reset_one(i)
-        obs = self.arrays.observation(self.episode, self.t, self.mode, self.anchor)
+        obs = self.arrays.observation(self.episode, self.t, self.mode, self.anchor,
+                                      self.fallbacks)
         return obs, {"episode": self.episode.copy()}
 
     def _reset_one(self, i: int) -> None:
@@ -111,7 +112,7 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
                 self._detect_errors(np.minimum(j + 1, last_row), label, ~live | ended)
             if terminated.all():
                 break
-        obs = ar.observation(self.episode, self.t, self.mode, self.anchor)
+        obs = ar.observation(self.episode, self.t, self.mode, self.anchor, self.fallbacks)
         infos: dict[str, Any] = {"episode_done": terminated}
         if terminated.any():
             done = np.flatnonzero(terminated)
@@ -119,7 +120,7 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
             for i in done:
                 self._reset_one(int(i))
             obs[done] = ar.observation(self.episode[done], self.t[done], self.mode[done],
-                                       self.anchor[done])
+                                       self.anchor[done], self.fallbacks[done])
         return obs, reward, terminated, np.zeros(self.num_envs, dtype=bool), infos
 
     def _apply_switches(self, a: np.ndarray, j: np.ndarray, label: np.ndarray) -> None:

@@ -1,0 +1,153 @@
+"""The switching rules written once: a hand-played episode, the runtime making the training
+environment's decisions slot by slot, the corrected outcome by hand, and the constrained learner
+keeping psi where the paper's reward does not."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from modeswitch.completion import CompletionModel, ErrorCurve
+from modeswitch.runtime.pipeline import OperatorSide, RuntimeConfig
+from modeswitch.switching import EnvArrays, EnvConfig, EpisodeTable
+from modeswitch.switching.baselines import ThresholdPolicy
+from modeswitch.switching.dqn import DQNConfig, train
+from modeswitch.switching.evaluate import rollout, trace_episode
+from modeswitch.switching.rules import AUTO, TELE, SwitchRules, judged_switch
+
+
+def flat_model(eps_t: float = 0.0, form: str = "corrected", rho: float = 0.85
+               ) -> CompletionModel:
+    return CompletionModel(ErrorCurve("eps_c", np.array([0.0, 100.0]), np.array([0.0, 0.0])),
+                           ErrorCurve("eps_t", np.array([0.0, 100.0]), np.array([eps_t, eps_t])),
+                           0.0, rho=rho, eps_d=0.0, eps_q=0.0, form=form)
+
+
+def beliefs_switching_leader(z: int, first: int, second: int, change_at: int,
+                             k: int = 3) -> np.ndarray:
+    """Confident in ``first`` until slot ``change_at``, then in ``second``."""
+    b = np.full((z, k), 0.05 / (k - 1), dtype=np.float32)
+    b[:change_at, first] = 0.95
+    b[change_at:, second] = 0.95
+    b[:change_at, second] = b[change_at:, first] = 0.05 / (k - 1)
+    return b / b.sum(axis=1, keepdims=True)
+
+
+def test_rules_on_a_hand_played_episode():
+    rules = SwitchRules(reference_length=10.0, detection_margin=0.1, decision_interval=2)
+    beliefs = np.array([[0.6, 0.4], [0.46, 0.54], [0.2, 0.8]], dtype=np.float32)
+    obs = rules.observation(beliefs, np.array([1, 5, 40]), np.array([TELE, AUTO, AUTO]))
+    # T = observed slots / reference length, capped at 3
+    assert obs[:, 2].tolist() == pytest.approx([0.1, 0.5, 3.0])
+    assert obs[:, 3].tolist() == [TELE, AUTO, AUTO]
+    # autonomous on intention 0: falls back only when the leader beats it by more than 0.1
+    fires = rules.detection_fires(beliefs, np.array([0, 0, 0]), np.array([True, True, False]))
+    assert fires.tolist() == [False, False, False]
+    fires = rules.detection_fires(beliefs[[2]], np.array([0]), np.array([True]))
+    assert fires.tolist() == [True]
+    assert rules.is_decision(np.arange(5)).tolist() == [True, False, True, False, True]
+    # judged: the first switch since the last fallback; the last switch when it ended after one
+    assert judged_switch([(3, "switch"), (9, "switch_back"), (12, "switch")]) == 3
+    assert judged_switch([(3, "switch"), (7, "detection_fallback"), (12, "switch")]) == 12
+    assert judged_switch([(3, "switch"), (7, "detection_fallback")]) == 3
+    assert judged_switch([]) == -1
+
+
+class ReplayedBeliefs:
+    """A recogniser that returns the table's belief rows, slot after slot."""
+
+    def __init__(self, beliefs: np.ndarray) -> None:
+        self.beliefs, self.slot = beliefs, 0
+
+    def update(self, k_t: np.ndarray) -> np.ndarray:
+        row = self.beliefs[min(self.slot, len(self.beliefs) - 1)]
+        self.slot += 1
+        return row[None, :]
+
+    def reset(self, stream_index: object = None) -> None:
+        self.slot = 0
+
+
+@pytest.mark.parametrize(("interval", "observe_fallback"), [(1, False), (3, True)])
+def test_runtime_makes_the_training_environments_decisions(interval, observe_fallback):
+    episodes = [beliefs_switching_leader(40, 0, 1, 18), beliefs_switching_leader(30, 2, 2, 5),
+                beliefs_switching_leader(50, 1, 0, 30)]
+    episodes[1][:4] = 1.0 / 3  # undecided at first
+    table = EpisodeTable.from_trajectories(episodes, [1, 2, 0])
+    env_config = EnvConfig(reference_length=40.0, decision_interval=interval,
+                           observe_fallback=observe_fallback)
+    policy = ThresholdPolicy(tau=0.9, min_time=0.1, n_classes=3)
+    runtime = RuntimeConfig.from_agent_meta({"env": env_config.to_dict()})
+    fallbacks = 0
+    for i in range(table.n_episodes):
+        trace = trace_episode(policy, table, flat_model(), env_config, i)
+        side = OperatorSide(ReplayedBeliefs(table.episode_beliefs(i)), policy, 1, 2, 3, runtime)
+        modes = [int(side.step(np.zeros((1, 2), dtype=np.float32)).mode[0])
+                 for _ in range(table.lengths[i])]
+        assert modes == trace["mode"].tolist(), f"episode {i}"
+        caught = sum(e.kind == "detection_fallback" for e in side.events)
+        assert caught == int(trace["fallback"].sum()), f"episode {i}"
+        fallbacks += caught
+    assert fallbacks >= 1  # the first episode's belief moves away after the switch
+
+
+def test_corrected_outcome_by_hand():
+    right_then_wrong = beliefs_switching_leader(20, 0, 1, 12)
+    table = EpisodeTable.from_trajectories([right_then_wrong, right_then_wrong], [0, 1])
+    arrays = EnvArrays(table, flat_model(eps_t=0.1), EnvConfig(reward="constrained"))
+    ep, d = np.array([0, 1]), np.array([6.0, 6.0])
+    anchor = np.array([5, 25])  # switched at decision 5 (x = 0.3) in both, on intention 0
+    p_o, _, task = arrays.outcome(ep, d, anchor, anchor, np.zeros((2, 3)), np.array([0, 1]))
+    p_tele = 6 / 20
+    # right: the teleoperated part and the completion must both succeed
+    assert task[0] == pytest.approx((1 - p_tele * 0.15) * 0.9)
+    # wrong intention (episode 1 is a "1"): a failed task, caught or not
+    assert task[1] == 0.0
+    # analytic P_o knows nothing of the outcome: the same for both
+    assert p_o[0] == pytest.approx(p_o[1])
+    paper = EnvArrays(table, flat_model(eps_t=0.1, form="paper"), EnvConfig())
+    caught = np.array([5, -1])  # episode 1 fell back after its wrong switch
+    _, _, paper_task = paper.outcome(ep, d, caught, anchor, np.zeros((2, 3)), np.array([0, 1]))
+    # the paper counts a caught wrong intention as a success of the autonomous part
+    assert paper_task[1] == pytest.approx(p_tele * 0.85 + (1 - p_tele) * 1.0)
+
+
+def ambiguous_table(n: int = 80, z: int = 40, seed: int = 0) -> EpisodeTable:
+    """Two letters alike for the first half: the belief leans on a coin flip until then (right
+    half of the time), then names the right one."""
+    rng = np.random.default_rng(seed)
+    beliefs, labels = [], []
+    for i in range(n):
+        label = i % 2
+        guess = label if rng.random() < 0.5 else 1 - label
+        b = np.zeros((z, 2), dtype=np.float32)
+        b[: z // 2, guess] = 0.9
+        b[: z // 2, 1 - guess] = 0.1
+        b[z // 2:, label] = 0.99
+        b[z // 2:, 1 - label] = 0.01
+        beliefs.append(b)
+        labels.append(label)
+    return EpisodeTable.from_trajectories(beliefs, labels)
+
+
+def test_constrained_learner_keeps_psi_where_the_paper_reward_does_not():
+    table = ambiguous_table()
+    model = flat_model(eps_t=0.02)
+    small = dict(total_steps=24_000, num_envs=16, learning_starts=1_000, buffer_size=20_000,
+                 batch_size=64, target_update_interval=100, log_interval=6_000,
+                 lagrange_interval=2_000, seed=0)
+    paper_env = EnvConfig(reference_length=40.0, slot_reward=10.0 / 40)
+    paper, _ = train(DQNConfig(**small, n_step=8), table, model, paper_env, progress=False)
+    paper_result = rollout(paper, table, model, paper_env)
+    constrained_env = EnvConfig(reward="constrained", reference_length=40.0, slot_reward=1 / 40,
+                                decision_interval=4, observe_fallback=True)
+    agent, _ = train(DQNConfig(**small, n_step=16, updates_per_step=4, end_epsilon=0.1,
+                               explore_switch_probability=0.1), table, model, constrained_env,
+                     progress=False)
+    result = rollout(agent, table, model, constrained_env)
+    # The paper's reward pays for P_o > psi, which the analytic model grants a coin-flip switch.
+    assert np.mean(paper_result["task_success"]) < 0.85
+    assert np.mean(result["task_success"]) >= 0.85
+    # ... and the constrained agent still switches once the letter is known
+    assert np.mean(result["load_reduction"]) > 0.3
+    assert agent.lagrange is not None and agent.lagrange > 0
