@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("out", type=Path)
     parser.add_argument("--steps", type=int, default=300_000)
     parser.add_argument("--gamma", type=float, default=1.0)
-    parser.add_argument("--slot-reward-total", default="10")
+    parser.add_argument("--reward", choices=("constrained", "paper"), default="constrained")
     parser.add_argument("--dqn", nargs="*", default=[], metavar="KEY=VALUE")
     args = parser.parse_args(argv)
     beliefs, labels, fold, classes = load_oof_beliefs(args.intent_stage / "oof_beliefs.npz")
@@ -44,9 +44,8 @@ def main(argv: list[str] | None = None) -> None:
     eps_c = ErrorCurve.load(args.intent_stage / "eps_c.json")
     eps_t = ErrorCurve.load(args.eps_t)
     overrides = {k: _value(v) for k, v in (item.split("=", 1) for item in args.dqn)}
-    total = None if args.slot_reward_total == "paper" else float(args.slot_reward_total)
     config = AgentStageConfig(dqn={"total_steps": args.steps, "gamma": args.gamma, **overrides},
-                              slot_reward_total=total)
+                              reward=args.reward)
     shutil.rmtree(args.out, ignore_errors=True)
     args.out.mkdir(parents=True)
     start = time.perf_counter()

@@ -3,8 +3,9 @@
 Both train on ``modeswitch/ModeSwitch-v0`` built exactly as the pipeline's agent stage builds it:
 the out-of-fold beliefs of the letters data set (episodes outside fold 0 train, fold 0 is held
 out), eps_c from the intent stage, eps_t from the trajectory stage, eps_f measured, the slot
-reward scaled by ``AgentStageConfig.slot_reward_total``. SB3 gets our hyper-parameters wherever it
-has them: the same network, learning rate, buffer, batch, gamma, epsilon schedule, the same
+reward scaled by ``switching.recipe.PAPER_SLOT_REWARD_TOTAL`` (the paper's problem, not the
+constrained one). SB3 gets our hyper-parameters wherever it has them: the same network,
+learning rate, buffer, batch, gamma, epsilon schedule, the same
 update-to-data ratio (one gradient step per 32 env steps), the same target interval in env steps
 and the same switch-biased exploration, warm-up included (a random action switches with
 probability ``explore_switch_probability``), the same Huber loss. The difference that remains:
@@ -33,9 +34,9 @@ import torch
 
 from benchmarks.common import write_result
 from modeswitch.completion import ErrorCurve
-from modeswitch.experiments.agent_stage import AgentStageConfig, belief_table, completion_model
+from modeswitch.experiments.agent_stage import belief_table
 from modeswitch.experiments.intent_stage import load_oof_beliefs
-from modeswitch.switching import EnvConfig
+from modeswitch.switching import recipe
 from modeswitch.switching.dqn import DQNConfig, train
 from modeswitch.switching.evaluate import evaluate_policies
 
@@ -54,11 +55,11 @@ def _setup():
     table = belief_table(beliefs, labels, classes)
     train_t = table.subset(np.flatnonzero(fold != 0))
     test_t = table.subset(np.flatnonzero(fold == 0))
-    stage = AgentStageConfig()
-    env_config = EnvConfig(reference_length=train_t.mean_length,
-                           slot_reward=stage.slot_reward_total / train_t.mean_length)
-    model = completion_model(ErrorCurve.load(OOF / "eps_c.json"), ErrorCurve.load(EPS_T), train_t,
-                             stage, env_config.detection_margin)
+    # The paper's reward: SB3 has no two-return Lagrangian learner to compare on the constrained
+    # problem (docs/switching.md).
+    env_config = recipe.env_config(train_t, "paper")
+    model = recipe.completion_model(ErrorCurve.load(OOF / "eps_c.json"), ErrorCurve.load(EPS_T),
+                                    train_t, form="paper")
     return train_t, test_t, model, env_config
 
 
