@@ -39,11 +39,19 @@ def test_results_json_has_the_documented_keys(tiny_run):
         0.85 * (1 - 1e-5) ** 2)
     assert results["config"]["profile"]["name"] == "tiny"
     assert set(results["timings_s"]) >= {"dataset", "intent", "trajectory", "agent"}
-    assert results["agent"]["eps_t_mapping"] == "rrmse"
+    agent = results["agent"]
+    assert agent["eps_t_mapping"] == "executed"
+    assert (agent["reward"], agent["form"]) == ("constrained", "corrected")
+    assert agent["lagrange_multiplier"] > 0 and set(agent["seeds"]) == {"0"}
+    assert set(agent["seeds"]["0"]) >= {"comm_load_reduction", "task_completion_probability",
+                                        "task_success", "vs_oracle_reduction"}
+    assert agent["completion"]["calibration"]["format"] == "modeswitch-intent-calibration"
+    assert 0.0 <= policies["dqn"]["task_success"] <= 1.0
     other = results["agent_other_mapping"]
-    assert other["eps_t_mapping"] == "executed" and set(other["policies"]) >= {"dqn", "oracle"}
+    assert other["eps_t_mapping"] == "rrmse" and set(other["policies"]) >= {"dqn", "oracle"}
     sessions = results["sessions"]
-    variant = sessions["variants"]["threshold_executed"]
+    assert sessions["summary"]["episodes"] == 2
+    variant = sessions["variants"]["threshold"]
     assert 0.0 <= variant["comm_load"] <= 1.0 and 0.0 <= variant["success_rate"] <= 1.0
     conventional = sessions["summary"]["systems"]["conventional"]
     assert conventional["comm_load"] == pytest.approx(1.0, abs=0.02)
@@ -84,7 +92,10 @@ def test_report_embeds_every_figure(tiny_run):
     assert page.count("data:image/png;base64,") >= 9
     assert "missing figure" not in page
     assert "Where and why our results differ" in page
-    assert "proposed (threshold_executed)" in page
+    assert "proposed (threshold)" in page
+    # the first table is the measured headline, the analytic beside it
+    assert page.index("Headline: measured in closed-loop sessions") < page.index(
+        "Where and why our results differ")
 
 
 @pytest.mark.skipif(find_chromium() is None, reason="Chromium is not installed")
@@ -124,7 +135,8 @@ def test_agent_eval_cli_reads_a_pipeline_agent(tiny_run, capsys):
     report = json.loads(capsys.readouterr().out)
     assert report["episodes"] == results["agent"]["test_episodes"]
     assert set(report["policies"]) == {"dqn", "conventional", "threshold", "oracle"}
-    assert report["policies"]["dqn"] == pytest.approx(results["agent"]["policies"]["dqn"])
+    assert report["policies"]["dqn"] == pytest.approx(results["agent"]["policies"]["dqn"],
+                                                      nan_ok=True)
 
 
 def test_unknown_profile_is_a_clear_error():

@@ -200,6 +200,7 @@ def evaluate_agent(agent: Path, beliefs: Path | None = None) -> dict[str, Any]:
     goals = {
         "dqn_half_load_removed": dqn["comm_load_reduction"] >= 0.5,
         "dqn_p_o_at_least_psi": dqn["task_completion_probability"] >= env_config.psi,
+        "dqn_task_success_at_least_psi": dqn["task_success"] >= env_config.psi,
         "dqn_vs_oracle_reduction": dqn["comm_load_reduction"]
         / max(oracle["comm_load_reduction"], 1e-12),
     }
@@ -214,11 +215,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
         return 0
     print(f"{report['episodes']} held-out episodes, psi = {report['psi']}, outcome "
           f"{report['outcome']}")
-    print(f"{'policy':<13}{'load red.':>10}{'P_o':>8}{'success':>9}{'switches':>10}"
+    print(f"{'policy':<13}{'load red.':>10}{'P_o':>8}{'task':>8}{'success':>9}{'switches':>10}"
           f"{'fallbacks':>10}")
     for name, r in report["policies"].items():
         print(f"{name:<13}{r['comm_load_reduction']:>10.3f}{r['task_completion_probability']:>8.3f}"
-              f"{r['success_rate']:>9.3f}{r['switches']:>10.2f}{r['fallbacks']:>10.2f}")
+              f"{r['task_success']:>8.3f}{r['success_rate']:>9.3f}{r['switches']:>10.2f}"
+              f"{r['fallbacks']:>10.2f}")
     return 0
 
 

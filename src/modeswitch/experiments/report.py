@@ -217,6 +217,33 @@ def _sessions_section(results: dict[str, Any], figures: dict[str, Path]) -> str:
             + f"<pre>{html.escape(json.dumps(sessions.get('summary', {}), indent=2))}</pre>")
 
 
+def _headline(results: dict[str, Any]) -> str:
+    """The first table: what a user sees in a session, the analytic model beside it."""
+    sessions = results.get("sessions")
+    summary = (sessions or {}).get("summary", {})
+    systems = summary.get("systems", {})
+    if not {"conventional", "proposed"} <= set(systems):
+        return ("<h2>Headline</h2><p>No closed-loop sessions ran (the data set has no joint "
+                "angles and pen path), so there is no measured headline.</p>")
+    conv, prop = systems["conventional"], systems["proposed"]
+    agent = results.get("agent") or {}
+    analytic = (agent.get("policies") or {}).get("dqn", {})
+    text = (f"<h2>Headline: measured in closed-loop sessions</h2><p>{summary.get('episodes')} "
+            f"held-out episodes on the simulated Panda, packet loss "
+            f"{summary.get('network', {}).get('mean_loss_rate', float('nan')):.2g}, "
+            f"rho {summary.get('rho')}, success judged by the "
+            f"<b>{html.escape(str(summary.get('criterion')))}</b> criterion. The proposed system "
+            f"sent {summary.get('load_reduction', 0.0):.0%} fewer packets than conventional "
+            f"teleoperation; its measured success is {prop['success_rate']:.3f} against "
+            f"{conv['success_rate']:.3f}. <em>Analytic</em> columns are the completion model's "
+            f"P_o, not measurements.</p>")
+    return text + _sessions_table(sessions) + (
+        f"<p>Analytic, on the agent stage's held-out belief table (no robot): DQN load "
+        f"reduction {analytic.get('comm_load_reduction', float('nan')):.3f}, P_o "
+        f"{analytic.get('task_completion_probability', float('nan')):.3f}, expected task "
+        f"success {analytic.get('task_success', float('nan')):.3f}.</p>")
+
+
 def _sessions_table(sessions: dict[str, Any]) -> str:
     """Measured load and success beside the analytic P_o, one row per system."""
     systems = dict(sessions.get("summary", {}).get("systems", {}))
@@ -236,10 +263,10 @@ def _sessions_table(sessions: dict[str, Any]) -> str:
     criterion = sessions.get("summary", {}).get("criterion", "strict")
     return (f"<p>Success criterion: <b>{html.escape(str(criterion))}</b>. "
             "Packets sent per slot, measured task success (95 % Wilson interval) and the "
-            "analytic P_o from each session's own teleoperated fraction and switch time. "
-            "<em>proposed</em> is the DQN of the agent stage; <em>threshold_executed</em> is the "
-            "threshold rule tuned to the closed-loop eps_t, the completion curve this robot "
-            "actually has.</p><table><tr><th>system</th><th>packets / slot</th>"
+            "analytic P_o from each session's own teleoperated fraction and judged switch "
+            "(with the recogniser's calibrated confidence there). <em>proposed</em> is the DQN "
+            "of the agent stage; <em>proposed (threshold)</em> is the threshold rule tuned on "
+            "the same training episodes.</p><table><tr><th>system</th><th>packets / slot</th>"
             "<th>measured success</th><th>analytic P_o</th><th>switches / episode</th>"
             "<th>fallbacks / episode</th></tr>" + "".join(rows) + "</table>")
 
@@ -269,6 +296,7 @@ def write_report(results: dict[str, Any], figures: dict[str, Path], target: Path
         f"{html.escape(', '.join(dataset.get('classes', {})))}, "
         f"{len(dataset.get('channels', []))} channels, mean "
         f"{dataset.get('length', {}).get('mean', float('nan')):.0f} slots.</p>",
+        _headline(results),
         "<h2>Where and why our results differ from the paper</h2><div class='note'><ul>",
         *[f"<li>{html.escape(d)}</li>" for d in differences],
         "</ul></div>",

@@ -598,7 +598,7 @@ def _make_evaluator(table: EpisodeTable | None, completion: CompletionLike,
     def evaluate(policy: DQNPolicy) -> dict[str, float]:
         result = summarize(rollout(policy, table, completion, config))
         return {k: result[k] for k in ("mean_return", "task_completion_probability",
-                                       "success_rate", "comm_load_reduction")}
+                                       "success_rate", "task_success", "comm_load_reduction")}
 
     return evaluate
 
