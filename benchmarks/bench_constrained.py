@@ -11,11 +11,12 @@ subject to mean task success >= psi.
   problem for free. It also gets our decision interval, Monte-Carlo horizon (``n_steps``),
   network, learning rate, buffer, batch, exploration schedule and update-to-data ratio.
 
-Quality is the scalarised value on the held-out episodes: mean load reduction + lambda* x mean
-task success. Both are scored by the same greedy evaluation every ``EVAL_EVERY`` env steps;
-evaluation time is left out of the training wall time. Reported: the final quality of each, the
-task success and load reduction, and the training wall time until each first reaches 95 % of
-the lower final quality.
+Both are scored by the same greedy evaluation on the held-out episodes every ``EVAL_EVERY`` env
+steps; evaluation time is left out of the training wall time. The quality of a policy is its
+*feasible reduction*: its mean load reduction when its mean task success is at least
+psi - ``TOLERANCE``, else 0. The scalarised value (load reduction + lambda* x task success) is
+reported beside it. Reported: the final values of each, and the training wall time until each
+first reaches 95 % of the better final feasible reduction (None: never).
 
 Inputs: MODESWITCH_BENCH_OOF (an intent stage folder, default runs/quick/stages/intent-*),
 MODESWITCH_BENCH_EPS_T (default the quick trajectory stage's eps_t_executed.json),
@@ -52,6 +53,7 @@ EPS_T = Path(os.environ.get("MODESWITCH_BENCH_EPS_T", _default(
     "runs/quick/stages/trajectory-*/eps_t_executed.json")))
 STEPS = int(os.environ.get("MODESWITCH_BENCH_STEPS", "120000"))
 EVAL_EVERY = int(os.environ.get("MODESWITCH_BENCH_EVAL_EVERY", str(max(STEPS // 24, 1000))))
+TOLERANCE = 0.01  # task success this far below psi still counts as feasible (held-out noise)
 
 
 def _setup():
@@ -135,8 +137,12 @@ def _sb3(config: DQNConfig, lagrange: float, train_t, test_t, model, env
     return points
 
 
-def _time_to(points: list[dict[str, Any]], target: float) -> float | None:
-    return next((p["wall_s"] for p in points if p["quality"] >= target), None)
+def _feasible(point: dict[str, Any], psi: float) -> float:
+    return point["comm_load_reduction"] if point["task_success"] >= psi - TOLERANCE else 0.0
+
+
+def _time_to(points: list[dict[str, Any]], target: float, psi: float) -> float | None:
+    return next((p["wall_s"] for p in points if _feasible(p, psi) >= target), None)
 
 
 def main() -> None:
@@ -145,13 +151,17 @@ def main() -> None:
     config = DQNConfig(**recipe.dqn_overrides(env, total_steps=STEPS))
     ours, lagrange = _ours(config, train_t, test_t, model, env)
     sb3 = _sb3(config, lagrange, train_t, test_t, model, env)
-    target = 0.95 * min(ours[-1]["quality"], sb3[-1]["quality"])
+    psi = env.psi
+    for point in (*ours, *sb3):
+        point["feasible_reduction"] = _feasible(point, psi)
+    target = 0.95 * max(ours[-1]["feasible_reduction"], sb3[-1]["feasible_reduction"])
     result: dict[str, Any] = {
         "env_steps": STEPS, "inputs": {"oof": str(OOF), "eps_t": str(EPS_T)}, "psi": env.psi,
         "lagrange_multiplier": lagrange, "dqn_config": config.to_dict(),
         "ours": {"final": ours[-1], "curve": ours}, "sb3": {"final": sb3[-1], "curve": sb3},
-        "quality_target": target, "ours_time_to_target_s": _time_to(ours, target),
-        "sb3_time_to_target_s": _time_to(sb3, target),
+        "feasible_reduction_target": target, "tolerance": TOLERANCE,
+        "ours_time_to_target_s": _time_to(ours, target, psi),
+        "sb3_time_to_target_s": _time_to(sb3, target, psi),
     }
     ours_s, sb3_s = result["ours_time_to_target_s"], result["sb3_time_to_target_s"]
     if ours_s and sb3_s:

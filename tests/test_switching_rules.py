@@ -151,3 +151,18 @@ def test_constrained_learner_keeps_psi_where_the_paper_reward_does_not():
     # ... and the constrained agent still switches once the letter is known
     assert np.mean(result["load_reduction"]) > 0.3
     assert agent.lagrange is not None and agent.lagrange > 0
+
+
+def test_multiplier_search_finds_the_first_feasible_lambda_when_success_is_not_monotone(
+        monkeypatch):
+    import modeswitch.switching.dqn as dqn
+
+    def success(q, lagrange, *args):  # at huge lambda the policy follows Q_task's noise
+        return (0.5 if lagrange < 1.0 else 0.9 if lagrange < 100.0 else 0.85), 0.4
+
+    monkeypatch.setattr(dqn, "greedy_task_success", success)
+    found = dqn.fit_multiplier(None, None, None, None, target=0.86)
+    assert 1.0 <= found < 1.05
+    # nowhere feasible: the most successful lambda
+    found = dqn.fit_multiplier(None, None, None, None, target=0.95)
+    assert 1.0 <= found < 100.0

@@ -466,27 +466,36 @@ def _dual_step(state: TrainingState, config: DQNConfig, q: QNetwork, table: Epis
 
 def fit_multiplier(q: QNetwork, table: EpisodeTable, completion: CompletionLike,
                    env_config: EnvConfig, target: float, lagrange_max: float = 1_000.0,
-                   arrays: EnvArrays | None = None, iterations: int = 14) -> float:
-    """The smallest lambda (bisection in log lambda over [1e-3, lagrange_max]) whose greedy
-    policy reaches mean task success ``target`` on ``table``: the dual step made exact for the
-    learned Q_load and Q_task. ``lagrange_max`` when even that falls short."""
+                   arrays: EnvArrays | None = None, grid: int = 25, iterations: int = 8
+                   ) -> float:
+    """The smallest lambda whose greedy policy reaches mean task success ``target`` on
+    ``table``: the dual step made exact for the learned Q_load and Q_task.
 
-    def meets(lagrange: float) -> bool:
-        return greedy_task_success(q, lagrange, table, completion, env_config, arrays)[0] >= \
-            target
+    Task success is not monotone in lambda once the Q heads are estimates: at very large lambda
+    the policy follows Q_task's noise and often never switches (P_mu, below a target above
+    psi). So a log grid over [1e-3, lagrange_max] finds the first feasible lambda and a
+    bisection refines it against the grid point below. When no grid point is feasible it
+    returns the one with the highest task success (the smallest of equals)."""
+    lambdas = np.geomspace(1e-3, lagrange_max, grid)
 
-    low, high = np.log(1e-3), np.log(lagrange_max)
-    if meets(float(np.exp(low))):
-        return float(np.exp(low))
-    if not meets(float(np.exp(high))):
-        return float(lagrange_max)
-    for _ in range(iterations):
-        mid = 0.5 * (low + high)
-        if meets(float(np.exp(mid))):
-            high = mid
-        else:
-            low = mid
-    return float(np.exp(high))
+    def success(lagrange: float) -> float:
+        return greedy_task_success(q, lagrange, table, completion, env_config, arrays)[0]
+
+    scores = []
+    for i, lagrange in enumerate(lambdas):
+        scores.append(success(float(lagrange)))
+        if scores[-1] >= target:
+            if i == 0:
+                return float(lagrange)
+            low, high = np.log(lambdas[i - 1]), np.log(lagrange)
+            for _ in range(iterations):
+                mid = 0.5 * (low + high)
+                if success(float(np.exp(mid))) >= target:
+                    high = mid
+                else:
+                    low = mid
+            return float(np.exp(high))
+    return float(lambdas[int(np.argmax(scores))])
 
 
 def _crossed(step: int, increment: int, interval: int) -> bool:
