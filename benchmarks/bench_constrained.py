@@ -129,7 +129,8 @@ def _sb3(config: DQNConfig, lagrange: float, train_t, test_t, model, env
         buffer_size=config.buffer_size, learning_starts=config.learning_starts,
         batch_size=config.batch_size, gamma=config.gamma, train_freq=config.num_envs,
         gradient_steps=config.updates_per_step, n_steps=config.n_step,
-        target_update_interval=config.target_update_interval * config.num_envs,
+        target_update_interval=config.target_update_interval * config.num_envs
+        // config.updates_per_step,
         exploration_fraction=config.exploration_fraction,
         exploration_initial_eps=config.start_epsilon, exploration_final_eps=config.end_epsilon,
         seed=config.seed, device="cpu", policy_kwargs={"net_arch": list(config.hidden_sizes)})

@@ -29,7 +29,8 @@ def beliefs_switching_leader(z: int, first: int, second: int, change_at: int,
     b = np.full((z, k), 0.05 / (k - 1), dtype=np.float32)
     b[:change_at, first] = 0.95
     b[change_at:, second] = 0.95
-    b[:change_at, second] = b[change_at:, first] = 0.05 / (k - 1)
+    if first != second:
+        b[:change_at, second] = b[change_at:, first] = 0.05 / (k - 1)
     return b / b.sum(axis=1, keepdims=True)
 
 
@@ -68,6 +69,17 @@ class ReplayedBeliefs:
         self.slot = 0
 
 
+class Recorder:
+    """A threshold rule that keeps every observation it is asked about."""
+
+    def __init__(self, seen: list[np.ndarray]) -> None:
+        self.seen, self.rule = seen, ThresholdPolicy(tau=0.9, min_time=0.1, n_classes=3)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        self.seen.append(np.array(obs, dtype=np.float32))
+        return self.rule(obs[:, :5])
+
+
 @pytest.mark.parametrize(("interval", "observe_fallback"), [(1, False), (3, True)])
 def test_runtime_makes_the_training_environments_decisions(interval, observe_fallback):
     episodes = [beliefs_switching_leader(40, 0, 1, 18), beliefs_switching_leader(30, 2, 2, 5),
@@ -76,15 +88,20 @@ def test_runtime_makes_the_training_environments_decisions(interval, observe_fal
     table = EpisodeTable.from_trajectories(episodes, [1, 2, 0])
     env_config = EnvConfig(reference_length=40.0, decision_interval=interval,
                            observe_fallback=observe_fallback)
-    policy = ThresholdPolicy(tau=0.9, min_time=0.1, n_classes=3)
     runtime = RuntimeConfig.from_agent_meta({"env": env_config.to_dict()})
     fallbacks = 0
     for i in range(table.n_episodes):
-        trace = trace_episode(policy, table, flat_model(), env_config, i)
-        side = OperatorSide(ReplayedBeliefs(table.episode_beliefs(i)), policy, 1, 2, 3, runtime)
+        seen_by_env, seen_by_runtime = [], []
+        trace = trace_episode(Recorder(seen_by_env), table, flat_model(), env_config, i)
+        side = OperatorSide(ReplayedBeliefs(table.episode_beliefs(i)), Recorder(seen_by_runtime),
+                            1, 2, 3, runtime)
         modes = [int(side.step(np.zeros((1, 2), dtype=np.float32)).mode[0])
                  for _ in range(table.lengths[i])]
         assert modes == trace["mode"].tolist(), f"episode {i}"
+        # the same observation rows, F(t) included; the runtime, which cannot know Z, also asks
+        # at the last slot, where a switch changes nothing
+        assert np.array_equal(np.concatenate(seen_by_runtime)[: len(seen_by_env)],
+                              np.concatenate(seen_by_env)), f"episode {i}"
         caught = sum(e.kind == "detection_fallback" for e in side.events)
         assert caught == int(trace["fallback"].sum()), f"episode {i}"
         fallbacks += caught
@@ -110,6 +127,36 @@ def test_corrected_outcome_by_hand():
     _, _, paper_task = paper.outcome(ep, d, caught, anchor, np.zeros((2, 3)), np.array([0, 1]))
     # the paper counts a caught wrong intention as a success of the autonomous part
     assert paper_task[1] == pytest.approx(p_tele * 0.85 + (1 - p_tele) * 1.0)
+
+
+def test_corrected_outcome_counts_packets_once_and_needs_no_switch_count():
+    table = EpisodeTable.from_trajectories([beliefs_switching_leader(200, 0, 0, 100)], [1])
+    model = CompletionModel(ErrorCurve("eps_c", np.array([0.0, 100.0]), np.array([0.0, 0.0])),
+                            ErrorCurve("eps_t", np.array([0.0, 100.0]), np.array([0.0, 0.0])),
+                            0.0, rho=1.0, eps_d=0.01, eps_q=0.0)
+    arrays = EnvArrays(table, model, EnvConfig(network_errors="packet"))
+    anchor = np.array([99])  # 100 teleoperated slots, then autonomy on intention 0
+    _, _, task = arrays.outcome(np.array([0]), np.array([100.0]), anchor, anchor,
+                                np.zeros((1, 3)), np.array([0]))
+    assert task[0] == pytest.approx(0.99 ** 100)  # every teleoperated packet must arrive
+    # the episode is a "1": without a count, the judged switch's wrong intention fails it
+    _, _, task = arrays.outcome(np.array([0]), np.array([100.0]), anchor, anchor,
+                                np.zeros((1, 3)))
+    assert task[0] == 0.0
+
+
+def test_oracle_does_not_depend_on_the_observation_layout():
+    from modeswitch.switching.baselines import oracle_results
+
+    table = EpisodeTable.from_trajectories(
+        [beliefs_switching_leader(30, 0, 1, 12), beliefs_switching_leader(30, 1, 1, 5)], [1, 1])
+    runs = [oracle_results(table, flat_model(), EnvConfig(reward="constrained",
+                                                          observe_fallback=flag))
+            for flag in (False, True)]
+    for key in ("load_reduction", "switches", "task_success"):
+        assert runs[0][key].tolist() == runs[1][key].tolist()
+    # constrained: the oracle only keeps switches whose task succeeds (never the wrong one)
+    assert np.all(runs[1]["task_success"] > 0.85) and runs[1]["load_reduction"][0] > 0.5
 
 
 def ambiguous_table(n: int = 80, z: int = 40, seed: int = 0) -> EpisodeTable:

@@ -65,6 +65,8 @@ class IntentCalibration:
                                     zip(beliefs, labels, strict=True)])
         if rows.ndim != 2 or rows.shape[0] != truth.shape[0] or rows.shape[0] == 0:
             raise CompletionParameterError("IntentCalibration.fit needs one label per belief row")
+        if bins < 1:
+            raise CompletionParameterError(f"IntentCalibration.fit: bins must be >= 1, got {bins}")
         confidence = rows.max(axis=1)
         right = (rows.argmax(axis=1) == truth).astype(float)
         order = np.argsort(confidence, kind="stable")

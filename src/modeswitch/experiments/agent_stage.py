@@ -15,6 +15,7 @@ import numpy as np
 
 from modeswitch.atomic import write_json
 from modeswitch.completion import CompletionModel, ErrorCurve
+from modeswitch.errors import ModeswitchError
 from modeswitch.switching import EnvConfig, EpisodeTable, recipe
 from modeswitch.switching.baselines import (
     ThresholdPolicy,
@@ -63,6 +64,8 @@ def stage_model(eps_c: ErrorCurve, eps_t: ErrorCurve, train_table: EpisodeTable,
 def run_agent_stage(table: EpisodeTable, fold: np.ndarray, eps_c: ErrorCurve, eps_t: ErrorCurve,
                     config: AgentStageConfig, work: Path, progress: bool = True
                     ) -> dict[str, Any]:
+    if not config.seeds:
+        raise ModeswitchError("AgentStageConfig.seeds must name at least one training seed")
     test_idx = np.flatnonzero(fold == config.test_fold)
     train_idx = np.flatnonzero(fold != config.test_fold)
     train_table, test_table = table.subset(train_idx), table.subset(test_idx)

@@ -196,7 +196,7 @@ def reproduce(profile_name: str, out: Path, data: Path | None = None, seed: int 
         other_eps_t = ErrorCurve.load(trajectory.folder / f"eps_t_{other_mapping}.json")
         other_profile = replace(profile, agent=replace(
             profile.agent, eps_t_mapping=other_mapping,
-            seeds=profile.agent.seeds[: profile.agent.other_mapping_seeds]))
+            seeds=profile.agent.seeds[: max(profile.agent.other_mapping_seeds, 1)]))
         other_agent = run.stage("agent_other_mapping", asdict(other_profile.agent),
                                 ("intent", "trajectory"),
                                 lambda work: _agent_body(work, intent.folder, eps_c, other_eps_t,

@@ -47,7 +47,7 @@ from modeswitch.runtime.pipeline import (
     run_control_loop,
 )
 from modeswitch.switching.baselines import conventional_policy
-from modeswitch.switching.rules import judged_switch
+from modeswitch.switching.rules import FALLBACK_EVENTS, judged_switch
 from modeswitch.trajectory.criteria import LetterJudge, TaskCheck
 from modeswitch.trajectory.execution import CompletionCheck, CompletionTolerance, Execution
 from modeswitch.trajectory.execution import check_completion as _check_completion
@@ -370,7 +370,11 @@ def _analytic(name: str, run: SystemRun, completion: CompletionModel | None, rho
     model = replace(completion, rho=rho, eps_d=eps_d, eps_q=eps_q)
     values = []
     for r in run.results:
-        switch = judged_switch((e.slot, e.kind) for e in r.events)
+        # A fail-safe event while already teleoperated hands nothing back (training never sees
+        # one), so only those that ended autonomy restart the judged switch.
+        switch = judged_switch((e.slot, e.kind) for e in r.events
+                               if e.kind not in FALLBACK_EVENTS
+                               or (e.slot < r.slots and r.mode[e.slot] == AUTO))
         if switch < 0 or switch >= r.slots:
             values.append(model.teleoperation_success)
             continue

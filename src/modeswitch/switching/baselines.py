@@ -9,7 +9,8 @@
 - ``oracle_results``: in hindsight, per episode, the best of every "teleoperate until s, then
   switch" policy (staying teleoperated after a fallback, or switching straight back) played in
   the environment with its error detection: the largest load reduction that still completes the
-  task (analytic: P_o > psi; sampled: this episode's draws succeed).
+  task (analytic: P_o > psi; sampled: this episode's draws succeed; constrained: this episode's
+  task success > psi, which needs the intention at every switch to be right).
 """
 
 from __future__ import annotations
@@ -122,7 +123,8 @@ def oracle_results(table: EpisodeTable, completion: CompletionLike,
     straight back after every fallback, which is what a confident threshold rule or the DQN does).
     It keeps, per episode, the one with the largest load reduction among those that complete the
     task (analytic: P_o > psi; sampled: this episode's own draws, the draws every evaluated policy
-    faces, succeed), ties broken by the higher P_o; conventional teleoperation when none does.
+    faces, succeed; constrained reward: its task success > psi), ties broken by the higher P_o
+    (task success); conventional teleoperation when none does.
     """
     # Every slot is a decision for the oracle, whatever the agents' interval: the bound holds
     # for any policy.
@@ -141,24 +143,23 @@ def _oracle_episode(episode: EpisodeTable, completion: CompletionLike, config: E
     first = np.concatenate([np.arange(decisions), np.arange(decisions), [decisions]])
     persist = np.arange(first.size) >= decisions  # the last candidate never switches
     envs = ModeSwitchVectorEnv(episode, completion, first.size, config)
-    obs, _ = envs.reset(seed=0)
+    envs.reset(seed=0)
     envs.uniforms[:] = u
     results: dict[str, np.ndarray] = {}
     returns = np.zeros(first.size)
     for t in range(decisions):
-        tele = obs[:, -1] == TELE
+        tele = envs.mode == TELE
         actions = (tele & ((first == t) | (persist & (first <= t)))).astype(np.int64)
-        obs, rewards, terminated, _, infos = envs.step(actions)
+        _, rewards, terminated, _, infos = envs.step(actions)
         returns += rewards
         if terminated.all():
             results = {key: np.asarray(infos[key]) for key in SUMMARY_KEYS}
-    if config.outcome == "analytic":
-        good = results["P_o"] > config.psi
-    else:
-        good = results["success"].astype(bool)
+    measure = _completion_measure(results, config)
+    good = measure > config.psi if config.outcome == "analytic" or config.reward == \
+        "constrained" else results["success"].astype(bool)
     good[-1] = True
     score = np.where(good, results["load_reduction"], -np.inf)
-    best = int(np.lexsort((-results["P_o"], -score))[0])
+    best = int(np.lexsort((-measure, -score))[0])
     row = {key: results[key][best] for key in SUMMARY_KEYS}
     row["episode"], row["return"] = index, returns[best]
     return row

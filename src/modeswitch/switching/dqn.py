@@ -121,9 +121,9 @@ class DQNConfig:
                                   f"{self.explore_switch_probability}")
         if not 0.0 <= self.end_epsilon <= self.start_epsilon <= 1.0:
             raise ModeswitchError("DQNConfig needs 0 <= end_epsilon <= start_epsilon <= 1")
-        if not 0.0 < self.lagrange_init <= self.lagrange_max or self.lagrange_lr < 0 or not (
+        if not 1e-3 <= self.lagrange_init <= self.lagrange_max or self.lagrange_lr < 0 or not (
                 0.0 <= self.constraint_margin < 1.0):
-            raise ModeswitchError("DQNConfig needs 0 < lagrange_init <= lagrange_max, "
+            raise ModeswitchError("DQNConfig needs 1e-3 <= lagrange_init <= lagrange_max, "
                                   "lagrange_lr >= 0 and constraint_margin in [0, 1)")
         if self.learning_rate <= 0 or self.reward_scale <= 0 or not self.hidden_sizes:
             raise ModeswitchError("DQNConfig.learning_rate and reward_scale must be > 0 and "
@@ -675,9 +675,13 @@ def load_checkpoint(ckpt_dir: Path, config: DQNConfig, q: QNetwork, target: QNet
     if _resume_key(saved) != _resume_key(config):
         raise ModeswitchError(f"{folder}: the checkpoint was trained with a different "
                               f"configuration; use a fresh --out or the same options")
-    q.load_state_dict({k[2:]: v for k, v in nets.items() if k.startswith("q.")})
-    target.load_state_dict({k[7:]: v for k, v in nets.items() if k.startswith("target.")})
-    optimizer.load_state_dict(_unflatten_optimizer(opt_tensors, meta["optimizer"]))
+    try:
+        q.load_state_dict({k[2:]: v for k, v in nets.items() if k.startswith("q.")})
+        target.load_state_dict({k[7:]: v for k, v in nets.items() if k.startswith("target.")})
+        optimizer.load_state_dict(_unflatten_optimizer(opt_tensors, meta["optimizer"]))
+    except (RuntimeError, ValueError) as exc:  # another reward, observation or network
+        raise ModeswitchError(f"{folder}: the checkpoint was trained on a different problem "
+                              f"({exc.__class__.__name__}); use a fresh --out") from None
     buffer.restore(replay)
     window.restore({k[6:]: v for k, v in env_arrays.items() if k.startswith("nstep.")})
     envs.set_state({"arrays": {k[4:]: v for k, v in env_arrays.items() if k.startswith("env.")},

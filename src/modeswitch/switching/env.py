@@ -204,7 +204,8 @@ class EnvArrays:
         error-detection fallback (-1 when the episode ended teleoperated after a fallback, or
         never switched); ``last_switch`` the last switch to autonomy (-1: never);
         ``uniforms`` (n, 3) the episode's pre-drawn U(0, 1) numbers; ``wrong_switches`` how
-        many switches went to a wrong intention.
+        many switches went to a wrong intention (without it, whether the intention at the judged
+        switch is wrong).
 
         P_o is the completion model's at the judged switch (with the leading belief there as
         the confidence), knowing nothing of this episode's outcome. Task success is what a
@@ -221,10 +222,9 @@ class EnvArrays:
         jc = np.maximum(js, 0)
         p_o = np.where(switched, self.completion.success_probability(
             p_tele, self.switch_fraction[jc], self.confidence[jc]), self.p_mu)
-        if self.config.network_errors == "packet":
-            tele_success = self.rho * self.link_success ** d
-        else:
-            tele_success = np.full(d.shape, self.p_mu)
+        packet = self.config.network_errors == "packet"
+        tele_success = (self.rho * self.link_success ** d if packet
+                        else np.full(d.shape, self.p_mu))
         if self.completion_ok_at is not None:
             completes = self.completion_ok_at[jc].astype(np.float64)
         else:
@@ -233,10 +233,13 @@ class EnvArrays:
         if self.form == "paper":
             return (p_o, *self._paper_outcome(switched & (anchor < 0), switched, right, p_tele,
                                               tele_success, completes, uniforms))
-        wrong = (np.zeros(d.shape, dtype=bool) if wrong_switches is None
-                 else np.asarray(wrong_switches) > 0)
+        # Without the count, the judged switch's intention decides (earlier caught ones unseen).
+        wrong = ~right if wrong_switches is None else np.asarray(wrong_switches) > 0
         autonomous = np.where(switched & (anchor >= 0), completes, 1.0)
-        task = np.where(wrong, 0.0, (1.0 - p_tele * (1.0 - tele_success)) * autonomous)
+        # The operator slips in the teleoperated share P_t; packet losses count once per packet.
+        teleoperated = (1.0 - p_tele * (1.0 - self.rho)) * self.link_success ** d if packet \
+            else 1.0 - p_tele * (1.0 - tele_success)
+        task = np.where(wrong, 0.0, teleoperated * autonomous)
         task = np.where(switched, task, tele_success)
         return p_o, uniforms[:, 0] < task, task
 
