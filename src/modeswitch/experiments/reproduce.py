@@ -182,10 +182,11 @@ def reproduce(profile_name: str, out: Path, data: Path | None = None, seed: int 
     stages.update()
 
     eps_c = ErrorCurve.load(intent.folder / "eps_c.json")
+    upstream = ("intent", "trajectory") if trajectory is not None else ("intent",)
     mapping = profile.agent.eps_t_mapping
     eps_t = (ErrorCurve.load(trajectory.folder / f"eps_t_{mapping}.json") if trajectory
              else _paper_eps_t())
-    agent = run.stage("agent", asdict(profile.agent), ("intent", "trajectory"),
+    agent = run.stage("agent", asdict(profile.agent), upstream,
                       lambda work: _agent_body(work, intent.folder, eps_c, eps_t, profile,
                                                progress))
     figures["fig4"] = agent.folder / "fig4_dqn_training.png"
@@ -197,8 +198,7 @@ def reproduce(profile_name: str, out: Path, data: Path | None = None, seed: int 
         other_profile = replace(profile, agent=replace(
             profile.agent, eps_t_mapping=other_mapping,
             seeds=profile.agent.seeds[: max(profile.agent.other_mapping_seeds, 1)]))
-        other_agent = run.stage("agent_other_mapping", asdict(other_profile.agent),
-                                ("intent", "trajectory"),
+        other_agent = run.stage("agent_other_mapping", asdict(other_profile.agent), upstream,
                                 lambda work: _agent_body(work, intent.folder, eps_c, other_eps_t,
                                                          other_profile, progress))
     stages.update()
