@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
 
 from modeswitch.completion import CompletionModel, ErrorCurve
-from modeswitch.errors import ModelFileError
+from modeswitch.errors import ModelFileError, ModeswitchError
 from modeswitch.switching import EnvConfig
 from modeswitch.switching.baselines import conventional_policy
 from modeswitch.switching.dqn import DQNConfig, NStepWindow, load_agent, save_agent, train
@@ -104,6 +105,23 @@ def test_resume_after_interruption_gives_the_uninterrupted_result(tmp_path, tabl
         torch.testing.assert_close(a, b, rtol=0, atol=0)
     assert [r["step"] for r in log_a] == [r["step"] for r in log_b]
     assert log_a[-1]["return"] == pytest.approx(log_b[-1]["return"])
+
+
+def test_resume_refuses_a_checkpoint_of_another_problem(tmp_path, tables):
+    train_t, _ = tables
+    config = EnvConfig(reference_length=train_t.mean_length)
+    short = DQNConfig(**{**SMALL.to_dict(), "total_steps": 8_000, "checkpoint_interval": 4_000})
+    out = tmp_path / "run"
+    train(short, train_t, MODEL, config, out_dir=out, progress=False, stop_after_steps=5_000)
+    others = [(train_t, MODEL, EnvConfig(reference_length=train_t.mean_length, psi=0.9)),
+              (train_t, replace(MODEL, rho=0.6), config),
+              (train_t.subset(np.arange(train_t.n_episodes - 1)), MODEL, config)]
+    for table, model, env in others:
+        with pytest.raises(ModeswitchError, match="another problem"):
+            train(short, table, model, env, out_dir=out, progress=False)
+    train(short, train_t, MODEL, config, out_dir=out, progress=False)  # the same: resumes
+    # and --no-resume starts afresh on the new problem
+    train(short, train_t, MODEL, others[0][2], out_dir=out, progress=False, resume=False)
 
 
 def test_agent_file_round_trip_and_bad_files(tmp_path, tables):

@@ -38,6 +38,7 @@ a run killed at any moment (kill -9) resumes from the last complete checkpoint.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
 import time
@@ -375,9 +376,10 @@ def train(
     dual_arrays = (EnvArrays(table, completion, replace(env_config, episode_order="sequential"))
                    if returns == 2 else None)
     ckpt_dir = Path(out_dir) / "checkpoints" if out_dir is not None else None
+    problem = problem_key(table, completion, env_config)
     if ckpt_dir is not None and resume and (ckpt_dir / "latest.json").is_file():
         obs = load_checkpoint(ckpt_dir, config, q, target, optimizer, buffer, window, envs,
-                              state, rng)
+                              state, rng, problem=problem)
     evaluator = _make_evaluator(eval_table, completion, env_config, envs.arrays)
     n = config.num_envs
     bar = tqdm(total=config.total_steps, initial=state.env_steps, unit="step", desc="DQN",
@@ -419,7 +421,7 @@ def train(
                             eps=f"{epsilon:.2f}")
         if ckpt_dir is not None and _crossed(state.env_steps, n, config.checkpoint_interval):
             save_checkpoint(ckpt_dir, config, q, target, optimizer, buffer, window, envs, state,
-                            rng, obs)
+                            rng, obs, problem=problem)
     bar.close()
     if returns == 2 and state.env_steps >= config.total_steps:
         state.lagrange = fit_multiplier(q, table, completion, env_config,
@@ -616,10 +618,24 @@ def _make_evaluator(table: EpisodeTable | None, completion: CompletionLike,
 # Checkpoints
 
 
+def problem_key(table: EpisodeTable, completion: CompletionLike, env_config: EnvConfig) -> str:
+    """SHA-256 of what a run is trained on: the belief table, the completion model and the
+    environment's options (a resumed run must be on the same problem)."""
+    digest = hashlib.sha256()
+    for array in (table.beliefs, table.offsets, table.labels):
+        digest.update(np.ascontiguousarray(array).tobytes())
+    describe = getattr(completion, "describe", None)
+    model = describe() if callable(describe) else {
+        "rho": completion.rho, "eps_d": completion.eps_d, "eps_q": completion.eps_q}
+    digest.update(json.dumps({"env": env_config.to_dict(), "completion": model},
+                             sort_keys=True, default=str).encode())
+    return digest.hexdigest()
+
+
 def save_checkpoint(ckpt_dir: Path, config: DQNConfig, q: QNetwork, target: QNetwork,
                     optimizer: torch.optim.Optimizer, buffer: ReplayBuffer, window: NStepWindow,
                     envs: ModeSwitchVectorEnv, state: TrainingState, rng: np.random.Generator,
-                    obs: np.ndarray, keep: int = 2) -> Path:
+                    obs: np.ndarray, keep: int = 2, problem: str | None = None) -> Path:
     """Write a complete checkpoint folder, then point ``latest.json`` at it (both atomic)."""
     name = f"step-{state.env_steps:012d}"
     final = ckpt_dir / name
@@ -636,7 +652,7 @@ def save_checkpoint(ckpt_dir: Path, config: DQNConfig, q: QNetwork, target: QNet
     save_npz(tmp / "env.npz", obs=obs, **{f"env.{k}": v for k, v in env_state["arrays"].items()},
              **{f"nstep.{k}": v for k, v in window.state().items()})
     write_json(tmp / "state.json", {
-        "version": CHECKPOINT_VERSION, "config": config.to_dict(),
+        "version": CHECKPOINT_VERSION, "config": config.to_dict(), "problem": problem,
         "vector_step": state.vector_step, "gradient_steps": state.gradient_steps,
         "wall_s": state.wall_s, "log": state.log, "window": state.window,
         "running_return": None if state.running_return is None else state.running_return.tolist(),
@@ -654,7 +670,7 @@ def save_checkpoint(ckpt_dir: Path, config: DQNConfig, q: QNetwork, target: QNet
 def load_checkpoint(ckpt_dir: Path, config: DQNConfig, q: QNetwork, target: QNetwork,
                     optimizer: torch.optim.Optimizer, buffer: ReplayBuffer, window: NStepWindow,
                     envs: ModeSwitchVectorEnv, state: TrainingState,
-                    rng: np.random.Generator) -> np.ndarray:
+                    rng: np.random.Generator, problem: str | None = None) -> np.ndarray:
     """Restore everything ``save_checkpoint`` wrote; returns the current observations."""
     try:
         latest = json.loads((ckpt_dir / "latest.json").read_text())
@@ -671,6 +687,10 @@ def load_checkpoint(ckpt_dir: Path, config: DQNConfig, q: QNetwork, target: QNet
     if meta.get("version") != CHECKPOINT_VERSION:
         raise ModelFileError(f"{folder}: checkpoint version {meta.get('version')}, expected "
                              f"{CHECKPOINT_VERSION}")
+    if problem is not None and meta.get("problem") != problem:
+        raise ModeswitchError(f"{folder}: the checkpoint was trained on another problem (belief "
+                              f"table, completion model or environment options differ); use a "
+                              f"fresh --out, or --no-resume to start afresh")
     saved = DQNConfig.from_dict(meta["config"])
     if _resume_key(saved) != _resume_key(config):
         raise ModeswitchError(f"{folder}: the checkpoint was trained with a different "
