@@ -18,14 +18,15 @@ psi - ``TOLERANCE``, else 0. The scalarised value (load reduction + lambda* x ta
 reported beside it. Reported: the final values of each, and the training wall time until each
 first reaches 95 % of the better final feasible reduction (None: never).
 
-Inputs: MODESWITCH_BENCH_OOF (an intent stage folder, default runs/quick/stages/intent-*),
-MODESWITCH_BENCH_EPS_T (default the quick trajectory stage's eps_t_executed.json),
+Inputs: MODESWITCH_BENCH_OOF (an intent stage folder; default the one the last quick reproduce
+used, from runs/quick/results.json), MODESWITCH_BENCH_EPS_T (default that run's trajectory
+stage's eps_t_executed.json),
 MODESWITCH_BENCH_STEPS (default 120000, the quick profile's).
 """
 
 from __future__ import annotations
 
-import glob
+import json
 import os
 import time
 from pathlib import Path
@@ -43,14 +44,19 @@ from modeswitch.switching.dqn import DQNConfig, train
 from modeswitch.switching.evaluate import rollout
 
 
-def _default(pattern: str) -> str:
-    found = sorted(glob.glob(pattern))
-    return found[-1] if found else pattern
+def _quick_stage(name: str) -> str:
+    """The stage folder the last quick reproduce used (runs/quick/results.json's stage keys)."""
+    results = Path("runs/quick/results.json")
+    if results.is_file():
+        key = json.loads(results.read_text()).get("stage_keys", {}).get(name)
+        if key:
+            return f"runs/quick/stages/{name}-{key}"
+    return f"runs/quick/stages/{name}"
 
 
-OOF = Path(os.environ.get("MODESWITCH_BENCH_OOF", _default("runs/quick/stages/intent-*")))
-EPS_T = Path(os.environ.get("MODESWITCH_BENCH_EPS_T", _default(
-    "runs/quick/stages/trajectory-*/eps_t_executed.json")))
+OOF = Path(os.environ.get("MODESWITCH_BENCH_OOF", _quick_stage("intent")))
+EPS_T = Path(os.environ.get("MODESWITCH_BENCH_EPS_T",
+                            f"{_quick_stage('trajectory')}/eps_t_executed.json"))
 STEPS = int(os.environ.get("MODESWITCH_BENCH_STEPS", "120000"))
 EVAL_EVERY = int(os.environ.get("MODESWITCH_BENCH_EVAL_EVERY", str(max(STEPS // 24, 1000))))
 TOLERANCE = 0.01  # task success this far below psi still counts as feasible (held-out noise)

@@ -215,6 +215,12 @@ def test_cli_session_run_json_reports_both_systems(model_files, capsys):
         assert row["comm_load"] == row["packets_sent"] / row["slots"]
     assert report["systems"]["conventional"]["comm_load"] == 1.0
     assert "switching" in report["cell"]
+    cell, systems = report["cell"], report["systems"]
+    # the cell counts operators whose tasks succeed: sustained operators x measured success
+    assert cell["successful_operators"]["switching"] == pytest.approx(
+        cell["switching"]["max_operators"] * systems["proposed"]["success_rate"])
+    assert cell["successful_operators"]["conventional"] == pytest.approx(
+        cell["conventional"]["max_operators"] * systems["conventional"]["success_rate"])
     assert (model_files / "t.png").is_file()
 
 

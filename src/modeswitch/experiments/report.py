@@ -237,6 +237,15 @@ def _headline(results: dict[str, Any]) -> str:
             f"teleoperation; its measured success is {prop['success_rate']:.3f} against "
             f"{conv['success_rate']:.3f}. <em>Analytic</em> columns are the completion model's "
             f"P_o, not measurements.</p>")
+    cell = summary.get("cell") or {}
+    served = cell.get("successful_operators")
+    if served:
+        text += (f"<p>One {cell['total_bandwidth_hz'] / 1e6:.0f} MHz cell sustains "
+                 f"{cell['conventional']['max_operators']} conventional and "
+                 f"{cell['switching']['max_operators']} switching operators at the overload "
+                 f"target; counting only operators whose tasks succeed (measured success rate "
+                 f"times operators): {served['conventional']:.1f} against "
+                 f"{served['switching']:.1f}.</p>")
     return text + _sessions_table(sessions) + (
         f"<p>Analytic, on the agent stage's held-out belief table (no robot): DQN load "
         f"reduction {analytic.get('comm_load_reduction', float('nan')):.3f}, P_o "

@@ -282,6 +282,7 @@ def summarise(report: SessionReport, network: ChannelConfig, skill: OperatorSkil
     pools = {name: _trace_pool(run.results) for name, run in report.runs.items()}
     cell = analyse_cell(pools["proposed"], pools["conventional"],
                         total_bandwidth_hz=cell_bandwidth_hz).to_dict()
+    cell.update(_successful_operators(cell, conv["success_rate"], prop["success_rate"]))
     return {
         "episodes": len(report.episodes), "indices": report.indices.tolist(), "seed": seed,
         "criterion": report.runs["proposed"].criterion,
@@ -294,6 +295,16 @@ def summarise(report: SessionReport, network: ChannelConfig, skill: OperatorSkil
         "load_reduction": 1.0 - prop["comm_load"] / conv["comm_load"] if conv["comm_load"] else 0.0,
         "cell": cell,
     }
+
+
+def _successful_operators(cell: dict[str, Any], conventional_success: float,
+                          proposed_success: float) -> dict[str, Any]:
+    """Operators a cell sustains whose tasks also succeed: sustained operators times each
+    system's measured success rate (a cell full of failing tasks serves no one)."""
+    conv = cell["conventional"]["max_operators"] * conventional_success
+    prop = cell["switching"]["max_operators"] * proposed_success
+    return {"successful_operators": {"conventional": conv, "switching": prop},
+            "successful_gain": prop / conv if conv > 0 else None}
 
 
 def _system_summary(report: SessionReport, run: SystemRun, bits_per_slot: int) -> dict[str, Any]:
