@@ -47,6 +47,26 @@ def test_saving_again_replaces_the_folder(model_dir, tmp_path):
     assert sorted(p.name for p in target.iterdir()) == sorted([MANIFEST, WEIGHTS])
 
 
+def test_a_folder_of_someone_elses_files_is_never_replaced(model_dir, tmp_path):
+    from modeswitch.cli import main
+
+    _, predictor, data = model_dir
+    target = tmp_path / "mine"
+    target.mkdir()
+    (target / "thesis.tex").write_text("years of work")
+    with pytest.raises(ModelFileError, match="refusing to replace"):
+        save_predictor(predictor, target)
+    data.save(tmp_path / "data.npz")
+    assert main(["trajectory", "train", "--data", str(tmp_path / "data.npz"), "--model", "cnn",
+                 "--out", str(target), "--quiet"]) == 2
+    assert (target / "thesis.tex").read_text() == "years of work"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["data.npz", "mine"]  # no leftovers
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    save_predictor(predictor, empty)  # an empty folder is fine
+    assert (empty / MANIFEST).is_file()
+
+
 def test_truncated_weights_are_rejected(model_dir, tmp_path):
     target = _copy(model_dir[0], tmp_path)
     weights = target / WEIGHTS

@@ -91,8 +91,10 @@ def _set_threads(threads: int) -> None:
 def _train(args: argparse.Namespace) -> int:
     from modeswitch.data import load_dataset
     from modeswitch.trajectory import TrajectoryPredictor, save_predictor
+    from modeswitch.trajectory.io import check_model_target
 
     _set_threads(args.threads)
+    check_model_target(args.out)  # before the work, not after it
     dataset = load_dataset(args.data)
     if args.model == TASK_SPACE:
         from modeswitch.trajectory.task_space import TaskSpaceCompletion

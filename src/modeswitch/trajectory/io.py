@@ -52,11 +52,34 @@ def _tensors(predictor: TrajectoryPredictor) -> dict[str, torch.Tensor]:
     return out
 
 
+def check_model_target(out_dir: str | Path) -> Path:
+    """``out_dir`` may be written: it does not exist, is an empty folder, or holds a trajectory
+    model this tool wrote. Anything else is refused, so nothing the tool did not write is ever
+    replaced."""
+    out_dir = Path(out_dir)
+    if not out_dir.exists():
+        return out_dir
+    if not out_dir.is_dir():
+        raise ModelFileError(f"{out_dir}: exists and is not a model folder")
+    if not any(out_dir.iterdir()):
+        return out_dir
+    try:
+        manifest = json.loads((out_dir / MANIFEST).read_text())
+    except (OSError, ValueError):
+        manifest = None
+    if not isinstance(manifest, dict) or manifest.get("format") not in (FORMAT_NAME,
+                                                                         TASK_SPACE_FORMAT):
+        raise ModelFileError(f"{out_dir}: exists, is not empty and holds no trajectory model "
+                             f"({MANIFEST}); refusing to replace it, choose another --out")
+    return out_dir
+
+
 def save_predictor(predictor: TrajectoryPredictor | TaskSpaceCompletion,
                    out_dir: str | Path) -> Path:
-    """Write the model folder atomically: it appears complete or not at all."""
+    """Write the model folder atomically: it appears complete or not at all. An existing
+    target must be a trajectory model or empty (``check_model_target``)."""
     predictor._check_fitted()
-    out_dir = Path(out_dir)
+    out_dir = check_model_target(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
     try:
@@ -85,8 +108,7 @@ def save_predictor(predictor: TrajectoryPredictor | TaskSpaceCompletion,
 
 
 def _replace_dir(new: Path, target: Path) -> None:
-    if target.exists() and not target.is_dir():
-        raise ModelFileError(f"{target}: exists and is not a model folder")
+    check_model_target(target)
     old = None
     if target.exists():
         old = target.with_name(f".{target.name}.old-{os.getpid()}")
