@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from modeswitch.atomic import write_bytes, write_json
+from modeswitch.cli import arguments
 from modeswitch.completion import FORMS, CompletionModel, ErrorCurve
 from modeswitch.errors import ModeswitchError
 from modeswitch.switching import EnvConfig, EpisodeTable, recipe
@@ -43,8 +44,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_plot)
     p = sub.add_parser("synth-beliefs", help="a synthetic belief table and error curves")
     p.add_argument("--out", required=True, type=Path, help="belief table NPZ to write")
-    p.add_argument("--episodes", type=int, default=600)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episodes", type=arguments.positive_int, default=600)
+    p.add_argument("--seed", type=arguments.seed, default=0)
     p.add_argument("--curves", type=Path, help="folder for realistic eps_c.json and eps_t.json")
     p.set_defaults(func=cmd_synth)
 
@@ -76,8 +77,8 @@ def _register_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--detection-margin", type=float, default=0.0)
     p.add_argument("--steps", type=int, default=DQNConfig.total_steps)
     p.add_argument("--num-envs", type=int, help="parallel environments (default: the recipe's)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--test-fraction", type=float, default=0.2)
+    p.add_argument("--seed", type=arguments.seed, default=0)
+    p.add_argument("--test-fraction", type=arguments.open_fraction, default=0.2)
     p.add_argument("--no-resume", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)

@@ -7,6 +7,8 @@ import json
 import time
 from pathlib import Path
 
+from modeswitch.cli import arguments
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("dataset", help="build, import, inspect and plot data sets")
@@ -18,7 +20,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     build.add_argument("--samples", type=int, default=None,
                        help="episodes (letters: default 600, equal per letter; lasa: default "
                             "every demonstration of every shape)")
-    build.add_argument("--seed", type=int, default=0)
+    build.add_argument("--seed", type=arguments.seed, default=0)
     build.add_argument("--shapes", default=None,
                        help="lasa: comma-separated shape names (default: four letter-like shapes)")
     build.add_argument("--augment", type=int, default=0,

@@ -15,6 +15,7 @@ import time
 from typing import Any
 
 from modeswitch.atomic import write_json
+from modeswitch.cli import arguments
 from modeswitch.errors import ModeswitchError
 
 
@@ -55,7 +56,7 @@ def register(subparsers: Any) -> None:
 
 def _add_training_options(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("training (defaults: the paper's settings)")
-    group.add_argument("--seed", type=int, default=0)
+    group.add_argument("--seed", type=arguments.seed, default=0)
     group.add_argument("--epochs", type=int, default=None, help="maximum epochs (default 200)")
     group.add_argument("--patience", type=int, default=None, help="early stopping (default 10)")
     group.add_argument("--batch-size", type=int, default=None, help="default 64")

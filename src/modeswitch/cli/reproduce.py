@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from modeswitch.cli import arguments
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("reproduce", help="run the whole pipeline and write a report")
@@ -13,7 +15,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", type=Path, default=None, help="output folder (runs/PROFILE)")
     parser.add_argument("--data", type=Path, default=None,
                         help="use this data set instead of building the testbed's")
-    parser.add_argument("--seed", type=int, default=None)
+    parser.add_argument("--seed", type=arguments.seed, default=None)
     parser.set_defaults(func=_reproduce)
 
 

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from modeswitch.cli import arguments
 from modeswitch.errors import ModeswitchError
 
 
@@ -42,7 +43,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--lost-packet", choices=("hold", "extrapolate"), default="hold")
     p.add_argument("--stall-budget", type=float, default=None,
                    help="seconds per slot before a stall falls back (default: off in simulation)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=arguments.seed, default=0)
     p.add_argument("--workers", type=int, default=1, help="processes for the PyBullet execution")
     p.add_argument("--json", action="store_true", help="print the full report as JSON")
     p.add_argument("--timeline", type=Path, default=None, help="PNG timeline of one session")

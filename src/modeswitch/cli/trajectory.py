@@ -8,6 +8,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from modeswitch.cli import arguments
+
 ARCHS = ("lstm", "cnn")
 TASK_SPACE = "task_space"
 
@@ -54,18 +56,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     plot.add_argument("--data", type=Path, required=True)
     plot.add_argument("--model", type=Path, required=True, help="trained model folder")
     plot.add_argument("--out", type=Path, required=True, help="output PNG")
-    plot.add_argument("--episodes", type=int, default=4)
-    plot.add_argument("--observation", type=float, default=50.0, help="observed % of the task")
+    plot.add_argument("--episodes", type=arguments.positive_int, default=4)
+    plot.add_argument("--observation", type=arguments.observed_percent, default=50.0,
+                      help="observed %% of the task")
     plot.add_argument("--estimated-horizon", action="store_true",
                       help="let the model estimate the remaining duration")
-    plot.add_argument("--seed", type=int, default=0, help="which episodes are drawn")
+    plot.add_argument("--seed", type=arguments.seed, default=0, help="which episodes are drawn")
     plot.add_argument("--executed", action="store_true",
                       help="also execute each prediction on the simulated Panda and draw it")
     plot.set_defaults(func=_plot)
 
 
 def _add_training_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=arguments.seed, default=0)
     parser.add_argument("--max-epochs", type=int, default=1000)
     parser.add_argument("--patience", type=int, default=20)
     parser.add_argument("--channels", default=None,
