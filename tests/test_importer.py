@@ -83,6 +83,21 @@ def test_nan_or_infinite_values(folder, value):
     expect_error(folder, r"bad\.csv, row 4, column 'x'.*not finite")
 
 
+def test_values_float32_cannot_store_are_rejected_at_import(folder, tmp_path):
+    rows = good_rows(6)
+    rows[3][2] = "1e39"
+    write_csv(folder / "wave" / "big.csv", ["time", "x", "y"], rows)
+    expect_error(folder, r"big\.csv, row 5, column 'y'.*outside the range")
+
+
+def test_a_byte_order_mark_before_the_header_is_ignored(tmp_path):
+    path = write_csv(tmp_path / "r" / "a" / "x.csv", ["time", "x"],
+                     [[0.01 * i, i] for i in range(5)])
+    path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())
+    dataset = import_csv_folder(tmp_path / "r")
+    assert dataset.channels == ("x",) and dataset.lengths.tolist() == [5]
+
+
 def test_timestamps_that_do_not_increase(folder):
     rows = good_rows(6)
     rows[4][0] = rows[3][0]

@@ -40,9 +40,13 @@ class _Table:
     first_line: int
 
 
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
 def _read_table(path: Path) -> _Table:
     try:
-        with open(path, newline="", encoding="utf-8") as handle:
+        # utf-8-sig: spreadsheet programs put a byte-order mark before the first header
+        with open(path, newline="", encoding="utf-8-sig") as handle:
             reader = csv.reader(handle)
             lines = [row for row in reader]
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
@@ -77,6 +81,9 @@ def _parse_number(table: _Table, text: str, row: int, column: str) -> float:
     if not math.isfinite(value):
         raise DataError(table.path, f"{text!r} is not finite; NaN and infinite values are not "
                         "allowed", row=row, column=column)
+    if abs(value) > FLOAT32_MAX:
+        raise DataError(table.path, f"{text!r} is outside the range the data set stores "
+                        f"(float32, |x| <= {FLOAT32_MAX:.3g})", row=row, column=column)
     return value
 
 
