@@ -133,6 +133,16 @@ def test_agent_file_round_trip_and_bad_files(tmp_path, tables):
     obs = np.random.default_rng(0).random((7, train_t.n_classes + 2), dtype=np.float32)
     np.testing.assert_array_equal(loaded(obs), policy(obs))
     assert meta["note"] == "test"
+    weights = tmp_path / "agent" / "q_network.safetensors"
+    data = bytearray(weights.read_bytes())
+    data[-8:] = bytes(b ^ 0xFF for b in data[-8:])  # flipped bytes inside a tensor
+    weights.write_bytes(bytes(data))
+    with pytest.raises(ModelFileError, match="q_network_sha256"):
+        load_agent(tmp_path / "agent")
+    (tmp_path / "agent" / "agent.json").write_text("[1]")
+    with pytest.raises(ModelFileError, match="JSON object"):
+        load_agent(tmp_path / "agent")
+    save_agent(tmp_path / "agent", policy, tiny, EnvConfig(), {"note": "test"})
     (tmp_path / "agent" / "q_network.safetensors").write_bytes(b"garbage")
     with pytest.raises(ModelFileError, match="q_network"):
         load_agent(tmp_path / "agent")

@@ -48,6 +48,7 @@ def _rewrite(path: Path, edit_meta=None, edit_tensors=None) -> None:
         edit_meta(meta)
     if edit_tensors:
         edit_tensors(tensors)
+        meta.pop("weights_sha256", None)  # a consistent file with the wrong weights
     path.write_bytes(save_safetensors(tensors, metadata={"modeswitch_intent": json.dumps(meta)}))
 
 
@@ -90,6 +91,16 @@ def test_foreign_file(tmp_path: Path) -> None:
     path.write_bytes(b"PK\x03\x04 this is a zip, not a model" * 4)
     with pytest.raises(ModelFileError, match="not a modeswitch intent model"):
         IntentRecognizer.load(path)
+
+
+def test_flipped_bytes_in_the_weights_are_caught(model: IntentRecognizer, saved: Path) -> None:
+    data = bytearray(saved.read_bytes())
+    (n,) = struct.unpack("<Q", data[:8])
+    middle = 8 + n + (len(data) - 8 - n) // 2
+    data[middle:middle + 4] = bytes(b ^ 0xFF for b in data[middle:middle + 4])
+    saved.write_bytes(bytes(data))
+    with pytest.raises(ModelFileError, match="checksum"):
+        IntentRecognizer.load(saved)
 
 
 def test_corrupt_json(saved: Path) -> None:

@@ -7,6 +7,7 @@ Nothing is ever unpickled; anything truncated, corrupt or inconsistent raises Mo
 
 from __future__ import annotations
 
+import hashlib
 import json
 import struct
 from pathlib import Path
@@ -30,9 +31,17 @@ def write_model_file(path: str | Path, tensors: dict[str, torch.Tensor],
                      meta: dict[str, Any]) -> None:
     """Write tensors and the metadata JSON atomically."""
     meta = {"format": MODEL_FORMAT, "format_version": MODEL_FORMAT_VERSION, **meta}
-    blob = save_safetensors({k: v.detach().contiguous().cpu() for k, v in tensors.items()},
-                            metadata={_META_KEY: json.dumps(meta)})
+    tensors = {k: v.detach().contiguous().cpu() for k, v in tensors.items()}
+    # The tensor bytes do not depend on the header, so their checksum can go into it.
+    unsigned = save_safetensors(tensors, metadata={_META_KEY: json.dumps(meta)})
+    meta["weights_sha256"] = hashlib.sha256(_payload(unsigned)).hexdigest()
+    blob = save_safetensors(tensors, metadata={_META_KEY: json.dumps(meta)})
     write_bytes(path, blob)
+
+
+def _payload(blob: bytes) -> bytes:
+    (header_len,) = struct.unpack("<Q", blob[:8])
+    return blob[8 + header_len:]
 
 
 def read_model_file(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
@@ -42,6 +51,10 @@ def read_model_file(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str
         raise ModelFileError(f"{path}: no such model file")
     data = path.read_bytes()
     meta = _read_meta(path, data)
+    expected = meta.get("weights_sha256")  # absent in files written before it was recorded
+    if expected is not None and hashlib.sha256(_payload(data)).hexdigest() != expected:
+        raise ModelFileError(f"{path}: the weights do not match their checksum "
+                             f"(weights_sha256): the file is corrupt")
     try:
         tensors = load_safetensors(data)
     except Exception as exc:  # safetensors raises its own error types for corrupt payloads

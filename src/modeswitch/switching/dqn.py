@@ -754,8 +754,10 @@ def save_agent(path: str | Path, policy: DQNPolicy, config: DQNConfig, env_confi
     weights = {k: v.contiguous() for k, v in policy.q_network.state_dict().items()}
     with atomic_path(folder / "q_network.safetensors", suffix=".safetensors") as tmp:
         save_file(weights, str(tmp))
+    digest = hashlib.sha256((folder / "q_network.safetensors").read_bytes()).hexdigest()
     write_json(folder / "agent.json", {
         "format": "modeswitch-dqn-agent", "version": CHECKPOINT_VERSION,
+        "q_network_sha256": digest,
         "obs_dim": policy.q_network.obs_dim, "returns": policy.q_network.returns,
         "lagrange_multiplier": policy.lagrange, "dqn": config.to_dict(),
         "env": env_config.to_dict(), **(extra or {}),
@@ -772,16 +774,24 @@ def load_agent(path: str | Path) -> tuple[DQNPolicy, dict[str, Any]]:
                              f"'modeswitch agent train')") from None
     except (OSError, json.JSONDecodeError) as exc:
         raise ModelFileError(f"{meta_path}: not a readable agent description ({exc})") from None
+    if not isinstance(meta, dict):
+        raise ModelFileError(f"{meta_path}: expected a JSON object, got {type(meta).__name__}")
     if meta.get("format") != "modeswitch-dqn-agent":
         raise ModelFileError(f"{meta_path}: field 'format' is {meta.get('format')!r}, expected "
                              f"'modeswitch-dqn-agent'")
+    expected = meta.get("q_network_sha256")  # absent in agents saved before it was recorded
+    if expected is not None and weights_path.is_file() and hashlib.sha256(
+            weights_path.read_bytes()).hexdigest() != expected:
+        raise ModelFileError(f"{weights_path}: the weights do not match agent.json's "
+                             f"q_network_sha256: the file is corrupt")
     try:
         config = DQNConfig.from_dict(meta["dqn"])
         q = QNetwork(int(meta["obs_dim"]), config.hidden_sizes, dueling=config.dueling,
                      returns=int(meta.get("returns", 1)))
         q.load_state_dict(load_file(str(weights_path)))
         policy = DQNPolicy(q, meta.get("lagrange_multiplier"))
-    except (OSError, KeyError, RuntimeError, ValueError, SafetensorError, ModeswitchError) as exc:
+    except (OSError, KeyError, TypeError, RuntimeError, ValueError, SafetensorError,
+            ModeswitchError) as exc:
         raise ModelFileError(f"{weights_path}: weights missing, corrupt or not matching "
                              f"agent.json ({exc.__class__.__name__}: {exc})") from None
     return policy, meta
