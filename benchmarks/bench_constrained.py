@@ -59,7 +59,9 @@ EPS_T = Path(os.environ.get("MODESWITCH_BENCH_EPS_T",
                             f"{_quick_stage('trajectory')}/eps_t_executed.json"))
 STEPS = int(os.environ.get("MODESWITCH_BENCH_STEPS", "120000"))
 EVAL_EVERY = int(os.environ.get("MODESWITCH_BENCH_EVAL_EVERY", str(max(STEPS // 24, 1000))))
-TOLERANCE = 0.01  # task success this far below psi still counts as feasible (held-out noise)
+# Task success this far below psi still counts as feasible: one standard error of a mean over
+# the 200 held-out episodes at 0.85 (sqrt(0.85 x 0.15 / 200) = 0.025).
+TOLERANCE = 0.025
 
 
 def _setup():
