@@ -42,3 +42,27 @@ def test_changed_inputs_rerun(tmp_path):
     a = run_stage(tmp_path, "s", {"a": 1}, {"data": "hash1"}, lambda w: {})
     b = run_stage(tmp_path, "s", {"a": 1}, {"data": "hash2"}, lambda w: {})
     assert a.key != b.key and not b.cached
+
+
+@pytest.mark.parametrize("damage", ["truncate marker", "truncate output", "delete output"])
+def test_a_damaged_cached_stage_is_recomputed_with_a_warning(tmp_path, damage):
+    calls = []
+
+    def body(work):
+        calls.append(1)
+        (work / "out.npz").write_bytes(b"x" * 1000)
+        return {"value": len(calls)}
+
+    first = run_stage(tmp_path, "s", {"a": 1}, {}, body)
+    if damage == "truncate marker":
+        marker = first.folder / "stage.json"
+        marker.write_text(marker.read_text()[:20])
+    elif damage == "truncate output":
+        (first.folder / "out.npz").write_bytes(b"x" * 10)
+    else:
+        (first.folder / "out.npz").unlink()
+    with pytest.warns(UserWarning, match="damaged"):
+        healed = run_stage(tmp_path, "s", {"a": 1}, {}, body)
+    assert not healed.cached and calls == [1, 1]
+    assert (healed.folder / "out.npz").read_bytes() == b"x" * 1000
+    assert run_stage(tmp_path, "s", {"a": 1}, {}, body).cached  # and stays healed

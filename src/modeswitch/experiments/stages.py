@@ -8,6 +8,7 @@ import hashlib
 import json
 import shutil
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,8 +47,12 @@ def run_stage(root: Path, name: str, config: dict[str, Any], inputs: dict[str, s
     folder = root / "stages" / f"{name}-{key}"
     marker = folder / DONE_FILE
     if marker.is_file():
-        record = json.loads(marker.read_text())
-        return StageResult(name, key, folder, True, float(record["seconds"]), record["summary"])
+        record, problem = _cached_record(folder)
+        if record is not None:
+            return StageResult(name, key, folder, True, float(record["seconds"]),
+                               record["summary"])
+        warnings.warn(f"{folder}: the cached stage is damaged ({problem}); recomputing it",
+                      stacklevel=2)
     work = root / "stages" / f".{name}-{key}.partial"
     if work.exists():
         shutil.rmtree(work)
@@ -56,8 +61,42 @@ def run_stage(root: Path, name: str, config: dict[str, Any], inputs: dict[str, s
     summary = body(work)
     seconds = time.perf_counter() - start
     write_json(work / DONE_FILE, {"name": name, "key": key, "config": config, "inputs": inputs,
-                                  "seconds": seconds, "summary": summary})
+                                  "seconds": seconds, "summary": summary,
+                                  "files": _checksums(work)})
     if folder.exists():
         shutil.rmtree(folder)
     work.rename(folder)
     return StageResult(name, key, folder, False, seconds, summary)
+
+
+def _checksums(folder: Path) -> dict[str, str]:
+    """SHA-256 of every file the stage wrote, by path relative to its folder."""
+    return {path.relative_to(folder).as_posix(): _sha256(path)
+            for path in sorted(folder.rglob("*")) if path.is_file() and path.name != DONE_FILE}
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _cached_record(folder: Path) -> tuple[dict[str, Any] | None, str]:
+    """The finished stage's record, or None and why it cannot be trusted (an unreadable
+    stage.json, a file missing or changed since the stage wrote it)."""
+    try:
+        record = json.loads((folder / DONE_FILE).read_text())
+        float(record["seconds"])
+        if not isinstance(record["summary"], dict):
+            raise TypeError("summary is not an object")
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        return None, f"{DONE_FILE} unreadable: {exc.__class__.__name__}"
+    for relative, digest in (record.get("files") or {}).items():
+        path = folder / relative
+        if not path.is_file():
+            return None, f"{relative} is missing"
+        if _sha256(path) != digest:
+            return None, f"{relative} changed since the stage wrote it"
+    return record, ""
