@@ -106,6 +106,13 @@ DIFFERENCES = [
     "The paper does not give eps_f; we measure it from the recogniser's beliefs: the share of "
     "wrong-intention switches that error detection never catches.",
     "The agent is trained on out-of-fold beliefs and evaluated on a held-out fold.",
+    "The agent solves a constrained problem by default: most autonomous slots subject to mean "
+    "task success >= psi, with a learned Lagrange multiplier (docs/switching.md). Under the "
+    "paper's reward its optimum is to switch at once, which loses the task. It decides every "
+    "10 slots (0.1 s), not every slot.",
+    "The completion model is corrected by default: a wrong intention fails the task even when "
+    "error detection catches it, and P_o = (1 - P_t (1 - P_mu)) P_sigma. Figs. 6-9 use the "
+    "paper's form; the agent, the oracle and the sessions' analytic P_o use the corrected one.",
 ]
 
 
