@@ -114,20 +114,13 @@ class RuntimeConfig:
     max_tail_slots: int | None = None
 
     def __post_init__(self) -> None:
-        positive = {"reference_length": self.reference_length,
-                    "slot_period_s": self.slot_period_s, "max_time_feature": self.max_time_feature}
-        for name, value in positive.items():
-            if not (math.isfinite(value) and value > 0):
-                raise RuntimeParameterError(f"RuntimeConfig.{name} must be > 0, got {value!r}")
-        if self.time_feature not in ("mean_fraction", "slots"):
-            raise RuntimeParameterError(f"RuntimeConfig.time_feature must be 'mean_fraction' or "
-                                        f"'slots', got {self.time_feature!r}")
-        if not 0.0 <= self.detection_margin < 1.0:
-            raise RuntimeParameterError(f"RuntimeConfig.detection_margin must be in [0, 1), got "
-                                        f"{self.detection_margin!r}")
-        if not (isinstance(self.decision_interval, int) and self.decision_interval >= 1):
-            raise RuntimeParameterError(f"RuntimeConfig.decision_interval must be an integer >= "
-                                        f"1, got {self.decision_interval!r}")
+        if not (math.isfinite(self.slot_period_s) and self.slot_period_s > 0):
+            raise RuntimeParameterError(f"RuntimeConfig.slot_period_s must be > 0, got "
+                                        f"{self.slot_period_s!r}")
+        try:  # the switching rules' own fields are checked where the rules live
+            self.rules  # noqa: B018
+        except ModeswitchError as exc:
+            raise RuntimeParameterError(f"RuntimeConfig.{exc}") from None
         if self.stall_budget_s is not None and not self.stall_budget_s > 0:
             raise RuntimeParameterError(f"RuntimeConfig.stall_budget_s must be > 0 or None, got "
                                         f"{self.stall_budget_s!r}")

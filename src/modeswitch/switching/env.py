@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike
 
 from modeswitch.errors import ModeswitchError
 from modeswitch.switching.episodes import EpisodeTable
-from modeswitch.switching.rules import AUTO, TELE, TIME_FEATURES, SwitchRules
+from modeswitch.switching.rules import AUTO, TELE, SwitchRules
 
 OUTCOMES = ("analytic", "sampled")
 REWARDS = ("paper", "constrained")
@@ -85,24 +85,24 @@ class EnvConfig:
     def __post_init__(self) -> None:
         _check_choice("reward", self.reward, REWARDS)
         _check_choice("outcome", self.outcome, OUTCOMES)
-        _check_choice("time_feature", self.time_feature, TIME_FEATURES)
         _check_choice("network_errors", self.network_errors, NETWORK_ERRORS)
         _check_choice("episode_order", self.episode_order, EPISODE_ORDERS)
         if not 0.0 <= self.psi <= 1.0:
             raise ModeswitchError(f"EnvConfig.psi must be in [0, 1], got {self.psi}")
-        if not 0.0 <= self.detection_margin < 1.0:
-            raise ModeswitchError(f"EnvConfig.detection_margin must be in [0, 1), got "
-                                  f"{self.detection_margin}")
-        if not (isinstance(self.decision_interval, int) and self.decision_interval >= 1):
-            raise ModeswitchError(f"EnvConfig.decision_interval must be an integer >= 1, got "
-                                  f"{self.decision_interval!r}")
-        if self.reference_length is not None and not self.reference_length > 0:
-            raise ModeswitchError(f"EnvConfig.reference_length must be > 0, got "
-                                  f"{self.reference_length}")
-        if not self.max_time_feature > 0 or min(self.bonus_scale, self.slot_reward,
-                                                 self.miss_penalty) < 0:
-            raise ModeswitchError("EnvConfig.max_time_feature must be > 0, bonus_scale, "
-                                  "slot_reward and miss_penalty >= 0")
+        try:  # the switching rules' own fields are checked where the rules live
+            self.rules(self.reference_length if self.reference_length is not None else 1.0)
+        except ModeswitchError as exc:
+            raise ModeswitchError(f"EnvConfig.{exc}") from None
+        if min(self.bonus_scale, self.slot_reward, self.miss_penalty) < 0:
+            raise ModeswitchError("EnvConfig.bonus_scale, slot_reward and miss_penalty must be "
+                                  ">= 0")
+
+    def rules(self, reference_length: float) -> SwitchRules:
+        """The switching rules these options describe, for a time feature relative to
+        ``reference_length`` slots."""
+        return SwitchRules(reference_length, self.time_feature, self.max_time_feature,
+                           self.error_detection, self.detection_margin, self.decision_interval,
+                           self.observe_fallback)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> EnvConfig:
@@ -138,10 +138,7 @@ class EnvArrays:
         self.n_classes = table.n_classes
         self.argmax = np.argmax(self.beliefs, axis=1)
         self.reference_length = float(config.reference_length or table.mean_length)
-        self.rules = SwitchRules(self.reference_length, config.time_feature,
-                                 config.max_time_feature, config.error_detection,
-                                 config.detection_margin, config.decision_interval,
-                                 config.observe_fallback)
+        self.rules = config.rules(self.reference_length)
         episode_of_slot = np.repeat(np.arange(table.n_episodes), self.lengths)
         slot = np.arange(self.beliefs.shape[0]) - self.offsets[episode_of_slot]
         self.switch_fraction = (slot + 1) / self.lengths[episode_of_slot]
