@@ -25,14 +25,13 @@ overrides for both (for example num_envs=128: SB3 then also trains every 128 env
 from __future__ import annotations
 
 import os
-import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from benchmarks.common import write_result
+from benchmarks.common import sb3_scoring_callback, write_result
 from modeswitch.completion import ErrorCurve
 from modeswitch.experiments.agent_stage import belief_table
 from modeswitch.experiments.intent_stage import load_oof_beliefs
@@ -84,7 +83,6 @@ def _ours(config: DQNConfig, train_t, test_t, model, env_config) -> list[dict[st
 def _sb3(config: DQNConfig, train_t, test_t, model, env_config) -> list[dict[str, float]]:
     import gymnasium as gym
     from stable_baselines3 import DQN
-    from stable_baselines3.common.callbacks import BaseCallback
 
     env = gym.make("modeswitch/ModeSwitch-v0", table=train_t, completion=model, config=env_config)
     points: list[dict[str, float]] = []
@@ -105,19 +103,6 @@ def _sb3(config: DQNConfig, train_t, test_t, model, env_config) -> list[dict[str
                 return actions, actions
             return super()._sample_action(learning_starts, action_noise, n_envs)
 
-    class Score(BaseCallback):
-        def _on_training_start(self) -> None:
-            self.train_s, self.mark = 0.0, time.perf_counter()
-
-        def _on_step(self) -> bool:
-            if self.num_timesteps % EVAL_EVERY == 0:
-                self.train_s += time.perf_counter() - self.mark
-                policy = lambda obs: self.model.predict(obs, deterministic=True)[0]  # noqa: E731
-                points.append({"wall_s": self.train_s, "step": self.num_timesteps,
-                               **_score(policy, test_t, model, env_config)})
-                self.mark = time.perf_counter()
-            return True
-
     np.random.seed(config.seed)
     agent = BiasedDQN(
         "MlpPolicy", env, learning_rate=config.learning_rate, buffer_size=config.buffer_size,
@@ -128,7 +113,9 @@ def _sb3(config: DQNConfig, train_t, test_t, model, env_config) -> list[dict[str
         exploration_initial_eps=config.start_epsilon, exploration_final_eps=config.end_epsilon,
         max_grad_norm=config.max_grad_norm or 1e9, seed=config.seed, device="cpu",
         policy_kwargs={"net_arch": list(config.hidden_sizes)})
-    agent.learn(total_timesteps=STEPS, callback=Score())
+    scoring = sb3_scoring_callback(points, EVAL_EVERY,
+                                   lambda policy: _score(policy, test_t, model, env_config))
+    agent.learn(total_timesteps=STEPS, callback=scoring)
     return points
 
 

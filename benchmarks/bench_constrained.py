@@ -28,14 +28,13 @@ from __future__ import annotations
 
 import json
 import os
-import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from benchmarks.common import write_result
+from benchmarks.common import sb3_scoring_callback, write_result
 from modeswitch.completion import ErrorCurve
 from modeswitch.experiments.agent_stage import belief_table
 from modeswitch.experiments.intent_stage import load_oof_beliefs
@@ -105,7 +104,6 @@ def _sb3(config: DQNConfig, lagrange: float, train_t, test_t, model, env
          ) -> list[dict[str, Any]]:
     import gymnasium as gym
     from stable_baselines3 import DQN
-    from stable_baselines3.common.callbacks import BaseCallback
 
     class Scalarised(gym.Wrapper):
         """Adds lambda* x task success to the reward at the end of each task."""
@@ -119,19 +117,6 @@ def _sb3(config: DQNConfig, lagrange: float, train_t, test_t, model, env
     base = gym.make("modeswitch/ModeSwitch-v0", table=train_t, completion=model, config=env)
     points: list[dict[str, Any]] = []
 
-    class Score(BaseCallback):
-        def _on_training_start(self) -> None:
-            self.train_s, self.mark = 0.0, time.perf_counter()
-
-        def _on_step(self) -> bool:
-            if self.num_timesteps % EVAL_EVERY == 0:
-                self.train_s += time.perf_counter() - self.mark
-                policy = lambda obs: self.model.predict(obs, deterministic=True)[0]  # noqa: E731
-                points.append({"step": self.num_timesteps, "wall_s": self.train_s,
-                               **_score(policy, test_t, model, env, lagrange)})
-                self.mark = time.perf_counter()
-            return True
-
     agent = DQN(
         "MlpPolicy", Scalarised(base), learning_rate=config.learning_rate,
         buffer_size=config.buffer_size, learning_starts=config.learning_starts,
@@ -142,7 +127,9 @@ def _sb3(config: DQNConfig, lagrange: float, train_t, test_t, model, env
         exploration_fraction=config.exploration_fraction,
         exploration_initial_eps=config.start_epsilon, exploration_final_eps=config.end_epsilon,
         seed=config.seed, device="cpu", policy_kwargs={"net_arch": list(config.hidden_sizes)})
-    agent.learn(total_timesteps=config.total_steps, callback=Score())
+    scoring = sb3_scoring_callback(points, EVAL_EVERY,
+                                   lambda policy: _score(policy, test_t, model, env, lagrange))
+    agent.learn(total_timesteps=config.total_steps, callback=scoring)
     return points
 
 

@@ -36,3 +36,26 @@ def write_result(name: str, result: dict[str, Any]) -> Path:
                       **result})
     print(f"wrote {path}")
     return path
+
+
+def sb3_scoring_callback(points: list[dict[str, Any]], every: int,
+                         score: Any) -> Any:
+    """An SB3 callback that, every ``every`` env steps, scores the greedy policy with
+    ``score(policy)`` and appends ``{"step", "wall_s", **score}`` to ``points``; the wall time
+    counts training only, not the scoring."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Score(BaseCallback):
+        def _on_training_start(self) -> None:
+            self.train_s, self.mark = 0.0, time.perf_counter()
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps % every == 0:
+                self.train_s += time.perf_counter() - self.mark
+                policy = lambda obs: self.model.predict(obs, deterministic=True)[0]  # noqa: E731
+                points.append({"step": self.num_timesteps, "wall_s": self.train_s,
+                               **score(policy)})
+                self.mark = time.perf_counter()
+            return True
+
+    return Score()
