@@ -24,8 +24,9 @@ slot rewards (load) and one for the task success the environment reports at the 
 episode, acting greedily on Q_load + lambda Q_task. lambda is learned by dual ascent, from a
 greedy pass over the training episodes every ``lagrange_interval`` steps once exploration has
 decayed (raised when their mean
-task success is below psi + ``constraint_margin``, lowered above), and set at the end by
-bisection to the smallest value whose greedy policy meets the target on the training episodes.
+task success is below psi + ``constraint_margin``, lowered above), and set at the end
+(``fit_multiplier``: a log grid, then bisection) to the smallest value whose greedy policy meets
+the target on the training episodes.
 Keeping the two returns apart means a change of lambda needs no relearning (the targets use the
 current lambda only to pick the next action), the way PPO-Lagrangian keeps a cost critic beside
 its reward critic.
@@ -376,7 +377,7 @@ def train(
     dual_arrays = (EnvArrays(table, completion, replace(env_config, episode_order="sequential"))
                    if returns == 2 else None)
     ckpt_dir = Path(out_dir) / "checkpoints" if out_dir is not None else None
-    problem = problem_key(table, completion, env_config)
+    problem = problem_key(table, completion, env_config) if ckpt_dir is not None else None
     if ckpt_dir is not None and resume and (ckpt_dir / "latest.json").is_file():
         obs = load_checkpoint(ckpt_dir, config, q, target, optimizer, buffer, window, envs,
                               state, rng, problem=problem)

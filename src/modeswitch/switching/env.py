@@ -46,9 +46,6 @@ class CompletionLike(Protocol):
 
     def eps_t(self, observation_fraction: ArrayLike) -> Any: ...
 
-    def autonomous_success(self, switch_fraction: ArrayLike,
-                           confidence: ArrayLike | None = None) -> Any: ...
-
     def success_probability(self, p_tele: ArrayLike, switch_fraction: ArrayLike,
                             confidence: ArrayLike | None = None) -> Any: ...
 
@@ -146,9 +143,6 @@ class EnvArrays:
         self.form = getattr(completion, "form", "paper")
         self.confidence = self.beliefs.max(axis=1).astype(np.float64)
         self.p_mu = float(completion.teleoperation_success)
-        self.p_sigma_at = np.asarray(completion.autonomous_success(self.switch_fraction,
-                                                                   self.confidence),
-                                     dtype=np.float64)
         self.completion_fail_at = np.asarray(completion.eps_t(self.switch_fraction),
                                              dtype=np.float64)
         self.completion_ok_at = self._measured_completion(table, episode_of_slot)
