@@ -142,3 +142,13 @@ def test_agent_eval_cli_reads_a_pipeline_agent(tiny_run, capsys):
 def test_unknown_profile_is_a_clear_error():
     with pytest.raises(rep.ModeswitchError, match="profile 'huge' is unknown"):
         rep.resolve_profile("huge")
+
+
+def test_agent_plot_cli_reads_a_pipeline_agent(tiny_run, tmp_path, capsys):
+    from modeswitch.cli import main
+
+    out, results = tiny_run
+    agent = out / "stages" / f"agent-{results['stage_keys']['agent']}" / "agent"
+    assert main(["agent", "plot", "--agent", str(agent), "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "training_curve.png").stat().st_size > 0
+    assert (tmp_path / "task_example.png").stat().st_size > 0

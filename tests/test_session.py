@@ -249,3 +249,32 @@ def test_cli_threshold_policy_switches_where_its_rule_says(model_files, capsys):
     assert report["inputs"]["policy"] == "threshold"
     # tau 0 switches at the first slot with T >= 0.5, so about half the slots go unsent
     assert proposed["switches_per_episode"] >= 1 and proposed["comm_load"] < 0.7
+
+
+@pytest.mark.parametrize(("content", "message"), [
+    (b"[1.9, 2.2]", "found 1.9"),
+    (b"[true]", "found True"),
+    (b"\xff\xfe1, 2", "not a UTF-8 text file"),
+    (b"1, two", "found 'two'"),
+])
+def test_episode_index_files_hold_integers_only(tmp_path, content, message):
+    from modeswitch.cli.session import read_indices
+    from modeswitch.errors import ModeswitchError
+
+    path = tmp_path / "idx.txt"
+    path.write_bytes(content)
+    with pytest.raises(ModeswitchError, match=message):
+        read_indices(path)
+    path.write_bytes(b"\xef\xbb\xbf[3, \"4\"]")  # a spreadsheet's byte-order mark, a quoted index
+    assert read_indices(path) == [3, 4]
+
+
+def test_a_timeline_episode_outside_the_run_is_refused_before_the_sessions(model_files, capsys,
+                                                                           monkeypatch):
+    import modeswitch.runtime.session as session
+
+    monkeypatch.setattr(session, "run_sessions", lambda *a, **k: pytest.fail("sessions ran"))
+    (model_files / "idx3.txt").write_text("2 7")
+    assert _cli(model_files, "--episodes-from", str(model_files / "idx3.txt"), "--timeline",
+                str(model_files / "late.png"), "--timeline-episode", "2") == 2
+    assert "not among the 2 episodes" in capsys.readouterr().err

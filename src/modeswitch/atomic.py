@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import tempfile
 from collections.abc import Iterator
@@ -33,10 +34,44 @@ def atomic_path(target: str | Path, suffix: str = "") -> Iterator[Path]:
     try:
         yield tmp_path
         os.chmod(tmp_path, 0o666 & ~_umask())
+        _fsync(tmp_path)
         os.replace(tmp_path, target)
+        _fsync_folder(target.parent)
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
+
+
+def _fsync(path: Path) -> None:
+    """Flush a file to the disk, so that the rename never exposes an empty file after a crash."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _fsync_folder(folder: Path) -> None:
+    """Make a rename durable; a file system that cannot sync folders is left as it is."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def temporary_folder_beside(target: Path) -> Path:
+    """A new empty folder next to ``target``, to be renamed onto it once complete; created with
+    the permissions of any other folder (``mkdtemp`` alone makes it private, 0700)."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    folder = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+    os.chmod(folder, 0o777 & ~_umask())
+    return folder
 
 
 @contextlib.contextmanager
@@ -44,14 +79,28 @@ def atomic_open(target: str | Path, mode: str = "w") -> Iterator[IO[Any]]:
     """Open a temporary file for writing; it replaces ``target`` only if the block succeeds."""
     with atomic_path(target) as tmp, open(tmp, mode) as handle:
         yield handle
-        handle.flush()
-        os.fsync(handle.fileno())
+
+
+def json_safe(obj: Any) -> Any:
+    """``obj`` with NaN and infinities as None: JSON has no such numbers (``null`` it has)."""
+    if isinstance(obj, float | np.floating):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {key: json_safe(value) for key, value in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [json_safe(value) for value in obj]
+    return obj
+
+
+def json_text(obj: Any, indent: int | None = 2) -> str:
+    """Strict JSON text (no bare NaN), for files and for ``--json`` output alike."""
+    return json.dumps(json_safe(obj), indent=indent, allow_nan=False)
 
 
 def write_json(target: str | Path, obj: Any) -> None:
+    text = json_text(obj)
     with atomic_open(target, "w") as handle:
-        json.dump(obj, handle, indent=2, sort_keys=False)
-        handle.write("\n")
+        handle.write(text + "\n")
 
 
 def write_bytes(target: str | Path, data: bytes) -> None:

@@ -36,9 +36,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ModeswitchError as exc:
         print(f"modeswitch: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # a file system error the checks could not foresee (disk full, ...)
+        print(f"modeswitch: error: {_describe(exc)}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("modeswitch: interrupted", file=sys.stderr)
         return 130
+
+
+def _describe(exc: OSError) -> str:
+    reason = exc.strerror or str(exc)
+    names = [str(name) for name in (exc.filename, exc.filename2) if name is not None]
+    return f"{' -> '.join(names)}: {reason}" if names else reason
 
 
 if __name__ == "__main__":

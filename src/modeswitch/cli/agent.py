@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from modeswitch.atomic import write_bytes, write_json
+from modeswitch.atomic import json_text, write_bytes, write_json
 from modeswitch.cli import arguments
 from modeswitch.completion import FORMS, CompletionModel, ErrorCurve
 from modeswitch.errors import ModeswitchError
@@ -39,14 +39,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_eval)
     p = sub.add_parser("plot", help="training curve and one task example (PNG)")
     p.add_argument("--agent", required=True, type=Path)
-    p.add_argument("--out", type=Path, help="folder for the PNGs (default: the agent folder)")
-    p.add_argument("--episode", type=int, default=0, help="index into the held-out episodes")
+    p.add_argument("--out", type=arguments.output_dir, help="folder for the PNGs (default: the agent folder)")
+    p.add_argument("--episode", type=arguments.nonnegative_int, default=0, help="index into the held-out episodes")
     p.set_defaults(func=cmd_plot)
     p = sub.add_parser("synth-beliefs", help="a synthetic belief table and error curves")
-    p.add_argument("--out", required=True, type=Path, help="belief table NPZ to write")
+    p.add_argument("--out", required=True, type=arguments.output_file, help="belief table NPZ to write")
     p.add_argument("--episodes", type=arguments.positive_int, default=600)
     p.add_argument("--seed", type=arguments.seed, default=0)
-    p.add_argument("--curves", type=Path, help="folder for realistic eps_c.json and eps_t.json")
+    p.add_argument("--curves", type=arguments.output_dir, help="folder for realistic eps_c.json and eps_t.json")
     p.set_defaults(func=cmd_synth)
 
 
@@ -59,7 +59,7 @@ def _register_train(sub: argparse._SubParsersAction) -> None:
     src.add_argument("--eps-t", type=Path, help="eps_t curve JSON")
     src.add_argument("--data", type=Path, help="data set NPZ (with --intent)")
     src.add_argument("--intent", type=Path, help="intention recogniser model")
-    p.add_argument("--out", required=True, type=Path, help="agent folder to write")
+    p.add_argument("--out", required=True, type=arguments.output_dir, help="agent folder to write")
     p.add_argument("--eps-f", type=float, help="error-detection failure probability (default: "
                    "measured on the training split)")
     p.add_argument("--rho", type=float, default=0.85)
@@ -75,8 +75,8 @@ def _register_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--slot-reward", type=float,
                    help="reward per autonomous slot (default: the recipe's, switching/recipe.py)")
     p.add_argument("--detection-margin", type=float, default=0.0)
-    p.add_argument("--steps", type=int, default=DQNConfig.total_steps)
-    p.add_argument("--num-envs", type=int, help="parallel environments (default: the recipe's)")
+    p.add_argument("--steps", type=arguments.training_steps, default=DQNConfig.total_steps)
+    p.add_argument("--num-envs", type=arguments.positive_int, help="parallel environments (default: the recipe's)")
     p.add_argument("--seed", type=arguments.seed, default=0)
     p.add_argument("--test-fraction", type=arguments.open_fraction, default=0.2)
     p.add_argument("--no-resume", action="store_true")
@@ -179,14 +179,29 @@ def _agent_context(agent: Path, beliefs: Path | None):
         raise ModeswitchError(f"{agent}: pass --beliefs NPZ (the table the agent trained on "
                               f"{where})")
     table = EpisodeTable.load(path)
-    split = meta["split"]
-    if "test_episodes" in split:  # the reproduce pipeline's held-out fold
-        test_table = table.subset(np.asarray(split["test_episodes"], dtype=np.int64))
-    else:
-        _, test_table = table.split(split["test_fraction"], split["seed"])
-    model = CompletionModel.from_description(meta["completion"])
-    env_config = EnvConfig.from_dict(meta["env"])
+    try:
+        split = meta["split"]
+        if "test_episodes" in split:  # the reproduce pipeline's held-out fold
+            test_table = table.subset(np.asarray(split["test_episodes"], dtype=np.int64))
+        else:
+            _, test_table = table.split(float(split["test_fraction"]), int(split["seed"]))
+        model = CompletionModel.from_description(meta["completion"])
+        env_config = EnvConfig.from_dict(meta["env"])
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise ModeswitchError(f"{Path(agent) / 'agent.json'}: fields 'split', 'completion' and "
+                              f"'env' are missing or malformed ({exc.__class__.__name__}: "
+                              f"{exc})") from None
     return policy, meta, test_table, model, env_config
+
+
+def _read_log(path: Path) -> list[dict[str, float]]:
+    try:
+        log = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ModeswitchError(f"{path}: not a readable training log ({exc})") from None
+    if not isinstance(log, list) or not all(isinstance(row, dict) for row in log):
+        raise ModeswitchError(f"{path}: expected a JSON list of log rows")
+    return log
 
 
 def evaluate_agent(agent: Path, beliefs: Path | None = None) -> dict[str, Any]:
@@ -212,7 +227,7 @@ def evaluate_agent(agent: Path, beliefs: Path | None = None) -> dict[str, Any]:
 def cmd_eval(args: argparse.Namespace) -> int:
     report = evaluate_agent(args.agent, args.beliefs)
     if args.json:
-        print(json.dumps(report, indent=2))
+        print(json_text(report))
         return 0
     print(f"{report['episodes']} held-out episodes, psi = {report['psi']}, outcome "
           f"{report['outcome']}")
@@ -229,14 +244,13 @@ def cmd_plot(args: argparse.Namespace) -> int:
     from modeswitch.switching.plots import plot_task_example, plot_training_curve
 
     policy, _, test_table, model, env_config = _agent_context(args.agent, None)
-    out = args.out or args.agent
+    out = args.out or arguments.checked(arguments.output_dir, args.agent)
     log_path = args.agent / "training_log.json"
     if not log_path.is_file():
         raise ModeswitchError(f"{log_path}: no training log (train the agent first)")
-    plot_training_curve(json.loads(log_path.read_text()), out / "training_curve.png",
-                        env_config.psi)
     if not 0 <= args.episode < test_table.n_episodes:
         raise ModeswitchError(f"--episode must be in [0, {test_table.n_episodes})")
+    plot_training_curve(_read_log(log_path), out / "training_curve.png", env_config.psi)
     trace = trace_episode(policy, test_table, model, env_config, args.episode)
     plot_task_example(trace, out / "task_example.png")
     print(f"wrote {out / 'training_curve.png'} and {out / 'task_example.png'}")

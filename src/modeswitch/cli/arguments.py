@@ -4,6 +4,11 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+from modeswitch.errors import ModeswitchError
 
 
 def seed(text: str) -> int:
@@ -18,6 +23,25 @@ def positive_int(text: str) -> int:
     value = _integer(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
+    return value
+
+
+def nonnegative_int(text: str) -> int:
+    value = _integer(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
+    return value
+
+
+MAX_TRAINING_STEPS = 10**9  # about four days of DQN training on two cores
+
+
+def training_steps(text: str) -> int:
+    """Environment steps for a learner: at least 1, at most MAX_TRAINING_STEPS."""
+    value = positive_int(text)
+    if value > MAX_TRAINING_STEPS:
+        raise argparse.ArgumentTypeError(f"{text!r} steps is more than {MAX_TRAINING_STEPS:.0e} "
+                                         f"(days of training); pass a smaller number")
     return value
 
 
@@ -52,3 +76,52 @@ def _number(text: str) -> float:
     if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
     return value
+
+
+def output_file(text: str) -> Path:
+    """A file the command will write: not a folder, inside a folder it may create and write in.
+
+    Checked when the arguments are read, so that a bad target fails before any work is done.
+    """
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a folder; expected a file name")
+    _check_writable_parent(path, text)
+    return path
+
+
+def output_dir(text: str) -> Path:
+    """A folder the command will create or write into."""
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a file; expected a folder")
+    if path.is_dir():
+        _check_writable(path, text)
+    else:
+        _check_writable_parent(path, text)
+    return path
+
+
+def checked(kind: Callable[[str], Path], path: Path) -> Path:
+    """Apply an output check to a default path, as argparse applies it to a given one."""
+    try:
+        return kind(str(path))
+    except argparse.ArgumentTypeError as exc:
+        raise ModeswitchError(str(exc)) from None
+
+
+def _check_writable_parent(path: Path, text: str) -> None:
+    """The nearest existing ancestor of ``path`` is a folder this process can write in."""
+    ancestor = path.absolute().parent
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise argparse.ArgumentTypeError(f"cannot write {text!r}: {str(ancestor)!r} is a file, "
+                                         f"not a folder")
+    _check_writable(ancestor, text)
+
+
+def _check_writable(folder: Path, text: str) -> None:
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise argparse.ArgumentTypeError(f"cannot write {text!r}: the folder {str(folder)!r} is "
+                                         f"not writable")

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
+from modeswitch.atomic import json_text
 from modeswitch.cli import arguments
 
 
@@ -17,21 +17,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     build = commands.add_parser("build", help="record a data set with the simulated testbed")
     build.add_argument("--task-set", choices=("letters", "lasa"), default="letters")
-    build.add_argument("--samples", type=int, default=None,
+    build.add_argument("--samples", type=arguments.positive_int, default=None,
                        help="episodes (letters: default 600, equal per letter; lasa: default "
                             "every demonstration of every shape)")
     build.add_argument("--seed", type=arguments.seed, default=0)
     build.add_argument("--shapes", default=None,
                        help="lasa: comma-separated shape names (default: four letter-like shapes)")
-    build.add_argument("--augment", type=int, default=0,
+    build.add_argument("--augment", type=arguments.nonnegative_int, default=0,
                        help="lasa: augmented copies of each demonstration")
-    build.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
-    build.add_argument("--out", type=Path, required=True, help="output .npz file")
+    build.add_argument("--workers", type=arguments.positive_int, default=None, help="processes (default: all cores)")
+    build.add_argument("--out", type=arguments.output_file, required=True, help="output .npz file")
     build.set_defaults(func=_build)
 
     imp = commands.add_parser("import", help="import a folder of CSV recordings")
     imp.add_argument("folder", type=Path)
-    imp.add_argument("--out", type=Path, required=True, help="output .npz file")
+    imp.add_argument("--out", type=arguments.output_file, required=True, help="output .npz file")
     imp.add_argument("--time-column", default=None)
     imp.add_argument("--label-column", default="label")
     imp.add_argument("--classes", default=None,
@@ -45,9 +45,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     plot = commands.add_parser("plot", help="PNGs of the paths drawn and of one episode")
     plot.add_argument("path", type=Path)
-    plot.add_argument("--out", type=Path, required=True, help="output folder")
-    plot.add_argument("--per-class", type=int, default=8)
-    plot.add_argument("--episode", type=int, default=0)
+    plot.add_argument("--out", type=arguments.output_dir, required=True, help="output folder")
+    plot.add_argument("--per-class", type=arguments.positive_int, default=8)
+    plot.add_argument("--episode", type=arguments.nonnegative_int, default=0)
     plot.set_defaults(func=_plot)
 
 
@@ -87,7 +87,7 @@ def _inspect(args: argparse.Namespace) -> int:
     from modeswitch.data.inspect import format_summary, summarize
 
     summary = summarize(load_dataset(args.path))
-    print(json.dumps(summary, indent=2) if args.json else format_summary(summary))
+    print(json_text(summary) if args.json else format_summary(summary))
     return 0
 
 

@@ -10,11 +10,10 @@
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from typing import Any
 
-from modeswitch.atomic import write_json
+from modeswitch.atomic import json_text, write_json
 from modeswitch.cli import arguments
 from modeswitch.errors import ModeswitchError
 
@@ -28,7 +27,7 @@ def register(subparsers: Any) -> None:
 
     train = commands.add_parser("train", help="train on a data set and write a model file")
     train.add_argument("--data", required=True, help="data set NPZ")
-    train.add_argument("--out", required=True, help="model file to write (.safetensors)")
+    train.add_argument("--out", type=arguments.output_file, required=True, help="model file to write (.safetensors)")
     _add_training_options(train)
     train.set_defaults(func=_train)
 
@@ -36,32 +35,32 @@ def register(subparsers: Any) -> None:
         "eval", help="accuracy per observation length (CV, or a trained model on a data set)")
     evaluate.add_argument("--data", required=True, help="data set NPZ")
     evaluate.add_argument("--model", help="evaluate this trained model on --data (no retraining)")
-    evaluate.add_argument("--folds", type=int, default=None,
+    evaluate.add_argument("--folds", type=arguments.positive_int, default=None,
                           help="k-fold cross-validation by episode (default 5 without --model)")
-    evaluate.add_argument("--fold", type=int, action="append", default=None, metavar="I",
+    evaluate.add_argument("--fold", type=arguments.nonnegative_int, action="append", default=None, metavar="I",
                           help="run only fold I of the k-fold split (repeatable; fold I "
                           "trains with seed + I, as in the full CV)")
     evaluate.add_argument("--json", action="store_true", help="print the result as JSON")
-    evaluate.add_argument("--out", help="write the result JSON here (input of 'intent plot')")
-    evaluate.add_argument("--curve-out", help="write the error curve eps_c(x) JSON here")
+    evaluate.add_argument("--out", type=arguments.output_file, help="write the result JSON here (input of 'intent plot')")
+    evaluate.add_argument("--curve-out", type=arguments.output_file, help="write the error curve eps_c(x) JSON here")
     _add_training_options(evaluate)
     evaluate.set_defaults(func=_eval)
 
     plot = commands.add_parser("plot", help="accuracy vs observation length PNG")
     plot.add_argument("--results", required=True, nargs="+",
                       help="result JSON(s) of 'intent eval --out' or eps_c curves")
-    plot.add_argument("--out", required=True, help="PNG to write")
+    plot.add_argument("--out", type=arguments.output_file, required=True, help="PNG to write")
     plot.set_defaults(func=_plot)
 
 
 def _add_training_options(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("training (defaults: the paper's settings)")
     group.add_argument("--seed", type=arguments.seed, default=0)
-    group.add_argument("--epochs", type=int, default=None, help="maximum epochs (default 200)")
-    group.add_argument("--patience", type=int, default=None, help="early stopping (default 10)")
-    group.add_argument("--batch-size", type=int, default=None, help="default 64")
+    group.add_argument("--epochs", type=arguments.positive_int, default=None, help="maximum epochs (default 200)")
+    group.add_argument("--patience", type=arguments.positive_int, default=None, help="early stopping (default 10)")
+    group.add_argument("--batch-size", type=arguments.positive_int, default=None, help="default 64")
     group.add_argument("--learning-rate", type=float, default=None, help="Adam, default 1e-3")
-    group.add_argument("--filters", type=int, default=None, help="per conv layer, default 128")
+    group.add_argument("--filters", type=arguments.positive_int, default=None, help="per conv layer, default 128")
     group.add_argument("--kernels", default=None, help="conv kernel sizes, default 8,5,3")
     group.add_argument("--dilations", default=None, help="conv dilations, default 1,1,1")
     group.add_argument("--min-prefix-fraction", type=float, default=None,
@@ -69,9 +68,9 @@ def _add_training_options(parser: argparse.ArgumentParser) -> None:
                        "(default 0.05)")
     group.add_argument("--prefix-weight-power", type=float, default=None,
                        help="a prefix of t of L slots weighs (t/L)^p in the loss")
-    group.add_argument("--recent-window", type=int, default=None,
+    group.add_argument("--recent-window", type=arguments.nonnegative_int, default=None,
                        help="also pool the features of the last W slots (0: global mean only)")
-    group.add_argument("--threads", type=int, default=None, help="torch threads (default: all)")
+    group.add_argument("--threads", type=arguments.positive_int, default=None, help="torch threads (default: all)")
     group.add_argument("--no-progress", action="store_true", help="hide progress bars")
 
 
@@ -150,7 +149,7 @@ def _eval(args: argparse.Namespace) -> int:
     if args.curve_out:
         write_json(args.curve_out, result.error_curve())
     if args.json:
-        print(json.dumps(result.to_json(), indent=2))
+        print(json_text(result.to_json()))
     else:
         print(f"{result.source} ({result.info['wall_seconds']:.1f} s)")
         print(result.table())

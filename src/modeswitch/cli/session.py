@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from modeswitch.atomic import json_text
 from modeswitch.cli import arguments
 from modeswitch.errors import ModeswitchError
 
@@ -27,7 +28,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--policy", choices=("dqn", "threshold"), default="dqn",
                    help="the proposed system's switching policy: the agent's DQN, or the "
                         "threshold rule tuned beside it (agent.json's 'threshold')")
-    p.add_argument("--episodes", type=int, default=None,
+    p.add_argument("--episodes", type=arguments.positive_int, default=None,
                    help="how many held-out episodes (default: all of them)")
     p.add_argument("--episodes-from", type=Path, default=None,
                    help="file of episode indices (JSON list, or integers separated by spaces, "
@@ -36,18 +37,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="packet loss probability (default: the finite-blocklength eps_d, 1e-5)")
     p.add_argument("--burst", type=float, default=None,
                    help="mean burst length in slots (> 1: Gilbert-Elliott loss)")
-    p.add_argument("--latency", type=int, default=0, help="fixed delay, slots")
-    p.add_argument("--jitter", type=int, default=0, help="uniform extra delay 0..MAX slots")
-    p.add_argument("--delay-bound", type=int, default=None, help="D_max, slots (eps_q)")
+    p.add_argument("--latency", type=arguments.nonnegative_int, default=0, help="fixed delay, slots")
+    p.add_argument("--jitter", type=arguments.nonnegative_int, default=0, help="uniform extra delay 0..MAX slots")
+    p.add_argument("--delay-bound", type=arguments.nonnegative_int, default=None, help="D_max, slots (eps_q)")
     p.add_argument("--rho", type=float, default=0.85, help="operator coefficient")
     p.add_argument("--lost-packet", choices=("hold", "extrapolate"), default="hold")
     p.add_argument("--stall-budget", type=float, default=None,
                    help="seconds per slot before a stall falls back (default: off in simulation)")
     p.add_argument("--seed", type=arguments.seed, default=0)
-    p.add_argument("--workers", type=int, default=1, help="processes for the PyBullet execution")
+    p.add_argument("--workers", type=arguments.positive_int, default=1, help="processes for the PyBullet execution")
     p.add_argument("--json", action="store_true", help="print the full report as JSON")
-    p.add_argument("--timeline", type=Path, default=None, help="PNG timeline of one session")
-    p.add_argument("--timeline-episode", type=int, default=0)
+    p.add_argument("--timeline", type=arguments.output_file, default=None, help="PNG timeline of one session")
+    p.add_argument("--timeline-episode", type=arguments.nonnegative_int, default=0)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_run)
 
@@ -55,24 +56,37 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def read_indices(path: Path) -> list[int]:
     """Episode indices from a JSON list or a text file of integers."""
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8-sig")
     except OSError as exc:
         raise ModeswitchError(f"{path}: cannot read the episode index file ({exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ModeswitchError(f"{path}: not a UTF-8 text file (byte {exc.start}); expected "
+                              f"episode indices as text") from None
     try:
         values = json.loads(text)
     except json.JSONDecodeError:
         values = [v for v in re.split(r"[\s,]+", text.strip()) if v]
     if isinstance(values, dict):
         values = values.get("indices", values.get("test", []))
-    if isinstance(values, int):  # a file holding one index
+    if not isinstance(values, list):  # a file holding one index
         values = [values]
-    try:
-        out = [int(v) for v in values]
-    except (TypeError, ValueError):
-        raise ModeswitchError(f"{path}: expected a list of integer episode indices") from None
+    out = [_index(v) for v in values]
+    if any(v is None for v in out):
+        bad = values[out.index(None)]
+        raise ModeswitchError(f"{path}: expected a list of integer episode indices, found "
+                              f"{bad!r}")
     if not out:
         raise ModeswitchError(f"{path}: holds no episode indices")
-    return out
+    return [int(v) for v in out if v is not None]
+
+
+def _index(value: Any) -> int | None:
+    """An episode index written as an integer ("3" or 3, not 3.5, true or 3.0)."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if isinstance(value, str) and re.fullmatch(r"[+-]?\d+", value.strip()):
+        return int(value)
+    return None
 
 
 def held_out(dataset: Any, meta: dict[str, Any], args: argparse.Namespace) -> tuple[np.ndarray,
@@ -162,6 +176,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise ModeswitchError(f"{args.intent}: the recogniser's channels differ from "
                               f"{args.data}'s")
     index, how = held_out(dataset, meta, args)
+    if args.timeline is not None and args.timeline_episode >= index.size:
+        raise ModeswitchError(f"--timeline-episode {args.timeline_episode} is not among the "
+                              f"{index.size} episodes of this run (0..{index.size - 1})")
     train = np.setdiff1d(np.arange(len(dataset)), index)
     classifier = nearest_template_classifier(dataset.subset(train if train.size else index))
     loss = default_loss_probability() if args.loss is None else args.loss
@@ -183,7 +200,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         plot_timeline(report, args.timeline, args.timeline_episode)
         summary["timeline"] = str(args.timeline)
     if args.json:
-        print(json.dumps(summary, indent=2))
+        print(json_text(summary))
         return 0
     _print(summary)
     return 0

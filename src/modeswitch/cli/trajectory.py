@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 from typing import Any
 
+from modeswitch.atomic import json_text, write_json
 from modeswitch.cli import arguments
 
 ARCHS = ("lstm", "cnn")
@@ -24,7 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--model", choices=(*ARCHS, TASK_SPACE), default="lstm",
                        help="lstm or cnn (joint space, the paper's) or task_space (the pen path "
                             "of the best-matching training letter, docs/trajectory.md)")
-    train.add_argument("--out", type=Path, required=True, help="output model folder")
+    train.add_argument("--out", type=arguments.output_dir, required=True, help="output model folder")
     _add_training_options(train)
     train.set_defaults(func=_train)
 
@@ -33,14 +33,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ev.add_argument("--model", default="both",
                     help="lstm, cnn or both: cross-validate (default both); or a trained model "
                          "folder: measure it on every episode of --data")
-    ev.add_argument("--folds", type=int, default=5)
+    ev.add_argument("--folds", type=arguments.positive_int, default=5)
     ev.add_argument("--baselines", action="store_true",
                     help="also cross-validate constant velocity, class template and ProMP")
     ev.add_argument("--json", action="store_true", help="print the results as JSON")
-    ev.add_argument("--out", type=Path, default=None, help="write the full results JSON here")
-    ev.add_argument("--curve-out", type=Path, default=None,
+    ev.add_argument("--out", type=arguments.output_file, default=None, help="write the full results JSON here")
+    ev.add_argument("--curve-out", type=arguments.output_file, default=None,
                     help="write eps_t(x) (mapping rrmse) of the LSTM (or the model) here")
-    ev.add_argument("--executed-curve-out", type=Path, default=None,
+    ev.add_argument("--executed-curve-out", type=arguments.output_file, default=None,
                     help="with a model folder: execute its completions of every episode of "
                          "--data (held-out data) on the simulated Panda and write eps_t(x) "
                          "(mapping executed) here")
@@ -55,7 +55,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     plot = commands.add_parser("plot", help="PNG: observed, predicted and true parts")
     plot.add_argument("--data", type=Path, required=True)
     plot.add_argument("--model", type=Path, required=True, help="trained model folder")
-    plot.add_argument("--out", type=Path, required=True, help="output PNG")
+    plot.add_argument("--out", type=arguments.output_file, required=True, help="output PNG")
     plot.add_argument("--episodes", type=arguments.positive_int, default=4)
     plot.add_argument("--observation", type=arguments.observed_percent, default=50.0,
                       help="observed %% of the task")
@@ -69,11 +69,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _add_training_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=arguments.seed, default=0)
-    parser.add_argument("--max-epochs", type=int, default=1000)
-    parser.add_argument("--patience", type=int, default=20)
+    parser.add_argument("--max-epochs", type=arguments.positive_int, default=1000)
+    parser.add_argument("--patience", type=arguments.positive_int, default=20)
     parser.add_argument("--channels", default=None,
                         help="comma-separated channels to predict (default: q*, else all)")
-    parser.add_argument("--threads", type=int, default=2, help="torch threads")
+    parser.add_argument("--threads", type=arguments.positive_int, default=2, help="torch threads")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -120,6 +120,8 @@ def _eval(args: argparse.Namespace) -> int:
     from modeswitch.errors import ModeswitchError
     from modeswitch.trajectory import rrmse_curve, write_curve
 
+    if args.executed_curve_out is not None and args.model in ("lstm", "cnn", "both"):
+        raise ModeswitchError("--executed-curve-out needs --model MODEL_FOLDER")
     _set_threads(args.threads)
     dataset = load_dataset(args.data)
     start = time.perf_counter()
@@ -135,18 +137,14 @@ def _eval(args: argparse.Namespace) -> int:
     results["torch_threads"] = args.threads
     results["data"] = str(args.data)
     if args.out is not None:
-        from modeswitch.atomic import write_json
-
         write_json(args.out, results)
     if args.curve_out is not None:
         write_curve(args.curve_out, rrmse_curve(results, curve_method))
     if args.executed_curve_out is not None:
-        if curve_method != "model":
-            raise ModeswitchError("--executed-curve-out needs --model MODEL_FOLDER")
         curve = _executed_curve(args, dataset)
         write_curve(args.executed_curve_out, curve)
         results["executed_eps_t"] = curve
-    print(json.dumps(results, indent=2) if args.json else format_table(results))
+    print(json_text(results) if args.json else format_table(results))
     return 0
 
 

@@ -104,8 +104,8 @@ class IntentCalibration:
     @classmethod
     def load(cls, path: str | Path) -> IntentCalibration:
         try:
-            data = json.loads(Path(path).read_text())
-        except (OSError, json.JSONDecodeError) as exc:
+            data = json.loads(Path(path).read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise CompletionParameterError(f"{path}: not a readable calibration ({exc})") from None
         return cls.from_dict(data, path)
 

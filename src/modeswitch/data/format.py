@@ -130,6 +130,9 @@ def check_dataset(dataset: Dataset, path: str | Path | None = None) -> None:
         raise DataError(path, "the data set has no episodes")
     if len(set(dataset.channels)) != len(dataset.channels):
         raise DataError(path, "channel names must be unique", field="channels")
+    if len(set(dataset.classes)) != len(dataset.classes) or "" in dataset.classes:
+        raise DataError(path, f"class names must be unique and non-empty, got "
+                        f"{list(dataset.classes)}", field="classes")
     has_ee = dataset.episodes[0].ee is not None
     has_pen = dataset.episodes[0].pen_down is not None
     for i, e in enumerate(dataset.episodes):
@@ -213,6 +216,7 @@ def load_dataset(path: str | Path) -> Dataset:
     for key in _REQUIRED:
         if key not in arrays:
             raise DataError(path, "missing; this is not a modeswitch data set", field=key)
+    check_fields(arrays, _KINDS, path)
     version = int(arrays["format_version"])
     if version > FORMAT_VERSION:
         raise DataError(path, f"format version {version} is newer than this modeswitch reads "
@@ -223,7 +227,35 @@ def load_dataset(path: str | Path) -> Dataset:
         metadata = json.loads(str(arrays["metadata_json"]))
     except json.JSONDecodeError as exc:
         raise DataError(path, f"not valid JSON ({exc})", field="metadata_json") from None
+    if not isinstance(metadata, dict):
+        raise DataError(path, f"expected a JSON object, got {type(metadata).__name__}",
+                        field="metadata_json")
     return _episodes_from_arrays(arrays, metadata, path)
+
+
+# Field -> (numpy dtype kinds accepted, number of dimensions); "U" is text, "iu" integers.
+_KINDS = {"format_version": ("iu", 0), "metadata_json": ("U", 0), "channels": ("U", 1),
+          "classes": ("U", 1), "labels": ("iu", 1), "lengths": ("iu", 1),
+          "slot_period_s": ("fiu", 1), "operators": ("U", 1), "seeds": ("iu", 1),
+          "k": ("fiu", 2), "t": ("fiu", 1), "ee": ("fiu", 2), "pen_down": ("biu", 1)}
+_KIND_NAMES = {"iu": "integers", "U": "text", "fiu": "numbers", "biu": "booleans"}
+
+
+def check_fields(arrays: dict[str, np.ndarray], kinds: dict[str, tuple[str, int]],
+                 path: str | Path) -> None:
+    """Each stored field has the element type and number of dimensions the format defines.
+
+    ``kinds`` maps a field to (dtype kinds accepted, e.g. "iu" for integers, and ndim)."""
+    for key, (accepted, ndim) in kinds.items():
+        if key not in arrays:
+            continue
+        value = arrays[key]
+        if value.dtype.kind not in accepted:
+            raise DataError(path, f"holds {value.dtype} values, expected "
+                            f"{_KIND_NAMES.get(accepted, accepted)}", field=key)
+        if value.ndim != ndim:
+            shape = "a single value" if ndim == 0 else f"a {ndim}-d array"
+            raise DataError(path, f"has shape {value.shape}, expected {shape}", field=key)
 
 
 def _episodes_from_arrays(arrays: dict[str, np.ndarray], metadata: dict[str, Any],

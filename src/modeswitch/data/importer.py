@@ -31,6 +31,12 @@ class ImportOptions:
     label_column: str = LABEL_COLUMN
     classes: tuple[str, ...] | None = None  # None: every label found is a class
 
+    def __post_init__(self) -> None:
+        if self.classes is not None and (len(set(self.classes)) != len(self.classes)
+                                         or not all(self.classes)):
+            raise DataError(None, f"the class names must be unique and non-empty, got "
+                            f"{list(self.classes)}", field="classes")
+
 
 @dataclass(frozen=True)
 class _Table:

@@ -6,7 +6,6 @@ fold 0's episodes, the same held-out episodes the closed-loop sessions use.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -98,7 +97,7 @@ def run_agent_stage(table: EpisodeTable, fold: np.ndarray, eps_c: ErrorCurve, ep
              "threshold": {"tau": fit.tau, "min_time": fit.min_time, "feasible": fit.feasible},
              "classes": list(table.classes)}
     save_agent(agent_dir, policy, dqn_config, env_config, extra)
-    write_json(work / "training_log.json", log)
+    write_json(agent_dir / "training_log.json", log)  # where 'modeswitch agent plot' reads it
     plot_training_curve(log, work / "fig4_dqn_training.png", env_config.psi)
     example, trace = _example_episode(policy, test_table, model, env_config)
     plot_task_example(trace, work / "fig5_task_example.png")
@@ -146,7 +145,3 @@ def _example_episode(policy: Any, table: EpisodeTable, model: CompletionModel,
         if trace["fallback"].any():
             return i, trace
     return 0, first
-
-
-def load_log(work: Path) -> list[dict[str, float]]:
-    return json.loads((work / "training_log.json").read_text())

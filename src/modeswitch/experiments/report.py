@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import base64
 import html
-import json
 import os
 import platform
 from pathlib import Path
 from typing import Any
 
-from modeswitch.atomic import atomic_open
+from modeswitch.atomic import atomic_open, json_text
 
 PAPER_ACCURACY_NOTE = "more than 90 % accuracy after 60 % of the task"
 PAPER_RRMSE = {
@@ -49,6 +48,8 @@ def _table(header: list[str], rows: list[list[Any]]) -> str:
 
 
 def _cell(value: Any) -> str:
+    if value is None:  # a NaN, stored as JSON null
+        return "n/a"
     if isinstance(value, float):
         return f"{value:.3f}" if abs(value) < 100 else f"{value:.1f}"
     return html.escape(str(value))
@@ -214,7 +215,7 @@ def _sessions_section(results: dict[str, Any], figures: dict[str, Path]) -> str:
         if key in figures:
             body += _img(figures[key], caption)
     return (body + _sessions_table(sessions)
-            + f"<pre>{html.escape(json.dumps(sessions.get('summary', {}), indent=2))}</pre>")
+            + f"<pre>{html.escape(json_text(sessions.get('summary', {})))}</pre>")
 
 
 def _headline(results: dict[str, Any]) -> str:
@@ -288,7 +289,7 @@ def _environment(results: dict[str, Any]) -> str:
     timings = [[k, round(v, 1)] for k, v in results.get("timings_s", {}).items()]
     return ("<h2>Configuration, software, machine</h2>" + _table(["item", "value"], rows)
             + _table(["stage", "seconds"], timings)
-            + f"<pre>{html.escape(json.dumps(results.get('config', {}), indent=2))}</pre>")
+            + f"<pre>{html.escape(json_text(results.get('config', {})))}</pre>")
 
 
 def write_report(results: dict[str, Any], figures: dict[str, Path], target: Path,

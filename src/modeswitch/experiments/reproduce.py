@@ -90,8 +90,8 @@ PROFILES = {
 
 # A stage's cache key covers its configuration, not its code: bump its version here whenever a
 # change to the code would change what the stage writes, so old cached results are not reused.
-STAGE_VERSIONS = {"dataset": 1, "intent": 2, "trajectory": 4, "agent": 7,
-                  "agent_other_mapping": 6, "sessions": 6}
+STAGE_VERSIONS = {"dataset": 1, "intent": 2, "trajectory": 4, "agent": 8,
+                  "agent_other_mapping": 7, "sessions": 6}
 
 DIFFERENCES = [
     "Data: the paper's 600 trajectories came from a physical testbed and are not public; ours "

@@ -87,7 +87,7 @@ def _cached_record(folder: Path) -> tuple[dict[str, Any] | None, str]:
     """The finished stage's record, or None and why it cannot be trusted (an unreadable
     stage.json, a file missing or changed since the stage wrote it)."""
     try:
-        record = json.loads((folder / DONE_FILE).read_text())
+        record = json.loads((folder / DONE_FILE).read_text(encoding="utf-8"))
         float(record["seconds"])
         if not isinstance(record["summary"], dict):
             raise TypeError("summary is not an object")

@@ -16,7 +16,7 @@ def read_accuracy_json(path: str | Path) -> dict[str, Any]:
     """Read an ``intent eval`` result (accuracy_*) or an eps_c curve (error_*) as accuracy."""
     path = Path(path)
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ModeswitchError(f"{path}: no such results file") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:

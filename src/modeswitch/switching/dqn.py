@@ -51,11 +51,12 @@ from typing import Any
 import numpy as np
 import torch
 from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
+from safetensors.torch import save as save_safetensors
 from torch import nn
 from tqdm import tqdm
 
-from modeswitch.atomic import atomic_path, save_npz, write_json
+from modeswitch.atomic import save_npz, write_bytes, write_json
 from modeswitch.errors import ModelFileError, ModeswitchError
 from modeswitch.switching.env import CompletionLike, EnvArrays, EnvConfig
 from modeswitch.switching.episodes import EpisodeTable
@@ -645,9 +646,9 @@ def save_checkpoint(ckpt_dir: Path, config: DQNConfig, q: QNetwork, target: QNet
     tmp.mkdir(parents=True)
     tensors = {f"q.{k}": v.contiguous() for k, v in q.state_dict().items()}
     tensors.update({f"target.{k}": v.contiguous() for k, v in target.state_dict().items()})
-    save_file(tensors, str(tmp / "networks.safetensors"))
+    write_bytes(tmp / "networks.safetensors", save_safetensors(tensors))
     opt_tensors, opt_meta = _flatten_optimizer(optimizer)
-    save_file(opt_tensors, str(tmp / "optimizer.safetensors"))
+    write_bytes(tmp / "optimizer.safetensors", save_safetensors(opt_tensors))
     env_state = envs.get_state()
     save_npz(tmp / "replay.npz", **buffer.arrays())
     save_npz(tmp / "env.npz", obs=obs, **{f"env.{k}": v for k, v in env_state["arrays"].items()},
@@ -674,16 +675,16 @@ def load_checkpoint(ckpt_dir: Path, config: DQNConfig, q: QNetwork, target: QNet
                     rng: np.random.Generator, problem: str | None = None) -> np.ndarray:
     """Restore everything ``save_checkpoint`` wrote; returns the current observations."""
     try:
-        latest = json.loads((ckpt_dir / "latest.json").read_text())
+        latest = json.loads((ckpt_dir / "latest.json").read_text(encoding="utf-8"))
         folder = ckpt_dir / latest["checkpoint"]
-        meta = json.loads((folder / "state.json").read_text())
+        meta = json.loads((folder / "state.json").read_text(encoding="utf-8"))
         nets = load_file(str(folder / "networks.safetensors"))
         opt_tensors = load_file(str(folder / "optimizer.safetensors"))
         with np.load(folder / "replay.npz", allow_pickle=False) as npz:
             replay = {k: npz[k] for k in npz.files}
         with np.load(folder / "env.npz", allow_pickle=False) as npz:
             env_arrays = {k: npz[k] for k in npz.files}
-    except (OSError, KeyError, ValueError, SafetensorError, json.JSONDecodeError) as exc:
+    except (OSError, KeyError, TypeError, ValueError, SafetensorError) as exc:
         raise ModelFileError(f"{ckpt_dir}: cannot read the latest checkpoint ({exc})") from None
     if meta.get("version") != CHECKPOINT_VERSION:
         raise ModelFileError(f"{folder}: checkpoint version {meta.get('version')}, expected "
@@ -753,8 +754,7 @@ def save_agent(path: str | Path, policy: DQNPolicy, config: DQNConfig, env_confi
     folder = Path(path)
     folder.mkdir(parents=True, exist_ok=True)
     weights = {k: v.contiguous() for k, v in policy.q_network.state_dict().items()}
-    with atomic_path(folder / "q_network.safetensors", suffix=".safetensors") as tmp:
-        save_file(weights, str(tmp))
+    write_bytes(folder / "q_network.safetensors", save_safetensors(weights))
     digest = hashlib.sha256((folder / "q_network.safetensors").read_bytes()).hexdigest()
     write_json(folder / "agent.json", {
         "format": "modeswitch-dqn-agent", "version": CHECKPOINT_VERSION,
@@ -769,11 +769,11 @@ def load_agent(path: str | Path) -> tuple[DQNPolicy, dict[str, Any]]:
     folder = Path(path)
     meta_path, weights_path = folder / "agent.json", folder / "q_network.safetensors"
     try:
-        meta = json.loads(meta_path.read_text())
+        meta = json.loads(meta_path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ModelFileError(f"{meta_path}: no agent here (expected agent.json from "
                              f"'modeswitch agent train')") from None
-    except (OSError, json.JSONDecodeError) as exc:
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ModelFileError(f"{meta_path}: not a readable agent description ({exc})") from None
     if not isinstance(meta, dict):
         raise ModelFileError(f"{meta_path}: expected a JSON object, got {type(meta).__name__}")

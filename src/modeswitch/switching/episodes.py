@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from modeswitch.atomic import save_npz
+from modeswitch.data.format import check_fields
 from modeswitch.errors import DataError
 
 TABLE_FORMAT_VERSION = 1
@@ -126,6 +127,7 @@ class EpisodeTable:
             if key not in arrays:
                 raise DataError(path, "missing; expected a belief table written by "
                                 "EpisodeTable.save", field=key)
+        check_fields(arrays, _TABLE_FIELDS, path)
         if int(arrays["format_version"]) > TABLE_FORMAT_VERSION:
             raise DataError(path, f"format version {int(arrays['format_version'])} is newer than "
                             f"{TABLE_FORMAT_VERSION}", field="format_version")
@@ -136,6 +138,11 @@ class EpisodeTable:
                        arrays.get("completion_grid"), arrays.get("completion_ok"))
         except DataError as exc:
             raise DataError(path, str(exc)) from None
+
+
+_TABLE_FIELDS = {"format_version": ("iu", 0), "beliefs": ("fiu", 2), "offsets": ("iu", 1),
+                 "labels": ("iu", 1), "classes": ("U", 1), "completion_grid": ("fiu", 1),
+                 "completion_ok": ("biu", 2)}
 
 
 def split_indices(labels: np.ndarray, test_fraction: float, seed: int) -> tuple[np.ndarray,

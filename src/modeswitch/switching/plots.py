@@ -14,6 +14,7 @@ def plot_training_curve(log: list[dict[str, float]], path: str | Path, psi: floa
     """Task completion probability of finished training episodes against env steps."""
     import matplotlib.pyplot as plt
 
+    log = [{k: np.nan if v is None else v for k, v in row.items()} for row in log]  # JSON null
     steps = np.array([row["step"] for row in log], dtype=float)
     fig, (ax, ax2) = plt.subplots(2, 1, figsize=(6.5, 5.5), sharex=True)
     ax.plot(steps, [row["P_o"] for row in log], label="training episodes (mean $P^o$)")

@@ -14,16 +14,16 @@ import itertools
 import json
 import os
 import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
+from safetensors.torch import save as save_safetensors
 
-from modeswitch.atomic import write_json
+from modeswitch.atomic import temporary_folder_beside, write_bytes, write_json
 from modeswitch.errors import ModelFileError, ModeswitchError
 from modeswitch.trajectory.models import build_network
 from modeswitch.trajectory.task_space import JOINT_CHANNELS as TASK_SPACE_JOINTS
@@ -64,7 +64,7 @@ def check_model_target(out_dir: str | Path) -> Path:
     if not any(out_dir.iterdir()):
         return out_dir
     try:
-        manifest = json.loads((out_dir / MANIFEST).read_text())
+        manifest = json.loads((out_dir / MANIFEST).read_text(encoding="utf-8"))
     except (OSError, ValueError):
         manifest = None
     if not isinstance(manifest, dict) or manifest.get("format") not in (FORMAT_NAME,
@@ -80,14 +80,13 @@ def save_predictor(predictor: TrajectoryPredictor | TaskSpaceCompletion,
     target must be a trajectory model or empty (``check_model_target``)."""
     predictor._check_fitted()
     out_dir = check_model_target(out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    tmp = temporary_folder_beside(out_dir)
     try:
         if isinstance(predictor, TaskSpaceCompletion):
             _write_task_space(predictor, tmp)
             _replace_dir(tmp, out_dir)
             return out_dir
-        save_file(_tensors(predictor), str(tmp / WEIGHTS))
+        write_bytes(tmp / WEIGHTS, save_safetensors(_tensors(predictor)))
         h = predictor.history_
         write_json(tmp / MANIFEST, {
             "format": FORMAT_NAME, "format_version": FORMAT_VERSION,
@@ -121,10 +120,10 @@ def _replace_dir(new: Path, target: Path) -> None:
 def _write_task_space(model: TaskSpaceCompletion, folder: Path) -> None:
     tips = np.concatenate(model.tips_, axis=1)
     lengths = np.array([t.shape[1] for t in model.tips_], dtype=np.int64)
-    save_file({"bank.tips": torch.from_numpy(np.ascontiguousarray(tips)),
-               "bank.lengths": torch.from_numpy(lengths),
-               "bank.labels": torch.from_numpy(model.labels_.astype(np.int64))},
-              str(folder / WEIGHTS))
+    write_bytes(folder / WEIGHTS, save_safetensors({
+        "bank.tips": torch.from_numpy(np.ascontiguousarray(tips)),
+        "bank.lengths": torch.from_numpy(lengths),
+        "bank.labels": torch.from_numpy(model.labels_.astype(np.int64))}))
     write_json(folder / MANIFEST, {
         "format": TASK_SPACE_FORMAT, "format_version": 1, "config": model.config.to_dict(),
         "input_channels": list(model.input_channels_), "channels": list(model.channels_),
@@ -163,7 +162,7 @@ def _read_manifest(path: Path) -> dict[str, Any]:
     if not manifest_path.is_file():
         raise ModelFileError(f"{path}: not a trajectory model folder (no {MANIFEST})")
     try:
-        manifest = json.loads(manifest_path.read_text())
+        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ModelFileError(f"{manifest_path}: not valid JSON ({exc})") from None
     if not isinstance(manifest, dict) or manifest.get("format") not in (FORMAT_NAME,

@@ -1,0 +1,158 @@
+"""Hostile inputs to the command line and the file writers (docs/robustness.md): each case is a
+one-line error before any work, or a clean result; never a traceback, never a partial file."""
+
+import json
+import math
+import os
+import stat
+
+import numpy as np
+import pytest
+
+from modeswitch import atomic
+from modeswitch.cli import main
+from modeswitch.data import FORMAT_VERSION, load_dataset
+from modeswitch.data.importer import ImportOptions
+from modeswitch.errors import DataError
+from test_data_format import _rewrite, make_dataset
+from test_importer import good_rows, write_csv
+
+
+@pytest.fixture()
+def recordings(tmp_path):
+    root = tmp_path / "rec"
+    write_csv(root / "wave" / "one.csv", ["time", "x", "y"], good_rows(6))
+    write_csv(root / "circle" / "two.csv", ["time", "x", "y"], good_rows(7, 2.0))
+    return root
+
+
+def _argparse_error(argv, capsys) -> str:
+    with pytest.raises(SystemExit) as stop:
+        main(argv)
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    return err
+
+
+# --- 6: outputs are checked before the work starts -------------------------------------------
+
+def test_an_existing_folder_where_a_file_is_expected_is_refused(recordings, tmp_path, capsys):
+    err = _argparse_error(["dataset", "import", str(recordings), "--out", str(tmp_path)], capsys)
+    assert "is a folder; expected a file name" in err
+
+
+def test_an_output_below_a_regular_file_is_refused(recordings, tmp_path, capsys):
+    blocker = tmp_path / "notes.txt"
+    blocker.write_text("mine")
+    err = _argparse_error(["dataset", "import", str(recordings), "--out",
+                           str(blocker / "sub" / "d.npz")], capsys)
+    assert "is a file, not a folder" in err
+    assert blocker.read_text() == "mine"
+
+
+def test_an_unwritable_output_folder_is_refused_before_the_work(recordings, tmp_path, capsys,
+                                                                 monkeypatch):
+    folder = tmp_path / "locked"
+    folder.mkdir()
+    monkeypatch.setattr(os, "access", lambda path, mode: os.fspath(path) != os.fspath(folder))
+    err = _argparse_error(["dataset", "import", str(recordings), "--out",
+                           str(folder / "new" / "d.npz")], capsys)
+    assert "is not writable" in err
+    assert list(folder.iterdir()) == []
+
+
+def test_a_folder_output_that_is_a_file_is_refused(tmp_path, capsys):
+    target = tmp_path / "model"
+    target.write_text("x")
+    err = _argparse_error(["trajectory", "train", "--data", "d.npz", "--out", str(target)],
+                          capsys)
+    assert "is a file; expected a folder" in err
+
+
+def test_the_default_reproduce_folder_is_checked_too(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "runs").write_text("a file where the runs folder goes")
+    assert main(["reproduce", "--profile", "tiny"]) == 2
+    assert "is a file, not a folder" in capsys.readouterr().err
+
+
+def test_a_failed_write_is_a_one_line_error_and_leaves_no_file(recordings, tmp_path, capsys,
+                                                                monkeypatch):
+    def full_disk(*args, **kwargs):
+        raise OSError(28, "No space left on device", str(tmp_path / "d.npz"))
+
+    monkeypatch.setattr(atomic.np, "savez_compressed", full_disk)
+    assert main(["dataset", "import", str(recordings), "--out", str(tmp_path / "d.npz")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "No space left on device" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rec"]
+
+
+# --- 7: crafted NPZ fields --------------------------------------------------------------------
+
+@pytest.mark.parametrize(("field", "value", "message"), [
+    ("format_version", np.array("two"), "expected integers"),
+    ("format_version", np.array([FORMAT_VERSION]), "expected a single value"),
+    ("metadata_json", np.array("[1]"), "expected a JSON object"),
+    ("metadata_json", np.array(3), "expected text"),
+    ("k", np.full((2, 19), "x"), "expected numbers"),
+    ("labels", np.array([0.5, 1.0, 0.0]), "expected integers"),
+    ("lengths", np.array(["5", "8", "6"]), "expected integers"),
+    ("classes", np.array([[b"a"], [b"b"]]), "expected text"),
+])
+def test_crafted_npz_fields_name_the_field(tmp_path, field, value, message):
+    path = tmp_path / "d.npz"
+    make_dataset().save(path)
+    _rewrite(path, **{field: value})
+    with pytest.raises(DataError, match=f"field '{field}'.*{message}"):
+        load_dataset(path)
+
+
+def test_duplicate_class_names_are_refused(tmp_path, recordings, capsys):
+    with pytest.raises(DataError, match="class names must be unique"):
+        ImportOptions(classes=("a", "a", "b"))
+    assert main(["dataset", "import", str(recordings), "--classes", "wave,wave,circle",
+                 "--out", str(tmp_path / "d.npz")]) == 2
+    assert "unique" in capsys.readouterr().err and not (tmp_path / "d.npz").exists()
+    path = tmp_path / "dup.npz"
+    make_dataset().save(path)
+    _rewrite(path, classes=np.array(["a", "a"]))
+    with pytest.raises(DataError, match="field 'classes'"):
+        load_dataset(path)
+
+
+# --- 9: JSON, permissions, durability, run length ---------------------------------------------
+
+def test_json_files_hold_null_where_a_value_is_nan(tmp_path):
+    target = tmp_path / "r.json"
+    atomic.write_json(target, {"a": math.nan, "b": [1.0, np.float64(np.inf)], "c": (2,)})
+    text = target.read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    assert json.loads(text) == {"a": None, "b": [1.0, None], "c": [2]}
+
+
+def test_model_folders_get_the_usual_permissions(tmp_path):
+    old = os.umask(0o022)
+    try:
+        folder = atomic.temporary_folder_beside(tmp_path / "model")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(folder.stat().st_mode) == 0o755
+
+
+def test_every_atomic_write_is_synced_before_the_rename(tmp_path, monkeypatch):
+    synced = []
+    real_fsync = os.fsync
+    monkeypatch.setattr(os, "fsync", lambda fd: synced.append(fd) or real_fsync(fd))
+    atomic.save_npz(tmp_path / "a.npz", x=np.arange(3))
+    atomic.write_bytes(tmp_path / "b.bin", b"123")
+    atomic.write_json(tmp_path / "c.json", {})
+    assert len(synced) == 6  # the file and its folder, for each of the three
+
+
+def test_an_absurd_number_of_training_steps_is_refused(tmp_path, capsys):
+    for steps in ("1e15", "1000000000000000"):
+        err = _argparse_error(["agent", "train", "--beliefs", "b.npz",
+                               "--out", str(tmp_path / "a"), "--steps", steps], capsys)
+        assert "--steps" in err
