@@ -6,6 +6,7 @@ from dataclasses import replace
 
 import pytest
 
+from modeswitch.atomic import json_text
 from modeswitch.experiments import reproduce as rep
 from modeswitch.experiments.browser_check import check_report_in_browser, find_chromium
 from modeswitch.stats import binomial_interval
@@ -135,8 +136,8 @@ def test_agent_eval_cli_reads_a_pipeline_agent(tiny_run, capsys):
     report = json.loads(capsys.readouterr().out)
     assert report["episodes"] == results["agent"]["test_episodes"]
     assert set(report["policies"]) == {"dqn", "conventional", "threshold", "oracle"}
-    assert report["policies"]["dqn"] == pytest.approx(results["agent"]["policies"]["dqn"],
-                                                      nan_ok=True)
+    expected = json.loads(json_text(results["agent"]["policies"]["dqn"]))  # NaN is null
+    assert report["policies"]["dqn"] == pytest.approx(expected)
 
 
 def test_unknown_profile_is_a_clear_error():

@@ -319,8 +319,7 @@ class PandaWriter:
     def write(self, t: np.ndarray, xyz: np.ndarray, pen_down: np.ndarray,
               lift_m: float = 0.01) -> Recording:
         """Follow a paper-frame pen-tip reference (T, 3) slot by slot and record every slot."""
-        self._build_world()
-        self._snapshot = None
+        self._fresh_world()
         press = self.press_profile(pen_down)
         self._hover_and_approach(np.asarray(xyz[0], dtype=float), lift_m, press[0])
         return self._record(
