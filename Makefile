@@ -19,9 +19,10 @@ $(BENCH_STAMP): $(STAMP)
 reproduce: $(STAMP)
 	$(BIN)/modeswitch reproduce --profile quick --out runs/quick
 
-test: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks
-	$(BIN)/python -m pytest
+# Lint first (seconds), then the suite on two processes; each test file stays on one process,
+# so the end-to-end fixture of tests/test_reproduce.py runs once.
+test: lint
+	$(BIN)/python -m pytest -n 2 --dist loadfile
 
 bench: $(BENCH_STAMP)
 	$(BIN)/python -m benchmarks.run

@@ -109,22 +109,27 @@ def test_report_renders_in_a_real_browser(tiny_run):
 def test_rerun_skips_finished_stages_and_reruns_a_changed_one(tiny_run, monkeypatch):
     out, first = tiny_run
     calls = []
-    original = rep.run_agent_stage
 
-    def counting(*args, **kwargs):
-        calls.append(1)
-        return original(*args, **kwargs)
+    def counting(name):
+        original = getattr(rep, name)
 
-    monkeypatch.setattr(rep, "run_agent_stage", counting)
+        def run(*args, **kwargs):
+            calls.append(name)
+            return original(*args, **kwargs)
+
+        monkeypatch.setattr(rep, name, run)
+
+    counting("run_agent_stage")
+    counting("run_session_stage")
     again = rep.reproduce("tiny", out, progress=False)
     assert calls == [] and again["stage_keys"] == first["stage_keys"]
     tiny = rep.PROFILES["tiny"]
-    changed = replace(tiny, agent=replace(tiny.agent, rho=0.9))
+    changed = replace(tiny, sessions=replace(tiny.sessions, rhos=(0.9,)))
     monkeypatch.setitem(rep.PROFILES, "tiny", changed)
     third = rep.reproduce("tiny", out, progress=False)
-    assert calls == [1, 1]  # the agent stage and its rerun with the other eps_t mapping
-    assert third["stage_keys"]["intent"] == first["stage_keys"]["intent"]
-    assert third["stage_keys"]["agent"] != first["stage_keys"]["agent"]
+    assert calls == ["run_session_stage"]  # the changed stage only, not the ones above it
+    assert third["stage_keys"]["agent"] == first["stage_keys"]["agent"]
+    assert third["stage_keys"]["sessions"] != first["stage_keys"]["sessions"]
 
 
 def test_agent_eval_cli_reads_a_pipeline_agent(tiny_run, capsys):
