@@ -44,18 +44,23 @@ def main(argv: list[str] | None = None) -> None:
     eps_c = ErrorCurve.load(args.intent_stage / "eps_c.json")
     eps_t = ErrorCurve.load(args.eps_t)
     overrides = {k: _value(v) for k, v in (item.split("=", 1) for item in args.dqn)}
-    config = AgentStageConfig(dqn={"total_steps": args.steps, "gamma": args.gamma, **overrides},
-                              reward=args.reward)
+    config = AgentStageConfig(
+        dqn={"total_steps": args.steps, "gamma": args.gamma, **overrides}, reward=args.reward
+    )
     shutil.rmtree(args.out, ignore_errors=True)
     args.out.mkdir(parents=True)
     start = time.perf_counter()
     summary = run_agent_stage(table, fold, eps_c, eps_t, config, args.out, progress=False)
-    print(f"{eps_t.mapping} eps_t, {time.perf_counter() - start:.0f} s, "
-          f"eps_f = {summary['eps_f']:.3f}")
+    print(
+        f"{eps_t.mapping} eps_t, {time.perf_counter() - start:.0f} s, "
+        f"eps_f = {summary['eps_f']:.3f}"
+    )
     for name, r in summary["policies"].items():
-        print(f"  {name:13s} reduction {r['comm_load_reduction']:.3f}  "
-              f"P_o {r['task_completion_probability']:.3f}  success {r['success_rate']:.3f}  "
-              f"switches {r['switches']:.1f}  fallbacks {r['fallbacks']:.1f}")
+        print(
+            f"  {name:13s} reduction {r['comm_load_reduction']:.3f}  "
+            f"P_o {r['task_completion_probability']:.3f}  success {r['success_rate']:.3f}  "
+            f"switches {r['switches']:.1f}  fallbacks {r['fallbacks']:.1f}"
+        )
 
 
 if __name__ == "__main__":

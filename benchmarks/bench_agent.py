@@ -43,8 +43,9 @@ STEPS = int(os.environ.get("MODESWITCH_BENCH_STEPS", "100000"))
 OOF = Path(os.environ.get("MODESWITCH_BENCH_OOF", "runs/oof40"))
 EPS_T = Path(os.environ.get("MODESWITCH_BENCH_EPS_T", "runs/trajectory/eps_t.json"))
 # "key=value,key=value" DQNConfig overrides for both (SB3 gets them wherever it has them)
-OVERRIDES = dict(item.split("=", 1)
-                 for item in os.environ.get("MODESWITCH_BENCH_DQN", "").split(",") if item)
+OVERRIDES = dict(
+    item.split("=", 1) for item in os.environ.get("MODESWITCH_BENCH_DQN", "").split(",") if item
+)
 EVAL_EVERY = int(os.environ.get("MODESWITCH_BENCH_EVAL_EVERY", str(max(STEPS // 40, 1000))))
 QUALITY_KEYS = ("mean_return", "comm_load_reduction", "task_completion_probability")
 
@@ -57,8 +58,9 @@ def _setup():
     # The paper's reward: SB3 has no two-return Lagrangian learner to compare on the constrained
     # problem (docs/switching.md).
     env_config = recipe.env_config(train_t, "paper")
-    model = recipe.completion_model(ErrorCurve.load(OOF / "eps_c.json"), ErrorCurve.load(EPS_T),
-                                    train_t, form="paper")
+    model = recipe.completion_model(
+        ErrorCurve.load(OOF / "eps_c.json"), ErrorCurve.load(EPS_T), train_t, form="paper"
+    )
     return train_t, test_t, model, env_config
 
 
@@ -69,14 +71,24 @@ def _score(policy: Any, test_t, model, env_config) -> dict[str, float]:
 
 def _ours(config: DQNConfig, train_t, test_t, model, env_config) -> list[dict[str, float]]:
     points = []
-    run = DQNConfig(**{**config.to_dict(), "eval_interval": EVAL_EVERY,
-                       "log_interval": EVAL_EVERY})
+    run = DQNConfig(**{**config.to_dict(), "eval_interval": EVAL_EVERY, "log_interval": EVAL_EVERY})
     _, log = train(run, train_t, model, env_config, eval_table=test_t, progress=False)
     for row in log:
         if "eval_mean_return" in row:
-            points.append({"wall_s": row["wall_s"], "step": row["step"],
-                           **{k: row[f"eval_{k}"] for k in ("mean_return", "comm_load_reduction",
-                                                            "task_completion_probability")}})
+            points.append(
+                {
+                    "wall_s": row["wall_s"],
+                    "step": row["step"],
+                    **{
+                        k: row[f"eval_{k}"]
+                        for k in (
+                            "mean_return",
+                            "comm_load_reduction",
+                            "task_completion_probability",
+                        )
+                    },
+                }
+            )
     return points
 
 
@@ -105,16 +117,27 @@ def _sb3(config: DQNConfig, train_t, test_t, model, env_config) -> list[dict[str
 
     np.random.seed(config.seed)
     agent = BiasedDQN(
-        "MlpPolicy", env, learning_rate=config.learning_rate, buffer_size=config.buffer_size,
-        learning_starts=config.learning_starts, batch_size=config.batch_size, gamma=config.gamma,
-        train_freq=config.num_envs, gradient_steps=config.updates_per_step,
+        "MlpPolicy",
+        env,
+        learning_rate=config.learning_rate,
+        buffer_size=config.buffer_size,
+        learning_starts=config.learning_starts,
+        batch_size=config.batch_size,
+        gamma=config.gamma,
+        train_freq=config.num_envs,
+        gradient_steps=config.updates_per_step,
         target_update_interval=config.target_update_interval * config.num_envs,
         exploration_fraction=config.exploration_fraction,
-        exploration_initial_eps=config.start_epsilon, exploration_final_eps=config.end_epsilon,
-        max_grad_norm=config.max_grad_norm or 1e9, seed=config.seed, device="cpu",
-        policy_kwargs={"net_arch": list(config.hidden_sizes)})
-    scoring = sb3_scoring_callback(points, EVAL_EVERY,
-                                   lambda policy: _score(policy, test_t, model, env_config))
+        exploration_initial_eps=config.start_epsilon,
+        exploration_final_eps=config.end_epsilon,
+        max_grad_norm=config.max_grad_norm or 1e9,
+        seed=config.seed,
+        device="cpu",
+        policy_kwargs={"net_arch": list(config.hidden_sizes)},
+    )
+    scoring = sb3_scoring_callback(
+        points, EVAL_EVERY, lambda policy: _score(policy, test_t, model, env_config)
+    )
     agent.learn(total_timesteps=STEPS, callback=scoring)
     return points
 
@@ -128,21 +151,29 @@ def _time_to(points: list[dict[str, float]], target: float) -> float | None:
 
 def _summary(points: list[dict[str, float]]) -> dict[str, Any]:
     last = points[-1]
-    return {"final": {k: last[k] for k in QUALITY_KEYS}, "train_wall_s": last["wall_s"],
-            "steps_per_s": last["step"] / last["wall_s"], "curve": points}
+    return {
+        "final": {k: last[k] for k in QUALITY_KEYS},
+        "train_wall_s": last["wall_s"],
+        "steps_per_s": last["step"] / last["wall_s"],
+        "curve": points,
+    }
 
 
 def main() -> None:
     torch.set_num_threads(1)
     data = _setup()
-    config = DQNConfig(total_steps=STEPS, **{k: type(getattr(DQNConfig, k))(v)
-                                             for k, v in OVERRIDES.items()})
+    config = DQNConfig(
+        total_steps=STEPS, **{k: type(getattr(DQNConfig, k))(v) for k, v in OVERRIDES.items()}
+    )
     ours = _ours(config, *data)
     sb3 = _sb3(config, *data)
     target = 0.95 * min(ours[-1]["mean_return"], sb3[-1]["mean_return"])
     result: dict[str, Any] = {
-        "env_steps": STEPS, "inputs": {"oof": str(OOF), "eps_t": str(EPS_T)},
-        "dqn_config": config.to_dict(), "ours": _summary(ours), "sb3": _summary(sb3),
+        "env_steps": STEPS,
+        "inputs": {"oof": str(OOF), "eps_t": str(EPS_T)},
+        "dqn_config": config.to_dict(),
+        "ours": _summary(ours),
+        "sb3": _summary(sb3),
         "quality_target_mean_return": target,
         "ours_time_to_target_s": _time_to(ours, target),
         "sb3_time_to_target_s": _time_to(sb3, target),

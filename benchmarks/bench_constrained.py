@@ -54,8 +54,9 @@ def _quick_stage(name: str) -> str:
 
 
 OOF = Path(os.environ.get("MODESWITCH_BENCH_OOF", _quick_stage("intent")))
-EPS_T = Path(os.environ.get("MODESWITCH_BENCH_EPS_T",
-                            f"{_quick_stage('trajectory')}/eps_t_executed.json"))
+EPS_T = Path(
+    os.environ.get("MODESWITCH_BENCH_EPS_T", f"{_quick_stage('trajectory')}/eps_t_executed.json")
+)
 STEPS = int(os.environ.get("MODESWITCH_BENCH_STEPS", "120000"))
 EVAL_EVERY = int(os.environ.get("MODESWITCH_BENCH_EVAL_EVERY", str(max(STEPS // 24, 1000))))
 # Task success this far below psi still counts as feasible: one standard error of a mean over
@@ -69,8 +70,9 @@ def _setup():
     train_t = table.subset(np.flatnonzero(fold != 0))
     test_t = table.subset(np.flatnonzero(fold == 0))
     env = recipe.env_config(train_t)
-    model = recipe.completion_model(ErrorCurve.load(OOF / "eps_c.json"), ErrorCurve.load(EPS_T),
-                                    train_t)
+    model = recipe.completion_model(
+        ErrorCurve.load(OOF / "eps_c.json"), ErrorCurve.load(EPS_T), train_t
+    )
     return train_t, test_t, model, env
 
 
@@ -78,30 +80,36 @@ def _score(policy: Any, test_t, model, env, lagrange: float) -> dict[str, float]
     result = rollout(policy, test_t, model, env)
     reduction = float(np.mean(result["load_reduction"]))
     task = float(np.mean(result["task_success"]))
-    return {"quality": reduction + lagrange * task, "comm_load_reduction": reduction,
-            "task_success": task}
+    return {
+        "quality": reduction + lagrange * task,
+        "comm_load_reduction": reduction,
+        "task_success": task,
+    }
 
 
 def _ours(config: DQNConfig, train_t, test_t, model, env) -> tuple[list[dict[str, Any]], float]:
     """One training run, the greedy policy (at the multiplier of the moment) scored on the
     held-out episodes every EVAL_EVERY steps; the quality is then taken at the final lambda."""
-    run = DQNConfig(**{**config.to_dict(), "eval_interval": EVAL_EVERY,
-                       "log_interval": EVAL_EVERY})
+    run = DQNConfig(**{**config.to_dict(), "eval_interval": EVAL_EVERY, "log_interval": EVAL_EVERY})
     policy, log = train(run, train_t, model, env, eval_table=test_t, progress=False)
     assert policy.lagrange is not None
     final = _score(policy, test_t, model, env, policy.lagrange)  # at the bisected lambda
-    points = [{"step": row["step"], "wall_s": row["wall_s"],
-               "comm_load_reduction": row["eval_comm_load_reduction"],
-               "task_success": row["eval_task_success"],
-               "quality": row["eval_comm_load_reduction"]
-               + policy.lagrange * row["eval_task_success"]}
-              for row in log if "eval_task_success" in row]
+    points = [
+        {
+            "step": row["step"],
+            "wall_s": row["wall_s"],
+            "comm_load_reduction": row["eval_comm_load_reduction"],
+            "task_success": row["eval_task_success"],
+            "quality": row["eval_comm_load_reduction"] + policy.lagrange * row["eval_task_success"],
+        }
+        for row in log
+        if "eval_task_success" in row
+    ]
     points.append({"step": config.total_steps, "wall_s": log[-1]["wall_s"], **final})
     return points, policy.lagrange
 
 
-def _sb3(config: DQNConfig, lagrange: float, train_t, test_t, model, env
-         ) -> list[dict[str, Any]]:
+def _sb3(config: DQNConfig, lagrange: float, train_t, test_t, model, env) -> list[dict[str, Any]]:
     import gymnasium as gym
     from stable_baselines3 import DQN
 
@@ -118,17 +126,29 @@ def _sb3(config: DQNConfig, lagrange: float, train_t, test_t, model, env
     points: list[dict[str, Any]] = []
 
     agent = DQN(
-        "MlpPolicy", Scalarised(base), learning_rate=config.learning_rate,
-        buffer_size=config.buffer_size, learning_starts=config.learning_starts,
-        batch_size=config.batch_size, gamma=config.gamma, train_freq=config.num_envs,
-        gradient_steps=config.updates_per_step, n_steps=config.n_step,
-        target_update_interval=config.target_update_interval * config.num_envs
+        "MlpPolicy",
+        Scalarised(base),
+        learning_rate=config.learning_rate,
+        buffer_size=config.buffer_size,
+        learning_starts=config.learning_starts,
+        batch_size=config.batch_size,
+        gamma=config.gamma,
+        train_freq=config.num_envs,
+        gradient_steps=config.updates_per_step,
+        n_steps=config.n_step,
+        target_update_interval=config.target_update_interval
+        * config.num_envs
         // config.updates_per_step,
         exploration_fraction=config.exploration_fraction,
-        exploration_initial_eps=config.start_epsilon, exploration_final_eps=config.end_epsilon,
-        seed=config.seed, device="cpu", policy_kwargs={"net_arch": list(config.hidden_sizes)})
-    scoring = sb3_scoring_callback(points, EVAL_EVERY,
-                                   lambda policy: _score(policy, test_t, model, env, lagrange))
+        exploration_initial_eps=config.start_epsilon,
+        exploration_final_eps=config.end_epsilon,
+        seed=config.seed,
+        device="cpu",
+        policy_kwargs={"net_arch": list(config.hidden_sizes)},
+    )
+    scoring = sb3_scoring_callback(
+        points, EVAL_EVERY, lambda policy: _score(policy, test_t, model, env, lagrange)
+    )
     agent.learn(total_timesteps=config.total_steps, callback=scoring)
     return points
 
@@ -152,10 +172,15 @@ def main() -> None:
         point["feasible_reduction"] = _feasible(point, psi)
     target = 0.95 * max(ours[-1]["feasible_reduction"], sb3[-1]["feasible_reduction"])
     result: dict[str, Any] = {
-        "env_steps": STEPS, "inputs": {"oof": str(OOF), "eps_t": str(EPS_T)}, "psi": env.psi,
-        "lagrange_multiplier": lagrange, "dqn_config": config.to_dict(),
-        "ours": {"final": ours[-1], "curve": ours}, "sb3": {"final": sb3[-1], "curve": sb3},
-        "feasible_reduction_target": target, "tolerance": TOLERANCE,
+        "env_steps": STEPS,
+        "inputs": {"oof": str(OOF), "eps_t": str(EPS_T)},
+        "psi": env.psi,
+        "lagrange_multiplier": lagrange,
+        "dqn_config": config.to_dict(),
+        "ours": {"final": ours[-1], "curve": ours},
+        "sb3": {"final": sb3[-1], "curve": sb3},
+        "feasible_reduction_target": target,
+        "tolerance": TOLERANCE,
         "ours_time_to_target_s": _time_to(ours, target, psi),
         "sb3_time_to_target_s": _time_to(sb3, target, psi),
     }

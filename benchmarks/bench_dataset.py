@@ -20,8 +20,10 @@ SAMPLES = int(os.environ.get("MODESWITCH_BENCH_SAMPLES", "600"))
 def _pen_height_error_mm(dataset, origin) -> dict[str, float]:
     """The pen tip's height above the paper while the pen is down (it should sit on it)."""
     heights = np.concatenate([e.ee[2, e.pen_down] - origin[2] for e in dataset])
-    return {"pen_down_height_mean_mm": float(1e3 * heights.mean()),
-            "pen_down_height_abs_p99_mm": float(1e3 * np.percentile(np.abs(heights), 99))}
+    return {
+        "pen_down_height_mean_mm": float(1e3 * heights.mean()),
+        "pen_down_height_abs_p99_mm": float(1e3 * np.percentile(np.abs(heights), 99)),
+    }
 
 
 def main() -> None:
@@ -50,8 +52,10 @@ def main() -> None:
         **_pen_height_error_mm(dataset, spec.testbed.paper_origin),
     }
     write_result("dataset", result)
-    print(f"built {SAMPLES} episodes in {wall:.1f} s on {workers} workers "
-          f"({per_episode * 1e3:.0f} ms per episode on one core)")
+    print(
+        f"built {SAMPLES} episodes in {wall:.1f} s on {workers} workers "
+        f"({per_episode * 1e3:.0f} ms per episode on one core)"
+    )
 
 
 if __name__ == "__main__":

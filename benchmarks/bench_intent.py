@@ -69,13 +69,19 @@ def latency(model: Any, stream_input: np.ndarray, reps: int = 200) -> dict[str, 
                 for key, window in windows.items():
                     if t in window:
                         samples[key].append(elapsed)
-    return {f"length_{k}": {"p50_us": round(float(np.percentile(v, 50)), 2),
-                            "p99_us": round(float(np.percentile(v, 99)), 2), "samples": len(v)}
-            for k, v in samples.items()}
+    return {
+        f"length_{k}": {
+            "p50_us": round(float(np.percentile(v, 50)), 2),
+            "p99_us": round(float(np.percentile(v, 99)), 2),
+            "samples": len(v),
+        }
+        for k, v in samples.items()
+    }
 
 
-def throughput(model: Any, n_channels: int, streams: tuple[int, ...] = (1, 64, 1024),
-               seconds: float = 1.0) -> dict[str, float]:
+def throughput(
+    model: Any, n_channels: int, streams: tuple[int, ...] = (1, 64, 1024), seconds: float = 1.0
+) -> dict[str, float]:
     """Slot-updates per second when ``n`` streams are updated in one call (one thread)."""
     out = {}
     rng = np.random.default_rng(0)
@@ -93,19 +99,29 @@ def throughput(model: Any, n_channels: int, streams: tuple[int, ...] = (1, 64, 1
 
 def markdown(result: dict[str, Any]) -> str:
     pct = result["observation_pct"]
-    lines = ["### Intention recogniser: accuracy (%) on held-out episodes, mean ± std over "
-             f"{result['folds']} folds", "",
-             "| method | information | " + " | ".join(f"{p:g} %" for p in pct) + " |",
-             "|---" * (len(pct) + 2) + "|"]
+    lines = [
+        "### Intention recogniser: accuracy (%) on held-out episodes, mean ± std over "
+        f"{result['folds']} folds",
+        "",
+        "| method | information | " + " | ".join(f"{p:g} %" for p in pct) + " |",
+        "|---" * (len(pct) + 2) + "|",
+    ]
     for name, acc in result["accuracy"].items():
-        cells = [f"{100 * m:.1f} ± {100 * s:.1f}" for m, s in zip(acc["mean"], acc["std"],
-                                                                   strict=True)]
+        cells = [
+            f"{100 * m:.1f} ± {100 * s:.1f}" for m, s in zip(acc["mean"], acc["std"], strict=True)
+        ]
         lines.append(f"| {name} | {_information(name)} | " + " | ".join(cells) + " |")
     lat = result["latency_us"]
-    lines += ["", "### Streaming recogniser, one thread", "",
-              "| observation length | p50 (µs) | p99 (µs) |", "|---|---|---|"]
-    lines += [f"| {k.split('_')[1]} slots | {v['p50_us']} | {v['p99_us']} |"
-              for k, v in lat.items()]
+    lines += [
+        "",
+        "### Streaming recogniser, one thread",
+        "",
+        "| observation length | p50 (µs) | p99 (µs) |",
+        "|---|---|---|",
+    ]
+    lines += [
+        f"| {k.split('_')[1]} slots | {v['p50_us']} | {v['p99_us']} |" for k, v in lat.items()
+    ]
     lines += ["", "| streams per call | slot-updates/s |", "|---|---|"]
     lines += [f"| {n} | {v:,.0f} |" for n, v in result["throughput_slot_updates_per_s"].items()]
     lines += ["", "| stage | seconds |", "|---|---|"]
@@ -123,24 +139,35 @@ def _information(name: str) -> str:
 
 def _summary(rows: np.ndarray) -> dict[str, list[float]]:
     std = rows.std(axis=0, ddof=1) if len(rows) > 1 else np.zeros(rows.shape[1])
-    return {"mean": [round(float(v), 4) for v in rows.mean(axis=0)],
-            "std": [round(float(v), 4) for v in std],
-            "per_fold": [[round(float(v), 4) for v in r] for r in rows]}
+    return {
+        "mean": [round(float(v), 4) for v in rows.mean(axis=0)],
+        "std": [round(float(v), 4) for v in std],
+        "per_fold": [[round(float(v), 4) for v in r] for r in rows],
+    }
 
 
-def _our_accuracy(args: argparse.Namespace, dataset: Any,
-                  timings: dict[str, float]) -> tuple[np.ndarray, list[int], Any]:
+def _our_accuracy(
+    args: argparse.Namespace, dataset: Any, timings: dict[str, float]
+) -> tuple[np.ndarray, list[int], Any]:
     """Our CV accuracy (folds, pct), epochs per fold, and a model for the latency runs."""
     if args.ours_results is None:
         start = time.perf_counter()
-        ours = cross_validate(dataset, IntentParams(max_epochs=args.max_epochs),
-                              folds=args.folds, seed=args.seed, keep_models=True,
-                              source=f"bench on {args.data}")
+        ours = cross_validate(
+            dataset,
+            IntentParams(max_epochs=args.max_epochs),
+            folds=args.folds,
+            seed=args.seed,
+            keep_models=True,
+            source=f"bench on {args.data}",
+        )
         timings["modeswitch_cv"] = round(time.perf_counter() - start, 1)
         return ours.accuracy, [d["epochs"] for d in ours.info["fold_details"]], ours.models[0]
     saved = json.loads(args.ours_results.read_text())
     if (saved.get("folds"), saved.get("seed"), saved.get("mode")) != (
-            args.folds, args.seed, "cross-validation"):
+        args.folds,
+        args.seed,
+        "cross-validation",
+    ):
         raise SystemExit(f"{args.ours_results}: not a {args.folds}-fold CV with seed {args.seed}")
     timings["modeswitch_cv (from file)"] = saved.get("train_seconds_total", float("nan"))
     epochs = [d["epochs"] for d in saved.get("fold_details", [])]
@@ -156,8 +183,9 @@ def _timing_model(args: argparse.Namespace, dataset: Any) -> Any:
     return IntentRecognizer(IntentParams(max_epochs=1)).fit(subset, seed=args.seed)
 
 
-def baseline_accuracy(name: str, dataset: Any, test_folds: list[np.ndarray],
-                      args: argparse.Namespace) -> np.ndarray:
+def baseline_accuracy(
+    name: str, dataset: Any, test_folds: list[np.ndarray], args: argparse.Namespace
+) -> np.ndarray:
     """(folds, pct) accuracy of one baseline; each fold is cached under ``args.cache`` (JSON
     keyed by the data file, seed and settings), so an interrupted run resumes."""
     rows = []
@@ -169,12 +197,27 @@ def baseline_accuracy(name: str, dataset: Any, test_folds: list[np.ndarray],
             continue
         train_idx = np.setdiff1d(np.arange(len(dataset)), test_idx)
         started = time.perf_counter()
-        rows.append(evaluate_baseline(name, dataset.subset(train_idx), dataset.subset(test_idx),
-                                      OBSERVATION_PCT, args.baseline_points, args.seed + f,
-                                      dtw_stride=args.dtw_stride))
+        rows.append(
+            evaluate_baseline(
+                name,
+                dataset.subset(train_idx),
+                dataset.subset(test_idx),
+                OBSERVATION_PCT,
+                args.baseline_points,
+                args.seed + f,
+                dtw_stride=args.dtw_stride,
+            )
+        )
         if cache is not None:
-            write_json(cache, {"baseline": name, "fold": f, "accuracy": rows[-1].tolist(),
-                               "seconds": round(time.perf_counter() - started, 1)})
+            write_json(
+                cache,
+                {
+                    "baseline": name,
+                    "fold": f,
+                    "accuracy": rows[-1].tolist(),
+                    "seconds": round(time.perf_counter() - started, 1),
+                },
+            )
         print(f"  {name} fold {f}: {np.round(100 * rows[-1], 1).tolist()}")
     return np.array(rows)
 
@@ -182,8 +225,10 @@ def baseline_accuracy(name: str, dataset: Any, test_folds: list[np.ndarray],
 def _cache_file(args: argparse.Namespace, name: str, fold: int) -> Path | None:
     if args.cache is None:
         return None
-    key = (f"{Path(args.data).stem}_k{args.folds}_s{args.seed}_p{args.baseline_points}"
-           f"_d{args.dtw_stride}")
+    key = (
+        f"{Path(args.data).stem}_k{args.folds}_s{args.seed}_p{args.baseline_points}"
+        f"_d{args.dtw_stride}"
+    )
     return Path(args.cache) / key / f"{name}_fold{fold}.json"
 
 
@@ -202,9 +247,14 @@ def run(args: argparse.Namespace, baselines: tuple[str, ...]) -> dict[str, Any]:
     episode = dataset.episodes[0]
     stream_input = np.tile(episode.k.T, (1010 // episode.length + 1, 1))[:1010]
     return {
-        "data": str(data), "episodes": len(dataset), "channels": dataset.n_channels,
-        "classes": list(dataset.classes), "folds": folds, "seed": seed,
-        "observation_pct": list(OBSERVATION_PCT), "baseline_points": points,
+        "data": str(data),
+        "episodes": len(dataset),
+        "channels": dataset.n_channels,
+        "classes": list(dataset.classes),
+        "folds": folds,
+        "seed": seed,
+        "observation_pct": list(OBSERVATION_PCT),
+        "baseline_points": points,
         "dtw_stride": args.dtw_stride,
         "accuracy": accuracy,
         "epochs_per_fold": epochs,
@@ -221,23 +271,41 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--folds", type=int, default=5)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--max-epochs", type=int, default=IntentParams().max_epochs)
-    parser.add_argument("--baseline-points", type=int, default=100,
-                        help="per-pct baselines resample a 100 %% prefix to this many points")
+    parser.add_argument(
+        "--baseline-points",
+        type=int,
+        default=100,
+        help="per-pct baselines resample a 100 %% prefix to this many points",
+    )
     parser.add_argument("--dtw-stride", type=int, default=1, help="dtw_1nn uses every n-th slot")
     parser.add_argument("--baselines", default=",".join(BASELINES))
     parser.add_argument("--skip-baselines", action="store_true")
-    parser.add_argument("--cache", type=Path, default=BENCH_DIR / "intent_baselines",
-                        help="per-fold baseline results (resume); 'none' to disable")
-    parser.add_argument("--ours-results", type=Path, default=None,
-                        help="reuse our CV from 'intent eval --out' (same folds and seed); "
-                        "read after the baselines have run")
-    parser.add_argument("--model", type=Path, default=None,
-                        help="model file for the latency runs (with --ours-results)")
+    parser.add_argument(
+        "--cache",
+        type=Path,
+        default=BENCH_DIR / "intent_baselines",
+        help="per-fold baseline results (resume); 'none' to disable",
+    )
+    parser.add_argument(
+        "--ours-results",
+        type=Path,
+        default=None,
+        help="reuse our CV from 'intent eval --out' (same folds and seed); "
+        "read after the baselines have run",
+    )
+    parser.add_argument(
+        "--model",
+        type=Path,
+        default=None,
+        help="model file for the latency runs (with --ours-results)",
+    )
     args = parser.parse_args(argv or [])
     if not args.data.is_file():
-        raise SystemExit(f"{args.data}: no data set; build it first with "
-                         "'modeswitch dataset build --task-set letters "
-                         "--out runs/data/letters.npz'")
+        raise SystemExit(
+            f"{args.data}: no data set; build it first with "
+            "'modeswitch dataset build --task-set letters "
+            "--out runs/data/letters.npz'"
+        )
     if args.cache is not None and str(args.cache) == "none":
         args.cache = None
     baselines = () if args.skip_baselines else tuple(b for b in args.baselines.split(",") if b)

@@ -65,9 +65,11 @@ def _models(args: argparse.Namespace, dataset: Any) -> tuple[Any, Any, Any, dict
     else:
         torch.manual_seed(0)
         policy, meta = DQNPolicy(QNetwork(len(dataset.classes) + 2, (64, 64))), {}
-    sources = {"intent": str(args.intent or "1-epoch fit, default IntentParams"),
-               "trajectory": str(args.trajectory or "1-epoch fit, default PredictorConfig"),
-               "agent": str(args.agent or "untrained QNetwork (64, 64)")}
+    sources = {
+        "intent": str(args.intent or "1-epoch fit, default IntentParams"),
+        "trajectory": str(args.trajectory or "1-epoch fit, default PredictorConfig"),
+        "agent": str(args.agent or "untrained QNetwork (64, 64)"),
+    }
     return recogniser, predictor, policy, {"sources": sources, "meta": meta}
 
 
@@ -76,21 +78,39 @@ def switch_at_half(obs: np.ndarray) -> np.ndarray:
     return ((obs[:, -1] == 0) & (obs[:, -2] >= 0.5)).astype(np.int64)
 
 
-def _slot_times(dataset: Any, index: np.ndarray, recogniser: Any, predictor: Any, policy: Any,
-                config: RuntimeConfig) -> np.ndarray:
+def _slot_times(
+    dataset: Any,
+    index: np.ndarray,
+    recogniser: Any,
+    predictor: Any,
+    policy: Any,
+    config: RuntimeConfig,
+) -> np.ndarray:
     commands = [dataset.episodes[int(i)].k for i in index]
     links = [PacketChannel(ChannelConfig(loss=BernoulliLoss(0.01)), seed=int(i)) for i in index]
     times: list[float] = []
-    run_control_loop(commands, links, recogniser.stream(len(index)), policy, predictor,
-                     dataset.channels, len(dataset.classes), config, slot_times=times)
+    run_control_loop(
+        commands,
+        links,
+        recogniser.stream(len(index)),
+        policy,
+        predictor,
+        dataset.channels,
+        len(dataset.classes),
+        config,
+        slot_times=times,
+    )
     return np.asarray(times)
 
 
 def _stats(times: np.ndarray) -> dict[str, float]:
-    return {"p50_ms": float(np.percentile(times, 50) * 1e3),
-            "p99_ms": float(np.percentile(times, 99) * 1e3),
-            "max_ms": float(times.max() * 1e3), "mean_ms": float(times.mean() * 1e3),
-            "slots": int(times.size)}
+    return {
+        "p50_ms": float(np.percentile(times, 50) * 1e3),
+        "p99_ms": float(np.percentile(times, 99) * 1e3),
+        "max_ms": float(times.max() * 1e3),
+        "mean_ms": float(times.mean() * 1e3),
+        "slots": int(times.size),
+    }
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
@@ -108,34 +128,51 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     policy = agent_policy if args.agent else switch_at_half
     # Without an agent the fixed rule would re-switch after every detection fallback of the
     # 1-epoch recogniser; detection off keeps it at one prediction per session.
-    config = RuntimeConfig.from_agent_meta(info["meta"], stall_budget_s=math.inf,
-                                           reference_length=float(dataset.lengths.mean()),
-                                           error_detection=bool(args.agent))
+    config = RuntimeConfig.from_agent_meta(
+        info["meta"],
+        stall_budget_s=math.inf,
+        reference_length=float(dataset.lengths.mean()),
+        error_detection=bool(args.agent),
+    )
     period = float(dataset[0].slot_period_s)
     rng = np.random.default_rng(0)
     index = rng.choice(len(dataset), size=min(args.episodes, len(dataset)), replace=False)
-    single = np.concatenate([_slot_times(dataset, index[i:i + 1], recogniser, predictor,
-                                         policy, config) for i in range(index.size)])
+    single = np.concatenate(
+        [
+            _slot_times(dataset, index[i : i + 1], recogniser, predictor, policy, config)
+            for i in range(index.size)
+        ]
+    )
     batches = {}
     for n in args.batches:
         chosen = rng.choice(len(dataset), size=n, replace=n > len(dataset))
         started = time.perf_counter()
         times = _slot_times(dataset, chosen, recogniser, predictor, policy, config)
-        batches[str(n)] = {**_stats(times), "wall_s": time.perf_counter() - started,
-                           "real_time_p99": bool(np.percentile(times, 99) < period),
-                           "real_time_mean": bool(times.mean() < period)}
+        batches[str(n)] = {
+            **_stats(times),
+            "wall_s": time.perf_counter() - started,
+            "real_time_p99": bool(np.percentile(times, 99) < period),
+            "real_time_mean": bool(times.mean() < period),
+        }
     by_p99 = max([int(n) for n, row in batches.items() if row["real_time_p99"]], default=0)
     by_mean = max([int(n) for n, row in batches.items() if row["real_time_mean"]], default=0)
-    result = {"slot_period_ms": period * 1e3, "single_session": _stats(single),
-              "batched": batches, "sessions_per_core_real_time": by_p99,
-              "sessions_per_core_mean_throughput": by_mean,
-              "policy": "agent" if args.agent else "switch at T >= 0.5 (one prediction/session)",
-              "models": info["sources"], "episodes": int(index.size)}
+    result = {
+        "slot_period_ms": period * 1e3,
+        "single_session": _stats(single),
+        "batched": batches,
+        "sessions_per_core_real_time": by_p99,
+        "sessions_per_core_mean_throughput": by_mean,
+        "policy": "agent" if args.agent else "switch at T >= 0.5 (one prediction/session)",
+        "models": info["sources"],
+        "episodes": int(index.size),
+    }
     write_result("runtime", result)
-    print(f"one session: p50 {result['single_session']['p50_ms']:.3f} ms, p99 "
-          f"{result['single_session']['p99_ms']:.3f} ms per slot; "
-          f"{by_p99} sessions per core in real time (p99 < {period * 1e3:.0f} ms), {by_mean} "
-          f"by mean slot time")
+    print(
+        f"one session: p50 {result['single_session']['p50_ms']:.3f} ms, p99 "
+        f"{result['single_session']['p99_ms']:.3f} ms per slot; "
+        f"{by_p99} sessions per core in real time (p99 < {period * 1e3:.0f} ms), {by_mean} "
+        f"by mean slot time"
+    )
     for n, row in batches.items():
         print(f"  {n:>4} sessions: p50 {row['p50_ms']:.2f} ms, p99 {row['p99_ms']:.2f} ms")
     return result

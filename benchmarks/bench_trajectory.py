@@ -41,8 +41,9 @@ def _dataset() -> tuple[Any, str]:
     return synthetic_dataset(n_per_class=50, seed=0), "synthetic (no data set file found)"
 
 
-def _latency(predictor: Any, dataset: Any, oracle: bool,
-             repeats: int = LATENCY_REPEATS) -> dict[str, float]:
+def _latency(
+    predictor: Any, dataset: Any, oracle: bool, repeats: int = LATENCY_REPEATS
+) -> dict[str, float]:
     """Per-call latency of predicting one remainder from a 50 % prefix, one thread."""
     times = []
     episodes = dataset.episodes
@@ -54,8 +55,10 @@ def _latency(predictor: Any, dataset: Any, oracle: bool,
         predictor.predict(episode.k[:, :switch], episode.label, horizon)
         times.append(time.perf_counter() - start)
     ms = np.array(times[10:]) * 1000
-    return {"p50_ms": round(float(np.percentile(ms, 50)), 3),
-            "p99_ms": round(float(np.percentile(ms, 99)), 3)}
+    return {
+        "p50_ms": round(float(np.percentile(ms, 50)), 3),
+        "p99_ms": round(float(np.percentile(ms, 99)), 3),
+    }
 
 
 def _latencies(dataset: Any) -> dict[str, Any]:
@@ -63,15 +66,19 @@ def _latencies(dataset: Any) -> dict[str, Any]:
     out = {}
     for arch in ("lstm", "cnn"):
         predictor = TrajectoryPredictor(arch=arch, max_epochs=1).fit(dataset, progress=False)
-        out[arch] = {"oracle": _latency(predictor, dataset, True),
-                     "estimated": _latency(predictor, dataset, False)}
+        out[arch] = {
+            "oracle": _latency(predictor, dataset, True),
+            "estimated": _latency(predictor, dataset, False),
+        }
     for name, cls in BASELINES.items():
         out[name] = {"oracle": _latency(cls().fit(dataset), dataset, True)}
     if all(f"q{i}" in dataset.channels for i in range(1, 8)):
         # forward kinematics of the prefix, the match, inverse kinematics of the plan
         task_space = TaskSpaceCompletion().fit(dataset, progress=False)
-        out["task_space"] = {"oracle": _latency(task_space, dataset, True, 60),
-                             "estimated": _latency(task_space, dataset, False, 60)}
+        out["task_space"] = {
+            "oracle": _latency(task_space, dataset, True, 60),
+            "estimated": _latency(task_space, dataset, False, 60),
+        }
     return out
 
 
@@ -79,9 +86,10 @@ def _verdict(results: dict[str, Any]) -> dict[str, Any]:
     methods = results["methods"]
     baselines = [m for m in methods if m in BASELINES]
     best = np.min([methods[m]["test_rrmse_pct"] for m in baselines], axis=0)
-    return {f"{arch}_beats_best_baseline": (np.array(methods[arch]["test_rrmse_pct"]) < best
-                                            ).tolist() for arch in ("lstm", "cnn")} | {
-        "best_baseline_test_rrmse_pct": best.round(4).tolist()}
+    return {
+        f"{arch}_beats_best_baseline": (np.array(methods[arch]["test_rrmse_pct"]) < best).tolist()
+        for arch in ("lstm", "cnn")
+    } | {"best_baseline_test_rrmse_pct": best.round(4).tolist()}
 
 
 def main() -> None:
@@ -95,18 +103,25 @@ def main() -> None:
     else:
         methods: dict[str, Any] = {
             arch: (lambda a=arch: TrajectoryPredictor(PredictorConfig(arch=a)))
-            for arch in ("lstm", "cnn")}
+            for arch in ("lstm", "cnn")
+        }
         methods.update(BASELINES)
         start = time.perf_counter()
         results = cross_validate(dataset, methods, folds=folds, seed=0)
         cv_time = round(time.perf_counter() - start, 1)
-    write_result("trajectory", {
-        "data": source, "episodes": len(dataset), "cross_validation": results,
-        "cross_validation_wall_s": cv_time, "cross_validation_reused_from": reuse,
-        "goal": _verdict(results),
-        "latency_one_thread": _latencies(dataset),
-        "training_threads": results.get("torch_threads") if reuse else 2,
-    })
+    write_result(
+        "trajectory",
+        {
+            "data": source,
+            "episodes": len(dataset),
+            "cross_validation": results,
+            "cross_validation_wall_s": cv_time,
+            "cross_validation_reused_from": reuse,
+            "goal": _verdict(results),
+            "latency_one_thread": _latencies(dataset),
+            "training_threads": results.get("torch_threads") if reuse else 2,
+        },
+    )
 
 
 if __name__ == "__main__":

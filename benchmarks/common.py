@@ -31,15 +31,20 @@ def machine() -> dict[str, Any]:
 def write_result(name: str, result: dict[str, Any]) -> Path:
     """Write ``runs/bench/<name>.json`` atomically with the machine description and a timestamp."""
     path = BENCH_DIR / f"{name}.json"
-    write_json(path, {"benchmark": name, "machine": machine(),
-                      "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                      **result})
+    write_json(
+        path,
+        {
+            "benchmark": name,
+            "machine": machine(),
+            "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            **result,
+        },
+    )
     print(f"wrote {path}")
     return path
 
 
-def sb3_scoring_callback(points: list[dict[str, Any]], every: int,
-                         score: Any) -> Any:
+def sb3_scoring_callback(points: list[dict[str, Any]], every: int, score: Any) -> Any:
     """An SB3 callback that, every ``every`` env steps, scores the greedy policy with
     ``score(policy)`` and appends ``{"step", "wall_s", **score}`` to ``points``; the wall time
     counts training only, not the scoring."""
@@ -53,8 +58,7 @@ def sb3_scoring_callback(points: list[dict[str, Any]], every: int,
             if self.num_timesteps % every == 0:
                 self.train_s += time.perf_counter() - self.mark
                 policy = lambda obs: self.model.predict(obs, deterministic=True)[0]  # noqa: E731
-                points.append({"step": self.num_timesteps, "wall_s": self.train_s,
-                               **score(policy)})
+                points.append({"step": self.num_timesteps, "wall_s": self.train_s, **score(policy)})
                 self.mark = time.perf_counter()
             return True
 

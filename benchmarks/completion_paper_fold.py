@@ -38,12 +38,19 @@ def main() -> None:
     model = TaskSpaceCompletion().fit(dataset.subset(train), progress=False)
     judge = fit_letter_judge(dataset.subset(train))
     runs = {"task_space": model, SECOND_HUMAN: None}
-    jobs = {(name, p): (name, m, dataset, CompletionStudy(test, (p,), 0), judge, train, None,
-                        False) for name, m in runs.items() for p in PCT}
+    jobs = {
+        (name, p): (name, m, dataset, CompletionStudy(test, (p,), 0), judge, train, None, False)
+        for name, m in runs.items()
+        for p in PCT
+    }
     done = _run_jobs(jobs, 2, True)
-    out = {"calibration": calibrate(judge, dataset.subset(test), 0), "episodes": len(test),
-           "duration_mae_pct_of_remaining": duration_errors(model, dataset,
-                                                            CompletionStudy(test, PCT, 0))}
+    out = {
+        "calibration": calibrate(judge, dataset.subset(test), 0),
+        "episodes": len(test),
+        "duration_mae_pct_of_remaining": duration_errors(
+            model, dataset, CompletionStudy(test, PCT, 0)
+        ),
+    }
     for name in runs:
         rows = [r for p in PCT for r in done[(name, p)]]
         out[name] = {c: failure_table(rows, c) for c in ("task", "strict")}

@@ -34,14 +34,28 @@ def main(argv: list[str] | None = None) -> None:
     env_config = replace(env_config, **overrides.pop("env", {}))
     every = max(args.steps // args.evaluations, 1)
     for seed in (int(s) for s in args.seeds.split(",")):
-        config = DQNConfig(**{"total_steps": args.steps, "seed": seed, "eval_interval": every,
-                              "log_interval": every, **overrides})
+        config = DQNConfig(
+            **{
+                "total_steps": args.steps,
+                "seed": seed,
+                "eval_interval": every,
+                "log_interval": every,
+                **overrides,
+            }
+        )
         _, log = train(config, train_t, model, env_config, eval_table=test_t, progress=False)
-        curve = [(round(r["eval_comm_load_reduction"], 3),
-                  round(r["eval_task_completion_probability"], 3))
-                 for r in log if "eval_comm_load_reduction" in r]
-        print(f"seed {seed}: {log[-1]['wall_s']:.1f} s, (reduction, P_o) per evaluation: {curve}",
-              flush=True)
+        curve = [
+            (
+                round(r["eval_comm_load_reduction"], 3),
+                round(r["eval_task_completion_probability"], 3),
+            )
+            for r in log
+            if "eval_comm_load_reduction" in r
+        ]
+        print(
+            f"seed {seed}: {log[-1]['wall_s']:.1f} s, (reduction, P_o) per evaluation: {curve}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

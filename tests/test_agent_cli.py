@@ -9,11 +9,42 @@ from modeswitch.cli import main
 
 def test_train_eval_plot_round_trip(tmp_path, capsys):
     table, curves, agent = tmp_path / "beliefs.npz", tmp_path / "curves", tmp_path / "agent"
-    assert main(["agent", "synth-beliefs", "--out", str(table), "--episodes", "40",
-                 "--curves", str(curves)]) == 0
-    assert main(["agent", "train", "--beliefs", str(table), "--eps-c",
-                 str(curves / "eps_c.json"), "--eps-t", str(curves / "eps_t.json"), "--out",
-                 str(agent), "--steps", "3000", "--num-envs", "8"]) == 0
+    assert (
+        main(
+            [
+                "agent",
+                "synth-beliefs",
+                "--out",
+                str(table),
+                "--episodes",
+                "40",
+                "--curves",
+                str(curves),
+            ]
+        )
+        == 0
+    )
+    assert (
+        main(
+            [
+                "agent",
+                "train",
+                "--beliefs",
+                str(table),
+                "--eps-c",
+                str(curves / "eps_c.json"),
+                "--eps-t",
+                str(curves / "eps_t.json"),
+                "--out",
+                str(agent),
+                "--steps",
+                "3000",
+                "--num-envs",
+                "8",
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
     assert main(["agent", "eval", "--agent", str(agent), "--json"]) == 0
     report = json.loads(capsys.readouterr().out)

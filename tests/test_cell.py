@@ -33,8 +33,9 @@ def _switching_pool(share: float) -> TracePool:
 @pytest.mark.parametrize("total", [5e6, 20e6, 100e6])
 def test_conventional_teleoperation_sustains_exactly_floor_of_w_total_over_w1(total):
     link = NRLinkParameters()
-    analysis = analyse_cell(TracePool.conventional(LENGTHS), total_bandwidth_hz=total,
-                            monte_carlo_windows=50)
+    analysis = analyse_cell(
+        TracePool.conventional(LENGTHS), total_bandwidth_hz=total, monte_carlo_windows=50
+    )
     expected = int(np.floor(total / link.required_bandwidth()))
     assert analysis.capacity == expected == int(link.users_supported(total))
     conventional = analysis.conventional
@@ -90,8 +91,9 @@ def test_fixed_assignment_follows_the_poisson_binomial_of_the_traces_duties():
     rng = np.random.default_rng(4)
     pool = TracePool.from_padded(rng.random((60, 2000)) < duties[:, None])
     capacity = 25
-    curve = monte_carlo_overload(pool, capacity, 60, windows=30_000, window_slots=1,
-                                 assignment="fixed", seed=3)
+    curve = monte_carlo_overload(
+        pool, capacity, 60, windows=30_000, window_slots=1, assignment="fixed", seed=3
+    )
     exact = poisson_binomial_overload(pool.duty, capacity)
     for n in range(30, 61, 5):
         successes = round(curve.overload_probability[n - 1] * curve.slot_samples)
@@ -112,9 +114,7 @@ def test_windows_of_consecutive_slots_give_the_same_marginal():
     exact = overload_probability(curve.n_operators, 30, pool.mean_duty)
     assert curve.overload_probability[59] == pytest.approx(exact[59], abs=0.03)
     assert curve.overload_probability[79] == pytest.approx(exact[79], abs=0.03)
-    assert curve.max_operators(0.05) == pytest.approx(
-        int(np.flatnonzero(exact > 0.05)[0]), abs=3
-    )
+    assert curve.max_operators(0.05) == pytest.approx(int(np.flatnonzero(exact > 0.05)[0]), abs=3)
 
 
 def test_traces_of_varying_length_and_their_duties():
@@ -144,8 +144,10 @@ def test_per_packet_bandwidth_and_capacity():
         (lambda: max_operators(10, 0.0), "duty is 0"),
         (lambda: overload_probability(5, -1, 0.5), "capacity"),
         (lambda: overload_probability(5, 2, 1.5), "duty"),
-        (lambda: monte_carlo_overload(_switching_pool(0.5), 5, 500, assignment="fixed"),
-         "trace per operator"),
+        (
+            lambda: monte_carlo_overload(_switching_pool(0.5), 5, 500, assignment="fixed"),
+            "trace per operator",
+        ),
         (lambda: analyse_cell(_switching_pool(0.5), target=2.0), "target"),
     ],
 )

@@ -7,21 +7,67 @@ import pytest
 from modeswitch.cli import main
 
 
-@pytest.mark.parametrize(("argv", "message"), [
-    (["dataset", "build", "--seed", "-1", "--out", "x.npz"], "--seed: must be an integer >= 0"),
-    (["intent", "train", "--seed", "-1", "--data", "x", "--out", "y"], "--seed"),
-    (["agent", "train", "--seed", "-1", "--out", "a"], "--seed"),
-    (["agent", "train", "--test-fraction", "0", "--out", "a"], "strictly between 0 and 1"),
-    (["session", "run", "--seed", "-1", "--data", "x", "--intent", "y", "--trajectory", "z",
-      "--agent", "w"], "--seed"),
-    (["reproduce", "--seed", "-1"], "--seed"),
-    (["trajectory", "plot", "--observation", "150", "--data", "x", "--model", "y", "--out", "z"],
-     "strictly between 0 and 100"),
-    (["trajectory", "plot", "--episodes", "0", "--data", "x", "--model", "y", "--out", "z"],
-     "integer >= 1"),
-    (["trajectory", "plot", "--observation", "nan", "--data", "x", "--model", "y", "--out", "z"],
-     "finite number"),
-])
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["dataset", "build", "--seed", "-1", "--out", "x.npz"], "--seed: must be an integer >= 0"),
+        (["intent", "train", "--seed", "-1", "--data", "x", "--out", "y"], "--seed"),
+        (["agent", "train", "--seed", "-1", "--out", "a"], "--seed"),
+        (["agent", "train", "--test-fraction", "0", "--out", "a"], "strictly between 0 and 1"),
+        (
+            [
+                "session",
+                "run",
+                "--seed",
+                "-1",
+                "--data",
+                "x",
+                "--intent",
+                "y",
+                "--trajectory",
+                "z",
+                "--agent",
+                "w",
+            ],
+            "--seed",
+        ),
+        (["reproduce", "--seed", "-1"], "--seed"),
+        (
+            [
+                "trajectory",
+                "plot",
+                "--observation",
+                "150",
+                "--data",
+                "x",
+                "--model",
+                "y",
+                "--out",
+                "z",
+            ],
+            "strictly between 0 and 100",
+        ),
+        (
+            ["trajectory", "plot", "--episodes", "0", "--data", "x", "--model", "y", "--out", "z"],
+            "integer >= 1",
+        ),
+        (
+            [
+                "trajectory",
+                "plot",
+                "--observation",
+                "nan",
+                "--data",
+                "x",
+                "--model",
+                "y",
+                "--out",
+                "z",
+            ],
+            "finite number",
+        ),
+    ],
+)
 def test_odd_values_are_one_line_errors(argv, message, capsys):
     with pytest.raises(SystemExit) as stop:
         main(argv)
@@ -31,8 +77,12 @@ def test_odd_values_are_one_line_errors(argv, message, capsys):
 
 
 def test_every_help_text_renders(capsys):
-    for argv in (["trajectory", "plot", "--help"], ["agent", "train", "--help"],
-                 ["session", "run", "--help"], ["reproduce", "--help"]):
+    for argv in (
+        ["trajectory", "plot", "--help"],
+        ["agent", "train", "--help"],
+        ["session", "run", "--help"],
+        ["reproduce", "--help"],
+    ):
         with pytest.raises(SystemExit) as stop:
             main(argv)
         assert stop.value.code == 0

@@ -10,8 +10,23 @@ from modeswitch.data import load_dataset
 
 def test_build_inspect_and_plot(tmp_path, capsys):
     out = tmp_path / "letters.npz"
-    assert main(["dataset", "build", "--samples", "4", "--seed", "5", "--workers", "1",
-                 "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "dataset",
+                "build",
+                "--samples",
+                "4",
+                "--seed",
+                "5",
+                "--workers",
+                "1",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
     assert main(["dataset", "inspect", str(out), "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
@@ -31,16 +46,43 @@ def test_build_inspect_and_plot(tmp_path, capsys):
 
 def test_lasa_builds_offline(tmp_path, capsys):
     out = tmp_path / "lasa.npz"
-    assert main(["dataset", "build", "--task-set", "lasa", "--shapes", "Sshape",
-                 "--samples", "2", "--workers", "1", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "dataset",
+                "build",
+                "--task-set",
+                "lasa",
+                "--shapes",
+                "Sshape",
+                "--samples",
+                "2",
+                "--workers",
+                "1",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     dataset = load_dataset(out)
     assert dataset.classes == ("Sshape",) and len(dataset) == 2
     assert dataset.metadata["task_set"] == "lasa"
 
 
 def test_unknown_lasa_shape_is_a_clear_error(tmp_path, capsys):
-    code = main(["dataset", "build", "--task-set", "lasa", "--shapes", "Nope",
-                 "--out", str(tmp_path / "x.npz")])
+    code = main(
+        [
+            "dataset",
+            "build",
+            "--task-set",
+            "lasa",
+            "--shapes",
+            "Nope",
+            "--out",
+            str(tmp_path / "x.npz"),
+        ]
+    )
     assert code == 2
     assert "unknown LASA shape" in capsys.readouterr().err
     assert not (tmp_path / "x.npz").exists()

@@ -14,8 +14,9 @@ from modeswitch.trajectory.execution import (
 
 @pytest.fixture(scope="module")
 def letters():
-    return build_dataset(BuildSpec(task_set="letters", samples=8, seed=21), workers=2,
-                         progress=False)
+    return build_dataset(
+        BuildSpec(task_set="letters", samples=8, seed=21), workers=2, progress=False
+    )
 
 
 def _q_rows(channels):
@@ -26,15 +27,20 @@ def _complete(dataset, episode, remainder_q):
     switch = episode.length // 2
     channels = ("q1", "q2", "q3", "q4", "q5", "q6", "q7")
     with PandaWriter() as writer:
-        execution = panda_executor(writer, dataset.channels)(episode, switch, remainder_q,
-                                                              channels)
-    return check_completion(episode.ee[:, :switch], execution, episode.ee, episode.label,
-                            episode.pen_down, nearest_template_classifier(dataset))
+        execution = panda_executor(writer, dataset.channels)(episode, switch, remainder_q, channels)
+    return check_completion(
+        episode.ee[:, :switch],
+        execution,
+        episode.ee,
+        episode.label,
+        episode.pen_down,
+        nearest_template_classifier(dataset),
+    )
 
 
 def test_perfect_prediction_completes_the_letter(letters):
     episode = letters[1]  # "b"
-    remainder = episode.k[_q_rows(letters.channels), episode.length // 2:]
+    remainder = episode.k[_q_rows(letters.channels), episode.length // 2 :]
     check = _complete(letters, episode, remainder)
     assert check.success, check.reasons
 
@@ -43,7 +49,7 @@ def test_wrong_letter_prediction_fails(letters):
     episode, other = letters[1], letters[2]  # finish a "b" with the second half of a "c"
     assert (episode.label, other.label) == ("b", "c")
     q = _q_rows(letters.channels)
-    remainder = other.k[q, other.length // 2:]
+    remainder = other.k[q, other.length // 2 :]
     check = _complete(letters, episode, remainder)
     assert not check.success
     assert check.max_deviation_m > check.tolerance_m

@@ -219,8 +219,12 @@ def test_corrected_model_by_hand():
     assert model.success_probability(0.7, 0.7) == pytest.approx((1 - 0.7 * (1 - p_mu)) * p_sigma)
     assert model.success_probability(1.0, 0.3) == pytest.approx(p_mu)
     assert model.success_probability(0.0, 0.7) == pytest.approx(p_sigma)
-    calibrated = CompletionModel(intent_curve(), trajectory_curve(), eps_f=0.2,
-                                 calibration=IntentCalibration((0.5, 1.0), (0.4, 1.0)))
+    calibrated = CompletionModel(
+        intent_curve(),
+        trajectory_curve(),
+        eps_f=0.2,
+        calibration=IntentCalibration((0.5, 1.0), (0.4, 1.0)),
+    )
     # leading belief 0.75 at the switch: P(right) = 0.7, read off the calibration, not eps_c
     assert calibrated.autonomous_success(0.7, 0.75) == pytest.approx(0.7 * (1 - 0.12))
     assert calibrated.autonomous_success(0.7) == pytest.approx(p_sigma)
@@ -229,13 +233,12 @@ def test_corrected_model_by_hand():
 def test_intent_calibration_is_monotone_and_matches_the_hit_rate():
     rng = np.random.default_rng(0)
     confidence = rng.uniform(0.5, 1.0, 20_000)
-    truth_right = rng.random(20_000) < confidence ** 3  # overconfident beliefs
+    truth_right = rng.random(20_000) < confidence**3  # overconfident beliefs
     beliefs = np.stack([confidence, 1 - confidence], axis=1)
     labels = np.where(truth_right, 0, 1)
     cal = IntentCalibration.fit(beliefs, labels, bins=20)
     assert np.all(np.diff(cal.accuracy) >= 0)
-    assert cal(np.array([0.6, 0.8, 0.95])) == pytest.approx([0.6 ** 3, 0.8 ** 3, 0.95 ** 3],
-                                                            abs=0.04)
+    assert cal(np.array([0.6, 0.8, 0.95])) == pytest.approx([0.6**3, 0.8**3, 0.95**3], abs=0.04)
     assert IntentCalibration.from_dict(cal.to_dict()) == cal
     with pytest.raises(CompletionParameterError, match="format"):
         IntentCalibration.from_dict({"confidence": [0.5]})

@@ -15,11 +15,18 @@ def make_dataset(lengths=(5, 8, 6), channels=("c0", "c1"), with_ee=True) -> Data
     rng = np.random.default_rng(0)
     episodes = []
     for i, n in enumerate(lengths):
-        episodes.append(Episode(
-            label="ab"[i % 2], k=rng.normal(size=(len(channels), n)),
-            t=np.arange(n) * 0.01, slot_period_s=0.01,
-            ee=rng.normal(size=(3, n)) if with_ee else None,
-            pen_down=(np.arange(n) % 3 > 0) if with_ee else None, operator=f"op{i}", seed=i))
+        episodes.append(
+            Episode(
+                label="ab"[i % 2],
+                k=rng.normal(size=(len(channels), n)),
+                t=np.arange(n) * 0.01,
+                slot_period_s=0.01,
+                ee=rng.normal(size=(3, n)) if with_ee else None,
+                pen_down=(np.arange(n) % 3 > 0) if with_ee else None,
+                operator=f"op{i}",
+                seed=i,
+            )
+        )
     return Dataset(episodes, channels, ("a", "b"), {"task_set": "test"})
 
 

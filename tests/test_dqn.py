@@ -25,11 +25,22 @@ from modeswitch.switching.synthetic import (
 
 MODEL = CompletionModel(
     ErrorCurve("eps_c", np.array(REALISTIC_EPS_C_PCT), np.array(REALISTIC_EPS_C)),
-    ErrorCurve("eps_t", np.array(PAPER_EPS_T_PCT), np.array(PAPER_EPS_T)), eps_f=0.05,
-    form="paper")
-SMALL = DQNConfig(total_steps=24_000, num_envs=16, learning_starts=2_000, buffer_size=20_000,
-                  batch_size=64, target_update_interval=100, exploration_fraction=0.5,
-                  log_interval=4_000, checkpoint_interval=8_000, seed=0)
+    ErrorCurve("eps_t", np.array(PAPER_EPS_T_PCT), np.array(PAPER_EPS_T)),
+    eps_f=0.05,
+    form="paper",
+)
+SMALL = DQNConfig(
+    total_steps=24_000,
+    num_envs=16,
+    learning_starts=2_000,
+    buffer_size=20_000,
+    batch_size=64,
+    target_update_interval=100,
+    exploration_fraction=0.5,
+    log_interval=4_000,
+    checkpoint_interval=8_000,
+    seed=0,
+)
 
 
 @pytest.fixture(scope="module")
@@ -43,8 +54,9 @@ def test_dqn_beats_never_switching(tables):
     config = EnvConfig(reference_length=train_t.mean_length)
     policy, log = train(SMALL, train_t, MODEL, config, progress=False)
     assert log[-1]["step"] == SMALL.total_steps and np.isfinite(log[-1]["loss"])
-    result = evaluate_policies({"dqn": policy, "conventional": conventional_policy}, test_t, MODEL,
-                               config)
+    result = evaluate_policies(
+        {"dqn": policy, "conventional": conventional_policy}, test_t, MODEL, config
+    )
     dqn, conventional = result["dqn"], result["conventional"]
     assert dqn["comm_load_reduction"] > 0.3
     assert dqn["task_completion_probability"] > config.psi
@@ -61,28 +73,35 @@ def test_n_step_window_sums_rewards_within_episodes_only():
     for step in range(5):
         obs = np.array([[step], [100 + step]], dtype=np.float32)
         nxt = obs + 1
-        o, _, ret, n_obs, done, disc = window.push(obs, np.zeros(2, np.int64), rewards[step], nxt,
-                                                   ends[step])
-        emitted += [(float(a[0]), float(r), float(b[0]), float(d), float(g))
-                    for a, r, b, d, g in zip(o, ret, n_obs, done, disc, strict=True)]
+        o, _, ret, n_obs, done, disc = window.push(
+            obs, np.zeros(2, np.int64), rewards[step], nxt, ends[step]
+        )
+        emitted += [
+            (float(a[0]), float(r), float(b[0]), float(d), float(g))
+            for a, r, b, d, g in zip(o, ret, n_obs, done, disc, strict=True)
+        ]
     expected = {
-        (100.0, 10 + gamma * 20, 102.0, 1.0, 0.0), (101.0, 20.0, 102.0, 1.0, 0.0),
+        (100.0, 10 + gamma * 20, 102.0, 1.0, 0.0),
+        (101.0, 20.0, 102.0, 1.0, 0.0),
         (0.0, 1 + gamma * 2 + gamma**2 * 3, 3.0, 0.0, gamma**3),
         (1.0, 2 + gamma * 3 + gamma**2 * 4, 4.0, 0.0, gamma**3),
         (2.0, 3 + gamma * 4 + gamma**2 * 5, 5.0, 1.0, 0.0),
-        (3.0, 4 + gamma * 5, 5.0, 1.0, 0.0), (4.0, 5.0, 5.0, 1.0, 0.0),
+        (3.0, 4 + gamma * 5, 5.0, 1.0, 0.0),
+        (4.0, 5.0, 5.0, 1.0, 0.0),
         (102.0, 30 + gamma * 40 + gamma**2 * 50, 105.0, 0.0, gamma**3),
     }
     assert {tuple(round(v, 6) for v in e) for e in emitted} == {
-        tuple(round(v, 6) for v in e) for e in expected}
+        tuple(round(v, 6) for v in e) for e in expected
+    }
     assert len(emitted) == len(expected)
 
 
 def test_one_step_window_passes_transitions_through():
     window = NStepWindow(1, 3, 2, 0.9)
     obs = np.arange(6, dtype=np.float32).reshape(3, 2)
-    out = window.push(obs, np.array([0, 1, 0]), np.array([1.0, 2.0, 3.0]), obs + 1,
-                      np.array([False, True, False]))
+    out = window.push(
+        obs, np.array([0, 1, 0]), np.array([1.0, 2.0, 3.0]), obs + 1, np.array([False, True, False])
+    )
     np.testing.assert_array_equal(out[0], obs)
     np.testing.assert_array_equal(out[2], [1.0, 2.0, 3.0])
     np.testing.assert_allclose(out[5], [0.9, 0.0, 0.9])
@@ -92,16 +111,26 @@ def test_one_step_window_passes_transitions_through():
 def test_resume_after_interruption_gives_the_uninterrupted_result(tmp_path, tables, n_step):
     train_t, _ = tables
     config = EnvConfig(reference_length=train_t.mean_length)
-    short = DQNConfig(**{**SMALL.to_dict(), "total_steps": 12_000, "checkpoint_interval": 4_000,
-                         "n_step": n_step, "dueling": n_step > 1})
+    short = DQNConfig(
+        **{
+            **SMALL.to_dict(),
+            "total_steps": 12_000,
+            "checkpoint_interval": 4_000,
+            "n_step": n_step,
+            "dueling": n_step > 1,
+        }
+    )
     straight, log_a = train(short, train_t, MODEL, config, progress=False)
     out = tmp_path / "run"
     train(short, train_t, MODEL, config, out_dir=out, progress=False, stop_after_steps=9_000)
     latest = json.loads((out / "checkpoints" / "latest.json").read_text())
     assert latest["step"] == 8_000
     resumed, log_b = train(short, train_t, MODEL, config, out_dir=out, progress=False)
-    for a, b in zip(straight.q_network.state_dict().values(),
-                    resumed.q_network.state_dict().values(), strict=True):
+    for a, b in zip(
+        straight.q_network.state_dict().values(),
+        resumed.q_network.state_dict().values(),
+        strict=True,
+    ):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
     assert [r["step"] for r in log_a] == [r["step"] for r in log_b]
     assert log_a[-1]["return"] == pytest.approx(log_b[-1]["return"])
@@ -113,9 +142,11 @@ def test_resume_refuses_a_checkpoint_of_another_problem(tmp_path, tables):
     short = DQNConfig(**{**SMALL.to_dict(), "total_steps": 8_000, "checkpoint_interval": 4_000})
     out = tmp_path / "run"
     train(short, train_t, MODEL, config, out_dir=out, progress=False, stop_after_steps=5_000)
-    others = [(train_t, MODEL, EnvConfig(reference_length=train_t.mean_length, psi=0.9)),
-              (train_t, replace(MODEL, rho=0.6), config),
-              (train_t.subset(np.arange(train_t.n_episodes - 1)), MODEL, config)]
+    others = [
+        (train_t, MODEL, EnvConfig(reference_length=train_t.mean_length, psi=0.9)),
+        (train_t, replace(MODEL, rho=0.6), config),
+        (train_t.subset(np.arange(train_t.n_episodes - 1)), MODEL, config),
+    ]
     for table, model, env in others:
         with pytest.raises(ModeswitchError, match="another problem"):
             train(short, table, model, env, out_dir=out, progress=False)

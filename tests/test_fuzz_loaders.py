@@ -26,16 +26,25 @@ from modeswitch.trajectory import load_predictor
 from modeswitch.trajectory.io import FORMAT_NAME
 from test_data_format import make_dataset
 
-FUZZ = settings(derandomize=True, max_examples=150, deadline=None, database=None,
-                suppress_health_check=[HealthCheck.function_scoped_fixture,
-                                       HealthCheck.too_slow])
+FUZZ = settings(
+    derandomize=True,
+    max_examples=150,
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 
 json_values = st.recursive(
-    st.none() | st.booleans() | st.integers(-10**6, 10**6) | st.floats(allow_nan=False)
+    st.none()
+    | st.booleans()
+    | st.integers(-(10**6), 10**6)
+    | st.floats(allow_nan=False)
     | st.text(max_size=8),
-    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner,
-                                                                 max_size=4),
-    max_leaves=12)
+    lambda inner: (
+        st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4)
+    ),
+    max_leaves=12,
+)
 
 
 def _loads_or_fails_cleanly(load, path: Path) -> None:
@@ -46,6 +55,7 @@ def _loads_or_fails_cleanly(load, path: Path) -> None:
 
 
 # --- random bytes -----------------------------------------------------------------------------
+
 
 @FUZZ
 @given(blob=st.binary(max_size=400))
@@ -71,6 +81,7 @@ def _intent_load(path: Path):
 
 # --- random JSON ------------------------------------------------------------------------------
 
+
 @FUZZ
 @given(value=json_values, base=st.sampled_from(["curve", "calibration", "agent", "manifest"]))
 def test_random_json_never_crashes_a_loader(tmp_path, value, base):
@@ -87,8 +98,11 @@ def test_random_json_never_crashes_a_loader(tmp_path, value, base):
         folder = tmp_path / base
         folder.mkdir(exist_ok=True)
         name = "agent.json" if base == "agent" else "manifest.json"
-        doc = {"format": "modeswitch-dqn-agent"} if base == "agent" else {
-            "format": FORMAT_NAME, "format_version": 1}
+        doc = (
+            {"format": "modeswitch-dqn-agent"}
+            if base == "agent"
+            else {"format": FORMAT_NAME, "format_version": 1}
+        )
         (folder / name).write_text(json.dumps(_merged(doc, value)))
         _loads_or_fails_cleanly(load_agent if base == "agent" else load_predictor, folder)
 
@@ -127,16 +141,40 @@ def valid_npz(tmp_path_factory):
     make_dataset().save(folder / "data.npz")
     beliefs = np.full((19, 2), 0.5)
     EpisodeTable(beliefs, np.array([0, 5, 13, 19]), np.array([0, 1, 0]), ("a", "b")).save(
-        folder / "table.npz")
+        folder / "table.npz"
+    )
     return {"data": _members(folder / "data.npz"), "table": _members(folder / "table.npz")}
 
 
 @FUZZ
-@given(kind=st.sampled_from(["data", "table"]), drop=st.booleans(),
-       changes=st.dictionaries(st.sampled_from(
-           ["format_version", "metadata_json", "channels", "classes", "labels", "lengths",
-            "slot_period_s", "operators", "seeds", "k", "t", "ee", "pen_down", "beliefs",
-            "offsets"]), arrays, min_size=1, max_size=3))
+@given(
+    kind=st.sampled_from(["data", "table"]),
+    drop=st.booleans(),
+    changes=st.dictionaries(
+        st.sampled_from(
+            [
+                "format_version",
+                "metadata_json",
+                "channels",
+                "classes",
+                "labels",
+                "lengths",
+                "slot_period_s",
+                "operators",
+                "seeds",
+                "k",
+                "t",
+                "ee",
+                "pen_down",
+                "beliefs",
+                "offsets",
+            ]
+        ),
+        arrays,
+        min_size=1,
+        max_size=3,
+    ),
+)
 def test_random_npz_members_never_crash_a_loader(tmp_path, valid_npz, kind, drop, changes):
     members = dict(valid_npz[kind])
     for key, value in changes.items():
@@ -159,18 +197,42 @@ def test_a_zip_that_is_not_an_npz_is_a_clean_error(tmp_path):
 
 # --- random CSV grammar -----------------------------------------------------------------------
 
-cells = st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr),
-                  st.integers(-10**40, 10**40).map(str), st.sampled_from(
-                      ["", "nan", "1e39", "-0", "true", "a", " 1", "1,5", "\"2\""]),
-                  st.text(alphabet="0123456789.-e ", max_size=6))
-headers = st.lists(st.sampled_from(["time", "t", "x", "y", "label", "ee_x", "ee_y", "ee_z",
-                                    "pen_down", "", "x", "\ufefftime", "force"]),
-                   min_size=1, max_size=6)
+cells = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True).map(repr),
+    st.integers(-(10**40), 10**40).map(str),
+    st.sampled_from(["", "nan", "1e39", "-0", "true", "a", " 1", "1,5", '"2"']),
+    st.text(alphabet="0123456789.-e ", max_size=6),
+)
+headers = st.lists(
+    st.sampled_from(
+        [
+            "time",
+            "t",
+            "x",
+            "y",
+            "label",
+            "ee_x",
+            "ee_y",
+            "ee_z",
+            "pen_down",
+            "",
+            "x",
+            "\ufefftime",
+            "force",
+        ]
+    ),
+    min_size=1,
+    max_size=6,
+)
 
 
 @FUZZ
-@given(header=headers, rows=st.lists(st.lists(cells, min_size=0, max_size=7), max_size=8),
-       sep=st.sampled_from([",", ";", "\t"]), bom=st.booleans())
+@given(
+    header=headers,
+    rows=st.lists(st.lists(cells, min_size=0, max_size=7), max_size=8),
+    sep=st.sampled_from([",", ";", "\t"]),
+    bom=st.booleans(),
+)
 def test_random_csv_imports_cleanly_or_fails_with_one_line(tmp_path, header, rows, sep, bom):
     root = tmp_path / "rec"
     (root / "a").mkdir(parents=True, exist_ok=True)

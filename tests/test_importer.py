@@ -91,8 +91,9 @@ def test_values_float32_cannot_store_are_rejected_at_import(folder, tmp_path):
 
 
 def test_a_byte_order_mark_before_the_header_is_ignored(tmp_path):
-    path = write_csv(tmp_path / "r" / "a" / "x.csv", ["time", "x"],
-                     [[0.01 * i, i] for i in range(5)])
+    path = write_csv(
+        tmp_path / "r" / "a" / "x.csv", ["time", "x"], [[0.01 * i, i] for i in range(5)]
+    )
     path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())
     dataset = import_csv_folder(tmp_path / "r")
     assert dataset.channels == ("x",) and dataset.lengths.tolist() == [5]
@@ -145,8 +146,20 @@ def test_cli_error_is_clear_and_leaves_nothing_behind(folder, tmp_path):
     rows[1][1] = "x1"
     write_csv(folder / "wave" / "bad.csv", ["time", "x", "y"], rows)
     out = tmp_path / "out.npz"
-    proc = subprocess.run([sys.executable, "-m", "modeswitch.cli", "dataset", "import",
-                           str(folder), "--out", str(out)], capture_output=True, text=True)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "modeswitch.cli",
+            "dataset",
+            "import",
+            str(folder),
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
     assert "bad.csv, row 3, column 'x'" in proc.stderr
@@ -156,7 +169,10 @@ def test_cli_error_is_clear_and_leaves_nothing_behind(folder, tmp_path):
 def test_cli_load_error_for_a_truncated_file(tmp_path):
     bad = tmp_path / "bad.npz"
     bad.write_bytes(b"PK\x03\x04 truncated")
-    proc = subprocess.run([sys.executable, "-m", "modeswitch.cli", "dataset", "inspect", str(bad)],
-                          capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "modeswitch.cli", "dataset", "inspect", str(bad)],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert "bad.npz" in proc.stderr

@@ -22,8 +22,15 @@ def test_resample_keeps_end_points_and_linear_shapes() -> None:
 
 
 def test_prefix_sets_only_see_the_prefix_and_have_equal_lengths() -> None:
-    episodes = [Episode(label="x", k=np.arange(n, dtype=float)[None, :] * np.ones((2, 1)),
-                        t=0.01 * np.arange(n), slot_period_s=0.01) for n in (20, 40)]
+    episodes = [
+        Episode(
+            label="x",
+            k=np.arange(n, dtype=float)[None, :] * np.ones((2, 1)),
+            t=0.01 * np.arange(n),
+            slot_period_s=0.01,
+        )
+        for n in (20, 40)
+    ]
     data = Dataset(episodes, ("u", "v"), ("x",))
     sets = prefix_sets(data, np.zeros(2), np.ones(2), (10, 50, 100), points=10)
     assert [s.shape for s in sets] == [(2, 2, 3), (2, 2, 5), (2, 2, 10)]
@@ -50,8 +57,9 @@ def _two_class_data(n: int = 24, length: int = 60) -> Dataset:
         sign = 1.0 if i % 2 else -1.0
         t = np.linspace(0, 1, length)
         k = np.stack([sign * t + 0.05 * rng.standard_normal(length), t])
-        episodes.append(Episode(label="ab"[i % 2], k=k, t=0.01 * np.arange(length),
-                                slot_period_s=0.01))
+        episodes.append(
+            Episode(label="ab"[i % 2], k=k, t=0.01 * np.arange(length), slot_period_s=0.01)
+        )
     return Dataset(episodes, ("u", "v"), ("a", "b"))
 
 

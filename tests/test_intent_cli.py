@@ -27,8 +27,9 @@ def data_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
-def test_train_then_eval_the_model(data_file: Path, tmp_path: Path,
-                                   capsys: pytest.CaptureFixture[str]) -> None:
+def test_train_then_eval_the_model(
+    data_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     model = tmp_path / "m.safetensors"
     assert main(["intent", "train", "--data", str(data_file), "--out", str(model), *FAST]) == 0
     assert model.is_file()
@@ -41,8 +42,24 @@ def test_train_then_eval_the_model(data_file: Path, tmp_path: Path,
 
 def test_cross_validation_writes_results_curve_and_plot(data_file: Path, tmp_path: Path) -> None:
     results, curve, png = tmp_path / "r.json", tmp_path / "eps_c.json", tmp_path / "acc.png"
-    assert main(["intent", "eval", "--data", str(data_file), "--folds", "3", "--out", str(results),
-                 "--curve-out", str(curve), *FAST]) == 0
+    assert (
+        main(
+            [
+                "intent",
+                "eval",
+                "--data",
+                str(data_file),
+                "--folds",
+                "3",
+                "--out",
+                str(results),
+                "--curve-out",
+                str(curve),
+                *FAST,
+            ]
+        )
+        == 0
+    )
     saved = json.loads(results.read_text())
     assert saved["mode"] == "cross-validation" and len(saved["accuracy_per_fold"]) == 3
     eps_c = json.loads(curve.read_text())
@@ -51,26 +68,62 @@ def test_cross_validation_writes_results_curve_and_plot(data_file: Path, tmp_pat
     assert png.read_bytes()[:4] == b"\x89PNG"
 
 
-def test_user_errors_exit_2_with_a_message(data_file: Path, tmp_path: Path,
-                                           capsys: pytest.CaptureFixture[str]) -> None:
+def test_user_errors_exit_2_with_a_message(
+    data_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     bad = tmp_path / "bad.safetensors"
     bad.write_bytes(b"not a model")
     assert main(["intent", "eval", "--data", str(data_file), "--model", str(bad)]) == 2
     assert "bad.safetensors" in capsys.readouterr().err
     assert main(["intent", "eval", "--data", str(data_file), "--folds", "5", *FAST]) == 2
     assert "folds" in capsys.readouterr().err
-    assert main(["intent", "train", "--data", str(data_file), "--out", str(bad),
-                 "--kernels", "3,x"]) == 2
-    assert main(["intent", "plot", "--results", str(tmp_path / "none.json"),
-                 "--out", str(tmp_path / "p.png")]) == 2
+    assert (
+        main(["intent", "train", "--data", str(data_file), "--out", str(bad), "--kernels", "3,x"])
+        == 2
+    )
+    assert (
+        main(
+            [
+                "intent",
+                "plot",
+                "--results",
+                str(tmp_path / "none.json"),
+                "--out",
+                str(tmp_path / "p.png"),
+            ]
+        )
+        == 2
+    )
 
 
-def test_one_fold_of_the_split_with_a_training_option(data_file: Path, tmp_path: Path,
-                                                      capsys: pytest.CaptureFixture[str]) -> None:
+def test_one_fold_of_the_split_with_a_training_option(
+    data_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     results = tmp_path / "fold1.json"
-    assert main(["intent", "eval", "--data", str(data_file), "--folds", "3", "--fold", "1",
-                 "--min-prefix-fraction", "0.5", "--recent-window", "4", "--prefix-weight-power",
-                 "2", "--out", str(results), *FAST]) == 0
+    assert (
+        main(
+            [
+                "intent",
+                "eval",
+                "--data",
+                str(data_file),
+                "--folds",
+                "3",
+                "--fold",
+                "1",
+                "--min-prefix-fraction",
+                "0.5",
+                "--recent-window",
+                "4",
+                "--prefix-weight-power",
+                "2",
+                "--out",
+                str(results),
+                *FAST,
+            ]
+        )
+        == 0
+    )
     saved = json.loads(results.read_text())
     assert len(saved["accuracy_per_fold"]) == 1 and saved["folds_run"] == [1]
     assert saved["params"]["min_prefix_fraction"] == 0.5
@@ -78,9 +131,13 @@ def test_one_fold_of_the_split_with_a_training_option(data_file: Path, tmp_path:
     assert saved["params"]["prefix_weight_power"] == 2.0
     assert "fold 1" in saved["source"]
     capsys.readouterr()
-    assert main(["intent", "eval", "--data", str(data_file), "--folds", "3", "--fold", "3",
-                 *FAST]) == 2
+    assert (
+        main(["intent", "eval", "--data", str(data_file), "--folds", "3", "--fold", "3", *FAST])
+        == 2
+    )
     assert "0..2" in capsys.readouterr().err
-    assert main(["intent", "eval", "--data", str(data_file), "--min-prefix-fraction", "1.5",
-                 *FAST]) == 2
+    assert (
+        main(["intent", "eval", "--data", str(data_file), "--min-prefix-fraction", "1.5", *FAST])
+        == 2
+    )
     assert "min_prefix_fraction" in capsys.readouterr().err

@@ -18,15 +18,23 @@ from modeswitch.intent import IntentParams, IntentRecognizer
 
 def tiny_dataset() -> Dataset:
     rng = np.random.default_rng(0)
-    episodes = [Episode(label=str(i % 2), k=rng.standard_normal((3, 12)) + i % 2,
-                        t=0.01 * np.arange(12), slot_period_s=0.01) for i in range(8)]
+    episodes = [
+        Episode(
+            label=str(i % 2),
+            k=rng.standard_normal((3, 12)) + i % 2,
+            t=0.01 * np.arange(12),
+            slot_period_s=0.01,
+        )
+        for i in range(8)
+    ]
     return Dataset(episodes, ("x", "y", "z"), ("0", "1"))
 
 
 @pytest.fixture(scope="module")
 def model() -> IntentRecognizer:
-    params = IntentParams(filters=4, dense_units=4, kernel_sizes=(3, 2), dilations=(1, 2),
-                          max_epochs=1)
+    params = IntentParams(
+        filters=4, dense_units=4, kernel_sizes=(3, 2), dilations=(1, 2), max_epochs=1
+    )
     return IntentRecognizer(params).fit(tiny_dataset(), seed=0)
 
 
@@ -41,8 +49,9 @@ def _rewrite(path: Path, edit_meta=None, edit_tensors=None) -> None:
     """Rewrite a model file with its JSON and/or tensors changed."""
     data = path.read_bytes()
     (n,) = struct.unpack("<Q", data[:8])
-    meta = json.loads(json.loads(data[8:8 + n])["__metadata__"]["modeswitch_intent"])
+    meta = json.loads(json.loads(data[8 : 8 + n])["__metadata__"]["modeswitch_intent"])
     from safetensors.torch import load
+
     tensors = load(data)
     if edit_meta:
         edit_meta(meta)
@@ -64,7 +73,7 @@ def test_round_trip_keeps_everything(model: IntentRecognizer, saved: Path) -> No
 def test_the_file_is_plain_safetensors_with_a_json_description(saved: Path) -> None:
     data = saved.read_bytes()
     (n,) = struct.unpack("<Q", data[:8])
-    meta = json.loads(json.loads(data[8:8 + n])["__metadata__"]["modeswitch_intent"])
+    meta = json.loads(json.loads(data[8 : 8 + n])["__metadata__"]["modeswitch_intent"])
     assert meta["format"] == "modeswitch-intent" and meta["format_version"] == 1
     assert meta["classes"] == ["0", "1"] and meta["channels"] == ["x", "y", "z"]
     assert len(meta["normalisation"]["mean"]) == 3
@@ -97,7 +106,7 @@ def test_flipped_bytes_in_the_weights_are_caught(model: IntentRecognizer, saved:
     data = bytearray(saved.read_bytes())
     (n,) = struct.unpack("<Q", data[:8])
     middle = 8 + n + (len(data) - 8 - n) // 2
-    data[middle:middle + 4] = bytes(b ^ 0xFF for b in data[middle:middle + 4])
+    data[middle : middle + 4] = bytes(b ^ 0xFF for b in data[middle : middle + 4])
     saved.write_bytes(bytes(data))
     with pytest.raises(ModelFileError, match="checksum"):
         IntentRecognizer.load(saved)
@@ -106,34 +115,40 @@ def test_flipped_bytes_in_the_weights_are_caught(model: IntentRecognizer, saved:
 def test_corrupt_json(saved: Path) -> None:
     data = bytearray(saved.read_bytes())
     start = data.index(b'"modeswitch_intent":"{') + len(b'"modeswitch_intent":"')
-    data[start:start + 1] = b"@"  # the description's opening brace
+    data[start : start + 1] = b"@"  # the description's opening brace
     saved.write_bytes(bytes(data))
     with pytest.raises(ModelFileError, match="not valid JSON"):
         IntentRecognizer.load(saved)
 
 
-@pytest.mark.parametrize("edit,message", [
-    (lambda m: m.update(format_version=99), "newer"),
-    (lambda m: m.update(format="something-else"), "format"),
-    (lambda m: m.pop("classes"), "'classes' is missing"),
-    (lambda m: m["normalisation"].update(mean=[0.0, 1.0]), "'mean' must hold 3"),
-    (lambda m: m["normalisation"].update(std=[1.0, 0.0, 1.0]), "'std' must be positive"),
-    (lambda m: m["params"].update(filters=8), "weight .* has shape"),
-    (lambda m: m["params"].update(bogus=1), "'params' is not valid"),
-    (lambda m: m.update(channels=["x", "y"]), "n_channels"),
-])
+@pytest.mark.parametrize(
+    "edit,message",
+    [
+        (lambda m: m.update(format_version=99), "newer"),
+        (lambda m: m.update(format="something-else"), "format"),
+        (lambda m: m.pop("classes"), "'classes' is missing"),
+        (lambda m: m["normalisation"].update(mean=[0.0, 1.0]), "'mean' must hold 3"),
+        (lambda m: m["normalisation"].update(std=[1.0, 0.0, 1.0]), "'std' must be positive"),
+        (lambda m: m["params"].update(filters=8), "weight .* has shape"),
+        (lambda m: m["params"].update(bogus=1), "'params' is not valid"),
+        (lambda m: m.update(channels=["x", "y"]), "n_channels"),
+    ],
+)
 def test_mismatched_description(saved: Path, edit, message: str) -> None:
     _rewrite(saved, edit_meta=edit)
     with pytest.raises(ModelFileError, match=message):
         IntentRecognizer.load(saved)
 
 
-@pytest.mark.parametrize("edit,message", [
-    (lambda t: t.pop("head.bias"), "missing"),
-    (lambda t: t.update({"head.bias": torch.zeros(3)}), "shape"),
-    (lambda t: t.update({"head.bias": torch.zeros(2, dtype=torch.float64)}), "dtype"),
-    (lambda t: t.update({"head.bias": torch.full((2,), float("nan"))}), "NaN"),
-])
+@pytest.mark.parametrize(
+    "edit,message",
+    [
+        (lambda t: t.pop("head.bias"), "missing"),
+        (lambda t: t.update({"head.bias": torch.zeros(3)}), "shape"),
+        (lambda t: t.update({"head.bias": torch.zeros(2, dtype=torch.float64)}), "dtype"),
+        (lambda t: t.update({"head.bias": torch.full((2,), float("nan"))}), "NaN"),
+    ],
+)
 def test_mismatched_weights(saved: Path, edit, message: str) -> None:
     _rewrite(saved, edit_tensors=edit)
     with pytest.raises(ModelFileError, match=message):
@@ -147,8 +162,11 @@ def test_save_is_atomic_and_overwrites(model: IntentRecognizer, saved: Path) -> 
 
 def test_a_file_from_before_the_new_fields_loads_as_trained(tmp_path: Path) -> None:
     newer = ("recent_window", "lr_patience", "lr_factor", "prefix_weight_power", "weight_ema")
-    legacy = IntentRecognizer(IntentParams(filters=4, dense_units=4, max_epochs=1,
-                                           recent_window=0, prefix_weight_power=0.0))
+    legacy = IntentRecognizer(
+        IntentParams(
+            filters=4, dense_units=4, max_epochs=1, recent_window=0, prefix_weight_power=0.0
+        )
+    )
     legacy.fit(tiny_dataset(), seed=0)
     path = tmp_path / "legacy.safetensors"
     legacy.save(path)
@@ -161,5 +179,6 @@ def test_a_file_from_before_the_new_fields_loads_as_trained(tmp_path: Path) -> N
     _rewrite(path, edit_meta=drop_new_fields)
     loaded = IntentRecognizer.load(path)
     assert loaded.params.recent_window == 0 and loaded.params.prefix_weight_power == 0.0
-    np.testing.assert_array_equal(loaded.predict_proba(tiny_dataset()),
-                                  legacy.predict_proba(tiny_dataset()))
+    np.testing.assert_array_equal(
+        loaded.predict_proba(tiny_dataset()), legacy.predict_proba(tiny_dataset())
+    )

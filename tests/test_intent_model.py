@@ -24,8 +24,14 @@ from modeswitch.intent.train import prefix_loss
 SMALL = IntentParams(filters=16, dense_units=16, batch_size=16, max_epochs=60, patience=10)
 
 
-def curves(n_per_class: int = 20, n_classes: int = 3, n_channels: int = 4, seed: int = 0,
-           lengths: tuple[int, int] = (40, 60), onset: float = 0.3) -> Dataset:
+def curves(
+    n_per_class: int = 20,
+    n_classes: int = 3,
+    n_channels: int = 4,
+    seed: int = 0,
+    lengths: tuple[int, int] = (40, 60),
+    onset: float = 0.3,
+) -> Dataset:
     """Noisy multichannel curves whose classes differ only after ``onset`` of each episode."""
     rng = np.random.default_rng(seed)
     episodes = []
@@ -37,10 +43,14 @@ def curves(n_per_class: int = 20, n_classes: int = 3, n_channels: int = 4, seed:
             bump = np.where(u > onset, np.sin(np.pi * (u - onset) / (1 - onset)), 0.0)
             signature = 2.0 * np.cos(np.arange(n_channels) * (c + 1))[:, None]
             k = base + bump[None, :] * signature + 0.3 * rng.standard_normal(base.shape)
-            episodes.append(Episode(label=f"class{c}", k=k, t=0.01 * np.arange(n),
-                                    slot_period_s=0.01))
-    return Dataset(episodes, tuple(f"ch{i}" for i in range(n_channels)),
-                   tuple(f"class{c}" for c in range(n_classes)))
+            episodes.append(
+                Episode(label=f"class{c}", k=k, t=0.01 * np.arange(n), slot_period_s=0.01)
+            )
+    return Dataset(
+        episodes,
+        tuple(f"ch{i}" for i in range(n_channels)),
+        tuple(f"class{c}" for c in range(n_classes)),
+    )
 
 
 @pytest.fixture(scope="module")
@@ -61,19 +71,29 @@ def test_predict_proba_is_the_belief_at_the_prefix_end(trained: IntentRecognizer
     cut = np.maximum(1, lengths // 2)
     proba = trained.predict_proba(X, cut)
     beliefs = trained.belief_trajectories(test)
-    np.testing.assert_allclose(proba, [b[n - 1] for b, n in zip(beliefs, cut, strict=True)],
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        proba, [b[n - 1] for b, n in zip(beliefs, cut, strict=True)], atol=1e-6
+    )
     np.testing.assert_allclose(proba.sum(axis=1), 1.0, atol=1e-5)
     assert [len(b) for b in beliefs] == lengths.tolist()
 
 
-@pytest.mark.parametrize("kernels,dilations,window", [
-    ((8, 5, 3), (1, 1, 1), 0), ((3, 3), (2, 4), 0), ((8, 5, 3), (1, 1, 1), 16)])
-def test_streaming_equals_batch_on_every_prefix(kernels: tuple[int, ...],
-                                                 dilations: tuple[int, ...], window: int) -> None:
+@pytest.mark.parametrize(
+    "kernels,dilations,window",
+    [((8, 5, 3), (1, 1, 1), 0), ((3, 3), (2, 4), 0), ((8, 5, 3), (1, 1, 1), 16)],
+)
+def test_streaming_equals_batch_on_every_prefix(
+    kernels: tuple[int, ...], dilations: tuple[int, ...], window: int
+) -> None:
     data = curves(n_per_class=4, lengths=(30, 300))
-    params = IntentParams(filters=16, dense_units=8, kernel_sizes=kernels, dilations=dilations,
-                          recent_window=window, max_epochs=2)
+    params = IntentParams(
+        filters=16,
+        dense_units=8,
+        kernel_sizes=kernels,
+        dilations=dilations,
+        recent_window=window,
+        max_epochs=2,
+    )
     model = IntentRecognizer(params).fit(data, seed=3)
     X, lengths = data.padded()
     beliefs = model.belief_trajectories(data)
@@ -165,17 +185,21 @@ def test_any_channel_and_class_count_works() -> None:
     assert model.predict_proba(data).shape == (15, 5)
 
 
-@pytest.mark.parametrize("X,lengths,message", [
-    (np.zeros((2, 4)), None, "dimension"),
-    (np.zeros((2, 3, 10)), None, "3 channels"),
-    (np.full((1, 4, 10), np.nan), None, "NaN"),
-    (np.zeros((2, 4, 10)), [5, 11], r"\[1, 10\]"),
-    (np.zeros((2, 4, 10)), [5], "shape"),
-    (np.zeros((2, 4, 10)), [2.5, 3], "integers"),
-    (np.array([[["a"] * 10] * 4]), None, "real numbers"),
-])
-def test_bad_inputs_are_rejected_at_the_door(trained: IntentRecognizer, X: np.ndarray,
-                                             lengths: list | None, message: str) -> None:
+@pytest.mark.parametrize(
+    "X,lengths,message",
+    [
+        (np.zeros((2, 4)), None, "dimension"),
+        (np.zeros((2, 3, 10)), None, "3 channels"),
+        (np.full((1, 4, 10), np.nan), None, "NaN"),
+        (np.zeros((2, 4, 10)), [5, 11], r"\[1, 10\]"),
+        (np.zeros((2, 4, 10)), [5], "shape"),
+        (np.zeros((2, 4, 10)), [2.5, 3], "integers"),
+        (np.array([[["a"] * 10] * 4]), None, "real numbers"),
+    ],
+)
+def test_bad_inputs_are_rejected_at_the_door(
+    trained: IntentRecognizer, X: np.ndarray, lengths: list | None, message: str
+) -> None:
     with pytest.raises(ModeswitchError, match=message):
         trained.predict_proba(X, lengths)
 
@@ -215,15 +239,22 @@ def test_invalid_hyper_parameters_are_rejected() -> None:
         IntentRecognizer().predict_proba(np.zeros((1, 4, 5)))
 
 
-def _hand_loss(net: CausalFCN, x: torch.Tensor, lengths: list[int], y: list[int],
-               min_fraction: float, power: float) -> float:
+def _hand_loss(
+    net: CausalFCN,
+    x: torch.Tensor,
+    lengths: list[int],
+    y: list[int],
+    min_fraction: float,
+    power: float,
+) -> float:
     logits = net(x)
     per_episode = []
     for i, n in enumerate(lengths):
         start = max(int(np.ceil(n * min_fraction)), 1)
-        terms = [(t / n) ** power * float(F.cross_entropy(logits[i, t - 1][None],
-                                                          torch.tensor([y[i]])))
-                 for t in range(start, n + 1)]
+        terms = [
+            (t / n) ** power * float(F.cross_entropy(logits[i, t - 1][None], torch.tensor([y[i]])))
+            for t in range(start, n + 1)
+        ]
         weights = [(t / n) ** power for t in range(start, n + 1)]
         per_episode.append(sum(terms) / sum(weights))
     return float(np.mean(per_episode))
@@ -231,8 +262,9 @@ def _hand_loss(net: CausalFCN, x: torch.Tensor, lengths: list[int], y: list[int]
 
 def test_prefix_loss_weights_each_prefix_by_its_fraction_of_the_episode() -> None:
     torch.manual_seed(0)
-    net = CausalFCN(Architecture(2, 3, filters=4, kernel_sizes=(3,), dilations=(1,),
-                                 dense_units=4)).eval()
+    net = CausalFCN(
+        Architecture(2, 3, filters=4, kernel_sizes=(3,), dilations=(1,), dense_units=4)
+    ).eval()
     x = torch.randn(2, 2, 9)
     lengths, y = [9, 5], [2, 0]
     with torch.no_grad():
@@ -245,8 +277,9 @@ def test_weight_averaging_changes_the_kept_weights_and_stays_seeded() -> None:
     data = curves(n_per_class=4)
     base = dict(filters=8, dense_units=8, batch_size=4, max_epochs=3)
     plain = IntentRecognizer(IntentParams(**base)).fit(data, seed=1)
-    averaged = [IntentRecognizer(IntentParams(**base, weight_ema=0.9)).fit(data, seed=1)
-                for _ in range(2)]
+    averaged = [
+        IntentRecognizer(IntentParams(**base, weight_ema=0.9)).fit(data, seed=1) for _ in range(2)
+    ]
     X, lengths = data.padded()
     p = [m.predict_proba(X, lengths) for m in (plain, *averaged)]
     np.testing.assert_array_equal(p[1], p[2])

@@ -5,8 +5,18 @@ from pathlib import Path
 
 import modeswitch
 
-RANK = {"testbed": 0, "data": 1, "intent": 2, "trajectory": 3, "comms": 4, "completion": 4,
-        "switching": 5, "runtime": 6, "experiments": 7, "cli": 8}
+RANK = {
+    "testbed": 0,
+    "data": 1,
+    "intent": 2,
+    "trajectory": 3,
+    "comms": 4,
+    "completion": 4,
+    "switching": 5,
+    "runtime": 6,
+    "experiments": 7,
+    "cli": 8,
+}
 IMPORT = re.compile(r"^\s*(?:from|import) modeswitch\.(\w+)", re.MULTILINE)
 
 

@@ -138,7 +138,9 @@ def _naive_stale(arrival: np.ndarray) -> np.ndarray:
 @pytest.mark.parametrize("drop_stale", [True, False])
 def test_reordered_packets_are_marked_stale(drop_stale):
     config = ChannelConfig(
-        loss=BernoulliLoss(0.1), latency_slots=1, jitter_pmf=uniform_jitter(3),
+        loss=BernoulliLoss(0.1),
+        latency_slots=1,
+        jitter_pmf=uniform_jitter(3),
         drop_stale=drop_stale,
     )
     mask = np.random.default_rng(4).random(3000) < 0.7
@@ -154,8 +156,11 @@ def test_reordered_packets_are_marked_stale(drop_stale):
 @pytest.mark.parametrize("drop_stale", [True, False])
 def test_slot_by_slot_interface_matches_the_vectorised_trace(drop_stale):
     config = ChannelConfig(
-        loss=GilbertElliottLoss.from_mean(0.1, 3.0), latency_slots=1,
-        jitter_pmf=uniform_jitter(3), delay_bound_slots=3, drop_stale=drop_stale,
+        loss=GilbertElliottLoss.from_mean(0.1, 3.0),
+        latency_slots=1,
+        jitter_pmf=uniform_jitter(3),
+        delay_bound_slots=3,
+        drop_stale=drop_stale,
     )
     mask = np.random.default_rng(1).random(9000) < 0.6  # spans more than two draw blocks
     trace = PacketChannel(config, seed=21).sample_trace(mask)

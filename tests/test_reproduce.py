@@ -37,15 +37,20 @@ def test_results_json_has_the_documented_keys(tiny_run):
         assert 0.0 <= policies[name]["task_completion_probability"] <= 1.0
     assert policies["conventional"]["comm_load_reduction"] == 0.0
     assert policies["conventional"]["task_completion_probability"] == pytest.approx(
-        0.85 * (1 - 1e-5) ** 2)
+        0.85 * (1 - 1e-5) ** 2
+    )
     assert results["config"]["profile"]["name"] == "tiny"
     assert set(results["timings_s"]) >= {"dataset", "intent", "trajectory", "agent"}
     agent = results["agent"]
     assert agent["eps_t_mapping"] == "executed"
     assert (agent["reward"], agent["form"]) == ("constrained", "corrected")
     assert agent["lagrange_multiplier"] > 0 and set(agent["seeds"]) == {"0"}
-    assert set(agent["seeds"]["0"]) >= {"comm_load_reduction", "task_completion_probability",
-                                        "task_success", "vs_oracle_reduction"}
+    assert set(agent["seeds"]["0"]) >= {
+        "comm_load_reduction",
+        "task_completion_probability",
+        "task_success",
+        "vs_oracle_reduction",
+    }
     assert agent["completion"]["calibration"]["format"] == "modeswitch-intent-calibration"
     assert 0.0 <= policies["dqn"]["task_success"] <= 1.0
     other = results["agent_other_mapping"]
@@ -65,8 +70,11 @@ def test_completion_results_name_both_criteria_and_the_floor(tiny_run):
     assert completion["methods"] == ["task_space", "lstm"]
     assert completion["default_method"] == "task_space"
     assert isinstance(completion["default_is_best"], bool)
-    assert set(completion["calibration"]) >= {"genuine_accepted", "slip_rejected",
-                                              "swapped_rejected"}
+    assert set(completion["calibration"]) >= {
+        "genuine_accepted",
+        "slip_rejected",
+        "swapped_rejected",
+    }
     for criterion in ("task", "strict"):
         assert set(completion[criterion]) == {"task_space", "lstm", "second_human", "pen_lifted"}
         assert set(completion[criterion]) >= {"pen_lifted"}
@@ -82,8 +90,9 @@ def test_completion_results_name_both_criteria_and_the_floor(tiny_run):
     executed = tiny_run[1]["trajectory"]["eps_t_executed"]
     default = completion["task"][completion["default_method"]]
     assert executed["error_mean"] == [*default["failure_rate"], 0.0]
-    details = json.loads(next(tiny_run[0].glob("stages/trajectory-*/executed_details.json"))
-                         .read_text())
+    details = json.loads(
+        next(tiny_run[0].glob("stages/trajectory-*/executed_details.json")).read_text()
+    )
     assert len(details["second_human"]) == 8 and "reasons" in details["lstm"][0]["task"]
 
 
@@ -96,7 +105,8 @@ def test_report_embeds_every_figure(tiny_run):
     assert "proposed (threshold)" in page
     # the first table is the measured headline, the analytic beside it
     assert page.index("Headline: measured in closed-loop sessions") < page.index(
-        "Where and why our results differ")
+        "Where and why our results differ"
+    )
 
 
 @pytest.mark.skipif(find_chromium() is None, reason="Chromium is not installed")

@@ -17,8 +17,7 @@ def write_recordings(root, per_class: int = 8, slots: int = 40) -> None:
             folder.mkdir(parents=True, exist_ok=True)
             x = slope * np.linspace(0, 1, slots) + 0.05 * rng.standard_normal(slots)
             y = np.cumsum(0.05 * rng.standard_normal(slots))
-            lines = ["time,x,y"] + [f"{0.01 * t:.2f},{x[t]:.5f},{y[t]:.5f}"
-                                    for t in range(slots)]
+            lines = ["time,x,y"] + [f"{0.01 * t:.2f},{x[t]:.5f},{y[t]:.5f}" for t in range(slots)]
             (folder / f"{i}.csv").write_text("\n".join(lines) + "\n")
 
 

@@ -37,6 +37,7 @@ def _argparse_error(argv, capsys) -> str:
 
 # --- 6: outputs are checked before the work starts -------------------------------------------
 
+
 def test_an_existing_folder_where_a_file_is_expected_is_refused(recordings, tmp_path, capsys):
     err = _argparse_error(["dataset", "import", str(recordings), "--out", str(tmp_path)], capsys)
     assert "is a folder; expected a file name" in err
@@ -45,19 +46,22 @@ def test_an_existing_folder_where_a_file_is_expected_is_refused(recordings, tmp_
 def test_an_output_below_a_regular_file_is_refused(recordings, tmp_path, capsys):
     blocker = tmp_path / "notes.txt"
     blocker.write_text("mine")
-    err = _argparse_error(["dataset", "import", str(recordings), "--out",
-                           str(blocker / "sub" / "d.npz")], capsys)
+    err = _argparse_error(
+        ["dataset", "import", str(recordings), "--out", str(blocker / "sub" / "d.npz")], capsys
+    )
     assert "is a file, not a folder" in err
     assert blocker.read_text() == "mine"
 
 
-def test_an_unwritable_output_folder_is_refused_before_the_work(recordings, tmp_path, capsys,
-                                                                 monkeypatch):
+def test_an_unwritable_output_folder_is_refused_before_the_work(
+    recordings, tmp_path, capsys, monkeypatch
+):
     folder = tmp_path / "locked"
     folder.mkdir()
     monkeypatch.setattr(os, "access", lambda path, mode: os.fspath(path) != os.fspath(folder))
-    err = _argparse_error(["dataset", "import", str(recordings), "--out",
-                           str(folder / "new" / "d.npz")], capsys)
+    err = _argparse_error(
+        ["dataset", "import", str(recordings), "--out", str(folder / "new" / "d.npz")], capsys
+    )
     assert "is not writable" in err
     assert list(folder.iterdir()) == []
 
@@ -65,8 +69,7 @@ def test_an_unwritable_output_folder_is_refused_before_the_work(recordings, tmp_
 def test_a_folder_output_that_is_a_file_is_refused(tmp_path, capsys):
     target = tmp_path / "model"
     target.write_text("x")
-    err = _argparse_error(["trajectory", "train", "--data", "d.npz", "--out", str(target)],
-                          capsys)
+    err = _argparse_error(["trajectory", "train", "--data", "d.npz", "--out", str(target)], capsys)
     assert "is a file; expected a folder" in err
 
 
@@ -77,8 +80,9 @@ def test_the_default_reproduce_folder_is_checked_too(tmp_path, capsys, monkeypat
     assert "is a file, not a folder" in capsys.readouterr().err
 
 
-def test_a_failed_write_is_a_one_line_error_and_leaves_no_file(recordings, tmp_path, capsys,
-                                                                monkeypatch):
+def test_a_failed_write_is_a_one_line_error_and_leaves_no_file(
+    recordings, tmp_path, capsys, monkeypatch
+):
     def full_disk(*args, **kwargs):
         raise OSError(28, "No space left on device", str(tmp_path / "d.npz"))
 
@@ -91,16 +95,20 @@ def test_a_failed_write_is_a_one_line_error_and_leaves_no_file(recordings, tmp_p
 
 # --- 7: crafted NPZ fields --------------------------------------------------------------------
 
-@pytest.mark.parametrize(("field", "value", "message"), [
-    ("format_version", np.array("two"), "expected integers"),
-    ("format_version", np.array([FORMAT_VERSION]), "expected a single value"),
-    ("metadata_json", np.array("[1]"), "expected a JSON object"),
-    ("metadata_json", np.array(3), "expected text"),
-    ("k", np.full((2, 19), "x"), "expected numbers"),
-    ("labels", np.array([0.5, 1.0, 0.0]), "expected integers"),
-    ("lengths", np.array(["5", "8", "6"]), "expected integers"),
-    ("classes", np.array([[b"a"], [b"b"]]), "expected text"),
-])
+
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("format_version", np.array("two"), "expected integers"),
+        ("format_version", np.array([FORMAT_VERSION]), "expected a single value"),
+        ("metadata_json", np.array("[1]"), "expected a JSON object"),
+        ("metadata_json", np.array(3), "expected text"),
+        ("k", np.full((2, 19), "x"), "expected numbers"),
+        ("labels", np.array([0.5, 1.0, 0.0]), "expected integers"),
+        ("lengths", np.array(["5", "8", "6"]), "expected integers"),
+        ("classes", np.array([[b"a"], [b"b"]]), "expected text"),
+    ],
+)
 def test_crafted_npz_fields_name_the_field(tmp_path, field, value, message):
     path = tmp_path / "d.npz"
     make_dataset().save(path)
@@ -112,8 +120,20 @@ def test_crafted_npz_fields_name_the_field(tmp_path, field, value, message):
 def test_duplicate_class_names_are_refused(tmp_path, recordings, capsys):
     with pytest.raises(DataError, match="class names must be unique"):
         ImportOptions(classes=("a", "a", "b"))
-    assert main(["dataset", "import", str(recordings), "--classes", "wave,wave,circle",
-                 "--out", str(tmp_path / "d.npz")]) == 2
+    assert (
+        main(
+            [
+                "dataset",
+                "import",
+                str(recordings),
+                "--classes",
+                "wave,wave,circle",
+                "--out",
+                str(tmp_path / "d.npz"),
+            ]
+        )
+        == 2
+    )
     assert "unique" in capsys.readouterr().err and not (tmp_path / "d.npz").exists()
     path = tmp_path / "dup.npz"
     make_dataset().save(path)
@@ -123,6 +143,7 @@ def test_duplicate_class_names_are_refused(tmp_path, recordings, capsys):
 
 
 # --- 9: JSON, permissions, durability, run length ---------------------------------------------
+
 
 def test_json_files_hold_null_where_a_value_is_nan(tmp_path):
     target = tmp_path / "r.json"
@@ -153,6 +174,17 @@ def test_every_atomic_write_is_synced_before_the_rename(tmp_path, monkeypatch):
 
 def test_an_absurd_number_of_training_steps_is_refused(tmp_path, capsys):
     for steps in ("1e15", "1000000000000000"):
-        err = _argparse_error(["agent", "train", "--beliefs", "b.npz",
-                               "--out", str(tmp_path / "a"), "--steps", steps], capsys)
+        err = _argparse_error(
+            [
+                "agent",
+                "train",
+                "--beliefs",
+                "b.npz",
+                "--out",
+                str(tmp_path / "a"),
+                "--steps",
+                steps,
+            ],
+            capsys,
+        )
         assert "--steps" in err

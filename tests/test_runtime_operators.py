@@ -46,8 +46,12 @@ def _episode(length: int = 240, *, with_ee: bool = True) -> Episode:
     pen = np.ones(length, dtype=bool)
     pen[:20] = pen[-20:] = False
     return Episode(
-        label="a", k=np.concatenate([q, v, a, wrench]), t=t, slot_period_s=DT,
-        ee=ee if with_ee else None, pen_down=pen,
+        label="a",
+        k=np.concatenate([q, v, a, wrench]),
+        t=t,
+        slot_period_s=DT,
+        ee=ee if with_ee else None,
+        pen_down=pen,
     )
 
 
@@ -89,8 +93,9 @@ def test_draws_are_deterministic_and_error_slots_lie_in_the_writing_span():
     assert np.array_equal(a.direction_rad, b.direction_rad)
     assert a.error_slot.min() >= 20 and a.error_slot.max() < 210
     assert a.error_slot.max() - a.error_slot.min() > 150  # spread over the span
-    late = dataclasses.replace(skill, window=(0.5, 1.0)).draw([episode] * 500,
-                                                               np.random.default_rng(3))
+    late = dataclasses.replace(skill, window=(0.5, 1.0)).draw(
+        [episode] * 500, np.random.default_rng(3)
+    )
     assert late.error_slot.min() >= 20 + 95
 
 
@@ -116,9 +121,11 @@ def test_the_slip_keeps_velocity_and_acceleration_consistent():
     episode = _episode()
     skill = OperatorSkill(rho=0.0, slip_slots=25)
     operator = EpisodeOperator(episode, PANDA_CHANNELS, OperatorError(True, 60, 2.0), skill)
-    dq, dv, da = (operator.commands[r] - episode.k[r] for r in
-                  (slice(0, 7), slice(7, 14), slice(14, 21)))
+    dq, dv, da = (
+        operator.commands[r] - episode.k[r] for r in (slice(0, 7), slice(7, 14), slice(14, 21))
+    )
     assert np.abs(dq).max() > 0
+
     # The velocity and acceleration offsets integrate (trapezoid rule) to the angle offsets.
     def integral(rate: np.ndarray) -> np.ndarray:
         steps = 0.5 * (rate[:, 1:] + rate[:, :-1]) * DT
@@ -193,13 +200,23 @@ def test_skill_operator_draws_and_builds():
         (lambda: OperatorSkill(slip_slots=0), "slip_slots"),
         (lambda: OperatorSkill(window=(0.6, 0.4)), "window"),
         (lambda: EpisodeOperator(_episode(), PANDA_CHANNELS[:5]), "channels"),
-        (lambda: EpisodeOperator(_episode(), PANDA_CHANNELS, OperatorError(True, 999)),
-         "error_slot"),
-        (lambda: EpisodeOperator(_episode(), tuple(f"c{i}" for i in range(27)),
-                                 OperatorError(True, 10)), "q1..q7"),
+        (
+            lambda: EpisodeOperator(_episode(), PANDA_CHANNELS, OperatorError(True, 999)),
+            "error_slot",
+        ),
+        (
+            lambda: EpisodeOperator(
+                _episode(), tuple(f"c{i}" for i in range(27)), OperatorError(True, 10)
+            ),
+            "q1..q7",
+        ),
         (lambda: EpisodeOperator(_episode(), PANDA_CHANNELS).command(240), "slot 240"),
-        (lambda: EpisodeOperator(_episode(), PANDA_CHANNELS).error_reaches_robot(
-            np.ones(3, dtype=bool)), "shape"),
+        (
+            lambda: EpisodeOperator(_episode(), PANDA_CHANNELS).error_reaches_robot(
+                np.ones(3, dtype=bool)
+            ),
+            "shape",
+        ),
     ],
 )
 def test_bad_inputs_raise_clear_errors(build, words):

@@ -49,8 +49,10 @@ class LinePredictor:
         self.horizon = horizon
 
     def predict_many(self, prefixes, labels, horizons=None):
-        return [p[:7, -1:] + (p[:7, -1:] - p[:7, -2:-1]) * np.arange(1, self.horizon + 1)
-                for p in prefixes]
+        return [
+            p[:7, -1:] + (p[:7, -1:] - p[:7, -2:-1]) * np.arange(1, self.horizon + 1)
+            for p in prefixes
+        ]
 
 
 def commands(length=60, n=1):
@@ -84,8 +86,16 @@ def test_bad_inputs_mid_stream_are_logged_and_fall_back():
     rows[30] = None
     rows[40] = np.zeros(5)
     rows[45] = "not a command"
-    result = run_control_loop([rows], channels(), UniformRecogniser(1), always_switch,
-                              LinePredictor(), CHANNELS, K, config())[0]
+    result = run_control_loop(
+        [rows],
+        channels(),
+        UniformRecogniser(1),
+        always_switch,
+        LinePredictor(),
+        CHANNELS,
+        K,
+        config(),
+    )[0]
     bad = [(e.slot, e.message) for e in result.events if e.kind == "bad_input"]
     assert [s for s, _ in bad] == [20, 30, 40, 45]
     assert "NaN" in bad[0][1] and "missing" in bad[1][1] and "shape" in bad[2][1]
@@ -104,8 +114,16 @@ def test_model_errors_fall_back_and_the_loop_goes_on():
         return always_switch(obs)
 
     flaky_policy.calls = 0
-    result = run_control_loop(commands(), channels(), UniformRecogniser(1, raise_at=(25,)),
-                              flaky_policy, LinePredictor(), CHANNELS, K, config())[0]
+    result = run_control_loop(
+        commands(),
+        channels(),
+        UniformRecogniser(1, raise_at=(25,)),
+        flaky_policy,
+        LinePredictor(),
+        CHANNELS,
+        K,
+        config(),
+    )[0]
     errors = [(e.slot, e.message) for e in result.events if e.kind == "model_error"]
     assert [m.split(":")[0] for _, m in errors] == ["recogniser", "policy"]
     assert result.mode[26] == TELE
@@ -117,8 +135,9 @@ def test_predictor_failure_returns_the_operator_to_teleoperation():
         def predict_many(self, prefixes, labels, horizons=None):
             return [np.full((7, 5), np.nan)]
 
-    result = run_control_loop(commands(), channels(), UniformRecogniser(1), always_switch,
-                              Broken(), CHANNELS, K, config())[0]
+    result = run_control_loop(
+        commands(), channels(), UniformRecogniser(1), always_switch, Broken(), CHANNELS, K, config()
+    )[0]
     assert "prediction_error" in kinds(result)
     first = next(e for e in result.events if e.kind == "prediction_error")
     assert result.mode[first.slot + 1] == TELE and result.sent[first.slot + 1]
@@ -134,9 +153,17 @@ def test_stall_falls_back_with_an_injected_clock():
         stalled["slot"] += 1
         return value + (1.0 if stalled["slot"] == 2 * 35 else 0.0)
 
-    result = run_control_loop(commands(), channels(), UniformRecogniser(1), always_switch,
-                              LinePredictor(), CHANNELS, K, config(stall_budget_s=0.01),
-                              clock=clock)[0]
+    result = run_control_loop(
+        commands(),
+        channels(),
+        UniformRecogniser(1),
+        always_switch,
+        LinePredictor(),
+        CHANNELS,
+        K,
+        config(stall_budget_s=0.01),
+        clock=clock,
+    )[0]
     stall = [e.slot for e in result.events if e.kind == "stall"]
     assert stall == [34]
     assert result.mode[35] == TELE
@@ -157,21 +184,23 @@ def test_switch_stops_packets_and_error_detection_falls_back():
         once["done"] |= bool(go.any())
         return go.astype(np.int64)
 
-    result = run_control_loop(commands(), channels(), Drifting(1), switch_once, LinePredictor(),
-                              CHANNELS, K, config())[0]
+    result = run_control_loop(
+        commands(), channels(), Drifting(1), switch_once, LinePredictor(), CHANNELS, K, config()
+    )[0]
     switch = next(e.slot for e in result.events if e.kind == "switch")
     fallback = next(e.slot for e in result.events if e.kind == "detection_fallback")
     assert fallback == 40  # the first slot whose belief moved away from intention 0
-    assert not result.sent[switch + 1:fallback + 1].any()
-    assert result.sent[fallback + 1:].all()
+    assert not result.sent[switch + 1 : fallback + 1].any()
+    assert result.sent[fallback + 1 :].all()
     assert result.robot_mode[switch] == AUTO and result.robot_mode[fallback + 1] == TELE
 
 
 def test_hold_and_extrapolate_over_lost_packets_and_rate_limit():
     q0 = np.zeros(7)
     limits = (1.0,) * 7
-    robot = Teleoperator(CHANNELS, q0, config(lost_packet="extrapolate",
-                                              joint_velocity_limits=limits))
+    robot = Teleoperator(
+        CHANNELS, q0, config(lost_packet="extrapolate", joint_velocity_limits=limits)
+    )
     k = np.concatenate([np.full(7, 0.005), np.full(7, 0.5)])
     robot.receive([Packet(0, k, TELE, -1)])
     first = robot.target()
@@ -191,8 +220,16 @@ def test_hold_and_extrapolate_over_lost_packets_and_rate_limit():
 
 def test_lost_switch_command_leaves_the_robot_holding():
     lossy = channels(loss=1.0)
-    result = run_control_loop(commands(), lossy, UniformRecogniser(1), always_switch,
-                              LinePredictor(), CHANNELS, K, config())[0]
+    result = run_control_loop(
+        commands(),
+        lossy,
+        UniformRecogniser(1),
+        always_switch,
+        LinePredictor(),
+        CHANNELS,
+        K,
+        config(),
+    )[0]
     assert np.all(result.robot_mode == TELE)
     assert lossy[0].stats.sent == result.packets_sent == int(result.sent.sum())
     assert lossy[0].stats.lost == result.packets_sent
@@ -201,12 +238,27 @@ def test_lost_switch_command_leaves_the_robot_holding():
 def test_sessions_in_lockstep_match_sessions_alone():
     cmds = commands(n=3)
     cmds[1] = cmds[1][:, :45]
-    together = run_control_loop(cmds, channels(3, loss=0.3, latency_slots=1), UniformRecogniser(3),
-                                always_switch, LinePredictor(), CHANNELS, K, config())
+    together = run_control_loop(
+        cmds,
+        channels(3, loss=0.3, latency_slots=1),
+        UniformRecogniser(3),
+        always_switch,
+        LinePredictor(),
+        CHANNELS,
+        K,
+        config(),
+    )
     for i in range(3):
-        alone = run_control_loop([cmds[i]], [channels(3, loss=0.3, latency_slots=1)[i]],
-                                 UniformRecogniser(1), always_switch, LinePredictor(), CHANNELS,
-                                 K, config())[0]
+        alone = run_control_loop(
+            [cmds[i]],
+            [channels(3, loss=0.3, latency_slots=1)[i]],
+            UniformRecogniser(1),
+            always_switch,
+            LinePredictor(),
+            CHANNELS,
+            K,
+            config(),
+        )[0]
         assert np.array_equal(together[i].sent, alone.sent)
         assert np.array_equal(together[i].delivered, alone.delivered)
         assert np.allclose(together[i].q_targets, alone.q_targets)
@@ -216,8 +268,16 @@ def test_bad_configuration_is_a_clear_error():
     with pytest.raises(RuntimeParameterError, match="lost_packet"):
         RuntimeConfig(lost_packet="guess")
     with pytest.raises(RuntimeParameterError, match="one channel per session"):
-        run_control_loop(commands(n=2), channels(1), UniformRecogniser(2), always_switch, None,
-                         CHANNELS, K, config())
+        run_control_loop(
+            commands(n=2),
+            channels(1),
+            UniformRecogniser(2),
+            always_switch,
+            None,
+            CHANNELS,
+            K,
+            config(),
+        )
     with pytest.raises(RuntimeParameterError, match="joint_velocity_limits"):
         Teleoperator(CHANNELS, np.zeros(7), config(joint_velocity_limits=(1.0, 1.0)))
 
@@ -233,10 +293,17 @@ def test_real_panda_executes_a_short_teleoperated_session():
     q = np.asarray(REST_POSE)[:, None] + 0.05 * np.sin(np.linspace(0, 1, length))[None, :]
     v = np.gradient(q, 0.01, axis=1)
     k = np.concatenate([q, v, np.zeros((13, length))])
-    episode = Episode("a", k, np.arange(length) * 0.01, 0.01, ee=np.zeros((3, length)),
-                      pen_down=np.ones(length, dtype=bool))
-    result = run_control_loop([k], channels(), UniformRecogniser(1), lambda o: np.zeros(1, int),
-                              None, names, K, config())[0]
+    episode = Episode(
+        "a",
+        k,
+        np.arange(length) * 0.01,
+        0.01,
+        ee=np.zeros((3, length)),
+        pen_down=np.ones(length, dtype=bool),
+    )
+    result = run_control_loop(
+        [k], channels(), UniformRecogniser(1), lambda o: np.zeros(1, int), None, names, K, config()
+    )[0]
     execution = PandaSessionExecutor(names)(episode, result.q_targets)
     assert execution.ee.shape == (3, length)
     assert np.all(np.isfinite(execution.ee))

@@ -18,8 +18,9 @@ def original(letter: str, seed: int):
     return letter_reference(letter, rng, profile), profile
 
 
-@pytest.mark.parametrize(("letter", "seed", "fraction"),
-                         [("a", 3, 0.5), ("b", 4, 0.2), ("c", 5, 0.8), ("d", 6, 0.65)])
+@pytest.mark.parametrize(
+    ("letter", "seed", "fraction"), [("a", 3, 0.5), ("b", 4, 0.2), ("c", 5, 0.8), ("d", 6, 0.65)]
+)
 def test_continuation_matches_the_original_exactly_up_to_the_switch(letter, seed, fraction):
     reference, profile = original(letter, seed)
     switch = round(fraction * reference.slots)
@@ -32,26 +33,38 @@ def test_continuation_matches_the_original_exactly_up_to_the_switch(letter, seed
     # a different future, entered continuously
     tail = min(second.slots, reference.slots)
     assert not np.array_equal(second.xyz[switch:tail], reference.xyz[switch:tail])
-    step = np.linalg.norm(np.diff(second.xyz[switch - 2:switch + 3, :2], axis=0), axis=1)
+    step = np.linalg.norm(np.diff(second.xyz[switch - 2 : switch + 3, :2], axis=0), axis=1)
     assert step.max() < 0.0025
     assert second.pen_down[-1] == reference.pen_down[-1]
 
 
 def test_second_human_of_a_data_set_episode():
     reference, profile = original("a", 11)
-    episode = Episode(label="a", k=np.zeros((2, reference.slots)), t=reference.t,
-                      slot_period_s=0.01, operator=profile.name, seed=11)
+    episode = Episode(
+        label="a",
+        k=np.zeros((2, reference.slots)),
+        t=reference.t,
+        slot_period_s=0.01,
+        operator=profile.name,
+        seed=11,
+    )
     switch = reference.slots // 2
     second = second_human(episode, switch, metadata={"task_set": "letters"})
     np.testing.assert_array_equal(second.xyz[:switch], reference.xyz[:switch])
     other = second_human(episode, switch, variant=2)
-    assert not np.array_equal(other.xyz[switch:switch + 50], second.xyz[switch:switch + 50])
+    assert not np.array_equal(other.xyz[switch : switch + 50], second.xyz[switch : switch + 50])
 
 
 def test_second_human_refuses_foreign_episodes():
     reference, _profile = original("a", 11)
-    episode = Episode(label="a", k=np.zeros((2, reference.slots)), t=reference.t,
-                      slot_period_s=0.01, operator="someone else", seed=11)
+    episode = Episode(
+        label="a",
+        k=np.zeros((2, reference.slots)),
+        t=reference.t,
+        slot_period_s=0.01,
+        operator="someone else",
+        seed=11,
+    )
     with pytest.raises(ModeswitchError, match="not this testbed"):
         second_human(episode, 10)
     with pytest.raises(ModeswitchError, match="task set"):

@@ -33,8 +33,9 @@ def data():
 
 @pytest.fixture(scope="module")
 def recogniser(data):
-    params = IntentParams(filters=8, kernel_sizes=(3, 3), dilations=(1, 1), dense_units=8,
-                          max_epochs=2)
+    params = IntentParams(
+        filters=8, kernel_sizes=(3, 3), dilations=(1, 1), dense_units=8, max_epochs=2
+    )
     return IntentRecognizer(params).fit(data, seed=0)
 
 
@@ -50,8 +51,10 @@ class TruthPredictor:
         out = []
         for prefix in prefixes:
             n = prefix.shape[1]
-            episode = min(self.data, key=lambda e: np.abs(e.k[:, :n] - prefix).sum()
-                          if e.length >= n else np.inf)
+            episode = min(
+                self.data,
+                key=lambda e: np.abs(e.k[:, :n] - prefix).sum() if e.length >= n else np.inf,
+            )
             out.append(episode.k[:7, n:])
         return out
 
@@ -59,12 +62,14 @@ class TruthPredictor:
 def switch_at(fraction_of_reference):
     def policy(obs):
         return ((obs[:, -2] >= fraction_of_reference) & (obs[:, -1] == 0)).astype(np.int64)
+
     return policy
 
 
 def fk_executor(episode, q_targets):
-    return Execution(ee=planar_fk(np.asarray(q_targets).T),
-                     pen_contact=np.ones(len(q_targets), dtype=bool))
+    return Execution(
+        ee=planar_fk(np.asarray(q_targets).T), pen_contact=np.ones(len(q_targets), dtype=bool)
+    )
 
 
 def models(data, recogniser, policy):
@@ -74,14 +79,25 @@ def models(data, recogniser, policy):
 def runtime():
     from modeswitch.runtime import RuntimeConfig
 
-    return RuntimeConfig(reference_length=110.0, joint_velocity_limits=LIMITS,
-                         error_detection=False, stall_budget_s=float("inf"))
+    return RuntimeConfig(
+        reference_length=110.0,
+        joint_velocity_limits=LIMITS,
+        error_detection=False,
+        stall_budget_s=float("inf"),
+    )
 
 
 def test_perfect_network_and_operator_complete(data, recogniser):
-    report = run_sessions(data, range(6), models(data, recogniser, switch_at(0.5)),
-                          fk_executor, network=channel_config(0.0), skill=PERFECT,
-                          runtime=runtime(), progress=False)
+    report = run_sessions(
+        data,
+        range(6),
+        models(data, recogniser, switch_at(0.5)),
+        fk_executor,
+        network=channel_config(0.0),
+        skill=PERFECT,
+        runtime=runtime(),
+        progress=False,
+    )
     for system in ("conventional", "proposed"):
         assert report.summary["systems"][system]["success_rate"] == 1.0
     conv, prop = report.summary["systems"]["conventional"], report.summary["systems"]["proposed"]
@@ -93,9 +109,16 @@ def test_perfect_network_and_operator_complete(data, recogniser):
 
 
 def test_total_loss_fails_conventional_and_proposed_never_leaves_the_operator(data, recogniser):
-    report = run_sessions(data, range(6), models(data, recogniser, switch_at(0.5)),
-                          fk_executor, network=channel_config(1.0), skill=PERFECT,
-                          runtime=runtime(), progress=False)
+    report = run_sessions(
+        data,
+        range(6),
+        models(data, recogniser, switch_at(0.5)),
+        fk_executor,
+        network=channel_config(1.0),
+        skill=PERFECT,
+        runtime=runtime(),
+        progress=False,
+    )
     conv = report.summary["systems"]["conventional"]
     prop = report.summary["systems"]["proposed"]
     assert conv["success_rate"] == 0.0
@@ -108,9 +131,17 @@ def test_total_loss_fails_conventional_and_proposed_never_leaves_the_operator(da
 
 
 def test_measured_load_equals_packets_sent_and_channel_counts(data, recogniser):
-    report = run_sessions(data, range(6), models(data, recogniser, switch_at(0.4)),
-                          fk_executor, network=channel_config(0.2, burst=3.0), skill=PERFECT,
-                          runtime=runtime(), seed=3, progress=False)
+    report = run_sessions(
+        data,
+        range(6),
+        models(data, recogniser, switch_at(0.4)),
+        fk_executor,
+        network=channel_config(0.2, burst=3.0),
+        skill=PERFECT,
+        runtime=runtime(),
+        seed=3,
+        progress=False,
+    )
     for name, run in report.runs.items():
         row = report.summary["systems"][name]
         sent = sum(int(r.sent.sum()) for r in run.results)
@@ -124,12 +155,19 @@ def test_measured_load_equals_packets_sent_and_channel_counts(data, recogniser):
 
 
 def test_same_network_draws_for_both_systems_and_deterministic(data, recogniser):
-    kwargs = dict(network=channel_config(0.3), skill=OperatorSkill(rho=0.5), runtime=runtime(),
-                  seed=7, progress=False)
-    first = run_sessions(data, range(6), models(data, recogniser, switch_at(0.5)), fk_executor,
-                         **kwargs)
-    again = run_sessions(data, range(6), models(data, recogniser, switch_at(0.5)), fk_executor,
-                         **kwargs)
+    kwargs = dict(
+        network=channel_config(0.3),
+        skill=OperatorSkill(rho=0.5),
+        runtime=runtime(),
+        seed=7,
+        progress=False,
+    )
+    first = run_sessions(
+        data, range(6), models(data, recogniser, switch_at(0.5)), fk_executor, **kwargs
+    )
+    again = run_sessions(
+        data, range(6), models(data, recogniser, switch_at(0.5)), fk_executor, **kwargs
+    )
     assert first.summary == again.summary
     conv, prop = first.runs["conventional"].results, first.runs["proposed"].results
     for c, p in zip(conv, prop, strict=True):
@@ -138,9 +176,16 @@ def test_same_network_draws_for_both_systems_and_deterministic(data, recogniser)
 
 
 def test_operator_error_reaching_the_robot_fails_the_task(data, recogniser):
-    report = run_sessions(data, range(6), models(data, recogniser, switch_at(10.0)),
-                          fk_executor, network=channel_config(0.0), skill=OperatorSkill(rho=0.0),
-                          runtime=runtime(), progress=False)
+    report = run_sessions(
+        data,
+        range(6),
+        models(data, recogniser, switch_at(10.0)),
+        fk_executor,
+        network=channel_config(0.0),
+        skill=OperatorSkill(rho=0.0),
+        runtime=runtime(),
+        progress=False,
+    )
     run = report.runs["conventional"]
     assert run.operator_error_reached.all()
     assert report.summary["systems"]["conventional"]["success_rate"] == 0.0
@@ -148,16 +193,39 @@ def test_operator_error_reaching_the_robot_fails_the_task(data, recogniser):
 
 def test_sweep_and_timeline_png(data, recogniser, tmp_path):
     m = models(data, recogniser, switch_at(0.5))
-    sweep = success_vs_loss(data, range(3), m, fk_executor, losses=(0.0, 1.0), rho=1.0,
-                            png=tmp_path / "loss.png", progress=False, runtime=runtime())
+    sweep = success_vs_loss(
+        data,
+        range(3),
+        m,
+        fk_executor,
+        losses=(0.0, 1.0),
+        rho=1.0,
+        png=tmp_path / "loss.png",
+        progress=False,
+        runtime=runtime(),
+    )
     assert sweep["conventional"]["success"] == [1.0, 0.0]
     assert sweep["conventional"]["analytic_p_o"] == pytest.approx([1.0, 0.0])
-    assert all(lo <= s <= hi for s, lo, hi in zip(sweep["proposed"]["success"],
-                                                  sweep["proposed"]["ci95_low"],
-                                                  sweep["proposed"]["ci95_high"], strict=True))
+    assert all(
+        lo <= s <= hi
+        for s, lo, hi in zip(
+            sweep["proposed"]["success"],
+            sweep["proposed"]["ci95_low"],
+            sweep["proposed"]["ci95_high"],
+            strict=True,
+        )
+    )
     assert (tmp_path / "loss.png").stat().st_size > 1000
-    report = run_sessions(data, range(2), m, fk_executor, network=channel_config(0.1),
-                          skill=PERFECT, runtime=runtime(), progress=False)
+    report = run_sessions(
+        data,
+        range(2),
+        m,
+        fk_executor,
+        network=channel_config(0.1),
+        skill=PERFECT,
+        runtime=runtime(),
+        progress=False,
+    )
     plot_timeline(report, tmp_path / "timeline.png", episode=1)
     assert (tmp_path / "timeline.png").read_bytes()[:4] == b"\x89PNG"
 
@@ -181,30 +249,59 @@ def model_files(data, recogniser, tmp_path_factory):
     folder = tmp_path_factory.mktemp("models")
     data.save(folder / "data.npz")
     recogniser.save(folder / "intent.safetensors")
-    predictor = TrajectoryPredictor(hidden=8, max_epochs=2, prefix_points=12, recent_slots=4,
-                                    output_points=8).fit(data, progress=False)
+    predictor = TrajectoryPredictor(
+        hidden=8, max_epochs=2, prefix_points=12, recent_slots=4, output_points=8
+    ).fit(data, progress=False)
     save_predictor(predictor, folder / "trajectory")
     torch.manual_seed(0)
     policy = DQNPolicy(QNetwork(len(data.classes) + 2, (8,)))
-    save_agent(folder / "agent", policy, DQNConfig(hidden_sizes=(8,)),
-               EnvConfig(reference_length=110.0),
-               {"split": {"test_fraction": 0.2, "seed": 0}, "classes": list(data.classes)})
+    save_agent(
+        folder / "agent",
+        policy,
+        DQNConfig(hidden_sizes=(8,)),
+        EnvConfig(reference_length=110.0),
+        {"split": {"test_fraction": 0.2, "seed": 0}, "classes": list(data.classes)},
+    )
     return folder
 
 
 def _cli(folder, *extra):
     from modeswitch.cli import main
 
-    return main(["session", "run", "--data", str(folder / "data.npz"), "--intent",
-                 str(folder / "intent.safetensors"), "--trajectory", str(folder / "trajectory"),
-                 "--agent", str(folder / "agent"), "--quiet", *extra])
+    return main(
+        [
+            "session",
+            "run",
+            "--data",
+            str(folder / "data.npz"),
+            "--intent",
+            str(folder / "intent.safetensors"),
+            "--trajectory",
+            str(folder / "trajectory"),
+            "--agent",
+            str(folder / "agent"),
+            "--quiet",
+            *extra,
+        ]
+    )
 
 
 def test_cli_session_run_json_reports_both_systems(model_files, capsys):
     (model_files / "idx.txt").write_text("2, 7\n")
-    code = _cli(model_files, "--episodes-from", str(model_files / "idx.txt"), "--loss", "0.1",
-                "--burst", "2", "--rho", "0.9", "--json", "--timeline",
-                str(model_files / "t.png"))
+    code = _cli(
+        model_files,
+        "--episodes-from",
+        str(model_files / "idx.txt"),
+        "--loss",
+        "0.1",
+        "--burst",
+        "2",
+        "--rho",
+        "0.9",
+        "--json",
+        "--timeline",
+        str(model_files / "t.png"),
+    )
     assert code == 0
     report = json.loads(capsys.readouterr().out)
     assert report["indices"] == [2, 7]
@@ -218,9 +315,11 @@ def test_cli_session_run_json_reports_both_systems(model_files, capsys):
     cell, systems = report["cell"], report["systems"]
     # the cell counts operators whose tasks succeed: sustained operators x measured success
     assert cell["successful_operators"]["switching"] == pytest.approx(
-        cell["switching"]["max_operators"] * systems["proposed"]["success_rate"])
+        cell["switching"]["max_operators"] * systems["proposed"]["success_rate"]
+    )
     assert cell["successful_operators"]["conventional"] == pytest.approx(
-        cell["conventional"]["max_operators"] * systems["conventional"]["success_rate"])
+        cell["conventional"]["max_operators"] * systems["conventional"]["success_rate"]
+    )
     assert (model_files / "t.png").is_file()
 
 
@@ -240,8 +339,17 @@ def test_cli_threshold_policy_switches_where_its_rule_says(model_files, capsys):
     (model_files / "idx2.txt").write_text("3")
     try:
         meta_path.write_text(json.dumps({**meta, "threshold": {"tau": 0.0, "min_time": 0.5}}))
-        assert _cli(model_files, "--episodes-from", str(model_files / "idx2.txt"), "--policy",
-                    "threshold", "--json") == 0
+        assert (
+            _cli(
+                model_files,
+                "--episodes-from",
+                str(model_files / "idx2.txt"),
+                "--policy",
+                "threshold",
+                "--json",
+            )
+            == 0
+        )
     finally:
         meta_path.write_text(json.dumps(meta))
     report = json.loads(capsys.readouterr().out)
@@ -251,12 +359,15 @@ def test_cli_threshold_policy_switches_where_its_rule_says(model_files, capsys):
     assert proposed["switches_per_episode"] >= 1 and proposed["comm_load"] < 0.7
 
 
-@pytest.mark.parametrize(("content", "message"), [
-    (b"[1.9, 2.2]", "found 1.9"),
-    (b"[true]", "found True"),
-    (b"\xff\xfe1, 2", "not a UTF-8 text file"),
-    (b"1, two", "found 'two'"),
-])
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        (b"[1.9, 2.2]", "found 1.9"),
+        (b"[true]", "found True"),
+        (b"\xff\xfe1, 2", "not a UTF-8 text file"),
+        (b"1, two", "found 'two'"),
+    ],
+)
 def test_episode_index_files_hold_integers_only(tmp_path, content, message):
     from modeswitch.cli.session import read_indices
     from modeswitch.errors import ModeswitchError
@@ -265,16 +376,27 @@ def test_episode_index_files_hold_integers_only(tmp_path, content, message):
     path.write_bytes(content)
     with pytest.raises(ModeswitchError, match=message):
         read_indices(path)
-    path.write_bytes(b"\xef\xbb\xbf[3, \"4\"]")  # a spreadsheet's byte-order mark, a quoted index
+    path.write_bytes(b'\xef\xbb\xbf[3, "4"]')  # a spreadsheet's byte-order mark, a quoted index
     assert read_indices(path) == [3, 4]
 
 
-def test_a_timeline_episode_outside_the_run_is_refused_before_the_sessions(model_files, capsys,
-                                                                           monkeypatch):
+def test_a_timeline_episode_outside_the_run_is_refused_before_the_sessions(
+    model_files, capsys, monkeypatch
+):
     import modeswitch.runtime.session as session
 
     monkeypatch.setattr(session, "run_sessions", lambda *a, **k: pytest.fail("sessions ran"))
     (model_files / "idx3.txt").write_text("2 7")
-    assert _cli(model_files, "--episodes-from", str(model_files / "idx3.txt"), "--timeline",
-                str(model_files / "late.png"), "--timeline-episode", "2") == 2
+    assert (
+        _cli(
+            model_files,
+            "--episodes-from",
+            str(model_files / "idx3.txt"),
+            "--timeline",
+            str(model_files / "late.png"),
+            "--timeline-episode",
+            "2",
+        )
+        == 2
+    )
     assert "not among the 2 episodes" in capsys.readouterr().err

@@ -27,18 +27,25 @@ from modeswitch.switching.synthetic import (
 )
 
 
-def flat_model(eps_c: float = 0.0, eps_t: float = 0.02, eps_f: float = 0.0,
-               form: str = "paper") -> CompletionModel:
+def flat_model(
+    eps_c: float = 0.0, eps_t: float = 0.02, eps_f: float = 0.0, form: str = "paper"
+) -> CompletionModel:
     """The paper's formulas unless ``form="corrected"`` (tests/test_switching_rules.py)."""
-    return CompletionModel(ErrorCurve("eps_c", np.array([0.0, 100.0]), np.array([eps_c, eps_c])),
-                           ErrorCurve("eps_t", np.array([0.0, 100.0]), np.array([eps_t, eps_t])),
-                           eps_f, form=form)
+    return CompletionModel(
+        ErrorCurve("eps_c", np.array([0.0, 100.0]), np.array([eps_c, eps_c])),
+        ErrorCurve("eps_t", np.array([0.0, 100.0]), np.array([eps_t, eps_t])),
+        eps_f,
+        form=form,
+    )
 
 
 def realistic_model(eps_f: float = 0.05, form: str = "paper") -> CompletionModel:
     return CompletionModel(
         ErrorCurve("eps_c", np.array(REALISTIC_EPS_C_PCT), np.array(REALISTIC_EPS_C)),
-        ErrorCurve("eps_t", np.array(PAPER_EPS_T_PCT), np.array(PAPER_EPS_T)), eps_f, form=form)
+        ErrorCurve("eps_t", np.array(PAPER_EPS_T_PCT), np.array(PAPER_EPS_T)),
+        eps_f,
+        form=form,
+    )
 
 
 def constant_episode(z: int, label: int = 0, k: int = 2) -> np.ndarray:
@@ -94,8 +101,9 @@ def test_switch_gives_one_per_autonomous_slot_plus_bonus(first_auto_slot):
 
 
 def test_no_bonus_when_autonomy_is_too_unreliable():
-    env = ModeSwitchEnv(EpisodeTable.from_trajectories([constant_episode(10)], [0]),
-                        flat_model(eps_t=0.3))
+    env = ModeSwitchEnv(
+        EpisodeTable.from_trajectories([constant_episode(10)], [0]), flat_model(eps_t=0.3)
+    )
     rewards, info = run(env, {2: 1})
     assert info["P_o"] < 0.85 and info["bonus"] == 0.0
     assert rewards.sum() == pytest.approx(7.0)
@@ -137,9 +145,12 @@ def test_a_fallback_restarts_the_judged_switch():
 
 
 def test_sampled_outcome_follows_the_episode_draws():
-    table = EpisodeTable.from_trajectories([constant_episode(10), constant_episode(10, 1)], [0, 0],
-                                           completion_grid=np.array([0.5, 1.0]),
-                                           completion_ok=np.array([[True, True], [True, True]]))
+    table = EpisodeTable.from_trajectories(
+        [constant_episode(10), constant_episode(10, 1)],
+        [0, 0],
+        completion_grid=np.array([0.5, 1.0]),
+        completion_ok=np.array([[True, True], [True, True]]),
+    )
     arrays = EnvArrays(table, flat_model(), EnvConfig(outcome="sampled"))
     # Switch at decision 5 (x = 0.6) in both: right intention in episode 0, wrong in episode 1.
     ep, d, last = np.array([0, 1]), np.array([6.0, 6.0]), np.array([5, 15])
@@ -155,22 +166,35 @@ def test_sampled_outcome_follows_the_episode_draws():
 
 
 def test_measured_completion_grid_is_read_at_the_largest_fraction_below():
-    table = EpisodeTable.from_trajectories([constant_episode(10)], [0],
-                                           completion_grid=np.array([0.5, 0.8]),
-                                           completion_ok=np.array([[False, True]]))
+    table = EpisodeTable.from_trajectories(
+        [constant_episode(10)],
+        [0],
+        completion_grid=np.array([0.5, 0.8]),
+        completion_ok=np.array([[False, True]]),
+    )
     arrays = EnvArrays(table, flat_model(), EnvConfig(outcome="sampled"))
     u = np.array([[0.9, 0.0, 0.0]])
-    ok = [bool(arrays.outcome(np.array([0]), np.array([s + 1.0]), np.array([s]), np.array([s]),
-                              u)[1][0]) for s in (2, 5, 7)]
+    ok = [
+        bool(
+            arrays.outcome(np.array([0]), np.array([s + 1.0]), np.array([s]), np.array([s]), u)[1][
+                0
+            ]
+        )
+        for s in (2, 5, 7)
+    ]
     assert ok == [False, False, True]
 
 
 def test_vector_env_transitions_equal_scalar_envs(synthetic_table):
     n, seed = 5, 11
-    cases = [({"outcome": "analytic"}, realistic_model()),
-             ({"outcome": "sampled", "network_errors": "packet", "detection_margin": 0.1},
-              realistic_model(eps_f=0.2)),
-             ({"decision_interval": 7}, realistic_model())]
+    cases = [
+        ({"outcome": "analytic"}, realistic_model()),
+        (
+            {"outcome": "sampled", "network_errors": "packet", "detection_margin": 0.1},
+            realistic_model(eps_f=0.2),
+        ),
+        ({"decision_interval": 7}, realistic_model()),
+    ]
     for options, model in cases:
         config = EnvConfig(**options)
         vec = ModeSwitchVectorEnv(synthetic_table, model, n, config)
@@ -198,8 +222,9 @@ def test_vector_env_transitions_equal_scalar_envs(synthetic_table):
 
 def test_decision_interval_covers_k_slots_per_step_and_sums_their_rewards():
     config = EnvConfig(psi=0.0, slot_reward=1.0, bonus_scale=0.0, decision_interval=4)
-    env = ModeSwitchEnv(EpisodeTable.from_trajectories([constant_episode(11)], [0]), flat_model(),
-                        config)
+    env = ModeSwitchEnv(
+        EpisodeTable.from_trajectories([constant_episode(11)], [0]), flat_model(), config
+    )
     env.reset(seed=0)
     _, r0, term, _, info = env.step(1)  # slots 1..4 autonomous
     assert (r0, term, info["slots"], info["slot_modes"]) == (4.0, False, 5, [1, 1, 1, 1])

@@ -16,15 +16,21 @@ from modeswitch.switching.evaluate import rollout, trace_episode
 from modeswitch.switching.rules import AUTO, TELE, SwitchRules, judged_switch
 
 
-def flat_model(eps_t: float = 0.0, form: str = "corrected", rho: float = 0.85
-               ) -> CompletionModel:
-    return CompletionModel(ErrorCurve("eps_c", np.array([0.0, 100.0]), np.array([0.0, 0.0])),
-                           ErrorCurve("eps_t", np.array([0.0, 100.0]), np.array([eps_t, eps_t])),
-                           0.0, rho=rho, eps_d=0.0, eps_q=0.0, form=form)
+def flat_model(eps_t: float = 0.0, form: str = "corrected", rho: float = 0.85) -> CompletionModel:
+    return CompletionModel(
+        ErrorCurve("eps_c", np.array([0.0, 100.0]), np.array([0.0, 0.0])),
+        ErrorCurve("eps_t", np.array([0.0, 100.0]), np.array([eps_t, eps_t])),
+        0.0,
+        rho=rho,
+        eps_d=0.0,
+        eps_q=0.0,
+        form=form,
+    )
 
 
-def beliefs_switching_leader(z: int, first: int, second: int, change_at: int,
-                             k: int = 3) -> np.ndarray:
+def beliefs_switching_leader(
+    z: int, first: int, second: int, change_at: int, k: int = 3
+) -> np.ndarray:
     """Confident in ``first`` until slot ``change_at``, then in ``second``."""
     b = np.full((z, k), 0.05 / (k - 1), dtype=np.float32)
     b[:change_at, first] = 0.95
@@ -82,26 +88,34 @@ class Recorder:
 
 @pytest.mark.parametrize(("interval", "observe_fallback"), [(1, False), (3, True)])
 def test_runtime_makes_the_training_environments_decisions(interval, observe_fallback):
-    episodes = [beliefs_switching_leader(40, 0, 1, 18), beliefs_switching_leader(30, 2, 2, 5),
-                beliefs_switching_leader(50, 1, 0, 30)]
+    episodes = [
+        beliefs_switching_leader(40, 0, 1, 18),
+        beliefs_switching_leader(30, 2, 2, 5),
+        beliefs_switching_leader(50, 1, 0, 30),
+    ]
     episodes[1][:4] = 1.0 / 3  # undecided at first
     table = EpisodeTable.from_trajectories(episodes, [1, 2, 0])
-    env_config = EnvConfig(reference_length=40.0, decision_interval=interval,
-                           observe_fallback=observe_fallback)
+    env_config = EnvConfig(
+        reference_length=40.0, decision_interval=interval, observe_fallback=observe_fallback
+    )
     runtime = RuntimeConfig.from_agent_meta({"env": env_config.to_dict()})
     fallbacks = 0
     for i in range(table.n_episodes):
         seen_by_env, seen_by_runtime = [], []
         trace = trace_episode(Recorder(seen_by_env), table, flat_model(), env_config, i)
-        side = OperatorSide(ReplayedBeliefs(table.episode_beliefs(i)), Recorder(seen_by_runtime),
-                            1, 2, 3, runtime)
-        modes = [int(side.step(np.zeros((1, 2), dtype=np.float32)).mode[0])
-                 for _ in range(table.lengths[i])]
+        side = OperatorSide(
+            ReplayedBeliefs(table.episode_beliefs(i)), Recorder(seen_by_runtime), 1, 2, 3, runtime
+        )
+        modes = [
+            int(side.step(np.zeros((1, 2), dtype=np.float32)).mode[0])
+            for _ in range(table.lengths[i])
+        ]
         assert modes == trace["mode"].tolist(), f"episode {i}"
         # the same observation rows, F(t) included; the runtime, which cannot know Z, also asks
         # at the last slot, where a switch changes nothing
-        assert np.array_equal(np.concatenate(seen_by_runtime)[: len(seen_by_env)],
-                              np.concatenate(seen_by_env)), f"episode {i}"
+        assert np.array_equal(
+            np.concatenate(seen_by_runtime)[: len(seen_by_env)], np.concatenate(seen_by_env)
+        ), f"episode {i}"
         caught = sum(e.kind == "detection_fallback" for e in side.events)
         assert caught == int(trace["fallback"].sum()), f"episode {i}"
         fallbacks += caught
@@ -131,17 +145,22 @@ def test_corrected_outcome_by_hand():
 
 def test_corrected_outcome_counts_packets_once_and_needs_no_switch_count():
     table = EpisodeTable.from_trajectories([beliefs_switching_leader(200, 0, 0, 100)], [1])
-    model = CompletionModel(ErrorCurve("eps_c", np.array([0.0, 100.0]), np.array([0.0, 0.0])),
-                            ErrorCurve("eps_t", np.array([0.0, 100.0]), np.array([0.0, 0.0])),
-                            0.0, rho=1.0, eps_d=0.01, eps_q=0.0)
+    model = CompletionModel(
+        ErrorCurve("eps_c", np.array([0.0, 100.0]), np.array([0.0, 0.0])),
+        ErrorCurve("eps_t", np.array([0.0, 100.0]), np.array([0.0, 0.0])),
+        0.0,
+        rho=1.0,
+        eps_d=0.01,
+        eps_q=0.0,
+    )
     arrays = EnvArrays(table, model, EnvConfig(network_errors="packet"))
     anchor = np.array([99])  # 100 teleoperated slots, then autonomy on intention 0
-    _, _, task = arrays.outcome(np.array([0]), np.array([100.0]), anchor, anchor,
-                                np.zeros((1, 3)), np.array([0]))
-    assert task[0] == pytest.approx(0.99 ** 100)  # every teleoperated packet must arrive
+    _, _, task = arrays.outcome(
+        np.array([0]), np.array([100.0]), anchor, anchor, np.zeros((1, 3)), np.array([0])
+    )
+    assert task[0] == pytest.approx(0.99**100)  # every teleoperated packet must arrive
     # the episode is a "1": without a count, the judged switch's wrong intention fails it
-    _, _, task = arrays.outcome(np.array([0]), np.array([100.0]), anchor, anchor,
-                                np.zeros((1, 3)))
+    _, _, task = arrays.outcome(np.array([0]), np.array([100.0]), anchor, anchor, np.zeros((1, 3)))
     assert task[0] == 0.0
 
 
@@ -149,10 +168,12 @@ def test_oracle_does_not_depend_on_the_observation_layout():
     from modeswitch.switching.baselines import oracle_results
 
     table = EpisodeTable.from_trajectories(
-        [beliefs_switching_leader(30, 0, 1, 12), beliefs_switching_leader(30, 1, 1, 5)], [1, 1])
-    runs = [oracle_results(table, flat_model(), EnvConfig(reward="constrained",
-                                                          observe_fallback=flag))
-            for flag in (False, True)]
+        [beliefs_switching_leader(30, 0, 1, 12), beliefs_switching_leader(30, 1, 1, 5)], [1, 1]
+    )
+    runs = [
+        oracle_results(table, flat_model(), EnvConfig(reward="constrained", observe_fallback=flag))
+        for flag in (False, True)
+    ]
     for key in ("load_reduction", "switches", "task_success"):
         assert runs[0][key].tolist() == runs[1][key].tolist()
     # constrained: the oracle only keeps switches whose task succeeds (never the wrong one)
@@ -170,8 +191,8 @@ def ambiguous_table(n: int = 80, z: int = 40, seed: int = 0) -> EpisodeTable:
         b = np.zeros((z, 2), dtype=np.float32)
         b[: z // 2, guess] = 0.9
         b[: z // 2, 1 - guess] = 0.1
-        b[z // 2:, label] = 0.99
-        b[z // 2:, 1 - label] = 0.01
+        b[z // 2 :, label] = 0.99
+        b[z // 2 :, 1 - label] = 0.01
         beliefs.append(b)
         labels.append(label)
     return EpisodeTable.from_trajectories(beliefs, labels)
@@ -180,17 +201,36 @@ def ambiguous_table(n: int = 80, z: int = 40, seed: int = 0) -> EpisodeTable:
 def test_constrained_learner_keeps_psi_where_the_paper_reward_does_not():
     table = ambiguous_table()
     model = flat_model(eps_t=0.02)
-    small = dict(total_steps=24_000, num_envs=16, learning_starts=1_000, buffer_size=20_000,
-                 batch_size=64, target_update_interval=100, log_interval=6_000,
-                 lagrange_interval=2_000, seed=0)
+    small = dict(
+        total_steps=24_000,
+        num_envs=16,
+        learning_starts=1_000,
+        buffer_size=20_000,
+        batch_size=64,
+        target_update_interval=100,
+        log_interval=6_000,
+        lagrange_interval=2_000,
+        seed=0,
+    )
     paper_env = EnvConfig(reference_length=40.0, slot_reward=10.0 / 40)
     paper, _ = train(DQNConfig(**small, n_step=8), table, model, paper_env, progress=False)
     paper_result = rollout(paper, table, model, paper_env)
-    constrained_env = EnvConfig(reward="constrained", reference_length=40.0, slot_reward=1 / 40,
-                                decision_interval=4, observe_fallback=True)
-    agent, _ = train(DQNConfig(**small, n_step=16, updates_per_step=4, end_epsilon=0.1,
-                               explore_switch_probability=0.1), table, model, constrained_env,
-                     progress=False)
+    constrained_env = EnvConfig(
+        reward="constrained",
+        reference_length=40.0,
+        slot_reward=1 / 40,
+        decision_interval=4,
+        observe_fallback=True,
+    )
+    agent, _ = train(
+        DQNConfig(
+            **small, n_step=16, updates_per_step=4, end_epsilon=0.1, explore_switch_probability=0.1
+        ),
+        table,
+        model,
+        constrained_env,
+        progress=False,
+    )
     result = rollout(agent, table, model, constrained_env)
     # The paper's reward pays for P_o > psi, which the analytic model grants a coin-flip switch.
     assert np.mean(paper_result["task_success"]) < 0.85
@@ -201,7 +241,8 @@ def test_constrained_learner_keeps_psi_where_the_paper_reward_does_not():
 
 
 def test_multiplier_search_finds_the_first_feasible_lambda_when_success_is_not_monotone(
-        monkeypatch):
+    monkeypatch,
+):
     import modeswitch.switching.dqn as dqn
 
     def success(q, lagrange, *args):  # at huge lambda the policy follows Q_task's noise

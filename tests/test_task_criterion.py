@@ -39,8 +39,9 @@ def judge() -> LetterJudge:
 
 @pytest.fixture(scope="module")
 def held_out() -> tuple[list[Ink], list[str]]:
-    pairs = [(letter, reference_ink(letter, 5000 + seed)) for letter in LETTERS
-             for seed in range(6)]
+    pairs = [
+        (letter, reference_ink(letter, 5000 + seed)) for letter in LETTERS for seed in range(6)
+    ]
     return [ink for _, ink in pairs], [letter for letter, _ in pairs]
 
 
@@ -71,10 +72,11 @@ def test_a_letter_with_a_slip_fails(judge, held_out):
 
 
 def test_a_letter_finished_as_another_class_fails(judge, held_out):
-    inks, labels, handovers = swapped_letters(*held_out, [0.3, 0.5],
-                                              np.random.default_rng(3))
-    rejected = [not judge.judge(i, lab, h).success
-                for i, lab, h in zip(inks, labels, handovers, strict=True)]
+    inks, labels, handovers = swapped_letters(*held_out, [0.3, 0.5], np.random.default_rng(3))
+    rejected = [
+        not judge.judge(i, lab, h).success
+        for i, lab, h in zip(inks, labels, handovers, strict=True)
+    ]
     assert np.mean(rejected) == 1.0
 
 

@@ -24,15 +24,17 @@ from modeswitch.trajectory.task_space import TaskSpaceCompletion, TaskSpaceConfi
 
 @pytest.fixture(scope="module")
 def letters():
-    return build_dataset(BuildSpec(task_set="letters", samples=8, seed=21), workers=2,
-                         progress=False)
+    return build_dataset(
+        BuildSpec(task_set="letters", samples=8, seed=21), workers=2, progress=False
+    )
 
 
 @pytest.fixture(scope="module")
 def others():
     """Other letters, for judges that have not seen the letters they judge."""
-    return build_dataset(BuildSpec(task_set="letters", samples=8, seed=22), workers=2,
-                         progress=False)
+    return build_dataset(
+        BuildSpec(task_set="letters", samples=8, seed=22), workers=2, progress=False
+    )
 
 
 @pytest.fixture(scope="module")
@@ -42,15 +44,24 @@ def model(letters):
 
 
 def judges(letters):
-    return {"task": task_judge(fit_letter_judge(letters)),
-            "strict": strict_judge(nearest_template_classifier(letters))}
+    return {
+        "task": task_judge(fit_letter_judge(letters)),
+        "strict": strict_judge(nearest_template_classifier(letters)),
+    }
 
 
 def test_own_remainder_passes_both_criteria_on_the_panda(letters, others, model):
     with PandaWriter() as writer:
-        rows = closed_loop_outcomes(model, letters, panda_executor(writer, letters.channels),
-                                    judges(others), indices=[0, 1, 2, 3],
-                                    observation_pct=(50,), oracle_horizon=True, progress=False)
+        rows = closed_loop_outcomes(
+            model,
+            letters,
+            panda_executor(writer, letters.channels),
+            judges(others),
+            indices=[0, 1, 2, 3],
+            observation_pct=(50,),
+            oracle_horizon=True,
+            progress=False,
+        )
     for row in rows:
         assert row["task"]["success"], row
         assert row["strict"]["success"], row
@@ -86,8 +97,9 @@ def test_save_and_load_give_the_same_completion(letters, model, tmp_path):
     assert isinstance(loaded, TaskSpaceCompletion) and loaded.config == model.config
     episode = letters[5]
     prefix = episode.k[:, : episode.length // 3]
-    np.testing.assert_allclose(loaded.predict(prefix, episode.label),
-                               model.predict(prefix, episode.label))
+    np.testing.assert_allclose(
+        loaded.predict(prefix, episode.label), model.predict(prefix, episode.label)
+    )
     weights = folder / "weights.safetensors"
     data = bytearray(weights.read_bytes())
     data[-20] ^= 0xFF
@@ -109,8 +121,15 @@ def test_a_completion_that_fails_is_a_failed_task_not_a_crash(letters):
     def executor(*args):
         executed.append(args)
 
-    rows = closed_loop_outcomes(_NaNPredictor(), letters, executor, judges(letters),
-                                indices=[0], observation_pct=(30,), progress=False)
+    rows = closed_loop_outcomes(
+        _NaNPredictor(),
+        letters,
+        executor,
+        judges(letters),
+        indices=[0],
+        observation_pct=(30,),
+        progress=False,
+    )
     assert executed == []  # a NaN plan is never executed
     assert not rows[0]["task"]["success"] and not rows[0]["strict"]["success"]
     assert "NaN or infinite" in rows[0]["task"]["reasons"][0]
@@ -121,13 +140,23 @@ def test_a_bug_in_a_completion_still_raises(letters, model):
         raise KeyError("q8")
 
     with pytest.raises(KeyError):
-        closed_loop_outcomes(model, letters, broken, judges(letters), indices=[0],
-                             observation_pct=(50,), progress=False)
+        closed_loop_outcomes(
+            model,
+            letters,
+            broken,
+            judges(letters),
+            indices=[0],
+            observation_pct=(50,),
+            progress=False,
+        )
 
 
 def test_bad_inputs_get_clear_errors(letters, model):
-    no_joints = Dataset([Episode(e.label, e.k[7:], e.t, e.slot_period_s)
-                         for e in letters.episodes[:2]], letters.channels[7:], letters.classes)
+    no_joints = Dataset(
+        [Episode(e.label, e.k[7:], e.t, e.slot_period_s) for e in letters.episodes[:2]],
+        letters.channels[7:],
+        letters.classes,
+    )
     with pytest.raises(ModeswitchError, match="lacks"):
         TaskSpaceCompletion().fit(no_joints, progress=False)
     with pytest.raises(ModeswitchError, match="unknown label"):
@@ -138,8 +167,11 @@ def test_bad_inputs_get_clear_errors(letters, model):
         TaskSpaceCompletion().predict(letters[0].k[:, :50], "a")
     with pytest.raises(ModeswitchError, match="neighbours"):
         TaskSpaceConfig(neighbours=0)
-    no_pen = Dataset([Episode(e.label, e.k, e.t, e.slot_period_s) for e in letters.episodes[:2]],
-                     letters.channels, letters.classes)
+    no_pen = Dataset(
+        [Episode(e.label, e.k, e.t, e.slot_period_s) for e in letters.episodes[:2]],
+        letters.channels,
+        letters.classes,
+    )
     with pytest.raises(ModeswitchError, match="pen paths"):
         closed_loop_outcomes(model, no_pen, None, {}, progress=False)
 
@@ -152,15 +184,48 @@ def test_command_line_trains_and_judges_the_task_space_completion(letters, tmp_p
     data = tmp_path / "letters.npz"
     letters.save(data)
     model = tmp_path / "ts"
-    assert main(["trajectory", "train", "--data", str(data), "--model", "task_space",
-                 "--out", str(model), "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "trajectory",
+                "train",
+                "--data",
+                str(data),
+                "--model",
+                "task_space",
+                "--out",
+                str(model),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     assert "a bank of 8 letters" in capsys.readouterr().out
     curve_path = tmp_path / "eps_t.json"
     small = tmp_path / "two.npz"
     letters.subset([0, 1]).save(small)
-    assert main(["trajectory", "eval", "--data", str(small), "--model", str(model),
-                 "--train-data", str(data), "--executed-curve-out", str(curve_path),
-                 "--criterion", "task", "--quiet", "--threads", "1"]) == 0
+    assert (
+        main(
+            [
+                "trajectory",
+                "eval",
+                "--data",
+                str(small),
+                "--model",
+                str(model),
+                "--train-data",
+                str(data),
+                "--executed-curve-out",
+                str(curve_path),
+                "--criterion",
+                "task",
+                "--quiet",
+                "--threads",
+                "1",
+            ]
+        )
+        == 0
+    )
     curve = json.loads(curve_path.read_text())
     assert curve["mapping"] == "executed" and "criterion task" in curve["source"]
     assert len(curve["error_mean"]) == 10 and curve["error_mean"][-1] == 0.0

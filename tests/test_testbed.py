@@ -65,8 +65,9 @@ def test_recorded_channels_are_consistent(letter, writer):
     _, rec = letter
     k = rec.channels()
     assert k.shape == (27, len(rec.t)) and np.all(np.isfinite(k))
-    np.testing.assert_allclose(np.diff(rec.v, axis=0) / writer.config.slot_period_s, rec.a[1:],
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        np.diff(rec.v, axis=0) / writer.config.slot_period_s, rec.a[1:], atol=1e-9
+    )
 
 
 def test_forward_kinematics_matches_the_simulated_tip(letter):
@@ -84,8 +85,8 @@ def test_forward_kinematics_matches_the_simulated_tip(letter):
 def test_executing_the_recorded_joints_redraws_the_letter(letter, writer):
     reference, rec = letter
     start = int(np.argmax(reference.pen_down)) + 20
-    replay = writer.execute(rec.q[start], rec.v[start], rec.q[start + 1:])
-    error = np.linalg.norm((replay.tip - rec.tip[start + 1:])[:, :2], axis=1)
+    replay = writer.execute(rec.q[start], rec.v[start], rec.q[start + 1 :])
+    error = np.linalg.norm((replay.tip - rec.tip[start + 1 :])[:, :2], axis=1)
     assert np.percentile(error, 95) < 2e-3
 
 
@@ -96,8 +97,9 @@ def test_build_is_deterministic_and_worker_independent():
     for a, b in zip(serial, parallel, strict=True):
         np.testing.assert_array_equal(a.k, b.k)
         np.testing.assert_array_equal(a.ee, b.ee)
-    other = build_dataset(BuildSpec(task_set="letters", samples=3, seed=12), workers=1,
-                          progress=False)
+    other = build_dataset(
+        BuildSpec(task_set="letters", samples=3, seed=12), workers=1, progress=False
+    )
     assert not np.array_equal(serial[0].ee[:, :50], other[0].ee[:, :50])
 
 

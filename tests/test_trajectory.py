@@ -31,16 +31,18 @@ def data():
 
 @pytest.fixture(scope="module")
 def fitted(data):
-    return TrajectoryPredictor(arch="lstm", **FAST).fit(data.subset(range(0, len(data), 2)),
-                                                         progress=False)
+    return TrajectoryPredictor(arch="lstm", **FAST).fit(
+        data.subset(range(0, len(data), 2)), progress=False
+    )
 
 
 def _test_rrmse(predictor, data, fraction):
     held_out = np.arange(1, len(data), 2)
     cases = prefix_cases(data, held_out, fraction, predictor.channels_)
     predicted = predictor.predict_many(cases.prefixes, cases.labels, cases.horizons)
-    return np.mean([rrmse(p, t, s) for p, t, s in
-                    zip(predicted, cases.remainders, cases.scales, strict=True)])
+    return np.mean(
+        [rrmse(p, t, s) for p, t, s in zip(predicted, cases.remainders, cases.scales, strict=True)]
+    )
 
 
 def test_prediction_shapes_and_derived_rates(fitted, data):
@@ -126,19 +128,23 @@ def test_kfold_splits_partition_the_episodes_by_class():
 
 def test_cross_validation_reports_the_table_and_the_curve(data):
     fits = []
-    results = cross_validate(data, {"constant_velocity": ConstantVelocity,
-                                    "class_template": ClassMeanTemplate},
-                             folds=3, seed=0, progress=False,
-                             on_fit=lambda name, test, p: fits.append((name, test.tolist(), p)))
+    results = cross_validate(
+        data,
+        {"constant_velocity": ConstantVelocity, "class_template": ClassMeanTemplate},
+        folds=3,
+        seed=0,
+        progress=False,
+        on_fit=lambda name, test, p: fits.append((name, test.tolist(), p)),
+    )
     assert [(n, t) for n, t, _ in fits][::2] == [
-        ("constant_velocity", t.tolist()) for _, t in kfold_splits(data.labels, 3, 0)]
+        ("constant_velocity", t.tolist()) for _, t in kfold_splits(data.labels, 3, 0)
+    ]
     assert all(isinstance(p, ClassMeanTemplate) for n, _, p in fits if n == "class_template")
     m = results["methods"]["class_template"]
     assert len(m["test_rrmse_pct"]) == 5 and len(m["train_rrmse_pct_std"]) == 5
     assert m["test_rrmse_pct"][-1] < m["test_rrmse_pct"][0]
     curve = rrmse_curve(results, "class_template")
-    assert set(curve) == {"name", "mapping", "observation_pct", "error_mean", "error_std",
-                          "source"}
+    assert set(curve) == {"name", "mapping", "observation_pct", "error_mean", "error_std", "source"}
     assert curve["mapping"] == "rrmse" and curve["observation_pct"][-1] == 100
     assert curve["error_mean"][-1] == 0.0
     assert curve["error_mean"][4] == pytest.approx(m["test_rrmse_pct"][0] / 100, abs=1e-5)

@@ -21,13 +21,45 @@ def data_path(tmp_path_factory):
 
 def test_train_eval_plot(data_path, tmp_path, capsys):
     model = tmp_path / "cnn"
-    assert main(["trajectory", "train", "--data", str(data_path), "--model", "cnn",
-                 "--out", str(model), *QUICK]) == 0
+    assert (
+        main(
+            [
+                "trajectory",
+                "train",
+                "--data",
+                str(data_path),
+                "--model",
+                "cnn",
+                "--out",
+                str(model),
+                *QUICK,
+            ]
+        )
+        == 0
+    )
     assert (model / "model.json").is_file()
     capsys.readouterr()
     curve = tmp_path / "eps_t.json"
-    assert main(["trajectory", "eval", "--data", str(data_path), "--model", "cnn", "--folds", "2",
-                 "--baselines", "--json", "--curve-out", str(curve), *QUICK]) == 0
+    assert (
+        main(
+            [
+                "trajectory",
+                "eval",
+                "--data",
+                str(data_path),
+                "--model",
+                "cnn",
+                "--folds",
+                "2",
+                "--baselines",
+                "--json",
+                "--curve-out",
+                str(curve),
+                *QUICK,
+            ]
+        )
+        == 0
+    )
     results = json.loads(capsys.readouterr().out)
     assert set(results["methods"]) == {"cnn", "constant_velocity", "class_template", "promp"}
     assert len(results["methods"]["cnn"]["test_rrmse_pct"]) == 5
@@ -37,15 +69,43 @@ def test_train_eval_plot(data_path, tmp_path, capsys):
     assert main(["trajectory", "eval", "--data", str(data_path), "--model", str(model)]) == 0
     assert "testing RRMSE" in capsys.readouterr().out
     png = tmp_path / "pred.png"
-    assert main(["trajectory", "plot", "--data", str(data_path), "--model", str(model),
-                 "--out", str(png), "--episodes", "2"]) == 0
+    assert (
+        main(
+            [
+                "trajectory",
+                "plot",
+                "--data",
+                str(data_path),
+                "--model",
+                str(model),
+                "--out",
+                str(png),
+                "--episodes",
+                "2",
+            ]
+        )
+        == 0
+    )
     assert png.read_bytes()[:4] == b"\x89PNG"
 
 
 def test_bad_model_folder_is_a_clear_error(data_path, tmp_path, capsys):
     (tmp_path / "broken").mkdir()
     (tmp_path / "broken" / "model.json").write_text("{oops")
-    assert main(["trajectory", "plot", "--data", str(data_path), "--model",
-                 str(tmp_path / "broken"), "--out", str(tmp_path / "x.png")]) == 2
+    assert (
+        main(
+            [
+                "trajectory",
+                "plot",
+                "--data",
+                str(data_path),
+                "--model",
+                str(tmp_path / "broken"),
+                "--out",
+                str(tmp_path / "x.png"),
+            ]
+        )
+        == 2
+    )
     assert "not valid JSON" in capsys.readouterr().err
     assert not (tmp_path / "x.png").exists()

@@ -26,8 +26,10 @@ def data():
 
 def nearest_mean_classifier(data):
     """Labels a whole pen path by the nearest class-mean path (resampled to 50 points)."""
-    means = {c: np.mean([resample_to_phase(e.ee[:2], 50) for e in data if e.label == c], axis=0)
-             for c in data.classes}
+    means = {
+        c: np.mean([resample_to_phase(e.ee[:2], 50) for e in data if e.label == c], axis=0)
+        for c in data.classes
+    }
 
     def classify(path):
         shape = resample_to_phase(path[:2], 50)
@@ -61,8 +63,14 @@ def test_perfect_execution_succeeds(data):
     episode = data.episodes[0]
     switch = 50
     execution = fk_executor(episode, switch, episode.k[:3, switch:], ("q1", "q2", "q3"))
-    check = check_completion(episode.ee[:, :switch], execution, episode.ee, episode.label,
-                             episode.pen_down, nearest_mean_classifier(data))
+    check = check_completion(
+        episode.ee[:, :switch],
+        execution,
+        episode.ee,
+        episode.label,
+        episode.pen_down,
+        nearest_mean_classifier(data),
+    )
     assert check.success, check.reasons
     assert check.max_deviation_m < 1e-9 and check.recognised == episode.label
 
@@ -71,10 +79,16 @@ def test_wrong_letter_execution_fails(data):
     episode = data.episodes[0]
     other = next(e for e in data if e.label != episode.label)
     switch = 50
-    wrong_q = resample_to_phase(other.k[:3, int(0.5 * other.length):], episode.length - switch)
+    wrong_q = resample_to_phase(other.k[:3, int(0.5 * other.length) :], episode.length - switch)
     execution = fk_executor(episode, switch, wrong_q, ("q1", "q2", "q3"))
-    check = check_completion(episode.ee[:, :switch], execution, episode.ee, episode.label,
-                             episode.pen_down, nearest_mean_classifier(data))
+    check = check_completion(
+        episode.ee[:, :switch],
+        execution,
+        episode.ee,
+        episode.label,
+        episode.pen_down,
+        nearest_mean_classifier(data),
+    )
     assert not check.success
     assert any("deviates" in r for r in check.reasons)
 
@@ -84,11 +98,18 @@ def test_lifted_pen_and_misrecognition_fail_on_their_own(data):
     switch = 50
     perfect = planar_fk(episode.k[:3, switch:])
     lifted = Execution(ee=perfect, pen_contact=np.zeros(perfect.shape[1], bool))
-    check = check_completion(episode.ee[:, :switch], lifted, episode.ee, episode.label,
-                             episode.pen_down)
+    check = check_completion(
+        episode.ee[:, :switch], lifted, episode.ee, episode.label, episode.pen_down
+    )
     assert not check.success and any("contact" in r for r in check.reasons)
-    check = check_completion(episode.ee[:, :switch], Execution(perfect), episode.ee,
-                             episode.label, episode.pen_down, classifier=lambda path: "zz")
+    check = check_completion(
+        episode.ee[:, :switch],
+        Execution(perfect),
+        episode.ee,
+        episode.label,
+        episode.pen_down,
+        classifier=lambda path: "zz",
+    )
     assert not check.success and any("recognised" in r for r in check.reasons)
 
 
@@ -98,10 +119,20 @@ def test_tolerance_is_relative_to_the_letter_size(data):
     perfect = planar_fk(episode.k[:3, switch:])
     size = np.max(np.ptp(episode.ee[:2], axis=1))
     shifted = perfect + np.array([[0.05 * size], [0.0], [0.0]])
-    loose = check_completion(episode.ee[:, :switch], Execution(shifted), episode.ee,
-                             episode.label, tolerance=CompletionTolerance(relative_deviation=0.1))
-    tight = check_completion(episode.ee[:, :switch], Execution(shifted), episode.ee,
-                             episode.label, tolerance=CompletionTolerance(relative_deviation=0.02))
+    loose = check_completion(
+        episode.ee[:, :switch],
+        Execution(shifted),
+        episode.ee,
+        episode.label,
+        tolerance=CompletionTolerance(relative_deviation=0.1),
+    )
+    tight = check_completion(
+        episode.ee[:, :switch],
+        Execution(shifted),
+        episode.ee,
+        episode.label,
+        tolerance=CompletionTolerance(relative_deviation=0.02),
+    )
     assert loose.success and not tight.success
     assert loose.letter_size_m == pytest.approx(size)
     with pytest.raises(ModeswitchError):
@@ -110,15 +141,28 @@ def test_tolerance_is_relative_to_the_letter_size(data):
 
 def test_executed_failure_curve(data):
     classifier = nearest_mean_classifier(data)
-    perfect = executed_failure_curve(TruthPredictor(data), data, fk_executor,
-                                     classifier=classifier, observation_pct=(30, 60, 90),
-                                     oracle_horizon=True, progress=False)
+    perfect = executed_failure_curve(
+        TruthPredictor(data),
+        data,
+        fk_executor,
+        classifier=classifier,
+        observation_pct=(30, 60, 90),
+        oracle_horizon=True,
+        progress=False,
+    )
     assert perfect["mapping"] == "executed" and perfect["observation_pct"] == [30, 60, 90, 100]
     assert perfect["error_mean"] == [0.0, 0.0, 0.0, 0.0]
     details = []
-    cv = executed_failure_curve(ConstantVelocity().fit(data), data, fk_executor,
-                                classifier=classifier, observation_pct=(30, 90),
-                                oracle_horizon=True, progress=False, details=details)
+    cv = executed_failure_curve(
+        ConstantVelocity().fit(data),
+        data,
+        fk_executor,
+        classifier=classifier,
+        observation_pct=(30, 90),
+        oracle_horizon=True,
+        progress=False,
+        details=details,
+    )
     assert cv["error_mean"][0] > 0.5
     assert cv["error_mean"][0] >= cv["error_mean"][1]
     assert len(details) == 2 * len(data)

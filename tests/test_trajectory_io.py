@@ -34,8 +34,9 @@ def test_round_trip_predicts_identically(model_dir):
     path, predictor, data = model_dir
     loaded = load_predictor(path)
     prefix = data.episodes[3].k[:, :50]
-    np.testing.assert_array_equal(loaded.predict(prefix, "a", 20),
-                                  predictor.predict(prefix, "a", 20))
+    np.testing.assert_array_equal(
+        loaded.predict(prefix, "a", 20), predictor.predict(prefix, "a", 20)
+    )
     np.testing.assert_array_equal(loaded.predict(prefix, "b"), predictor.predict(prefix, "b"))
     assert loaded.channels_ == predictor.channels_ and loaded.classes_ == predictor.classes_
 
@@ -57,8 +58,22 @@ def test_a_folder_of_someone_elses_files_is_never_replaced(model_dir, tmp_path):
     with pytest.raises(ModelFileError, match="refusing to replace"):
         save_predictor(predictor, target)
     data.save(tmp_path / "data.npz")
-    assert main(["trajectory", "train", "--data", str(tmp_path / "data.npz"), "--model", "cnn",
-                 "--out", str(target), "--quiet"]) == 2
+    assert (
+        main(
+            [
+                "trajectory",
+                "train",
+                "--data",
+                str(tmp_path / "data.npz"),
+                "--model",
+                "cnn",
+                "--out",
+                str(target),
+                "--quiet",
+            ]
+        )
+        == 2
+    )
     assert (target / "thesis.tex").read_text() == "years of work"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["data.npz", "mine"]  # no leftovers
     empty = tmp_path / "empty"
@@ -105,12 +120,15 @@ def test_channel_mismatch_is_rejected(model_dir, tmp_path):
         load_predictor(target)
 
 
-@pytest.mark.parametrize("content, match", [
-    ("{not json", "not valid JSON"),
-    ('{"format": "something-else", "format_version": 1}', "format"),
-    ('{"format": "modeswitch-trajectory-predictor", "format_version": 99}', "format_version"),
-    ('{"format": "modeswitch-trajectory-predictor", "format_version": 1}', "missing field"),
-])
+@pytest.mark.parametrize(
+    "content, match",
+    [
+        ("{not json", "not valid JSON"),
+        ('{"format": "something-else", "format_version": 1}', "format"),
+        ('{"format": "modeswitch-trajectory-predictor", "format_version": 99}', "format_version"),
+        ('{"format": "modeswitch-trajectory-predictor", "format_version": 1}', "missing field"),
+    ],
+)
 def test_bad_manifests_are_rejected(model_dir, tmp_path, content, match):
     target = _copy(model_dir[0], tmp_path)
     (target / MANIFEST).write_text(content)

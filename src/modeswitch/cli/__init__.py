@@ -10,7 +10,14 @@ from modeswitch import __version__
 from modeswitch.errors import ModeswitchError
 
 # Each module exposes ``register(subparsers)``; its parsers set ``func`` to a handler(args) -> int.
-_GROUPS = ("dataset", "reproduce", "intent", "trajectory", "agent", "session",)
+_GROUPS = (
+    "dataset",
+    "reproduce",
+    "intent",
+    "trajectory",
+    "agent",
+    "session",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -39,14 +39,25 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_eval)
     p = sub.add_parser("plot", help="training curve and one task example (PNG)")
     p.add_argument("--agent", required=True, type=Path)
-    p.add_argument("--out", type=arguments.output_dir, help="folder for the PNGs (default: the agent folder)")
-    p.add_argument("--episode", type=arguments.nonnegative_int, default=0, help="index into the held-out episodes")
+    p.add_argument(
+        "--out", type=arguments.output_dir, help="folder for the PNGs (default: the agent folder)"
+    )
+    p.add_argument(
+        "--episode",
+        type=arguments.nonnegative_int,
+        default=0,
+        help="index into the held-out episodes",
+    )
     p.set_defaults(func=cmd_plot)
     p = sub.add_parser("synth-beliefs", help="a synthetic belief table and error curves")
-    p.add_argument("--out", required=True, type=arguments.output_file, help="belief table NPZ to write")
+    p.add_argument(
+        "--out", required=True, type=arguments.output_file, help="belief table NPZ to write"
+    )
     p.add_argument("--episodes", type=arguments.positive_int, default=600)
     p.add_argument("--seed", type=arguments.seed, default=0)
-    p.add_argument("--curves", type=arguments.output_dir, help="folder for realistic eps_c.json and eps_t.json")
+    p.add_argument(
+        "--curves", type=arguments.output_dir, help="folder for realistic eps_c.json and eps_t.json"
+    )
     p.set_defaults(func=cmd_synth)
 
 
@@ -54,29 +65,54 @@ def _register_train(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train the DQN (resumes from --out's last checkpoint)")
     src = p.add_argument_group("inputs: a belief table and error curves, or the upstream models")
     src.add_argument("--beliefs", type=Path, help="belief table NPZ (EpisodeTable.save)")
-    src.add_argument("--eps-c", type=Path, help="eps_c curve JSON (default: measured from the "
-                     "training split's beliefs)")
+    src.add_argument(
+        "--eps-c",
+        type=Path,
+        help="eps_c curve JSON (default: measured from the training split's beliefs)",
+    )
     src.add_argument("--eps-t", type=Path, help="eps_t curve JSON")
     src.add_argument("--data", type=Path, help="data set NPZ (with --intent)")
     src.add_argument("--intent", type=Path, help="intention recogniser model")
     p.add_argument("--out", required=True, type=arguments.output_dir, help="agent folder to write")
-    p.add_argument("--eps-f", type=float, help="error-detection failure probability (default: "
-                   "measured on the training split)")
+    p.add_argument(
+        "--eps-f",
+        type=float,
+        help="error-detection failure probability (default: measured on the training split)",
+    )
     p.add_argument("--rho", type=float, default=0.85)
     p.add_argument("--eps-d", type=float, default=1e-5)
     p.add_argument("--eps-q", type=float, default=1e-5)
     p.add_argument("--psi", type=float, default=0.85)
-    p.add_argument("--reward", choices=REWARDS, default="constrained",
-                   help="constrained: mean task success >= psi (Lagrangian); paper: the paper's")
-    p.add_argument("--form", choices=FORMS, default="corrected",
-                   help="completion model: corrected (a wrong intention fails) or the paper's")
-    p.add_argument("--outcome", choices=("analytic", "sampled"), default="analytic",
-                   help="what earns the paper reward's bonus")
-    p.add_argument("--slot-reward", type=float,
-                   help="reward per autonomous slot (default: the recipe's, switching/recipe.py)")
+    p.add_argument(
+        "--reward",
+        choices=REWARDS,
+        default="constrained",
+        help="constrained: mean task success >= psi (Lagrangian); paper: the paper's",
+    )
+    p.add_argument(
+        "--form",
+        choices=FORMS,
+        default="corrected",
+        help="completion model: corrected (a wrong intention fails) or the paper's",
+    )
+    p.add_argument(
+        "--outcome",
+        choices=("analytic", "sampled"),
+        default="analytic",
+        help="what earns the paper reward's bonus",
+    )
+    p.add_argument(
+        "--slot-reward",
+        type=float,
+        help="reward per autonomous slot (default: the recipe's, switching/recipe.py)",
+    )
     p.add_argument("--detection-margin", type=float, default=0.0)
     p.add_argument("--steps", type=arguments.training_steps, default=DQNConfig.total_steps)
-    p.add_argument("--num-envs", type=arguments.positive_int, help="parallel environments (default: the recipe's)")
+    p.add_argument(
+        "--num-envs",
+        type=arguments.positive_int,
+        help="parallel environments (default: the recipe's)",
+    )
     p.add_argument("--seed", type=arguments.seed, default=0)
     p.add_argument("--test-fraction", type=arguments.open_fraction, default=0.2)
     p.add_argument("--no-resume", action="store_true")
@@ -94,8 +130,10 @@ def _load_inputs(args: argparse.Namespace) -> tuple[EpisodeTable, dict[str, Any]
     try:
         from modeswitch.intent import IntentRecognizer  # type: ignore[attr-defined]
     except ImportError:
-        raise ModeswitchError("the intention recogniser (modeswitch.intent) is not available; "
-                              "pass --beliefs NPZ instead") from None
+        raise ModeswitchError(
+            "the intention recogniser (modeswitch.intent) is not available; "
+            "pass --beliefs NPZ instead"
+        ) from None
     dataset = load_dataset(args.data)
     recogniser = IntentRecognizer.load(args.intent)
     beliefs = recogniser.belief_trajectories(dataset)
@@ -107,14 +145,20 @@ def _curves(args: argparse.Namespace, train_table: EpisodeTable) -> tuple[ErrorC
     from modeswitch.switching.synthetic import measured_belief_error
 
     if args.eps_t is None:
-        raise ModeswitchError("--eps-t JSON is required (the trajectory stage's eps_t curve, "
-                              "eps_t_executed.json for the closed-loop one)")
+        raise ModeswitchError(
+            "--eps-t JSON is required (the trajectory stage's eps_t curve, "
+            "eps_t_executed.json for the closed-loop one)"
+        )
     eps_t = ErrorCurve.load(args.eps_t)
     if args.eps_c is not None:
         return ErrorCurve.load(args.eps_c), eps_t
     pct = np.arange(10.0, 101.0, 10.0)
-    eps_c = ErrorCurve("eps_c", pct, measured_belief_error(train_table, pct),
-                       source="measured from the training split's beliefs")
+    eps_c = ErrorCurve(
+        "eps_c",
+        pct,
+        measured_belief_error(train_table, pct),
+        source="measured from the training split's beliefs",
+    )
     return eps_c, eps_t
 
 
@@ -126,30 +170,53 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.slot_reward is not None:
         options["slot_reward"] = args.slot_reward
     env_config = recipe.env_config(train_table, args.reward, **options)
-    model = recipe.completion_model(eps_c, eps_t, train_table,
-                                    detection_margin=args.detection_margin, rho=args.rho,
-                                    eps_d=args.eps_d, eps_q=args.eps_q, form=args.form,
-                                    eps_f=args.eps_f)
+    model = recipe.completion_model(
+        eps_c,
+        eps_t,
+        train_table,
+        detection_margin=args.detection_margin,
+        rho=args.rho,
+        eps_d=args.eps_d,
+        eps_q=args.eps_q,
+        form=args.form,
+        eps_f=args.eps_f,
+    )
     eps_f = model.eps_f
     sizes = {"num_envs": args.num_envs} if args.num_envs is not None else {}
-    config = DQNConfig(**recipe.dqn_overrides(env_config, total_steps=args.steps, seed=args.seed,
-                                              **sizes))
-    policy, log = train(config, train_table, model, env_config, out_dir=args.out,
-                        resume=not args.no_resume, eval_table=None, progress=not args.quiet)
+    config = DQNConfig(
+        **recipe.dqn_overrides(env_config, total_steps=args.steps, seed=args.seed, **sizes)
+    )
+    policy, log = train(
+        config,
+        train_table,
+        model,
+        env_config,
+        out_dir=args.out,
+        resume=not args.no_resume,
+        eval_table=None,
+        progress=not args.quiet,
+    )
     fit = fit_threshold(train_table, model, env_config, seed=args.seed)
     extra = {
-        "inputs": sources, "split": {"test_fraction": args.test_fraction, "seed": args.seed},
+        "inputs": sources,
+        "split": {"test_fraction": args.test_fraction, "seed": args.seed},
         "completion": model.describe(),
-        "threshold": {"tau": fit.tau, "min_time": fit.min_time, "feasible": fit.feasible,
-                      "train_comm_load_reduction": fit.comm_load_reduction,
-                      "train_task_completion": fit.task_completion},
+        "threshold": {
+            "tau": fit.tau,
+            "min_time": fit.min_time,
+            "feasible": fit.feasible,
+            "train_comm_load_reduction": fit.comm_load_reduction,
+            "train_task_completion": fit.task_completion,
+        },
         "classes": list(table.classes),
     }
     save_agent(args.out, policy, config, env_config, extra)
     write_json(args.out / "training_log.json", log)
     write_bytes(args.out / "training_log.csv", _csv(log).encode())
-    print(f"wrote {args.out} ({len(log)} log rows, eps_f = {eps_f:.4f}, threshold tau = "
-          f"{fit.tau}, min_time = {fit.min_time})")
+    print(
+        f"wrote {args.out} ({len(log)} log rows, eps_f = {eps_f:.4f}, threshold tau = "
+        f"{fit.tau}, min_time = {fit.min_time})"
+    )
     return 0
 
 
@@ -176,8 +243,9 @@ def _agent_context(agent: Path, beliefs: Path | None):
     path = beliefs or _recorded_beliefs(Path(agent), meta.get("inputs", {}).get("beliefs", ""))
     if path is None or not path.is_file():
         where = f"is not at {str(path)!r}" if path else "is not named in agent.json"
-        raise ModeswitchError(f"{agent}: pass --beliefs NPZ (the table the agent trained on "
-                              f"{where})")
+        raise ModeswitchError(
+            f"{agent}: pass --beliefs NPZ (the table the agent trained on {where})"
+        )
     table = EpisodeTable.load(path)
     try:
         split = meta["split"]
@@ -188,9 +256,11 @@ def _agent_context(agent: Path, beliefs: Path | None):
         model = CompletionModel.from_description(meta["completion"])
         env_config = EnvConfig.from_dict(meta["env"])
     except (KeyError, TypeError, ValueError, IndexError) as exc:
-        raise ModeswitchError(f"{Path(agent) / 'agent.json'}: fields 'split', 'completion' and "
-                              f"'env' are missing or malformed ({exc.__class__.__name__}: "
-                              f"{exc})") from None
+        raise ModeswitchError(
+            f"{Path(agent) / 'agent.json'}: fields 'split', 'completion' and "
+            f"'env' are missing or malformed ({exc.__class__.__name__}: "
+            f"{exc})"
+        ) from None
     return policy, meta, test_table, model, env_config
 
 
@@ -207,10 +277,15 @@ def _read_log(path: Path) -> list[dict[str, float]]:
 def evaluate_agent(agent: Path, beliefs: Path | None = None) -> dict[str, Any]:
     """The eval report: per policy summaries on the held-out episodes, and the goals."""
     policy, meta, test_table, model, env_config = _agent_context(agent, beliefs)
-    threshold = ThresholdPolicy(meta["threshold"]["tau"], meta["threshold"]["min_time"],
-                                test_table.n_classes)
-    policies = {"dqn": policy, "conventional": conventional_policy, "threshold": threshold,
-                "oracle": oracle_results(test_table, model, env_config)}
+    threshold = ThresholdPolicy(
+        meta["threshold"]["tau"], meta["threshold"]["min_time"], test_table.n_classes
+    )
+    policies = {
+        "dqn": policy,
+        "conventional": conventional_policy,
+        "threshold": threshold,
+        "oracle": oracle_results(test_table, model, env_config),
+    }
     results = evaluate_policies(policies, test_table, model, env_config)
     dqn, oracle = results["dqn"], results["oracle"]
     goals = {
@@ -220,8 +295,13 @@ def evaluate_agent(agent: Path, beliefs: Path | None = None) -> dict[str, Any]:
         "dqn_vs_oracle_reduction": dqn["comm_load_reduction"]
         / max(oracle["comm_load_reduction"], 1e-12),
     }
-    return {"episodes": test_table.n_episodes, "psi": env_config.psi,
-            "outcome": env_config.outcome, "policies": results, "goals": goals}
+    return {
+        "episodes": test_table.n_episodes,
+        "psi": env_config.psi,
+        "outcome": env_config.outcome,
+        "policies": results,
+        "goals": goals,
+    }
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
@@ -229,14 +309,20 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if args.json:
         print(json_text(report))
         return 0
-    print(f"{report['episodes']} held-out episodes, psi = {report['psi']}, outcome "
-          f"{report['outcome']}")
-    print(f"{'policy':<13}{'load red.':>10}{'P_o':>8}{'task':>8}{'success':>9}{'switches':>10}"
-          f"{'fallbacks':>10}")
+    print(
+        f"{report['episodes']} held-out episodes, psi = {report['psi']}, outcome "
+        f"{report['outcome']}"
+    )
+    print(
+        f"{'policy':<13}{'load red.':>10}{'P_o':>8}{'task':>8}{'success':>9}{'switches':>10}"
+        f"{'fallbacks':>10}"
+    )
     for name, r in report["policies"].items():
-        print(f"{name:<13}{r['comm_load_reduction']:>10.3f}{r['task_completion_probability']:>8.3f}"
-              f"{r['task_success']:>8.3f}{r['success_rate']:>9.3f}{r['switches']:>10.2f}"
-              f"{r['fallbacks']:>10.2f}")
+        print(
+            f"{name:<13}{r['comm_load_reduction']:>10.3f}{r['task_completion_probability']:>8.3f}"
+            f"{r['task_success']:>8.3f}{r['success_rate']:>9.3f}{r['switches']:>10.2f}"
+            f"{r['fallbacks']:>10.2f}"
+        )
     return 0
 
 
@@ -262,11 +348,18 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
     synthetic.SyntheticBeliefs().table(args.episodes, args.seed).save(args.out)
     if args.curves is not None:
-        ErrorCurve("eps_c", np.array(synthetic.REALISTIC_EPS_C_PCT),
-                   np.array(synthetic.REALISTIC_EPS_C), source="synthetic").save(
-            args.curves / "eps_c.json")
-        ErrorCurve("eps_t", np.array(synthetic.PAPER_EPS_T_PCT), np.array(synthetic.PAPER_EPS_T),
-                   mapping="rrmse", source="paper table (LSTM testing RRMSE)").save(
-            args.curves / "eps_t.json")
+        ErrorCurve(
+            "eps_c",
+            np.array(synthetic.REALISTIC_EPS_C_PCT),
+            np.array(synthetic.REALISTIC_EPS_C),
+            source="synthetic",
+        ).save(args.curves / "eps_c.json")
+        ErrorCurve(
+            "eps_t",
+            np.array(synthetic.PAPER_EPS_T_PCT),
+            np.array(synthetic.PAPER_EPS_T),
+            mapping="rrmse",
+            source="paper table (LSTM testing RRMSE)",
+        ).save(args.curves / "eps_t.json")
     print(f"wrote {args.out}")
     return 0

@@ -40,8 +40,10 @@ def training_steps(text: str) -> int:
     """Environment steps for a learner: at least 1, at most MAX_TRAINING_STEPS."""
     value = positive_int(text)
     if value > MAX_TRAINING_STEPS:
-        raise argparse.ArgumentTypeError(f"{text!r} steps is more than {MAX_TRAINING_STEPS:.0e} "
-                                         f"(days of training); pass a smaller number")
+        raise argparse.ArgumentTypeError(
+            f"{text!r} steps is more than {MAX_TRAINING_STEPS:.0e} "
+            f"(days of training); pass a smaller number"
+        )
     return value
 
 
@@ -116,12 +118,14 @@ def _check_writable_parent(path: Path, text: str) -> None:
     while not ancestor.exists():
         ancestor = ancestor.parent
     if not ancestor.is_dir():
-        raise argparse.ArgumentTypeError(f"cannot write {text!r}: {str(ancestor)!r} is a file, "
-                                         f"not a folder")
+        raise argparse.ArgumentTypeError(
+            f"cannot write {text!r}: {str(ancestor)!r} is a file, not a folder"
+        )
     _check_writable(ancestor, text)
 
 
 def _check_writable(folder: Path, text: str) -> None:
     if not os.access(folder, os.W_OK | os.X_OK):
-        raise argparse.ArgumentTypeError(f"cannot write {text!r}: the folder {str(folder)!r} is "
-                                         f"not writable")
+        raise argparse.ArgumentTypeError(
+            f"cannot write {text!r}: the folder {str(folder)!r} is not writable"
+        )

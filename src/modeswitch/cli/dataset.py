@@ -17,15 +17,31 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     build = commands.add_parser("build", help="record a data set with the simulated testbed")
     build.add_argument("--task-set", choices=("letters", "lasa"), default="letters")
-    build.add_argument("--samples", type=arguments.positive_int, default=None,
-                       help="episodes (letters: default 600, equal per letter; lasa: default "
-                            "every demonstration of every shape)")
+    build.add_argument(
+        "--samples",
+        type=arguments.positive_int,
+        default=None,
+        help="episodes (letters: default 600, equal per letter; lasa: default "
+        "every demonstration of every shape)",
+    )
     build.add_argument("--seed", type=arguments.seed, default=0)
-    build.add_argument("--shapes", default=None,
-                       help="lasa: comma-separated shape names (default: four letter-like shapes)")
-    build.add_argument("--augment", type=arguments.nonnegative_int, default=0,
-                       help="lasa: augmented copies of each demonstration")
-    build.add_argument("--workers", type=arguments.positive_int, default=None, help="processes (default: all cores)")
+    build.add_argument(
+        "--shapes",
+        default=None,
+        help="lasa: comma-separated shape names (default: four letter-like shapes)",
+    )
+    build.add_argument(
+        "--augment",
+        type=arguments.nonnegative_int,
+        default=0,
+        help="lasa: augmented copies of each demonstration",
+    )
+    build.add_argument(
+        "--workers",
+        type=arguments.positive_int,
+        default=None,
+        help="processes (default: all cores)",
+    )
     build.add_argument("--out", type=arguments.output_file, required=True, help="output .npz file")
     build.set_defaults(func=_build)
 
@@ -34,8 +50,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     imp.add_argument("--out", type=arguments.output_file, required=True, help="output .npz file")
     imp.add_argument("--time-column", default=None)
     imp.add_argument("--label-column", default="label")
-    imp.add_argument("--classes", default=None,
-                     help="comma-separated allowed labels (default: every label found)")
+    imp.add_argument(
+        "--classes",
+        default=None,
+        help="comma-separated allowed labels (default: every label found)",
+    )
     imp.set_defaults(func=_import)
 
     inspect = commands.add_parser("inspect", help="summarise a data set")
@@ -59,8 +78,13 @@ def _build(args: argparse.Namespace) -> int:
     from modeswitch.data.build import BuildSpec, build_dataset
     from modeswitch.data.inspect import format_summary, summarize
 
-    spec = BuildSpec(task_set=args.task_set, samples=args.samples, seed=args.seed,
-                     lasa_shapes=_split(args.shapes), lasa_augment=args.augment)
+    spec = BuildSpec(
+        task_set=args.task_set,
+        samples=args.samples,
+        seed=args.seed,
+        lasa_shapes=_split(args.shapes),
+        lasa_augment=args.augment,
+    )
     start = time.perf_counter()
     dataset = build_dataset(spec, workers=args.workers)
     dataset.save(args.out)
@@ -73,8 +97,9 @@ def _import(args: argparse.Namespace) -> int:
     from modeswitch.data.importer import ImportOptions, import_csv_folder
     from modeswitch.data.inspect import format_summary, summarize
 
-    options = ImportOptions(time_column=args.time_column, label_column=args.label_column,
-                            classes=_split(args.classes))
+    options = ImportOptions(
+        time_column=args.time_column, label_column=args.label_column, classes=_split(args.classes)
+    )
     dataset = import_csv_folder(args.folder, options)
     dataset.save(args.out)
     print(f"wrote {args.out}")
@@ -98,8 +123,9 @@ def _plot(args: argparse.Namespace) -> int:
 
     dataset = load_dataset(args.path)
     if not 0 <= args.episode < len(dataset):
-        raise ModeswitchError(f"--episode {args.episode} is out of range: the data set has "
-                              f"{len(dataset)} episodes")
+        raise ModeswitchError(
+            f"--episode {args.episode} is out of range: the data set has {len(dataset)} episodes"
+        )
     for path in plot_dataset(dataset, args.out, per_class=args.per_class, episode=args.episode):
         print(f"wrote {path}")
     return 0

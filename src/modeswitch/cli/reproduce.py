@@ -12,10 +12,15 @@ from modeswitch.cli import arguments
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("reproduce", help="run the whole pipeline and write a report")
     parser.add_argument("--profile", default="quick", choices=("tiny", "quick", "paper"))
-    parser.add_argument("--out", type=arguments.output_dir, default=None,
-                        help="output folder (runs/PROFILE)")
-    parser.add_argument("--data", type=Path, default=None,
-                        help="use this data set instead of building the testbed's")
+    parser.add_argument(
+        "--out", type=arguments.output_dir, default=None, help="output folder (runs/PROFILE)"
+    )
+    parser.add_argument(
+        "--data",
+        type=Path,
+        default=None,
+        help="use this data set instead of building the testbed's",
+    )
     parser.add_argument("--seed", type=arguments.seed, default=None)
     parser.set_defaults(func=_reproduce)
 
@@ -25,7 +30,14 @@ def _reproduce(args: argparse.Namespace) -> int:
 
     out = args.out or arguments.checked(arguments.output_dir, Path("runs") / args.profile)
     results = reproduce(args.profile, out, data=args.data, seed=args.seed)
-    print(json_text({"out": str(out), "report": str(out / "report.html"),
-                      "results": str(out / "results.json"),
-                      "timings_s": results["timings_s"]}))
+    print(
+        json_text(
+            {
+                "out": str(out),
+                "report": str(out / "report.html"),
+                "results": str(out / "results.json"),
+                "timings_s": results["timings_s"],
+            }
+        )
+    )
     return 0

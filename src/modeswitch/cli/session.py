@@ -25,29 +25,69 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--intent", type=Path, required=True, help="intention recogniser model file")
     p.add_argument("--trajectory", type=Path, required=True, help="trajectory predictor folder")
     p.add_argument("--agent", type=Path, required=True, help="agent folder (agent train --out)")
-    p.add_argument("--policy", choices=("dqn", "threshold"), default="dqn",
-                   help="the proposed system's switching policy: the agent's DQN, or the "
-                        "threshold rule tuned beside it (agent.json's 'threshold')")
-    p.add_argument("--episodes", type=arguments.positive_int, default=None,
-                   help="how many held-out episodes (default: all of them)")
-    p.add_argument("--episodes-from", type=Path, default=None,
-                   help="file of episode indices (JSON list, or integers separated by spaces, "
-                        "commas or newlines); default: the agent's held-out split")
-    p.add_argument("--loss", type=float, default=None,
-                   help="packet loss probability (default: the finite-blocklength eps_d, 1e-5)")
-    p.add_argument("--burst", type=float, default=None,
-                   help="mean burst length in slots (> 1: Gilbert-Elliott loss)")
-    p.add_argument("--latency", type=arguments.nonnegative_int, default=0, help="fixed delay, slots")
-    p.add_argument("--jitter", type=arguments.nonnegative_int, default=0, help="uniform extra delay 0..MAX slots")
-    p.add_argument("--delay-bound", type=arguments.nonnegative_int, default=None, help="D_max, slots (eps_q)")
+    p.add_argument(
+        "--policy",
+        choices=("dqn", "threshold"),
+        default="dqn",
+        help="the proposed system's switching policy: the agent's DQN, or the "
+        "threshold rule tuned beside it (agent.json's 'threshold')",
+    )
+    p.add_argument(
+        "--episodes",
+        type=arguments.positive_int,
+        default=None,
+        help="how many held-out episodes (default: all of them)",
+    )
+    p.add_argument(
+        "--episodes-from",
+        type=Path,
+        default=None,
+        help="file of episode indices (JSON list, or integers separated by spaces, "
+        "commas or newlines); default: the agent's held-out split",
+    )
+    p.add_argument(
+        "--loss",
+        type=float,
+        default=None,
+        help="packet loss probability (default: the finite-blocklength eps_d, 1e-5)",
+    )
+    p.add_argument(
+        "--burst",
+        type=float,
+        default=None,
+        help="mean burst length in slots (> 1: Gilbert-Elliott loss)",
+    )
+    p.add_argument(
+        "--latency", type=arguments.nonnegative_int, default=0, help="fixed delay, slots"
+    )
+    p.add_argument(
+        "--jitter",
+        type=arguments.nonnegative_int,
+        default=0,
+        help="uniform extra delay 0..MAX slots",
+    )
+    p.add_argument(
+        "--delay-bound", type=arguments.nonnegative_int, default=None, help="D_max, slots (eps_q)"
+    )
     p.add_argument("--rho", type=float, default=0.85, help="operator coefficient")
     p.add_argument("--lost-packet", choices=("hold", "extrapolate"), default="hold")
-    p.add_argument("--stall-budget", type=float, default=None,
-                   help="seconds per slot before a stall falls back (default: off in simulation)")
+    p.add_argument(
+        "--stall-budget",
+        type=float,
+        default=None,
+        help="seconds per slot before a stall falls back (default: off in simulation)",
+    )
     p.add_argument("--seed", type=arguments.seed, default=0)
-    p.add_argument("--workers", type=arguments.positive_int, default=1, help="processes for the PyBullet execution")
+    p.add_argument(
+        "--workers",
+        type=arguments.positive_int,
+        default=1,
+        help="processes for the PyBullet execution",
+    )
     p.add_argument("--json", action="store_true", help="print the full report as JSON")
-    p.add_argument("--timeline", type=arguments.output_file, default=None, help="PNG timeline of one session")
+    p.add_argument(
+        "--timeline", type=arguments.output_file, default=None, help="PNG timeline of one session"
+    )
     p.add_argument("--timeline-episode", type=arguments.nonnegative_int, default=0)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_run)
@@ -60,8 +100,9 @@ def read_indices(path: Path) -> list[int]:
     except OSError as exc:
         raise ModeswitchError(f"{path}: cannot read the episode index file ({exc})") from None
     except UnicodeDecodeError as exc:
-        raise ModeswitchError(f"{path}: not a UTF-8 text file (byte {exc.start}); expected "
-                              f"episode indices as text") from None
+        raise ModeswitchError(
+            f"{path}: not a UTF-8 text file (byte {exc.start}); expected episode indices as text"
+        ) from None
     try:
         values = json.loads(text)
     except json.JSONDecodeError:
@@ -73,8 +114,7 @@ def read_indices(path: Path) -> list[int]:
     out = [_index(v) for v in values]
     if any(v is None for v in out):
         bad = values[out.index(None)]
-        raise ModeswitchError(f"{path}: expected a list of integer episode indices, found "
-                              f"{bad!r}")
+        raise ModeswitchError(f"{path}: expected a list of integer episode indices, found {bad!r}")
     if not out:
         raise ModeswitchError(f"{path}: holds no episode indices")
     return [int(v) for v in out if v is not None]
@@ -89,8 +129,9 @@ def _index(value: Any) -> int | None:
     return None
 
 
-def held_out(dataset: Any, meta: dict[str, Any], args: argparse.Namespace) -> tuple[np.ndarray,
-                                                                                      str]:
+def held_out(
+    dataset: Any, meta: dict[str, Any], args: argparse.Namespace
+) -> tuple[np.ndarray, str]:
     """(indices, how they were chosen): index file, else the agent's split, else the last N."""
     split = meta.get("split") if isinstance(meta.get("split"), dict) else {}
     if args.episodes_from is not None:
@@ -102,8 +143,10 @@ def held_out(dataset: Any, meta: dict[str, Any], args: argparse.Namespace) -> tu
         from modeswitch.switching import split_indices
 
         index = split_indices(dataset.labels, float(split["test_fraction"]), int(split["seed"]))[1]
-        how = f"the agent's held-out split (test_fraction {split['test_fraction']}, seed " \
-              f"{split['seed']})"
+        how = (
+            f"the agent's held-out split (test_fraction {split['test_fraction']}, seed "
+            f"{split['seed']})"
+        )
     else:
         n = args.episodes or len(dataset)
         index, how = np.arange(max(0, len(dataset) - n), len(dataset)), f"the last {n} episodes"
@@ -113,8 +156,9 @@ def held_out(dataset: Any, meta: dict[str, Any], args: argparse.Namespace) -> tu
         index = index[: args.episodes]
     bad = index[(index < 0) | (index >= len(dataset))]
     if bad.size:
-        raise ModeswitchError(f"episode index {int(bad[0])} is outside the data set's "
-                              f"0..{len(dataset) - 1}")
+        raise ModeswitchError(
+            f"episode index {int(bad[0])} is outside the data set's 0..{len(dataset) - 1}"
+        )
     return index.astype(np.int64), how
 
 
@@ -132,9 +176,11 @@ def _threshold(meta: dict[str, Any], agent: Path, n_classes: int) -> Any:
 
     rule = meta.get("threshold")
     if not isinstance(rule, dict) or not {"tau", "min_time"} <= set(rule):
-        raise ModeswitchError(f"{agent / 'agent.json'}: field 'threshold' with 'tau' and "
-                              f"'min_time' is missing; train the agent with 'modeswitch agent "
-                              f"train' to tune one")
+        raise ModeswitchError(
+            f"{agent / 'agent.json'}: field 'threshold' with 'tau' and "
+            f"'min_time' is missing; train the agent with 'modeswitch agent "
+            f"train' to tune one"
+        )
     return ThresholdPolicy(float(rule["tau"]), float(rule["min_time"]), n_classes)
 
 
@@ -173,29 +219,49 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.policy == "threshold":
         policy = _threshold(meta, args.agent, len(dataset.classes))
     if tuple(recogniser.channels_) != tuple(dataset.channels):
-        raise ModeswitchError(f"{args.intent}: the recogniser's channels differ from "
-                              f"{args.data}'s")
+        raise ModeswitchError(f"{args.intent}: the recogniser's channels differ from {args.data}'s")
     index, how = held_out(dataset, meta, args)
     if args.timeline is not None and args.timeline_episode >= index.size:
-        raise ModeswitchError(f"--timeline-episode {args.timeline_episode} is not among the "
-                              f"{index.size} episodes of this run (0..{index.size - 1})")
+        raise ModeswitchError(
+            f"--timeline-episode {args.timeline_episode} is not among the "
+            f"{index.size} episodes of this run (0..{index.size - 1})"
+        )
     train = np.setdiff1d(np.arange(len(dataset)), index)
     classifier = nearest_template_classifier(dataset.subset(train if train.size else index))
     loss = default_loss_probability() if args.loss is None else args.loss
     stall = math.inf if args.stall_budget is None else args.stall_budget
-    runtime = RuntimeConfig.from_agent_meta(meta, stall_budget_s=stall,
-                                            lost_packet=args.lost_packet,
-                                            slot_period_s=float(dataset[0].slot_period_s))
+    runtime = RuntimeConfig.from_agent_meta(
+        meta,
+        stall_budget_s=stall,
+        lost_packet=args.lost_packet,
+        slot_period_s=float(dataset[0].slot_period_s),
+    )
     models = SessionModels(recogniser, policy, predictor, tuple(recogniser.classes_))
     report = run_sessions(
-        dataset, index, models, PandaSessionExecutor(dataset.channels),
+        dataset,
+        index,
+        models,
+        PandaSessionExecutor(dataset.channels),
         network=channel_config(loss, args.burst, args.latency, args.jitter, args.delay_bound),
-        skill=OperatorSkill(rho=args.rho), runtime=runtime, completion=_completion(meta),
-        classifier=classifier, seed=args.seed, workers=args.workers, progress=not args.quiet)
-    summary = {**report.summary, "episode_selection": how,
-               "inputs": {"data": str(args.data), "intent": str(args.intent),
-                          "trajectory": str(args.trajectory), "agent": str(args.agent),
-                          "policy": args.policy}}
+        skill=OperatorSkill(rho=args.rho),
+        runtime=runtime,
+        completion=_completion(meta),
+        classifier=classifier,
+        seed=args.seed,
+        workers=args.workers,
+        progress=not args.quiet,
+    )
+    summary = {
+        **report.summary,
+        "episode_selection": how,
+        "inputs": {
+            "data": str(args.data),
+            "intent": str(args.intent),
+            "trajectory": str(args.trajectory),
+            "agent": str(args.agent),
+            "policy": args.policy,
+        },
+    }
     if args.timeline is not None:
         plot_timeline(report, args.timeline, args.timeline_episode)
         summary["timeline"] = str(args.timeline)
@@ -208,18 +274,26 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def _print(summary: dict[str, Any]) -> None:
     net = summary["network"]
-    print(f"{summary['episodes']} episodes ({summary['episode_selection']}), rho = "
-          f"{summary['rho']}, loss {net['mean_loss_rate']:.3g} ({net['loss_model']}), latency "
-          f"{net['latency_slots']}, jitter 0..{net['max_jitter_slots']}")
-    print(f"{'system':<13} {'load':>6} {'bits/slot':>9} {'success':>8} {'95% CI':>13} "
-          f"{'analytic':>8} {'switch/ep':>9} {'fallb/ep':>8}")
+    print(
+        f"{summary['episodes']} episodes ({summary['episode_selection']}), rho = "
+        f"{summary['rho']}, loss {net['mean_loss_rate']:.3g} ({net['loss_model']}), latency "
+        f"{net['latency_slots']}, jitter 0..{net['max_jitter_slots']}"
+    )
+    print(
+        f"{'system':<13} {'load':>6} {'bits/slot':>9} {'success':>8} {'95% CI':>13} "
+        f"{'analytic':>8} {'switch/ep':>9} {'fallb/ep':>8}"
+    )
     for name, row in summary["systems"].items():
         analytic = "-" if row["analytic_p_o"] is None else f"{row['analytic_p_o']:.3f}"
         low, high = row["success_ci95"]
-        print(f"{name:<13} {row['comm_load']:>6.3f} {row['bits_per_slot']:>9.1f} "
-              f"{row['success_rate']:>8.3f} {f'[{low:.2f}, {high:.2f}]':>13} {analytic:>8} "
-              f"{row['switches_per_episode']:>9.2f} {row['fallbacks_per_episode']:>8.2f}")
+        print(
+            f"{name:<13} {row['comm_load']:>6.3f} {row['bits_per_slot']:>9.1f} "
+            f"{row['success_rate']:>8.3f} {f'[{low:.2f}, {high:.2f}]':>13} {analytic:>8} "
+            f"{row['switches_per_episode']:>9.2f} {row['fallbacks_per_episode']:>8.2f}"
+        )
     cell = summary["cell"]
-    print(f"load reduction {summary['load_reduction']:.1%}; one 20 MHz cell sustains "
-          f"{cell['conventional']['max_operators']} conventional / "
-          f"{cell['switching']['max_operators']} switching operators at 1 - 1e-5")
+    print(
+        f"load reduction {summary['load_reduction']:.1%}; one 20 MHz cell sustains "
+        f"{cell['conventional']['max_operators']} conventional / "
+        f"{cell['switching']['max_operators']} switching operators at 1 - 1e-5"
+    )

@@ -21,34 +21,64 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     train = commands.add_parser("train", help="train a predictor on a whole data set")
     train.add_argument("--data", type=Path, required=True)
-    train.add_argument("--model", choices=(*ARCHS, TASK_SPACE), default="lstm",
-                       help="lstm or cnn (joint space, the paper's) or task_space (the pen path "
-                            "of the best-matching training letter, docs/trajectory.md)")
-    train.add_argument("--out", type=arguments.output_dir, required=True, help="output model folder")
+    train.add_argument(
+        "--model",
+        choices=(*ARCHS, TASK_SPACE),
+        default="lstm",
+        help="lstm or cnn (joint space, the paper's) or task_space (the pen path "
+        "of the best-matching training letter, docs/trajectory.md)",
+    )
+    train.add_argument(
+        "--out", type=arguments.output_dir, required=True, help="output model folder"
+    )
     _add_training_options(train)
     train.set_defaults(func=_train)
 
     ev = commands.add_parser("eval", help="RRMSE per observation length (k-fold CV) and eps_t")
     ev.add_argument("--data", type=Path, required=True)
-    ev.add_argument("--model", default="both",
-                    help="lstm, cnn or both: cross-validate (default both); or a trained model "
-                         "folder: measure it on every episode of --data")
+    ev.add_argument(
+        "--model",
+        default="both",
+        help="lstm, cnn or both: cross-validate (default both); or a trained model "
+        "folder: measure it on every episode of --data",
+    )
     ev.add_argument("--folds", type=arguments.positive_int, default=5)
-    ev.add_argument("--baselines", action="store_true",
-                    help="also cross-validate constant velocity, class template and ProMP")
+    ev.add_argument(
+        "--baselines",
+        action="store_true",
+        help="also cross-validate constant velocity, class template and ProMP",
+    )
     ev.add_argument("--json", action="store_true", help="print the results as JSON")
-    ev.add_argument("--out", type=arguments.output_file, default=None, help="write the full results JSON here")
-    ev.add_argument("--curve-out", type=arguments.output_file, default=None,
-                    help="write eps_t(x) (mapping rrmse) of the LSTM (or the model) here")
-    ev.add_argument("--executed-curve-out", type=arguments.output_file, default=None,
-                    help="with a model folder: execute its completions of every episode of "
-                         "--data (held-out data) on the simulated Panda and write eps_t(x) "
-                         "(mapping executed) here")
-    ev.add_argument("--criterion", choices=("task", "strict"), default="task",
-                    help="success criterion of --executed-curve-out (docs/trajectory.md)")
-    ev.add_argument("--train-data", type=Path, default=None,
-                    help="the model's training data: the complete letters the criteria judge "
-                         "against (default --data itself, which then judges letters it has seen)")
+    ev.add_argument(
+        "--out", type=arguments.output_file, default=None, help="write the full results JSON here"
+    )
+    ev.add_argument(
+        "--curve-out",
+        type=arguments.output_file,
+        default=None,
+        help="write eps_t(x) (mapping rrmse) of the LSTM (or the model) here",
+    )
+    ev.add_argument(
+        "--executed-curve-out",
+        type=arguments.output_file,
+        default=None,
+        help="with a model folder: execute its completions of every episode of "
+        "--data (held-out data) on the simulated Panda and write eps_t(x) "
+        "(mapping executed) here",
+    )
+    ev.add_argument(
+        "--criterion",
+        choices=("task", "strict"),
+        default="task",
+        help="success criterion of --executed-curve-out (docs/trajectory.md)",
+    )
+    ev.add_argument(
+        "--train-data",
+        type=Path,
+        default=None,
+        help="the model's training data: the complete letters the criteria judge "
+        "against (default --data itself, which then judges letters it has seen)",
+    )
     _add_training_options(ev)
     ev.set_defaults(func=_eval)
 
@@ -57,13 +87,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     plot.add_argument("--model", type=Path, required=True, help="trained model folder")
     plot.add_argument("--out", type=arguments.output_file, required=True, help="output PNG")
     plot.add_argument("--episodes", type=arguments.positive_int, default=4)
-    plot.add_argument("--observation", type=arguments.observed_percent, default=50.0,
-                      help="observed %% of the task")
-    plot.add_argument("--estimated-horizon", action="store_true",
-                      help="let the model estimate the remaining duration")
+    plot.add_argument(
+        "--observation",
+        type=arguments.observed_percent,
+        default=50.0,
+        help="observed %% of the task",
+    )
+    plot.add_argument(
+        "--estimated-horizon",
+        action="store_true",
+        help="let the model estimate the remaining duration",
+    )
     plot.add_argument("--seed", type=arguments.seed, default=0, help="which episodes are drawn")
-    plot.add_argument("--executed", action="store_true",
-                      help="also execute each prediction on the simulated Panda and draw it")
+    plot.add_argument(
+        "--executed",
+        action="store_true",
+        help="also execute each prediction on the simulated Panda and draw it",
+    )
     plot.set_defaults(func=_plot)
 
 
@@ -71,8 +111,11 @@ def _add_training_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=arguments.seed, default=0)
     parser.add_argument("--max-epochs", type=arguments.positive_int, default=1000)
     parser.add_argument("--patience", type=arguments.positive_int, default=20)
-    parser.add_argument("--channels", default=None,
-                        help="comma-separated channels to predict (default: q*, else all)")
+    parser.add_argument(
+        "--channels",
+        default=None,
+        help="comma-separated channels to predict (default: q*, else all)",
+    )
     parser.add_argument("--threads", type=arguments.positive_int, default=2, help="torch threads")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
@@ -81,8 +124,13 @@ def _config(args: argparse.Namespace, arch: str) -> Any:
     from modeswitch.trajectory import PredictorConfig
 
     channels = tuple(c.strip() for c in args.channels.split(",")) if args.channels else None
-    return PredictorConfig(arch=arch, max_epochs=args.max_epochs, patience=args.patience,
-                           seed=args.seed, channels=channels)
+    return PredictorConfig(
+        arch=arch,
+        max_epochs=args.max_epochs,
+        patience=args.patience,
+        seed=args.seed,
+        channels=channels,
+    )
 
 
 def _set_threads(threads: int) -> None:
@@ -106,12 +154,13 @@ def _train(args: argparse.Namespace) -> int:
         save_predictor(bank, args.out)
         print(f"wrote {args.out}: task_space, a bank of {len(bank.tips_)} letters")
         return 0
-    predictor = TrajectoryPredictor(_config(args, args.model)).fit(dataset,
-                                                                   progress=not args.quiet)
+    predictor = TrajectoryPredictor(_config(args, args.model)).fit(dataset, progress=not args.quiet)
     save_predictor(predictor, args.out)
     h = predictor.history_
-    print(f"wrote {args.out}: {args.model}, {len(h.val_loss)} epochs (best {h.best_epoch}, "
-          f"validation MSE {min(h.val_loss):.5f}) in {h.train_time_s:.1f} s")
+    print(
+        f"wrote {args.out}: {args.model}, {len(h.val_loss)} epochs (best {h.best_epoch}, "
+        f"validation MSE {min(h.val_loss):.5f}) in {h.train_time_s:.1f} s"
+    )
     return 0
 
 
@@ -153,13 +202,16 @@ def _cross_validate(args: argparse.Namespace, dataset: Any) -> dict[str, Any]:
 
     archs = ARCHS if args.model == "both" else (args.model,)
     methods: dict[str, Any] = {
-        arch: (lambda a=arch: TrajectoryPredictor(_config(args, a))) for arch in archs}
+        arch: (lambda a=arch: TrajectoryPredictor(_config(args, a))) for arch in archs
+    }
     if args.baselines:
         channels = _config(args, "lstm").channels
-        methods.update({name: (lambda c=cls: c(channels=channels))
-                        for name, cls in BASELINES.items()})
-    return cross_validate(dataset, methods, folds=args.folds, seed=args.seed,
-                          progress=not args.quiet)
+        methods.update(
+            {name: (lambda c=cls: c(channels=channels)) for name, cls in BASELINES.items()}
+        )
+    return cross_validate(
+        dataset, methods, folds=args.folds, seed=args.seed, progress=not args.quiet
+    )
 
 
 def _measure_model(args: argparse.Namespace, dataset: Any) -> dict[str, Any]:
@@ -171,44 +223,64 @@ def _measure_model(args: argparse.Namespace, dataset: Any) -> dict[str, Any]:
 
     predictor = load_predictor(args.model)
     every = np.arange(len(dataset))
-    fold = measure_fold(predictor, dataset, every, every, OBSERVATION_PCT, CURVE_PCT,
-                         "episode_range")
+    fold = measure_fold(
+        predictor, dataset, every, every, OBSERVATION_PCT, CURVE_PCT, "episode_range"
+    )
     zeros = [0.0] * len(OBSERVATION_PCT)
-    method = {"test_rrmse_pct": fold["test"], "test_rrmse_pct_std": zeros,
-              "curve_test_rrmse_pct": fold["curve"],
-              "curve_test_rrmse_pct_std": [0.0] * len(CURVE_PCT),
-              "estimated_test_rrmse_pct": fold["estimated"], "estimated_test_rrmse_pct_std": zeros,
-              "duration_mae_slots": fold["dur_slots"],
-              "duration_mae_pct_of_remaining": fold["dur_pct_remaining"],
-              "duration_mae_pct_of_task": fold["dur_pct_task"], "model": str(args.model),
-              "arch": getattr(predictor.config, "arch", predictor.name)}
-    return {"observation_pct": list(OBSERVATION_PCT), "curve_pct": list(CURVE_PCT), "folds": 1,
-            "seed": getattr(predictor.config, "seed", None), "normaliser": "episode_range",
-            "episodes": len(dataset), "methods": {"model": method}}
+    method = {
+        "test_rrmse_pct": fold["test"],
+        "test_rrmse_pct_std": zeros,
+        "curve_test_rrmse_pct": fold["curve"],
+        "curve_test_rrmse_pct_std": [0.0] * len(CURVE_PCT),
+        "estimated_test_rrmse_pct": fold["estimated"],
+        "estimated_test_rrmse_pct_std": zeros,
+        "duration_mae_slots": fold["dur_slots"],
+        "duration_mae_pct_of_remaining": fold["dur_pct_remaining"],
+        "duration_mae_pct_of_task": fold["dur_pct_task"],
+        "model": str(args.model),
+        "arch": getattr(predictor.config, "arch", predictor.name),
+    }
+    return {
+        "observation_pct": list(OBSERVATION_PCT),
+        "curve_pct": list(CURVE_PCT),
+        "folds": 1,
+        "seed": getattr(predictor.config, "seed", None),
+        "normaliser": "episode_range",
+        "episodes": len(dataset),
+        "methods": {"model": method},
+    }
 
 
 def format_table(results: dict[str, Any]) -> str:
     """The paper's table: RRMSE (%) per observation length, mean +- std over folds."""
     pct = results["observation_pct"]
-    lines = [f"RRMSE (%) over {results['folds']} fold(s), {results['episodes']} episodes "
-             "(oracle horizon unless marked 'estimated')",
-             f"{'method':<20}{'error':<22}" + "".join(f"{p:>10}%{'':6}" for p in pct)]
-    rows = (("train_rrmse_pct", "training RRMSE"), ("test_rrmse_pct", "testing RRMSE"),
-            ("estimated_test_rrmse_pct", "testing, estimated"),
-            ("duration_mae_pct_of_remaining", "duration MAE % rem."))
+    lines = [
+        f"RRMSE (%) over {results['folds']} fold(s), {results['episodes']} episodes "
+        "(oracle horizon unless marked 'estimated')",
+        f"{'method':<20}{'error':<22}" + "".join(f"{p:>10}%{'':6}" for p in pct),
+    ]
+    rows = (
+        ("train_rrmse_pct", "training RRMSE"),
+        ("test_rrmse_pct", "testing RRMSE"),
+        ("estimated_test_rrmse_pct", "testing, estimated"),
+        ("duration_mae_pct_of_remaining", "duration MAE % rem."),
+    )
     for name, m in results["methods"].items():
         for key, title in rows:
             if key not in m:
                 continue
-            cells = "".join(f"{mean:>10.2f} ±{std:>5.2f}"
-                            for mean, std in zip(m[key], m.get(f"{key}_std", [0] * len(pct)),
-                                                 strict=True))
+            cells = "".join(
+                f"{mean:>10.2f} ±{std:>5.2f}"
+                for mean, std in zip(m[key], m.get(f"{key}_std", [0] * len(pct)), strict=True)
+            )
             lines.append(f"{name:<20}{title:<22}{cells}")
     for arch, paper in results.get("paper_rrmse_pct", {}).items():
         if arch in results["methods"]:
             for key, title in (("train", "training RRMSE"), ("test", "testing RRMSE")):
-                lines.append(f"{'paper ' + arch:<20}{title:<22}"
-                             + "".join(f"{v:>10.2f}{'':7}" for v in paper[key]))
+                lines.append(
+                    f"{'paper ' + arch:<20}{title:<22}"
+                    + "".join(f"{v:>10.2f}{'':7}" for v in paper[key])
+                )
     return "\n".join(line.rstrip() for line in lines)
 
 
@@ -225,15 +297,23 @@ def _plot(args: argparse.Namespace) -> int:
     chosen = rng.choice(len(dataset), size=min(args.episodes, len(dataset)), replace=False)
     indices = sorted(chosen.tolist())
     executed = _execute_for_plot(args, dataset, predictor, indices) if args.executed else None
-    plot_predictions(predictor, dataset, indices, args.observation / 100,
-                     args.out, fk=_panda_fk(predictor.channels_),
-                     oracle_horizon=not args.estimated_horizon, executed=executed)
+    plot_predictions(
+        predictor,
+        dataset,
+        indices,
+        args.observation / 100,
+        args.out,
+        fk=_panda_fk(predictor.channels_),
+        oracle_horizon=not args.estimated_horizon,
+        executed=executed,
+    )
     print(f"wrote {args.out}")
     return 0
 
 
-def _execute_for_plot(args: argparse.Namespace, dataset: Any, predictor: Any,
-                      indices: list[int]) -> dict[int, Any]:
+def _execute_for_plot(
+    args: argparse.Namespace, dataset: Any, predictor: Any, indices: list[int]
+) -> dict[int, Any]:
     """Executed pen paths of the plotted predictions, with each completion's verdict printed."""
     from modeswitch.trajectory import check_completion, nearest_template_classifier, panda_executor
     from modeswitch.trajectory.evaluate import prefix_length
@@ -249,10 +329,18 @@ def _execute_for_plot(args: argparse.Namespace, dataset: Any, predictor: Any,
             horizon = None if args.estimated_horizon else episode.length - switch
             predicted = predictor.predict(episode.k[:, :switch], episode.label, horizon)
             execution = execute(episode, switch, predicted, predictor.channels_)
-            check = check_completion(episode.ee[:, :switch], execution, episode.ee,
-                                     episode.label, episode.pen_down, classify)
-            print(f"episode {i} ({episode.label}): "
-                  f"{'completed' if check.success else 'failed: ' + '; '.join(check.reasons)}")
+            check = check_completion(
+                episode.ee[:, :switch],
+                execution,
+                episode.ee,
+                episode.label,
+                episode.pen_down,
+                classify,
+            )
+            print(
+                f"episode {i} ({episode.label}): "
+                f"{'completed' if check.success else 'failed: ' + '; '.join(check.reasons)}"
+            )
             out[i] = execution.ee
     finally:
         writer.close()
@@ -271,15 +359,22 @@ def _executed_curve(args: argparse.Namespace, dataset: Any) -> dict[str, Any]:
 
     predictor = load_predictor(args.model)
     train = load_dataset(args.train_data) if args.train_data is not None else dataset
-    judge = (task_judge(fit_letter_judge(train)) if args.criterion == "task"
-             else strict_judge(nearest_template_classifier(train)))
+    judge = (
+        task_judge(fit_letter_judge(train))
+        if args.criterion == "task"
+        else strict_judge(nearest_template_classifier(train))
+    )
     writer = _panda_writer(dataset, predictor.channels_)
     try:
         return executed_failure_curve(
-            predictor, dataset, panda_executor(writer, dataset.channels), judge=judge,
+            predictor,
+            dataset,
+            panda_executor(writer, dataset.channels),
+            judge=judge,
             progress=not args.quiet,
             source=f"closed-loop completions on the simulated Panda by {args.model} of every "
-                   f"episode of {args.data}, estimated horizon, criterion {args.criterion}")
+            f"episode of {args.data}, estimated horizon, criterion {args.criterion}",
+        )
     finally:
         writer.close()
 
@@ -289,14 +384,17 @@ def _panda_writer(dataset: Any, channels: tuple[str, ...]) -> Any:
     from modeswitch.errors import ModeswitchError
 
     if channels != tuple(f"q{i}" for i in range(1, 8)):
-        raise ModeswitchError("closed-loop execution needs a model that predicts q1..q7 of the "
-                              f"Panda; this one predicts {list(channels)}")
+        raise ModeswitchError(
+            "closed-loop execution needs a model that predicts q1..q7 of the "
+            f"Panda; this one predicts {list(channels)}"
+        )
     from modeswitch.testbed.panda import PandaWriter, TestbedConfig
 
     values = dataset.metadata.get("testbed", {})
     known = TestbedConfig.__dataclass_fields__
-    config = TestbedConfig(**{k: tuple(v) if isinstance(v, list) else v
-                              for k, v in values.items() if k in known})
+    config = TestbedConfig(
+        **{k: tuple(v) if isinstance(v, list) else v for k, v in values.items() if k in known}
+    )
     return PandaWriter(config)
 
 

@@ -42,27 +42,31 @@ class IntentCalibration:
         c = np.asarray(self.confidence, dtype=float)
         a = np.asarray(self.accuracy, dtype=float)
         if c.ndim != 1 or c.size < 1 or c.shape != a.shape:
-            raise CompletionParameterError("IntentCalibration needs as many accuracy values as "
-                                           "confidence values, at least one")
+            raise CompletionParameterError(
+                "IntentCalibration needs as many accuracy values as confidence values, at least one"
+            )
         if np.any(np.diff(c) <= 0) or np.any(np.diff(a) < -1e-12):
-            raise CompletionParameterError("IntentCalibration: confidence must increase and "
-                                           "accuracy must not decrease")
+            raise CompletionParameterError(
+                "IntentCalibration: confidence must increase and accuracy must not decrease"
+            )
         unit_interval("confidence", c)
         unit_interval("accuracy", a)
         object.__setattr__(self, "confidence", tuple(float(v) for v in c))
         object.__setattr__(self, "accuracy", tuple(float(v) for v in a))
 
     @classmethod
-    def fit(cls, beliefs: Sequence[np.ndarray] | np.ndarray, labels: ArrayLike,
-            bins: int = 40) -> IntentCalibration:
+    def fit(
+        cls, beliefs: Sequence[np.ndarray] | np.ndarray, labels: ArrayLike, bins: int = 40
+    ) -> IntentCalibration:
         """From belief trajectories (one (T_i, K) array per episode, or one (N, K) array with
         one label per row) and their true class indices."""
         if isinstance(beliefs, np.ndarray) and beliefs.ndim == 2:
             rows, truth = beliefs, np.asarray(labels, dtype=np.int64)
         else:
             rows = np.concatenate([np.asarray(b, dtype=float) for b in beliefs])
-            truth = np.concatenate([np.full(len(b), int(y)) for b, y in
-                                    zip(beliefs, labels, strict=True)])
+            truth = np.concatenate(
+                [np.full(len(b), int(y)) for b, y in zip(beliefs, labels, strict=True)]
+            )
         if rows.ndim != 2 or rows.shape[0] != truth.shape[0] or rows.shape[0] == 0:
             raise CompletionParameterError("IntentCalibration.fit needs one label per belief row")
         if bins < 1:
@@ -84,8 +88,12 @@ class IntentCalibration:
         return out if np.ndim(out) else np.float64(out)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"format": FORMAT, "confidence": list(self.confidence),
-                "accuracy": list(self.accuracy), "samples": self.samples}
+        return {
+            "format": FORMAT,
+            "confidence": list(self.confidence),
+            "accuracy": list(self.accuracy),
+            "samples": self.samples,
+        }
 
     @classmethod
     def from_dict(cls, data: Any, path: str | Path | None = None) -> IntentCalibration:
@@ -93,8 +101,9 @@ class IntentCalibration:
         if not isinstance(data, dict) or data.get("format") != FORMAT:
             raise CompletionParameterError(f"{where}field 'format' must be {FORMAT!r}")
         try:
-            return cls(tuple(data["confidence"]), tuple(data["accuracy"]),
-                       int(data.get("samples", 0)))
+            return cls(
+                tuple(data["confidence"]), tuple(data["accuracy"]), int(data.get("samples", 0))
+            )
         except (KeyError, TypeError, ValueError) as exc:
             raise CompletionParameterError(f"{where}not an intent calibration ({exc})") from None
 

@@ -49,11 +49,13 @@ class CompletionModel:
 
     def __post_init__(self) -> None:
         if self.form not in FORMS:
-            raise CompletionParameterError(f"CompletionModel.form must be one of {list(FORMS)}, "
-                                           f"got {self.form!r}")
+            raise CompletionParameterError(
+                f"CompletionModel.form must be one of {list(FORMS)}, got {self.form!r}"
+            )
         if self.calibration is not None and not isinstance(self.calibration, IntentCalibration):
-            raise CompletionParameterError("CompletionModel.calibration must be an "
-                                           "IntentCalibration or None")
+            raise CompletionParameterError(
+                "CompletionModel.calibration must be an IntentCalibration or None"
+            )
         for field in ("eps_c", "eps_t"):
             curve = getattr(self, field)
             if not isinstance(curve, ErrorCurve) or curve.name != field:
@@ -97,16 +99,18 @@ class CompletionModel:
         """P_o of conventional teleoperation, which never switches (P_t = 1): P_mu."""
         return self.teleoperation_success
 
-    def p_right(self, switch_fraction: ArrayLike, confidence: ArrayLike | None = None
-                ) -> np.ndarray | np.float64:
+    def p_right(
+        self, switch_fraction: ArrayLike, confidence: ArrayLike | None = None
+    ) -> np.ndarray | np.float64:
         """P(the intention switched on is right): calibrated from the leading belief at the
         switch when there is a calibration and a confidence, else 1 - eps_c(x)."""
         if self.calibration is not None and confidence is not None:
             return self.calibration(confidence)
         return 1.0 - self.eps_c(unit_interval("switch_fraction", switch_fraction))
 
-    def autonomous_success(self, switch_fraction: ArrayLike, confidence: ArrayLike | None = None
-                           ) -> np.ndarray | np.float64:
+    def autonomous_success(
+        self, switch_fraction: ArrayLike, confidence: ArrayLike | None = None
+    ) -> np.ndarray | np.float64:
         """P_sigma for a switch at observation fraction ``switch_fraction`` (and, corrected,
         leading belief ``confidence`` there)."""
         x = unit_interval("switch_fraction", switch_fraction)
@@ -126,16 +130,27 @@ class CompletionModel:
 
     def describe(self) -> dict[str, object]:
         """The model's parameters, JSON-ready (``from_description`` reads it back)."""
-        return {"eps_c": self.eps_c.to_dict(), "eps_t": self.eps_t.to_dict(), "eps_f": self.eps_f,
-                "rho": self.rho, "eps_d": self.eps_d, "eps_q": self.eps_q, "form": self.form,
-                "calibration": None if self.calibration is None else self.calibration.to_dict()}
+        return {
+            "eps_c": self.eps_c.to_dict(),
+            "eps_t": self.eps_t.to_dict(),
+            "eps_f": self.eps_f,
+            "rho": self.rho,
+            "eps_d": self.eps_d,
+            "eps_q": self.eps_q,
+            "form": self.form,
+            "calibration": None if self.calibration is None else self.calibration.to_dict(),
+        }
 
     @classmethod
     def from_description(cls, data: dict[str, object]) -> CompletionModel:
         calibration = data.get("calibration")
-        return cls(ErrorCurve.from_dict(data["eps_c"]), ErrorCurve.from_dict(data["eps_t"]),
-                   float(data["eps_f"]), rho=float(data["rho"]),  # type: ignore[arg-type]
-                   eps_d=float(data["eps_d"]), eps_q=float(data["eps_q"]),  # type: ignore[arg-type]
-                   form=str(data.get("form", "paper")),
-                   calibration=None if calibration is None
-                   else IntentCalibration.from_dict(calibration))
+        return cls(
+            ErrorCurve.from_dict(data["eps_c"]),
+            ErrorCurve.from_dict(data["eps_t"]),
+            float(data["eps_f"]),
+            rho=float(data["rho"]),  # type: ignore[arg-type]
+            eps_d=float(data["eps_d"]),
+            eps_q=float(data["eps_q"]),  # type: ignore[arg-type]
+            form=str(data.get("form", "paper")),
+            calibration=None if calibration is None else IntentCalibration.from_dict(calibration),
+        )

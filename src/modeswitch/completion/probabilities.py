@@ -60,16 +60,16 @@ def overall_success(
     return scalar_or_array(pt * mu + (1.0 - pt) * sigma)
 
 
-def corrected_autonomous_success(p_right: ArrayLike, eps_t: ArrayLike
-                                 ) -> np.ndarray | np.float64:
+def corrected_autonomous_success(p_right: ArrayLike, eps_t: ArrayLike) -> np.ndarray | np.float64:
     """P_sigma when only a right intention can finish the task: P_right (1 - eps_t)."""
     right = unit_interval("p_right", p_right)
     t = unit_interval("eps_t", eps_t)
     return scalar_or_array(right * (1.0 - t))
 
 
-def serial_success(p_tele: ArrayLike, p_mu: ArrayLike, p_sigma: ArrayLike
-                   ) -> np.ndarray | np.float64:
+def serial_success(
+    p_tele: ArrayLike, p_mu: ArrayLike, p_sigma: ArrayLike
+) -> np.ndarray | np.float64:
     """P_o = (1 - P_t (1 - P_mu)) P_sigma: an operator or network failure during the
     teleoperated share P_t fails the task, and so does a failed autonomous completion. Never
     switching, or falling back for good (P_t = 1: no autonomous part), is P_mu."""

@@ -39,8 +39,9 @@ class BuildSpec:
 
     def __post_init__(self) -> None:
         if self.task_set not in TASK_SETS:
-            raise ModeswitchError(f"task set {self.task_set!r} is unknown; expected one of "
-                                  f"{', '.join(TASK_SETS)}")
+            raise ModeswitchError(
+                f"task set {self.task_set!r} is unknown; expected one of {', '.join(TASK_SETS)}"
+            )
         if self.samples is not None and self.samples < 1:
             raise ModeswitchError(f"samples must be at least 1, got {self.samples}")
         if self.lasa_augment < 0:
@@ -61,8 +62,10 @@ def letters_jobs(spec: BuildSpec) -> list[_Job]:
     from modeswitch.testbed.handwriting import LETTERS
 
     n = spec.samples or DEFAULT_SAMPLES["letters"]
-    return [_Job(i, LETTERS[i % len(LETTERS)], _episode_seed(spec.seed, i), -1, False, spec)
-            for i in range(n)]
+    return [
+        _Job(i, LETTERS[i % len(LETTERS)], _episode_seed(spec.seed, i), -1, False, spec)
+        for i in range(n)
+    ]
 
 
 def lasa_jobs(spec: BuildSpec) -> list[_Job]:
@@ -71,8 +74,9 @@ def lasa_jobs(spec: BuildSpec) -> list[_Job]:
     shapes = spec.lasa_shapes or DEFAULT_LASA_SHAPES
     unknown = sorted(set(shapes) - set(lasa_shapes()))
     if unknown:
-        raise ModeswitchError(f"unknown LASA shape(s) {unknown}; available: "
-                              f"{', '.join(lasa_shapes())}")
+        raise ModeswitchError(
+            f"unknown LASA shape(s) {unknown}; available: {', '.join(lasa_shapes())}"
+        )
     copies = 1 + spec.lasa_augment
     if spec.samples is not None:
         copies = max(copies, math.ceil(spec.samples / (len(shapes) * LASA_DEMOS_PER_SHAPE)))
@@ -112,17 +116,33 @@ def simulate_job(job: _Job) -> Episode:
     else:
         from modeswitch.testbed.lasa import lasa_reference
 
-        reference = lasa_reference(job.label, job.demo, rng if job.augmented else None,
-                                   slot_period_s=slot, augment=job.augmented)
+        reference = lasa_reference(
+            job.label,
+            job.demo,
+            rng if job.augmented else None,
+            slot_period_s=slot,
+            augment=job.augmented,
+        )
     recording = _writer(spec.testbed).write(reference.t, reference.xyz, reference.pen_down)
-    return Episode(label=job.label, k=recording.channels(), t=recording.t, slot_period_s=slot,
-                   ee=recording.tip.T.copy(), pen_down=recording.pen_down.copy(),
-                   operator=reference.operator, seed=job.seed)
+    return Episode(
+        label=job.label,
+        k=recording.channels(),
+        t=recording.t,
+        slot_period_s=slot,
+        ee=recording.tip.T.copy(),
+        pen_down=recording.pen_down.copy(),
+        operator=reference.operator,
+        seed=job.seed,
+    )
 
 
 def _run_jobs(jobs: Sequence[_Job], workers: int, progress: bool) -> Iterator[Episode]:
-    bar = tqdm(total=len(jobs), desc=f"simulating {jobs[0].spec.task_set}", unit="episode",
-               disable=not progress)
+    bar = tqdm(
+        total=len(jobs),
+        desc=f"simulating {jobs[0].spec.task_set}",
+        unit="episode",
+        disable=not progress,
+    )
     if workers <= 1:
         for job in jobs:
             yield simulate_job(job)
@@ -162,8 +182,9 @@ def build_metadata(spec: BuildSpec, n_episodes: int) -> dict[str, Any]:
     }
 
 
-def second_human(episode: Episode, switch_slot: int, variant: int = 1,
-                 metadata: dict[str, Any] | None = None) -> Any:
+def second_human(
+    episode: Episode, switch_slot: int, variant: int = 1, metadata: dict[str, Any] | None = None
+) -> Any:
     """The reference a second human of the same writer would have followed: identical to the
     one that recorded ``episode`` before ``switch_slot``, the same letter written on with fresh
     randomness from there (``testbed.handwriting.letter_continuation``; ``variant`` seeds it).
@@ -175,23 +196,32 @@ def second_human(episode: Episode, switch_slot: int, variant: int = 1,
     from modeswitch.testbed.operators import sample_profile
 
     if metadata is not None and metadata.get("task_set") != "letters":
-        raise ModeswitchError("a second human can only be regenerated for the simulated letters "
-                              f"(task set {metadata.get('task_set')!r})")
+        raise ModeswitchError(
+            "a second human can only be regenerated for the simulated letters "
+            f"(task set {metadata.get('task_set')!r})"
+        )
     if episode.label not in LETTERS or episode.seed < 0:
-        raise ModeswitchError(f"episode {episode.label!r} (seed {episode.seed}) was not written by "
-                              "the simulated testbed; no second human can be regenerated")
+        raise ModeswitchError(
+            f"episode {episode.label!r} (seed {episode.seed}) was not written by "
+            "the simulated testbed; no second human can be regenerated"
+        )
     rng = np.random.default_rng(episode.seed)
     profile = sample_profile(rng)
     if profile.name != episode.operator:
-        raise ModeswitchError(f"seed {episode.seed} gives operator {profile.name!r}, but the "
-                              f"episode was written by {episode.operator!r}: not this testbed's")
+        raise ModeswitchError(
+            f"seed {episode.seed} gives operator {profile.name!r}, but the "
+            f"episode was written by {episode.operator!r}: not this testbed's"
+        )
     state = rng.bit_generator.state
     original = letter_reference(episode.label, rng, profile, slot_period_s=episode.slot_period_s)
     if original.slots != episode.length:
-        raise ModeswitchError(f"seed {episode.seed} regenerates a {original.slots}-slot "
-                              f"{episode.label!r}, but the episode has {episode.length} slots: "
-                              "it was written by another version of the testbed")
+        raise ModeswitchError(
+            f"seed {episode.seed} regenerates a {original.slots}-slot "
+            f"{episode.label!r}, but the episode has {episode.length} slots: "
+            "it was written by another version of the testbed"
+        )
     rng.bit_generator.state = state
     future = np.random.default_rng([episode.seed, int(variant)])
-    return letter_continuation(episode.label, rng, profile, switch_slot, future,
-                               slot_period_s=episode.slot_period_s)
+    return letter_continuation(
+        episode.label, rng, profile, switch_slot, future, slot_period_s=episode.slot_period_s
+    )

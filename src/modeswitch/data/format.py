@@ -116,7 +116,9 @@ class Dataset:
 
     def subset(self, indices: Sequence[int] | np.ndarray) -> Dataset:
         return Dataset(
-            [self.episodes[int(i)] for i in indices], self.channels, self.classes,
+            [self.episodes[int(i)] for i in indices],
+            self.channels,
+            self.classes,
             dict(self.metadata),
         )
 
@@ -131,42 +133,59 @@ def check_dataset(dataset: Dataset, path: str | Path | None = None) -> None:
     if len(set(dataset.channels)) != len(dataset.channels):
         raise DataError(path, "channel names must be unique", field="channels")
     if len(set(dataset.classes)) != len(dataset.classes) or "" in dataset.classes:
-        raise DataError(path, f"class names must be unique and non-empty, got "
-                        f"{list(dataset.classes)}", field="classes")
+        raise DataError(
+            path,
+            f"class names must be unique and non-empty, got {list(dataset.classes)}",
+            field="classes",
+        )
     has_ee = dataset.episodes[0].ee is not None
     has_pen = dataset.episodes[0].pen_down is not None
     for i, e in enumerate(dataset.episodes):
         where = f"episode {i}"
         if e.label not in dataset.classes:
-            raise DataError(path, f"{where}: label {e.label!r} is not one of "
-                            f"{list(dataset.classes)}",
-                            field="labels")
+            raise DataError(
+                path,
+                f"{where}: label {e.label!r} is not one of {list(dataset.classes)}",
+                field="labels",
+            )
         if e.k.ndim != 2 or e.k.shape[0] != dataset.n_channels:
-            raise DataError(path, f"{where}: k has shape {e.k.shape}, expected "
-                            f"({dataset.n_channels}, time)", field="k")
+            raise DataError(
+                path,
+                f"{where}: k has shape {e.k.shape}, expected ({dataset.n_channels}, time)",
+                field="k",
+            )
         if e.length < MIN_SLOTS:
-            raise DataError(path, f"{where}: {e.length} slots, expected at least {MIN_SLOTS}",
-                            field="lengths")
+            raise DataError(
+                path, f"{where}: {e.length} slots, expected at least {MIN_SLOTS}", field="lengths"
+            )
         if not np.all(np.isfinite(e.k)):
             raise DataError(path, f"{where}: k holds NaN or infinite values", field="k")
         if e.t.shape != (e.length,):
-            raise DataError(path, f"{where}: t has shape {e.t.shape}, expected ({e.length},)",
-                            field="t")
+            raise DataError(
+                path, f"{where}: t has shape {e.t.shape}, expected ({e.length},)", field="t"
+            )
         if not np.all(np.isfinite(e.t)) or np.any(np.diff(e.t) <= 0):
-            raise DataError(path, f"{where}: timestamps must be finite and strictly increasing",
-                            field="t")
+            raise DataError(
+                path, f"{where}: timestamps must be finite and strictly increasing", field="t"
+            )
         if not (np.isfinite(e.slot_period_s) and e.slot_period_s > 0):
-            raise DataError(path, f"{where}: slot period {e.slot_period_s} must be positive",
-                            field="slot_period_s")
+            raise DataError(
+                path,
+                f"{where}: slot period {e.slot_period_s} must be positive",
+                field="slot_period_s",
+            )
         if (e.ee is not None) != has_ee or (e.pen_down is not None) != has_pen:
-            raise DataError(path, f"{where}: every episode must have ee/pen_down or none",
-                            field="ee")
+            raise DataError(
+                path, f"{where}: every episode must have ee/pen_down or none", field="ee"
+            )
         if e.ee is not None and (e.ee.shape != (3, e.length) or not np.all(np.isfinite(e.ee))):
-            raise DataError(path, f"{where}: ee must be finite with shape (3, {e.length})",
-                            field="ee")
+            raise DataError(
+                path, f"{where}: ee must be finite with shape (3, {e.length})", field="ee"
+            )
         if e.pen_down is not None and e.pen_down.shape != (e.length,):
-            raise DataError(path, f"{where}: pen_down must have shape ({e.length},)",
-                            field="pen_down")
+            raise DataError(
+                path, f"{where}: pen_down must have shape ({e.length},)", field="pen_down"
+            )
 
 
 def save_dataset(dataset: Dataset, path: str | Path) -> None:
@@ -195,8 +214,19 @@ def save_dataset(dataset: Dataset, path: str | Path) -> None:
     save_npz(path, **arrays)
 
 
-_REQUIRED = ("format_version", "metadata_json", "channels", "classes", "labels", "lengths",
-             "slot_period_s", "operators", "seeds", "k", "t")
+_REQUIRED = (
+    "format_version",
+    "metadata_json",
+    "channels",
+    "classes",
+    "labels",
+    "lengths",
+    "slot_period_s",
+    "operators",
+    "seeds",
+    "k",
+    "t",
+)
 
 
 def load_dataset(path: str | Path) -> Dataset:
@@ -211,16 +241,23 @@ def load_dataset(path: str | Path) -> Dataset:
         with np.load(path, allow_pickle=False) as npz:
             arrays = {key: npz[key] for key in npz.files}
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
-        raise DataError(path, f"not a readable modeswitch data set (truncated or foreign file: "
-                        f"{exc.__class__.__name__}: {exc})") from None
+        raise DataError(
+            path,
+            f"not a readable modeswitch data set (truncated or foreign file: "
+            f"{exc.__class__.__name__}: {exc})",
+        ) from None
     for key in _REQUIRED:
         if key not in arrays:
             raise DataError(path, "missing; this is not a modeswitch data set", field=key)
     check_fields(arrays, _KINDS, path)
     version = int(arrays["format_version"])
     if version > FORMAT_VERSION:
-        raise DataError(path, f"format version {version} is newer than this modeswitch reads "
-                        f"({FORMAT_VERSION}); upgrade modeswitch", field="format_version")
+        raise DataError(
+            path,
+            f"format version {version} is newer than this modeswitch reads "
+            f"({FORMAT_VERSION}); upgrade modeswitch",
+            field="format_version",
+        )
     if version < 1:
         raise DataError(path, f"format version {version} is not valid", field="format_version")
     try:
@@ -228,21 +265,34 @@ def load_dataset(path: str | Path) -> Dataset:
     except json.JSONDecodeError as exc:
         raise DataError(path, f"not valid JSON ({exc})", field="metadata_json") from None
     if not isinstance(metadata, dict):
-        raise DataError(path, f"expected a JSON object, got {type(metadata).__name__}",
-                        field="metadata_json")
+        raise DataError(
+            path, f"expected a JSON object, got {type(metadata).__name__}", field="metadata_json"
+        )
     return _episodes_from_arrays(arrays, metadata, path)
 
 
 # Field -> (numpy dtype kinds accepted, number of dimensions); "U" is text, "iu" integers.
-_KINDS = {"format_version": ("iu", 0), "metadata_json": ("U", 0), "channels": ("U", 1),
-          "classes": ("U", 1), "labels": ("iu", 1), "lengths": ("iu", 1),
-          "slot_period_s": ("fiu", 1), "operators": ("U", 1), "seeds": ("iu", 1),
-          "k": ("fiu", 2), "t": ("fiu", 1), "ee": ("fiu", 2), "pen_down": ("biu", 1)}
+_KINDS = {
+    "format_version": ("iu", 0),
+    "metadata_json": ("U", 0),
+    "channels": ("U", 1),
+    "classes": ("U", 1),
+    "labels": ("iu", 1),
+    "lengths": ("iu", 1),
+    "slot_period_s": ("fiu", 1),
+    "operators": ("U", 1),
+    "seeds": ("iu", 1),
+    "k": ("fiu", 2),
+    "t": ("fiu", 1),
+    "ee": ("fiu", 2),
+    "pen_down": ("biu", 1),
+}
 _KIND_NAMES = {"iu": "integers", "U": "text", "fiu": "numbers", "biu": "booleans"}
 
 
-def check_fields(arrays: dict[str, np.ndarray], kinds: dict[str, tuple[str, int]],
-                 path: str | Path) -> None:
+def check_fields(
+    arrays: dict[str, np.ndarray], kinds: dict[str, tuple[str, int]], path: str | Path
+) -> None:
     """Each stored field has the element type and number of dimensions the format defines.
 
     ``kinds`` maps a field to (dtype kinds accepted, e.g. "iu" for integers, and ndim)."""
@@ -251,23 +301,33 @@ def check_fields(arrays: dict[str, np.ndarray], kinds: dict[str, tuple[str, int]
             continue
         value = arrays[key]
         if value.dtype.kind not in accepted:
-            raise DataError(path, f"holds {value.dtype} values, expected "
-                            f"{_KIND_NAMES.get(accepted, accepted)}", field=key)
+            raise DataError(
+                path,
+                f"holds {value.dtype} values, expected {_KIND_NAMES.get(accepted, accepted)}",
+                field=key,
+            )
         if value.ndim != ndim:
             shape = "a single value" if ndim == 0 else f"a {ndim}-d array"
             raise DataError(path, f"has shape {value.shape}, expected {shape}", field=key)
 
 
-def _episodes_from_arrays(arrays: dict[str, np.ndarray], metadata: dict[str, Any],
-                          path: Path) -> Dataset:
+def _episodes_from_arrays(
+    arrays: dict[str, np.ndarray], metadata: dict[str, Any], path: Path
+) -> Dataset:
     lengths = arrays["lengths"].astype(np.int64)
     n = lengths.shape[0]
     total = int(lengths.sum())
     channels = tuple(str(c) for c in arrays["channels"])
     classes = tuple(str(c) for c in arrays["classes"])
     labels = arrays["labels"]
-    expected = {"labels": (n,), "slot_period_s": (n,), "operators": (n,), "seeds": (n,),
-                "k": (len(channels), total), "t": (total,)}
+    expected = {
+        "labels": (n,),
+        "slot_period_s": (n,),
+        "operators": (n,),
+        "seeds": (n,),
+        "k": (len(channels), total),
+        "t": (total,),
+    }
     if "ee" in arrays:
         expected["ee"] = (3, total)
     if "pen_down" in arrays:
@@ -283,18 +343,24 @@ def _episodes_from_arrays(arrays: dict[str, np.ndarray], metadata: dict[str, Any
     episodes = []
     for i in range(n):
         sl = slice(int(offsets[i]), int(offsets[i + 1]))
-        episodes.append(Episode(
-            label=classes[int(labels[i])],
-            k=arrays["k"][:, sl].astype(np.float64),
-            t=arrays["t"][sl].astype(np.float64),
-            slot_period_s=float(arrays["slot_period_s"][i]),
-            ee=arrays["ee"][:, sl].astype(np.float64) if "ee" in arrays else None,
-            pen_down=arrays["pen_down"][sl].astype(bool) if "pen_down" in arrays else None,
-            operator=str(arrays["operators"][i]),
-            seed=int(arrays["seeds"][i]),
-        ))
+        episodes.append(
+            Episode(
+                label=classes[int(labels[i])],
+                k=arrays["k"][:, sl].astype(np.float64),
+                t=arrays["t"][sl].astype(np.float64),
+                slot_period_s=float(arrays["slot_period_s"][i]),
+                ee=arrays["ee"][:, sl].astype(np.float64) if "ee" in arrays else None,
+                pen_down=arrays["pen_down"][sl].astype(bool) if "pen_down" in arrays else None,
+                operator=str(arrays["operators"][i]),
+                seed=int(arrays["seeds"][i]),
+            )
+        )
     dataset = Dataset.__new__(Dataset)
     dataset.episodes, dataset.channels, dataset.classes, dataset.metadata = (
-        episodes, channels, classes, metadata)
+        episodes,
+        channels,
+        classes,
+        metadata,
+    )
     check_dataset(dataset, path)
     return dataset

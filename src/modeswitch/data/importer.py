@@ -32,10 +32,14 @@ class ImportOptions:
     classes: tuple[str, ...] | None = None  # None: every label found is a class
 
     def __post_init__(self) -> None:
-        if self.classes is not None and (len(set(self.classes)) != len(self.classes)
-                                         or not all(self.classes)):
-            raise DataError(None, f"the class names must be unique and non-empty, got "
-                            f"{list(self.classes)}", field="classes")
+        if self.classes is not None and (
+            len(set(self.classes)) != len(self.classes) or not all(self.classes)
+        ):
+            raise DataError(
+                None,
+                f"the class names must be unique and non-empty, got {list(self.classes)}",
+                field="classes",
+            )
 
 
 @dataclass(frozen=True)
@@ -69,14 +73,20 @@ def _read_table(path: Path) -> _Table:
 def _time_column(table: _Table, options: ImportOptions) -> str:
     if options.time_column is not None:
         if options.time_column not in table.header:
-            raise DataError(table.path, f"no time column {options.time_column!r}; the columns "
-                            f"are {table.header}", column=options.time_column)
+            raise DataError(
+                table.path,
+                f"no time column {options.time_column!r}; the columns are {table.header}",
+                column=options.time_column,
+            )
         return options.time_column
     for name in TIME_COLUMNS:
         if name in table.header:
             return name
-    raise DataError(table.path, f"no time column: expected one named {' or '.join(TIME_COLUMNS)}"
-                    f", the columns are {table.header}")
+    raise DataError(
+        table.path,
+        f"no time column: expected one named {' or '.join(TIME_COLUMNS)}"
+        f", the columns are {table.header}",
+    )
 
 
 def _parse_number(table: _Table, text: str, row: int, column: str) -> float:
@@ -85,11 +95,20 @@ def _parse_number(table: _Table, text: str, row: int, column: str) -> float:
     except ValueError:
         raise DataError(table.path, f"{text!r} is not a number", row=row, column=column) from None
     if not math.isfinite(value):
-        raise DataError(table.path, f"{text!r} is not finite; NaN and infinite values are not "
-                        "allowed", row=row, column=column)
+        raise DataError(
+            table.path,
+            f"{text!r} is not finite; NaN and infinite values are not allowed",
+            row=row,
+            column=column,
+        )
     if abs(value) > FLOAT32_MAX:
-        raise DataError(table.path, f"{text!r} is outside the range the data set stores "
-                        f"(float32, |x| <= {FLOAT32_MAX:.3g})", row=row, column=column)
+        raise DataError(
+            table.path,
+            f"{text!r} is outside the range the data set stores "
+            f"(float32, |x| <= {FLOAT32_MAX:.3g})",
+            row=row,
+            column=column,
+        )
     return value
 
 
@@ -99,8 +118,11 @@ def _numeric_block(table: _Table, columns: Sequence[str]) -> np.ndarray:
     for r, cells in enumerate(table.rows):
         line = table.first_line + r
         if len(cells) != len(table.header):
-            raise DataError(table.path, f"{len(cells)} cells, expected {len(table.header)} as in "
-                            "the header", row=line)
+            raise DataError(
+                table.path,
+                f"{len(cells)} cells, expected {len(table.header)} as in the header",
+                row=line,
+            )
         for c, (col, name) in enumerate(zip(index, columns, strict=True)):
             out[r, c] = _parse_number(table, cells[col].strip(), line, name)
     return out
@@ -111,23 +133,31 @@ def _label(table: _Table, root: Path, options: ImportOptions) -> str:
         col = table.header.index(options.label_column)
         values = {cells[col].strip() for cells in table.rows if len(cells) > col}
         if len(values) != 1 or "" in values:
-            raise DataError(table.path, f"expected one non-empty label in every row, found "
-                            f"{sorted(values)}", column=options.label_column)
+            raise DataError(
+                table.path,
+                f"expected one non-empty label in every row, found {sorted(values)}",
+                column=options.label_column,
+            )
         label = values.pop()
     else:
         relative = table.path.relative_to(root)
         if len(relative.parts) < 2:
-            raise DataError(table.path, f"missing label: add a {options.label_column!r} column "
-                            "or put the file in a sub-folder named after its label")
+            raise DataError(
+                table.path,
+                f"missing label: add a {options.label_column!r} column "
+                "or put the file in a sub-folder named after its label",
+            )
         label = relative.parts[0]
     if options.classes is not None and label not in options.classes:
-        raise DataError(table.path, f"unknown label {label!r}; expected one of "
-                        f"{list(options.classes)}", column=options.label_column)
+        raise DataError(
+            table.path,
+            f"unknown label {label!r}; expected one of {list(options.classes)}",
+            column=options.label_column,
+        )
     return label
 
 
-def _episode(table: _Table, root: Path, options: ImportOptions,
-             channels: list[str]) -> Episode:
+def _episode(table: _Table, root: Path, options: ImportOptions, channels: list[str]) -> Episode:
     time_name = _time_column(table, options)
     if len(table.rows) < MIN_SLOTS:
         raise DataError(table.path, f"{len(table.rows)} slots, expected at least {MIN_SLOTS}")
@@ -135,18 +165,30 @@ def _episode(table: _Table, root: Path, options: ImportOptions,
     steps = np.diff(t)
     if np.any(steps <= 0):
         bad = int(np.argmax(steps <= 0))
-        raise DataError(table.path, f"timestamps must increase: {t[bad + 1]} follows {t[bad]}",
-                        row=table.first_line + bad + 1, column=time_name)
+        raise DataError(
+            table.path,
+            f"timestamps must increase: {t[bad + 1]} follows {t[bad]}",
+            row=table.first_line + bad + 1,
+            column=time_name,
+        )
     extra = [c for c in EE_COLUMNS if c in table.header]
     if extra and len(extra) != len(EE_COLUMNS):
-        raise DataError(table.path, f"an end-effector path needs all of {list(EE_COLUMNS)}, "
-                        f"found {extra}")
+        raise DataError(
+            table.path, f"an end-effector path needs all of {list(EE_COLUMNS)}, found {extra}"
+        )
     k = _numeric_block(table, channels).T
     ee = _numeric_block(table, list(EE_COLUMNS)).T if extra else None
     pen = _numeric_block(table, [PEN_COLUMN])[:, 0] > 0.5 if PEN_COLUMN in table.header else None
-    return Episode(label=_label(table, root, options), k=k, t=t - t[0],
-                   slot_period_s=float(np.median(steps)), ee=ee, pen_down=pen,
-                   operator=table.path.stem, seed=-1)
+    return Episode(
+        label=_label(table, root, options),
+        k=k,
+        t=t - t[0],
+        slot_period_s=float(np.median(steps)),
+        ee=ee,
+        pen_down=pen,
+        operator=table.path.stem,
+        seed=-1,
+    )
 
 
 def _channel_columns(table: _Table, time_name: str, options: ImportOptions) -> list[str]:
@@ -174,10 +216,19 @@ def import_csv_folder(folder: str | Path, options: ImportOptions | None = None) 
     for path in files:
         table = first if path == files[0] else _read_table(path)
         if table.header != first.header:
-            raise DataError(path, f"columns {table.header} differ from {first.header} in "
-                            f"{files[0].name}; every file needs the same columns", row=1)
+            raise DataError(
+                path,
+                f"columns {table.header} differ from {first.header} in "
+                f"{files[0].name}; every file needs the same columns",
+                row=1,
+            )
         episodes.append(_episode(table, root, options, channels))
     classes = options.classes or tuple(sorted({e.label for e in episodes}))
-    metadata = {"task_set": "import", "source": str(root.resolve()), "seed": None,
-                "episodes": len(episodes), "files": [str(p.relative_to(root)) for p in files]}
+    metadata = {
+        "task_set": "import",
+        "source": str(root.resolve()),
+        "seed": None,
+        "episodes": len(episodes),
+        "files": [str(p.relative_to(root)) for p in files],
+    }
     return Dataset(episodes, tuple(channels), classes, metadata)

@@ -24,8 +24,12 @@ def summarize(dataset: Dataset) -> dict[str, Any]:
         "classes": {name: counts[name] for name in dataset.classes},
         "channels": list(dataset.channels),
         "slot_period_s": periods[0] if len(periods) == 1 else periods,
-        "length": {"mean": float(lengths.mean()), "min": int(lengths.min()),
-                   "max": int(lengths.max()), "total": int(lengths.sum())},
+        "length": {
+            "mean": float(lengths.mean()),
+            "min": int(lengths.min()),
+            "max": int(lengths.max()),
+            "total": int(lengths.sum()),
+        },
         "has_ee": dataset.has_ee,
         "task_set": dataset.metadata.get("task_set"),
         "operators": dict(Counter(e.operator for e in dataset).most_common(10)),
@@ -49,26 +53,37 @@ def pen_force_summary(dataset: Dataset) -> dict[str, float] | None:
     if f.size == 0:
         return None
     p5, p50, p95 = np.percentile(f, [5, 50, 95])
-    return {"min": float(f.min()), "p5": float(p5), "median": float(p50), "p95": float(p95),
-            "max": float(f.max())}
+    return {
+        "min": float(f.min()),
+        "p5": float(p5),
+        "median": float(p50),
+        "p95": float(p95),
+        "max": float(f.max()),
+    }
 
 
 def format_summary(summary: dict[str, Any]) -> str:
-    lines = [f"episodes: {summary['episodes']}",
-             "classes:  " + ", ".join(f"{k} ({v})" for k, v in summary["classes"].items()),
-             f"channels: {len(summary['channels'])} ({', '.join(summary['channels'][:8])}"
-             f"{', ...' if len(summary['channels']) > 8 else ''})",
-             f"slot:     {summary['slot_period_s']} s",
-             "length:   mean {mean:.1f}, min {min}, max {max}, total {total} slots".format(
-                 **summary["length"])]
+    lines = [
+        f"episodes: {summary['episodes']}",
+        "classes:  " + ", ".join(f"{k} ({v})" for k, v in summary["classes"].items()),
+        f"channels: {len(summary['channels'])} ({', '.join(summary['channels'][:8])}"
+        f"{', ...' if len(summary['channels']) > 8 else ''})",
+        f"slot:     {summary['slot_period_s']} s",
+        "length:   mean {mean:.1f}, min {min}, max {max}, total {total} slots".format(
+            **summary["length"]
+        ),
+    ]
     if "force_n" in summary:
-        lines.append("pen force (N, pen down): median {median:.2f}, p5-p95 {p5:.2f}-{p95:.2f}, "
-                     "max {max:.2f}".format(**summary["force_n"]))
+        lines.append(
+            "pen force (N, pen down): median {median:.2f}, p5-p95 {p5:.2f}-{p95:.2f}, "
+            "max {max:.2f}".format(**summary["force_n"])
+        )
     return "\n".join(lines)
 
 
-def plot_dataset(dataset: Dataset, out_dir: str | Path, per_class: int = 8,
-                 episode: int = 0) -> list[Path]:
+def plot_dataset(
+    dataset: Dataset, out_dir: str | Path, per_class: int = 8, episode: int = 0
+) -> list[Path]:
     """Write letters.png (paths as drawn, per class) and channels.png (one episode over time)."""
     import matplotlib
 
@@ -85,8 +100,9 @@ def _plot_paths(dataset: Dataset, target: Path, per_class: int) -> Path:
     import matplotlib.pyplot as plt
 
     classes = dataset.classes
-    fig, axes = plt.subplots(len(classes), per_class, figsize=(1.4 * per_class, 1.5 * len(classes)),
-                             squeeze=False)
+    fig, axes = plt.subplots(
+        len(classes), per_class, figsize=(1.4 * per_class, 1.5 * len(classes)), squeeze=False
+    )
     shown = {name: [e for e in dataset if e.label == name][:per_class] for name in classes}
     episodes = [e for members in shown.values() for e in members]
     half = 100 * max(np.abs(e.ee[:2] - _centre(e)[:, None]).max() for e in episodes)
@@ -104,8 +120,11 @@ def _plot_paths(dataset: Dataset, target: Path, per_class: int) -> Path:
                 ax.axis("off")
             if col == 0:
                 ax.set_ylabel(name, rotation=0, labelpad=14, fontsize=12)
-    fig.suptitle(f"Paths drawn by the end effector, common scale: each box is {2 * half:.1f} cm "
-                 "wide (ink: pen down; grey: pen lifted)", fontsize=9)
+    fig.suptitle(
+        f"Paths drawn by the end effector, common scale: each box is {2 * half:.1f} cm "
+        "wide (ink: pen down; grey: pen lifted)",
+        fontsize=9,
+    )
     save_figure(fig, target)
     plt.close(fig)
     return target
@@ -138,8 +157,9 @@ def _plot_channels(dataset: Dataset, target: Path, index: int) -> Path:
     episode = dataset[index]
     groups = _channel_groups(dataset.channels)
     units = dataset.metadata.get("units", {})
-    fig, axes = plt.subplots(len(groups), 1, figsize=(9, 1.7 * len(groups)), sharex=True,
-                             squeeze=False)
+    fig, axes = plt.subplots(
+        len(groups), 1, figsize=(9, 1.7 * len(groups)), sharex=True, squeeze=False
+    )
     for ax, (prefix, rows) in zip(axes[:, 0], groups, strict=True):
         for r in rows:
             ax.plot(episode.t, episode.k[r], lw=0.9, label=dataset.channels[r])
@@ -147,8 +167,15 @@ def _plot_channels(dataset: Dataset, target: Path, index: int) -> Path:
         ax.set_ylabel(f"{prefix}" + (f" [{unit}]" if unit else ""))
         ax.legend(fontsize=6, ncol=min(len(rows), 7), loc="upper right")
         if episode.pen_down is not None:
-            ax.fill_between(episode.t, 0, 1, where=~episode.pen_down, color="0.9",
-                            transform=ax.get_xaxis_transform(), zorder=-1)
+            ax.fill_between(
+                episode.t,
+                0,
+                1,
+                where=~episode.pen_down,
+                color="0.9",
+                transform=ax.get_xaxis_transform(),
+                zorder=-1,
+            )
     axes[-1, 0].set_xlabel("time [s] (shaded: pen lifted)")
     fig.suptitle(f"Episode {index}: task {episode.label!r}, operator {episode.operator}")
     save_figure(fig, target)

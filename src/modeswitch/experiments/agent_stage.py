@@ -46,23 +46,44 @@ class AgentStageConfig:
     other_mapping_seeds: int = 1  # how many of them the agent on the other eps_t mapping trains
 
 
-def belief_table(beliefs: list[np.ndarray], labels: np.ndarray, classes: tuple[str, ...],
-                 completion_grid: np.ndarray | None = None,
-                 completion_ok: np.ndarray | None = None) -> EpisodeTable:
-    return EpisodeTable.from_trajectories(beliefs, labels, classes, completion_grid,
-                                          completion_ok)
+def belief_table(
+    beliefs: list[np.ndarray],
+    labels: np.ndarray,
+    classes: tuple[str, ...],
+    completion_grid: np.ndarray | None = None,
+    completion_ok: np.ndarray | None = None,
+) -> EpisodeTable:
+    return EpisodeTable.from_trajectories(beliefs, labels, classes, completion_grid, completion_ok)
 
 
-def stage_model(eps_c: ErrorCurve, eps_t: ErrorCurve, train_table: EpisodeTable,
-                config: AgentStageConfig, env_config: EnvConfig) -> CompletionModel:
-    return recipe.completion_model(eps_c, eps_t, train_table,
-                                   detection_margin=env_config.detection_margin, rho=config.rho,
-                                   eps_d=config.eps_d, eps_q=config.eps_q, form=config.form)
+def stage_model(
+    eps_c: ErrorCurve,
+    eps_t: ErrorCurve,
+    train_table: EpisodeTable,
+    config: AgentStageConfig,
+    env_config: EnvConfig,
+) -> CompletionModel:
+    return recipe.completion_model(
+        eps_c,
+        eps_t,
+        train_table,
+        detection_margin=env_config.detection_margin,
+        rho=config.rho,
+        eps_d=config.eps_d,
+        eps_q=config.eps_q,
+        form=config.form,
+    )
 
 
-def run_agent_stage(table: EpisodeTable, fold: np.ndarray, eps_c: ErrorCurve, eps_t: ErrorCurve,
-                    config: AgentStageConfig, work: Path, progress: bool = True
-                    ) -> dict[str, Any]:
+def run_agent_stage(
+    table: EpisodeTable,
+    fold: np.ndarray,
+    eps_c: ErrorCurve,
+    eps_t: ErrorCurve,
+    config: AgentStageConfig,
+    work: Path,
+    progress: bool = True,
+) -> dict[str, Any]:
     if not config.seeds:
         raise ModeswitchError("AgentStageConfig.seeds must name at least one training seed")
     test_idx = np.flatnonzero(fold == config.test_fold)
@@ -78,65 +99,93 @@ def run_agent_stage(table: EpisodeTable, fold: np.ndarray, eps_c: ErrorCurve, ep
     policy, log = None, []
     for seed in config.seeds:
         seeded = replace(dqn_config, seed=seed)
-        trained, seed_log = train(seeded, train_table, model, env_config,
-                                  out_dir=agent_dir if seed == config.seeds[0] else
-                                  work / f"agent_seed{seed}", progress=progress)
+        trained, seed_log = train(
+            seeded,
+            train_table,
+            model,
+            env_config,
+            out_dir=agent_dir if seed == config.seeds[0] else work / f"agent_seed{seed}",
+            progress=progress,
+        )
         held_out = evaluate_policies({"dqn": trained}, test_table, model, env_config)["dqn"]
         seeds[str(seed)] = _seed_row(held_out, trained, oracle)
         if policy is None:
             policy, log, dqn_config = trained, seed_log, seeded
     assert policy is not None
-    policies = {"dqn": policy, "conventional": conventional_policy,
-                "threshold": ThresholdPolicy(fit.tau, fit.min_time, test_table.n_classes),
-                "oracle": oracle}
+    policies = {
+        "dqn": policy,
+        "conventional": conventional_policy,
+        "threshold": ThresholdPolicy(fit.tau, fit.min_time, test_table.n_classes),
+        "oracle": oracle,
+    }
     results = evaluate_policies(policies, test_table, model, env_config)
     agent_dir.mkdir(parents=True, exist_ok=True)
     table.save(agent_dir / "beliefs.npz")  # so that 'modeswitch agent eval' finds its episodes
-    extra = {"split": {"test_fold": config.test_fold, "test_episodes": test_idx.tolist()},
-             "inputs": {"beliefs": "beliefs.npz"}, "completion": model.describe(),
-             "threshold": {"tau": fit.tau, "min_time": fit.min_time, "feasible": fit.feasible},
-             "classes": list(table.classes)}
+    extra = {
+        "split": {"test_fold": config.test_fold, "test_episodes": test_idx.tolist()},
+        "inputs": {"beliefs": "beliefs.npz"},
+        "completion": model.describe(),
+        "threshold": {"tau": fit.tau, "min_time": fit.min_time, "feasible": fit.feasible},
+        "classes": list(table.classes),
+    }
     save_agent(agent_dir, policy, dqn_config, env_config, extra)
     write_json(agent_dir / "training_log.json", log)  # where 'modeswitch agent plot' reads it
     plot_training_curve(log, work / "fig4_dqn_training.png", env_config.psi)
     example, trace = _example_episode(policy, test_table, model, env_config)
     plot_task_example(trace, work / "fig5_task_example.png")
     oracle_reduction = results["oracle"]["comm_load_reduction"]
-    return {"policies": results, "psi": env_config.psi, "eps_f": model.eps_f,
-            "eps_t_mapping": eps_t.mapping, "reward": env_config.reward, "form": model.form,
-            "lagrange_multiplier": policy.lagrange, "completion": model.describe(),
-            "test_episodes": int(test_idx.size), "train_episodes": int(train_idx.size),
-            "example_episode": int(test_idx[example]), "training_log_rows": len(log),
-            "dqn_vs_oracle_reduction": results["dqn"]["comm_load_reduction"]
-            / max(oracle_reduction, 1e-12),
-            "seeds": seeds, "seed_spread": _spread(seeds),
-            "dqn_config": dqn_config.to_dict(), "env_config": env_config.to_dict(),
-            "threshold": {"tau": fit.tau, "min_time": fit.min_time}}
+    return {
+        "policies": results,
+        "psi": env_config.psi,
+        "eps_f": model.eps_f,
+        "eps_t_mapping": eps_t.mapping,
+        "reward": env_config.reward,
+        "form": model.form,
+        "lagrange_multiplier": policy.lagrange,
+        "completion": model.describe(),
+        "test_episodes": int(test_idx.size),
+        "train_episodes": int(train_idx.size),
+        "example_episode": int(test_idx[example]),
+        "training_log_rows": len(log),
+        "dqn_vs_oracle_reduction": results["dqn"]["comm_load_reduction"]
+        / max(oracle_reduction, 1e-12),
+        "seeds": seeds,
+        "seed_spread": _spread(seeds),
+        "dqn_config": dqn_config.to_dict(),
+        "env_config": env_config.to_dict(),
+        "threshold": {"tau": fit.tau, "min_time": fit.min_time},
+    }
 
 
-def _seed_row(held_out: dict[str, float], policy: DQNPolicy,
-              oracle: dict[str, np.ndarray]) -> dict[str, float]:
+def _seed_row(
+    held_out: dict[str, float], policy: DQNPolicy, oracle: dict[str, np.ndarray]
+) -> dict[str, float]:
     reduction = held_out["comm_load_reduction"]
-    return {"comm_load_reduction": reduction,
-            "task_completion_probability": held_out["task_completion_probability"],
-            "task_success": held_out["task_success"],
-            "vs_oracle_reduction": reduction / max(float(np.mean(oracle["load_reduction"])),
-                                                   1e-12),
-            "lagrange_multiplier": policy.lagrange if policy.lagrange is not None
-            else float("nan")}
+    return {
+        "comm_load_reduction": reduction,
+        "task_completion_probability": held_out["task_completion_probability"],
+        "task_success": held_out["task_success"],
+        "vs_oracle_reduction": reduction / max(float(np.mean(oracle["load_reduction"])), 1e-12),
+        "lagrange_multiplier": policy.lagrange if policy.lagrange is not None else float("nan"),
+    }
 
 
 def _spread(seeds: dict[str, dict[str, float]]) -> dict[str, dict[str, float]]:
     out = {}
     for key in ("comm_load_reduction", "task_completion_probability", "task_success"):
         values = np.array([row[key] for row in seeds.values()])
-        out[key] = {"mean": float(values.mean()), "std": float(values.std()),
-                    "min": float(values.min()), "max": float(values.max())}
+        out[key] = {
+            "mean": float(values.mean()),
+            "std": float(values.std()),
+            "min": float(values.min()),
+            "max": float(values.max()),
+        }
     return out
 
 
-def _example_episode(policy: Any, table: EpisodeTable, model: CompletionModel,
-                     env_config: EnvConfig) -> tuple[int, dict[str, Any]]:
+def _example_episode(
+    policy: Any, table: EpisodeTable, model: CompletionModel, env_config: EnvConfig
+) -> tuple[int, dict[str, Any]]:
     """The first held-out episode with an error-detection fallback, as in the paper's fig. 5
     (episode 0 when none has one), and its trace."""
     first = trace_episode(policy, table, model, env_config, 0)

@@ -26,9 +26,17 @@ window.addEventListener('load', () => {
   document.body.appendChild(out);
 });
 </script>"""
-_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-          "--disable-background-networking", "--disable-component-update", "--disable-sync",
-          "--virtual-time-budget=10000")
+_FLAGS = (
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--virtual-time-budget=10000",
+)
 
 
 def find_chromium() -> str | None:
@@ -39,8 +47,9 @@ def find_chromium() -> str | None:
     return None
 
 
-def check_report_in_browser(report: Path, screenshot: Path | None = None,
-                            timeout_s: float = 120.0) -> dict[str, int]:
+def check_report_in_browser(
+    report: Path, screenshot: Path | None = None, timeout_s: float = 120.0
+) -> dict[str, int]:
     """{"images": n, "loaded": m} as Chromium rendered ``report``; optionally a screenshot."""
     browser = find_chromium()
     if browser is None:
@@ -49,11 +58,23 @@ def check_report_in_browser(report: Path, screenshot: Path | None = None,
         probe_page = Path(tmp) / "report.html"
         probe_page.write_text(report.read_text().replace("</body>", _PROBE + "</body>"))
         common = [browser, *_FLAGS, f"--user-data-dir={tmp}/profile"]
-        dom = subprocess.run([*common, "--dump-dom", probe_page.as_uri()], capture_output=True,
-                             text=True, timeout=timeout_s).stdout
+        dom = subprocess.run(
+            [*common, "--dump-dom", probe_page.as_uri()],
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+        ).stdout
         if screenshot is not None:
-            subprocess.run([*common, f"--screenshot={screenshot}", "--window-size=1100,1600",
-                            report.resolve().as_uri()], capture_output=True, timeout=timeout_s)
+            subprocess.run(
+                [
+                    *common,
+                    f"--screenshot={screenshot}",
+                    "--window-size=1100,1600",
+                    report.resolve().as_uri(),
+                ],
+                capture_output=True,
+                timeout=timeout_s,
+            )
     match = re.search(r"images=(\d+) loaded=(\d+)", dom)
     if match is None:
         raise ModeswitchError(f"{report}: the browser did not finish rendering the page")

@@ -75,8 +75,10 @@ def calibrate(judge: LetterJudge, held_out: Dataset, seed: int) -> dict[str, Any
     labels = [e.label for e in held_out]
     skill = OperatorSkill(rho=0.0)
     errors = skill.draw(held_out.episodes, np.random.default_rng([seed, 1]))
-    slipped = [Ink.from_path(slip(e, held_out.channels, errors[j], skill)[1], e.pen_down)
-               for j, e in enumerate(held_out)]
+    slipped = [
+        Ink.from_path(slip(e, held_out.channels, errors[j], skill)[1], e.pen_down)
+        for j, e in enumerate(held_out)
+    ]
     swapped = swapped_letters(inks, labels, SWAP_FRACTIONS, np.random.default_rng([seed, 2]))
     table = calibration_table(judge, (inks, labels), (slipped, labels), swapped)
     return {**table, "swap_fractions": list(SWAP_FRACTIONS)}
@@ -100,8 +102,13 @@ class SecondHuman:
         return self.kinematics.joint_path(tips[:, switch:], episode.k[rows, switch - 1])
 
 
-def pen_lifted_remainder(episode: Episode, switch: int, channels: Sequence[str],
-                         kinematics: PandaKinematics, lift_m: float = 0.01) -> np.ndarray:
+def pen_lifted_remainder(
+    episode: Episode,
+    switch: int,
+    channels: Sequence[str],
+    kinematics: PandaKinematics,
+    lift_m: float = 0.01,
+) -> np.ndarray:
     """The robot that does nothing: it lifts the pen off the paper at the hand-over and holds it
     there for the rest of the episode's slots."""
     rows = [list(channels).index(f"q{i}") for i in range(1, 8)]
@@ -113,9 +120,15 @@ def pen_lifted_remainder(episode: Episode, switch: int, channels: Sequence[str],
     return kinematics.joint_path(tips, q)
 
 
-def _reference_rows(kind: str, dataset: Dataset, study: CompletionStudy,
-                    judges: dict[str, Any], writer: PandaWriter, kinematics: PandaKinematics,
-                    progress: bool) -> list[dict[str, Any]]:
+def _reference_rows(
+    kind: str,
+    dataset: Dataset,
+    study: CompletionStudy,
+    judges: dict[str, Any],
+    writer: PandaWriter,
+    kinematics: PandaKinematics,
+    progress: bool,
+) -> list[dict[str, Any]]:
     """The rows of a reference run: the second human, or the pen lifted at the hand-over."""
     human = SecondHuman(dataset, kinematics)
     execute = panda_executor(writer, dataset.channels)
@@ -124,17 +137,29 @@ def _reference_rows(kind: str, dataset: Dataset, study: CompletionStudy,
     for pct, i in tqdm(cases, desc=kind.replace("_", " "), unit="run", disable=not progress):
         episode = dataset.episodes[i]
         switch = prefix_length(episode.length, pct / 100)
-        remainder = (human.joint_remainder(episode, switch) if kind == SECOND_HUMAN else
-                     pen_lifted_remainder(episode, switch, dataset.channels, kinematics))
+        remainder = (
+            human.joint_remainder(episode, switch)
+            if kind == SECOND_HUMAN
+            else pen_lifted_remainder(episode, switch, dataset.channels, kinematics)
+        )
         execution: Execution = execute(episode, switch, remainder, human.channels_)
-        rows.append({"episode": i, "observation_pct": pct, "intention": episode.label,
-                     **{name: verdict(judge(episode, switch, execution))
-                        for name, judge in judges.items()}})
+        rows.append(
+            {
+                "episode": i,
+                "observation_pct": pct,
+                "intention": episode.label,
+                **{
+                    name: verdict(judge(episode, switch, execution))
+                    for name, judge in judges.items()
+                },
+            }
+        )
     return rows
 
 
-def recognised_intentions(beliefs: Sequence[np.ndarray], dataset: Dataset,
-                          study: CompletionStudy) -> dict[tuple[int, int], str]:
+def recognised_intentions(
+    beliefs: Sequence[np.ndarray], dataset: Dataset, study: CompletionStudy
+) -> dict[tuple[int, int], str]:
     """The recogniser's intention at each switch: the argmax of its belief in the last observed
     slot (``beliefs[i]`` (T_i, K), out of fold)."""
     out = {}
@@ -155,20 +180,31 @@ def _job(args: tuple[Any, ...]) -> list[dict[str, Any]]:
         if kind in (SECOND_HUMAN, PEN_LIFTED):
             kinematics = PandaKinematics()
             try:
-                return _reference_rows(kind, dataset, study, judges, writer, kinematics,
-                                       progress)
+                return _reference_rows(kind, dataset, study, judges, writer, kinematics, progress)
             finally:
                 kinematics.close()
-        return closed_loop_outcomes(predictor, dataset, panda_executor(writer, dataset.channels),
-                                    judges, indices=study.episodes,
-                                    observation_pct=study.observation_pct,
-                                    intentions=intentions, progress=progress)
+        return closed_loop_outcomes(
+            predictor,
+            dataset,
+            panda_executor(writer, dataset.channels),
+            judges,
+            indices=study.episodes,
+            observation_pct=study.observation_pct,
+            intentions=intentions,
+            progress=progress,
+        )
 
 
-def run_completions(dataset: Dataset, train_idx: np.ndarray, predictors: dict[str, Any],
-                    study: CompletionStudy, beliefs: Sequence[np.ndarray] | None,
-                    default: str, workers: int = 2, progress: bool = True
-                    ) -> tuple[dict[str, Any], dict[str, list[dict[str, Any]]]]:
+def run_completions(
+    dataset: Dataset,
+    train_idx: np.ndarray,
+    predictors: dict[str, Any],
+    study: CompletionStudy,
+    beliefs: Sequence[np.ndarray] | None,
+    default: str,
+    workers: int = 2,
+    progress: bool = True,
+) -> tuple[dict[str, Any], dict[str, list[dict[str, Any]]]]:
     """Every method's curves under both criteria, the second-human floor, a pen lifted at the
     hand-over (what the criteria credit a robot that does nothing with), the calibration and
     the ``default`` method with the recognised intention. The default is fixed in advance, not
@@ -176,54 +212,88 @@ def run_completions(dataset: Dataset, train_idx: np.ndarray, predictors: dict[st
     ``default_is_best`` says whether these letters agree (lowest mean ``task`` failure from 50 %
     observed). Returns the summary for results.json and every judged row, by run."""
     if default not in predictors:
-        raise ModeswitchError(f"the default completion {default!r} is not one of the methods "
-                              f"{list(predictors)}")
+        raise ModeswitchError(
+            f"the default completion {default!r} is not one of the methods {list(predictors)}"
+        )
     judge = fit_letter_judge(dataset.subset(train_idx))
     calibration = calibrate(judge, dataset.subset(study.episodes), study.seed)
     runs = {**predictors, SECOND_HUMAN: None, PEN_LIFTED: None}
     # one job per (run, observation length): the workers stay busy to the end
-    jobs = {(name, pct): (name, p, dataset, replace(study, observation_pct=(pct,)), judge,
-                          train_idx, None, False)
-            for name, p in runs.items() for pct in study.observation_pct}
+    jobs = {
+        (name, pct): (
+            name,
+            p,
+            dataset,
+            replace(study, observation_pct=(pct,)),
+            judge,
+            train_idx,
+            None,
+            False,
+        )
+        for name, p in runs.items()
+        for pct in study.observation_pct
+    }
     done = _run_jobs(jobs, workers, progress)
-    rows = {name: [r for pct in study.observation_pct for r in done[(name, pct)]]
-            for name in runs}
-    tables = {c: {name: failure_table(r, c) for name, r in rows.items()}
-              for c in ("task", "strict")}
+    rows = {name: [r for pct in study.observation_pct for r in done[(name, pct)]] for name in runs}
+    tables = {
+        c: {name: failure_table(r, c) for name, r in rows.items()} for c in ("task", "strict")
+    }
     best = min(predictors, key=lambda name: _late_failure(tables["task"][name]))
     summary: dict[str, Any] = {
-        "default_method": default, "default_is_best": best == default,
-        "methods": list(predictors), "criterion": "task",
-        "episodes": len(study.episodes), "calibration": calibration, **tables,
-        "duration_mae_pct_of_remaining": {name: duration_errors(p, dataset, study)
-                                          for name, p in predictors.items()},
-        "judge": {"thresholds": judge.thresholds_, "criterion": vars(judge.criterion)}}
+        "default_method": default,
+        "default_is_best": best == default,
+        "methods": list(predictors),
+        "criterion": "task",
+        "episodes": len(study.episodes),
+        "calibration": calibration,
+        **tables,
+        "duration_mae_pct_of_remaining": {
+            name: duration_errors(p, dataset, study) for name, p in predictors.items()
+        },
+        "judge": {"thresholds": judge.thresholds_, "criterion": vars(judge.criterion)},
+    }
     if beliefs is not None:
         recognised = _with_recognised_intention(
-            rows[default], recognised_intentions(beliefs, dataset, study),
-            (default, predictors[default], dataset, study, judge, train_idx, workers, progress))
+            rows[default],
+            recognised_intentions(beliefs, dataset, study),
+            (default, predictors[default], dataset, study, judge, train_idx, workers, progress),
+        )
         rows[f"{default}_recognised_intention"] = recognised
         for c in ("task", "strict"):
             summary[f"{c}_recognised_intention"] = {default: failure_table(recognised, c)}
     return summary, rows
 
 
-def _with_recognised_intention(right: list[dict[str, Any]],
-                               intentions: dict[tuple[int, int], str], job: tuple[Any, ...]
-                               ) -> list[dict[str, Any]]:
+def _with_recognised_intention(
+    right: list[dict[str, Any]], intentions: dict[tuple[int, int], str], job: tuple[Any, ...]
+) -> list[dict[str, Any]]:
     """The rows with the recogniser's intention: where it is the right one the completion is
     the same as with the right intention given, so only the others are executed."""
     kind, predictor, dataset, study, judge, train_idx, workers, progress = job
-    wrong = [(r["episode"], r["observation_pct"]) for r in right
-             if intentions[(r["episode"], r["observation_pct"])] != r["intention"]]
+    wrong = [
+        (r["episode"], r["observation_pct"])
+        for r in right
+        if intentions[(r["episode"], r["observation_pct"])] != r["intention"]
+    ]
     jobs = {}
     for pct in study.observation_pct:
         episodes = np.array([i for i, p in wrong if p == pct], dtype=np.int64)
         if episodes.size:
-            jobs[pct] = (kind, predictor, dataset, CompletionStudy(episodes, (pct,), study.seed),
-                         judge, train_idx, intentions, False)
-    redone = {(r["episode"], r["observation_pct"]): r
-              for rows in _run_jobs(jobs, workers, progress).values() for r in rows}
+            jobs[pct] = (
+                kind,
+                predictor,
+                dataset,
+                CompletionStudy(episodes, (pct,), study.seed),
+                judge,
+                train_idx,
+                intentions,
+                False,
+            )
+    redone = {
+        (r["episode"], r["observation_pct"]): r
+        for rows in _run_jobs(jobs, workers, progress).values()
+        for r in rows
+    }
     return [redone.get((r["episode"], r["observation_pct"]), r) for r in right]
 
 
@@ -234,20 +304,23 @@ def duration_errors(predictor: Any, dataset: Dataset, study: CompletionStudy) ->
     out = []
     for pct in study.observation_pct:
         cuts = [prefix_length(e.length, pct / 100) for e in episodes]
-        estimated = predictor.estimate_horizon([e.k[:, :c] for e, c in zip(episodes, cuts,
-                                                                            strict=True)],
-                                               [e.label for e in episodes])
-        error = duration_error(estimated, np.array([e.length - c for e, c in
-                                                    zip(episodes, cuts, strict=True)]),
-                               np.array([e.length for e in episodes]))
+        estimated = predictor.estimate_horizon(
+            [e.k[:, :c] for e, c in zip(episodes, cuts, strict=True)], [e.label for e in episodes]
+        )
+        error = duration_error(
+            estimated,
+            np.array([e.length - c for e, c in zip(episodes, cuts, strict=True)]),
+            np.array([e.length for e in episodes]),
+        )
         out.append(round(error["mae_pct_of_remaining"], 3))
     return out
 
 
 def _late_failure(table: dict[str, Any]) -> float:
     """Mean failure rate from 50 % observed on (where the paper evaluates completions)."""
-    rates = [r for p, r in zip(table["observation_pct"], table["failure_rate"], strict=True)
-             if p >= 50]
+    rates = [
+        r for p, r in zip(table["observation_pct"], table["failure_rate"], strict=True) if p >= 50
+    ]
     return float(np.mean(rates)) if rates else float(np.mean(table["failure_rate"]))
 
 
@@ -257,13 +330,13 @@ def _one_thread() -> None:
     torch.set_num_threads(1)
 
 
-def _run_jobs(jobs: dict[Any, tuple[Any, ...]], workers: int, progress: bool
-              ) -> dict[Any, list[dict[str, Any]]]:
+def _run_jobs(
+    jobs: dict[Any, tuple[Any, ...]], workers: int, progress: bool
+) -> dict[Any, list[dict[str, Any]]]:
     names = list(jobs)
     if not names:
         return {}
-    bar = tqdm(total=len(names), desc="closed-loop completions", unit="job",
-               disable=not progress)
+    bar = tqdm(total=len(names), desc="closed-loop completions", unit="job", disable=not progress)
     out: dict[Any, list[dict[str, Any]]] = {}
     if workers <= 1 or len(names) == 1:
         for name in names:
@@ -271,8 +344,9 @@ def _run_jobs(jobs: dict[Any, tuple[Any, ...]], workers: int, progress: bool
             bar.update()
     else:
         # spawn, not fork: a forked child of a process that has run torch's thread pool can hang
-        pool = multiprocessing.get_context("spawn").Pool(min(workers, len(names)),
-                                                         initializer=_one_thread)
+        pool = multiprocessing.get_context("spawn").Pool(
+            min(workers, len(names)), initializer=_one_thread
+        )
         try:
             for name, rows in zip(names, pool.imap(_job, [jobs[n] for n in names]), strict=True):
                 out[name] = rows

@@ -28,8 +28,9 @@ class IntentStageConfig:
     filters: int = 128
 
     def params(self) -> IntentParams:
-        return IntentParams(filters=self.filters, max_epochs=self.max_epochs,
-                            patience=self.patience)
+        return IntentParams(
+            filters=self.filters, max_epochs=self.max_epochs, patience=self.patience
+        )
 
 
 def fold_indices(dataset: Dataset, folds: int, seed: int) -> list[np.ndarray]:
@@ -37,11 +38,18 @@ def fold_indices(dataset: Dataset, folds: int, seed: int) -> list[np.ndarray]:
     return stratified_folds(dataset.labels, folds, seed)
 
 
-def run_intent_stage(dataset: Dataset, config: IntentStageConfig, work: Path,
-                     progress: bool = True) -> dict[str, Any]:
-    evaluation = cross_validate(dataset, config.params(), folds=config.folds, seed=config.seed,
-                                progress=progress, keep_models=True,
-                                source=f"{config.folds}-fold cross-validation")
+def run_intent_stage(
+    dataset: Dataset, config: IntentStageConfig, work: Path, progress: bool = True
+) -> dict[str, Any]:
+    evaluation = cross_validate(
+        dataset,
+        config.params(),
+        folds=config.folds,
+        seed=config.seed,
+        progress=progress,
+        keep_models=True,
+        source=f"{config.folds}-fold cross-validation",
+    )
     folds = fold_indices(dataset, config.folds, config.seed)
     beliefs: list[np.ndarray | None] = [None] * len(dataset)
     fold_of = np.zeros(len(dataset), dtype=np.int64)
@@ -51,29 +59,45 @@ def run_intent_stage(dataset: Dataset, config: IntentStageConfig, work: Path,
             fold_of[int(i)] = f
     flat = np.concatenate([b for b in beliefs if b is not None]).astype(np.float32)
     offsets = np.concatenate([[0], np.cumsum(dataset.lengths)]).astype(np.int64)
-    save_npz(work / "oof_beliefs.npz", beliefs=flat, offsets=offsets, labels=dataset.labels,
-             fold=fold_of, classes=np.array(dataset.classes, dtype=str))
+    save_npz(
+        work / "oof_beliefs.npz",
+        beliefs=flat,
+        offsets=offsets,
+        labels=dataset.labels,
+        fold=fold_of,
+        classes=np.array(dataset.classes, dtype=str),
+    )
     evaluation.models[0].save(work / "intent_fold0.safetensors")
     report = evaluation.to_json()
     write_json(work / "accuracy.json", report)
     write_json(work / "eps_c.json", evaluation.error_curve())
-    plot_accuracy([{"observation_pct": np.asarray(report["observation_pct"]),
-                    "accuracy_mean": evaluation.accuracy_mean,
-                    "accuracy_std": evaluation.accuracy_std,
-                    "label": f"modeswitch causal CNN ({config.folds}-fold CV)"}],
-                  work / "fig3_accuracy_vs_observation.png")
-    return {"observation_pct": report["observation_pct"],
-            "accuracy_mean": report["accuracy_mean"], "accuracy_std": report["accuracy_std"],
-            "train_seconds_total": report.get("train_seconds_total"),
-            "folds": config.folds}
+    plot_accuracy(
+        [
+            {
+                "observation_pct": np.asarray(report["observation_pct"]),
+                "accuracy_mean": evaluation.accuracy_mean,
+                "accuracy_std": evaluation.accuracy_std,
+                "label": f"modeswitch causal CNN ({config.folds}-fold CV)",
+            }
+        ],
+        work / "fig3_accuracy_vs_observation.png",
+    )
+    return {
+        "observation_pct": report["observation_pct"],
+        "accuracy_mean": report["accuracy_mean"],
+        "accuracy_std": report["accuracy_std"],
+        "train_seconds_total": report.get("train_seconds_total"),
+        "folds": config.folds,
+    }
 
 
-def load_oof_beliefs(path: Path
-                     ) -> tuple[list[np.ndarray], np.ndarray, np.ndarray, tuple[str, ...]]:
+def load_oof_beliefs(
+    path: Path,
+) -> tuple[list[np.ndarray], np.ndarray, np.ndarray, tuple[str, ...]]:
     """(beliefs per episode, labels, fold per episode, classes) from ``oof_beliefs.npz``."""
     with np.load(path, allow_pickle=False) as npz:
         flat, offsets = npz["beliefs"], npz["offsets"]
         labels, fold = npz["labels"], npz["fold"]
         classes = tuple(str(c) for c in npz["classes"])
-    beliefs = [flat[offsets[i]:offsets[i + 1]] for i in range(len(labels))]
+    beliefs = [flat[offsets[i] : offsets[i + 1]] for i in range(len(labels))]
     return beliefs, labels, fold, classes

@@ -61,37 +61,63 @@ class Profile:
 
 PROFILES = {
     "tiny": Profile(
-        "tiny", samples=16,
+        "tiny",
+        samples=16,
         intent=IntentStageConfig(folds=2, max_epochs=2, patience=2, filters=8),
-        trajectory=TrajectoryStageConfig(folds=2, max_epochs=2, executed_episodes=4,
-                                         executed_pct=(50, 80), workers=1),
-        agent=AgentStageConfig(dqn={"total_steps": 4000, "num_envs": 8, "learning_starts": 500,
-                                    "log_interval": 1000, "checkpoint_interval": 2000,
-                                    "batch_size": 32}),
-        sessions=SessionStageConfig(episodes=2, losses=(1e-5, 0.5), rhos=(0.85,), workers=1)),
+        trajectory=TrajectoryStageConfig(
+            folds=2, max_epochs=2, executed_episodes=4, executed_pct=(50, 80), workers=1
+        ),
+        agent=AgentStageConfig(
+            dqn={
+                "total_steps": 4000,
+                "num_envs": 8,
+                "learning_starts": 500,
+                "log_interval": 1000,
+                "checkpoint_interval": 2000,
+                "batch_size": 32,
+            }
+        ),
+        sessions=SessionStageConfig(episodes=2, losses=(1e-5, 0.5), rhos=(0.85,), workers=1),
+    ),
     "quick": Profile(
-        "quick", samples=600,
+        "quick",
+        samples=600,
         intent=IntentStageConfig(folds=3, max_epochs=24, patience=8, filters=128),
-        trajectory=TrajectoryStageConfig(folds=3, max_epochs=24, executed_episodes=40,
-                                         executed_pct=(10, 30, 50, 70, 90)),
+        trajectory=TrajectoryStageConfig(
+            folds=3, max_epochs=24, executed_episodes=40, executed_pct=(10, 30, 50, 70, 90)
+        ),
         agent=AgentStageConfig(dqn={"total_steps": 120_000}, seeds=(0, 1, 2)),
-        sessions=SessionStageConfig(episodes=40, sweep_episodes=12, losses=(1e-5, 0.3),
-                                    rhos=(0.6, 1.0))),
+        sessions=SessionStageConfig(
+            episodes=40, sweep_episodes=12, losses=(1e-5, 0.3), rhos=(0.6, 1.0)
+        ),
+    ),
     "paper": Profile(
-        "paper", samples=600,
+        "paper",
+        samples=600,
         intent=IntentStageConfig(folds=5, max_epochs=200, patience=10, filters=128),
         trajectory=TrajectoryStageConfig(folds=5, max_epochs=1000, executed_episodes=120),
-        agent=AgentStageConfig(dqn={"total_steps": 300_000}, seeds=(0, 1, 2),
-                               other_mapping_seeds=3),
-        sessions=SessionStageConfig(episodes=120, sweep_episodes=60,
-                                    losses=(1e-5, 0.01, 0.05, 0.1, 0.2, 0.3, 0.5),
-                                    rhos=(0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 1.0))),
+        agent=AgentStageConfig(
+            dqn={"total_steps": 300_000}, seeds=(0, 1, 2), other_mapping_seeds=3
+        ),
+        sessions=SessionStageConfig(
+            episodes=120,
+            sweep_episodes=60,
+            losses=(1e-5, 0.01, 0.05, 0.1, 0.2, 0.3, 0.5),
+            rhos=(0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 1.0),
+        ),
+    ),
 }
 
 # A stage's cache key covers its configuration, not its code: bump its version here whenever a
 # change to the code would change what the stage writes, so old cached results are not reused.
-STAGE_VERSIONS = {"dataset": 1, "intent": 2, "trajectory": 4, "agent": 8,
-                  "agent_other_mapping": 7, "sessions": 6}
+STAGE_VERSIONS = {
+    "dataset": 1,
+    "intent": 2,
+    "trajectory": 4,
+    "agent": 8,
+    "agent_other_mapping": 7,
+    "sessions": 6,
+}
 
 DIFFERENCES = [
     "Data: the paper's 600 trajectories came from a physical testbed and are not public; ours "
@@ -131,8 +157,9 @@ class _Run:
     timings: dict[str, float] = field(default_factory=dict)
     keys: dict[str, str] = field(default_factory=dict)
 
-    def stage(self, name: str, config: dict[str, Any], inputs: tuple[str, ...],
-              body: Any) -> StageResult:
+    def stage(
+        self, name: str, config: dict[str, Any], inputs: tuple[str, ...], body: Any
+    ) -> StageResult:
         versioned = {**config, "stage_version": STAGE_VERSIONS[name], "modeswitch": __version__}
         result = run_stage(self.root, name, versioned, {k: self.keys[k] for k in inputs}, body)
         self.keys[name] = result.key
@@ -143,16 +170,22 @@ class _Run:
 def _dataset_stage(run: _Run, data: Path | None) -> tuple[StageResult, Path]:
     if data is not None:
         dataset = load_dataset(data)
-        config: dict[str, Any] = {"imported": str(data.resolve()),
-                                  "mtime_ns": data.stat().st_mtime_ns}
+        config: dict[str, Any] = {
+            "imported": str(data.resolve()),
+            "mtime_ns": data.stat().st_mtime_ns,
+        }
 
         def body(work: Path) -> dict[str, Any]:
             dataset.save(work / "dataset.npz")
             return summarize(dataset)
     else:
         spec = BuildSpec(task_set="letters", samples=run.profile.samples, seed=run.profile.seed)
-        config = {"task_set": spec.task_set, "samples": spec.samples, "seed": spec.seed,
-                  "testbed": asdict(spec.testbed)}
+        config = {
+            "task_set": spec.task_set,
+            "samples": spec.samples,
+            "seed": spec.seed,
+            "testbed": asdict(spec.testbed),
+        }
 
         def body(work: Path) -> dict[str, Any]:
             built = build_dataset(spec)
@@ -163,8 +196,13 @@ def _dataset_stage(run: _Run, data: Path | None) -> tuple[StageResult, Path]:
     return result, result.folder / "dataset.npz"
 
 
-def reproduce(profile_name: str, out: Path, data: Path | None = None, seed: int | None = None,
-              progress: bool = True) -> dict[str, Any]:
+def reproduce(
+    profile_name: str,
+    out: Path,
+    data: Path | None = None,
+    seed: int | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
     """Run every stage of the profile into ``out``; return the results dictionary."""
     profile = resolve_profile(profile_name, seed)
     out.mkdir(parents=True, exist_ok=True)
@@ -176,8 +214,12 @@ def reproduce(profile_name: str, out: Path, data: Path | None = None, seed: int 
     figures = {path.stem: path for path in plot_dataset(dataset, out / "figures")}
     stages.update()
 
-    intent = run.stage("intent", asdict(profile.intent), ("dataset",),
-                       lambda work: run_intent_stage(dataset, profile.intent, work, progress))
+    intent = run.stage(
+        "intent",
+        asdict(profile.intent),
+        ("dataset",),
+        lambda work: run_intent_stage(dataset, profile.intent, work, progress),
+    )
     figures["fig3"] = intent.folder / "fig3_accuracy_vs_observation.png"
     stages.update()
 
@@ -191,38 +233,68 @@ def reproduce(profile_name: str, out: Path, data: Path | None = None, seed: int 
     eps_c = ErrorCurve.load(intent.folder / "eps_c.json")
     upstream = ("intent", "trajectory") if trajectory is not None else ("intent",)
     mapping = profile.agent.eps_t_mapping
-    eps_t = (ErrorCurve.load(trajectory.folder / f"eps_t_{mapping}.json") if trajectory
-             else _paper_eps_t())
-    agent = run.stage("agent", asdict(profile.agent), upstream,
-                      lambda work: _agent_body(work, intent.folder, eps_c, eps_t, profile,
-                                               progress))
+    eps_t = (
+        ErrorCurve.load(trajectory.folder / f"eps_t_{mapping}.json")
+        if trajectory
+        else _paper_eps_t()
+    )
+    agent = run.stage(
+        "agent",
+        asdict(profile.agent),
+        upstream,
+        lambda work: _agent_body(work, intent.folder, eps_c, eps_t, profile, progress),
+    )
     figures["fig4"] = agent.folder / "fig4_dqn_training.png"
     figures["fig5"] = agent.folder / "fig5_task_example.png"
     other_agent = None
     if trajectory is not None:
         other_mapping = "executed" if mapping == "rrmse" else "rrmse"
         other_eps_t = ErrorCurve.load(trajectory.folder / f"eps_t_{other_mapping}.json")
-        other_profile = replace(profile, agent=replace(
-            profile.agent, eps_t_mapping=other_mapping,
-            seeds=profile.agent.seeds[: max(profile.agent.other_mapping_seeds, 1)]))
-        other_agent = run.stage("agent_other_mapping", asdict(other_profile.agent), upstream,
-                                lambda work: _agent_body(work, intent.folder, eps_c, other_eps_t,
-                                                         other_profile, progress))
+        other_profile = replace(
+            profile,
+            agent=replace(
+                profile.agent,
+                eps_t_mapping=other_mapping,
+                seeds=profile.agent.seeds[: max(profile.agent.other_mapping_seeds, 1)],
+            ),
+        )
+        other_agent = run.stage(
+            "agent_other_mapping",
+            asdict(other_profile.agent),
+            upstream,
+            lambda work: _agent_body(
+                work, intent.folder, eps_c, other_eps_t, other_profile, progress
+            ),
+        )
     stages.update()
 
     model = CompletionModel.from_description(agent.summary["completion"])
     sessions = None
     if trajectory is not None:
         rule = agent.summary["threshold"]
-        variants = {"threshold": (ThresholdPolicy(rule["tau"], rule["min_time"],
-                                                  len(dataset.classes)), model)}
-        sessions = run.stage("sessions", asdict(profile.sessions),
-                             ("intent", "trajectory", "agent", "agent_other_mapping"),
-                             lambda work: run_session_stage(
-                                 dataset, test_idx, intent.folder / "intent_fold0.safetensors",
-                                 trajectory.folder / "completion_model", agent.folder / "agent",
-                                 model,
-                                 profile.sessions, work, progress, variants))
+        variants = {
+            "threshold": (
+                ThresholdPolicy(rule["tau"], rule["min_time"], len(dataset.classes)),
+                model,
+            )
+        }
+        sessions = run.stage(
+            "sessions",
+            asdict(profile.sessions),
+            ("intent", "trajectory", "agent", "agent_other_mapping"),
+            lambda work: run_session_stage(
+                dataset,
+                test_idx,
+                intent.folder / "intent_fold0.safetensors",
+                trajectory.folder / "completion_model",
+                agent.folder / "agent",
+                model,
+                profile.sessions,
+                work,
+                progress,
+                variants,
+            ),
+        )
         figures["fig8_measured"] = sessions.folder / "fig8_measured_success_vs_loss.png"
         figures["fig9_measured"] = sessions.folder / "fig9_measured_success_vs_rho.png"
         figures["timeline"] = sessions.folder / "session_timeline.png"
@@ -234,14 +306,13 @@ def reproduce(profile_name: str, out: Path, data: Path | None = None, seed: int 
     if trajectory is not None:
         other = "executed" if mapping == "rrmse" else "rrmse"
         analytic[other] = analytic_results(
-            replace(paper_model,
-                    eps_t=ErrorCurve.load(trajectory.folder / f"eps_t_{other}.json")))
+            replace(paper_model, eps_t=ErrorCurve.load(trajectory.folder / f"eps_t_{other}.json"))
+        )
     figures.update(plot_analytic(analytic, out / "figures", agent.summary["psi"]))
     run.timings["analytic"] = time.perf_counter() - start
     stages.update()
 
-    results = _results(profile, data, data_stage, dataset, intent, trajectory, agent, analytic,
-                       run)
+    results = _results(profile, data, data_stage, dataset, intent, trajectory, agent, analytic, run)
     results["sessions"] = sessions.summary if sessions is not None else None
     results["agent_other_mapping"] = other_agent.summary if other_agent is not None else None
     write_report(results, figures, out / "report.html", DIFFERENCES)
@@ -262,36 +333,56 @@ def _browser_check(report: Path) -> dict[str, Any]:
         return {"checked": False, "reason": str(exc)}
 
 
-def _trajectory(run: _Run, dataset: Dataset, test_idx: Any,
-                intent_folder: Path) -> StageResult | None:
+def _trajectory(
+    run: _Run, dataset: Dataset, test_idx: Any, intent_folder: Path
+) -> StageResult | None:
     if not all(f"q{i}" in dataset.channels for i in range(1, 8)) or not dataset.has_ee:
         return None  # executing on the Panda needs its joint angles and the pen path
     profile = run.profile
 
     def body(work: Path) -> dict[str, Any]:
         beliefs = load_oof_beliefs(intent_folder / "oof_beliefs.npz")[0]
-        return run_trajectory_stage(dataset, test_idx, profile.trajectory, work, run.progress,
-                                    beliefs)
+        return run_trajectory_stage(
+            dataset, test_idx, profile.trajectory, work, run.progress, beliefs
+        )
 
     return run.stage("trajectory", asdict(profile.trajectory), ("dataset", "intent"), body)
 
 
 def _paper_eps_t() -> ErrorCurve:
-    return ErrorCurve("eps_t", [50, 60, 70, 80, 90, 100],
-                      [0.1093, 0.0984, 0.0748, 0.0493, 0.0242, 0.0], mapping="rrmse",
-                      source="the paper's LSTM testing RRMSE (no trajectory stage ran)")
+    return ErrorCurve(
+        "eps_t",
+        [50, 60, 70, 80, 90, 100],
+        [0.1093, 0.0984, 0.0748, 0.0493, 0.0242, 0.0],
+        mapping="rrmse",
+        source="the paper's LSTM testing RRMSE (no trajectory stage ran)",
+    )
 
 
-def _agent_body(work: Path, intent_folder: Path, eps_c: ErrorCurve, eps_t: ErrorCurve,
-                profile: Profile, progress: bool) -> dict[str, Any]:
+def _agent_body(
+    work: Path,
+    intent_folder: Path,
+    eps_c: ErrorCurve,
+    eps_t: ErrorCurve,
+    profile: Profile,
+    progress: bool,
+) -> dict[str, Any]:
     beliefs, labels, fold, classes = load_oof_beliefs(intent_folder / "oof_beliefs.npz")
     table = belief_table(beliefs, labels, classes)
     return run_agent_stage(table, fold, eps_c, eps_t, profile.agent, work, progress)
 
 
-def _results(profile: Profile, data: Path | None, data_stage: StageResult, dataset: Dataset,
-             intent: StageResult, trajectory: StageResult | None, agent: StageResult,
-             analytic: dict[str, Any], run: _Run) -> dict[str, Any]:
+def _results(
+    profile: Profile,
+    data: Path | None,
+    data_stage: StageResult,
+    dataset: Dataset,
+    intent: StageResult,
+    trajectory: StageResult | None,
+    agent: StageResult,
+    analytic: dict[str, Any],
+    run: _Run,
+) -> dict[str, Any]:
     return {
         "profile": profile.name,
         "config": {"profile": asdict(profile), "data": str(data) if data else None},
@@ -311,6 +402,11 @@ def _software() -> dict[str, str]:
     import numpy
     import torch
 
-    return {"modeswitch": __version__, "python": platform.python_version(),
-            "numpy": numpy.__version__, "torch": torch.__version__,
-            "gymnasium": gymnasium.__version__, "pybullet": version("pybullet")}
+    return {
+        "modeswitch": __version__,
+        "python": platform.python_version(),
+        "numpy": numpy.__version__,
+        "torch": torch.__version__,
+        "gymnasium": gymnasium.__version__,
+        "pybullet": version("pybullet"),
+    }

@@ -35,8 +35,13 @@ class StageResult:
     summary: dict[str, Any]
 
 
-def run_stage(root: Path, name: str, config: dict[str, Any], inputs: dict[str, str],
-              body: Callable[[Path], dict[str, Any]]) -> StageResult:
+def run_stage(
+    root: Path,
+    name: str,
+    config: dict[str, Any],
+    inputs: dict[str, str],
+    body: Callable[[Path], dict[str, Any]],
+) -> StageResult:
     """Run ``body(work_folder)`` unless a finished folder for this (name, config, inputs) exists.
 
     ``body`` writes its files into the work folder and returns a JSON-able summary. The folder is
@@ -49,10 +54,10 @@ def run_stage(root: Path, name: str, config: dict[str, Any], inputs: dict[str, s
     if marker.is_file():
         record, problem = _cached_record(folder)
         if record is not None:
-            return StageResult(name, key, folder, True, float(record["seconds"]),
-                               record["summary"])
-        warnings.warn(f"{folder}: the cached stage is damaged ({problem}); recomputing it",
-                      stacklevel=2)
+            return StageResult(name, key, folder, True, float(record["seconds"]), record["summary"])
+        warnings.warn(
+            f"{folder}: the cached stage is damaged ({problem}); recomputing it", stacklevel=2
+        )
     work = root / "stages" / f".{name}-{key}.partial"
     if work.exists():
         shutil.rmtree(work)
@@ -60,9 +65,18 @@ def run_stage(root: Path, name: str, config: dict[str, Any], inputs: dict[str, s
     start = time.perf_counter()
     summary = body(work)
     seconds = time.perf_counter() - start
-    write_json(work / DONE_FILE, {"name": name, "key": key, "config": config, "inputs": inputs,
-                                  "seconds": seconds, "summary": summary,
-                                  "files": _checksums(work)})
+    write_json(
+        work / DONE_FILE,
+        {
+            "name": name,
+            "key": key,
+            "config": config,
+            "inputs": inputs,
+            "seconds": seconds,
+            "summary": summary,
+            "files": _checksums(work),
+        },
+    )
     if folder.exists():
         shutil.rmtree(folder)
     work.rename(folder)
@@ -71,8 +85,11 @@ def run_stage(root: Path, name: str, config: dict[str, Any], inputs: dict[str, s
 
 def _checksums(folder: Path) -> dict[str, str]:
     """SHA-256 of every file the stage wrote, by path relative to its folder."""
-    return {path.relative_to(folder).as_posix(): _sha256(path)
-            for path in sorted(folder.rglob("*")) if path.is_file() and path.name != DONE_FILE}
+    return {
+        path.relative_to(folder).as_posix(): _sha256(path)
+        for path in sorted(folder.rglob("*"))
+        if path.is_file() and path.name != DONE_FILE
+    }
 
 
 def _sha256(path: Path) -> str:

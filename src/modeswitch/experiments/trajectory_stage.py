@@ -52,57 +52,89 @@ class TrajectoryStageConfig:
         return PredictorConfig(arch=arch, max_epochs=self.max_epochs, seed=self.seed)
 
 
-def run_trajectory_stage(dataset: Dataset, test_idx: np.ndarray, config: TrajectoryStageConfig,
-                         work: Path, progress: bool = True,
-                         beliefs: list[np.ndarray] | None = None) -> dict[str, Any]:
+def run_trajectory_stage(
+    dataset: Dataset,
+    test_idx: np.ndarray,
+    config: TrajectoryStageConfig,
+    work: Path,
+    progress: bool = True,
+    beliefs: list[np.ndarray] | None = None,
+) -> dict[str, Any]:
     """``beliefs``: the recogniser's out-of-fold beliefs per episode (T, K), for the curves
     with the recognised intention (None: only with the right intention given)."""
-    methods = {arch: (lambda a=arch: TrajectoryPredictor(config.predictor(a)))
-               for arch in ("lstm", "cnn")}
+    methods = {
+        arch: (lambda a=arch: TrajectoryPredictor(config.predictor(a))) for arch in ("lstm", "cnn")
+    }
     kept: dict[str, TrajectoryPredictor] = {}
 
     def keep_held_out_lstm(name: str, test: np.ndarray, predictor: Any) -> None:
         if name == "lstm" and np.array_equal(np.sort(test), np.sort(test_idx)):
             kept["lstm"] = predictor
 
-    cv = cross_validate(dataset, methods, folds=config.folds, seed=config.seed, progress=progress,
-                        on_fit=keep_held_out_lstm)
+    cv = cross_validate(
+        dataset,
+        methods,
+        folds=config.folds,
+        seed=config.seed,
+        progress=progress,
+        on_fit=keep_held_out_lstm,
+    )
     write_json(work / "rrmse.json", cv)
     curve_rrmse = rrmse_curve(cv, "lstm")
     write_json(work / "eps_t_rrmse.json", curve_rrmse)
     train_idx = np.setdiff1d(np.arange(len(dataset)), test_idx)
     # The CV's LSTM for the held-out fold when the folds agree, else one trained for it.
     predictor = kept.get("lstm") or TrajectoryPredictor(config.predictor("lstm")).fit(
-        dataset.subset(train_idx), progress=progress)
+        dataset.subset(train_idx), progress=progress
+    )
     save_predictor(predictor, work / "lstm_fold0")
     task_space = TaskSpaceCompletion().fit(dataset.subset(train_idx), progress=progress)
     save_predictor(task_space, work / "task_space_fold0")
     methods = {"task_space": task_space, "lstm": predictor}
-    study = CompletionStudy(_spread(test_idx, config.executed_episodes), config.executed_pct,
-                            config.seed)
-    completion, rows = run_completions(dataset, train_idx, methods, study, beliefs,
-                                       config.completion, config.workers, progress)
+    study = CompletionStudy(
+        _spread(test_idx, config.executed_episodes), config.executed_pct, config.seed
+    )
+    completion, rows = run_completions(
+        dataset, train_idx, methods, study, beliefs, config.completion, config.workers, progress
+    )
     default = completion["default_method"]
     save_predictor(methods[default], work / "completion_model")
-    source = (f"closed-loop completions of {completion['episodes']} held-out episodes by "
-              f"{default}, estimated horizon, right intention")
+    source = (
+        f"closed-loop completions of {completion['episodes']} held-out episodes by "
+        f"{default}, estimated horizon, right intention"
+    )
     curve_executed = failure_curve(completion["task"][default], f"{source}; criterion task")
     write_json(work / "eps_t_executed.json", curve_executed)
-    write_json(work / "eps_t_executed_strict.json",
-               failure_curve(completion["strict"][default], f"{source}; criterion strict"))
+    write_json(
+        work / "eps_t_executed_strict.json",
+        failure_curve(completion["strict"][default], f"{source}; criterion strict"),
+    )
     write_json(work / "executed_details.json", rows)
     plot_completion_failures(completion, work / "completion_failure.png")
-    _closed_loop_figure(methods[default], dataset, study.episodes[:4],
-                        work / "closed_loop_50pct.png")
-    summary: dict[str, Any] = {"observation_pct": cv["observation_pct"], "folds": config.folds,
-                               "eps_t_rrmse": curve_rrmse, "eps_t_executed": curve_executed,
-                               "executed_episodes": [int(i) for i in study.episodes],
-                               "completion": completion}
+    _closed_loop_figure(
+        methods[default], dataset, study.episodes[:4], work / "closed_loop_50pct.png"
+    )
+    summary: dict[str, Any] = {
+        "observation_pct": cv["observation_pct"],
+        "folds": config.folds,
+        "eps_t_rrmse": curve_rrmse,
+        "eps_t_executed": curve_executed,
+        "executed_episodes": [int(i) for i in study.episodes],
+        "completion": completion,
+    }
     for name, m in cv["methods"].items():
-        summary[name] = {k: m[k] for k in ("train_rrmse_pct", "train_rrmse_pct_std",
-                                           "test_rrmse_pct", "test_rrmse_pct_std",
-                                           "estimated_test_rrmse_pct",
-                                           "duration_mae_pct_of_remaining", "fit_time_s")}
+        summary[name] = {
+            k: m[k]
+            for k in (
+                "train_rrmse_pct",
+                "train_rrmse_pct_std",
+                "test_rrmse_pct",
+                "test_rrmse_pct_std",
+                "estimated_test_rrmse_pct",
+                "duration_mae_pct_of_remaining",
+                "fit_time_s",
+            )
+        }
     return summary
 
 
@@ -119,10 +151,14 @@ def plot_completion_failures(completion: dict[str, Any], target: Path) -> None:
             x = np.asarray(table["observation_pct"])
             y = np.asarray(table["failure_rate"])
             ci = np.asarray(table["ci95"])
-            style = {SECOND_HUMAN: {"linestyle": "--", "color": "black"},
-                     PEN_LIFTED: {"linestyle": ":", "color": "grey"}}.get(name, {})
-            label = {SECOND_HUMAN: "second human (floor)",
-                     PEN_LIFTED: "pen lifted at the hand-over"}.get(name, name)
+            style = {
+                SECOND_HUMAN: {"linestyle": "--", "color": "black"},
+                PEN_LIFTED: {"linestyle": ":", "color": "grey"},
+            }.get(name, {})
+            label = {
+                SECOND_HUMAN: "second human (floor)",
+                PEN_LIFTED: "pen lifted at the hand-over",
+            }.get(name, name)
             if name == completion["default_method"]:
                 label += " (default)"
             ax.plot(x, y, marker="o", label=label, **style)
@@ -138,8 +174,9 @@ def plot_completion_failures(completion: dict[str, Any], target: Path) -> None:
     plt.close(fig)
 
 
-def _closed_loop_figure(predictor: Any, dataset: Dataset, indices: np.ndarray,
-                        target: Path, fraction: float = 0.5) -> None:
+def _closed_loop_figure(
+    predictor: Any, dataset: Dataset, indices: np.ndarray, target: Path, fraction: float = 0.5
+) -> None:
     """Observed, predicted, executed and true parts of a few letters switched at ``fraction``."""
     from modeswitch.trajectory.evaluate import prefix_length
 
@@ -153,8 +190,16 @@ def _closed_loop_figure(predictor: Any, dataset: Dataset, indices: np.ndarray,
             executed[int(i)] = execute(episode, switch, predicted, predictor.channels_).ee
     kinematics = PandaKinematics()
     try:
-        plot_predictions(predictor, dataset, [int(i) for i in indices], fraction, target,
-                         fk=kinematics.tip_path, oracle_horizon=False, executed=executed)
+        plot_predictions(
+            predictor,
+            dataset,
+            [int(i) for i in indices],
+            fraction,
+            target,
+            fk=kinematics.tip_path,
+            oracle_horizon=False,
+            executed=executed,
+        )
     finally:
         kinematics.close()
 

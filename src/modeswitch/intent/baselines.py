@@ -53,8 +53,12 @@ from modeswitch.intent.model import IntentParams, channel_statistics
 
 STREAMING_BASELINES = ("minirocket", "dtw_1nn")
 GRID_BASELINES = ("minirocket_grid",)
-PER_PCT_BASELINES = ("minirocket_per_pct", "dtw_1nn_per_pct", "early_threshold_per_pct",
-                     "teaser_per_pct")
+PER_PCT_BASELINES = (
+    "minirocket_per_pct",
+    "dtw_1nn_per_pct",
+    "early_threshold_per_pct",
+    "teaser_per_pct",
+)
 BASELINES = STREAMING_BASELINES + GRID_BASELINES + PER_PCT_BASELINES
 PREFIXES_PER_EPISODE = 10
 
@@ -63,8 +67,9 @@ def require_aeon() -> Any:
     try:
         import aeon
     except ImportError:
-        raise ModeswitchError("the baselines need aeon: pip install aeon==1.6.0 (see "
-                              "docs/intent.md)") from None
+        raise ModeswitchError(
+            "the baselines need aeon: pip install aeon==1.6.0 (see docs/intent.md)"
+        ) from None
     return aeon
 
 
@@ -78,22 +83,39 @@ def resample(series: np.ndarray, points: int) -> np.ndarray:
     return np.stack([np.interp(dst, src, ch) for ch in series])
 
 
-def prefix_sets(dataset: Dataset, mean: np.ndarray, std: np.ndarray,
-                observation_pct: Sequence[float], points: int) -> list[np.ndarray]:
+def prefix_sets(
+    dataset: Dataset,
+    mean: np.ndarray,
+    std: np.ndarray,
+    observation_pct: Sequence[float],
+    points: int,
+) -> list[np.ndarray]:
     """Per observation percentage: (cases, channels, m_x) resampled, normalised prefixes."""
     cuts = prefix_lengths(dataset.lengths, observation_pct)
     out = []
     for j, pct in enumerate(observation_pct):
         m = max(3, int(np.ceil(pct * points / 100 - 1e-9)))
-        out.append(np.stack([
-            resample((e.k[:, : cuts[i, j]] - mean[:, None]) / std[:, None], m)
-            for i, e in enumerate(dataset.episodes)]).astype(np.float64))
+        out.append(
+            np.stack(
+                [
+                    resample((e.k[:, : cuts[i, j]] - mean[:, None]) / std[:, None], m)
+                    for i, e in enumerate(dataset.episodes)
+                ]
+            ).astype(np.float64)
+        )
     return out
 
 
-def evaluate_baseline(name: str, train: Dataset, test: Dataset,
-                      observation_pct: Sequence[float], points: int, seed: int,
-                      dtw_window: float = 0.1, dtw_stride: int = 1) -> np.ndarray:
+def evaluate_baseline(
+    name: str,
+    train: Dataset,
+    test: Dataset,
+    observation_pct: Sequence[float],
+    points: int,
+    seed: int,
+    dtw_window: float = 0.1,
+    dtw_stride: int = 1,
+) -> np.ndarray:
     """Accuracy per observation percentage of one baseline trained on ``train``."""
     require_aeon()
     if name not in BASELINES:
@@ -103,8 +125,11 @@ def evaluate_baseline(name: str, train: Dataset, test: Dataset,
     if name in ("early_threshold_per_pct", "teaser_per_pct"):
         return _early_classifier(name, train, test, mean, std, observation_pct, points, seed)
     if name in ("minirocket", "minirocket_grid"):
-        train_cuts = (prefix_lengths(train.lengths, observation_pct) if name == "minirocket_grid"
-                      else random_prefix_lengths(train.lengths, PREFIXES_PER_EPISODE, seed))
+        train_cuts = (
+            prefix_lengths(train.lengths, observation_pct)
+            if name == "minirocket_grid"
+            else random_prefix_lengths(train.lengths, PREFIXES_PER_EPISODE, seed)
+        )
         return _minirocket_pooled(train, test, mean, std, train_cuts, observation_pct, seed)
     if name == "dtw_1nn":
         return _dtw_prefix(train, test, mean, std, observation_pct, dtw_window, dtw_stride)
@@ -117,8 +142,9 @@ def evaluate_baseline(name: str, train: Dataset, test: Dataset,
     return np.array(acc)
 
 
-def random_prefix_lengths(lengths: np.ndarray, per_episode: int, seed: int,
-                          min_fraction: float | None = None) -> np.ndarray:
+def random_prefix_lengths(
+    lengths: np.ndarray, per_episode: int, seed: int, min_fraction: float | None = None
+) -> np.ndarray:
     """(cases, per_episode) prefix lengths at fractions drawn uniformly from [min_fraction, 1]
     (default: the shortest prefix our recogniser trains on)."""
     if min_fraction is None:
@@ -144,9 +170,15 @@ def _padded_prefixes(series: list[np.ndarray], cuts: np.ndarray, length: int) ->
     return out
 
 
-def _minirocket_pooled(train: Dataset, test: Dataset, mean: np.ndarray, std: np.ndarray,
-                       train_cuts: np.ndarray, observation_pct: Sequence[float],
-                       seed: int) -> np.ndarray:
+def _minirocket_pooled(
+    train: Dataset,
+    test: Dataset,
+    mean: np.ndarray,
+    std: np.ndarray,
+    train_cuts: np.ndarray,
+    observation_pct: Sequence[float],
+    seed: int,
+) -> np.ndarray:
     from aeon.classification.convolution_based import MiniRocketClassifier
 
     test_cuts = prefix_lengths(test.lengths, observation_pct)
@@ -160,8 +192,15 @@ def _minirocket_pooled(train: Dataset, test: Dataset, mean: np.ndarray, std: np.
     return (predicted == test.labels[:, None]).mean(axis=0)
 
 
-def _dtw_prefix(train: Dataset, test: Dataset, mean: np.ndarray, std: np.ndarray,
-                observation_pct: Sequence[float], window: float, stride: int) -> np.ndarray:
+def _dtw_prefix(
+    train: Dataset,
+    test: Dataset,
+    mean: np.ndarray,
+    std: np.ndarray,
+    observation_pct: Sequence[float],
+    window: float,
+    stride: int,
+) -> np.ndarray:
     from aeon.distances import dtw_pairwise_distance
 
     train_series = [s[:, ::stride].copy() for s in _normalised(train, mean, std)]
@@ -187,14 +226,22 @@ def _classifier(name: str, seed: int, dtw_window: float) -> Any:
     if name == "dtw_1nn_per_pct":
         from aeon.classification.distance_based import KNeighborsTimeSeriesClassifier
 
-        return KNeighborsTimeSeriesClassifier(n_neighbors=1, distance="dtw",
-                                              distance_params={"window": dtw_window})
+        return KNeighborsTimeSeriesClassifier(
+            n_neighbors=1, distance="dtw", distance_params={"window": dtw_window}
+        )
     raise ModeswitchError(f"{name!r} is not a per-percentage classifier")
 
 
-def _early_classifier(name: str, train: Dataset, test: Dataset, mean: np.ndarray,
-                      std: np.ndarray, observation_pct: Sequence[float], points: int,
-                      seed: int) -> np.ndarray:
+def _early_classifier(
+    name: str,
+    train: Dataset,
+    test: Dataset,
+    mean: np.ndarray,
+    std: np.ndarray,
+    observation_pct: Sequence[float],
+    points: int,
+    seed: int,
+) -> np.ndarray:
     from aeon.classification.convolution_based import MiniRocketClassifier
     from aeon.classification.early_classification import (
         TEASER,
@@ -205,13 +252,15 @@ def _early_classifier(name: str, train: Dataset, test: Dataset, mean: np.ndarray
     from sklearn.preprocessing import StandardScaler
 
     def whole(dataset: Dataset) -> np.ndarray:
-        return np.stack([resample((e.k - mean[:, None]) / std[:, None], points)
-                         for e in dataset.episodes])
+        return np.stack(
+            [resample((e.k - mean[:, None]) / std[:, None], points) for e in dataset.episodes]
+        )
 
     cps = [max(3, int(np.ceil(p * points / 100 - 1e-9))) for p in observation_pct]
     estimator = MiniRocketClassifier(
         random_state=seed,
-        estimator=make_pipeline(StandardScaler(), LogisticRegression(C=0.1, max_iter=2000)))
+        estimator=make_pipeline(StandardScaler(), LogisticRegression(C=0.1, max_iter=2000)),
+    )
     early = TEASER if name == "teaser_per_pct" else ProbabilityThresholdEarlyClassifier
     clf = early(estimator=estimator, classification_points=cps, random_state=seed)
     clf.fit(whole(train), train.labels)

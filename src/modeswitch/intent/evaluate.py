@@ -33,13 +33,17 @@ def prefix_lengths(lengths: np.ndarray, observation_pct: Sequence[float]) -> np.
     return np.clip(raw.astype(np.int64), 1, np.asarray(lengths)[:, None])
 
 
-def accuracy_at_observation(beliefs: Sequence[np.ndarray], labels: np.ndarray,
-                            observation_pct: Sequence[float] = OBSERVATION_PCT) -> np.ndarray:
+def accuracy_at_observation(
+    beliefs: Sequence[np.ndarray],
+    labels: np.ndarray,
+    observation_pct: Sequence[float] = OBSERVATION_PCT,
+) -> np.ndarray:
     """Accuracy of argmax L at each observation percentage, from per-slot belief trajectories."""
     lengths = np.array([len(b) for b in beliefs])
     cuts = prefix_lengths(lengths, observation_pct)
-    predicted = np.array([[np.argmax(b[n - 1]) for n in row] for b, row in zip(beliefs, cuts,
-                                                                             strict=True)])
+    predicted = np.array(
+        [[np.argmax(b[n - 1]) for n in row] for b, row in zip(beliefs, cuts, strict=True)]
+    )
     return (predicted == np.asarray(labels)[:, None]).mean(axis=0)
 
 
@@ -50,8 +54,10 @@ def stratified_folds(labels: np.ndarray, folds: int, seed: int) -> list[np.ndarr
         raise ModeswitchError(f"cross-validation needs at least 2 folds, got {folds}")
     counts = np.bincount(labels)
     if folds > len(labels) or counts[counts > 0].min() < folds:
-        raise ModeswitchError(f"{folds} folds need at least {folds} episodes of every class; the "
-                              f"smallest class has {counts[counts > 0].min()}")
+        raise ModeswitchError(
+            f"{folds} folds need at least {folds} episodes of every class; the "
+            f"smallest class has {counts[counts > 0].min()}"
+        )
     rng = np.random.default_rng(seed)
     assignment = np.empty(len(labels), dtype=np.int64)
     position = 0
@@ -92,7 +98,9 @@ class IntentEvaluation:
 
     def to_json(self) -> dict[str, Any]:
         return {
-            "name": "intent_accuracy", "mode": self.mode, "source": self.source,
+            "name": "intent_accuracy",
+            "mode": self.mode,
+            "source": self.source,
             "observation_pct": list(self.observation_pct),
             "accuracy_mean": _rounded(self.accuracy_mean),
             "accuracy_std": _rounded(self.accuracy_std),
@@ -102,14 +110,22 @@ class IntentEvaluation:
 
     def error_curve(self) -> dict[str, Any]:
         """eps_c(x) = 1 - accuracy, in the schema modeswitch.completion.ErrorCurve reads."""
-        return {"name": "eps_c", "observation_pct": list(self.observation_pct),
-                "error_mean": _rounded(1.0 - self.accuracy_mean),
-                "error_std": _rounded(self.accuracy_std), "source": self.source}
+        return {
+            "name": "eps_c",
+            "observation_pct": list(self.observation_pct),
+            "error_mean": _rounded(1.0 - self.accuracy_mean),
+            "error_std": _rounded(self.accuracy_std),
+            "source": self.source,
+        }
 
     def table(self) -> str:
         rows = ["observation %  accuracy mean  std"]
-        rows += [f"{p:>12g}  {m:>13.4f}  {s:.4f}" for p, m, s in
-                 zip(self.observation_pct, self.accuracy_mean, self.accuracy_std, strict=True)]
+        rows += [
+            f"{p:>12g}  {m:>13.4f}  {s:.4f}"
+            for p, m, s in zip(
+                self.observation_pct, self.accuracy_mean, self.accuracy_std, strict=True
+            )
+        ]
         return "\n".join(rows)
 
 
@@ -121,22 +137,38 @@ def write_error_curve(path: str | Path, evaluation: IntentEvaluation) -> None:
     write_json(path, evaluation.error_curve())
 
 
-def evaluate_model(model: IntentRecognizer, dataset: Dataset, source: str = "",
-                   observation_pct: Sequence[float] = OBSERVATION_PCT) -> IntentEvaluation:
+def evaluate_model(
+    model: IntentRecognizer,
+    dataset: Dataset,
+    source: str = "",
+    observation_pct: Sequence[float] = OBSERVATION_PCT,
+) -> IntentEvaluation:
     """Accuracy of a trained model on ``dataset`` (meaningful when it was not trained on it)."""
     check_dataset_matches(dataset, model.channels_, model.classes_)
     beliefs = model.belief_trajectories(dataset)
-    acc = accuracy_at_observation(beliefs, model_label_indices(dataset, model.classes_),
-                                  observation_pct)
-    return IntentEvaluation(list(observation_pct), acc[None, :], "model",
-                            source or "trained model", {"episodes": len(dataset)})
+    acc = accuracy_at_observation(
+        beliefs, model_label_indices(dataset, model.classes_), observation_pct
+    )
+    return IntentEvaluation(
+        list(observation_pct),
+        acc[None, :],
+        "model",
+        source or "trained model",
+        {"episodes": len(dataset)},
+    )
 
 
-def cross_validate(dataset: Dataset, params: IntentParams | None = None, folds: int = 5,
-                   seed: int = 0, observation_pct: Sequence[float] = OBSERVATION_PCT,
-                   progress: bool = True, source: str = "",
-                   keep_models: bool = False,
-                   only_folds: Sequence[int] | None = None) -> IntentEvaluation:
+def cross_validate(
+    dataset: Dataset,
+    params: IntentParams | None = None,
+    folds: int = 5,
+    seed: int = 0,
+    observation_pct: Sequence[float] = OBSERVATION_PCT,
+    progress: bool = True,
+    source: str = "",
+    keep_models: bool = False,
+    only_folds: Sequence[int] | None = None,
+) -> IntentEvaluation:
     """k-fold CV by episode: train on k-1 folds (normalisation included), test on the rest.
 
     ``keep_models`` keeps each fold's trained recogniser in the result's ``models``;
@@ -152,21 +184,37 @@ def cross_validate(dataset: Dataset, params: IntentParams | None = None, folds: 
         test_idx = test_folds[f]
         train_idx = np.setdiff1d(np.arange(len(dataset)), test_idx)
         started = time.perf_counter()
-        model = IntentRecognizer(params).fit(dataset.subset(train_idx), seed=seed + f,
-                                             progress=progress)
+        model = IntentRecognizer(params).fit(
+            dataset.subset(train_idx), seed=seed + f, progress=progress
+        )
         test = dataset.subset(test_idx)
-        acc = accuracy_at_observation(model.belief_trajectories(test), test.labels,
-                                      observation_pct)
+        acc = accuracy_at_observation(model.belief_trajectories(test), test.labels, observation_pct)
         rows.append(acc)
         if keep_models:
             models.append(model)
-        fold_info.append({"fold": f, "test_episodes": len(test_idx),
-                          "epochs": model.training_info_["epochs"],
-                          "best_epoch": model.training_info_["best_epoch"],
-                          "seconds": round(time.perf_counter() - started, 2)})
-    info = {"folds": folds, "seed": seed, "episodes": len(dataset), "params": params.to_dict(),
-            **({} if only_folds is None else {"folds_run": run}),
-            "fold_details": fold_info,
-            "train_seconds_total": round(sum(d["seconds"] for d in fold_info), 2)}
-    return IntentEvaluation(list(observation_pct), np.array(rows), "cross-validation",
-                            source or f"{folds}-fold cross-validation", info, models)
+        fold_info.append(
+            {
+                "fold": f,
+                "test_episodes": len(test_idx),
+                "epochs": model.training_info_["epochs"],
+                "best_epoch": model.training_info_["best_epoch"],
+                "seconds": round(time.perf_counter() - started, 2),
+            }
+        )
+    info = {
+        "folds": folds,
+        "seed": seed,
+        "episodes": len(dataset),
+        "params": params.to_dict(),
+        **({} if only_folds is None else {"folds_run": run}),
+        "fold_details": fold_info,
+        "train_seconds_total": round(sum(d["seconds"] for d in fold_info), 2),
+    }
+    return IntentEvaluation(
+        list(observation_pct),
+        np.array(rows),
+        "cross-validation",
+        source or f"{folds}-fold cross-validation",
+        info,
+        models,
+    )

@@ -20,14 +20,15 @@ def as_batch(X: Any, lengths: Any | None, n_channels: int) -> tuple[np.ndarray, 
         raise ModeswitchError("pass a Dataset on its own, not together with lengths")
     arr = np.asarray(X)
     if arr.ndim != 3:
-        raise ModeswitchError(f"X must be (cases, channels, time), got an array with "
-                              f"{arr.ndim} dimension(s) and shape {arr.shape}")
+        raise ModeswitchError(
+            f"X must be (cases, channels, time), got an array with "
+            f"{arr.ndim} dimension(s) and shape {arr.shape}"
+        )
     if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
         raise ModeswitchError(f"X must hold real numbers, got dtype {arr.dtype}")
     cases, channels, time = arr.shape
     if channels != n_channels:
-        raise ModeswitchError(f"X has {channels} channels (axis 1), the model expects "
-                              f"{n_channels}")
+        raise ModeswitchError(f"X has {channels} channels (axis 1), the model expects {n_channels}")
     if cases == 0 or time == 0:
         raise ModeswitchError(f"X must have at least one case and one slot, got shape {arr.shape}")
     lens = _lengths(lengths, cases, time)
@@ -44,13 +45,16 @@ def _lengths(lengths: Any | None, cases: int, time: int) -> np.ndarray:
     if lens.shape != (cases,):
         raise ModeswitchError(f"lengths must have shape ({cases},), got {lens.shape}")
     integral = np.issubdtype(lens.dtype, np.integer) or (
-        np.issubdtype(lens.dtype, np.floating) and np.all(lens == np.round(lens)))
+        np.issubdtype(lens.dtype, np.floating) and np.all(lens == np.round(lens))
+    )
     if not integral:
         raise ModeswitchError(f"lengths must be integers, got dtype {lens.dtype}")
     lens = lens.astype(np.int64)
     if np.any(lens < 1) or np.any(lens > time):
-        raise ModeswitchError(f"lengths must lie in [1, {time}] (the time axis of X), got "
-                              f"min {lens.min()} and max {lens.max()}")
+        raise ModeswitchError(
+            f"lengths must lie in [1, {time}] (the time axis of X), got "
+            f"min {lens.min()} and max {lens.max()}"
+        )
     return lens
 
 
@@ -65,8 +69,10 @@ def check_slot(x: Any, n_streams: int, n_channels: int) -> np.ndarray:
         if arr.shape == (n_channels,) and n_streams == 1:
             arr = arr[None, :]
         else:
-            raise ModeswitchError(f"a slot must have shape ({n_streams}, {n_channels}) "
-                                  f"(streams, channels), got {arr.shape}")
+            raise ModeswitchError(
+                f"a slot must have shape ({n_streams}, {n_channels}) "
+                f"(streams, channels), got {arr.shape}"
+            )
     if arr.dtype.kind not in "fiu":
         raise ModeswitchError(f"a slot must hold real numbers, got dtype {arr.dtype}")
     if arr.dtype != np.float32:
@@ -76,14 +82,19 @@ def check_slot(x: Any, n_streams: int, n_channels: int) -> np.ndarray:
     return arr
 
 
-def check_dataset_matches(dataset: Dataset, channels: tuple[str, ...],
-                          classes: tuple[str, ...] | None = None) -> None:
+def check_dataset_matches(
+    dataset: Dataset, channels: tuple[str, ...], classes: tuple[str, ...] | None = None
+) -> None:
     """The data set must have the model's channels (same names, same order) and known classes."""
     if tuple(dataset.channels) != tuple(channels):
-        raise ModeswitchError(f"the data set's channels {list(dataset.channels)} differ from the "
-                              f"model's {list(channels)}")
+        raise ModeswitchError(
+            f"the data set's channels {list(dataset.channels)} differ from the "
+            f"model's {list(channels)}"
+        )
     if classes is not None:
         unknown = sorted(set(dataset.classes) - set(classes))
         if unknown:
-            raise ModeswitchError(f"the data set has classes {unknown} the model does not know "
-                                  f"(it knows {list(classes)})")
+            raise ModeswitchError(
+                f"the data set has classes {unknown} the model does not know "
+                f"(it knows {list(classes)})"
+            )

@@ -32,8 +32,13 @@ from modeswitch.intent.train import History, TrainingParams, train_network
 
 _INFERENCE_BATCH = 64
 # Fields added after format version 1 was first written: files without them were trained so.
-_FIELDS_BEFORE_THEY_EXISTED = {"recent_window": 0, "lr_patience": 0, "lr_factor": 0.5,
-                               "prefix_weight_power": 0.0, "weight_ema": 0.0}
+_FIELDS_BEFORE_THEY_EXISTED = {
+    "recent_window": 0,
+    "lr_patience": 0,
+    "lr_factor": 0.5,
+    "prefix_weight_power": 0.0,
+    "weight_ema": 0.0,
+}
 
 
 class IntentParamError(ModeswitchError, ValueError):
@@ -72,15 +77,30 @@ class IntentParams:
             raise IntentParamError(f"invalid intent hyper-parameter: {exc}") from None
 
     def architecture(self, n_channels: int, n_classes: int) -> Architecture:
-        return Architecture(n_channels, n_classes, self.filters, self.kernel_sizes,
-                            self.dilations, self.dense_units, self.negative_slope,
-                            self.recent_window)
+        return Architecture(
+            n_channels,
+            n_classes,
+            self.filters,
+            self.kernel_sizes,
+            self.dilations,
+            self.dense_units,
+            self.negative_slope,
+            self.recent_window,
+        )
 
     def training(self) -> TrainingParams:
-        return TrainingParams(self.batch_size, self.learning_rate, self.max_epochs,
-                              self.patience, self.validation_fraction, self.min_prefix_fraction,
-                              self.lr_patience, self.lr_factor, self.prefix_weight_power,
-                              self.weight_ema)
+        return TrainingParams(
+            self.batch_size,
+            self.learning_rate,
+            self.max_epochs,
+            self.patience,
+            self.validation_fraction,
+            self.min_prefix_fraction,
+            self.lr_patience,
+            self.lr_factor,
+            self.prefix_weight_power,
+            self.weight_ema,
+        )
 
     def to_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)
@@ -127,10 +147,19 @@ class IntentRecognizer:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             self.network_ = CausalFCN(arch)
-        self.history_ = train_network(self.network_, self._normalise(X, lengths), lengths,
-                                      dataset.labels, self.params.training(), seed, progress)
+        self.history_ = train_network(
+            self.network_,
+            self._normalise(X, lengths),
+            lengths,
+            dataset.labels,
+            self.params.training(),
+            seed,
+            progress,
+        )
         self.training_info_ = {
-            "seed": int(seed), "episodes": len(dataset), "epochs": self.history_.epochs,
+            "seed": int(seed),
+            "episodes": len(dataset),
+            "epochs": self.history_.epochs,
             "best_epoch": self.history_.best_epoch,
             "best_val_loss": float(min(self.history_.val_loss)),
             "seconds": round(time.perf_counter() - started, 3),
@@ -168,10 +197,14 @@ class IntentRecognizer:
     def save(self, path: str | Path) -> None:
         net = self._require_fitted()
         meta = {
-            "architecture": {**self.params.to_dict(), "n_channels": len(self.channels_),
-                             "n_classes": len(self.classes_)},
+            "architecture": {
+                **self.params.to_dict(),
+                "n_channels": len(self.channels_),
+                "n_classes": len(self.classes_),
+            },
             "params": self.params.to_dict(),
-            "classes": list(self.classes_), "channels": list(self.channels_),
+            "classes": list(self.classes_),
+            "channels": list(self.channels_),
             "normalisation": {"mean": self.mean_.tolist(), "std": self.std_.tolist()},
             "training": self.training_info_,
         }
@@ -181,20 +214,25 @@ class IntentRecognizer:
     def load(cls, path: str | Path) -> IntentRecognizer:
         tensors, meta = read_model_file(path)
         try:
-            params = IntentParams.from_dict({**_FIELDS_BEFORE_THEY_EXISTED,
-                                             **require(meta, "params", dict, path)})
+            params = IntentParams.from_dict(
+                {**_FIELDS_BEFORE_THEY_EXISTED, **require(meta, "params", dict, path)}
+            )
         except (IntentParamError, TypeError) as exc:
             raise ModelFileError(f"{path}: field 'params' is not valid ({exc})") from None
         classes = [str(c) for c in require(meta, "classes", list, path)]
         channels = [str(c) for c in require(meta, "channels", list, path)]
         norm = require(meta, "normalisation", dict, path)
         if len(classes) < 2 or len(channels) < 1:
-            raise ModelFileError(f"{path}: needs >= 2 classes and >= 1 channel, got "
-                                 f"{len(classes)} and {len(channels)}")
+            raise ModelFileError(
+                f"{path}: needs >= 2 classes and >= 1 channel, got "
+                f"{len(classes)} and {len(channels)}"
+            )
         arch = require(meta, "architecture", dict, path)
         if arch.get("n_channels") != len(channels) or arch.get("n_classes") != len(classes):
-            raise ModelFileError(f"{path}: the architecture's n_channels/n_classes do not match "
-                                 f"its {len(channels)} channels and {len(classes)} classes")
+            raise ModelFileError(
+                f"{path}: the architecture's n_channels/n_classes do not match "
+                f"its {len(channels)} channels and {len(classes)} classes"
+            )
         model = cls(params)
         model.classes_, model.channels_ = tuple(classes), tuple(channels)
         model.mean_ = float_vector(norm, "mean", len(channels), path).astype(np.float32)
@@ -236,7 +274,7 @@ class IntentRecognizer:
         order = np.argsort(lens, kind="stable")
         with torch.no_grad():
             for start in range(0, len(order), _INFERENCE_BATCH):
-                rows = order[start:start + _INFERENCE_BATCH]
+                rows = order[start : start + _INFERENCE_BATCH]
                 horizon = int(lens[rows].max())
                 logits = net(torch.from_numpy(xs[rows, :, :horizon]))
                 yield rows, torch.softmax(logits, dim=2).numpy()
@@ -249,15 +287,21 @@ class IntentRecognizer:
             return np.ascontiguousarray(t.detach().cpu().numpy(), dtype=np.float32)
 
         return StreamWeights(
-            mean=self.mean_.astype(np.float32), scale=(1.0 / self.std_).astype(np.float32),
+            mean=self.mean_.astype(np.float32),
+            scale=(1.0 / self.std_).astype(np.float32),
             # (out, in, kernel) -> rows ordered tap-major, matching the (tap, in) stream window
-            conv_w=tuple(array(c.weight.permute(2, 1, 0).reshape(-1, c.out_channels))
-                         for c in net.convs),
+            conv_w=tuple(
+                array(c.weight.permute(2, 1, 0).reshape(-1, c.out_channels)) for c in net.convs
+            ),
             conv_b=tuple(array(c.bias) for c in net.convs),
-            kernels=arch.kernel_sizes, dilations=arch.dilations,
-            dense_w=array(net.dense.weight.T), dense_b=array(net.dense.bias),
-            head_w=array(net.head.weight.T), head_b=array(net.head.bias),
-            negative_slope=float(arch.negative_slope), recent_window=arch.recent_window,
+            kernels=arch.kernel_sizes,
+            dilations=arch.dilations,
+            dense_w=array(net.dense.weight.T),
+            dense_b=array(net.dense.bias),
+            head_w=array(net.head.weight.T),
+            head_b=array(net.head.bias),
+            negative_slope=float(arch.negative_slope),
+            recent_window=arch.recent_window,
         )
 
 

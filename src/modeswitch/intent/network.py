@@ -31,18 +31,23 @@ class Architecture:
         object.__setattr__(self, "kernel_sizes", tuple(int(k) for k in self.kernel_sizes))
         object.__setattr__(self, "dilations", tuple(int(d) for d in self.dilations))
         if self.n_channels < 1 or self.n_classes < 2:
-            raise ValueError(f"need at least 1 channel and 2 classes, got {self.n_channels} "
-                             f"channels and {self.n_classes} classes")
+            raise ValueError(
+                f"need at least 1 channel and 2 classes, got {self.n_channels} "
+                f"channels and {self.n_classes} classes"
+            )
         if not self.kernel_sizes or len(self.kernel_sizes) != len(self.dilations):
-            raise ValueError(f"kernel_sizes {self.kernel_sizes} and dilations {self.dilations} "
-                             "must be non-empty and of equal length")
+            raise ValueError(
+                f"kernel_sizes {self.kernel_sizes} and dilations {self.dilations} "
+                "must be non-empty and of equal length"
+            )
         if min(self.kernel_sizes) < 1 or min(self.dilations) < 1:
             raise ValueError("kernel sizes and dilations must be >= 1")
         if self.filters < 1 or self.dense_units < 1:
             raise ValueError("filters and dense_units must be >= 1")
         if self.recent_window < 0:
-            raise ValueError(f"recent_window must be >= 0 (0: global pooling only), got "
-                             f"{self.recent_window}")
+            raise ValueError(
+                f"recent_window must be >= 0 (0: global pooling only), got {self.recent_window}"
+            )
         if not 0.0 <= self.negative_slope < 1.0:
             raise ValueError(f"negative_slope must be in [0, 1), got {self.negative_slope}")
 

@@ -22,22 +22,28 @@ def read_accuracy_json(path: str | Path) -> dict[str, Any]:
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ModeswitchError(f"{path}: not valid JSON ({exc})") from None
     if not isinstance(data, dict) or "observation_pct" not in data:
-        raise ModeswitchError(f"{path}: field 'observation_pct' is missing; expected the output "
-                              "of 'modeswitch intent eval --out' or an eps_c curve")
+        raise ModeswitchError(
+            f"{path}: field 'observation_pct' is missing; expected the output "
+            "of 'modeswitch intent eval --out' or an eps_c curve"
+        )
     if "accuracy_mean" in data:
         mean = np.asarray(data["accuracy_mean"], dtype=float)
     elif "error_mean" in data:
         mean = 1.0 - np.asarray(data["error_mean"], dtype=float)
     else:
         raise ModeswitchError(f"{path}: needs field 'accuracy_mean' or 'error_mean'")
-    std = np.asarray(data.get("accuracy_std", data.get("error_std", np.zeros_like(mean))),
-                     dtype=float)
+    std = np.asarray(
+        data.get("accuracy_std", data.get("error_std", np.zeros_like(mean))), dtype=float
+    )
     pct = np.asarray(data["observation_pct"], dtype=float)
     if not (pct.shape == mean.shape == std.shape) or pct.ndim != 1:
-        raise ModeswitchError(f"{path}: observation_pct, mean and std must be lists of one "
-                              "length")
-    return {"observation_pct": pct, "accuracy_mean": mean, "accuracy_std": std,
-            "label": str(data.get("source", path.stem))}
+        raise ModeswitchError(f"{path}: observation_pct, mean and std must be lists of one length")
+    return {
+        "observation_pct": pct,
+        "accuracy_mean": mean,
+        "accuracy_std": std,
+        "label": str(data.get("source", path.stem)),
+    }
 
 
 def plot_accuracy(curves: list[dict[str, Any]], out: str | Path, paper_line: bool = True) -> None:

@@ -21,15 +21,15 @@ from modeswitch.intent.inputs import check_slot
 class StreamWeights:
     """The network as plain float32 arrays, in the layout the streaming update uses."""
 
-    mean: np.ndarray               # (channels,)
-    scale: np.ndarray              # (channels,) 1 / std
+    mean: np.ndarray  # (channels,)
+    scale: np.ndarray  # (channels,) 1 / std
     conv_w: tuple[np.ndarray, ...]  # each (kernel * in, out): tap-major rows
     conv_b: tuple[np.ndarray, ...]
     kernels: tuple[int, ...]
     dilations: tuple[int, ...]
-    dense_w: np.ndarray            # (filters, units)
+    dense_w: np.ndarray  # (filters, units)
     dense_b: np.ndarray
-    head_w: np.ndarray             # (units, classes)
+    head_w: np.ndarray  # (units, classes)
     head_b: np.ndarray
     negative_slope: float
     recent_window: int = 0
@@ -109,13 +109,18 @@ class StreamingRecognizer:
         self._recent_sum -= oldest
         oldest[:] = h
         self._ring_position = (self._ring_position + 1) % window
-        np.divide(self._recent_sum, np.minimum(self._count, window)[:, None], out=out,
-                  casting="same_kind")
+        np.divide(
+            self._recent_sum, np.minimum(self._count, window)[:, None], out=out, casting="same_kind"
+        )
 
     def _check_index(self, stream_index: Any) -> np.ndarray:
         index = np.atleast_1d(np.asarray(stream_index))
-        if not np.issubdtype(index.dtype, np.integer) or np.any(index < 0) or np.any(
-                index >= self.n_streams):
-            raise ModeswitchError(f"stream_index must be integers in [0, {self.n_streams}), "
-                                  f"got {stream_index!r}")
+        if (
+            not np.issubdtype(index.dtype, np.integer)
+            or np.any(index < 0)
+            or np.any(index >= self.n_streams)
+        ):
+            raise ModeswitchError(
+                f"stream_index must be integers in [0, {self.n_streams}), got {stream_index!r}"
+            )
         return index

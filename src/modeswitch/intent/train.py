@@ -40,17 +40,19 @@ class TrainingParams:
         if not self.learning_rate > 0:
             raise ValueError(f"learning_rate must be positive, got {self.learning_rate}")
         if not 0.0 <= self.validation_fraction < 1.0:
-            raise ValueError(f"validation_fraction must be in [0, 1), got "
-                             f"{self.validation_fraction}")
+            raise ValueError(
+                f"validation_fraction must be in [0, 1), got {self.validation_fraction}"
+            )
         if not 0.0 <= self.min_prefix_fraction <= 1.0:
-            raise ValueError(f"min_prefix_fraction must be in [0, 1], got "
-                             f"{self.min_prefix_fraction}")
+            raise ValueError(
+                f"min_prefix_fraction must be in [0, 1], got {self.min_prefix_fraction}"
+            )
         if self.lr_patience < 0:
-            raise ValueError(f"lr_patience must be >= 0 (0: constant rate), got "
-                             f"{self.lr_patience}")
+            raise ValueError(f"lr_patience must be >= 0 (0: constant rate), got {self.lr_patience}")
         if not 0.0 <= self.prefix_weight_power <= 4.0:
-            raise ValueError(f"prefix_weight_power must be in [0, 4], got "
-                             f"{self.prefix_weight_power}")
+            raise ValueError(
+                f"prefix_weight_power must be in [0, 4], got {self.prefix_weight_power}"
+            )
         if not 0.0 <= self.weight_ema < 1.0:
             raise ValueError(f"weight_ema must be in [0, 1) (0: off), got {self.weight_ema}")
         if not 0.0 < self.lr_factor < 1.0:
@@ -68,8 +70,9 @@ class History:
         return len(self.train_loss)
 
 
-def stratified_split(labels: np.ndarray, fraction: float,
-                     rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def stratified_split(
+    labels: np.ndarray, fraction: float, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
     """(train, validation) indices; each class with >= 2 cases gives about ``fraction`` of them."""
     val: list[int] = []
     for c in np.unique(labels):
@@ -90,8 +93,14 @@ def prefix_mask(lengths: torch.Tensor, time: int, min_fraction: float) -> torch.
     return ((t >= start[:, None]) & (t < lengths[:, None])).float()
 
 
-def prefix_loss(net: CausalFCN, x: torch.Tensor, lengths: torch.Tensor, y: torch.Tensor,
-                min_fraction: float, weight_power: float = 0.0) -> torch.Tensor:
+def prefix_loss(
+    net: CausalFCN,
+    x: torch.Tensor,
+    lengths: torch.Tensor,
+    y: torch.Tensor,
+    min_fraction: float,
+    weight_power: float = 0.0,
+) -> torch.Tensor:
     """Mean over episodes of the weighted mean cross-entropy over each episode's prefixes.
 
     The prefix of t slots of an episode of L slots weighs (t / L) ** weight_power (0: all equal).
@@ -106,8 +115,13 @@ def prefix_loss(net: CausalFCN, x: torch.Tensor, lengths: torch.Tensor, y: torch
     return ((ce * weight).sum(1) / weight.sum(1)).mean()
 
 
-def length_batches(indices: np.ndarray, lengths: np.ndarray, batch_size: int,
-                   rng: np.random.Generator, jitter: float = 0.1) -> list[np.ndarray]:
+def length_batches(
+    indices: np.ndarray,
+    lengths: np.ndarray,
+    batch_size: int,
+    rng: np.random.Generator,
+    jitter: float = 0.1,
+) -> list[np.ndarray]:
     """Shuffled batches of similar length: little padding, different batches every epoch.
 
     Episodes are sorted by length times a random factor in [1 - jitter, 1 + jitter], cut into
@@ -115,52 +129,85 @@ def length_batches(indices: np.ndarray, lengths: np.ndarray, batch_size: int,
     """
     keys = lengths[indices] * rng.uniform(1 - jitter, 1 + jitter, len(indices))
     ordered = indices[np.argsort(keys, kind="stable")]
-    batches = [ordered[i:i + batch_size] for i in range(0, len(ordered), batch_size)]
+    batches = [ordered[i : i + batch_size] for i in range(0, len(ordered), batch_size)]
     return [batches[i] for i in rng.permutation(len(batches))]
 
 
-def _mean_loss(net: CausalFCN, x: torch.Tensor, lengths: torch.Tensor, y: torch.Tensor,
-               params: TrainingParams) -> float:
+def _mean_loss(
+    net: CausalFCN, x: torch.Tensor, lengths: torch.Tensor, y: torch.Tensor, params: TrainingParams
+) -> float:
     net.eval()
     total = 0.0
     order = torch.argsort(lengths)
     with torch.no_grad():
         for start in range(0, len(y), params.batch_size):
-            sl = order[start:start + params.batch_size]
-            loss = prefix_loss(net, x[sl], lengths[sl], y[sl], params.min_prefix_fraction,
-                               params.prefix_weight_power)
+            sl = order[start : start + params.batch_size]
+            loss = prefix_loss(
+                net,
+                x[sl],
+                lengths[sl],
+                y[sl],
+                params.min_prefix_fraction,
+                params.prefix_weight_power,
+            )
             total += float(loss) * len(sl)
     return total / len(y)
 
 
-def train_network(net: CausalFCN, x: np.ndarray, lengths: np.ndarray, y: np.ndarray,
-                  params: TrainingParams, seed: int, progress: bool = True) -> History:
+def train_network(
+    net: CausalFCN,
+    x: np.ndarray,
+    lengths: np.ndarray,
+    y: np.ndarray,
+    params: TrainingParams,
+    seed: int,
+    progress: bool = True,
+) -> History:
     """Train ``net`` in place on normalised inputs; returns the loss history."""
     rng = np.random.default_rng(seed)
     train_idx, val_idx = stratified_split(y, params.validation_fraction, rng)
     xt, lt, yt = (torch.from_numpy(a) for a in (x, lengths, y))
     optimiser = torch.optim.Adam(net.parameters(), lr=params.learning_rate)
     # Wang et al.'s FCN recipe: scale the rate down when the monitored loss stops improving.
-    scheduler = (torch.optim.lr_scheduler.ReduceLROnPlateau(
-        optimiser, factor=params.lr_factor, patience=params.lr_patience)
-        if params.lr_patience else None)
+    scheduler = (
+        torch.optim.lr_scheduler.ReduceLROnPlateau(
+            optimiser, factor=params.lr_factor, patience=params.lr_patience
+        )
+        if params.lr_patience
+        else None
+    )
     history = History()
     # Polyak averaging: validate (and keep) an exponential moving average of the weights
-    averaged = (torch.optim.swa_utils.AveragedModel(
-        net, multi_avg_fn=torch.optim.swa_utils.get_ema_multi_avg_fn(params.weight_ema))
-        if params.weight_ema else None)
+    averaged = (
+        torch.optim.swa_utils.AveragedModel(
+            net, multi_avg_fn=torch.optim.swa_utils.get_ema_multi_avg_fn(params.weight_ema)
+        )
+        if params.weight_ema
+        else None
+    )
     monitored = net if averaged is None else averaged.module
     best = (math.inf, copy.deepcopy(net.state_dict()))
     stale = 0
-    bar = tqdm(range(params.max_epochs), desc="intent train", unit="epoch", disable=not progress,
-               leave=False)
+    bar = tqdm(
+        range(params.max_epochs),
+        desc="intent train",
+        unit="epoch",
+        disable=not progress,
+        leave=False,
+    )
     for epoch in bar:
         net.train()
         losses = []
         for batch_idx in length_batches(train_idx, lengths, params.batch_size, rng):
             batch = torch.from_numpy(batch_idx)
-            loss = prefix_loss(net, xt[batch], lt[batch], yt[batch], params.min_prefix_fraction,
-                               params.prefix_weight_power)
+            loss = prefix_loss(
+                net,
+                xt[batch],
+                lt[batch],
+                yt[batch],
+                params.min_prefix_fraction,
+                params.prefix_weight_power,
+            )
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()

@@ -116,8 +116,10 @@ def per_packet_bandwidth(link: NRLinkParameters | None = None) -> float:
 
 def slot_capacity(total_bandwidth_hz: float, per_packet_bandwidth_hz: float) -> int:
     """C = floor(W_total / W_1), packets one slot can carry."""
-    for name, value in (("total_bandwidth_hz", total_bandwidth_hz),
-                        ("per_packet_bandwidth_hz", per_packet_bandwidth_hz)):
+    for name, value in (
+        ("total_bandwidth_hz", total_bandwidth_hz),
+        ("per_packet_bandwidth_hz", per_packet_bandwidth_hz),
+    ):
         if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
             raise CellParameterError(f"{name} must be a finite number > 0, got {value!r}")
     # The relative slack absorbs the last-digit error of a W_1 that divides W_total.
@@ -267,20 +269,25 @@ def monte_carlo_overload(
     excess = np.zeros(max_operators, dtype=np.int64)
     sent = np.zeros(max_operators, dtype=np.int64)
     for start in range(0, windows, batch):
-        counts = _window_counts(pool, max_operators, min(batch, windows - start), window_slots,
-                                assignment, rng)
+        counts = _window_counts(
+            pool, max_operators, min(batch, windows - start), window_slots, assignment, rng
+        )
         over += np.sum(counts > c, axis=(0, 2))
         excess += np.sum(np.maximum(counts - c, 0), axis=(0, 2))
         sent += np.sum(counts, axis=(0, 2))
     samples = windows * window_slots
     return OverloadCurve(
-        c, over / samples, np.divide(excess, sent, out=np.zeros(max_operators), where=sent > 0),
-        samples, windows,
+        c,
+        over / samples,
+        np.divide(excess, sent, out=np.zeros(max_operators), where=sent > 0),
+        samples,
+        windows,
     )
 
 
-def _window_counts(pool: TracePool, n: int, b: int, w: int, assignment: Assignment,
-                   rng: np.random.Generator) -> np.ndarray:
+def _window_counts(
+    pool: TracePool, n: int, b: int, w: int, assignment: Assignment, rng: np.random.Generator
+) -> np.ndarray:
     """(b, n, w) cumulative counts: operators 1..n transmitting in each slot of each window."""
     if assignment == "random":
         trace = rng.integers(0, len(pool), size=(b, n))
@@ -325,19 +332,30 @@ class CellAnalysis:
         return {**asdict(self), "gain": self.gain}
 
 
-def system_capacity(pool: TracePool, capacity: int, target: float = DEFAULT_TARGET,
-                    monte_carlo_windows: int = 0, seed: int = 0) -> SystemCapacity:
+def system_capacity(
+    pool: TracePool,
+    capacity: int,
+    target: float = DEFAULT_TARGET,
+    monte_carlo_windows: int = 0,
+    seed: int = 0,
+) -> SystemCapacity:
     duty = pool.mean_duty
     exact = max_operators(capacity, duty, target)
     mean_based = mean_based_operators(capacity, duty)
     mc_max, resolution = None, None
     if monte_carlo_windows > 0:
-        curve = monte_carlo_overload(pool, capacity, max(mean_based, exact) + 1,
-                                     windows=monte_carlo_windows, seed=seed)
+        curve = monte_carlo_overload(
+            pool, capacity, max(mean_based, exact) + 1, windows=monte_carlo_windows, seed=seed
+        )
         mc_max, resolution = curve.max_operators(target), curve.resolution
     return SystemCapacity(
-        duty, exact, mean_based, float(overload_probability(mean_based, capacity, duty)),
-        float(overload_probability(exact, capacity, duty)), mc_max, resolution,
+        duty,
+        exact,
+        mean_based,
+        float(overload_probability(mean_based, capacity, duty)),
+        float(overload_probability(exact, capacity, duty)),
+        mc_max,
+        resolution,
     )
 
 
@@ -362,7 +380,10 @@ def analyse_cell(
     c = slot_capacity(total_bandwidth_hz, w1)
     conventional = conventional or TracePool.conventional(switching.lengths)
     return CellAnalysis(
-        total_bandwidth_hz, w1, c, target,
+        total_bandwidth_hz,
+        w1,
+        c,
+        target,
         system_capacity(conventional, c, target, monte_carlo_windows, seed),
         system_capacity(switching, c, target, monte_carlo_windows, seed + 1),
     )

@@ -100,8 +100,10 @@ class OperatorSkill:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise OperatorParameterError(f"OperatorSkill.{name} must be > 0, got {value!r}")
-        if isinstance(self.slip_slots, bool) or not isinstance(self.slip_slots, int) or (
-            self.slip_slots < 1
+        if (
+            isinstance(self.slip_slots, bool)
+            or not isinstance(self.slip_slots, int)
+            or (self.slip_slots < 1)
         ):
             raise OperatorParameterError(
                 f"OperatorSkill.slip_slots must be an integer >= 1, got {self.slip_slots!r}"
@@ -314,14 +316,18 @@ def slip(
     s, ds, dds = min_jerk(u)
     q = episode.k[q_rows]
     if episode.ee is not None:
-        step_ee = skill.slip_fraction * letter_size(episode.ee, episode.pen_down) * np.array(
-            [math.cos(error.direction_rad), math.sin(error.direction_rad), 0.0]
+        step_ee = (
+            skill.slip_fraction
+            * letter_size(episode.ee, episode.pen_down)
+            * np.array([math.cos(error.direction_rad), math.sin(error.direction_rad), 0.0])
         )
         step_q = np.linalg.pinv(episode_jacobian(q, episode.ee)) @ step_ee
         ee = episode.ee + step_ee[:, None] * s[None, :]
     else:
-        step_q = skill.joint_slip_rad * _main_joint_direction(q) * math.copysign(
-            1.0, math.cos(error.direction_rad)
+        step_q = (
+            skill.joint_slip_rad
+            * _main_joint_direction(q)
+            * math.copysign(1.0, math.cos(error.direction_rad))
         )
         ee = None
     k = episode.k.copy()

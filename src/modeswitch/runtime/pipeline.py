@@ -37,8 +37,15 @@ from modeswitch.switching.rules import AUTO, TELE, SwitchRules
 # Franka Emika Panda joint velocity limits, rad/s (datasheet).
 PANDA_JOINT_VELOCITY_LIMITS = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)
 LOST_PACKET_POLICIES = ("hold", "extrapolate")
-EVENT_KINDS = ("switch", "switch_back", "detection_fallback", "bad_input", "model_error",
-               "stall", "prediction_error")
+EVENT_KINDS = (
+    "switch",
+    "switch_back",
+    "detection_fallback",
+    "bad_input",
+    "model_error",
+    "stall",
+    "prediction_error",
+)
 FAILSAFE_KINDS = ("bad_input", "model_error", "stall", "prediction_error")
 
 Policy = Callable[[np.ndarray], Any]
@@ -62,8 +69,9 @@ class Predictor(Protocol):
 
     channels_: tuple[str, ...]
 
-    def predict_many(self, prefixes: Sequence[np.ndarray], labels: Any,
-                     horizons: Any = None) -> list[np.ndarray]: ...
+    def predict_many(
+        self, prefixes: Sequence[np.ndarray], labels: Any, horizons: Any = None
+    ) -> list[np.ndarray]: ...
 
 
 @dataclass(frozen=True)
@@ -115,18 +123,22 @@ class RuntimeConfig:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.slot_period_s) and self.slot_period_s > 0):
-            raise RuntimeParameterError(f"RuntimeConfig.slot_period_s must be > 0, got "
-                                        f"{self.slot_period_s!r}")
+            raise RuntimeParameterError(
+                f"RuntimeConfig.slot_period_s must be > 0, got {self.slot_period_s!r}"
+            )
         try:  # the switching rules' own fields are checked where the rules live
             self.rules  # noqa: B018
         except ModeswitchError as exc:
             raise RuntimeParameterError(f"RuntimeConfig.{exc}") from None
         if self.stall_budget_s is not None and not self.stall_budget_s > 0:
-            raise RuntimeParameterError(f"RuntimeConfig.stall_budget_s must be > 0 or None, got "
-                                        f"{self.stall_budget_s!r}")
+            raise RuntimeParameterError(
+                f"RuntimeConfig.stall_budget_s must be > 0 or None, got {self.stall_budget_s!r}"
+            )
         if self.lost_packet not in LOST_PACKET_POLICIES:
-            raise RuntimeParameterError(f"RuntimeConfig.lost_packet must be one of "
-                                        f"{list(LOST_PACKET_POLICIES)}, got {self.lost_packet!r}")
+            raise RuntimeParameterError(
+                f"RuntimeConfig.lost_packet must be one of "
+                f"{list(LOST_PACKET_POLICIES)}, got {self.lost_packet!r}"
+            )
         if self.max_extrapolation_slots < 0 or (self.max_tail_slots or 0) < 0:
             raise RuntimeParameterError("max_extrapolation_slots and max_tail_slots must be >= 0")
         limits = np.asarray(self.joint_velocity_limits, dtype=float)
@@ -137,9 +149,15 @@ class RuntimeConfig:
     @property
     def rules(self) -> SwitchRules:
         """The switching rules the training environment applies (``switching.rules``)."""
-        return SwitchRules(self.reference_length, self.time_feature, self.max_time_feature,
-                           self.error_detection, self.detection_margin, self.decision_interval,
-                           self.observe_fallback)
+        return SwitchRules(
+            self.reference_length,
+            self.time_feature,
+            self.max_time_feature,
+            self.error_detection,
+            self.detection_margin,
+            self.decision_interval,
+            self.observe_fallback,
+        )
 
     @property
     def stall_budget(self) -> float:
@@ -150,10 +168,18 @@ class RuntimeConfig:
         """The switching options the agent was trained with (``agent.json``'s ``env``)."""
         env = dict(meta.get("env") or {})
         if env.get("observe_switch"):
-            raise RuntimeParameterError("the agent was trained with observe_switch=True, which "
-                                        "the runtime does not provide; retrain it without")
-        keys = ("time_feature", "max_time_feature", "error_detection", "detection_margin",
-                "decision_interval", "observe_fallback")
+            raise RuntimeParameterError(
+                "the agent was trained with observe_switch=True, which "
+                "the runtime does not provide; retrain it without"
+            )
+        keys = (
+            "time_feature",
+            "max_time_feature",
+            "error_detection",
+            "detection_margin",
+            "decision_interval",
+            "observe_fallback",
+        )
         values: dict[str, Any] = {k: env[k] for k in keys if k in env}
         if env.get("reference_length"):
             values["reference_length"] = float(env["reference_length"])
@@ -171,23 +197,31 @@ def joint_rows(channels: Sequence[str], prefix: str) -> list[int] | None:
 
 # -------------------------------------------------------------------------------- operator side
 
+
 @dataclass
 class OperatorStep:
     """One slot of the operator side for every session (arrays of shape (sessions,))."""
 
-    mode: np.ndarray        # this slot's mode
-    send: np.ndarray        # a packet is sent this slot
-    next_mode: np.ndarray   # the mode decided for the next slot
-    intention: np.ndarray   # the intention switched on (-1 in teleoperation)
-    beliefs: np.ndarray     # (sessions, K) L(t)
-    commands: np.ndarray    # (sessions, C) the (validated, held) commands
+    mode: np.ndarray  # this slot's mode
+    send: np.ndarray  # a packet is sent this slot
+    next_mode: np.ndarray  # the mode decided for the next slot
+    intention: np.ndarray  # the intention switched on (-1 in teleoperation)
+    beliefs: np.ndarray  # (sessions, K) L(t)
+    commands: np.ndarray  # (sessions, C) the (validated, held) commands
 
 
 class OperatorSide:
     """The operator's half of the runtime for ``n_sessions`` sessions stepping together."""
 
-    def __init__(self, recogniser: Recogniser, policy: Policy, n_sessions: int,
-                 n_channels: int, n_classes: int, config: RuntimeConfig | None = None) -> None:
+    def __init__(
+        self,
+        recogniser: Recogniser,
+        policy: Policy,
+        n_sessions: int,
+        n_channels: int,
+        n_classes: int,
+        config: RuntimeConfig | None = None,
+    ) -> None:
         if n_sessions < 1 or n_channels < 1 or n_classes < 2:
             raise RuntimeParameterError("need n_sessions >= 1, n_channels >= 1, n_classes >= 2")
         self.recogniser, self.policy = recogniser, policy
@@ -208,8 +242,9 @@ class OperatorSide:
         self.recogniser.reset()
 
     def log(self, session: int, kind: str, message: str, slot: int | None = None) -> None:
-        self.events.append(RuntimeEvent(int(session), self.slot if slot is None else slot, kind,
-                                        message))
+        self.events.append(
+            RuntimeEvent(int(session), self.slot if slot is None else slot, kind, message)
+        )
 
     def force_tele(self, sessions: Any, kind: str, message: str) -> None:
         """Fail-safe from outside (a stall, a robot-side model error): teleoperation next slot."""
@@ -237,8 +272,9 @@ class OperatorSide:
         self.mode[failsafe] = TELE
         self.intention[failsafe] = -1
         send = active & (mode_now == TELE) & valid
-        step = OperatorStep(mode_now, send, self.mode.copy(), self.intention.copy(),
-                            beliefs.copy(), k.copy())
+        step = OperatorStep(
+            mode_now, send, self.mode.copy(), self.intention.copy(), beliefs.copy(), k.copy()
+        )
         self.slot += 1
         return step
 
@@ -278,8 +314,9 @@ class OperatorSide:
         try:
             out = np.asarray(self.recogniser.update(k), dtype=np.float32)
             if out.shape != (self.n, self.n_classes):
-                raise ValueError(f"beliefs of shape {out.shape}, expected "
-                                 f"({self.n}, {self.n_classes})")
+                raise ValueError(
+                    f"beliefs of shape {out.shape}, expected ({self.n}, {self.n_classes})"
+                )
         except Exception as exc:  # any model failure must fall back, not crash
             for i in np.flatnonzero(active):
                 self.log(int(i), "model_error", f"recogniser: {type(exc).__name__}: {exc}")
@@ -294,9 +331,12 @@ class OperatorSide:
         if self.slot == 0 or not auto.any():
             return
         for i in np.flatnonzero(self.rules.detection_fires(beliefs, self.intention, auto)):
-            self.log(int(i), "detection_fallback",
-                     f"belief moved from intention {int(self.intention[i])} to "
-                     f"{int(np.argmax(beliefs[i]))}")
+            self.log(
+                int(i),
+                "detection_fallback",
+                f"belief moved from intention {int(self.intention[i])} to "
+                f"{int(np.argmax(beliefs[i]))}",
+            )
             self.mode[i] = TELE
             self.intention[i] = -1
             self.fallbacks[i] += 1
@@ -337,11 +377,17 @@ class OperatorSide:
 
 # ---------------------------------------------------------------------------- teleoperator side
 
+
 class Teleoperator:
     """The robot's half of the runtime for one session (see the module docstring)."""
 
-    def __init__(self, channels: Sequence[str], q_start: np.ndarray,
-                 config: RuntimeConfig | None = None, max_slots: int = 100_000) -> None:
+    def __init__(
+        self,
+        channels: Sequence[str],
+        q_start: np.ndarray,
+        config: RuntimeConfig | None = None,
+        max_slots: int = 100_000,
+    ) -> None:
         self.config = config or RuntimeConfig()
         self.channels = tuple(channels)
         q_rows = joint_rows(self.channels, "q")
@@ -351,7 +397,8 @@ class Teleoperator:
         if len(self.config.joint_velocity_limits) != len(q_rows):
             raise RuntimeParameterError(
                 f"joint_velocity_limits has {len(self.config.joint_velocity_limits)} values for "
-                f"{len(q_rows)} joints")
+                f"{len(q_rows)} joints"
+            )
         self._step_limit = np.asarray(self.config.joint_velocity_limits) * self.config.slot_period_s
         self.q = np.asarray(q_start, dtype=np.float64).copy()
         self.mode = TELE
@@ -431,6 +478,7 @@ class Teleoperator:
 
 # ------------------------------------------------------------------------------- control loop
 
+
 @dataclass
 class ControlResult:
     """What one session's control loop did.
@@ -498,8 +546,9 @@ def run_control_loop(
     config = config or RuntimeConfig()
     n = len(commands)
     if n == 0 or len(channels) != n:
-        raise RuntimeParameterError(f"need one channel per session: {n} sessions, "
-                                    f"{len(channels)} channels")
+        raise RuntimeParameterError(
+            f"need one channel per session: {n} sessions, {len(channels)} channels"
+        )
     names = tuple(channel_names)
     slot_rows = [_slot_rows(c, len(names)) for c in commands]
     q_rows = joint_rows(names, "q")
@@ -508,9 +557,14 @@ def run_control_loop(
     starts = q_start or [np.asarray(rows[0], dtype=float)[q_rows] for rows in slot_rows]
     operator = OperatorSide(recogniser, policy, n, len(names), n_classes, config)
     tail = config.max_tail_slots
-    tracks = [_Track(len(rows), Teleoperator(names, starts[i], config,
-                                             2 * len(rows) + (tail or 0) + 8), channels[i])
-              for i, rows in enumerate(slot_rows)]
+    tracks = [
+        _Track(
+            len(rows),
+            Teleoperator(names, starts[i], config, 2 * len(rows) + (tail or 0) + 8),
+            channels[i],
+        )
+        for i, rows in enumerate(slot_rows)
+    ]
     horizon = max(t.length + (t.length if tail is None else tail) for t in tracks)
     for slot in range(horizon):
         if all(t.done for t in tracks):
@@ -526,27 +580,33 @@ def run_control_loop(
         if slot_times is not None:
             slot_times.append(elapsed)
         if elapsed > config.stall_budget and active.any():
-            operator.force_tele(np.flatnonzero(active), "stall",
-                                f"slot took {elapsed * 1e3:.2f} ms > budget "
-                                f"{config.stall_budget * 1e3:.2f} ms")
+            operator.force_tele(
+                np.flatnonzero(active),
+                "stall",
+                f"slot took {elapsed * 1e3:.2f} ms > budget {config.stall_budget * 1e3:.2f} ms",
+            )
     return [_result(i, t, operator.events, n_classes) for i, t in enumerate(tracks)]
 
 
 def _slot_rows(commands: Any, n_channels: int) -> list[Any]:
     if isinstance(commands, np.ndarray):
         if commands.ndim != 2 or commands.shape[0] != n_channels or commands.shape[1] < 1:
-            raise RuntimeParameterError(f"commands must be (channels={n_channels}, slots), got "
-                                        f"{commands.shape}")
+            raise RuntimeParameterError(
+                f"commands must be (channels={n_channels}, slots), got {commands.shape}"
+            )
         return list(commands.T)
     rows = list(commands)
     if not rows or rows[0] is None:
-        raise RuntimeParameterError("a session needs at least one slot and a valid first command "
-                                    "(the robot's start posture)")
+        raise RuntimeParameterError(
+            "a session needs at least one slot and a valid first command "
+            "(the robot's start posture)"
+        )
     return rows
 
 
-def _record_operator(tracks: list[_Track], step: OperatorStep, active: np.ndarray,
-                     slot: int) -> None:
+def _record_operator(
+    tracks: list[_Track], step: OperatorStep, active: np.ndarray, slot: int
+) -> None:
     for i in np.flatnonzero(active):
         track = tracks[i]
         track.mode.append(int(step.mode[i]))
@@ -554,13 +614,22 @@ def _record_operator(tracks: list[_Track], step: OperatorStep, active: np.ndarra
         track.beliefs.append(step.beliefs[i])
         track.intention.append(int(step.intention[i]))
         if step.send[i]:
-            packet = Packet(slot, step.commands[i].astype(np.float64), int(step.next_mode[i]),
-                            int(step.intention[i]))
+            packet = Packet(
+                slot,
+                step.commands[i].astype(np.float64),
+                int(step.next_mode[i]),
+                int(step.intention[i]),
+            )
             track.channel.transmit(slot, packet)
 
 
-def _step_robots(tracks: list[_Track], operator: OperatorSide, predictor: Predictor | None,
-                 slot: int, config: RuntimeConfig) -> None:
+def _step_robots(
+    tracks: list[_Track],
+    operator: OperatorSide,
+    predictor: Predictor | None,
+    slot: int,
+    config: RuntimeConfig,
+) -> None:
     live = [i for i, t in enumerate(tracks) if not t.done]
     for i in live:
         delivered = [p for p, _ in tracks[i].channel.deliver(slot)]
@@ -574,14 +643,21 @@ def _step_robots(tracks: list[_Track], operator: OperatorSide, predictor: Predic
         track.targets.append(track.robot.target())
         track.robot_mode.append(track.robot.mode)
         in_flight = slot < track.length - 1 + track.channel.config.max_delay_slots
-        cap = track.length + (track.length if config.max_tail_slots is None
-                              else config.max_tail_slots)
+        cap = track.length + (
+            track.length if config.max_tail_slots is None else config.max_tail_slots
+        )
         track.done = (not in_flight and track.robot.plan_remaining <= 0) or len(
-            track.targets) >= cap
+            track.targets
+        ) >= cap
 
 
-def _plan(tracks: list[_Track], operator: OperatorSide, predictor: Predictor | None,
-          requests: dict[int, tuple[np.ndarray, int]], slot: int) -> None:
+def _plan(
+    tracks: list[_Track],
+    operator: OperatorSide,
+    predictor: Predictor | None,
+    requests: dict[int, tuple[np.ndarray, int]],
+    slot: int,
+) -> None:
     """One batched prediction for every robot that received a switch command this slot."""
     order = list(requests)
     try:
@@ -590,16 +666,20 @@ def _plan(tracks: list[_Track], operator: OperatorSide, predictor: Predictor | N
         short = [i for i in order if requests[i][0].shape[1] < 2]
         if short:
             raise RuntimeParameterError("a switch after fewer than 2 slots leaves no prefix")
-        remainders = predictor.predict_many([requests[i][0] for i in order],
-                                            [requests[i][1] for i in order])
-        predicted_q = [_joint_plan(r, predictor, tracks[i].robot) for i, r in
-                       zip(order, remainders, strict=True)]
+        remainders = predictor.predict_many(
+            [requests[i][0] for i in order], [requests[i][1] for i in order]
+        )
+        predicted_q = [
+            _joint_plan(r, predictor, tracks[i].robot)
+            for i, r in zip(order, remainders, strict=True)
+        ]
     except Exception as exc:  # any model failure must fall back, not crash
         for i in order:
             tracks[i].robot.abandon_plan()
             if slot < tracks[i].length:
-                operator.force_tele(i, "prediction_error",
-                                    f"predictor: {type(exc).__name__}: {exc}")
+                operator.force_tele(
+                    i, "prediction_error", f"predictor: {type(exc).__name__}: {exc}"
+                )
         return
     for i, q in zip(order, predicted_q, strict=True):
         tracks[i].robot.start_plan(q)
@@ -609,8 +689,10 @@ def _joint_plan(remainder: np.ndarray, predictor: Predictor, robot: Teleoperator
     rows = joint_rows(predictor.channels_, "q")
     q = np.asarray(remainder, dtype=np.float64)
     if rows is None or len(rows) != len(robot.q_rows) or q.ndim != 2 or q.shape[1] < 1:
-        raise RuntimeParameterError(f"predicted remainder of shape {q.shape} with channels "
-                                    f"{list(predictor.channels_)} gives no joint plan")
+        raise RuntimeParameterError(
+            f"predicted remainder of shape {q.shape} with channels "
+            f"{list(predictor.channels_)} gives no joint plan"
+        )
     q = q[rows]
     if not np.all(np.isfinite(q)):
         raise RuntimeParameterError("predicted remainder holds non-finite values")
@@ -624,9 +706,13 @@ def _result(i: int, track: _Track, events: list[RuntimeEvent], n_classes: int) -
     executed = np.zeros(track.length, dtype=bool)
     executed[[s for s in track.robot.used if s < track.length]] = True
     return ControlResult(
-        mode=np.asarray(track.mode, dtype=np.int8), sent=np.asarray(track.sent, dtype=bool),
+        mode=np.asarray(track.mode, dtype=np.int8),
+        sent=np.asarray(track.sent, dtype=bool),
         delivered=delivered,
         beliefs=np.asarray(track.beliefs, dtype=np.float32).reshape(-1, n_classes),
         intention=np.asarray(track.intention, dtype=np.int64),
-        q_targets=np.asarray(track.targets), robot_mode=np.asarray(track.robot_mode, np.int8),
-        executed_command=executed, events=[e for e in events if e.session == i])
+        q_targets=np.asarray(track.targets),
+        robot_mode=np.asarray(track.robot_mode, np.int8),
+        executed_command=executed,
+        events=[e for e in events if e.session == i],
+    )

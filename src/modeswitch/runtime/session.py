@@ -75,15 +75,24 @@ class SessionModels:
     classes: tuple[str, ...]
 
 
-def channel_config(loss: float, burst: float | None = None, latency: int = 0, jitter: int = 0,
-                   delay_bound: int | None = None) -> ChannelConfig:
+def channel_config(
+    loss: float,
+    burst: float | None = None,
+    latency: int = 0,
+    jitter: int = 0,
+    delay_bound: int | None = None,
+) -> ChannelConfig:
     """Independent loss (``burst`` None or 1) or Gilbert-Elliott loss with that mean burst."""
     if burst is not None and burst > 1 and 0 < loss < 1:
         model: BernoulliLoss | GilbertElliottLoss = GilbertElliottLoss.from_mean(loss, burst)
     else:
         model = BernoulliLoss(loss)
-    return ChannelConfig(loss=model, latency_slots=latency, jitter_pmf=uniform_jitter(jitter),
-                         delay_bound_slots=delay_bound)
+    return ChannelConfig(
+        loss=model,
+        latency_slots=latency,
+        jitter_pmf=uniform_jitter(jitter),
+        delay_bound_slots=delay_bound,
+    )
 
 
 def episode_seed(seed: int, index: int) -> int:
@@ -100,8 +109,9 @@ class PandaSessionExecutor:
         self.channels = tuple(channels)
         self.q_rows, self.v_rows = joint_rows(self.channels, "q"), joint_rows(self.channels, "v")
         if self.q_rows is None or len(self.q_rows) != 7:
-            raise SessionError(f"the Panda executor needs channels q1..q7, got "
-                               f"{list(self.channels)}")
+            raise SessionError(
+                f"the Panda executor needs channels q1..q7, got {list(self.channels)}"
+            )
         self.contact_threshold_n = contact_threshold_n
         self._writer: Any = None
 
@@ -116,8 +126,10 @@ class PandaSessionExecutor:
         q_start = episode.k[self.q_rows, 0]
         v_start = episode.k[self.v_rows, 0] if self.v_rows else np.zeros(7)
         record = self._writer.execute(q_start, v_start, np.asarray(q_targets))
-        return Execution(ee=np.asarray(record.tip).T,
-                         pen_contact=np.asarray(record.contact_force) > self.contact_threshold_n)
+        return Execution(
+            ee=np.asarray(record.tip).T,
+            pen_contact=np.asarray(record.contact_force) > self.contact_threshold_n,
+        )
 
 
 @dataclass
@@ -178,22 +190,25 @@ def run_sessions(
     runtime = runtime or RuntimeConfig(stall_budget_s=math.inf)
     episodes = [dataset.episodes[int(i)] for i in index]
     errors = skill.draw(episodes, np.random.default_rng(seed))
-    operators = [EpisodeOperator(e, dataset.channels, errors[j], skill)
-                 for j, e in enumerate(episodes)]
+    operators = [
+        EpisodeOperator(e, dataset.channels, errors[j], skill) for j, e in enumerate(episodes)
+    ]
     seeds = [episode_seed(seed, int(i)) for i in index]
     cache: dict[tuple[int, str], Execution] = {}
     bar = tqdm(total=2 * len(episodes), desc="sessions", unit="session", disable=not progress)
     runs = {}
     for system in SYSTEMS:
         policy = conventional_policy if system == "conventional" else models.policy
-        results = _control(operators, seeds, network, models, policy, dataset.channels,
-                           runtime, batch_size)
+        results = _control(
+            operators, seeds, network, models, policy, dataset.channels, runtime, batch_size
+        )
         executions = _execute(episodes, results, executor, cache, workers, bar)
         runs[system] = _judge(operators, results, executions, classifier, tolerance, letters)
     bar.close()
     report = SessionReport(index, tuple(dataset.classes), episodes, errors, runs)
-    report.summary = summarise(report, network, skill, completion, bits_per_slot,
-                               cell_bandwidth_hz, seed)
+    report.summary = summarise(
+        report, network, skill, completion, bits_per_slot, cell_bandwidth_hz, seed
+    )
     return report
 
 
@@ -204,39 +219,68 @@ def _check_inputs(dataset: Dataset, indices: Any, models: SessionModels) -> np.n
     if np.any(index < 0) or np.any(index >= len(dataset)):
         raise SessionError(f"episode indices must lie in 0..{len(dataset) - 1}")
     if not dataset.has_ee:
-        raise SessionError("sessions need a data set with end-effector paths (the success "
-                           "check compares pen paths)")
+        raise SessionError(
+            "sessions need a data set with end-effector paths (the success "
+            "check compares pen paths)"
+        )
     if tuple(models.classes) != tuple(dataset.classes):
-        raise SessionError(f"the models' classes {list(models.classes)} differ from the data "
-                           f"set's {list(dataset.classes)}")
+        raise SessionError(
+            f"the models' classes {list(models.classes)} differ from the data "
+            f"set's {list(dataset.classes)}"
+        )
     return index
 
 
-def _control(operators: list[EpisodeOperator], seeds: list[int], network: ChannelConfig,
-             models: SessionModels, policy: Policy, channels: Sequence[str],
-             runtime: RuntimeConfig, batch_size: int) -> list[ControlResult]:
+def _control(
+    operators: list[EpisodeOperator],
+    seeds: list[int],
+    network: ChannelConfig,
+    models: SessionModels,
+    policy: Policy,
+    channels: Sequence[str],
+    runtime: RuntimeConfig,
+    batch_size: int,
+) -> list[ControlResult]:
     out: list[ControlResult] = []
     for start in range(0, len(operators), batch_size):
-        batch = operators[start:start + batch_size]
-        links = [PacketChannel(network, seed=s) for s in seeds[start:start + batch_size]]
-        out.extend(run_control_loop(
-            [op.commands for op in batch], links, models.recogniser.stream(len(batch)), policy,
-            models.predictor, channels, len(models.classes), runtime))
+        batch = operators[start : start + batch_size]
+        links = [PacketChannel(network, seed=s) for s in seeds[start : start + batch_size]]
+        out.extend(
+            run_control_loop(
+                [op.commands for op in batch],
+                links,
+                models.recogniser.stream(len(batch)),
+                policy,
+                models.predictor,
+                channels,
+                len(models.classes),
+                runtime,
+            )
+        )
     return out
 
 
-def _execute(episodes: list[Episode], results: list[ControlResult], executor: SessionExecutor,
-             cache: dict[tuple[int, str], Execution], workers: int, bar: tqdm) -> list[Execution]:
+def _execute(
+    episodes: list[Episode],
+    results: list[ControlResult],
+    executor: SessionExecutor,
+    cache: dict[tuple[int, str], Execution],
+    workers: int,
+    bar: tqdm,
+) -> list[Execution]:
     """Executions, reusing identical target sequences (conventional and proposed often agree)."""
-    keys = [(j, hashlib.sha1(np.ascontiguousarray(r.q_targets).tobytes()).hexdigest())
-            for j, r in enumerate(results)]
+    keys = [
+        (j, hashlib.sha1(np.ascontiguousarray(r.q_targets).tobytes()).hexdigest())
+        for j, r in enumerate(results)
+    ]
     todo = sorted({k for k in keys if k not in cache})
     if workers > 1 and len(todo) > 1:
         from concurrent.futures import ProcessPoolExecutor
 
         with ProcessPoolExecutor(workers) as pool:
-            done = pool.map(executor, [episodes[j] for j, _ in todo],
-                            [results[j].q_targets for j, _ in todo])
+            done = pool.map(
+                executor, [episodes[j] for j, _ in todo], [results[j].q_targets for j, _ in todo]
+            )
             for key, execution in zip(todo, done, strict=True):
                 cache[key] = execution
                 bar.update()
@@ -248,30 +292,53 @@ def _execute(episodes: list[Episode], results: list[ControlResult], executor: Se
     return [cache[k] for k in keys]
 
 
-def _judge(operators: list[EpisodeOperator], results: list[ControlResult],
-           executions: list[Execution], classifier: PathClassifier | None,
-           tolerance: CompletionTolerance | None, letters: LetterJudge | None) -> SystemRun:
+def _judge(
+    operators: list[EpisodeOperator],
+    results: list[ControlResult],
+    executions: list[Execution],
+    classifier: PathClassifier | None,
+    tolerance: CompletionTolerance | None,
+    letters: LetterJudge | None,
+) -> SystemRun:
     checks, reached = [], []
     for op, result, execution in zip(operators, results, executions, strict=True):
         episode = op.episode
-        checks.append(_check_completion(episode.ee[:, :0], execution, episode.ee, episode.label,
-                                        episode.pen_down, classifier, tolerance))
+        checks.append(
+            _check_completion(
+                episode.ee[:, :0],
+                execution,
+                episode.ee,
+                episode.label,
+                episode.pen_down,
+                classifier,
+                tolerance,
+            )
+        )
         reached.append(op.error_reaches_robot(result.executed_command))
     reached_arr = np.asarray(reached, dtype=bool)
     strict = np.array([c.success for c in checks], dtype=bool) & ~reached_arr
     if letters is None:
         return SystemRun(results, executions, checks, reached_arr, strict, "strict", strict)
-    task_checks = [letters.judge(Ink.from_path(x.ee, x.pen_contact), op.episode.label)
-                   for op, x in zip(operators, executions, strict=True)]
+    task_checks = [
+        letters.judge(Ink.from_path(x.ee, x.pen_contact), op.episode.label)
+        for op, x in zip(operators, executions, strict=True)
+    ]
     task = np.array([c.success for c in task_checks], dtype=bool) & ~reached_arr
     return SystemRun(results, executions, checks, reached_arr, task, "task", strict, task_checks)
 
 
 # ------------------------------------------------------------------------------------ summary
 
-def summarise(report: SessionReport, network: ChannelConfig, skill: OperatorSkill,
-              completion: CompletionModel | None, bits_per_slot: int,
-              cell_bandwidth_hz: float, seed: int) -> dict[str, Any]:
+
+def summarise(
+    report: SessionReport,
+    network: ChannelConfig,
+    skill: OperatorSkill,
+    completion: CompletionModel | None,
+    bits_per_slot: int,
+    cell_bandwidth_hz: float,
+    seed: int,
+) -> dict[str, Any]:
     eps_d = float(network.loss.mean_loss_rate)
     eps_q = float(network.delay_violation_probability)
     systems = {}
@@ -280,31 +347,42 @@ def summarise(report: SessionReport, network: ChannelConfig, skill: OperatorSkil
         systems[name]["analytic_p_o"] = _analytic(name, run, completion, skill.rho, eps_d, eps_q)
     conv, prop = systems["conventional"], systems["proposed"]
     pools = {name: _trace_pool(run.results) for name, run in report.runs.items()}
-    cell = analyse_cell(pools["proposed"], pools["conventional"],
-                        total_bandwidth_hz=cell_bandwidth_hz).to_dict()
+    cell = analyse_cell(
+        pools["proposed"], pools["conventional"], total_bandwidth_hz=cell_bandwidth_hz
+    ).to_dict()
     cell.update(_successful_operators(cell, conv["success_rate"], prop["success_rate"]))
     return {
-        "episodes": len(report.episodes), "indices": report.indices.tolist(), "seed": seed,
+        "episodes": len(report.episodes),
+        "indices": report.indices.tolist(),
+        "seed": seed,
         "criterion": report.runs["proposed"].criterion,
-        "rho": skill.rho, "operator_failures": int(report.errors.failed.sum()),
-        "network": {"loss_model": type(network.loss).__name__,
-                    "mean_loss_rate": eps_d, "latency_slots": network.latency_slots,
-                    "max_jitter_slots": len(network.jitter_pmf) - 1,
-                    "delay_bound_slots": network.delay_bound_slots, "eps_q": eps_q},
+        "rho": skill.rho,
+        "operator_failures": int(report.errors.failed.sum()),
+        "network": {
+            "loss_model": type(network.loss).__name__,
+            "mean_loss_rate": eps_d,
+            "latency_slots": network.latency_slots,
+            "max_jitter_slots": len(network.jitter_pmf) - 1,
+            "delay_bound_slots": network.delay_bound_slots,
+            "eps_q": eps_q,
+        },
         "systems": systems,
         "load_reduction": 1.0 - prop["comm_load"] / conv["comm_load"] if conv["comm_load"] else 0.0,
         "cell": cell,
     }
 
 
-def _successful_operators(cell: dict[str, Any], conventional_success: float,
-                          proposed_success: float) -> dict[str, Any]:
+def _successful_operators(
+    cell: dict[str, Any], conventional_success: float, proposed_success: float
+) -> dict[str, Any]:
     """Operators a cell sustains whose tasks also succeed: sustained operators times each
     system's measured success rate (a cell full of failing tasks serves no one)."""
     conv = cell["conventional"]["max_operators"] * conventional_success
     prop = cell["switching"]["max_operators"] * proposed_success
-    return {"successful_operators": {"conventional": conv, "switching": prop},
-            "successful_gain": prop / conv if conv > 0 else None}
+    return {
+        "successful_operators": {"conventional": conv, "switching": prop},
+        "successful_gain": prop / conv if conv > 0 else None,
+    }
 
 
 def _system_summary(report: SessionReport, run: SystemRun, bits_per_slot: int) -> dict[str, Any]:
@@ -315,26 +393,35 @@ def _system_summary(report: SessionReport, run: SystemRun, bits_per_slot: int) -
     successes = int(run.success.sum())
     low, high = binomial_interval(successes, n, z=1.96)
     delays, undetected, wrong = _detection_delays(report, run)
-    counts = {kind: sum(1 for r in run.results for e in r.events if e.kind == kind)
-              for kind in ("switch", "switch_back", "detection_fallback", *FAILSAFE_KINDS)}
+    counts = {
+        kind: sum(1 for r in run.results for e in r.events if e.kind == kind)
+        for kind in ("switch", "switch_back", "detection_fallback", *FAILSAFE_KINDS)
+    }
     return {
-        "packets_sent": int(sent), "slots": int(slots), "comm_load": sent / slots,
+        "packets_sent": int(sent),
+        "slots": int(slots),
+        "comm_load": sent / slots,
         "bits_per_slot": sent / slots * bits_per_slot,
-        "packets_delivered": int(delivered), "measured_loss_rate": 1 - delivered / sent
-        if sent else 0.0,
+        "packets_delivered": int(delivered),
+        "measured_loss_rate": 1 - delivered / sent if sent else 0.0,
         "criterion": run.criterion,
-        "success_rate": successes / n, "success_ci95": [low, high], "successes": successes,
+        "success_rate": successes / n,
+        "success_ci95": [low, high],
+        "successes": successes,
         "success_rate_strict": float(np.mean(run.success_strict))
-        if run.success_strict is not None else successes / n,
+        if run.success_strict is not None
+        else successes / n,
         "path_failures": int(sum(not c.success for c in run.checks)),
-        "letter_failures": None if run.task_checks is None
+        "letter_failures": None
+        if run.task_checks is None
         else int(sum(not c.success for c in run.task_checks)),
         "operator_errors_reaching_robot": int(run.operator_error_reached.sum()),
         "switches_per_episode": counts["switch"] / n,
         "fallbacks_per_episode": (counts["detection_fallback"] + counts["switch_back"]) / n,
         "failsafe_events": {k: counts[k] for k in FAILSAFE_KINDS},
         "lost_switch_commands": _lost_switches(run.results),
-        "wrong_switches": wrong, "wrong_switches_undetected": undetected,
+        "wrong_switches": wrong,
+        "wrong_switches_undetected": undetected,
         "detection_delay_slots_mean": float(np.mean(delays)) if delays else None,
         "detection_delay_slots_median": float(np.median(delays)) if delays else None,
         "teleoperated_fraction": float(np.mean([np.mean(r.mode == TELE) for r in run.results])),
@@ -369,8 +456,14 @@ def _lost_switches(results: list[ControlResult]) -> int:
     return lost
 
 
-def _analytic(name: str, run: SystemRun, completion: CompletionModel | None, rho: float,
-              eps_d: float, eps_q: float) -> float | None:
+def _analytic(
+    name: str,
+    run: SystemRun,
+    completion: CompletionModel | None,
+    rho: float,
+    eps_d: float,
+    eps_q: float,
+) -> float | None:
     """The completion model's P_o at this network and rho, from each session's teleoperated
     share and judged switch (``switching.rules.judged_switch``: the slot and the leading belief
     there), the same rule the agent was trained with."""
@@ -383,9 +476,11 @@ def _analytic(name: str, run: SystemRun, completion: CompletionModel | None, rho
     for r in run.results:
         # A fail-safe event while already teleoperated hands nothing back (training never sees
         # one), so only those that ended autonomy restart the judged switch.
-        switch = judged_switch((e.slot, e.kind) for e in r.events
-                               if e.kind not in FALLBACK_EVENTS
-                               or (e.slot < r.slots and r.mode[e.slot] == AUTO))
+        switch = judged_switch(
+            (e.slot, e.kind)
+            for e in r.events
+            if e.kind not in FALLBACK_EVENTS or (e.slot < r.slots and r.mode[e.slot] == AUTO)
+        )
         if switch < 0 or switch >= r.slots:
             values.append(model.teleoperation_success)
             continue
@@ -401,12 +496,15 @@ def _trace_pool(results: list[ControlResult]) -> TracePool:
 
 # ------------------------------------------------------------------------------------- sweeps
 
-def _sweep(values: Sequence[float], make_run: Callable[[float], SessionReport], name: str,
-           progress: bool) -> dict[str, Any]:
+
+def _sweep(
+    values: Sequence[float], make_run: Callable[[float], SessionReport], name: str, progress: bool
+) -> dict[str, Any]:
     out: dict[str, Any] = {name: [float(v) for v in values]}
     per_system: dict[str, dict[str, list[Any]]] = {
         s: {"success": [], "ci95_low": [], "ci95_high": [], "analytic_p_o": [], "comm_load": []}
-        for s in SYSTEMS}
+        for s in SYSTEMS
+    }
     for value in tqdm(values, desc=f"sweep over {name}", unit="point", disable=not progress):
         summary = make_run(float(value)).summary
         for s in SYSTEMS:
@@ -421,18 +519,34 @@ def _sweep(values: Sequence[float], make_run: Callable[[float], SessionReport], 
     return out
 
 
-def success_vs_loss(dataset: Dataset, indices: Sequence[int] | np.ndarray, models: SessionModels,
-                    executor: SessionExecutor, losses: Sequence[float] = (0.0, 0.01, 0.1, 0.3, 0.5),
-                    *, rho: float = 0.85, burst: float | None = None,
-                    png: str | Path | None = None, progress: bool = True,
-                    **session: Any) -> dict[str, Any]:
+def success_vs_loss(
+    dataset: Dataset,
+    indices: Sequence[int] | np.ndarray,
+    models: SessionModels,
+    executor: SessionExecutor,
+    losses: Sequence[float] = (0.0, 0.01, 0.1, 0.3, 0.5),
+    *,
+    rho: float = 0.85,
+    burst: float | None = None,
+    png: str | Path | None = None,
+    progress: bool = True,
+    **session: Any,
+) -> dict[str, Any]:
     """Measured success of both systems against the packet loss probability (the measured
     counterpart of the paper's fig. 8), with 95 % Wilson intervals and the analytic P_o."""
     skill = replace(session.pop("skill", None) or OperatorSkill(), rho=rho)
 
     def run(loss: float) -> SessionReport:
-        return run_sessions(dataset, indices, models, executor, network=channel_config(loss, burst),
-                            skill=skill, progress=False, **session)
+        return run_sessions(
+            dataset,
+            indices,
+            models,
+            executor,
+            network=channel_config(loss, burst),
+            skill=skill,
+            progress=False,
+            **session,
+        )
 
     out = _sweep(losses, run, "loss", progress)
     out["rho"] = rho
@@ -441,17 +555,33 @@ def success_vs_loss(dataset: Dataset, indices: Sequence[int] | np.ndarray, model
     return out
 
 
-def success_vs_rho(dataset: Dataset, indices: Sequence[int] | np.ndarray, models: SessionModels,
-                   executor: SessionExecutor, rhos: Sequence[float] = (0.5, 0.7, 0.85, 1.0),
-                   *, loss: float = 1e-5, png: str | Path | None = None, progress: bool = True,
-                   **session: Any) -> dict[str, Any]:
+def success_vs_rho(
+    dataset: Dataset,
+    indices: Sequence[int] | np.ndarray,
+    models: SessionModels,
+    executor: SessionExecutor,
+    rhos: Sequence[float] = (0.5, 0.7, 0.85, 1.0),
+    *,
+    loss: float = 1e-5,
+    png: str | Path | None = None,
+    progress: bool = True,
+    **session: Any,
+) -> dict[str, Any]:
     """Measured success of both systems against the operator coefficient rho (fig. 9)."""
     base = session.pop("skill", None) or OperatorSkill()
     network = session.pop("network", None) or channel_config(loss)
 
     def run(rho: float) -> SessionReport:
-        return run_sessions(dataset, indices, models, executor, network=network,
-                            skill=replace(base, rho=rho), progress=False, **session)
+        return run_sessions(
+            dataset,
+            indices,
+            models,
+            executor,
+            network=network,
+            skill=replace(base, rho=rho),
+            progress=False,
+            **session,
+        )
 
     out = _sweep(rhos, run, "rho", progress)
     out["loss"] = float(network.loss.mean_loss_rate)
@@ -473,8 +603,15 @@ def plot_sweep(sweep: dict[str, Any], key: str, path: str | Path, xlabel: str = 
         row = sweep[system]
         y = np.asarray(row["success"])
         err = np.abs(np.stack([y - row["ci95_low"], np.asarray(row["ci95_high"]) - y]))
-        ax.errorbar(x, y, yerr=err, fmt="o", color=colour, capsize=3,
-                    label=f"{system}, measured ({sweep['episodes']} episodes)")
+        ax.errorbar(
+            x,
+            y,
+            yerr=err,
+            fmt="o",
+            color=colour,
+            capsize=3,
+            label=f"{system}, measured ({sweep['episodes']} episodes)",
+        )
         analytic = [np.nan if v is None else v for v in row["analytic_p_o"]]
         ax.plot(x, analytic, "-", color=colour, alpha=0.7, label=f"{system}, analytic P_o")
     ax.set_xlabel(xlabel or key)
@@ -486,8 +623,9 @@ def plot_sweep(sweep: dict[str, Any], key: str, path: str | Path, xlabel: str = 
     plt.close(fig)
 
 
-def plot_timeline(report: SessionReport, path: str | Path, episode: int = 0,
-                  system: str = "proposed") -> None:
+def plot_timeline(
+    report: SessionReport, path: str | Path, episode: int = 0, system: str = "proposed"
+) -> None:
     """One session: mode, packets sent and lost, beliefs L(t), pen path executed vs true."""
     import matplotlib
 
@@ -495,15 +633,21 @@ def plot_timeline(report: SessionReport, path: str | Path, episode: int = 0,
     import matplotlib.pyplot as plt
 
     if system not in report.runs or not 0 <= episode < len(report.episodes):
-        raise SessionError(f"no session {system!r} #{episode} in this report "
-                           f"({len(report.episodes)} episodes)")
+        raise SessionError(
+            f"no session {system!r} #{episode} in this report ({len(report.episodes)} episodes)"
+        )
     run, ep = report.runs[system], report.episodes[episode]
     result, execution = run.results[episode], run.executions[episode]
     slots = np.arange(result.slots)
     fig, axes = plt.subplots(4, 1, figsize=(8, 9), height_ratios=(1, 1, 2, 3))
     axes[0].step(slots, result.mode, where="post", label="operator side")
-    axes[0].step(np.arange(result.robot_mode.size), result.robot_mode, where="post",
-                 linestyle="--", label="robot")
+    axes[0].step(
+        np.arange(result.robot_mode.size),
+        result.robot_mode,
+        where="post",
+        linestyle="--",
+        label="robot",
+    )
     axes[0].set_yticks([TELE, AUTO], ["tele", "auto"])
     axes[0].legend(fontsize=8, loc="upper right")
     sent, lost = result.sent, result.sent & ~result.delivered
@@ -521,15 +665,25 @@ def plot_timeline(report: SessionReport, path: str | Path, episode: int = 0,
     axes[2].legend(fontsize=8, ncol=len(report.classes), loc="upper left")
     pen = ep.pen_down if ep.pen_down is not None else np.ones(ep.length, dtype=bool)
     axes[3].plot(*ep.ee[:2, pen], ".", markersize=2, color="black", label="true path")
-    contact = (execution.pen_contact if execution.pen_contact is not None
-               else np.ones(execution.ee.shape[1], dtype=bool))
-    axes[3].plot(*execution.ee[:2, contact], ".", markersize=2, color="tab:orange",
-                 label="executed (in contact)")
+    contact = (
+        execution.pen_contact
+        if execution.pen_contact is not None
+        else np.ones(execution.ee.shape[1], dtype=bool)
+    )
+    axes[3].plot(
+        *execution.ee[:2, contact],
+        ".",
+        markersize=2,
+        color="tab:orange",
+        label="executed (in contact)",
+    )
     axes[3].set_aspect("equal")
     axes[3].legend(fontsize=8)
     verdict = "success" if run.success[episode] else "failure"
-    axes[0].set_title(f"{system}: episode {int(report.indices[episode])} ('{ep.label}'), "
-                      f"{result.packets_sent}/{result.slots} packets, {verdict}")
+    axes[0].set_title(
+        f"{system}: episode {int(report.indices[episode])} ('{ep.label}'), "
+        f"{result.packets_sent}/{result.slots} packets, {verdict}"
+    )
     fig.tight_layout()
     save_figure(fig, path)
     plt.close(fig)

@@ -60,15 +60,24 @@ class ThresholdFit:
     grid: dict[str, list[float]]
 
 
-def fit_threshold(table: EpisodeTable, completion: CompletionLike,
-                  env_config: EnvConfig | None = None, *,
-                  taus: np.ndarray | None = None, min_times: np.ndarray | None = None,
-                  seed: int = 0, max_envs: int = 200_000) -> ThresholdFit:
+def fit_threshold(
+    table: EpisodeTable,
+    completion: CompletionLike,
+    env_config: EnvConfig | None = None,
+    *,
+    taus: np.ndarray | None = None,
+    min_times: np.ndarray | None = None,
+    seed: int = 0,
+    max_envs: int = 200_000,
+) -> ThresholdFit:
     """Grid search of (tau, min_time) on ``table``: max load reduction with P_o >= psi."""
     config = env_config or EnvConfig()
     taus = np.round(np.linspace(0.3, 0.99, 12), 3) if taus is None else np.asarray(taus, float)
-    min_times = (np.round(np.arange(0.0, 1.21, 0.1), 3) if min_times is None
-                 else np.asarray(min_times, float))
+    min_times = (
+        np.round(np.arange(0.0, 1.21, 0.1), 3)
+        if min_times is None
+        else np.asarray(min_times, float)
+    )
     grid_tau, grid_time = (a.ravel() for a in np.meshgrid(taus, min_times, indexing="ij"))
     reduction = np.empty(grid_tau.size)
     completion_metric = np.empty(grid_tau.size)
@@ -77,21 +86,35 @@ def fit_threshold(table: EpisodeTable, completion: CompletionLike,
     for start in range(0, grid_tau.size, per_pass):
         sl = slice(start, min(start + per_pass, grid_tau.size))
         copies = sl.stop - sl.start
-        policy = ThresholdPolicy(np.repeat(grid_tau[sl], table.n_episodes),
-                                 np.repeat(grid_time[sl], table.n_episodes), table.n_classes)
+        policy = ThresholdPolicy(
+            np.repeat(grid_tau[sl], table.n_episodes),
+            np.repeat(grid_time[sl], table.n_episodes),
+            table.n_classes,
+        )
         res = rollout(policy, table, completion, config, copies=copies, seed=seed, arrays=arrays)
         res = {k: v.reshape(copies, -1) for k, v in res.items()}
         reduction[sl] = res["load_reduction"].mean(axis=1)
         measure = _completion_measure(res, config)
         completion_metric[sl] = measure.mean(axis=1)
     feasible = completion_metric >= config.psi
-    best = int(np.argmax(np.where(feasible, reduction, -np.inf))) if feasible.any() else \
-        int(np.argmax(completion_metric))
-    return ThresholdFit(float(grid_tau[best]), float(grid_time[best]), float(reduction[best]),
-                        float(completion_metric[best]), bool(feasible.any()),
-                        {"tau": grid_tau.tolist(), "min_time": grid_time.tolist(),
-                         "comm_load_reduction": reduction.tolist(),
-                         "task_completion": completion_metric.tolist()})
+    best = (
+        int(np.argmax(np.where(feasible, reduction, -np.inf)))
+        if feasible.any()
+        else int(np.argmax(completion_metric))
+    )
+    return ThresholdFit(
+        float(grid_tau[best]),
+        float(grid_time[best]),
+        float(reduction[best]),
+        float(completion_metric[best]),
+        bool(feasible.any()),
+        {
+            "tau": grid_tau.tolist(),
+            "min_time": grid_time.tolist(),
+            "comm_load_reduction": reduction.tolist(),
+            "task_completion": completion_metric.tolist(),
+        },
+    )
 
 
 def _completion_measure(results: dict[str, np.ndarray], config: EnvConfig) -> np.ndarray:
@@ -112,9 +135,14 @@ def episode_uniforms(n_episodes: int, seed: int) -> np.ndarray:
     return out
 
 
-def oracle_results(table: EpisodeTable, completion: CompletionLike,
-                   env_config: EnvConfig | None = None, *, seed: int = 0,
-                   progress: bool = False) -> dict[str, np.ndarray]:
+def oracle_results(
+    table: EpisodeTable,
+    completion: CompletionLike,
+    env_config: EnvConfig | None = None,
+    *,
+    seed: int = 0,
+    progress: bool = False,
+) -> dict[str, np.ndarray]:
     """Per-episode results (the keys of ``rollout``) of the hindsight oracle.
 
     For each episode it plays, in the environment itself (error detection included), every
@@ -132,13 +160,16 @@ def oracle_results(table: EpisodeTable, completion: CompletionLike,
     if config.reference_length is None:
         config = replace(config, reference_length=table.mean_length)
     uniforms = episode_uniforms(table.n_episodes, seed)
-    rows = [_oracle_episode(table.subset([i]), completion, config, uniforms[i], i)
-            for i in tqdm(range(table.n_episodes), desc="oracle", disable=not progress)]
+    rows = [
+        _oracle_episode(table.subset([i]), completion, config, uniforms[i], i)
+        for i in tqdm(range(table.n_episodes), desc="oracle", disable=not progress)
+    ]
     return {key: np.array([row[key] for row in rows]) for key in rows[0]}
 
 
-def _oracle_episode(episode: EpisodeTable, completion: CompletionLike, config: EnvConfig,
-                    u: np.ndarray, index: int) -> dict[str, float]:
+def _oracle_episode(
+    episode: EpisodeTable, completion: CompletionLike, config: EnvConfig, u: np.ndarray, index: int
+) -> dict[str, float]:
     decisions = int(episode.lengths[0]) - 1
     first = np.concatenate([np.arange(decisions), np.arange(decisions), [decisions]])
     persist = np.arange(first.size) >= decisions  # the last candidate never switches
@@ -155,8 +186,11 @@ def _oracle_episode(episode: EpisodeTable, completion: CompletionLike, config: E
         if terminated.all():
             results = {key: np.asarray(infos[key]) for key in SUMMARY_KEYS}
     measure = _completion_measure(results, config)
-    good = measure > config.psi if config.outcome == "analytic" or config.reward == \
-        "constrained" else results["success"].astype(bool)
+    good = (
+        measure > config.psi
+        if config.outcome == "analytic" or config.reward == "constrained"
+        else results["success"].astype(bool)
+    )
     good[-1] = True
     score = np.where(good, results["load_reduction"], -np.inf)
     best = int(np.lexsort((-measure, -score))[0])
@@ -165,7 +199,12 @@ def _oracle_episode(episode: EpisodeTable, completion: CompletionLike, config: E
     return row
 
 
-def oracle_summary(table: EpisodeTable, completion: CompletionLike,
-                   env_config: EnvConfig | None = None, *, seed: int = 0) -> dict[str, float]:
+def oracle_summary(
+    table: EpisodeTable,
+    completion: CompletionLike,
+    env_config: EnvConfig | None = None,
+    *,
+    seed: int = 0,
+) -> dict[str, float]:
     config = env_config or EnvConfig()
     return summarize(oracle_results(table, completion, config, seed=seed), config.psi)

@@ -107,38 +107,59 @@ class DQNConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
-        positive = ("total_steps", "num_envs", "buffer_size", "target_update_interval",
-                    "batch_size", "updates_per_step", "log_interval", "checkpoint_interval",
-                    "torch_threads", "n_step", "lagrange_interval")
+        positive = (
+            "total_steps",
+            "num_envs",
+            "buffer_size",
+            "target_update_interval",
+            "batch_size",
+            "updates_per_step",
+            "log_interval",
+            "checkpoint_interval",
+            "torch_threads",
+            "n_step",
+            "lagrange_interval",
+        )
         for name in positive:
             if int(getattr(self, name)) < 1:
                 raise ModeswitchError(f"DQNConfig.{name} must be >= 1, got {getattr(self, name)}")
         if self.loss not in LOSSES:
-            raise ModeswitchError(f"DQNConfig.loss must be one of {list(LOSSES)}, got "
-                                  f"{self.loss!r}")
+            raise ModeswitchError(
+                f"DQNConfig.loss must be one of {list(LOSSES)}, got {self.loss!r}"
+            )
         if not 0.0 <= self.gamma <= 1.0 or not 0.0 < self.exploration_fraction <= 1.0:
-            raise ModeswitchError("DQNConfig.gamma must be in [0, 1] and exploration_fraction in "
-                                  "(0, 1]")
+            raise ModeswitchError(
+                "DQNConfig.gamma must be in [0, 1] and exploration_fraction in (0, 1]"
+            )
         if not 0.0 < self.explore_switch_probability <= 1.0:
-            raise ModeswitchError("DQNConfig.explore_switch_probability must be in (0, 1], got "
-                                  f"{self.explore_switch_probability}")
+            raise ModeswitchError(
+                "DQNConfig.explore_switch_probability must be in (0, 1], got "
+                f"{self.explore_switch_probability}"
+            )
         if not 0.0 <= self.end_epsilon <= self.start_epsilon <= 1.0:
             raise ModeswitchError("DQNConfig needs 0 <= end_epsilon <= start_epsilon <= 1")
-        if not 1e-3 <= self.lagrange_init <= self.lagrange_max or self.lagrange_lr < 0 or not (
-                0.0 <= self.constraint_margin < 1.0):
-            raise ModeswitchError("DQNConfig needs 1e-3 <= lagrange_init <= lagrange_max, "
-                                  "lagrange_lr >= 0 and constraint_margin in [0, 1)")
+        if (
+            not 1e-3 <= self.lagrange_init <= self.lagrange_max
+            or self.lagrange_lr < 0
+            or not (0.0 <= self.constraint_margin < 1.0)
+        ):
+            raise ModeswitchError(
+                "DQNConfig needs 1e-3 <= lagrange_init <= lagrange_max, "
+                "lagrange_lr >= 0 and constraint_margin in [0, 1)"
+            )
         if self.learning_rate <= 0 or self.reward_scale <= 0 or not self.hidden_sizes:
-            raise ModeswitchError("DQNConfig.learning_rate and reward_scale must be > 0 and "
-                                  "hidden_sizes non-empty")
+            raise ModeswitchError(
+                "DQNConfig.learning_rate and reward_scale must be > 0 and hidden_sizes non-empty"
+            )
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> DQNConfig:
         known = {f.name for f in fields(cls)}
         unknown = set(data) - known
         if unknown:
-            raise ModeswitchError(f"unknown DQN option(s) {sorted(unknown)}; known: "
-                                  f"{sorted(known)}")
+            raise ModeswitchError(
+                f"unknown DQN option(s) {sorted(unknown)}; known: {sorted(known)}"
+            )
         return cls(**{k: tuple(v) if k == "hidden_sizes" else v for k, v in data.items()})
 
     def to_dict(self) -> dict[str, Any]:
@@ -161,8 +182,14 @@ class QNetwork(nn.Module):
     the value; a separate advantage head learns it without fighting the value's scale.
     """
 
-    def __init__(self, obs_dim: int, hidden_sizes: tuple[int, ...], n_actions: int = 2,
-                 dueling: bool = False, returns: int = 1) -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        hidden_sizes: tuple[int, ...],
+        n_actions: int = 2,
+        dueling: bool = False,
+        returns: int = 1,
+    ) -> None:
         super().__init__()
         layers: list[nn.Module] = []
         width = obs_dim
@@ -207,8 +234,15 @@ class ReplayBuffer:
         self.pos = 0
         self.size = 0
 
-    def add(self, obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
-            next_obs: np.ndarray, dones: np.ndarray, discounts: np.ndarray) -> None:
+    def add(
+        self,
+        obs: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        next_obs: np.ndarray,
+        dones: np.ndarray,
+        discounts: np.ndarray,
+    ) -> None:
         n = obs.shape[0]
         if n == 0:
             return
@@ -222,16 +256,27 @@ class ReplayBuffer:
 
     def sample(self, batch_size: int, rng: np.random.Generator) -> tuple[torch.Tensor, ...]:
         idx = rng.integers(0, self.size, size=batch_size)
-        return (torch.from_numpy(self.obs[idx]), torch.from_numpy(self.actions[idx]),
-                torch.from_numpy(self.rewards[idx]), torch.from_numpy(self.next_obs[idx]),
-                torch.from_numpy(self.dones[idx]), torch.from_numpy(self.discounts[idx]))
+        return (
+            torch.from_numpy(self.obs[idx]),
+            torch.from_numpy(self.actions[idx]),
+            torch.from_numpy(self.rewards[idx]),
+            torch.from_numpy(self.next_obs[idx]),
+            torch.from_numpy(self.dones[idx]),
+            torch.from_numpy(self.discounts[idx]),
+        )
 
     def arrays(self) -> dict[str, np.ndarray]:
         n = self.size
-        return {"obs": self.obs[:n], "next_obs": self.next_obs[:n], "actions": self.actions[:n],
-                "rewards": self.rewards[:n], "dones": self.dones[:n],
-                "discounts": self.discounts[:n], "pos": np.array(self.pos),
-                "size": np.array(self.size)}
+        return {
+            "obs": self.obs[:n],
+            "next_obs": self.next_obs[:n],
+            "actions": self.actions[:n],
+            "rewards": self.rewards[:n],
+            "dones": self.dones[:n],
+            "discounts": self.discounts[:n],
+            "pos": np.array(self.pos),
+            "size": np.array(self.size),
+        }
 
     def restore(self, arrays: dict[str, np.ndarray]) -> None:
         n = int(arrays["size"])
@@ -249,8 +294,7 @@ class NStepWindow:
     done = 1. Entries never span two episodes. With n = 1 it returns the step unchanged.
     """
 
-    def __init__(self, n: int, num_envs: int, obs_dim: int, gamma: float,
-                 returns: int = 1) -> None:
+    def __init__(self, n: int, num_envs: int, obs_dim: int, gamma: float, returns: int = 1) -> None:
         self.n, self.gamma = n, gamma
         self.obs = np.zeros((n, num_envs, obs_dim), dtype=np.float32)
         self.actions = np.zeros((n, num_envs), dtype=np.int64)
@@ -258,8 +302,14 @@ class NStepWindow:
         self.pending = np.zeros(num_envs, dtype=np.int64)  # entries waiting, <= n - 1 between steps
         self.head = 0  # ring slot the next push writes
 
-    def push(self, obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
-             next_obs: np.ndarray, terminated: np.ndarray) -> tuple[np.ndarray, ...]:
+    def push(
+        self,
+        obs: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        next_obs: np.ndarray,
+        terminated: np.ndarray,
+    ) -> tuple[np.ndarray, ...]:
         n, h = self.n, self.head
         self.obs[h], self.actions[h] = obs, actions
         self.rewards[h] = np.asarray(rewards, dtype=np.float64).reshape(self.rewards.shape[1:])
@@ -277,21 +327,35 @@ class NStepWindow:
         returns = np.zeros((env.shape[0], self.rewards.shape[2]), dtype=np.float64)
         for k in range(n):  # the reward k slots after each entry, while within its age
             within = (k <= age)[:, None]
-            returns += np.where(within, self.gamma ** k * self.rewards[(slot + k) % n, env], 0.0)
+            returns += np.where(within, self.gamma**k * self.rewards[(slot + k) % n, env], 0.0)
         dones = terminated[env].astype(np.float32)
         discounts = np.where(dones > 0, 0.0, self.gamma ** (age + 1)).astype(np.float32)
         self.pending = np.where(terminated, 0, np.minimum(self.pending, n - 1))
         out_returns = returns[:, 0] if returns.shape[1] == 1 else returns
-        return (self.obs[slot, env], self.actions[slot, env], out_returns.astype(np.float32),
-                next_obs[env], dones, discounts)
+        return (
+            self.obs[slot, env],
+            self.actions[slot, env],
+            out_returns.astype(np.float32),
+            next_obs[env],
+            dones,
+            discounts,
+        )
 
     def state(self) -> dict[str, np.ndarray]:
-        return {"obs": self.obs, "actions": self.actions, "rewards": self.rewards,
-                "pending": self.pending, "head": np.array(self.head)}
+        return {
+            "obs": self.obs,
+            "actions": self.actions,
+            "rewards": self.rewards,
+            "pending": self.pending,
+            "head": np.array(self.head),
+        }
 
     def restore(self, arrays: dict[str, np.ndarray]) -> None:
-        self.obs[:], self.actions[:], self.rewards[:] = (arrays["obs"], arrays["actions"],
-                                                         arrays["rewards"])
+        self.obs[:], self.actions[:], self.rewards[:] = (
+            arrays["obs"],
+            arrays["actions"],
+            arrays["rewards"],
+        )
         self.pending[:] = arrays["pending"]
         self.head = int(arrays["head"])
 
@@ -375,30 +439,63 @@ def train(
     window = NStepWindow(config.n_step, config.num_envs, obs_dim, config.gamma, returns)
     rng = np.random.default_rng(config.seed)
     state = TrainingState(lagrange=config.lagrange_init if returns == 2 else None)
-    dual_arrays = (EnvArrays(table, completion, replace(env_config, episode_order="sequential"))
-                   if returns == 2 else None)
+    dual_arrays = (
+        EnvArrays(table, completion, replace(env_config, episode_order="sequential"))
+        if returns == 2
+        else None
+    )
     ckpt_dir = Path(out_dir) / "checkpoints" if out_dir is not None else None
     problem = problem_key(table, completion, env_config) if ckpt_dir is not None else None
     if ckpt_dir is not None and resume and (ckpt_dir / "latest.json").is_file():
-        obs = load_checkpoint(ckpt_dir, config, q, target, optimizer, buffer, window, envs,
-                              state, rng, problem=problem)
+        obs = load_checkpoint(
+            ckpt_dir,
+            config,
+            q,
+            target,
+            optimizer,
+            buffer,
+            window,
+            envs,
+            state,
+            rng,
+            problem=problem,
+        )
     evaluator = _make_evaluator(eval_table, completion, env_config, envs.arrays)
     n = config.num_envs
-    bar = tqdm(total=config.total_steps, initial=state.env_steps, unit="step", desc="DQN",
-               disable=not progress, mininterval=0.5)
+    bar = tqdm(
+        total=config.total_steps,
+        initial=state.env_steps,
+        unit="step",
+        desc="DQN",
+        disable=not progress,
+        mininterval=0.5,
+    )
     started = time.perf_counter() - state.wall_s
     while state.env_steps < config.total_steps:
         if stop_after_steps is not None and state.env_steps >= stop_after_steps:
             break
         epsilon = config.epsilon(state.env_steps)
         weights = return_weights(returns, state.lagrange)
-        actions = _epsilon_greedy(q, obs, epsilon, rng, config.explore_switch_probability,
-                                  weights, None if returns == 1 else mode_column)
+        actions = _epsilon_greedy(
+            q,
+            obs,
+            epsilon,
+            rng,
+            config.explore_switch_probability,
+            weights,
+            None if returns == 1 else mode_column,
+        )
         next_obs, rewards, terminated, _, infos = envs.step(actions)
         real_next = np.where(terminated[:, None], infos.get("final_obs", next_obs), next_obs)
-        buffer.add(*window.push(obs, actions, _reward_rows(rewards, terminated, infos, returns,
-                                                           config.reward_scale),
-                                real_next, terminated))
+        buffer.add(
+            *window.push(
+                obs,
+                actions,
+                _reward_rows(rewards, terminated, infos, returns, config.reward_scale),
+                real_next,
+                terminated,
+            )
+        )
         obs = next_obs
         state.vector_step += n
         _record_episodes(state, rewards, terminated, infos)
@@ -409,33 +506,56 @@ def train(
                 state.window.setdefault("loss", []).append(loss)
                 if state.gradient_steps % config.target_update_interval == 0:
                     target.load_state_dict(q.state_dict())
-            if returns == 2 and state.env_steps >= config.exploration_fraction * \
-                    config.total_steps and _crossed(state.env_steps, n, config.lagrange_interval):
+            if (
+                returns == 2
+                and state.env_steps >= config.exploration_fraction * config.total_steps
+                and _crossed(state.env_steps, n, config.lagrange_interval)
+            ):
                 _dual_step(state, config, q, table, completion, env_config, dual_arrays)
         bar.update(n)
         state.wall_s = time.perf_counter() - started
-        if _crossed(state.env_steps, n, config.log_interval) or state.env_steps >= \
-                config.total_steps:
+        if (
+            _crossed(state.env_steps, n, config.log_interval)
+            or state.env_steps >= config.total_steps
+        ):
             logging_started = time.perf_counter()
             row = _log_row(state, epsilon, evaluator, q, config)
             started += time.perf_counter() - logging_started  # wall_s excludes evaluations
-            bar.set_postfix(P_o=f"{row.get('P_o', float('nan')):.3f}",
-                            eps=f"{epsilon:.2f}")
+            bar.set_postfix(P_o=f"{row.get('P_o', float('nan')):.3f}", eps=f"{epsilon:.2f}")
         if ckpt_dir is not None and _crossed(state.env_steps, n, config.checkpoint_interval):
-            save_checkpoint(ckpt_dir, config, q, target, optimizer, buffer, window, envs, state,
-                            rng, obs, problem=problem)
+            save_checkpoint(
+                ckpt_dir,
+                config,
+                q,
+                target,
+                optimizer,
+                buffer,
+                window,
+                envs,
+                state,
+                rng,
+                obs,
+                problem=problem,
+            )
     bar.close()
     if returns == 2 and state.env_steps >= config.total_steps:
-        state.lagrange = fit_multiplier(q, table, completion, env_config,
-                                        env_config.psi + config.constraint_margin,
-                                        config.lagrange_max, dual_arrays)
+        state.lagrange = fit_multiplier(
+            q,
+            table,
+            completion,
+            env_config,
+            env_config.psi + config.constraint_margin,
+            config.lagrange_max,
+            dual_arrays,
+        )
         if state.log:
             state.log[-1]["lagrange_fitted"] = state.lagrange
     return DQNPolicy(q, state.lagrange), state.log
 
 
-def _reward_rows(rewards: np.ndarray, terminated: np.ndarray, infos: dict[str, Any],
-                 returns: int, scale: float) -> np.ndarray:
+def _reward_rows(
+    rewards: np.ndarray, terminated: np.ndarray, infos: dict[str, Any], returns: int, scale: float
+) -> np.ndarray:
     """Per env the rewards of each return: [slot rewards] or [slot rewards, task success]."""
     load = (rewards * scale)[:, None]
     if returns == 1:
@@ -444,9 +564,14 @@ def _reward_rows(rewards: np.ndarray, terminated: np.ndarray, infos: dict[str, A
     return np.concatenate([load, task[:, None]], axis=1)
 
 
-def greedy_task_success(q: QNetwork, lagrange: float, table: EpisodeTable,
-                        completion: CompletionLike, env_config: EnvConfig,
-                        arrays: EnvArrays | None = None) -> tuple[float, float]:
+def greedy_task_success(
+    q: QNetwork,
+    lagrange: float,
+    table: EpisodeTable,
+    completion: CompletionLike,
+    env_config: EnvConfig,
+    arrays: EnvArrays | None = None,
+) -> tuple[float, float]:
     """(mean task success, mean load reduction) of the greedy policy at ``lagrange`` over
     every episode of ``table`` once."""
     from modeswitch.switching.evaluate import rollout
@@ -457,21 +582,36 @@ def greedy_task_success(q: QNetwork, lagrange: float, table: EpisodeTable,
     return float(np.mean(result["task_success"])), float(np.mean(result["load_reduction"]))
 
 
-def _dual_step(state: TrainingState, config: DQNConfig, q: QNetwork, table: EpisodeTable,
-               completion: CompletionLike, env_config: EnvConfig, arrays: EnvArrays) -> None:
+def _dual_step(
+    state: TrainingState,
+    config: DQNConfig,
+    q: QNetwork,
+    table: EpisodeTable,
+    completion: CompletionLike,
+    env_config: EnvConfig,
+    arrays: EnvArrays,
+) -> None:
     """lambda <- lambda exp(lr (target - task success)), clipped to [1e-3, lagrange_max]."""
     assert state.lagrange is not None
     success, _ = greedy_task_success(q, state.lagrange, table, completion, env_config, arrays)
     gap = env_config.psi + config.constraint_margin - success
-    state.lagrange = float(np.clip(state.lagrange * np.exp(config.lagrange_lr * gap), 1e-3,
-                                   config.lagrange_max))
+    state.lagrange = float(
+        np.clip(state.lagrange * np.exp(config.lagrange_lr * gap), 1e-3, config.lagrange_max)
+    )
     state.window.setdefault("greedy_task_success", []).append(success)
 
 
-def fit_multiplier(q: QNetwork, table: EpisodeTable, completion: CompletionLike,
-                   env_config: EnvConfig, target: float, lagrange_max: float = 1_000.0,
-                   arrays: EnvArrays | None = None, grid: int = 25, iterations: int = 8
-                   ) -> float:
+def fit_multiplier(
+    q: QNetwork,
+    table: EpisodeTable,
+    completion: CompletionLike,
+    env_config: EnvConfig,
+    target: float,
+    lagrange_max: float = 1_000.0,
+    arrays: EnvArrays | None = None,
+    grid: int = 25,
+    iterations: int = 8,
+) -> float:
     """The smallest lambda whose greedy policy reaches mean task success ``target`` on
     ``table``: the dual step made exact for the learned Q_load and Q_task.
 
@@ -507,10 +647,15 @@ def _crossed(step: int, increment: int, interval: int) -> bool:
 
 
 @torch.no_grad()
-def _epsilon_greedy(q: QNetwork, obs: np.ndarray, epsilon: float,
-                    rng: np.random.Generator, switch_probability: float = 0.5,
-                    weights: torch.Tensor | None = None, mode_column: int | None = None
-                    ) -> np.ndarray:
+def _epsilon_greedy(
+    q: QNetwork,
+    obs: np.ndarray,
+    epsilon: float,
+    rng: np.random.Generator,
+    switch_probability: float = 0.5,
+    weights: torch.Tensor | None = None,
+    mode_column: int | None = None,
+) -> np.ndarray:
     """Greedy actions, or with probability epsilon a random one that is "switch" with
     ``switch_probability``: with 0.5 a random policy toggles the mode every other slot, so it
     never meets an episode that switched once and completed, and never sees the bonus.
@@ -529,9 +674,15 @@ def _epsilon_greedy(q: QNetwork, obs: np.ndarray, epsilon: float,
     return np.where(explore, random_actions, greedy)
 
 
-def _gradient_step(config: DQNConfig, q: QNetwork, target: QNetwork,
-                   optimizer: torch.optim.Optimizer, buffer: ReplayBuffer,
-                   rng: np.random.Generator, weights: torch.Tensor | None = None) -> float:
+def _gradient_step(
+    config: DQNConfig,
+    q: QNetwork,
+    target: QNetwork,
+    optimizer: torch.optim.Optimizer,
+    buffer: ReplayBuffer,
+    rng: np.random.Generator,
+    weights: torch.Tensor | None = None,
+) -> float:
     """One step on every return's Bellman error; the next action is the greedy one of the
     weighted sum (of the online network with ``double_dqn``), shared by all returns."""
     obs, actions, rewards, next_obs, dones, discounts = buffer.sample(config.batch_size, rng)
@@ -558,8 +709,9 @@ def _gradient_step(config: DQNConfig, q: QNetwork, target: QNetwork,
 _EPISODE_KEYS = ("P_o", "success", "task_success", "load_reduction", "switches", "fallbacks")
 
 
-def _record_episodes(state: TrainingState, rewards: np.ndarray, terminated: np.ndarray,
-                     infos: dict[str, Any]) -> None:
+def _record_episodes(
+    state: TrainingState, rewards: np.ndarray, terminated: np.ndarray, infos: dict[str, Any]
+) -> None:
     if state.running_return is None:
         state.running_return = np.zeros(rewards.shape[0])
     state.running_return += rewards
@@ -572,24 +724,36 @@ def _record_episodes(state: TrainingState, rewards: np.ndarray, terminated: np.n
         state.window.setdefault(key, []).extend(np.asarray(infos[key][done], float).tolist())
 
 
-def _log_row(state: TrainingState, epsilon: float,
-             evaluator: Callable[[DQNPolicy], dict[str, float]] | None, q: QNetwork,
-             config: DQNConfig) -> dict[str, float]:
+def _log_row(
+    state: TrainingState,
+    epsilon: float,
+    evaluator: Callable[[DQNPolicy], dict[str, float]] | None,
+    q: QNetwork,
+    config: DQNConfig,
+) -> dict[str, float]:
     w = state.window
-    row: dict[str, float] = {"step": state.env_steps, "epsilon": epsilon,
-                             "gradient_steps": state.gradient_steps,
-                             "wall_s": round(state.wall_s, 3),
-                             "steps_per_s": state.env_steps / max(state.wall_s, 1e-9),
-                             "episodes": len(w.get("return", []))}
+    row: dict[str, float] = {
+        "step": state.env_steps,
+        "epsilon": epsilon,
+        "gradient_steps": state.gradient_steps,
+        "wall_s": round(state.wall_s, 3),
+        "steps_per_s": state.env_steps / max(state.wall_s, 1e-9),
+        "episodes": len(w.get("return", [])),
+    }
     logged = ("loss", "return", *_EPISODE_KEYS, "greedy_task_success")
     for key in logged:
         values = w.get(key, [])
         row[key] = float(np.mean(values)) if values else float("nan")
     if state.lagrange is not None:
         row["lagrange"] = state.lagrange
-    if evaluator is not None and config.eval_interval and (
+    if (
+        evaluator is not None
+        and config.eval_interval
+        and (
             _crossed(state.env_steps, config.num_envs, config.eval_interval)
-            or state.env_steps >= config.total_steps):
+            or state.env_steps >= config.total_steps
+        )
+    ):
         row.update({f"eval_{k}": v for k, v in evaluator(DQNPolicy(q, state.lagrange)).items()})
         q.train()
     for key in logged:
@@ -598,20 +762,32 @@ def _log_row(state: TrainingState, epsilon: float,
     return row
 
 
-def _make_evaluator(table: EpisodeTable | None, completion: CompletionLike,
-                    env_config: EnvConfig, train_arrays: EnvArrays
-                    ) -> Callable[[DQNPolicy], dict[str, float]] | None:
+def _make_evaluator(
+    table: EpisodeTable | None,
+    completion: CompletionLike,
+    env_config: EnvConfig,
+    train_arrays: EnvArrays,
+) -> Callable[[DQNPolicy], dict[str, float]] | None:
     if table is None:
         return None
     from modeswitch.switching.evaluate import rollout, summarize
 
-    config = EnvConfig.from_dict({**env_config.to_dict(),
-                                  "reference_length": train_arrays.reference_length})
+    config = EnvConfig.from_dict(
+        {**env_config.to_dict(), "reference_length": train_arrays.reference_length}
+    )
 
     def evaluate(policy: DQNPolicy) -> dict[str, float]:
         result = summarize(rollout(policy, table, completion, config))
-        return {k: result[k] for k in ("mean_return", "task_completion_probability",
-                                       "success_rate", "task_success", "comm_load_reduction")}
+        return {
+            k: result[k]
+            for k in (
+                "mean_return",
+                "task_completion_probability",
+                "success_rate",
+                "task_success",
+                "comm_load_reduction",
+            )
+        }
 
     return evaluate
 
@@ -627,17 +803,34 @@ def problem_key(table: EpisodeTable, completion: CompletionLike, env_config: Env
     for array in (table.beliefs, table.offsets, table.labels):
         digest.update(np.ascontiguousarray(array).tobytes())
     describe = getattr(completion, "describe", None)
-    model = describe() if callable(describe) else {
-        "rho": completion.rho, "eps_d": completion.eps_d, "eps_q": completion.eps_q}
-    digest.update(json.dumps({"env": env_config.to_dict(), "completion": model},
-                             sort_keys=True, default=str).encode())
+    model = (
+        describe()
+        if callable(describe)
+        else {"rho": completion.rho, "eps_d": completion.eps_d, "eps_q": completion.eps_q}
+    )
+    digest.update(
+        json.dumps(
+            {"env": env_config.to_dict(), "completion": model}, sort_keys=True, default=str
+        ).encode()
+    )
     return digest.hexdigest()
 
 
-def save_checkpoint(ckpt_dir: Path, config: DQNConfig, q: QNetwork, target: QNetwork,
-                    optimizer: torch.optim.Optimizer, buffer: ReplayBuffer, window: NStepWindow,
-                    envs: ModeSwitchVectorEnv, state: TrainingState, rng: np.random.Generator,
-                    obs: np.ndarray, keep: int = 2, problem: str | None = None) -> Path:
+def save_checkpoint(
+    ckpt_dir: Path,
+    config: DQNConfig,
+    q: QNetwork,
+    target: QNetwork,
+    optimizer: torch.optim.Optimizer,
+    buffer: ReplayBuffer,
+    window: NStepWindow,
+    envs: ModeSwitchVectorEnv,
+    state: TrainingState,
+    rng: np.random.Generator,
+    obs: np.ndarray,
+    keep: int = 2,
+    problem: str | None = None,
+) -> Path:
     """Write a complete checkpoint folder, then point ``latest.json`` at it (both atomic)."""
     name = f"step-{state.env_steps:012d}"
     final = ckpt_dir / name
@@ -651,16 +844,32 @@ def save_checkpoint(ckpt_dir: Path, config: DQNConfig, q: QNetwork, target: QNet
     write_bytes(tmp / "optimizer.safetensors", save_safetensors(opt_tensors))
     env_state = envs.get_state()
     save_npz(tmp / "replay.npz", **buffer.arrays())
-    save_npz(tmp / "env.npz", obs=obs, **{f"env.{k}": v for k, v in env_state["arrays"].items()},
-             **{f"nstep.{k}": v for k, v in window.state().items()})
-    write_json(tmp / "state.json", {
-        "version": CHECKPOINT_VERSION, "config": config.to_dict(), "problem": problem,
-        "vector_step": state.vector_step, "gradient_steps": state.gradient_steps,
-        "wall_s": state.wall_s, "log": state.log, "window": state.window,
-        "running_return": None if state.running_return is None else state.running_return.tolist(),
-        "lagrange": state.lagrange,
-        "optimizer": opt_meta, "rng": rng.bit_generator.state, "env_rngs": env_state["rngs"],
-    })
+    save_npz(
+        tmp / "env.npz",
+        obs=obs,
+        **{f"env.{k}": v for k, v in env_state["arrays"].items()},
+        **{f"nstep.{k}": v for k, v in window.state().items()},
+    )
+    write_json(
+        tmp / "state.json",
+        {
+            "version": CHECKPOINT_VERSION,
+            "config": config.to_dict(),
+            "problem": problem,
+            "vector_step": state.vector_step,
+            "gradient_steps": state.gradient_steps,
+            "wall_s": state.wall_s,
+            "log": state.log,
+            "window": state.window,
+            "running_return": None
+            if state.running_return is None
+            else state.running_return.tolist(),
+            "lagrange": state.lagrange,
+            "optimizer": opt_meta,
+            "rng": rng.bit_generator.state,
+            "env_rngs": env_state["rngs"],
+        },
+    )
     shutil.rmtree(final, ignore_errors=True)
     tmp.rename(final)
     write_json(ckpt_dir / "latest.json", {"checkpoint": name, "step": state.env_steps})
@@ -669,10 +878,19 @@ def save_checkpoint(ckpt_dir: Path, config: DQNConfig, q: QNetwork, target: QNet
     return final
 
 
-def load_checkpoint(ckpt_dir: Path, config: DQNConfig, q: QNetwork, target: QNetwork,
-                    optimizer: torch.optim.Optimizer, buffer: ReplayBuffer, window: NStepWindow,
-                    envs: ModeSwitchVectorEnv, state: TrainingState,
-                    rng: np.random.Generator, problem: str | None = None) -> np.ndarray:
+def load_checkpoint(
+    ckpt_dir: Path,
+    config: DQNConfig,
+    q: QNetwork,
+    target: QNetwork,
+    optimizer: torch.optim.Optimizer,
+    buffer: ReplayBuffer,
+    window: NStepWindow,
+    envs: ModeSwitchVectorEnv,
+    state: TrainingState,
+    rng: np.random.Generator,
+    problem: str | None = None,
+) -> np.ndarray:
     """Restore everything ``save_checkpoint`` wrote; returns the current observations."""
     try:
         latest = json.loads((ckpt_dir / "latest.json").read_text(encoding="utf-8"))
@@ -687,27 +905,38 @@ def load_checkpoint(ckpt_dir: Path, config: DQNConfig, q: QNetwork, target: QNet
     except (OSError, KeyError, TypeError, ValueError, SafetensorError) as exc:
         raise ModelFileError(f"{ckpt_dir}: cannot read the latest checkpoint ({exc})") from None
     if meta.get("version") != CHECKPOINT_VERSION:
-        raise ModelFileError(f"{folder}: checkpoint version {meta.get('version')}, expected "
-                             f"{CHECKPOINT_VERSION}")
+        raise ModelFileError(
+            f"{folder}: checkpoint version {meta.get('version')}, expected {CHECKPOINT_VERSION}"
+        )
     if problem is not None and meta.get("problem") != problem:
-        raise ModeswitchError(f"{folder}: the checkpoint was trained on another problem (belief "
-                              f"table, completion model or environment options differ); use a "
-                              f"fresh --out, or --no-resume to start afresh")
+        raise ModeswitchError(
+            f"{folder}: the checkpoint was trained on another problem (belief "
+            f"table, completion model or environment options differ); use a "
+            f"fresh --out, or --no-resume to start afresh"
+        )
     saved = DQNConfig.from_dict(meta["config"])
     if _resume_key(saved) != _resume_key(config):
-        raise ModeswitchError(f"{folder}: the checkpoint was trained with a different "
-                              f"configuration; use a fresh --out or the same options")
+        raise ModeswitchError(
+            f"{folder}: the checkpoint was trained with a different "
+            f"configuration; use a fresh --out or the same options"
+        )
     try:
         q.load_state_dict({k[2:]: v for k, v in nets.items() if k.startswith("q.")})
         target.load_state_dict({k[7:]: v for k, v in nets.items() if k.startswith("target.")})
         optimizer.load_state_dict(_unflatten_optimizer(opt_tensors, meta["optimizer"]))
     except (RuntimeError, ValueError) as exc:  # another reward, observation or network
-        raise ModeswitchError(f"{folder}: the checkpoint was trained on a different problem "
-                              f"({exc.__class__.__name__}); use a fresh --out") from None
+        raise ModeswitchError(
+            f"{folder}: the checkpoint was trained on a different problem "
+            f"({exc.__class__.__name__}); use a fresh --out"
+        ) from None
     buffer.restore(replay)
     window.restore({k[6:]: v for k, v in env_arrays.items() if k.startswith("nstep.")})
-    envs.set_state({"arrays": {k[4:]: v for k, v in env_arrays.items() if k.startswith("env.")},
-                    "rngs": meta["env_rngs"]})
+    envs.set_state(
+        {
+            "arrays": {k[4:]: v for k, v in env_arrays.items() if k.startswith("env.")},
+            "rngs": meta["env_rngs"],
+        }
+    )
     rng.bit_generator.state = meta["rng"]
     state.vector_step, state.gradient_steps = meta["vector_step"], meta["gradient_steps"]
     state.wall_s, state.log, state.window = meta["wall_s"], meta["log"], meta["window"]
@@ -725,8 +954,9 @@ def _resume_key(config: DQNConfig) -> dict[str, Any]:
     return out
 
 
-def _flatten_optimizer(optimizer: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor],
-                                                                   dict[str, Any]]:
+def _flatten_optimizer(
+    optimizer: torch.optim.Optimizer,
+) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
     sd = optimizer.state_dict()
     tensors: dict[str, torch.Tensor] = {}
     for index, slots in sd["state"].items():
@@ -735,8 +965,7 @@ def _flatten_optimizer(optimizer: torch.optim.Optimizer) -> tuple[dict[str, torc
     return tensors, {"param_groups": sd["param_groups"]}
 
 
-def _unflatten_optimizer(tensors: dict[str, torch.Tensor], meta: dict[str, Any]
-                         ) -> dict[str, Any]:
+def _unflatten_optimizer(tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> dict[str, Any]:
     state: dict[int, dict[str, torch.Tensor]] = {}
     for name, value in tensors.items():
         index, key = name.split(".", 1)
@@ -748,21 +977,33 @@ def _unflatten_optimizer(tensors: dict[str, torch.Tensor], meta: dict[str, Any]
 # Agent files
 
 
-def save_agent(path: str | Path, policy: DQNPolicy, config: DQNConfig, env_config: EnvConfig,
-               extra: dict[str, Any] | None = None) -> None:
+def save_agent(
+    path: str | Path,
+    policy: DQNPolicy,
+    config: DQNConfig,
+    env_config: EnvConfig,
+    extra: dict[str, Any] | None = None,
+) -> None:
     """An agent folder: ``q_network.safetensors`` (weights only) and ``agent.json``."""
     folder = Path(path)
     folder.mkdir(parents=True, exist_ok=True)
     weights = {k: v.contiguous() for k, v in policy.q_network.state_dict().items()}
     write_bytes(folder / "q_network.safetensors", save_safetensors(weights))
     digest = hashlib.sha256((folder / "q_network.safetensors").read_bytes()).hexdigest()
-    write_json(folder / "agent.json", {
-        "format": "modeswitch-dqn-agent", "version": CHECKPOINT_VERSION,
-        "q_network_sha256": digest,
-        "obs_dim": policy.q_network.obs_dim, "returns": policy.q_network.returns,
-        "lagrange_multiplier": policy.lagrange, "dqn": config.to_dict(),
-        "env": env_config.to_dict(), **(extra or {}),
-    })
+    write_json(
+        folder / "agent.json",
+        {
+            "format": "modeswitch-dqn-agent",
+            "version": CHECKPOINT_VERSION,
+            "q_network_sha256": digest,
+            "obs_dim": policy.q_network.obs_dim,
+            "returns": policy.q_network.returns,
+            "lagrange_multiplier": policy.lagrange,
+            "dqn": config.to_dict(),
+            "env": env_config.to_dict(),
+            **(extra or {}),
+        },
+    )
 
 
 def load_agent(path: str | Path) -> tuple[DQNPolicy, dict[str, Any]]:
@@ -771,28 +1012,49 @@ def load_agent(path: str | Path) -> tuple[DQNPolicy, dict[str, Any]]:
     try:
         meta = json.loads(meta_path.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise ModelFileError(f"{meta_path}: no agent here (expected agent.json from "
-                             f"'modeswitch agent train')") from None
+        raise ModelFileError(
+            f"{meta_path}: no agent here (expected agent.json from 'modeswitch agent train')"
+        ) from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ModelFileError(f"{meta_path}: not a readable agent description ({exc})") from None
     if not isinstance(meta, dict):
         raise ModelFileError(f"{meta_path}: expected a JSON object, got {type(meta).__name__}")
     if meta.get("format") != "modeswitch-dqn-agent":
-        raise ModelFileError(f"{meta_path}: field 'format' is {meta.get('format')!r}, expected "
-                             f"'modeswitch-dqn-agent'")
+        raise ModelFileError(
+            f"{meta_path}: field 'format' is {meta.get('format')!r}, expected "
+            f"'modeswitch-dqn-agent'"
+        )
     expected = meta.get("q_network_sha256")  # absent in agents saved before it was recorded
-    if expected is not None and weights_path.is_file() and hashlib.sha256(
-            weights_path.read_bytes()).hexdigest() != expected:
-        raise ModelFileError(f"{weights_path}: the weights do not match agent.json's "
-                             f"q_network_sha256: the file is corrupt")
+    if (
+        expected is not None
+        and weights_path.is_file()
+        and hashlib.sha256(weights_path.read_bytes()).hexdigest() != expected
+    ):
+        raise ModelFileError(
+            f"{weights_path}: the weights do not match agent.json's "
+            f"q_network_sha256: the file is corrupt"
+        )
     try:
         config = DQNConfig.from_dict(meta["dqn"])
-        q = QNetwork(int(meta["obs_dim"]), config.hidden_sizes, dueling=config.dueling,
-                     returns=int(meta.get("returns", 1)))
+        q = QNetwork(
+            int(meta["obs_dim"]),
+            config.hidden_sizes,
+            dueling=config.dueling,
+            returns=int(meta.get("returns", 1)),
+        )
         q.load_state_dict(load_file(str(weights_path)))
         policy = DQNPolicy(q, meta.get("lagrange_multiplier"))
-    except (OSError, KeyError, TypeError, RuntimeError, ValueError, SafetensorError,
-            ModeswitchError) as exc:
-        raise ModelFileError(f"{weights_path}: weights missing, corrupt or not matching "
-                             f"agent.json ({exc.__class__.__name__}: {exc})") from None
+    except (
+        OSError,
+        KeyError,
+        TypeError,
+        RuntimeError,
+        ValueError,
+        SafetensorError,
+        ModeswitchError,
+    ) as exc:
+        raise ModelFileError(
+            f"{weights_path}: weights missing, corrupt or not matching "
+            f"agent.json ({exc.__class__.__name__}: {exc})"
+        ) from None
     return policy, meta

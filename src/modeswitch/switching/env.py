@@ -46,8 +46,9 @@ class CompletionLike(Protocol):
 
     def eps_t(self, observation_fraction: ArrayLike) -> Any: ...
 
-    def success_probability(self, p_tele: ArrayLike, switch_fraction: ArrayLike,
-                            confidence: ArrayLike | None = None) -> Any: ...
+    def success_probability(
+        self, p_tele: ArrayLike, switch_fraction: ArrayLike, confidence: ArrayLike | None = None
+    ) -> Any: ...
 
 
 @dataclass(frozen=True)
@@ -91,23 +92,31 @@ class EnvConfig:
         except ModeswitchError as exc:
             raise ModeswitchError(f"EnvConfig.{exc}") from None
         if min(self.bonus_scale, self.slot_reward, self.miss_penalty) < 0:
-            raise ModeswitchError("EnvConfig.bonus_scale, slot_reward and miss_penalty must be "
-                                  ">= 0")
+            raise ModeswitchError(
+                "EnvConfig.bonus_scale, slot_reward and miss_penalty must be >= 0"
+            )
 
     def rules(self, reference_length: float) -> SwitchRules:
         """The switching rules these options describe, for a time feature relative to
         ``reference_length`` slots."""
-        return SwitchRules(reference_length, self.time_feature, self.max_time_feature,
-                           self.error_detection, self.detection_margin, self.decision_interval,
-                           self.observe_fallback)
+        return SwitchRules(
+            reference_length,
+            self.time_feature,
+            self.max_time_feature,
+            self.error_detection,
+            self.detection_margin,
+            self.decision_interval,
+            self.observe_fallback,
+        )
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> EnvConfig:
         known = {f.name for f in fields(cls)}
         unknown = set(data) - known
         if unknown:
-            raise ModeswitchError(f"unknown environment option(s) {sorted(unknown)}; known: "
-                                  f"{sorted(known)}")
+            raise ModeswitchError(
+                f"unknown environment option(s) {sorted(unknown)}; known: {sorted(known)}"
+            )
         return cls(**data)
 
     def to_dict(self) -> dict[str, Any]:
@@ -143,14 +152,16 @@ class EnvArrays:
         self.form = getattr(completion, "form", "paper")
         self.confidence = self.beliefs.max(axis=1).astype(np.float64)
         self.p_mu = float(completion.teleoperation_success)
-        self.completion_fail_at = np.asarray(completion.eps_t(self.switch_fraction),
-                                             dtype=np.float64)
+        self.completion_fail_at = np.asarray(
+            completion.eps_t(self.switch_fraction), dtype=np.float64
+        )
         self.completion_ok_at = self._measured_completion(table, episode_of_slot)
         self.link_success = (1.0 - float(completion.eps_d)) * (1.0 - float(completion.eps_q))
         self.rho = float(completion.rho)
 
-    def _measured_completion(self, table: EpisodeTable, episode_of_slot: np.ndarray
-                             ) -> np.ndarray | None:
+    def _measured_completion(
+        self, table: EpisodeTable, episode_of_slot: np.ndarray
+    ) -> np.ndarray | None:
         """Closed-loop result at the largest grid fraction <= x (False below the grid)."""
         if table.completion_ok is None or table.completion_grid is None:
             return None
@@ -162,9 +173,14 @@ class EnvArrays:
         """T for decision indices t: t+1 slots observed (``SwitchRules.time``)."""
         return self.rules.time(np.asarray(t) + 1)
 
-    def observation(self, episode: np.ndarray, t: np.ndarray, mode: np.ndarray,
-                    anchor: np.ndarray | None = None, fallbacks: np.ndarray | None = None
-                    ) -> np.ndarray:
+    def observation(
+        self,
+        episode: np.ndarray,
+        t: np.ndarray,
+        mode: np.ndarray,
+        anchor: np.ndarray | None = None,
+        fallbacks: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Observation rows [L(t), T(t), M(t)] (and, with ``observe_switch``, T at the judged
         switch, from the flat indices ``anchor``, -1 for none) for arrays of episodes, decision
         indices and modes."""
@@ -178,17 +194,26 @@ class EnvArrays:
 
     def observation_space(self) -> gym.spaces.Box:
         k = self.n_classes
-        high_t = (float(self.lengths.max()) * 10 if self.config.time_feature == "slots"
-                  else self.config.max_time_feature)
+        high_t = (
+            float(self.lengths.max()) * 10
+            if self.config.time_feature == "slots"
+            else self.config.max_time_feature
+        )
         extra = ([1.0] if self.config.observe_fallback else []) + (
-            [high_t] if self.config.observe_switch else [])
+            [high_t] if self.config.observe_switch else []
+        )
         high = np.concatenate([np.ones(k), [high_t, 1.0], extra]).astype(np.float32)
         return gym.spaces.Box(np.zeros_like(high), high, dtype=np.float32)
 
-    def outcome(self, episode: np.ndarray, d: np.ndarray, anchor: np.ndarray,
-                last_switch: np.ndarray, uniforms: np.ndarray,
-                wrong_switches: np.ndarray | None = None
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def outcome(
+        self,
+        episode: np.ndarray,
+        d: np.ndarray,
+        anchor: np.ndarray,
+        last_switch: np.ndarray,
+        uniforms: np.ndarray,
+        wrong_switches: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """P_o (analytic), success (sampled) and task success at the end of episodes.
 
         d tele slots; ``anchor`` the flat index of the first switch to autonomy since the last
@@ -211,33 +236,56 @@ class EnvArrays:
         switched = last_switch >= 0
         js = self.judged_switch(anchor, last_switch)
         jc = np.maximum(js, 0)
-        p_o = np.where(switched, self.completion.success_probability(
-            p_tele, self.switch_fraction[jc], self.confidence[jc]), self.p_mu)
+        p_o = np.where(
+            switched,
+            self.completion.success_probability(
+                p_tele, self.switch_fraction[jc], self.confidence[jc]
+            ),
+            self.p_mu,
+        )
         packet = self.config.network_errors == "packet"
-        tele_success = (self.rho * self.link_success ** d if packet
-                        else np.full(d.shape, self.p_mu))
+        tele_success = self.rho * self.link_success**d if packet else np.full(d.shape, self.p_mu)
         if self.completion_ok_at is not None:
             completes = self.completion_ok_at[jc].astype(np.float64)
         else:
             completes = 1.0 - self.completion_fail_at[jc]
         right = self.argmax[jc] == self.labels[episode]
         if self.form == "paper":
-            return (p_o, *self._paper_outcome(switched & (anchor < 0), switched, right, p_tele,
-                                              tele_success, completes, uniforms))
+            return (
+                p_o,
+                *self._paper_outcome(
+                    switched & (anchor < 0),
+                    switched,
+                    right,
+                    p_tele,
+                    tele_success,
+                    completes,
+                    uniforms,
+                ),
+            )
         # Without the count, the judged switch's intention decides (earlier caught ones unseen).
         wrong = ~right if wrong_switches is None else np.asarray(wrong_switches) > 0
         autonomous = np.where(switched & (anchor >= 0), completes, 1.0)
         # The operator slips in the teleoperated share P_t; packet losses count once per packet.
-        teleoperated = (1.0 - p_tele * (1.0 - self.rho)) * self.link_success ** d if packet \
+        teleoperated = (
+            (1.0 - p_tele * (1.0 - self.rho)) * self.link_success**d
+            if packet
             else 1.0 - p_tele * (1.0 - tele_success)
+        )
         task = np.where(wrong, 0.0, teleoperated * autonomous)
         task = np.where(switched, task, tele_success)
         return p_o, uniforms[:, 0] < task, task
 
     @staticmethod
-    def _paper_outcome(by_fallback: np.ndarray, switched: np.ndarray, right: np.ndarray,
-                       p_tele: np.ndarray, tele_success: np.ndarray, completes: np.ndarray,
-                       uniforms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _paper_outcome(
+        by_fallback: np.ndarray,
+        switched: np.ndarray,
+        right: np.ndarray,
+        p_tele: np.ndarray,
+        tele_success: np.ndarray,
+        completes: np.ndarray,
+        uniforms: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
         """The paper's regimes: teleoperation decides with probability P_t, else autonomy,
         where a caught wrong intention counts as completed."""
         auto_p = np.where(by_fallback, 1.0, right * completes)
@@ -250,8 +298,9 @@ class EnvArrays:
     def judged_switch(self, anchor: np.ndarray, last_switch: np.ndarray) -> np.ndarray:
         return np.where(anchor >= 0, anchor, last_switch)
 
-    def bonus(self, episode: np.ndarray, d: np.ndarray, p_o: np.ndarray, success: np.ndarray
-              ) -> np.ndarray:
+    def bonus(
+        self, episode: np.ndarray, d: np.ndarray, p_o: np.ndarray, success: np.ndarray
+    ) -> np.ndarray:
         if self.config.reward == "constrained":
             return np.zeros(episode.shape)
         z = self.lengths[episode].astype(np.float64)
@@ -267,10 +316,17 @@ class ModeSwitchEnv(gym.Env):
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
 
-    def __init__(self, table: EpisodeTable, completion: CompletionLike,
-                 config: EnvConfig | None = None, *, episode_offset: int = 0,
-                 episode_stride: int = 1, arrays: EnvArrays | None = None,
-                 **options: Any) -> None:
+    def __init__(
+        self,
+        table: EpisodeTable,
+        completion: CompletionLike,
+        config: EnvConfig | None = None,
+        *,
+        episode_offset: int = 0,
+        episode_stride: int = 1,
+        arrays: EnvArrays | None = None,
+        **options: Any,
+    ) -> None:
         config = replace(config or EnvConfig(), **options) if options else (config or EnvConfig())
         self.arrays = arrays if arrays is not None else EnvArrays(table, completion, config)
         self.config = self.arrays.config
@@ -284,8 +340,9 @@ class ModeSwitchEnv(gym.Env):
     def n_episodes(self) -> int:
         return int(self.arrays.labels.shape[0])
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
-              ) -> tuple[np.ndarray, dict[str, Any]]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         self._episode = self._choose_episode(options)
         self._uniforms = self.np_random.random(N_UNIFORMS)
@@ -330,8 +387,12 @@ class ModeSwitchEnv(gym.Env):
                 break
         # slot_modes: the mode of each covered slot t+1 as the action left it, before error
         # detection acts; slot_fallbacks: whether detection fired after that slot.
-        info: dict[str, Any] = {"slots": self._t + 1, "mode": self._mode,
-                                "slot_modes": slot_modes, "slot_fallbacks": slot_fallbacks}
+        info: dict[str, Any] = {
+            "slots": self._t + 1,
+            "mode": self._mode,
+            "slot_modes": slot_modes,
+            "slot_fallbacks": slot_fallbacks,
+        }
         obs = self._obs()
         if terminated:
             reward += self._finish(info)
@@ -351,8 +412,9 @@ class ModeSwitchEnv(gym.Env):
         self._wrong_switches += self._intention != int(self.arrays.labels[self._episode])
 
     def _detect_error(self, j: int) -> None:
-        fires = self.arrays.rules.detection_fires(self.arrays.beliefs[j][None, :],
-                                                  np.array([self._intention]), np.array([True]))
+        fires = self.arrays.rules.detection_fires(
+            self.arrays.beliefs[j][None, :], np.array([self._intention]), np.array([True])
+        )
         if fires[0]:
             self._mode = TELE
             self._fallbacks += 1
@@ -363,31 +425,74 @@ class ModeSwitchEnv(gym.Env):
         ep = np.array([self._episode])
         d = np.array([float(self._d)])
         p_o, success, task = self.arrays.outcome(
-            ep, d, np.array([self._anchor]), np.array([self._last_switch]),
-            self._uniforms[None, :], np.array([self._wrong_switches]))
+            ep,
+            d,
+            np.array([self._anchor]),
+            np.array([self._last_switch]),
+            self._uniforms[None, :],
+            np.array([self._wrong_switches]),
+        )
         bonus = float(self.arrays.bonus(ep, d, p_o, success)[0])
         last = self._anchor if self._anchor >= 0 else self._last_switch
-        info.update(episode_summary(
-            episode=self._episode, d=self._d, z=self._z, switches=self._switches,
-            fallbacks=self._fallbacks, p_o=float(p_o[0]), success=bool(success[0]),
-            final_mode=self._mode,
-            switch_fraction=float(self.arrays.switch_fraction[last]) if last >= 0 else 1.0,
-            wrong_switches=self._wrong_switches, caught=self._caught, bonus=bonus,
-            task_success=float(task[0])))
+        info.update(
+            episode_summary(
+                episode=self._episode,
+                d=self._d,
+                z=self._z,
+                switches=self._switches,
+                fallbacks=self._fallbacks,
+                p_o=float(p_o[0]),
+                success=bool(success[0]),
+                final_mode=self._mode,
+                switch_fraction=float(self.arrays.switch_fraction[last]) if last >= 0 else 1.0,
+                wrong_switches=self._wrong_switches,
+                caught=self._caught,
+                bonus=bonus,
+                task_success=float(task[0]),
+            )
+        )
         return bonus
 
     def _obs(self) -> np.ndarray:
-        return self.arrays.observation(np.array([self._episode]), np.array([self._t]),
-                                       np.array([self._mode]), np.array([self._anchor]),
-                                       np.array([self._fallbacks]))[0]
+        return self.arrays.observation(
+            np.array([self._episode]),
+            np.array([self._t]),
+            np.array([self._mode]),
+            np.array([self._anchor]),
+            np.array([self._fallbacks]),
+        )[0]
 
 
-def episode_summary(*, episode: int, d: int, z: int, switches: int, fallbacks: int, p_o: float,
-                    success: bool, final_mode: int, switch_fraction: float, wrong_switches: int,
-                    caught: int, bonus: float, task_success: float) -> dict[str, Any]:
+def episode_summary(
+    *,
+    episode: int,
+    d: int,
+    z: int,
+    switches: int,
+    fallbacks: int,
+    p_o: float,
+    success: bool,
+    final_mode: int,
+    switch_fraction: float,
+    wrong_switches: int,
+    caught: int,
+    bonus: float,
+    task_success: float,
+) -> dict[str, Any]:
     """The info a finished episode reports (the vector env reports the same keys as arrays)."""
-    return {"episode": episode, "d": d, "Z": z, "load_reduction": 1.0 - d / z,
-            "switches": switches, "fallbacks": fallbacks, "P_o": p_o, "success": success,
-            "final_mode": final_mode, "switch_fraction": switch_fraction,
-            "wrong_switches": wrong_switches, "caught_wrong_switches": caught, "bonus": bonus,
-            "task_success": task_success}
+    return {
+        "episode": episode,
+        "d": d,
+        "Z": z,
+        "load_reduction": 1.0 - d / z,
+        "switches": switches,
+        "fallbacks": fallbacks,
+        "P_o": p_o,
+        "success": success,
+        "final_mode": final_mode,
+        "switch_fraction": switch_fraction,
+        "wrong_switches": wrong_switches,
+        "caught_wrong_switches": caught,
+        "bonus": bonus,
+        "task_success": task_success,
+    }

@@ -61,14 +61,23 @@ class EpisodeTable:
         arrays = [np.asarray(b, dtype=np.float32) for b in beliefs]
         for i, b in enumerate(arrays):
             if b.ndim != 2 or b.shape[1] != arrays[0].shape[1]:
-                raise DataError(None, f"episode {i}: beliefs shape {b.shape}, expected "
-                                f"(T, {arrays[0].shape[1]})", field="beliefs")
+                raise DataError(
+                    None,
+                    f"episode {i}: beliefs shape {b.shape}, expected (T, {arrays[0].shape[1]})",
+                    field="beliefs",
+                )
         k = arrays[0].shape[1]
         lengths = np.array([b.shape[0] for b in arrays], dtype=np.int64)
         offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
         names = tuple(classes) if classes is not None else tuple(str(c) for c in range(k))
-        return cls(np.concatenate(arrays, axis=0), offsets, np.asarray(labels, dtype=np.int64),
-                   names, completion_grid, completion_ok)
+        return cls(
+            np.concatenate(arrays, axis=0),
+            offsets,
+            np.asarray(labels, dtype=np.int64),
+            names,
+            completion_grid,
+            completion_ok,
+        )
 
     @property
     def n_episodes(self) -> int:
@@ -87,14 +96,18 @@ class EpisodeTable:
         return float(self.lengths.mean())
 
     def episode_beliefs(self, index: int) -> np.ndarray:
-        return self.beliefs[self.offsets[index]:self.offsets[index + 1]]
+        return self.beliefs[self.offsets[index] : self.offsets[index + 1]]
 
     def subset(self, indices: Sequence[int] | np.ndarray) -> EpisodeTable:
         idx = np.asarray(indices, dtype=np.int64)
         ok = None if self.completion_ok is None else self.completion_ok[idx]
-        return EpisodeTable.from_trajectories([self.episode_beliefs(int(i)) for i in idx],
-                                              self.labels[idx], self.classes,
-                                              self.completion_grid, ok)
+        return EpisodeTable.from_trajectories(
+            [self.episode_beliefs(int(i)) for i in idx],
+            self.labels[idx],
+            self.classes,
+            self.completion_grid,
+            ok,
+        )
 
     def split(self, test_fraction: float = 0.2, seed: int = 0) -> tuple[EpisodeTable, EpisodeTable]:
         """Stratified train/test split by episode, reproducible from the seed."""
@@ -104,7 +117,9 @@ class EpisodeTable:
     def save(self, path: str | Path) -> None:
         arrays: dict[str, np.ndarray] = {
             "format_version": np.array(TABLE_FORMAT_VERSION, dtype=np.int64),
-            "beliefs": self.beliefs, "offsets": self.offsets, "labels": self.labels,
+            "beliefs": self.beliefs,
+            "offsets": self.offsets,
+            "labels": self.labels,
             "classes": np.array(self.classes, dtype=str),
         }
         if self.completion_ok is not None and self.completion_grid is not None:
@@ -121,32 +136,49 @@ class EpisodeTable:
             with np.load(path, allow_pickle=False) as npz:
                 arrays = {key: npz[key] for key in npz.files}
         except (zipfile.BadZipFile, EOFError, OSError, ValueError) as exc:
-            raise DataError(path, f"not a readable belief table ({exc.__class__.__name__}: "
-                            f"{exc})") from None
+            raise DataError(
+                path, f"not a readable belief table ({exc.__class__.__name__}: {exc})"
+            ) from None
         for key in ("format_version", "beliefs", "offsets", "labels", "classes"):
             if key not in arrays:
-                raise DataError(path, "missing; expected a belief table written by "
-                                "EpisodeTable.save", field=key)
+                raise DataError(
+                    path, "missing; expected a belief table written by EpisodeTable.save", field=key
+                )
         check_fields(arrays, _TABLE_FIELDS, path)
         if int(arrays["format_version"]) > TABLE_FORMAT_VERSION:
-            raise DataError(path, f"format version {int(arrays['format_version'])} is newer than "
-                            f"{TABLE_FORMAT_VERSION}", field="format_version")
+            raise DataError(
+                path,
+                f"format version {int(arrays['format_version'])} is newer than "
+                f"{TABLE_FORMAT_VERSION}",
+                field="format_version",
+            )
         try:
-            return cls(arrays["beliefs"].astype(np.float32), arrays["offsets"].astype(np.int64),
-                       arrays["labels"].astype(np.int64),
-                       tuple(str(c) for c in arrays["classes"]),
-                       arrays.get("completion_grid"), arrays.get("completion_ok"))
+            return cls(
+                arrays["beliefs"].astype(np.float32),
+                arrays["offsets"].astype(np.int64),
+                arrays["labels"].astype(np.int64),
+                tuple(str(c) for c in arrays["classes"]),
+                arrays.get("completion_grid"),
+                arrays.get("completion_ok"),
+            )
         except DataError as exc:
             raise DataError(path, str(exc)) from None
 
 
-_TABLE_FIELDS = {"format_version": ("iu", 0), "beliefs": ("fiu", 2), "offsets": ("iu", 1),
-                 "labels": ("iu", 1), "classes": ("U", 1), "completion_grid": ("fiu", 1),
-                 "completion_ok": ("biu", 2)}
+_TABLE_FIELDS = {
+    "format_version": ("iu", 0),
+    "beliefs": ("fiu", 2),
+    "offsets": ("iu", 1),
+    "labels": ("iu", 1),
+    "classes": ("U", 1),
+    "completion_grid": ("fiu", 1),
+    "completion_ok": ("biu", 2),
+}
 
 
-def split_indices(labels: np.ndarray, test_fraction: float, seed: int) -> tuple[np.ndarray,
-                                                                                 np.ndarray]:
+def split_indices(
+    labels: np.ndarray, test_fraction: float, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
     if not 0.0 < test_fraction < 1.0:
         raise ValueError(f"test_fraction must be in (0, 1), got {test_fraction}")
     rng = np.random.default_rng(seed)
@@ -171,21 +203,28 @@ def _check_table(table: EpisodeTable) -> None:
     if off.ndim != 1 or off[0] != 0 or off[-1] != b.shape[0] or np.any(np.diff(off) <= 0):
         raise DataError(None, f"must rise from 0 to {b.shape[0]}", field="offsets")
     if np.any(np.diff(off) < MIN_EPISODE_SLOTS):
-        raise DataError(None, f"every episode needs at least {MIN_EPISODE_SLOTS} slots",
-                        field="offsets")
+        raise DataError(
+            None, f"every episode needs at least {MIN_EPISODE_SLOTS} slots", field="offsets"
+        )
     if lab.shape != (off.shape[0] - 1,) or np.any((lab < 0) | (lab >= b.shape[1])):
-        raise DataError(None, f"expected {off.shape[0] - 1} class indices in [0, {b.shape[1]})",
-                        field="labels")
+        raise DataError(
+            None, f"expected {off.shape[0] - 1} class indices in [0, {b.shape[1]})", field="labels"
+        )
     if len(table.classes) != b.shape[1]:
-        raise DataError(None, f"{len(table.classes)} names for {b.shape[1]} classes",
-                        field="classes")
+        raise DataError(
+            None, f"{len(table.classes)} names for {b.shape[1]} classes", field="classes"
+        )
     if (table.completion_ok is None) != (table.completion_grid is None):
-        raise DataError(None, "completion_grid and completion_ok go together",
-                        field="completion_ok")
+        raise DataError(
+            None, "completion_grid and completion_ok go together", field="completion_ok"
+        )
     if table.completion_grid is not None and table.completion_ok is not None:
         grid = np.asarray(table.completion_grid)
         if grid.ndim != 1 or np.any(np.diff(grid) <= 0) or grid[0] <= 0 or grid[-1] > 1:
             raise DataError(None, "must be increasing fractions in (0, 1]", field="completion_grid")
         if table.completion_ok.shape != (lab.shape[0], grid.shape[0]):
-            raise DataError(None, f"shape {table.completion_ok.shape}, expected "
-                            f"({lab.shape[0]}, {grid.shape[0]})", field="completion_ok")
+            raise DataError(
+                None,
+                f"shape {table.completion_ok.shape}, expected ({lab.shape[0]}, {grid.shape[0]})",
+                field="completion_ok",
+            )

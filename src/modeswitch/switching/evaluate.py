@@ -18,14 +18,34 @@ from modeswitch.switching.episodes import EpisodeTable
 from modeswitch.switching.vector_env import ModeSwitchVectorEnv
 
 Policy = Callable[[np.ndarray], np.ndarray]
-SUMMARY_KEYS = ("episode", "d", "Z", "load_reduction", "switches", "fallbacks", "P_o", "success",
-                "final_mode", "switch_fraction", "wrong_switches", "caught_wrong_switches",
-                "bonus", "task_success")
+SUMMARY_KEYS = (
+    "episode",
+    "d",
+    "Z",
+    "load_reduction",
+    "switches",
+    "fallbacks",
+    "P_o",
+    "success",
+    "final_mode",
+    "switch_fraction",
+    "wrong_switches",
+    "caught_wrong_switches",
+    "bonus",
+    "task_success",
+)
 
 
-def rollout(policy: Policy, table: EpisodeTable, completion: CompletionLike,
-            env_config: EnvConfig | None = None, *, copies: int = 1, seed: int = 0,
-            arrays: EnvArrays | None = None) -> dict[str, np.ndarray]:
+def rollout(
+    policy: Policy,
+    table: EpisodeTable,
+    completion: CompletionLike,
+    env_config: EnvConfig | None = None,
+    *,
+    copies: int = 1,
+    seed: int = 0,
+    arrays: EnvArrays | None = None,
+) -> dict[str, np.ndarray]:
     """Play every episode ``copies`` times at once; per-episode results shaped (copies, n).
 
     Copy c of episode i runs in environment c * n + i, so a policy can hold per-copy parameters
@@ -39,8 +59,10 @@ def rollout(policy: Policy, table: EpisodeTable, completion: CompletionLike,
     obs, _ = envs.reset(seed=seed)
     finished = np.zeros(n * copies, dtype=bool)
     returns = np.zeros(n * copies)
-    results = {key: np.zeros(n * copies, dtype=bool if key == "success" else np.float64)
-               for key in SUMMARY_KEYS}
+    results = {
+        key: np.zeros(n * copies, dtype=bool if key == "success" else np.float64)
+        for key in SUMMARY_KEYS
+    }
     while not finished.all():
         obs, rewards, terminated, _, infos = envs.step(policy(obs))
         returns += np.where(finished, 0.0, rewards)
@@ -67,29 +89,43 @@ def summarize(per_episode: dict[str, np.ndarray], psi: float = 0.85) -> dict[str
         "switches": float(np.mean(per_episode["switches"])),
         "fallbacks": float(np.mean(per_episode["fallbacks"])),
         "switch_fraction": float(np.mean(per_episode["switch_fraction"])),
-        "mean_return": float(np.mean(per_episode["return"])) if "return" in per_episode
+        "mean_return": float(np.mean(per_episode["return"]))
+        if "return" in per_episode
         else float("nan"),
         "wrong_switches": wrong,
         "eps_f_measured": (wrong - caught) / wrong if wrong else float("nan"),
     }
 
 
-def evaluate_policies(policies: dict[str, Policy | dict[str, np.ndarray]],
-                      table: EpisodeTable, completion: CompletionLike,
-                      env_config: EnvConfig | None = None, *, seed: int = 0
-                      ) -> dict[str, dict[str, float]]:
+def evaluate_policies(
+    policies: dict[str, Policy | dict[str, np.ndarray]],
+    table: EpisodeTable,
+    completion: CompletionLike,
+    env_config: EnvConfig | None = None,
+    *,
+    seed: int = 0,
+) -> dict[str, dict[str, float]]:
     """Summaries per policy; a value may also be precomputed per-episode results (the oracle)."""
     config = env_config or EnvConfig()
     out = {}
     for name, policy in policies.items():
-        per_episode = policy if isinstance(policy, dict) else rollout(policy, table, completion,
-                                                                      config, seed=seed)
+        per_episode = (
+            policy
+            if isinstance(policy, dict)
+            else rollout(policy, table, completion, config, seed=seed)
+        )
         out[name] = summarize(per_episode, config.psi)
     return out
 
 
-def trace_episode(policy: Policy, table: EpisodeTable, completion: CompletionLike,
-                  env_config: EnvConfig | None, episode: int, seed: int = 0) -> dict[str, Any]:
+def trace_episode(
+    policy: Policy,
+    table: EpisodeTable,
+    completion: CompletionLike,
+    env_config: EnvConfig | None,
+    episode: int,
+    seed: int = 0,
+) -> dict[str, Any]:
     """Slot by slot record of one episode (mode, actions, fallbacks, beliefs) for the plots."""
     env = ModeSwitchEnv(table, completion, env_config or EnvConfig())
     obs, _ = env.reset(seed=seed, options={"episode": episode})
@@ -103,9 +139,15 @@ def trace_episode(policy: Policy, table: EpisodeTable, completion: CompletionLik
         modes.extend(info["slot_modes"])
         if terminated:
             break
-    return {"beliefs": table.episode_beliefs(episode), "label": int(table.labels[episode]),
-            "classes": table.classes, "mode": np.array(modes), "actions": np.array(actions),
-            "fallback": np.array([False, *fallbacks]), "summary": info}
+    return {
+        "beliefs": table.episode_beliefs(episode),
+        "label": int(table.labels[episode]),
+        "classes": table.classes,
+        "mode": np.array(modes),
+        "actions": np.array(actions),
+        "fallback": np.array([False, *fallbacks]),
+        "summary": info,
+    }
 
 
 def detection_failure_rate(table: EpisodeTable, margin: float = 0.0) -> float:

@@ -19,21 +19,36 @@ def plot_training_curve(log: list[dict[str, float]], path: str | Path, psi: floa
     fig, (ax, ax2) = plt.subplots(2, 1, figsize=(6.5, 5.5), sharex=True)
     ax.plot(steps, [row["P_o"] for row in log], label="training episodes (mean $P^o$)")
     if any("task_success" in row for row in log):
-        ax.plot(steps, [row.get("task_success", np.nan) for row in log],
-                label="training episodes (task success)")
+        ax.plot(
+            steps,
+            [row.get("task_success", np.nan) for row in log],
+            label="training episodes (task success)",
+        )
     greedy = [row for row in log if np.isfinite(row.get("greedy_task_success", np.nan))]
     if greedy:
-        ax.plot([r["step"] for r in greedy], [r["greedy_task_success"] for r in greedy], "s-",
-                label="greedy, training episodes (task success)")
+        ax.plot(
+            [r["step"] for r in greedy],
+            [r["greedy_task_success"] for r in greedy],
+            "s-",
+            label="greedy, training episodes (task success)",
+        )
     if any("eval_task_completion_probability" in row for row in log):
         rows = [row for row in log if "eval_task_completion_probability" in row]
-        ax.plot([r["step"] for r in rows], [r["eval_task_completion_probability"] for r in rows],
-                "o-", label="greedy, held-out (mean $P^o$)")
+        ax.plot(
+            [r["step"] for r in rows],
+            [r["eval_task_completion_probability"] for r in rows],
+            "o-",
+            label="greedy, held-out (mean $P^o$)",
+        )
     ax.axhline(psi, color="k", ls="--", lw=1, label=rf"$\psi$ = {psi}")
     ax.set_ylabel("task completion probability")
     ax.legend(loc="lower right", fontsize=8)
-    ax2.plot(steps, [row["load_reduction"] for row in log], color="tab:green",
-             label="load reduction 1 - d/Z")
+    ax2.plot(
+        steps,
+        [row["load_reduction"] for row in log],
+        color="tab:green",
+        label="load reduction 1 - d/Z",
+    )
     ax2.plot(steps, [row["epsilon"] for row in log], color="tab:gray", ls=":", label="epsilon")
     ax2.set_xlabel("environment steps")
     ax2.legend(loc="lower right", fontsize=8)
@@ -42,24 +57,27 @@ def plot_training_curve(log: list[dict[str, float]], path: str | Path, psi: floa
     plt.close(fig)
 
 
-def plot_task_example(trace: dict[str, Any], path: str | Path, slot_period_s: float = 0.01
-                      ) -> None:
+def plot_task_example(trace: dict[str, Any], path: str | Path, slot_period_s: float = 0.01) -> None:
     """Mode over time with switches and error-detection fallbacks, the beliefs below."""
     import matplotlib.pyplot as plt
 
     mode = trace["mode"]
     z = mode.size
     pct = 100 * (np.arange(z) + 1) / z
-    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(7, 5), sharex=True,
-                                  gridspec_kw={"height_ratios": [1, 2]})
+    fig, (ax, ax2) = plt.subplots(
+        2, 1, figsize=(7, 5), sharex=True, gridspec_kw={"height_ratios": [1, 2]}
+    )
     ax.step(pct, mode, where="post", color="tab:blue")
     falls = np.flatnonzero(trace["fallback"])
     ax.plot(pct[falls], np.ones(falls.size), "rv", ms=6, label="error-detection fallback")
     ax.set_yticks([0, 1], ["tele", "auto"])
     summary = trace["summary"]
-    ax.set_title(f"task '{trace['classes'][trace['label']]}': load reduction "
-                 f"{summary['load_reduction']:.0%}, P_o {summary['P_o']:.3f}, "
-                 f"{summary['switches']} switches, {summary['fallbacks']} fallbacks", fontsize=9)
+    ax.set_title(
+        f"task '{trace['classes'][trace['label']]}': load reduction "
+        f"{summary['load_reduction']:.0%}, P_o {summary['P_o']:.3f}, "
+        f"{summary['switches']} switches, {summary['fallbacks']} fallbacks",
+        fontsize=9,
+    )
     if falls.size:
         ax.legend(loc="upper left", fontsize=8)
     beliefs = trace["beliefs"]

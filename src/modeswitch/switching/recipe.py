@@ -29,19 +29,28 @@ from modeswitch.switching.evaluate import detection_failure_rate
 
 DECISION_INTERVAL = 10
 PAPER_SLOT_REWARD_TOTAL = 10.0
-CONSTRAINED_DQN: dict[str, Any] = {"n_step": 64, "num_envs": 64, "updates_per_step": 4,
-                                   "explore_switch_probability": 0.05, "end_epsilon": 0.05}
+CONSTRAINED_DQN: dict[str, Any] = {
+    "n_step": 64,
+    "num_envs": 64,
+    "updates_per_step": 4,
+    "explore_switch_probability": 0.05,
+    "end_epsilon": 0.05,
+}
 
 
-def env_config(train_table: EpisodeTable, reward: str = "constrained",
-               **overrides: Any) -> EnvConfig:
+def env_config(
+    train_table: EpisodeTable, reward: str = "constrained", **overrides: Any
+) -> EnvConfig:
     """The environment the agent trains in, for the episodes of ``train_table``."""
     length = train_table.mean_length
     if reward == "paper":
         base: dict[str, Any] = {"slot_reward": PAPER_SLOT_REWARD_TOTAL / length}
     else:
-        base = {"slot_reward": 1.0 / length, "decision_interval": DECISION_INTERVAL,
-                "observe_fallback": True}
+        base = {
+            "slot_reward": 1.0 / length,
+            "decision_interval": DECISION_INTERVAL,
+            "observe_fallback": True,
+        }
     return EnvConfig(**{"reward": reward, "reference_length": length, **base, **overrides})
 
 
@@ -50,10 +59,18 @@ def dqn_overrides(env: EnvConfig, **overrides: Any) -> dict[str, Any]:
     return {**(CONSTRAINED_DQN if env.reward == "constrained" else {}), **overrides}
 
 
-def completion_model(eps_c: ErrorCurve, eps_t: ErrorCurve, train_table: EpisodeTable,
-                     *, detection_margin: float = 0.0, rho: float = 0.85, eps_d: float = 1e-5,
-                     eps_q: float = 1e-5, form: str = "corrected",
-                     eps_f: float | None = None) -> CompletionModel:
+def completion_model(
+    eps_c: ErrorCurve,
+    eps_t: ErrorCurve,
+    train_table: EpisodeTable,
+    *,
+    detection_margin: float = 0.0,
+    rho: float = 0.85,
+    eps_d: float = 1e-5,
+    eps_q: float = 1e-5,
+    form: str = "corrected",
+    eps_f: float | None = None,
+) -> CompletionModel:
     """The completion model the agent is trained and judged with: eps_f measured on the
     training beliefs (unless given) and, corrected, the recogniser's confidence calibrated on
     them."""
@@ -63,8 +80,9 @@ def completion_model(eps_c: ErrorCurve, eps_t: ErrorCurve, train_table: EpisodeT
     calibration = None
     if form == "corrected":
         calibration = IntentCalibration.fit(episode_beliefs(train_table), train_table.labels)
-    return CompletionModel(eps_c, eps_t, eps_f, rho=rho, eps_d=eps_d, eps_q=eps_q, form=form,
-                           calibration=calibration)
+    return CompletionModel(
+        eps_c, eps_t, eps_f, rho=rho, eps_d=eps_d, eps_q=eps_q, form=form, calibration=calibration
+    )
 
 
 def episode_beliefs(table: EpisodeTable) -> Sequence[np.ndarray]:

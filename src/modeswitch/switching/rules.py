@@ -47,18 +47,21 @@ class SwitchRules:
 
     def __post_init__(self) -> None:
         if self.time_feature not in TIME_FEATURES:
-            raise ModeswitchError(f"time_feature must be one of {list(TIME_FEATURES)}, got "
-                                  f"{self.time_feature!r}")
+            raise ModeswitchError(
+                f"time_feature must be one of {list(TIME_FEATURES)}, got {self.time_feature!r}"
+            )
         if not (np.isfinite(self.reference_length) and self.reference_length > 0):
             raise ModeswitchError(f"reference_length must be > 0, got {self.reference_length!r}")
         if not self.max_time_feature > 0:
             raise ModeswitchError(f"max_time_feature must be > 0, got {self.max_time_feature!r}")
         if not 0.0 <= self.detection_margin < 1.0:
-            raise ModeswitchError(f"detection_margin must be in [0, 1), got "
-                                  f"{self.detection_margin!r}")
+            raise ModeswitchError(
+                f"detection_margin must be in [0, 1), got {self.detection_margin!r}"
+            )
         if not (isinstance(self.decision_interval, int) and self.decision_interval >= 1):
-            raise ModeswitchError(f"decision_interval must be an integer >= 1, got "
-                                  f"{self.decision_interval!r}")
+            raise ModeswitchError(
+                f"decision_interval must be an integer >= 1, got {self.decision_interval!r}"
+            )
 
     def time(self, observed_slots: np.ndarray | int) -> np.ndarray:
         """T for ``observed_slots`` = t + 1 slots seen so far."""
@@ -67,14 +70,22 @@ class SwitchRules:
             return seen.astype(np.float32)
         return np.minimum(seen / self.reference_length, self.max_time_feature).astype(np.float32)
 
-    def observation(self, beliefs: np.ndarray, observed_slots: np.ndarray | int,
-                    mode: np.ndarray, fallbacks: np.ndarray | None = None) -> np.ndarray:
+    def observation(
+        self,
+        beliefs: np.ndarray,
+        observed_slots: np.ndarray | int,
+        mode: np.ndarray,
+        fallbacks: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Rows S(t) = [L(t) (K), T(t), M(t)] (and F(t) with ``observe_fallback``) for a
         batch: beliefs (n, K), modes (n,), fallbacks so far (n,)."""
         n = beliefs.shape[0]
         t = np.broadcast_to(self.time(observed_slots), (n,))
-        columns = [np.asarray(beliefs, dtype=np.float32), t[:, None],
-                   np.asarray(mode, dtype=np.float32).reshape(n, 1)]
+        columns = [
+            np.asarray(beliefs, dtype=np.float32),
+            t[:, None],
+            np.asarray(mode, dtype=np.float32).reshape(n, 1),
+        ]
         if self.observe_fallback:
             seen = np.zeros(n) if fallbacks is None else np.asarray(fallbacks).reshape(n)
             columns.append((seen > 0).astype(np.float32)[:, None])
@@ -83,15 +94,17 @@ class SwitchRules:
     def is_decision(self, slot: np.ndarray | int) -> np.ndarray:
         return np.asarray(slot) % self.decision_interval == 0
 
-    def detection_fires(self, beliefs: np.ndarray, intention: np.ndarray,
-                        autonomous: np.ndarray) -> np.ndarray:
+    def detection_fires(
+        self, beliefs: np.ndarray, intention: np.ndarray, autonomous: np.ndarray
+    ) -> np.ndarray:
         """Where autonomous mode on ``intention`` must fall back given beliefs (n, K)."""
         if not self.error_detection:
             return np.zeros(beliefs.shape[0], dtype=bool)
         rows = np.arange(beliefs.shape[0])
         held = beliefs[rows, np.maximum(intention, 0)]
-        return np.asarray(autonomous, dtype=bool) & (beliefs.max(axis=1) - held >
-                                                     self.detection_margin)
+        return np.asarray(autonomous, dtype=bool) & (
+            beliefs.max(axis=1) - held > self.detection_margin
+        )
 
 
 def judged_switch(events: Iterable[tuple[int, str]]) -> int:

@@ -46,10 +46,13 @@ class SyntheticBeliefs:
             grid = np.asarray(self.completion_grid_pct, dtype=np.float64) / 100.0
             fail = np.interp(grid, np.asarray(PAPER_EPS_T_PCT) / 100, PAPER_EPS_T)
             ok = rng.random((n_episodes, grid.size)) >= fail
-        return EpisodeTable.from_trajectories(beliefs, labels, [chr(97 + i) if self.n_classes <= 26
-                                                                else str(i)
-                                                                for i in range(self.n_classes)],
-                                              grid, ok)
+        return EpisodeTable.from_trajectories(
+            beliefs,
+            labels,
+            [chr(97 + i) if self.n_classes <= 26 else str(i) for i in range(self.n_classes)],
+            grid,
+            ok,
+        )
 
     def _episode(self, label: int, scale: float, rng: np.random.Generator) -> np.ndarray:
         jitter = 1 + self.length_jitter * rng.standard_normal()

@@ -22,17 +22,36 @@ from modeswitch.switching.env import AUTO, N_UNIFORMS, TELE, CompletionLike, Env
 from modeswitch.switching.episodes import EpisodeTable
 
 _COUNTERS = ("switches", "fallbacks", "wrong_switches", "caught")
-_STATE = ("episode", "t", "mode", "intention", "d", "last_switch", "anchor",
-          "uniforms", "next_sequential", *_COUNTERS)
+_STATE = (
+    "episode",
+    "t",
+    "mode",
+    "intention",
+    "d",
+    "last_switch",
+    "anchor",
+    "uniforms",
+    "next_sequential",
+    *_COUNTERS,
+)
 
 
 class ModeSwitchVectorEnv(gym.vector.VectorEnv):
-    metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": AutoresetMode.SAME_STEP,
-                                          "render_modes": []}
+    metadata: ClassVar[dict[str, Any]] = {
+        "autoreset_mode": AutoresetMode.SAME_STEP,
+        "render_modes": [],
+    }
 
-    def __init__(self, table: EpisodeTable, completion: CompletionLike, num_envs: int,
-                 config: EnvConfig | None = None, *, arrays: EnvArrays | None = None,
-                 **options: Any) -> None:
+    def __init__(
+        self,
+        table: EpisodeTable,
+        completion: CompletionLike,
+        num_envs: int,
+        config: EnvConfig | None = None,
+        *,
+        arrays: EnvArrays | None = None,
+        **options: Any,
+    ) -> None:
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         config = replace(config or EnvConfig(), **options) if options else (config or EnvConfig())
@@ -41,8 +60,9 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
         self.num_envs = num_envs
         self.single_observation_space = self.arrays.observation_space()
         self.single_action_space = gym.spaces.Discrete(2)
-        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space,
-                                                              num_envs)
+        self.observation_space = gym.vector.utils.batch_space(
+            self.single_observation_space, num_envs
+        )
         self.action_space = gym.spaces.MultiDiscrete(np.full(num_envs, 2))
         self._rngs: list[np.random.Generator] = []
         n = num_envs
@@ -62,16 +82,18 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
     def n_episodes(self) -> int:
         return int(self.arrays.labels.shape[0])
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
-              ) -> tuple[np.ndarray, dict[str, Any]]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         if seed is not None or not self._rngs:
-            self._rngs = [seeding.np_random(None if seed is None else seed + i)[0]
-                          for i in range(self.num_envs)]
+            self._rngs = [
+                seeding.np_random(None if seed is None else seed + i)[0]
+                for i in range(self.num_envs)
+            ]
         self.next_sequential = np.arange(self.num_envs, dtype=np.int64)
         for i in range(self.num_envs):
             self._reset_one(i)
-        obs = self.arrays.observation(self.episode, self.t, self.mode, self.anchor,
-                                      self.fallbacks)
+        obs = self.arrays.observation(self.episode, self.t, self.mode, self.anchor, self.fallbacks)
         return obs, {"episode": self.episode.copy()}
 
     def _reset_one(self, i: int) -> None:
@@ -88,8 +110,9 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
         for name in _COUNTERS:
             getattr(self, name)[i] = 0
 
-    def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
-                                          dict[str, Any]]:
+    def step(
+        self, actions: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         a = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
         if np.any((a < 0) | (a > 1)):
             raise ValueError("actions must be 0 (stay) or 1 (switch)")
@@ -101,8 +124,7 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
         for sub in range(self.config.decision_interval):
             live = ~terminated
             j = ar.offsets[self.episode] + self.t
-            self._apply_switches(np.where(live, a, 0) if sub == 0 else np.zeros_like(a), j,
-                                 label)
+            self._apply_switches(np.where(live, a, 0) if sub == 0 else np.zeros_like(a), j, label)
             reward += live * (self.mode == AUTO) * self.config.slot_reward
             self.d += live & (self.mode == TELE)
             self.t += live
@@ -119,8 +141,13 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
             reward[done] += self._finish(done, infos, obs)
             for i in done:
                 self._reset_one(int(i))
-            obs[done] = ar.observation(self.episode[done], self.t[done], self.mode[done],
-                                       self.anchor[done], self.fallbacks[done])
+            obs[done] = ar.observation(
+                self.episode[done],
+                self.t[done],
+                self.mode[done],
+                self.anchor[done],
+                self.fallbacks[done],
+            )
         return obs, reward, terminated, np.zeros(self.num_envs, dtype=bool), infos
 
     def _apply_switches(self, a: np.ndarray, j: np.ndarray, label: np.ndarray) -> None:
@@ -135,8 +162,9 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
         self.wrong_switches += on & (guess != label)
 
     def _detect_errors(self, j: np.ndarray, label: np.ndarray, skip: np.ndarray) -> None:
-        fire = self.arrays.rules.detection_fires(self.arrays.beliefs[j], self.intention,
-                                                 (self.mode == AUTO) & ~skip)
+        fire = self.arrays.rules.detection_fires(
+            self.arrays.beliefs[j], self.intention, (self.mode == AUTO) & ~skip
+        )
         self.mode[fire] = TELE
         self.fallbacks += fire
         self.anchor[fire] = -1
@@ -146,17 +174,31 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
         ar = self.arrays
         ep, d = self.episode[done], self.d[done].astype(np.float64)
         last = ar.judged_switch(self.anchor[done], self.last_switch[done])
-        p_o, success, task = ar.outcome(ep, d, self.anchor[done], self.last_switch[done],
-                                        self.uniforms[done], self.wrong_switches[done])
+        p_o, success, task = ar.outcome(
+            ep,
+            d,
+            self.anchor[done],
+            self.last_switch[done],
+            self.uniforms[done],
+            self.wrong_switches[done],
+        )
         bonus = ar.bonus(ep, d, p_o, success)
         z = ar.lengths[ep]
         columns = {
-            "episode": ep, "d": self.d[done], "Z": z, "load_reduction": 1.0 - d / z,
-            "switches": self.switches[done], "fallbacks": self.fallbacks[done], "P_o": p_o,
-            "success": success, "final_mode": self.mode[done],
+            "episode": ep,
+            "d": self.d[done],
+            "Z": z,
+            "load_reduction": 1.0 - d / z,
+            "switches": self.switches[done],
+            "fallbacks": self.fallbacks[done],
+            "P_o": p_o,
+            "success": success,
+            "final_mode": self.mode[done],
             "switch_fraction": np.where(last >= 0, ar.switch_fraction[np.maximum(last, 0)], 1.0),
             "wrong_switches": self.wrong_switches[done],
-            "caught_wrong_switches": self.caught[done], "bonus": bonus, "task_success": task,
+            "caught_wrong_switches": self.caught[done],
+            "bonus": bonus,
+            "task_success": task,
         }
         for key, values in columns.items():
             full = np.zeros(self.num_envs, dtype=np.asarray(values).dtype)
@@ -167,8 +209,10 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
 
     def get_state(self) -> dict[str, Any]:
         """Everything needed to continue exactly where this vector env is (for checkpoints)."""
-        return {"arrays": {name: getattr(self, name).copy() for name in _STATE},
-                "rngs": [rng.bit_generator.state for rng in self._rngs]}
+        return {
+            "arrays": {name: getattr(self, name).copy() for name in _STATE},
+            "rngs": [rng.bit_generator.state for rng in self._rngs],
+        }
 
     def set_state(self, state: dict[str, Any]) -> None:
         for name in _STATE:

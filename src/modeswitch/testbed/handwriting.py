@@ -274,8 +274,11 @@ def _timeline(
     for index, path in enumerate(paths):
         length = PATH_SPACING_M * (len(path) - 1)
         plan = _submovements(length, style, profile, rng)
-        add(plan.duration_s, _stroke_motion(path, plan),
-            lambda tau, plan=plan, length=length: plan.progress(tau) / max(length, 1e-12))
+        add(
+            plan.duration_s,
+            _stroke_motion(path, plan),
+            lambda tau, plan=plan, length=length: plan.progress(tau) / max(length, 1e-12),
+        )
         add(_jittered(rng, profile.pause_s), _hold(path[-1], 0.0))
         if index + 1 < len(paths):
             target = paths[index + 1][0]
@@ -382,12 +385,24 @@ def _write(
     return _Writing(pieces, tremor, drift)
 
 
-def _reference(letter: str, t: np.ndarray, xy: np.ndarray, z: np.ndarray, period: float,
-               profile: OperatorProfile) -> Reference:
+def _reference(
+    letter: str,
+    t: np.ndarray,
+    xy: np.ndarray,
+    z: np.ndarray,
+    period: float,
+    profile: OperatorProfile,
+) -> Reference:
     pen_down = z <= 0.0
     z = np.where(pen_down, 0.0, z)
-    return Reference(label=letter, t=t, xyz=np.column_stack([xy, z]), pen_down=pen_down,
-                     slot_period_s=period, operator=profile.name)
+    return Reference(
+        label=letter,
+        t=t,
+        xyz=np.column_stack([xy, z]),
+        pen_down=pen_down,
+        slot_period_s=period,
+        operator=profile.name,
+    )
 
 
 def _check_letter(letter: str) -> None:
@@ -444,7 +459,7 @@ def letter_continuation(
         raise ModeswitchError(f"switch_slot must be in 1..{len(t_first) - 1}, got {switch_slot}")
     second = _write(letter, style, field, profile, future_rng)
     entry = second.time_at(first.progress(float(t_first[switch_slot])))
-    past_xy, past_z = first.at(t_first[:switch_slot + 1])
+    past_xy, past_z = first.at(t_first[: switch_slot + 1])
     steps = np.arange(int(np.floor((second.duration_s - entry) / period)) + 1)
     future_xy, future_z = second.at(entry + steps * period)
     fade = 1.0 - min_jerk(steps * period / blend_s)

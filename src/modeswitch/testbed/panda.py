@@ -167,30 +167,39 @@ class PandaWriter:
         p.resetSimulation(physicsClientId=cid)
         p.setGravity(0, 0, -9.81, physicsClientId=cid)
         p.setTimeStep(cfg.physics_dt, physicsClientId=cid)
-        p.setPhysicsEngineParameter(numSolverIterations=50, deterministicOverlappingPairs=1,
-                                    physicsClientId=cid)
+        p.setPhysicsEngineParameter(
+            numSolverIterations=50, deterministicOverlappingPairs=1, physicsClientId=cid
+        )
         self.robot = p.loadURDF(
             pen_panda_urdf(cfg.pen_length_m, cfg.pen_mass_kg, cfg.pen_travel_m),
-            useFixedBase=True, flags=p.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT,
-            physicsClientId=cid)
-        joint_names = [p.getJointInfo(self.robot, j, physicsClientId=cid)[1].decode()
-                       for j in range(p.getNumJoints(self.robot, physicsClientId=cid))]
+            useFixedBase=True,
+            flags=p.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT,
+            physicsClientId=cid,
+        )
+        joint_names = [
+            p.getJointInfo(self.robot, j, physicsClientId=cid)[1].decode()
+            for j in range(p.getNumJoints(self.robot, physicsClientId=cid))
+        ]
         self.pen_joint = joint_names.index("pen_joint")
         self.tip_link = joint_names.index("pen_tip_joint")
         top = cfg.paper_origin[2]
         half = (0.25, 0.35, top / 2)
         shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=cid)
-        self.table = p.createMultiBody(0, shape, basePosition=(cfg.paper_origin[0], 0.0, top / 2),
-                                       physicsClientId=cid)
+        self.table = p.createMultiBody(
+            0, shape, basePosition=(cfg.paper_origin[0], 0.0, top / 2), physicsClientId=cid
+        )
         p.changeDynamics(self.table, -1, lateralFriction=0.15, physicsClientId=cid)
-        p.changeDynamics(self.robot, self.pen_joint, lateralFriction=0.15, jointDamping=0.0,
-                         physicsClientId=cid)
+        p.changeDynamics(
+            self.robot, self.pen_joint, lateralFriction=0.15, jointDamping=0.0, physicsClientId=cid
+        )
         downstream = [HAND_LINK, *FINGER_JOINTS, self.pen_joint, self.tip_link]
-        self._payload_kg = sum(p.getDynamicsInfo(self.robot, j, physicsClientId=cid)[0]
-                               for j in downstream)
+        self._payload_kg = sum(
+            p.getDynamicsInfo(self.robot, j, physicsClientId=cid)[0] for j in downstream
+        )
         # The pen joint is driven by the spring in torque mode: switch its default motor off.
-        p.setJointMotorControl2(self.robot, self.pen_joint, p.VELOCITY_CONTROL, force=0.0,
-                                physicsClientId=cid)
+        p.setJointMotorControl2(
+            self.robot, self.pen_joint, p.VELOCITY_CONTROL, force=0.0, physicsClientId=cid
+        )
 
     def _fresh_world(self) -> None:
         """The world as ``_build_world`` leaves it, restored from a snapshot taken after the
@@ -206,8 +215,9 @@ class PandaWriter:
         below = self.config.paper_origin[2] - self.tip_position()[2]
         if below > 0:
             travel = min(below, self.config.pen_travel_m)
-            self._p.resetJointState(self.robot, self.pen_joint, -travel,
-                                    physicsClientId=self._client)
+            self._p.resetJointState(
+                self.robot, self.pen_joint, -travel, physicsClientId=self._client
+            )
 
     def _reset_arm(self, q: np.ndarray, v: np.ndarray | None = None) -> None:
         p, cid = self._p, self._client
@@ -226,36 +236,54 @@ class PandaWriter:
     def inverse_kinematics(self, tip: np.ndarray) -> np.ndarray:
         """Joint angles (7,) for a vertical pen with its tip at ``tip``, from the current state."""
         solution = self._p.calculateInverseKinematics(
-            self.robot, HAND_LINK, self.hand_target(tip).tolist(), self._down,
+            self.robot,
+            HAND_LINK,
+            self.hand_target(tip).tolist(),
+            self._down,
             restPoses=[*REST_POSE, 0.005, 0.005, 0.0],
-            maxNumIterations=self.config.ik_iterations, residualThreshold=1e-6,
-            physicsClientId=self._client)
+            maxNumIterations=self.config.ik_iterations,
+            residualThreshold=1e-6,
+            physicsClientId=self._client,
+        )
         return np.asarray(solution[:7])
 
     def tip_position(self) -> np.ndarray:
-        state = self._p.getLinkState(self.robot, self.tip_link, computeForwardKinematics=True,
-                                     physicsClientId=self._client)
+        state = self._p.getLinkState(
+            self.robot, self.tip_link, computeForwardKinematics=True, physicsClientId=self._client
+        )
         return np.asarray(state[4])
 
     # ---- stepping ------------------------------------------------------------------------
     def _command_arm(self, q_target: np.ndarray) -> None:
         cfg = self.config
         self._p.setJointMotorControlArray(
-            self.robot, list(ARM_JOINTS), self._p.POSITION_CONTROL,
-            targetPositions=q_target.tolist(), forces=[87.0] * 4 + [12.0] * 3,
-            positionGains=[cfg.arm_position_gain] * 7, velocityGains=[cfg.arm_velocity_gain] * 7,
-            physicsClientId=self._client)
+            self.robot,
+            list(ARM_JOINTS),
+            self._p.POSITION_CONTROL,
+            targetPositions=q_target.tolist(),
+            forces=[87.0] * 4 + [12.0] * 3,
+            positionGains=[cfg.arm_position_gain] * 7,
+            velocityGains=[cfg.arm_velocity_gain] * 7,
+            physicsClientId=self._client,
+        )
         self._p.setJointMotorControlArray(
-            self.robot, list(FINGER_JOINTS), self._p.POSITION_CONTROL,
-            targetPositions=[0.005, 0.005], forces=[20.0, 20.0], physicsClientId=self._client)
+            self.robot,
+            list(FINGER_JOINTS),
+            self._p.POSITION_CONTROL,
+            targetPositions=[0.005, 0.005],
+            forces=[20.0, 20.0],
+            physicsClientId=self._client,
+        )
 
     def _step_physics(self) -> None:
         p, cid, cfg = self._p, self._client, self.config
         s, s_dot = p.getJointState(self.robot, self.pen_joint, physicsClientId=cid)[:2]
-        spring = (cfg.pen_stiffness_n_per_m * (cfg.pen_preload_m - s)
-                  - cfg.pen_damping_n_s_per_m * s_dot)
-        p.setJointMotorControl2(self.robot, self.pen_joint, p.TORQUE_CONTROL, force=spring,
-                                physicsClientId=cid)
+        spring = (
+            cfg.pen_stiffness_n_per_m * (cfg.pen_preload_m - s) - cfg.pen_damping_n_s_per_m * s_dot
+        )
+        p.setJointMotorControl2(
+            self.robot, self.pen_joint, p.TORQUE_CONTROL, force=spring, physicsClientId=cid
+        )
         p.stepSimulation(physicsClientId=cid)
 
     def _read(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, np.ndarray, np.ndarray]:
@@ -265,14 +293,18 @@ class PandaWriter:
         states = p.getJointStates(self.robot, list(ARM_JOINTS), physicsClientId=cid)
         q = np.array([s[0] for s in states])
         v = np.array([s[1] for s in states])
-        hand = p.getLinkState(self.robot, HAND_LINK, computeLinkVelocity=1,
-                              computeForwardKinematics=True, physicsClientId=cid)
+        hand = p.getLinkState(
+            self.robot,
+            HAND_LINK,
+            computeLinkVelocity=1,
+            computeForwardKinematics=True,
+            physicsClientId=cid,
+        )
         origin, rotation = np.asarray(hand[4]), np.asarray(p.getMatrixFromQuaternion(hand[5]))
         rotation = rotation.reshape(3, 3)
         force, torque, normal = np.zeros(3), np.zeros(3), 0.0
         for c in p.getContactPoints(self.robot, self.table, physicsClientId=cid):
-            on_pen = (c[9] * np.asarray(c[7]) + c[10] * np.asarray(c[11])
-                      + c[12] * np.asarray(c[13]))
+            on_pen = c[9] * np.asarray(c[7]) + c[10] * np.asarray(c[11]) + c[12] * np.asarray(c[13])
             force += on_pen
             torque += np.cross(np.asarray(c[5]) - origin, on_pen)
             normal += c[9]
@@ -311,20 +343,25 @@ class PandaWriter:
         n_approach = max(1, round(cfg.approach_s / cfg.slot_period_s))
         for s in _min_jerk(n_approach):
             q = self.inverse_kinematics(
-                self._tip_command(above + s * (start_xyz - above), s * press))
+                self._tip_command(above + s * (start_xyz - above), s * press)
+            )
             for _ in range(cfg.substeps):
                 self._command_arm(q)
                 self._step_physics()
 
-    def write(self, t: np.ndarray, xyz: np.ndarray, pen_down: np.ndarray,
-              lift_m: float = 0.01) -> Recording:
+    def write(
+        self, t: np.ndarray, xyz: np.ndarray, pen_down: np.ndarray, lift_m: float = 0.01
+    ) -> Recording:
         """Follow a paper-frame pen-tip reference (T, 3) slot by slot and record every slot."""
         self._fresh_world()
         press = self.press_profile(pen_down)
         self._hover_and_approach(np.asarray(xyz[0], dtype=float), lift_m, press[0])
         return self._record(
-            len(t), lambda i: self.inverse_kinematics(self._tip_command(xyz[i], press[i])),
-            np.asarray(t), np.asarray(pen_down, dtype=bool))
+            len(t),
+            lambda i: self.inverse_kinematics(self._tip_command(xyz[i], press[i])),
+            np.asarray(t),
+            np.asarray(pen_down, dtype=bool),
+        )
 
     def execute(self, q_start: np.ndarray, v_start: np.ndarray, q_targets: np.ndarray) -> Recording:
         """Start from a recorded joint state and track joint-space targets (T, 7) slot by slot.
@@ -339,8 +376,9 @@ class PandaWriter:
         t = np.arange(n) * self.config.slot_period_s
         return self._record(n, lambda i: np.asarray(q_targets[i]), t, np.ones(n, dtype=bool))
 
-    def _record(self, n: int, target_at: Callable[[int], np.ndarray], t: np.ndarray,
-                pen_down: np.ndarray) -> Recording:
+    def _record(
+        self, n: int, target_at: Callable[[int], np.ndarray], t: np.ndarray, pen_down: np.ndarray
+    ) -> Recording:
         cfg = self.config
         q_log, v_log, a_log = np.zeros((n, 7)), np.zeros((n, 7)), np.zeros((n, 7))
         w_log = np.zeros((n, 6))
@@ -358,8 +396,16 @@ class PandaWriter:
             a_log[i] = (v - v_prev) / cfg.slot_period_s
             v_prev, hand_v_prev = v, hand_v
             tip_log[i] = self.tip_position()
-        return Recording(t=t, q=q_log, v=v_log, a=a_log, wrench=w_log, tip=tip_log,
-                         contact_force=f_log, pen_down=pen_down)
+        return Recording(
+            t=t,
+            q=q_log,
+            v=v_log,
+            a=a_log,
+            wrench=w_log,
+            tip=tip_log,
+            contact_force=f_log,
+            pen_down=pen_down,
+        )
 
 
 def _min_jerk(n: int) -> np.ndarray:
@@ -383,8 +429,9 @@ class PandaKinematics:
     def _set_arm(self, q: np.ndarray) -> None:
         """Joint angles only (the pen at rest, as set at start-up): the fast path of FK/IK."""
         w = self._writer
-        w._p.resetJointStatesMultiDof(w.robot, list(ARM_JOINTS), [[float(v)] for v in q],
-                                      physicsClientId=w._client)
+        w._p.resetJointStatesMultiDof(
+            w.robot, list(ARM_JOINTS), [[float(v)] for v in q], physicsClientId=w._client
+        )
 
     def tip_path(self, q: np.ndarray) -> np.ndarray:
         """Pen-tip positions (3, T) for joint angles shaped (7, T)."""
@@ -427,5 +474,6 @@ class PandaKinematics:
         pressed into the paper where the pen is down exactly as the recorder does."""
         w = self._writer
         press = w.press_profile(pen_down)
-        return np.stack([w._tip_command(point, p) for point, p in zip(xyz, press, strict=True)],
-                        axis=1)
+        return np.stack(
+            [w._tip_command(point, p) for point, p in zip(xyz, press, strict=True)], axis=1
+        )

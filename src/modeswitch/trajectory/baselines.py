@@ -43,33 +43,46 @@ class _Baseline:
     def _fit_series(self, series: list[np.ndarray], labels: np.ndarray) -> None:
         """Per-method fitting on the selected channels."""
 
-    def _prepare(self, prefixes: Sequence[np.ndarray], labels: Sequence[int | str] | np.ndarray,
-                 horizons: Sequence[int] | np.ndarray | None
-                 ) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
+    def _prepare(
+        self,
+        prefixes: Sequence[np.ndarray],
+        labels: Sequence[int | str] | np.ndarray,
+        horizons: Sequence[int] | np.ndarray | None,
+    ) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
         if not hasattr(self, "templates_"):
             raise ModeswitchError(f"the {self.name} baseline is not fitted; call fit() first")
         index = [self.input_channels_.index(c) for c in self.channels_]
         selected = [np.asarray(p, dtype=np.float64)[index] for p in prefixes]
-        label_idx = np.array([self.classes_.index(x) if isinstance(x, str) else int(x)
-                              for x in labels], dtype=np.int64)
+        label_idx = np.array(
+            [self.classes_.index(x) if isinstance(x, str) else int(x) for x in labels],
+            dtype=np.int64,
+        )
         if horizons is None:
             horizon = self.templates_.estimate_horizon(selected, label_idx)
         else:
             horizon = np.asarray(horizons, dtype=np.int64)
         return selected, label_idx, horizon
 
-    def estimate_horizon(self, prefixes: Sequence[np.ndarray],
-                         labels: Sequence[int | str] | np.ndarray) -> np.ndarray:
+    def estimate_horizon(
+        self, prefixes: Sequence[np.ndarray], labels: Sequence[int | str] | np.ndarray
+    ) -> np.ndarray:
         return self._prepare(prefixes, labels, None)[2]
 
-    def predict_many(self, prefixes: Sequence[np.ndarray], labels: Sequence[int | str] | np.ndarray,
-                     horizons: Sequence[int] | np.ndarray | None = None) -> list[np.ndarray]:
+    def predict_many(
+        self,
+        prefixes: Sequence[np.ndarray],
+        labels: Sequence[int | str] | np.ndarray,
+        horizons: Sequence[int] | np.ndarray | None = None,
+    ) -> list[np.ndarray]:
         selected, label_idx, horizon = self._prepare(prefixes, labels, horizons)
-        return [self._predict_one(p, int(c), int(h))
-                for p, c, h in zip(selected, label_idx, horizon, strict=True)]
+        return [
+            self._predict_one(p, int(c), int(h))
+            for p, c, h in zip(selected, label_idx, horizon, strict=True)
+        ]
 
-    def predict(self, prefix: np.ndarray, label: int | str,
-                horizon: int | None = None) -> np.ndarray:
+    def predict(
+        self, prefix: np.ndarray, label: int | str, horizon: int | None = None
+    ) -> np.ndarray:
         return self.predict_many([prefix], [label], None if horizon is None else [horizon])[0]
 
     def _predict_one(self, prefix: np.ndarray, label: int, horizon: int) -> np.ndarray:
@@ -119,12 +132,20 @@ class ProMPBaseline(_Baseline):
 
     name = "promp"
 
-    def __init__(self, n_weights_per_dim: int = 20, n_conditioning: int = 8, noise: float = 0.01,
-                 fit_points: int = 100, channels: Sequence[str] | None = None) -> None:
+    def __init__(
+        self,
+        n_weights_per_dim: int = 20,
+        n_conditioning: int = 8,
+        noise: float = 0.01,
+        fit_points: int = 100,
+        channels: Sequence[str] | None = None,
+    ) -> None:
         super().__init__(channels)
         if n_weights_per_dim < 2 or n_conditioning < 1 or noise <= 0 or fit_points < 4:
-            raise ModeswitchError("ProMP needs n_weights_per_dim >= 2, n_conditioning >= 1, "
-                                  "noise > 0 and fit_points >= 4")
+            raise ModeswitchError(
+                "ProMP needs n_weights_per_dim >= 2, n_conditioning >= 1, "
+                "noise > 0 and fit_points >= 4"
+            )
         self.n_weights_per_dim, self.n_conditioning = n_weights_per_dim, n_conditioning
         self.noise, self.fit_points = noise, fit_points
 
@@ -137,8 +158,9 @@ class ProMPBaseline(_Baseline):
         for c in range(len(self.classes_)):
             promp = ProMP(n_dims=n_dims, n_weights_per_dim=self.n_weights_per_dim)
             members = [series[i] for i in np.flatnonzero(labels == c)] or series
-            normalised = [resample_to_phase(s, self.fit_points) / self.std_[:, None]
-                          for s in members]
+            normalised = [
+                resample_to_phase(s, self.fit_points) / self.std_[:, None] for s in members
+            ]
             weights = np.array([promp.weights(phases, y.T) for y in normalised])
             mean = weights.mean(axis=0)
             cov = np.cov(weights.T) if len(weights) > 1 else np.zeros((len(mean), len(mean)))
@@ -148,12 +170,14 @@ class ProMPBaseline(_Baseline):
     def _predict_one(self, prefix: np.ndarray, label: int, horizon: int) -> np.ndarray:
         now, later = _remaining_phases(prefix.shape[1], horizon)
         promp = self.promps_[label]
-        slots = np.unique(np.linspace(0, prefix.shape[1] - 1, self.n_conditioning).round()
-                          .astype(int))
+        slots = np.unique(
+            np.linspace(0, prefix.shape[1] - 1, self.n_conditioning).round().astype(int)
+        )
         noise = self.noise**2 * np.eye(len(self.channels_))
         for slot in slots:
-            promp = promp.condition_position(prefix[:, slot] / self.std_, y_cov=noise,
-                                             t=now * slot / max(prefix.shape[1] - 1, 1))
+            promp = promp.condition_position(
+                prefix[:, slot] / self.std_, y_cov=noise, t=now * slot / max(prefix.shape[1] - 1, 1)
+            )
         return promp.mean_trajectory(later).T * self.std_[:, None]
 
 

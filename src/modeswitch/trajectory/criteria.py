@@ -56,14 +56,18 @@ class TaskCriterion:
         if self.points < 8 or self.vote_neighbours < 1 or self.shape_neighbours < 1:
             raise ModeswitchError("TaskCriterion needs points >= 8 and neighbours >= 1")
         if not 50.0 <= self.percentile <= 100.0:
-            raise ModeswitchError(f"TaskCriterion.percentile must be in [50, 100], got "
-                                  f"{self.percentile}")
+            raise ModeswitchError(
+                f"TaskCriterion.percentile must be in [50, 100], got {self.percentile}"
+            )
         if self.placement_level is not None and not 0.5 <= self.placement_level < 1.0:
-            raise ModeswitchError(f"TaskCriterion.placement_level must be in [0.5, 1) or None, "
-                                  f"got {self.placement_level}")
+            raise ModeswitchError(
+                f"TaskCriterion.placement_level must be in [0.5, 1) or None, "
+                f"got {self.placement_level}"
+            )
         if not 0.0 < self.max_gap_fraction < 1.0:
-            raise ModeswitchError(f"TaskCriterion.max_gap_fraction must be in (0, 1), got "
-                                  f"{self.max_gap_fraction}")
+            raise ModeswitchError(
+                f"TaskCriterion.max_gap_fraction must be in (0, 1), got {self.max_gap_fraction}"
+            )
 
 
 @dataclass
@@ -98,27 +102,36 @@ class LetterJudge:
                 kept.append(str(label))
                 centres.append(ink.points.mean(axis=0))
         if not shapes:
-            raise ModeswitchError("the task criterion needs genuine letters with ink to fit on; "
-                                  "got none")
+            raise ModeswitchError(
+                "the task criterion needs genuine letters with ink to fit on; got none"
+            )
         self.labels_ = np.asarray(kept)
         self.classes_ = tuple(sorted(set(kept)))
         need = self.criterion.shape_neighbours + 1
         for name in self.classes_:
             if np.sum(self.labels_ == name) < need:
-                raise ModeswitchError(f"the task criterion needs at least {need} genuine letters "
-                                      f"of class {name!r}, got {int(np.sum(self.labels_ == name))}")
+                raise ModeswitchError(
+                    f"the task criterion needs at least {need} genuine letters "
+                    f"of class {name!r}, got {int(np.sum(self.labels_ == name))}"
+                )
         self.shapes_ = np.stack(shapes)
-        self.thresholds_ = {name: float(np.percentile(self._left_out_distances(name),
-                                                      self.criterion.percentile))
-                            for name in self.classes_}
+        self.thresholds_ = {
+            name: float(np.percentile(self._left_out_distances(name), self.criterion.percentile))
+            for name in self.classes_
+        }
         centres_arr = np.asarray(centres)
-        self.centres_ = {name: centres_arr[self.labels_ == name].mean(axis=0)
-                         for name in self.classes_}
+        self.centres_ = {
+            name: centres_arr[self.labels_ == name].mean(axis=0) for name in self.classes_
+        }
         # fewer letters than this cannot estimate a 2-D spread: the place is then not judged
         self.precisions_ = {
-            name: (np.linalg.inv(np.cov(centres_arr[self.labels_ == name].T))
-                   if np.sum(self.labels_ == name) >= MIN_PLACEMENT_LETTERS else np.zeros((2, 2)))
-            for name in self.classes_}
+            name: (
+                np.linalg.inv(np.cov(centres_arr[self.labels_ == name].T))
+                if np.sum(self.labels_ == name) >= MIN_PLACEMENT_LETTERS
+                else np.zeros((2, 2))
+            )
+            for name in self.classes_
+        }
         level = self.criterion.placement_level
         # chi-square quantile, 2 degrees of freedom: -2 ln(1 - level)
         self.placement_limit_ = float("inf") if level is None else float(-2 * np.log(1 - level))
@@ -166,30 +179,38 @@ class LetterJudge:
         over (None: the whole ink is one writer's, nothing to check at a hand-over)."""
         self._check_fitted()
         if label not in self.thresholds_:
-            raise ModeswitchError(f"no genuine letters of class {label!r} to judge against; "
-                                  f"the judge knows {list(self.classes_)}")
+            raise ModeswitchError(
+                f"no genuine letters of class {label!r} to judge against; "
+                f"the judge knows {list(self.classes_)}"
+            )
         threshold = self.thresholds_[label]
         gap = _handover_gap(ink, handover)
         shape = self.shape(ink)
         reasons = []
         if shape is None:
-            return TaskCheck(False, None, float("inf"), threshold, gap, float("inf"),
-                             ["no ink on the paper"])
+            return TaskCheck(
+                False, None, float("inf"), threshold, gap, float("inf"), ["no ink on the paper"]
+            )
         recognised = self.classify(shape)
         distance = self.distance(shape, label)
         if recognised != label:
             reasons.append(f"reads as {recognised!r}, intended {label!r}")
         if distance > threshold:
-            reasons.append(f"shape distance {distance:.3f} > {threshold:.3f}, outside the human "
-                           f"range of {label!r}")
+            reasons.append(
+                f"shape distance {distance:.3f} > {threshold:.3f}, outside the human "
+                f"range of {label!r}"
+            )
         displacement = float(np.linalg.norm(ink.points.mean(axis=0) - self.centres_[label]))
         if self.placement(ink, label) > self.placement_limit_:
-            reasons.append(f"{displacement * 1000:.1f} mm from where {label!r} is written, "
-                           f"outside the human range")
+            reasons.append(
+                f"{displacement * 1000:.1f} mm from where {label!r} is written, "
+                f"outside the human range"
+            )
         allowed = self.criterion.max_gap_fraction * ink.size
         if gap > allowed:
-            reasons.append(f"jump of {gap * 1000:.1f} mm at or after the hand-over > "
-                           f"{allowed * 1000:.1f} mm")
+            reasons.append(
+                f"jump of {gap * 1000:.1f} mm at or after the hand-over > {allowed * 1000:.1f} mm"
+            )
         return TaskCheck(not reasons, recognised, distance, threshold, gap, displacement, reasons)
 
 
@@ -197,23 +218,30 @@ def _handover_gap(ink: Ink, handover: int | None) -> float:
     """The largest step of the pen path from the slot before the hand-over on (0 without one)."""
     if handover is None or handover < 1 or handover >= ink.path.shape[1]:
         return 0.0
-    tail = ink.path[:, handover - 1:]
+    tail = ink.path[:, handover - 1 :]
     return float(np.max(np.linalg.norm(np.diff(tail, axis=1), axis=0)))
 
 
-def failure_rates(inks: Sequence[Ink], labels: Sequence[str], judge: LetterJudge,
-                  handovers: Sequence[int | None] | None = None) -> float:
+def failure_rates(
+    inks: Sequence[Ink],
+    labels: Sequence[str],
+    judge: LetterJudge,
+    handovers: Sequence[int | None] | None = None,
+) -> float:
     """Share of ``inks`` the judge rejects as their ``labels``."""
     if not len(inks):
         return float("nan")
     handovers = handovers if handovers is not None else [None] * len(inks)
-    rejected = [not judge.judge(i, lab, h).success
-                for i, lab, h in zip(inks, labels, handovers, strict=True)]
+    rejected = [
+        not judge.judge(i, lab, h).success
+        for i, lab, h in zip(inks, labels, handovers, strict=True)
+    ]
     return float(np.mean(rejected))
 
 
-def swapped_letters(inks: Sequence[Ink], labels: Sequence[str], fractions: Sequence[float],
-                    rng: np.random.Generator) -> tuple[list[Ink], list[str], list[int]]:
+def swapped_letters(
+    inks: Sequence[Ink], labels: Sequence[str], fractions: Sequence[float], rng: np.random.Generator
+) -> tuple[list[Ink], list[str], list[int]]:
     """Letters finished as another class: each letter's ink up to each fraction of its slots,
     then the remainder of a letter of another class (drawn by ``rng``), moved to start where the
     first one stopped. Returns the inks, the intended (first) labels and the hand-over slots."""
@@ -227,7 +255,7 @@ def swapped_letters(inks: Sequence[Ink], labels: Sequence[str], fractions: Seque
             donor = inks[others[int(rng.integers(len(others)))]]
             cut = int(np.clip(round(fraction * ink.path.shape[1]), 1, ink.path.shape[1] - 1))
             at = int(np.clip(round(fraction * donor.path.shape[1]), 1, donor.path.shape[1] - 1))
-            moved = donor.path[:, at:] - donor.path[:, at - 1:at] + ink.path[:, cut - 1:cut]
+            moved = donor.path[:, at:] - donor.path[:, at - 1 : at] + ink.path[:, cut - 1 : cut]
             head = Ink(ink.path[:, :cut], ink.down[:cut])
             out.append(head.then(Ink(moved, donor.down[at:])))
             intended.append(label)
@@ -235,16 +263,19 @@ def swapped_letters(inks: Sequence[Ink], labels: Sequence[str], fractions: Seque
     return out, intended, handovers
 
 
-def calibration_table(judge: LetterJudge, genuine: tuple[Sequence[Ink], Sequence[str]],
-                      slipped: tuple[Sequence[Ink], Sequence[str]],
-                      swapped: tuple[Sequence[Ink], Sequence[str], Sequence[int]]
-                      ) -> dict[str, float | int]:
+def calibration_table(
+    judge: LetterJudge,
+    genuine: tuple[Sequence[Ink], Sequence[str]],
+    slipped: tuple[Sequence[Ink], Sequence[str]],
+    swapped: tuple[Sequence[Ink], Sequence[str], Sequence[int]],
+) -> dict[str, float | int]:
     """How the judge treats held-out letters: genuine ones accepted, slipped and swapped ones
     rejected (fractions), with the number of letters of each kind."""
     return {
         "genuine_accepted": 1.0 - failure_rates(genuine[0], genuine[1], judge),
         "slip_rejected": failure_rates(slipped[0], slipped[1], judge),
         "swapped_rejected": failure_rates(swapped[0], swapped[1], judge, swapped[2]),
-        "genuine_letters": len(genuine[0]), "slipped_letters": len(slipped[0]),
+        "genuine_letters": len(genuine[0]),
+        "slipped_letters": len(slipped[0]),
         "swapped_letters": len(swapped[0]),
     }

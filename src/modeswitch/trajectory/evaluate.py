@@ -38,11 +38,16 @@ class Predictor(Protocol):
 
     def fit(self, dataset: Dataset, progress: bool = ...) -> Any: ...
 
-    def predict_many(self, prefixes: Sequence[np.ndarray], labels: Sequence[int | str] | np.ndarray,
-                     horizons: Sequence[int] | np.ndarray | None = ...) -> list[np.ndarray]: ...
+    def predict_many(
+        self,
+        prefixes: Sequence[np.ndarray],
+        labels: Sequence[int | str] | np.ndarray,
+        horizons: Sequence[int] | np.ndarray | None = ...,
+    ) -> list[np.ndarray]: ...
 
-    def estimate_horizon(self, prefixes: Sequence[np.ndarray],
-                         labels: Sequence[int | str] | np.ndarray) -> np.ndarray: ...
+    def estimate_horizon(
+        self, prefixes: Sequence[np.ndarray], labels: Sequence[int | str] | np.ndarray
+    ) -> np.ndarray: ...
 
 
 @dataclass
@@ -61,8 +66,13 @@ def prefix_length(length: int, fraction: float) -> int:
     return int(np.clip(round(fraction * length), 2, length - 1))
 
 
-def prefix_cases(dataset: Dataset, indices: Sequence[int] | np.ndarray, fraction: float,
-                 channels: Sequence[str], normaliser: str = "episode_range") -> PrefixCases:
+def prefix_cases(
+    dataset: Dataset,
+    indices: Sequence[int] | np.ndarray,
+    fraction: float,
+    channels: Sequence[str],
+    normaliser: str = "episode_range",
+) -> PrefixCases:
     rows = [dataset.channels.index(c) for c in channels]
     episodes = [dataset.episodes[int(i)] for i in indices]
     cut = [prefix_length(e.length, fraction) for e in episodes]
@@ -80,53 +90,87 @@ def kfold_splits(labels: np.ndarray, folds: int, seed: int) -> list[tuple[np.nda
     """(train, test) episode indices per fold: the intent stage's stratified folds, so both
     stages hold out the same episodes for the same seed."""
     everything = np.arange(len(labels))
-    return [(np.setdiff1d(everything, test), test)
-            for test in stratified_folds(labels, folds, seed)]
+    return [
+        (np.setdiff1d(everything, test), test) for test in stratified_folds(labels, folds, seed)
+    ]
 
 
 def mean_rrmse(predictor: Predictor, cases: PrefixCases, oracle: bool = True) -> float:
     horizons = cases.horizons if oracle else None
     predicted = predictor.predict_many(cases.prefixes, cases.labels, horizons)
-    return float(np.mean([rrmse(p, t, s) for p, t, s in
-                          zip(predicted, cases.remainders, cases.scales, strict=True)]))
+    return float(
+        np.mean(
+            [
+                rrmse(p, t, s)
+                for p, t, s in zip(predicted, cases.remainders, cases.scales, strict=True)
+            ]
+        )
+    )
 
 
-def measure_fold(predictor: Predictor, dataset: Dataset, train: np.ndarray, test: np.ndarray,
-                  observation_pct: Sequence[int], curve_pct: Sequence[int],
-                  normaliser: str) -> dict[str, list[float]]:
-    out: dict[str, list[float]] = {k: [] for k in (
-        "train", "test", "curve", "estimated", "dur_slots", "dur_pct_remaining", "dur_pct_task")}
+def measure_fold(
+    predictor: Predictor,
+    dataset: Dataset,
+    train: np.ndarray,
+    test: np.ndarray,
+    observation_pct: Sequence[int],
+    curve_pct: Sequence[int],
+    normaliser: str,
+) -> dict[str, list[float]]:
+    out: dict[str, list[float]] = {
+        k: []
+        for k in (
+            "train",
+            "test",
+            "curve",
+            "estimated",
+            "dur_slots",
+            "dur_pct_remaining",
+            "dur_pct_task",
+        )
+    }
     channels = predictor.channels_
     for pct in observation_pct:
-        out["train"].append(mean_rrmse(predictor, prefix_cases(dataset, train, pct / 100,
-                                                               channels, normaliser)))
+        out["train"].append(
+            mean_rrmse(predictor, prefix_cases(dataset, train, pct / 100, channels, normaliser))
+        )
         cases = prefix_cases(dataset, test, pct / 100, channels, normaliser)
         out["estimated"].append(mean_rrmse(predictor, cases, oracle=False))
-        err = duration_error(predictor.estimate_horizon(cases.prefixes, cases.labels),
-                             cases.horizons, cases.lengths)
+        err = duration_error(
+            predictor.estimate_horizon(cases.prefixes, cases.labels), cases.horizons, cases.lengths
+        )
         out["dur_slots"].append(err["mae_slots"])
         out["dur_pct_remaining"].append(err["mae_pct_of_remaining"])
         out["dur_pct_task"].append(err["mae_pct_of_task"])
     for pct in curve_pct:
-        out["curve"].append(mean_rrmse(predictor, prefix_cases(dataset, test, pct / 100,
-                                                               channels, normaliser)))
-    out["test"] = [out["curve"][list(curve_pct).index(p)] if p in curve_pct else
-                   mean_rrmse(predictor, prefix_cases(dataset, test, p / 100, channels, normaliser))
-                   for p in observation_pct]
+        out["curve"].append(
+            mean_rrmse(predictor, prefix_cases(dataset, test, pct / 100, channels, normaliser))
+        )
+    out["test"] = [
+        out["curve"][list(curve_pct).index(p)]
+        if p in curve_pct
+        else mean_rrmse(predictor, prefix_cases(dataset, test, p / 100, channels, normaliser))
+        for p in observation_pct
+    ]
     return out
 
 
-def _summarise(per_fold: list[dict[str, list[float]]], fit_times: list[float],
-               epochs: list[int | None]) -> dict[str, Any]:
+def _summarise(
+    per_fold: list[dict[str, list[float]]], fit_times: list[float], epochs: list[int | None]
+) -> dict[str, Any]:
     def stat(key: str) -> tuple[list[float], list[float]]:
         values = np.array([f[key] for f in per_fold])
         return values.mean(axis=0).round(4).tolist(), values.std(axis=0).round(4).tolist()
 
-    names = {"train": "train_rrmse_pct", "test": "test_rrmse_pct",
-             "curve": "curve_test_rrmse_pct", "estimated": "estimated_test_rrmse_pct",
-             "dur_slots": "duration_mae_slots",
-             "dur_pct_remaining": "duration_mae_pct_of_remaining",
-             "dur_pct_task": "duration_mae_pct_of_task"}
+    names = {
+        "train": "train_rrmse_pct",
+        "test": "test_rrmse_pct",
+        "curve": "curve_test_rrmse_pct",
+        "estimated": "estimated_test_rrmse_pct",
+        "dur_slots": "duration_mae_slots",
+        "dur_pct_remaining": "duration_mae_pct_of_remaining",
+        "dur_pct_task": "duration_mae_pct_of_task",
+    }
     out: dict[str, Any] = {}
     for key, name in names.items():
         out[name], out[f"{name}_std"] = stat(key)
@@ -135,13 +179,18 @@ def _summarise(per_fold: list[dict[str, list[float]]], fit_times: list[float],
     return out
 
 
-def cross_validate(dataset: Dataset, methods: dict[str, Callable[[], Predictor]], *,
-                   folds: int = 5, seed: int = 0,
-                   observation_pct: Sequence[int] = OBSERVATION_PCT,
-                   curve_pct: Sequence[int] = CURVE_PCT, normaliser: str = "episode_range",
-                   progress: bool = True,
-                   on_fit: Callable[[str, np.ndarray, Predictor], None] | None = None
-                   ) -> dict[str, Any]:
+def cross_validate(
+    dataset: Dataset,
+    methods: dict[str, Callable[[], Predictor]],
+    *,
+    folds: int = 5,
+    seed: int = 0,
+    observation_pct: Sequence[int] = OBSERVATION_PCT,
+    curve_pct: Sequence[int] = CURVE_PCT,
+    normaliser: str = "episode_range",
+    progress: bool = True,
+    on_fit: Callable[[str, np.ndarray, Predictor], None] | None = None,
+) -> dict[str, Any]:
     """RRMSE of each method (a factory of unfitted predictors) on the same seeded folds.
 
     ``on_fit(method, test_indices, predictor)`` sees every fitted predictor (to keep one)."""
@@ -149,8 +198,9 @@ def cross_validate(dataset: Dataset, methods: dict[str, Callable[[], Predictor]]
     per_method: dict[str, list[dict[str, list[float]]]] = {name: [] for name in methods}
     fit_times: dict[str, list[float]] = {name: [] for name in methods}
     epochs: dict[str, list[int | None]] = {name: [] for name in methods}
-    bar = tqdm(total=folds * len(methods), desc="cross-validation", unit="fit",
-               disable=not progress)
+    bar = tqdm(
+        total=folds * len(methods), desc="cross-validation", unit="fit", disable=not progress
+    )
     for train, test in splits:
         train_set = dataset.subset(train)
         for name, make in methods.items():
@@ -160,17 +210,25 @@ def cross_validate(dataset: Dataset, methods: dict[str, Callable[[], Predictor]]
             fit_times[name].append(time.perf_counter() - start)
             history = getattr(predictor, "history_", None)
             epochs[name].append(len(history.val_loss) if history is not None else None)
-            per_method[name].append(measure_fold(predictor, dataset, train, test,
-                                                  observation_pct, curve_pct, normaliser))
+            per_method[name].append(
+                measure_fold(
+                    predictor, dataset, train, test, observation_pct, curve_pct, normaliser
+                )
+            )
             if on_fit is not None:
                 on_fit(name, test, predictor)
             bar.update()
     bar.close()
     return {
-        "observation_pct": list(observation_pct), "curve_pct": list(curve_pct),
-        "folds": folds, "seed": seed, "normaliser": normaliser, "episodes": len(dataset),
-        "methods": {name: _summarise(per_method[name], fit_times[name], epochs[name])
-                    for name in methods},
+        "observation_pct": list(observation_pct),
+        "curve_pct": list(curve_pct),
+        "folds": folds,
+        "seed": seed,
+        "normaliser": normaliser,
+        "episodes": len(dataset),
+        "methods": {
+            name: _summarise(per_method[name], fit_times[name], epochs[name]) for name in methods
+        },
         "paper_rrmse_pct": PAPER_RRMSE_PCT,
     }
 
@@ -183,12 +241,17 @@ def rrmse_curve(results: dict[str, Any], method: str = "lstm", source: str = "")
     m = results["methods"][method]
     pct = [*results["curve_pct"], 100]
     return {
-        "name": "eps_t", "mapping": "rrmse", "observation_pct": pct,
+        "name": "eps_t",
+        "mapping": "rrmse",
+        "observation_pct": pct,
         "error_mean": [round(v / 100, 6) for v in m["curve_test_rrmse_pct"]] + [0.0],
         "error_std": [round(v / 100, 6) for v in m["curve_test_rrmse_pct_std"]] + [0.0],
-        "source": source or (f"modeswitch trajectory eval: {method} test RRMSE (oracle horizon), "
-                             f"{results['folds']}-fold CV by episode, seed {results['seed']}, "
-                             f"{results['episodes']} episodes"),
+        "source": source
+        or (
+            f"modeswitch trajectory eval: {method} test RRMSE (oracle horizon), "
+            f"{results['folds']}-fold CV by episode, seed {results['seed']}, "
+            f"{results['episodes']} episodes"
+        ),
     }
 
 

@@ -57,8 +57,9 @@ class CompletionTolerance:
 
     def __post_init__(self) -> None:
         if not 0 < self.relative_deviation < 1:
-            raise ModeswitchError(f"relative_deviation must be in (0, 1), got "
-                                  f"{self.relative_deviation}")
+            raise ModeswitchError(
+                f"relative_deviation must be in (0, 1), got {self.relative_deviation}"
+            )
         for name in ("min_contact_fraction", "max_spurious_contact_fraction"):
             if not 0 <= getattr(self, name) <= 1:
                 raise ModeswitchError(f"{name} must be in [0, 1], got {getattr(self, name)}")
@@ -88,8 +89,9 @@ def hausdorff(a: np.ndarray, b: np.ndarray) -> float:
     return float(max(cKDTree(b).query(a)[0].max(), cKDTree(a).query(b)[0].max()))
 
 
-def _contact(true_pen: np.ndarray | None, executed: np.ndarray | None
-             ) -> tuple[float | None, float | None]:
+def _contact(
+    true_pen: np.ndarray | None, executed: np.ndarray | None
+) -> tuple[float | None, float | None]:
     if true_pen is None or executed is None:
         return None, None
     down, up = true_pen, ~true_pen
@@ -98,10 +100,15 @@ def _contact(true_pen: np.ndarray | None, executed: np.ndarray | None
     return needed, spurious
 
 
-def check_completion(observed_ee: np.ndarray, execution: Execution, true_ee: np.ndarray,
-                     label: str, true_pen_down: np.ndarray | None = None,
-                     classifier: PathClassifier | None = None,
-                     tolerance: CompletionTolerance | None = None) -> CompletionCheck:
+def check_completion(
+    observed_ee: np.ndarray,
+    execution: Execution,
+    true_ee: np.ndarray,
+    label: str,
+    true_pen_down: np.ndarray | None = None,
+    classifier: PathClassifier | None = None,
+    tolerance: CompletionTolerance | None = None,
+) -> CompletionCheck:
     """Is the letter finished by ``execution`` still the intended letter? (module docstring)
 
     observed_ee (3, t') and true_ee (3, T) are the operator's pen path; the execution covers
@@ -116,8 +123,9 @@ def check_completion(observed_ee: np.ndarray, execution: Execution, true_ee: np.
     remaining_pen = None if pen is None else pen[switch:]
     truth = _planar(true_ee[:, switch:], tol.plane_axes, remaining_pen)
     contact = execution.pen_contact
-    done = _planar(execution.ee, tol.plane_axes,
-                   None if contact is None else np.asarray(contact, dtype=bool))
+    done = _planar(
+        execution.ee, tol.plane_axes, None if contact is None else np.asarray(contact, dtype=bool)
+    )
     deviation = hausdorff(done, truth)
     needed, spurious = _contact(remaining_pen, _aligned_contact(contact, remaining_pen))
     reasons = []
@@ -132,12 +140,12 @@ def check_completion(observed_ee: np.ndarray, execution: Execution, true_ee: np.
         recognised = classifier(np.concatenate([observed_ee, execution.ee], axis=1))
         if recognised != label:
             reasons.append(f"recognised as {recognised!r}, intended {label!r}")
-    return CompletionCheck(not reasons, deviation, size, allowed, needed, spurious, recognised,
-                           reasons)
+    return CompletionCheck(
+        not reasons, deviation, size, allowed, needed, spurious, recognised, reasons
+    )
 
 
-def _aligned_contact(contact: np.ndarray | None, reference: np.ndarray | None
-                     ) -> np.ndarray | None:
+def _aligned_contact(contact: np.ndarray | None, reference: np.ndarray | None) -> np.ndarray | None:
     """Executed contact resampled to the true remainder's slots (the execution may differ in
     length when the horizon was estimated)."""
     if contact is None or reference is None:
@@ -151,13 +159,21 @@ def _aligned_contact(contact: np.ndarray | None, reference: np.ndarray | None
 Judge = Callable[[Episode, int, Execution], Any]
 
 
-def strict_judge(classifier: PathClassifier | None = None,
-                 tolerance: CompletionTolerance | None = None) -> Judge:
+def strict_judge(
+    classifier: PathClassifier | None = None, tolerance: CompletionTolerance | None = None
+) -> Judge:
     """The ``strict`` criterion: the execution reproduces the operator's own remainder."""
 
     def judge(episode: Episode, switch: int, execution: Execution) -> CompletionCheck:
-        return check_completion(episode.ee[:, :switch], execution, episode.ee, episode.label,
-                                episode.pen_down, classifier, tolerance)
+        return check_completion(
+            episode.ee[:, :switch],
+            execution,
+            episode.ee,
+            episode.label,
+            episode.pen_down,
+            classifier,
+            tolerance,
+        )
 
     return judge
 
@@ -171,7 +187,8 @@ def task_judge(letters: Any) -> Judge:
     def judge(episode: Episode, switch: int, execution: Execution) -> Any:
         pen = None if episode.pen_down is None else episode.pen_down[:switch]
         ink = Ink.from_path(episode.ee[:, :switch], pen).then(
-            Ink.from_path(execution.ee, execution.pen_contact))
+            Ink.from_path(execution.ee, execution.pen_contact)
+        )
         return letters.judge(ink, episode.label, handover=switch)
 
     return judge
@@ -185,9 +202,17 @@ class _Failed:
     success: bool = False
 
 
-def _outcome(predictor: Predictor, episode: Episode, switch: int, label: str, executor: Executor,
-             judges: dict[str, Judge], channels: tuple[str, ...], oracle_horizon: bool,
-             workspace: float) -> dict[str, Any]:
+def _outcome(
+    predictor: Predictor,
+    episode: Episode,
+    switch: int,
+    label: str,
+    executor: Executor,
+    judges: dict[str, Judge],
+    channels: tuple[str, ...],
+    oracle_horizon: bool,
+    workspace: float,
+) -> dict[str, Any]:
     """Each judge's check of one completion; a completion that raises, is not finite or leaves
     the workspace (goes farther than ``workspace`` letter sizes from the hand-over point)
     fails every judge, with the reason."""
@@ -197,12 +222,15 @@ def _outcome(predictor: Predictor, episode: Episode, switch: int, label: str, ex
         if not np.all(np.isfinite(predicted)):
             raise ModeswitchError("the predicted remainder holds NaN or infinite values")
         execution = executor(episode, switch, predicted, channels)
-        far = float(np.max(np.linalg.norm(execution.ee - episode.ee[:, switch - 1:switch],
-                                          axis=0)))
+        far = float(
+            np.max(np.linalg.norm(execution.ee - episode.ee[:, switch - 1 : switch], axis=0))
+        )
         limit = workspace * max(float(np.max(np.ptp(episode.ee[:2], axis=1))), 1e-9)
         if not np.isfinite(far) or far > limit:
-            raise ModeswitchError(f"the execution left the workspace ({far:.3g} from the "
-                                  f"hand-over point > {limit:.3g}, {workspace} letter sizes)")
+            raise ModeswitchError(
+                f"the execution left the workspace ({far:.3g} from the "
+                f"hand-over point > {limit:.3g}, {workspace} letter sizes)"
+            )
     except (ModeswitchError, ArithmeticError, np.linalg.LinAlgError, _simulator_error()) as exc:
         # a completion that fails is a failed task, never a crash (a bug still raises)
         failed = _Failed([f"completion failed: {type(exc).__name__}: {exc}"])
@@ -220,34 +248,60 @@ def _simulator_error() -> type[Exception]:
         return ModeswitchError
 
 
-def closed_loop_outcomes(predictor: Predictor, dataset: Dataset, executor: Executor,
-                         judges: dict[str, Judge], *,
-                         indices: Sequence[int] | np.ndarray | None = None,
-                         observation_pct: Sequence[int] = CURVE_PCT,
-                         intentions: dict[tuple[int, int], str] | None = None,
-                         oracle_horizon: bool = False, workspace: float = 3.0,
-                         progress: bool = True) -> list[dict[str, Any]]:
+def closed_loop_outcomes(
+    predictor: Predictor,
+    dataset: Dataset,
+    executor: Executor,
+    judges: dict[str, Judge],
+    *,
+    indices: Sequence[int] | np.ndarray | None = None,
+    observation_pct: Sequence[int] = CURVE_PCT,
+    intentions: dict[tuple[int, int], str] | None = None,
+    oracle_horizon: bool = False,
+    workspace: float = 3.0,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
     """Execute the predictor's completion of each held-out episode (``indices``) at each
     observation length and judge it by every judge; one row per (episode, pct) with
     ``success`` and ``reasons`` per judge. ``intentions[(episode, pct)]`` is the label the
     completion is conditioned on (default: the episode's own, the right intention)."""
     if not dataset.has_ee:
-        raise ModeswitchError("closed-loop completions need a data set with pen paths (ee); "
-                              "this one has none")
+        raise ModeswitchError(
+            "closed-loop completions need a data set with pen paths (ee); this one has none"
+        )
     chosen = np.arange(len(dataset)) if indices is None else np.asarray(indices, dtype=np.int64)
     channels = tuple(predictor.channels_)
     rows = []
-    bar = tqdm(total=len(observation_pct) * len(chosen), desc="closed-loop completions",
-               unit="run", disable=not progress)
+    bar = tqdm(
+        total=len(observation_pct) * len(chosen),
+        desc="closed-loop completions",
+        unit="run",
+        disable=not progress,
+    )
     for pct in observation_pct:
         for i in chosen:
             episode = dataset.episodes[int(i)]
             switch = prefix_length(episode.length, pct / 100)
             label = (intentions or {}).get((int(i), int(pct)), episode.label)
-            checks = _outcome(predictor, episode, switch, label, executor, judges, channels,
-                              oracle_horizon, workspace)
-            rows.append({"episode": int(i), "observation_pct": int(pct), "intention": label,
-                         **{name: verdict(c) for name, c in checks.items()}})
+            checks = _outcome(
+                predictor,
+                episode,
+                switch,
+                label,
+                executor,
+                judges,
+                channels,
+                oracle_horizon,
+                workspace,
+            )
+            rows.append(
+                {
+                    "episode": int(i),
+                    "observation_pct": int(pct),
+                    "intention": label,
+                    **{name: verdict(c) for name, c in checks.items()},
+                }
+            )
             bar.update()
     bar.close()
     return rows
@@ -270,47 +324,77 @@ def failure_table(rows: Sequence[dict[str, Any]], judge: str) -> dict[str, Any]:
         rates.append(round(failures / len(outcomes), 6))
         low, high = binomial_interval(failures, len(outcomes), z=1.96)
         ci.append([round(low, 6), round(high, 6)])
-    return {"observation_pct": pct, "failure_rate": rates, "ci95": ci,
-            "episodes": len({r["episode"] for r in rows})}
+    return {
+        "observation_pct": pct,
+        "failure_rate": rates,
+        "ci95": ci,
+        "episodes": len({r["episode"] for r in rows}),
+    }
 
 
 def failure_curve(table: dict[str, Any], source: str) -> dict[str, Any]:
     """An eps_t curve (mapping ``executed``) from a ``failure_table``, with eps_t(100 %) = 0."""
     n = table["episodes"]
     stds = [round(float(np.sqrt(p * (1 - p) / n)), 6) for p in table["failure_rate"]]
-    return {"name": "eps_t", "mapping": "executed",
-            "observation_pct": [*table["observation_pct"], 100],
-            "error_mean": [*table["failure_rate"], 0.0], "error_std": [*stds, 0.0],
-            "source": source}
+    return {
+        "name": "eps_t",
+        "mapping": "executed",
+        "observation_pct": [*table["observation_pct"], 100],
+        "error_mean": [*table["failure_rate"], 0.0],
+        "error_std": [*stds, 0.0],
+        "source": source,
+    }
 
 
-def executed_failure_curve(predictor: Predictor, dataset: Dataset, executor: Executor, *,
-                           classifier: PathClassifier | None = None,
-                           tolerance: CompletionTolerance | None = None,
-                           indices: Sequence[int] | np.ndarray | None = None,
-                           observation_pct: Sequence[int] = CURVE_PCT,
-                           oracle_horizon: bool = False, progress: bool = True,
-                           source: str = "", details: list[dict[str, Any]] | None = None,
-                           judge: Judge | None = None) -> dict[str, Any]:
+def executed_failure_curve(
+    predictor: Predictor,
+    dataset: Dataset,
+    executor: Executor,
+    *,
+    classifier: PathClassifier | None = None,
+    tolerance: CompletionTolerance | None = None,
+    indices: Sequence[int] | np.ndarray | None = None,
+    observation_pct: Sequence[int] = CURVE_PCT,
+    oracle_horizon: bool = False,
+    progress: bool = True,
+    source: str = "",
+    details: list[dict[str, Any]] | None = None,
+    judge: Judge | None = None,
+) -> dict[str, Any]:
     """eps_t(x) in the ``executed`` mapping: the failure rate of closed-loop completions under
     one criterion (``judge``; default ``strict`` with ``classifier`` and ``tolerance``).
     error_std is the binomial standard error of the rate; each outcome and its reasons are
     appended to ``details`` when given."""
     judges = {"check": judge or strict_judge(classifier, tolerance)}
-    rows = closed_loop_outcomes(predictor, dataset, executor, judges, indices=indices,
-                                observation_pct=observation_pct, oracle_horizon=oracle_horizon,
-                                progress=progress)
+    rows = closed_loop_outcomes(
+        predictor,
+        dataset,
+        executor,
+        judges,
+        indices=indices,
+        observation_pct=observation_pct,
+        oracle_horizon=oracle_horizon,
+        progress=progress,
+    )
     if details is not None:
-        details.extend({"episode": r["episode"], "observation_pct": r["observation_pct"],
-                        **r["check"]} for r in rows)
+        details.extend(
+            {"episode": r["episode"], "observation_pct": r["observation_pct"], **r["check"]}
+            for r in rows
+        )
     table = failure_table(rows, "check")
-    return failure_curve(table, source or (
-        f"closed-loop completions of {table['episodes']} episodes, "
-        f"{'oracle' if oracle_horizon else 'estimated'} horizon"))
+    return failure_curve(
+        table,
+        source
+        or (
+            f"closed-loop completions of {table['episodes']} episodes, "
+            f"{'oracle' if oracle_horizon else 'estimated'} horizon"
+        ),
+    )
 
 
-def nearest_template_classifier(dataset: Dataset, points: int = 64,
-                                plane_axes: tuple[int, int] = (0, 1)) -> PathClassifier:
+def nearest_template_classifier(
+    dataset: Dataset, points: int = 64, plane_axes: tuple[int, int] = (0, 1)
+) -> PathClassifier:
     """A path classifier for the recognition check: the class whose mean pen path (resampled to
     ``points`` on normalised time, start and size removed) is nearest in the writing plane."""
     if not dataset.has_ee:
@@ -322,8 +406,11 @@ def nearest_template_classifier(dataset: Dataset, points: int = 64,
         xy = xy - xy[:, :1]
         return xy / max(float(np.max(np.ptp(xy, axis=1))), 1e-9)
 
-    means = {c: np.mean([shape(e.ee) for e in dataset if e.label == c], axis=0)
-             for c in dataset.classes if any(e.label == c for e in dataset)}
+    means = {
+        c: np.mean([shape(e.ee) for e in dataset if e.label == c], axis=0)
+        for c in dataset.classes
+        if any(e.label == c for e in dataset)
+    }
 
     def classify(path: np.ndarray) -> str:
         s = shape(np.asarray(path, dtype=np.float64))
@@ -332,8 +419,9 @@ def nearest_template_classifier(dataset: Dataset, points: int = 64,
     return classify
 
 
-def panda_executor(writer: Any, dataset_channels: Sequence[str],
-                     contact_threshold_n: float = 0.5) -> Executor:
+def panda_executor(
+    writer: Any, dataset_channels: Sequence[str], contact_threshold_n: float = 0.5
+) -> Executor:
     """An executor on the simulated Panda: ``writer`` is a ``modeswitch.testbed`` PandaWriter
     (``execute(q_start, v_start, q_targets (H, 7))`` returning a Recording with ``tip`` (H, 3)
     and ``contact_force`` (H,)). The arm starts from the recorded q and v of the last observed
@@ -342,13 +430,16 @@ def panda_executor(writer: Any, dataset_channels: Sequence[str],
     q_rows = [names.index(f"q{i}") for i in range(1, 8)]
     v_rows = [names.index(f"v{i}") for i in range(1, 8)] if "v1" in names else None
 
-    def execute(episode: Episode, switch: int, predicted: np.ndarray,
-                channels: tuple[str, ...]) -> Execution:
+    def execute(
+        episode: Episode, switch: int, predicted: np.ndarray, channels: tuple[str, ...]
+    ) -> Execution:
         joints = [channels.index(f"q{i}") for i in range(1, 8)]
         q_start = episode.k[q_rows, switch - 1]
         v_start = episode.k[v_rows, switch - 1] if v_rows is not None else np.zeros(7)
         record = writer.execute(q_start, v_start, predicted[joints].T)
-        return Execution(ee=np.asarray(record.tip).T,
-                         pen_contact=np.asarray(record.contact_force) > contact_threshold_n)
+        return Execution(
+            ee=np.asarray(record.tip).T,
+            pen_contact=np.asarray(record.contact_force) > contact_threshold_n,
+        )
 
     return execute

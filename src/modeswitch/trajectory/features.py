@@ -24,8 +24,9 @@ def select_channels(all_channels: Sequence[str], wanted: Sequence[str] | None = 
         return joints or all_channels
     missing = [c for c in wanted if c not in all_channels]
     if missing:
-        raise ModeswitchError(f"channels {missing} are not in the data set's channels "
-                              f"{all_channels}")
+        raise ModeswitchError(
+            f"channels {missing} are not in the data set's channels {all_channels}"
+        )
     if not wanted:
         raise ModeswitchError("at least one channel must be predicted")
     return list(wanted)
@@ -56,7 +57,7 @@ def pad(arrays: Sequence[np.ndarray]) -> np.ndarray:
     out = np.empty((len(arrays), arrays[0].shape[0], longest), dtype=np.float64)
     for i, a in enumerate(arrays):
         out[i, :, : a.shape[1]] = a
-        out[i, :, a.shape[1]:] = a[:, -1:]
+        out[i, :, a.shape[1] :] = a[:, -1:]
     return out
 
 
@@ -78,8 +79,9 @@ def remainder_phases(n_points: int) -> np.ndarray:
     return np.arange(1, n_points + 1, dtype=np.float64) / n_points
 
 
-def remainder_points(padded: np.ndarray, prefix_len: np.ndarray, horizon: np.ndarray,
-                     n_points: int) -> np.ndarray:
+def remainder_points(
+    padded: np.ndarray, prefix_len: np.ndarray, horizon: np.ndarray, n_points: int
+) -> np.ndarray:
     """The true remainder at its phases, as offsets from the last observed slot (N, C, R)."""
     last = (prefix_len - 1.0)[:, None]
     positions = last + remainder_phases(n_points)[None, :] * horizon[:, None]
@@ -98,8 +100,9 @@ def rebuild_remainder(offsets: np.ndarray, last_value: np.ndarray, horizon: int)
     return last_value[:, None] + spline(slots)
 
 
-def derive_rates(observed_q: np.ndarray, predicted_q: np.ndarray,
-                 slot_period_s: float) -> tuple[np.ndarray, np.ndarray]:
+def derive_rates(
+    observed_q: np.ndarray, predicted_q: np.ndarray, slot_period_s: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Velocities and accelerations (C, H) of the predicted positions by central differences.
 
     The last observed slots are prepended so the first predicted slot's rates are continuous
@@ -112,8 +115,9 @@ def derive_rates(observed_q: np.ndarray, predicted_q: np.ndarray,
     return v[:, context:], a[:, context:]
 
 
-def rate_channel_names(position_channels: Sequence[str],
-                       all_channels: Sequence[str]) -> dict[str, tuple[str, str]]:
+def rate_channel_names(
+    position_channels: Sequence[str], all_channels: Sequence[str]
+) -> dict[str, tuple[str, str]]:
     """For each predicted 'q<i>' whose 'v<i>' and 'a<i>' exist in the data: its rate channels."""
     out = {}
     for name in position_channels:

@@ -30,8 +30,9 @@ class Ink:
         path = np.asarray(self.path, dtype=np.float64)
         down = np.asarray(self.down, dtype=bool)
         if path.ndim != 2 or path.shape[0] != 2 or down.shape != (path.shape[1],):
-            raise ModeswitchError(f"ink needs a (2, T) path and a (T,) pen state, got "
-                                  f"{path.shape} and {down.shape}")
+            raise ModeswitchError(
+                f"ink needs a (2, T) path and a (T,) pen state, got {path.shape} and {down.shape}"
+            )
         object.__setattr__(self, "path", path)
         object.__setattr__(self, "down", down)
 
@@ -39,8 +40,10 @@ class Ink:
     def from_path(cls, ee: np.ndarray, down: np.ndarray | None) -> Ink:
         """Ink from a (3, T) pen-tip path; ``down`` None means the pen touches throughout."""
         if ee is None:
-            raise ModeswitchError("ink needs a pen-tip path; this episode has none (the data "
-                                  "set records no end-effector path ee)")
+            raise ModeswitchError(
+                "ink needs a pen-tip path; this episode has none (the data "
+                "set records no end-effector path ee)"
+            )
         ee = np.asarray(ee, dtype=np.float64)
         if ee.ndim != 2 or ee.shape[0] < 2:
             raise ModeswitchError(f"a pen-tip path must be shaped (3, T), got {ee.shape}")
@@ -49,8 +52,9 @@ class Ink:
 
     def then(self, other: Ink) -> Ink:
         """This ink followed by ``other`` (the operator's part, then the robot's)."""
-        return Ink(np.concatenate([self.path, other.path], axis=1),
-                   np.concatenate([self.down, other.down]))
+        return Ink(
+            np.concatenate([self.path, other.path], axis=1), np.concatenate([self.down, other.down])
+        )
 
     @property
     def points(self) -> np.ndarray:

@@ -43,12 +43,16 @@ def _sha256(path: Path) -> str:
 
 def _tensors(predictor: TrajectoryPredictor) -> dict[str, torch.Tensor]:
     out = {f"net.{k}": v.detach().contiguous() for k, v in predictor.net_.state_dict().items()}
-    arrays = {"norm.mean": predictor.mean_, "norm.std": predictor.std_,
-              "norm.scale": predictor.scale_,
-              "templates.templates": predictor.templates_.templates,
-              "templates.mean_length": predictor.templates_.mean_length}
-    out.update({k: torch.from_numpy(np.ascontiguousarray(v, dtype=np.float64))
-                for k, v in arrays.items()})
+    arrays = {
+        "norm.mean": predictor.mean_,
+        "norm.std": predictor.std_,
+        "norm.scale": predictor.scale_,
+        "templates.templates": predictor.templates_.templates,
+        "templates.mean_length": predictor.templates_.mean_length,
+    }
+    out.update(
+        {k: torch.from_numpy(np.ascontiguousarray(v, dtype=np.float64)) for k, v in arrays.items()}
+    )
     return out
 
 
@@ -67,15 +71,20 @@ def check_model_target(out_dir: str | Path) -> Path:
         manifest = json.loads((out_dir / MANIFEST).read_text(encoding="utf-8"))
     except (OSError, ValueError):
         manifest = None
-    if not isinstance(manifest, dict) or manifest.get("format") not in (FORMAT_NAME,
-                                                                         TASK_SPACE_FORMAT):
-        raise ModelFileError(f"{out_dir}: exists, is not empty and holds no trajectory model "
-                             f"({MANIFEST}); refusing to replace it, choose another --out")
+    if not isinstance(manifest, dict) or manifest.get("format") not in (
+        FORMAT_NAME,
+        TASK_SPACE_FORMAT,
+    ):
+        raise ModelFileError(
+            f"{out_dir}: exists, is not empty and holds no trajectory model "
+            f"({MANIFEST}); refusing to replace it, choose another --out"
+        )
     return out_dir
 
 
-def save_predictor(predictor: TrajectoryPredictor | TaskSpaceCompletion,
-                   out_dir: str | Path) -> Path:
+def save_predictor(
+    predictor: TrajectoryPredictor | TaskSpaceCompletion, out_dir: str | Path
+) -> Path:
     """Write the model folder atomically: it appears complete or not at all. An existing
     target must be a trajectory model or empty (``check_model_target``)."""
     predictor._check_fitted()
@@ -88,17 +97,26 @@ def save_predictor(predictor: TrajectoryPredictor | TaskSpaceCompletion,
             return out_dir
         write_bytes(tmp / WEIGHTS, save_safetensors(_tensors(predictor)))
         h = predictor.history_
-        write_json(tmp / MANIFEST, {
-            "format": FORMAT_NAME, "format_version": FORMAT_VERSION,
-            "config": predictor.config.to_dict(),
-            "input_channels": list(predictor.input_channels_),
-            "channels": list(predictor.channels_), "classes": list(predictor.classes_),
-            "slot_period_s": predictor.slot_period_s_, "mean_length": predictor.mean_length_,
-            "training": {"epochs": len(h.val_loss), "best_epoch": h.best_epoch,
-                         "best_val_loss": min(h.val_loss) if h.val_loss else None,
-                         "train_time_s": h.train_time_s},
-            "weights_sha256": _sha256(tmp / WEIGHTS),
-        })
+        write_json(
+            tmp / MANIFEST,
+            {
+                "format": FORMAT_NAME,
+                "format_version": FORMAT_VERSION,
+                "config": predictor.config.to_dict(),
+                "input_channels": list(predictor.input_channels_),
+                "channels": list(predictor.channels_),
+                "classes": list(predictor.classes_),
+                "slot_period_s": predictor.slot_period_s_,
+                "mean_length": predictor.mean_length_,
+                "training": {
+                    "epochs": len(h.val_loss),
+                    "best_epoch": h.best_epoch,
+                    "best_val_loss": min(h.val_loss) if h.val_loss else None,
+                    "train_time_s": h.train_time_s,
+                },
+                "weights_sha256": _sha256(tmp / WEIGHTS),
+            },
+        )
         _replace_dir(tmp, out_dir)
     finally:
         if tmp.exists():
@@ -120,41 +138,70 @@ def _replace_dir(new: Path, target: Path) -> None:
 def _write_task_space(model: TaskSpaceCompletion, folder: Path) -> None:
     tips = np.concatenate(model.tips_, axis=1)
     lengths = np.array([t.shape[1] for t in model.tips_], dtype=np.int64)
-    write_bytes(folder / WEIGHTS, save_safetensors({
-        "bank.tips": torch.from_numpy(np.ascontiguousarray(tips)),
-        "bank.lengths": torch.from_numpy(lengths),
-        "bank.labels": torch.from_numpy(model.labels_.astype(np.int64))}))
-    write_json(folder / MANIFEST, {
-        "format": TASK_SPACE_FORMAT, "format_version": 1, "config": model.config.to_dict(),
-        "input_channels": list(model.input_channels_), "channels": list(model.channels_),
-        "classes": list(model.classes_), "slot_period_s": model.slot_period_s_,
-        "mean_length": model.mean_length_, "weights_sha256": _sha256(folder / WEIGHTS)})
+    write_bytes(
+        folder / WEIGHTS,
+        save_safetensors(
+            {
+                "bank.tips": torch.from_numpy(np.ascontiguousarray(tips)),
+                "bank.lengths": torch.from_numpy(lengths),
+                "bank.labels": torch.from_numpy(model.labels_.astype(np.int64)),
+            }
+        ),
+    )
+    write_json(
+        folder / MANIFEST,
+        {
+            "format": TASK_SPACE_FORMAT,
+            "format_version": 1,
+            "config": model.config.to_dict(),
+            "input_channels": list(model.input_channels_),
+            "channels": list(model.channels_),
+            "classes": list(model.classes_),
+            "slot_period_s": model.slot_period_s_,
+            "mean_length": model.mean_length_,
+            "weights_sha256": _sha256(folder / WEIGHTS),
+        },
+    )
 
 
-def _assemble_task_space(path: Path, manifest: dict[str, Any],
-                         tensors: dict[str, torch.Tensor]) -> TaskSpaceCompletion:
+def _assemble_task_space(
+    path: Path, manifest: dict[str, Any], tensors: dict[str, torch.Tensor]
+) -> TaskSpaceCompletion:
     try:
         tips, lengths = tensors["bank.tips"].numpy(), tensors["bank.lengths"].numpy()
         labels = tensors["bank.labels"].numpy()
     except KeyError as exc:
         raise ModelFileError(f"{path}: missing tensor {exc}") from None
-    if (tips.ndim != 2 or tips.shape[0] != 3 or lengths.shape != labels.shape
-            or int(lengths.sum()) != tips.shape[1] or np.any(lengths < 2)):
-        raise ModelFileError(f"{path}: the letter bank's tensors do not fit together "
-                             f"(tips {tips.shape}, {lengths.size} lengths summing to "
-                             f"{int(lengths.sum())})")
+    if (
+        tips.ndim != 2
+        or tips.shape[0] != 3
+        or lengths.shape != labels.shape
+        or int(lengths.sum()) != tips.shape[1]
+        or np.any(lengths < 2)
+    ):
+        raise ModelFileError(
+            f"{path}: the letter bank's tensors do not fit together "
+            f"(tips {tips.shape}, {lengths.size} lengths summing to "
+            f"{int(lengths.sum())})"
+        )
     classes = tuple(manifest["classes"])
     missing = [c for c in TASK_SPACE_JOINTS if c not in manifest["input_channels"]]
     if missing or not isinstance(manifest["config"], dict):
-        raise ModelFileError(f"{path}: a task-space completion needs a settings object and "
-                             f"input channels q1..q7 (missing {missing})")
+        raise ModelFileError(
+            f"{path}: a task-space completion needs a settings object and "
+            f"input channels q1..q7 (missing {missing})"
+        )
     if np.any((labels < 0) | (labels >= len(classes))):
         raise ModelFileError(f"{path}: bank labels must index the {len(classes)} classes")
     bounds = np.concatenate([[0], np.cumsum(lengths)])
     model = TaskSpaceCompletion(TaskSpaceConfig.from_dict(manifest["config"]))
-    return model._set_bank([tips[:, a:b] for a, b in itertools.pairwise(bounds)],
-                           labels, classes, manifest["input_channels"],
-                           float(manifest["slot_period_s"]))
+    return model._set_bank(
+        [tips[:, a:b] for a, b in itertools.pairwise(bounds)],
+        labels,
+        classes,
+        manifest["input_channels"],
+        float(manifest["slot_period_s"]),
+    )
 
 
 def _read_manifest(path: Path) -> dict[str, Any]:
@@ -165,16 +212,28 @@ def _read_manifest(path: Path) -> dict[str, Any]:
         manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ModelFileError(f"{manifest_path}: not valid JSON ({exc})") from None
-    if not isinstance(manifest, dict) or manifest.get("format") not in (FORMAT_NAME,
-                                                                         TASK_SPACE_FORMAT):
-        raise ModelFileError(f"{manifest_path}: field 'format' must be {FORMAT_NAME!r} or "
-                             f"{TASK_SPACE_FORMAT!r}")
+    if not isinstance(manifest, dict) or manifest.get("format") not in (
+        FORMAT_NAME,
+        TASK_SPACE_FORMAT,
+    ):
+        raise ModelFileError(
+            f"{manifest_path}: field 'format' must be {FORMAT_NAME!r} or {TASK_SPACE_FORMAT!r}"
+        )
     version = manifest.get("format_version")
     if not isinstance(version, int) or not 1 <= version <= FORMAT_VERSION:
-        raise ModelFileError(f"{manifest_path}: field 'format_version' is {version!r}; this "
-                             f"modeswitch reads versions 1..{FORMAT_VERSION}")
-    for key in ("config", "input_channels", "channels", "classes", "slot_period_s",
-                "mean_length", "weights_sha256"):
+        raise ModelFileError(
+            f"{manifest_path}: field 'format_version' is {version!r}; this "
+            f"modeswitch reads versions 1..{FORMAT_VERSION}"
+        )
+    for key in (
+        "config",
+        "input_channels",
+        "channels",
+        "classes",
+        "slot_period_s",
+        "mean_length",
+        "weights_sha256",
+    ):
         if key not in manifest:
             raise ModelFileError(f"{manifest_path}: missing field {key!r}")
     return manifest
@@ -188,15 +247,18 @@ def load_predictor(path: str | Path) -> TrajectoryPredictor | TaskSpaceCompletio
     if not weights_path.is_file():
         raise ModelFileError(f"{weights_path}: missing weights file")
     if _sha256(weights_path) != manifest["weights_sha256"]:
-        raise ModelFileError(f"{weights_path}: contents do not match the checksum in {MANIFEST} "
-                             "(corrupt, truncated or from another model)")
+        raise ModelFileError(
+            f"{weights_path}: contents do not match the checksum in {MANIFEST} "
+            "(corrupt, truncated or from another model)"
+        )
     task_space = manifest["format"] == TASK_SPACE_FORMAT
     try:
         tensors = load_file(str(weights_path))
         config = None if task_space else PredictorConfig.from_dict(manifest["config"])
     except (SafetensorError, OSError, ValueError, TypeError, KeyError) as exc:
-        raise ModelFileError(f"{path}: unreadable model "
-                             f"({exc.__class__.__name__}: {exc})") from None
+        raise ModelFileError(
+            f"{path}: unreadable model ({exc.__class__.__name__}: {exc})"
+        ) from None
     if task_space:
         try:
             return _assemble_task_space(path, manifest, tensors)
@@ -208,8 +270,9 @@ def load_predictor(path: str | Path) -> TrajectoryPredictor | TaskSpaceCompletio
     return _assemble(path, manifest, config, tensors)
 
 
-def _assemble(path: Path, manifest: dict[str, Any], config: PredictorConfig,
-              tensors: dict[str, torch.Tensor]) -> TrajectoryPredictor:
+def _assemble(
+    path: Path, manifest: dict[str, Any], config: PredictorConfig, tensors: dict[str, torch.Tensor]
+) -> TrajectoryPredictor:
     channels, classes = tuple(manifest["channels"]), tuple(manifest["classes"])
     predictor = TrajectoryPredictor(config)
     predictor.input_channels_ = tuple(manifest["input_channels"])
@@ -222,29 +285,47 @@ def _assemble(path: Path, manifest: dict[str, Any], config: PredictorConfig,
         predictor.scale_ = tensors["norm.scale"].numpy()
         templates = tensors["templates.templates"].numpy()
         mean_length = tensors["templates.mean_length"].numpy()
-        expected = {"norm.mean": (len(channels),), "norm.std": (len(channels),),
-                    "norm.scale": (len(channels),),
-                    "templates.templates": (len(classes), len(channels), templates.shape[-1]),
-                    "templates.mean_length": (len(classes),)}
-        actual = {"norm.mean": predictor.mean_.shape, "norm.std": predictor.std_.shape,
-                  "norm.scale": predictor.scale_.shape,
-                  "templates.templates": templates.shape,
-                  "templates.mean_length": mean_length.shape}
+        expected = {
+            "norm.mean": (len(channels),),
+            "norm.std": (len(channels),),
+            "norm.scale": (len(channels),),
+            "templates.templates": (len(classes), len(channels), templates.shape[-1]),
+            "templates.mean_length": (len(classes),),
+        }
+        actual = {
+            "norm.mean": predictor.mean_.shape,
+            "norm.std": predictor.std_.shape,
+            "norm.scale": predictor.scale_.shape,
+            "templates.templates": templates.shape,
+            "templates.mean_length": mean_length.shape,
+        }
         for key, shape in expected.items():
             if tuple(actual[key]) != shape:
-                raise ModelFileError(f"{path}: tensor {key!r} has shape {tuple(actual[key])}, "
-                                     f"expected {shape}")
+                raise ModelFileError(
+                    f"{path}: tensor {key!r} has shape {tuple(actual[key])}, expected {shape}"
+                )
         predictor.templates_ = ClassTemplates(templates, mean_length, predictor.std_)
-        net = build_network(config.arch, len(channels), len(classes), config.output_points,
-                            config.prefix_points, config.hidden, config.kernel_size)
+        net = build_network(
+            config.arch,
+            len(channels),
+            len(classes),
+            config.output_points,
+            config.prefix_points,
+            config.hidden,
+            config.kernel_size,
+        )
         net.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})
     except KeyError as exc:
         raise ModelFileError(f"{path}: missing tensor {exc}") from None
     except RuntimeError as exc:
-        raise ModelFileError(f"{path}: weights do not match the architecture in {MANIFEST} "
-                             f"({str(exc).splitlines()[0]})") from None
+        raise ModelFileError(
+            f"{path}: weights do not match the architecture in {MANIFEST} "
+            f"({str(exc).splitlines()[0]})"
+        ) from None
     predictor.net_ = net.eval()
     training = manifest.get("training", {})
-    predictor.history_ = TrainingHistory(best_epoch=int(training.get("best_epoch", 0)),
-                                         train_time_s=float(training.get("train_time_s", 0.0)))
+    predictor.history_ = TrainingHistory(
+        best_epoch=int(training.get("best_epoch", 0)),
+        train_time_s=float(training.get("train_time_s", 0.0)),
+    )
     return predictor

@@ -41,13 +41,16 @@ def rrmse(predicted: np.ndarray, true_remainder: np.ndarray, scale: np.ndarray) 
     return float(100.0 * np.mean(rmse[moving] / scale[moving]))
 
 
-def duration_error(predicted_horizon: np.ndarray, true_horizon: np.ndarray,
-                   total_length: np.ndarray) -> dict[str, float]:
+def duration_error(
+    predicted_horizon: np.ndarray, true_horizon: np.ndarray, total_length: np.ndarray
+) -> dict[str, float]:
     """Mean absolute error of the remaining duration: slots, % of the true remaining duration
     and % of the task's length; and the mean signed error (bias) in slots."""
     true_horizon = np.asarray(true_horizon, dtype=np.float64)
     diff = np.abs(np.asarray(predicted_horizon, dtype=np.float64) - true_horizon)
-    return {"mae_slots": float(np.mean(diff)),
-            "mae_pct_of_remaining": float(100.0 * np.mean(diff / true_horizon)),
-            "mae_pct_of_task": float(100.0 * np.mean(diff / total_length)),
-            "bias_slots": float(np.mean(np.asarray(predicted_horizon, float) - true_horizon))}
+    return {
+        "mae_slots": float(np.mean(diff)),
+        "mae_pct_of_remaining": float(100.0 * np.mean(diff / true_horizon)),
+        "mae_pct_of_task": float(100.0 * np.mean(diff / total_length)),
+        "bias_slots": float(np.mean(np.asarray(predicted_horizon, float) - true_horizon)),
+    }

@@ -21,12 +21,14 @@ N_HORIZON_FEATURES = 4  # observed phase, observed length, remaining length, det
 class LSTMPredictorNet(nn.Module):
     """One LSTM layer of 128 cells (tanh), its last hidden state read out by a linear layer."""
 
-    def __init__(self, n_channels: int, n_classes: int, output_points: int,
-                 hidden: int = 128) -> None:
+    def __init__(
+        self, n_channels: int, n_classes: int, output_points: int, hidden: int = 128
+    ) -> None:
         super().__init__()
         self.n_channels, self.output_points = n_channels, output_points
-        self.lstm = nn.LSTM(2 * n_channels + n_classes + N_HORIZON_FEATURES, hidden, num_layers=1,
-                            batch_first=True)
+        self.lstm = nn.LSTM(
+            2 * n_channels + n_classes + N_HORIZON_FEATURES, hidden, num_layers=1, batch_first=True
+        )
         self.readout = nn.Linear(hidden, n_channels * output_points)
 
     def forward(self, steps: torch.Tensor) -> torch.Tensor:
@@ -38,12 +40,23 @@ class LSTMPredictorNet(nn.Module):
 class CNNPredictorNet(nn.Module):
     """One convolution layer of 128 filters (ReLU) over the prefix, flattened, read out linearly."""
 
-    def __init__(self, n_channels: int, n_classes: int, output_points: int, prefix_points: int,
-                 filters: int = 128, kernel_size: int = 5) -> None:
+    def __init__(
+        self,
+        n_channels: int,
+        n_classes: int,
+        output_points: int,
+        prefix_points: int,
+        filters: int = 128,
+        kernel_size: int = 5,
+    ) -> None:
         super().__init__()
         self.n_channels, self.output_points = n_channels, output_points
-        self.conv = nn.Conv1d(2 * n_channels + n_classes + N_HORIZON_FEATURES, filters, kernel_size,
-                              padding=kernel_size // 2)
+        self.conv = nn.Conv1d(
+            2 * n_channels + n_classes + N_HORIZON_FEATURES,
+            filters,
+            kernel_size,
+            padding=kernel_size // 2,
+        )
         self.readout = nn.Linear(filters * prefix_points, n_channels * output_points)
 
     def forward(self, steps: torch.Tensor) -> torch.Tensor:
@@ -52,11 +65,19 @@ class CNNPredictorNet(nn.Module):
         return self.readout(features.flatten(1)).view(-1, self.n_channels, self.output_points)
 
 
-def build_network(arch: str, n_channels: int, n_classes: int, output_points: int,
-                  prefix_points: int, hidden: int, kernel_size: int) -> nn.Module:
+def build_network(
+    arch: str,
+    n_channels: int,
+    n_classes: int,
+    output_points: int,
+    prefix_points: int,
+    hidden: int,
+    kernel_size: int,
+) -> nn.Module:
     if arch == "lstm":
         return LSTMPredictorNet(n_channels, n_classes, output_points, hidden)
     if arch == "cnn":
-        return CNNPredictorNet(n_channels, n_classes, output_points, prefix_points, hidden,
-                               kernel_size)
+        return CNNPredictorNet(
+            n_channels, n_classes, output_points, prefix_points, hidden, kernel_size
+        )
     raise ValueError(f"arch must be 'lstm' or 'cnn', got {arch!r}")

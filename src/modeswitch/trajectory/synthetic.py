@@ -26,12 +26,15 @@ def planar_fk(q: np.ndarray) -> np.ndarray:
 
 def _class_curve(rng: np.random.Generator, n_joints: int) -> np.ndarray:
     """(n_joints, 4) parameters: amplitude, frequency, phase, drift of each joint."""
-    return np.stack([
-        rng.uniform(0.2, 0.6, n_joints),
-        rng.uniform(0.5, 2.0, n_joints),
-        rng.uniform(0.0, 2 * np.pi, n_joints),
-        rng.uniform(-0.5, 0.5, n_joints),
-    ], axis=1)
+    return np.stack(
+        [
+            rng.uniform(0.2, 0.6, n_joints),
+            rng.uniform(0.5, 2.0, n_joints),
+            rng.uniform(0.0, 2 * np.pi, n_joints),
+            rng.uniform(-0.5, 0.5, n_joints),
+        ],
+        axis=1,
+    )
 
 
 def _joint_path(params: np.ndarray, tau: np.ndarray, scale: float) -> np.ndarray:
@@ -40,9 +43,14 @@ def _joint_path(params: np.ndarray, tau: np.ndarray, scale: float) -> np.ndarray
     return scale * (wave + drift[:, None] * tau[None]) + 0.3
 
 
-def synthetic_dataset(n_per_class: int = 20, n_classes: int = 3, n_joints: int = 3,
-                      length_range: tuple[int, int] = (80, 140), seed: int = 0,
-                      slot_period_s: float = 0.01) -> Dataset:
+def synthetic_dataset(
+    n_per_class: int = 20,
+    n_classes: int = 3,
+    n_joints: int = 3,
+    length_range: tuple[int, int] = (80, 140),
+    seed: int = 0,
+    slot_period_s: float = 0.01,
+) -> Dataset:
     """Channels q1..qn, v1..vn, a1..an (finite differences of q); classes 'a', 'b', ...."""
     if n_joints < 3:
         raise ValueError(f"n_joints must be at least 3 for the planar arm, got {n_joints}")
@@ -60,11 +68,17 @@ def synthetic_dataset(n_per_class: int = 20, n_classes: int = 3, n_joints: int =
             q = q + rng.normal(0.0, 0.002, q.shape)
             v = np.gradient(q, slot_period_s, axis=1)
             a = np.gradient(v, slot_period_s, axis=1)
-            episodes.append(Episode(
-                label=label, k=np.concatenate([q, v, a]),
-                t=np.arange(length) * slot_period_s, slot_period_s=slot_period_s,
-                ee=planar_fk(q), pen_down=np.ones(length, dtype=bool),
-                operator="synthetic", seed=seed,
-            ))
+            episodes.append(
+                Episode(
+                    label=label,
+                    k=np.concatenate([q, v, a]),
+                    t=np.arange(length) * slot_period_s,
+                    slot_period_s=slot_period_s,
+                    ee=planar_fk(q),
+                    pen_down=np.ones(length, dtype=bool),
+                    operator="synthetic",
+                    seed=seed,
+                )
+            )
     channels = tuple(f"{kind}{i}" for kind in "qva" for i in range(1, n_joints + 1))
     return Dataset(episodes, channels, classes, {"task_set": "synthetic", "seed": seed})

@@ -69,8 +69,9 @@ class TaskSpaceConfig:
 
     def __post_init__(self) -> None:
         if self.match_points < 4 or self.phase_candidates < 2 or self.neighbours < 1:
-            raise ModeswitchError("TaskSpaceConfig needs match_points >= 4, phase_candidates >= 2"
-                                  " and neighbours >= 1")
+            raise ModeswitchError(
+                "TaskSpaceConfig needs match_points >= 4, phase_candidates >= 2 and neighbours >= 1"
+            )
         for name in ("shape_tolerance", "length_tolerance", "time_tolerance", "scale_tolerance"):
             if not getattr(self, name) > 0:
                 raise ModeswitchError(f"TaskSpaceConfig.{name} must be > 0")
@@ -79,8 +80,7 @@ class TaskSpaceConfig:
             if not 0 < low <= 1 <= high:
                 raise ModeswitchError(f"TaskSpaceConfig.{name} must satisfy 0 < low <= 1 <= high")
         object.__setattr__(self, "scale_range", tuple(float(v) for v in self.scale_range))
-        object.__setattr__(self, "time_ratio_range",
-                           tuple(float(v) for v in self.time_ratio_range))
+        object.__setattr__(self, "time_ratio_range", tuple(float(v) for v in self.time_ratio_range))
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -160,17 +160,34 @@ class TaskSpaceCompletion:
     def fit(self, dataset: Dataset, progress: bool = True) -> TaskSpaceCompletion:
         missing = [c for c in JOINT_CHANNELS if c not in dataset.channels]
         if missing:
-            raise ModeswitchError(f"task-space completion needs the joint angles q1..q7 to find "
-                                  f"the pen path; the data set lacks {missing}")
+            raise ModeswitchError(
+                f"task-space completion needs the joint angles q1..q7 to find "
+                f"the pen path; the data set lacks {missing}"
+            )
         rows = [dataset.channels.index(c) for c in JOINT_CHANNELS]
         robot = self._robot()
-        tips = [robot.tip_path(e.k[rows]) for e in tqdm(
-            dataset.episodes, desc="task-space bank", unit="letter", disable=not progress)]
-        return self._set_bank(tips, dataset.labels, dataset.classes, dataset.channels,
-                              float(dataset.episodes[0].slot_period_s))
+        tips = [
+            robot.tip_path(e.k[rows])
+            for e in tqdm(
+                dataset.episodes, desc="task-space bank", unit="letter", disable=not progress
+            )
+        ]
+        return self._set_bank(
+            tips,
+            dataset.labels,
+            dataset.classes,
+            dataset.channels,
+            float(dataset.episodes[0].slot_period_s),
+        )
 
-    def _set_bank(self, tips: Sequence[np.ndarray], labels: np.ndarray, classes: Sequence[str],
-                  input_channels: Sequence[str], slot_period_s: float) -> TaskSpaceCompletion:
+    def _set_bank(
+        self,
+        tips: Sequence[np.ndarray],
+        labels: np.ndarray,
+        classes: Sequence[str],
+        input_channels: Sequence[str],
+        slot_period_s: float,
+    ) -> TaskSpaceCompletion:
         self.tips_ = [np.asarray(t, dtype=np.float64) for t in tips]
         self.labels_ = np.asarray(labels, dtype=np.int64)
         self.classes_ = tuple(classes)
@@ -187,8 +204,9 @@ class TaskSpaceCompletion:
             xy = self._smoothed[j]
             arc = _arc(xy)
             extent = float(np.max(np.ptp(xy, axis=1)))
-            for m in np.unique(np.linspace(2, xy.shape[1] - 1, self.config.phase_candidates)
-                               .round().astype(int)):
+            for m in np.unique(
+                np.linspace(2, xy.shape[1] - 1, self.config.phase_candidates).round().astype(int)
+            ):
                 shapes.append(_resample(xy, arc, m, self.config.match_points))
                 letter.append(j)
                 cut.append(m)
@@ -196,8 +214,13 @@ class TaskSpaceCompletion:
                 size.append(extent)
         if not shapes:
             return None
-        return _Candidates(np.stack(shapes), np.asarray(letter), np.asarray(cut),
-                           np.asarray(length), np.asarray(size))
+        return _Candidates(
+            np.stack(shapes),
+            np.asarray(letter),
+            np.asarray(cut),
+            np.asarray(length),
+            np.asarray(size),
+        )
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "tips_"):
@@ -207,8 +230,9 @@ class TaskSpaceCompletion:
     def _label_index(self, label: int | str) -> int:
         if isinstance(label, str):
             if label not in self.classes_:
-                raise ModeswitchError(f"unknown label {label!r}; expected one of "
-                                      f"{list(self.classes_)}")
+                raise ModeswitchError(
+                    f"unknown label {label!r}; expected one of {list(self.classes_)}"
+                )
             return self.classes_.index(label)
         index = int(label)
         if not 0 <= index < len(self.classes_):
@@ -218,8 +242,10 @@ class TaskSpaceCompletion:
     def _joint_prefix(self, prefix: np.ndarray) -> np.ndarray:
         prefix = np.asarray(prefix, dtype=np.float64)
         if prefix.ndim != 2 or prefix.shape[0] != len(self.input_channels_) or prefix.shape[1] < 2:
-            raise ModeswitchError(f"a prefix must be ({len(self.input_channels_)} channels, >= 2 "
-                                  f"slots), got {prefix.shape}")
+            raise ModeswitchError(
+                f"a prefix must be ({len(self.input_channels_)} channels, >= 2 "
+                f"slots), got {prefix.shape}"
+            )
         return prefix[[self.input_channels_.index(c) for c in JOINT_CHANNELS]]
 
     def _matches(self, observed_xy: np.ndarray, label: int) -> list[_Match]:
@@ -240,16 +266,20 @@ class TaskSpaceCompletion:
         shape_err = np.sqrt(np.mean(np.sum(residual**2, axis=2), axis=1)) / c.size
         length_err = (arc[-1] - scale * c.length) / c.size
         time_err = np.log(slots / c.cut)
-        cost = ((shape_err / cfg.shape_tolerance) ** 2 + (length_err / cfg.length_tolerance) ** 2
-                + (time_err / cfg.time_tolerance) ** 2
-                + (np.log(scale) / cfg.scale_tolerance) ** 2)
+        cost = (
+            (shape_err / cfg.shape_tolerance) ** 2
+            + (length_err / cfg.length_tolerance) ** 2
+            + (time_err / cfg.time_tolerance) ** 2
+            + (np.log(scale) / cfg.scale_tolerance) ** 2
+        )
         out: list[_Match] = []
         for i in np.argsort(cost):
             if any(m.letter == c.letter[i] for m in out):
                 continue
             ratio = float(np.clip(slots / c.cut[i], *cfg.time_ratio_range))
-            out.append(_Match(int(c.letter[i]), int(c.cut[i]), float(scale[i]), ratio,
-                              float(cost[i])))
+            out.append(
+                _Match(int(c.letter[i]), int(c.cut[i]), float(scale[i]), ratio, float(cost[i]))
+            )
             if len(out) == cfg.neighbours:
                 break
         return out
@@ -258,8 +288,9 @@ class TaskSpaceCompletion:
         lengths = [(self.tips_[m.letter].shape[1] - m.cut) * m.time_ratio for m in matches]
         return max(1, round(float(np.mean(lengths))))
 
-    def _pen_plan(self, observed_tip: np.ndarray, matches: list[_Match], horizon: int
-                  ) -> np.ndarray:
+    def _pen_plan(
+        self, observed_tip: np.ndarray, matches: list[_Match], horizon: int
+    ) -> np.ndarray:
         """World pen-tip targets (3, H): each match's remainder, scaled, moved to the robot's
         pen and resampled to ``horizon`` slots, averaged over the matches, the pen's height
         too: its lifts then fall where the averaged path is between strokes (taking the best
@@ -276,8 +307,9 @@ class TaskSpaceCompletion:
             plans.append(np.vstack([plan_xy, np.interp(where, grid, tip[2])[None]]))
         return np.mean(plans, axis=0)
 
-    def estimate_horizon(self, prefixes: Sequence[np.ndarray],
-                         labels: Sequence[int | str] | np.ndarray) -> np.ndarray:
+    def estimate_horizon(
+        self, prefixes: Sequence[np.ndarray], labels: Sequence[int | str] | np.ndarray
+    ) -> np.ndarray:
         """Remaining slots by the matched letters' remaining time at the observed speed."""
         self._check_fitted()
         robot = self._robot()
@@ -287,8 +319,12 @@ class TaskSpaceCompletion:
             out.append(self._horizon(self._matches(tip[:2], self._label_index(label))))
         return np.asarray(out, dtype=np.int64)
 
-    def predict_many(self, prefixes: Sequence[np.ndarray], labels: Sequence[int | str] | np.ndarray,
-                     horizons: Sequence[int] | np.ndarray | None = None) -> list[np.ndarray]:
+    def predict_many(
+        self,
+        prefixes: Sequence[np.ndarray],
+        labels: Sequence[int | str] | np.ndarray,
+        horizons: Sequence[int] | np.ndarray | None = None,
+    ) -> list[np.ndarray]:
         """Joint-angle remainders (7, H) for each prefix (all input channels, >= 2 slots)."""
         self._check_fitted()
         if horizons is not None and len(horizons) != len(prefixes):
@@ -305,6 +341,7 @@ class TaskSpaceCompletion:
             out.append(robot.joint_path(self._pen_plan(tip, matches, horizon), q[:, -1]))
         return out
 
-    def predict(self, prefix: np.ndarray, label: int | str,
-                horizon: int | None = None) -> np.ndarray:
+    def predict(
+        self, prefix: np.ndarray, label: int | str, horizon: int | None = None
+    ) -> np.ndarray:
         return self.predict_many([prefix], [label], None if horizon is None else [horizon])[0]

@@ -31,8 +31,7 @@ def resample_to_phase(x: np.ndarray, n_points: int) -> np.ndarray:
 class ClassTemplates:
     """Per-class mean trajectory on normalised time plus the prefix-to-template phase aligner."""
 
-    def __init__(self, templates: np.ndarray, mean_length: np.ndarray,
-                 scale: np.ndarray) -> None:
+    def __init__(self, templates: np.ndarray, mean_length: np.ndarray, scale: np.ndarray) -> None:
         """templates (classes, C, TEMPLATE_POINTS); mean_length per class; scale per channel."""
         self.templates = np.asarray(templates, dtype=np.float64)
         self.mean_length = np.asarray(mean_length, dtype=np.float64)
@@ -40,8 +39,9 @@ class ClassTemplates:
         self._segments = self._template_segments()
 
     @classmethod
-    def fit(cls, series: Sequence[np.ndarray], labels: np.ndarray, n_classes: int,
-            scale: np.ndarray) -> ClassTemplates:
+    def fit(
+        cls, series: Sequence[np.ndarray], labels: np.ndarray, n_classes: int, scale: np.ndarray
+    ) -> ClassTemplates:
         """Average each class's (C, T) series on normalised time; a class with none gets zeros."""
         labels = np.asarray(labels)
         templates = np.zeros((n_classes, series[0].shape[0], TEMPLATE_POINTS))
@@ -49,8 +49,9 @@ class ClassTemplates:
         for c in range(n_classes):
             members = [series[i] for i in np.flatnonzero(labels == c)]
             if members:
-                templates[c] = np.mean([resample_to_phase(s, TEMPLATE_POINTS) for s in members],
-                                       axis=0)
+                templates[c] = np.mean(
+                    [resample_to_phase(s, TEMPLATE_POINTS) for s in members], axis=0
+                )
                 mean_length[c] = float(np.mean([s.shape[1] for s in members]))
         return cls(templates, mean_length, scale)
 
@@ -70,8 +71,9 @@ class ClassTemplates:
         positions = np.clip(phases, 0.0, 1.0) * (TEMPLATE_POINTS - 1)
         return gather_linear(self.templates[label][None], positions[None])[0]
 
-    def remainder_offsets(self, labels: np.ndarray, prefix_len: np.ndarray, horizon: np.ndarray,
-                          phases: np.ndarray) -> np.ndarray:
+    def remainder_offsets(
+        self, labels: np.ndarray, prefix_len: np.ndarray, horizon: np.ndarray, phases: np.ndarray
+    ) -> np.ndarray:
         """The template's continuation (N, C, len(phases)) at the remainder ``phases`` of each
         case, as offsets from the template at the last observed slot; the total length of a case
         is prefix_len + horizon slots."""
@@ -90,7 +92,8 @@ class ClassTemplates:
         segments = self._segments[np.asarray(labels)]
         points = points[:, None]
         gain = np.sum(segments * points, axis=(2, 3)) / np.maximum(
-            np.sum(segments**2, axis=(2, 3)), 1e-12)
+            np.sum(segments**2, axis=(2, 3)), 1e-12
+        )
         gain = np.clip(gain, *GAIN_RANGE)[:, :, None, None]
         distance = np.mean((gain * segments - points) ** 2, axis=(2, 3))
         return PHASE_GRID[np.argmin(distance, axis=1)]

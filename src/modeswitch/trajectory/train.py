@@ -61,13 +61,17 @@ class PredictorConfig:
     def __post_init__(self) -> None:
         checks = {
             "arch": self.arch in ("lstm", "cnn"),
-            "hidden": self.hidden >= 1, "kernel_size": self.kernel_size >= 1,
-            "batch_size": self.batch_size >= 1, "learning_rate": self.learning_rate > 0,
-            "max_epochs": self.max_epochs >= 1, "patience": self.patience >= 1,
+            "hidden": self.hidden >= 1,
+            "kernel_size": self.kernel_size >= 1,
+            "batch_size": self.batch_size >= 1,
+            "learning_rate": self.learning_rate > 0,
+            "max_epochs": self.max_epochs >= 1,
+            "patience": self.patience >= 1,
             "lr_patience": self.lr_patience >= 1,
             "min_improvement": 0 <= self.min_improvement < 1,
             "prefix_points": self.prefix_points >= self.recent_slots + 2,
-            "recent_slots": self.recent_slots >= 0, "output_points": self.output_points >= 2,
+            "recent_slots": self.recent_slots >= 0,
+            "output_points": self.output_points >= 2,
             "observation_range": 0 < self.observation_range[0] <= self.observation_range[1] < 1,
             "residual_to_template": isinstance(self.residual_to_template, bool),
             "horizon_scaling": 0 <= self.horizon_scaling <= 1,
@@ -76,8 +80,10 @@ class PredictorConfig:
         }
         bad = [name for name, ok in checks.items() if not ok]
         if bad:
-            raise ModeswitchError(f"invalid trajectory predictor parameter(s) {bad}: "
-                                  f"{ {name: getattr(self, name) for name in bad} }")
+            raise ModeswitchError(
+                f"invalid trajectory predictor parameter(s) {bad}: "
+                f"{ {name: getattr(self, name) for name in bad} }"
+            )
         object.__setattr__(self, "observation_range", tuple(self.observation_range))
         if self.channels is not None:
             object.__setattr__(self, "channels", tuple(self.channels))
@@ -105,8 +111,9 @@ class TrainingHistory:
     train_time_s: float = 0.0
 
 
-def stratified_split(labels: np.ndarray, fraction: float,
-                     rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def stratified_split(
+    labels: np.ndarray, fraction: float, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
     """(kept, held out) indices; each class gives ``fraction`` of its members (at least one
     where it has two or more)."""
     held = []
@@ -156,15 +163,22 @@ class TrajectoryPredictor:
         self.templates_ = ClassTemplates.fit(series, labels, len(self.classes_), self.std_)
         rng = np.random.default_rng(cfg.seed)
         torch.manual_seed(cfg.seed)
-        self.net_ = build_network(cfg.arch, len(self.channels_), len(self.classes_),
-                                  cfg.output_points, cfg.prefix_points, cfg.hidden,
-                                  cfg.kernel_size)
+        self.net_ = build_network(
+            cfg.arch,
+            len(self.channels_),
+            len(self.classes_),
+            cfg.output_points,
+            cfg.prefix_points,
+            cfg.hidden,
+            cfg.kernel_size,
+        )
         fit_idx, val_idx = stratified_split(labels, cfg.validation_fraction, rng)
         self.history_ = self._train(series, labels, fit_idx, val_idx, rng, progress)
         return self
 
-    def _cases(self, padded: np.ndarray, lengths: np.ndarray, labels: np.ndarray,
-               fractions: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+    def _cases(
+        self, padded: np.ndarray, lengths: np.ndarray, labels: np.ndarray, fractions: np.ndarray
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         prefix_len = np.clip(np.rint(fractions * lengths), 2, lengths - 1).astype(np.float64)
         horizon = lengths - prefix_len
         steps = self._steps(self._input_points(padded, prefix_len), labels, prefix_len, horizon)
@@ -181,13 +195,13 @@ class TrajectoryPredictor:
         factor = np.clip(np.asarray(horizon, dtype=np.float64) / self.mean_length_, 0.05, 1.0)
         return self.scale_[None, :, None] * (factor**power)[:, None, None]
 
-    def _prior(self, labels: np.ndarray, prefix_len: np.ndarray, horizon: np.ndarray
-               ) -> np.ndarray:
+    def _prior(self, labels: np.ndarray, prefix_len: np.ndarray, horizon: np.ndarray) -> np.ndarray:
         """What the network's output is added to: the class template's continuation, or 0."""
         if not self.config.residual_to_template:
             return np.zeros((len(prefix_len), len(self.channels_), self.config.output_points))
-        return self.templates_.remainder_offsets(np.asarray(labels), prefix_len, horizon,
-                                                 remainder_phases(self.config.output_points))
+        return self.templates_.remainder_offsets(
+            np.asarray(labels), prefix_len, horizon, remainder_phases(self.config.output_points)
+        )
 
     def _input_points(self, padded: np.ndarray, prefix_len: np.ndarray) -> np.ndarray:
         """(N, C, prefix_points): the resampled prefix, then its last slots in full."""
@@ -195,8 +209,9 @@ class TrajectoryPredictor:
         coarse = prefix_points(padded, prefix_len, cfg.prefix_points - cfg.recent_slots)
         return np.concatenate([coarse, recent_slots(padded, prefix_len, cfg.recent_slots)], axis=2)
 
-    def _steps(self, points: np.ndarray, labels: np.ndarray, prefix_len: np.ndarray,
-               horizon: np.ndarray) -> torch.Tensor:
+    def _steps(
+        self, points: np.ndarray, labels: np.ndarray, prefix_len: np.ndarray, horizon: np.ndarray
+    ) -> torch.Tensor:
         """Network input (N, prefix_points, 2 C + classes + 4) from resampled raw prefixes: each
         channel relative to the last observed value in units of its within-episode range (the
         shape of the motion) and z-scored (the absolute pose)."""
@@ -205,20 +220,36 @@ class TrajectoryPredictor:
         relative = (points - points[:, :, -1:]) / self.scale_[None, :, None]
         values = np.concatenate([relative, absolute], axis=1)
         onehot = np.eye(len(self.classes_))[np.asarray(labels)]
-        horizon_features = np.stack([prefix_len / (prefix_len + horizon),
-                                     prefix_len / self.mean_length_,
-                                     horizon / self.mean_length_], axis=1)
+        horizon_features = np.stack(
+            [
+                prefix_len / (prefix_len + horizon),
+                prefix_len / self.mean_length_,
+                horizon / self.mean_length_,
+            ],
+            axis=1,
+        )
         per_case = np.concatenate([onehot, horizon_features], axis=1)
         detail = np.zeros((n, n_points, 1))
-        detail[:, n_points - self.config.recent_slots:] = 1.0
-        steps = np.concatenate([values.transpose(0, 2, 1),
-                                np.broadcast_to(per_case[:, None], (n, n_points,
-                                                                    per_case.shape[1])),
-                                detail], axis=2)
+        detail[:, n_points - self.config.recent_slots :] = 1.0
+        steps = np.concatenate(
+            [
+                values.transpose(0, 2, 1),
+                np.broadcast_to(per_case[:, None], (n, n_points, per_case.shape[1])),
+                detail,
+            ],
+            axis=2,
+        )
         return torch.from_numpy(steps.astype(np.float32))
 
-    def _train(self, series: list[np.ndarray], labels: np.ndarray, fit_idx: np.ndarray,
-               val_idx: np.ndarray, rng: np.random.Generator, progress: bool) -> TrainingHistory:
+    def _train(
+        self,
+        series: list[np.ndarray],
+        labels: np.ndarray,
+        fit_idx: np.ndarray,
+        val_idx: np.ndarray,
+        rng: np.random.Generator,
+        progress: bool,
+    ) -> TrainingHistory:
         cfg = self.config
         start = time.perf_counter()
         lengths = np.array([s.shape[1] for s in series], dtype=np.float64)
@@ -230,27 +261,40 @@ class TrajectoryPredictor:
         val_x, val_y = self._cases(val_pad, lengths[val_reps], labels[val_reps], val_fractions)
         optimiser = torch.optim.Adam(self.net_.parameters(), lr=cfg.learning_rate)
         schedule = torch.optim.lr_scheduler.ReduceLROnPlateau(
-            optimiser, factor=0.5, patience=cfg.lr_patience, threshold=cfg.min_improvement)
+            optimiser, factor=0.5, patience=cfg.lr_patience, threshold=cfg.min_improvement
+        )
         loss_fn = nn.MSELoss()
         history, best, best_state, waited = TrainingHistory(), np.inf, None, 0
-        bar = tqdm(range(cfg.max_epochs), desc=f"train {cfg.arch}", unit="epoch",
-                   disable=not progress, leave=False)
+        bar = tqdm(
+            range(cfg.max_epochs),
+            desc=f"train {cfg.arch}",
+            unit="epoch",
+            disable=not progress,
+            leave=False,
+        )
         for epoch in bar:
             reps = np.repeat(np.arange(len(fit_idx)), cfg.prefixes_per_episode)
             fractions = rng.uniform(lo, hi, len(reps))
-            x, y = self._cases(fit_pad[reps], lengths[fit_idx][reps], labels[fit_idx][reps],
-                               fractions)
+            x, y = self._cases(
+                fit_pad[reps], lengths[fit_idx][reps], labels[fit_idx][reps], fractions
+            )
             history.train_loss.append(self._epoch(x, y, optimiser, loss_fn, rng))
             history.val_loss.append(self._loss(val_x, val_y, loss_fn))
             schedule.step(history.val_loss[-1])
             if history.val_loss[-1] < best * (1.0 - cfg.min_improvement):
-                best, best_state, waited = history.val_loss[-1], copy.deepcopy(
-                    self.net_.state_dict()), 0
+                best, best_state, waited = (
+                    history.val_loss[-1],
+                    copy.deepcopy(self.net_.state_dict()),
+                    0,
+                )
                 history.best_epoch = epoch
             else:
                 waited += 1
-            bar.set_postfix(train=f"{history.train_loss[-1]:.4f}",
-                            val=f"{history.val_loss[-1]:.4f}", best=epoch - waited)
+            bar.set_postfix(
+                train=f"{history.train_loss[-1]:.4f}",
+                val=f"{history.val_loss[-1]:.4f}",
+                best=epoch - waited,
+            )
             if waited >= cfg.patience:
                 break
         bar.close()
@@ -260,8 +304,14 @@ class TrajectoryPredictor:
         history.train_time_s = time.perf_counter() - start
         return history
 
-    def _epoch(self, x: torch.Tensor, y: torch.Tensor, optimiser: torch.optim.Optimizer,
-               loss_fn: nn.Module, rng: np.random.Generator) -> float:
+    def _epoch(
+        self,
+        x: torch.Tensor,
+        y: torch.Tensor,
+        optimiser: torch.optim.Optimizer,
+        loss_fn: nn.Module,
+        rng: np.random.Generator,
+    ) -> float:
         self.net_.train()
         order = torch.from_numpy(rng.permutation(len(x)))
         total = 0.0
@@ -289,8 +339,10 @@ class TrajectoryPredictor:
         for i, p in enumerate(prefixes):
             p = np.asarray(p, dtype=np.float64)
             if p.ndim != 2 or p.shape[0] != len(self.input_channels_) or p.shape[1] < 2:
-                raise ModeswitchError(f"prefix {i} has shape {p.shape}, expected "
-                                      f"({len(self.input_channels_)}, at least 2)")
+                raise ModeswitchError(
+                    f"prefix {i} has shape {p.shape}, expected "
+                    f"({len(self.input_channels_)}, at least 2)"
+                )
             out.append(p[index])
         return out
 
@@ -303,19 +355,25 @@ class TrajectoryPredictor:
                 out.append(self.classes_.index(label))
             else:
                 if not 0 <= int(label) < len(self.classes_):
-                    raise ModeswitchError(f"label index {label} is outside "
-                                          f"0..{len(self.classes_) - 1}")
+                    raise ModeswitchError(
+                        f"label index {label} is outside 0..{len(self.classes_) - 1}"
+                    )
                 out.append(int(label))
         return np.array(out, dtype=np.int64)
 
-    def estimate_horizon(self, prefixes: Sequence[np.ndarray],
-                         labels: Sequence[int | str] | np.ndarray) -> np.ndarray:
+    def estimate_horizon(
+        self, prefixes: Sequence[np.ndarray], labels: Sequence[int | str] | np.ndarray
+    ) -> np.ndarray:
         """Remaining slots after each prefix, estimated from the class-mean template."""
         self._check_fitted()
         return self.templates_.estimate_horizon(self._selected(prefixes), self._label_index(labels))
 
-    def predict_many(self, prefixes: Sequence[np.ndarray], labels: Sequence[int | str] | np.ndarray,
-                     horizons: Sequence[int] | np.ndarray | None = None) -> list[np.ndarray]:
+    def predict_many(
+        self,
+        prefixes: Sequence[np.ndarray],
+        labels: Sequence[int | str] | np.ndarray,
+        horizons: Sequence[int] | np.ndarray | None = None,
+    ) -> list[np.ndarray]:
         """The predicted remainder (len(channels_), H_i) for each prefix, in one batched call."""
         self._check_fitted()
         selected = self._selected(prefixes)
@@ -333,16 +391,20 @@ class TrajectoryPredictor:
             offsets = self.net_(steps).numpy().astype(np.float64)
         offsets = offsets * self._target_unit(horizon.astype(np.float64))
         offsets = offsets + self._prior(label_idx, prefix_len, horizon.astype(np.float64))
-        return [rebuild_remainder(offsets[i], selected[i][:, -1], int(horizon[i]))
-                for i in range(len(selected))]
+        return [
+            rebuild_remainder(offsets[i], selected[i][:, -1], int(horizon[i]))
+            for i in range(len(selected))
+        ]
 
-    def predict(self, prefix: np.ndarray, label: int | str,
-                horizon: int | None = None) -> np.ndarray:
+    def predict(
+        self, prefix: np.ndarray, label: int | str, horizon: int | None = None
+    ) -> np.ndarray:
         """The predicted remainder (len(channels_), horizon) of one prefix (channels, t')."""
         return self.predict_many([prefix], [label], None if horizon is None else [horizon])[0]
 
-    def predict_kinematics(self, prefix: np.ndarray, label: int | str,
-                           horizon: int | None = None) -> dict[str, np.ndarray]:
+    def predict_kinematics(
+        self, prefix: np.ndarray, label: int | str, horizon: int | None = None
+    ) -> dict[str, np.ndarray]:
         """Predicted channels by name, plus v<i>, a<i> derived from q<i> by finite differences."""
         remainder = self.predict(prefix, label, horizon)
         out = dict(zip(self.channels_, remainder, strict=True))
@@ -351,7 +413,8 @@ class TrajectoryPredictor:
             names = list(rates)
             rows = [self.channels_.index(n) for n in names]
             observed = np.asarray(prefix, dtype=np.float64)[
-                [self.input_channels_.index(n) for n in names]]
+                [self.input_channels_.index(n) for n in names]
+            ]
             v, a = derive_rates(observed, remainder[rows], self.slot_period_s_)
             for i, name in enumerate(names):
                 out[rates[name][0]], out[rates[name][1]] = v[i], a[i]
