@@ -284,3 +284,22 @@ def test_weight_averaging_changes_the_kept_weights_and_stays_seeded() -> None:
     p = [m.predict_proba(X, lengths) for m in (plain, *averaged)]
     np.testing.assert_array_equal(p[1], p[2])
     assert np.abs(p[0] - p[1]).max() > 1e-4
+
+
+def test_cross_validation_on_two_processes_equals_the_serial_run():
+    from test_intent_io import tiny_dataset
+
+    params = IntentParams(
+        filters=4, dense_units=4, kernel_sizes=(3, 2), dilations=(1, 2), max_epochs=2
+    )
+    data = tiny_dataset()
+    serial = cross_validate(data, params, folds=2, seed=3, progress=False, keep_models=True)
+    parallel = cross_validate(
+        data, params, folds=2, seed=3, progress=False, keep_models=True, workers=2
+    )
+    np.testing.assert_array_equal(serial.accuracy, parallel.accuracy)
+    for a, b in zip(serial.models, parallel.models, strict=True):
+        episode = data.subset([0])
+        np.testing.assert_array_equal(
+            a.belief_trajectories(episode)[0], b.belief_trajectories(episode)[0]
+        )

@@ -38,8 +38,21 @@ def _argparse_error(argv, capsys) -> str:
 # --- 6: outputs are checked before the work starts -------------------------------------------
 
 
-def test_an_existing_folder_where_a_file_is_expected_is_refused(recordings, tmp_path, capsys):
-    err = _argparse_error(["dataset", "import", str(recordings), "--out", str(tmp_path)], capsys)
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["dataset", "import", "rec", "--out"],
+        ["dataset", "build", "--out"],
+        ["intent", "train", "--data", "d.npz", "--out"],
+        ["intent", "plot", "r.json", "--out"],
+        ["trajectory", "plot", "--data", "d.npz", "--model", "m", "--out"],
+        ["agent", "synth-beliefs", "--out"],
+        ["session", "run", "--intent", "i", "--trajectory", "t", "--agent", "a", "--timeline"],
+    ],
+    ids=lambda argv: " ".join(argv[:2]),
+)
+def test_an_existing_folder_where_a_file_is_expected_is_refused(argv, tmp_path, capsys):
+    err = _argparse_error([*argv, str(tmp_path)], capsys)
     assert "is a folder; expected a file name" in err
 
 

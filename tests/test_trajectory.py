@@ -163,3 +163,27 @@ def test_bad_parameters_and_inputs_are_rejected(fitted, data):
         fitted.predict(data.episodes[0].k[:, :10], "z", 5)
     with pytest.raises(ModeswitchError, match="not fitted"):
         TrajectoryPredictor().predict(data.episodes[0].k[:, :10], "a", 5)
+
+
+def test_cross_validation_on_two_processes_equals_the_serial_run(data):
+    from functools import partial
+
+    config = PredictorConfig(
+        hidden=8, max_epochs=2, prefix_points=12, recent_slots=4, output_points=8
+    )
+    methods = {"lstm": partial(TrajectoryPredictor, config)}
+    kept = {}
+
+    def keep(workers):
+        return lambda name, test, p: kept.setdefault(workers, []).append(
+            p.predict(data[int(test[0])].k[:, :20], data[int(test[0])].label, 5)
+        )
+
+    serial = cross_validate(data, methods, folds=2, seed=0, progress=False, on_fit=keep(1))
+    parallel = cross_validate(
+        data, methods, folds=2, seed=0, progress=False, on_fit=keep(2), workers=2
+    )
+    for name in ("test_rrmse_pct", "train_rrmse_pct", "estimated_test_rrmse_pct"):
+        assert serial["methods"]["lstm"][name] == parallel["methods"]["lstm"][name]
+    for a, b in zip(kept[1], kept[2], strict=True):  # on_fit saw the same predictors
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-6)

@@ -11,10 +11,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from modeswitch.atomic import write_json
 from modeswitch.completion import CompletionModel, ErrorCurve
 from modeswitch.errors import ModeswitchError
+from modeswitch.parallel import map_jobs
 from modeswitch.switching import EnvConfig, EpisodeTable, recipe
 from modeswitch.switching.baselines import (
     ThresholdPolicy,
@@ -22,7 +24,7 @@ from modeswitch.switching.baselines import (
     fit_threshold,
     oracle_results,
 )
-from modeswitch.switching.dqn import DQNConfig, DQNPolicy, save_agent, train
+from modeswitch.switching.dqn import DQNConfig, DQNPolicy, QNetwork, save_agent, train
 from modeswitch.switching.evaluate import evaluate_policies, trace_episode
 from modeswitch.switching.plots import plot_task_example, plot_training_curve
 
@@ -43,6 +45,7 @@ class AgentStageConfig:
     reward: str = "constrained"
     form: str = "corrected"  # the completion model's: "corrected" or the paper's
     seeds: tuple[int, ...] = (0,)  # the first is the agent the sessions use
+    workers: int = 2  # seeds trained at once, one process and one torch thread each
     other_mapping_seeds: int = 1  # how many of them the agent on the other eps_t mapping trains
 
 
@@ -95,22 +98,26 @@ def run_agent_stage(
     agent_dir = work / "agent"
     fit = fit_threshold(train_table, model, env_config, seed=dqn_config.seed)
     oracle = oracle_results(test_table, model, env_config)
-    seeds: dict[str, dict[str, float]] = {}
-    policy, log = None, []
-    for seed in config.seeds:
-        seeded = replace(dqn_config, seed=seed)
-        trained, seed_log = train(
-            seeded,
+    jobs = [
+        _SeedJob(
+            replace(dqn_config, seed=seed),
             train_table,
             model,
             env_config,
-            out_dir=agent_dir if seed == config.seeds[0] else work / f"agent_seed{seed}",
-            progress=progress,
+            agent_dir if seed == config.seeds[0] else work / f"agent_seed{seed}",
+            progress and config.workers <= 1,
         )
+        for seed in config.seeds
+    ]
+    seeds: dict[str, dict[str, float]] = {}
+    policy, log = None, []
+    trained_seeds = map_jobs(_train_seed, jobs, config.workers, "DQN seeds", "seed", progress)
+    for job, (weights, seed_log) in zip(jobs, trained_seeds, strict=True):
+        trained = weights.policy(job.config)
         held_out = evaluate_policies({"dqn": trained}, test_table, model, env_config)["dqn"]
-        seeds[str(seed)] = _seed_row(held_out, trained, oracle)
+        seeds[str(job.config.seed)] = _seed_row(held_out, trained, oracle)
         if policy is None:
-            policy, log, dqn_config = trained, seed_log, seeded
+            policy, log, dqn_config = trained, seed_log, job.config
     assert policy is not None
     policies = {
         "dqn": policy,
@@ -155,6 +162,47 @@ def run_agent_stage(
         "env_config": env_config.to_dict(),
         "threshold": {"tau": fit.tau, "min_time": fit.min_time},
     }
+
+
+@dataclass(frozen=True)
+class _SeedJob:
+    config: DQNConfig
+    train_table: EpisodeTable
+    model: CompletionModel
+    env_config: EnvConfig
+    out_dir: Path
+    progress: bool
+
+
+def _train_seed(job: _SeedJob) -> tuple[_Weights, list[Any]]:
+    """Train one seed (in a worker process); the weights come back as plain arrays, shaped as
+    the parent's ``_policy`` rebuilds them."""
+    policy, log = train(
+        job.config,
+        job.train_table,
+        job.model,
+        job.env_config,
+        out_dir=job.out_dir,
+        progress=job.progress,
+    )
+    q = policy.q_network
+    tensors = {k: v.detach().numpy().copy() for k, v in q.state_dict().items()}
+    return _Weights(tensors, q.obs_dim, q.returns, policy.lagrange), log
+
+
+@dataclass(frozen=True)
+class _Weights:
+    tensors: dict[str, np.ndarray]
+    obs_dim: int
+    returns: int
+    lagrange: float | None
+
+    def policy(self, config: DQNConfig) -> DQNPolicy:
+        q = QNetwork(
+            self.obs_dim, config.hidden_sizes, dueling=config.dueling, returns=self.returns
+        )
+        q.load_state_dict({k: torch.from_numpy(v) for k, v in self.tensors.items()})
+        return DQNPolicy(q, self.lagrange)
 
 
 def _seed_row(

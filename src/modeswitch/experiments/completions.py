@@ -17,7 +17,6 @@ right intention given and the remaining duration estimated; ``task`` and ``stric
 
 from __future__ import annotations
 
-import multiprocessing
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
@@ -28,6 +27,7 @@ from tqdm import tqdm
 from modeswitch.data import Dataset, Episode
 from modeswitch.data.build import second_human
 from modeswitch.errors import ModeswitchError
+from modeswitch.parallel import map_jobs
 from modeswitch.runtime.operators import OperatorSkill, slip
 from modeswitch.testbed.panda import PandaKinematics, PandaWriter
 from modeswitch.trajectory.criteria import LetterJudge, calibration_table, swapped_letters
@@ -324,39 +324,11 @@ def _late_failure(table: dict[str, Any]) -> float:
     return float(np.mean(rates)) if rates else float(np.mean(table["failure_rate"]))
 
 
-def _one_thread() -> None:
-    import torch
-
-    torch.set_num_threads(1)
-
-
 def _run_jobs(
     jobs: dict[Any, tuple[Any, ...]], workers: int, progress: bool
 ) -> dict[Any, list[dict[str, Any]]]:
     names = list(jobs)
-    if not names:
-        return {}
-    bar = tqdm(total=len(names), desc="closed-loop completions", unit="job", disable=not progress)
-    out: dict[Any, list[dict[str, Any]]] = {}
-    if workers <= 1 or len(names) == 1:
-        for name in names:
-            out[name] = _job(jobs[name])
-            bar.update()
-    else:
-        # spawn, not fork: a forked child of a process that has run torch's thread pool can hang
-        pool = multiprocessing.get_context("spawn").Pool(
-            min(workers, len(names)), initializer=_one_thread
-        )
-        try:
-            for name, rows in zip(names, pool.imap(_job, [jobs[n] for n in names]), strict=True):
-                out[name] = rows
-                bar.update()
-        except BaseException:
-            pool.terminate()
-            raise
-        else:
-            pool.close()  # a clean exit: terminating a finished pool leaks its semaphores
-        finally:
-            pool.join()
-    bar.close()
-    return out
+    rows = map_jobs(
+        _job, [jobs[n] for n in names], workers, "closed-loop completions", "job", progress
+    )
+    return dict(zip(names, rows, strict=True))

@@ -26,6 +26,7 @@ class IntentStageConfig:
     max_epochs: int = 200
     patience: int = 10
     filters: int = 128
+    workers: int = 2  # folds trained at once, one process and one torch thread each
 
     def params(self) -> IntentParams:
         return IntentParams(
@@ -49,6 +50,7 @@ def run_intent_stage(
         progress=progress,
         keep_models=True,
         source=f"{config.folds}-fold cross-validation",
+        workers=config.workers,
     )
     folds = fold_indices(dataset, config.folds, config.seed)
     beliefs: list[np.ndarray | None] = [None] * len(dataset)

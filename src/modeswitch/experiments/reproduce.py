@@ -112,8 +112,8 @@ PROFILES = {
 # change to the code would change what the stage writes, so old cached results are not reused.
 STAGE_VERSIONS = {
     "dataset": 1,
-    "intent": 2,
-    "trajectory": 4,
+    "intent": 3,
+    "trajectory": 5,
     "agent": 8,
     "agent_other_mapping": 7,
     "sessions": 6,

@@ -10,6 +10,7 @@ episodes of the test fold, with the completion methods fitted on the other folds
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -63,7 +64,7 @@ def run_trajectory_stage(
     """``beliefs``: the recogniser's out-of-fold beliefs per episode (T, K), for the curves
     with the recognised intention (None: only with the right intention given)."""
     methods = {
-        arch: (lambda a=arch: TrajectoryPredictor(config.predictor(a))) for arch in ("lstm", "cnn")
+        arch: partial(TrajectoryPredictor, config.predictor(arch)) for arch in ("lstm", "cnn")
     }
     kept: dict[str, TrajectoryPredictor] = {}
 
@@ -78,6 +79,7 @@ def run_trajectory_stage(
         seed=config.seed,
         progress=progress,
         on_fit=keep_held_out_lstm,
+        workers=config.workers,
     )
     write_json(work / "rrmse.json", cv)
     curve_rrmse = rrmse_curve(cv, "lstm")

@@ -6,6 +6,7 @@ each held-out episode is cut at a fraction of its own length, as in the paper's 
 
 from __future__ import annotations
 
+import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -13,13 +14,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from modeswitch.atomic import write_json
 from modeswitch.data import Dataset
 from modeswitch.errors import ModeswitchError
 from modeswitch.intent.inputs import check_dataset_matches
 from modeswitch.intent.model import IntentParams, IntentRecognizer
+from modeswitch.parallel import map_jobs
 
 OBSERVATION_PCT: tuple[int, ...] = (10, 20, 30, 40, 50, 60, 70, 80, 90, 100)
 
@@ -158,6 +159,39 @@ def evaluate_model(
     )
 
 
+@dataclass(frozen=True)
+class _FoldJob:
+    dataset: Dataset
+    params: IntentParams
+    fold: int
+    test_idx: np.ndarray
+    seed: int
+    observation_pct: tuple[float, ...]
+    model_path: Path | None  # where to save the trained model, when the caller keeps it
+    progress: bool
+
+
+def _train_fold(job: _FoldJob) -> tuple[np.ndarray, dict[str, Any]]:
+    """Train on every fold but one, measure accuracy on that one (runs in a worker process)."""
+    train_idx = np.setdiff1d(np.arange(len(job.dataset)), job.test_idx)
+    started = time.perf_counter()
+    model = IntentRecognizer(job.params).fit(
+        job.dataset.subset(train_idx), seed=job.seed, progress=job.progress
+    )
+    test = job.dataset.subset(job.test_idx)
+    acc = accuracy_at_observation(model.belief_trajectories(test), test.labels, job.observation_pct)
+    if job.model_path is not None:
+        model.save(job.model_path)
+    detail = {
+        "fold": job.fold,
+        "test_episodes": len(job.test_idx),
+        "epochs": model.training_info_["epochs"],
+        "best_epoch": model.training_info_["best_epoch"],
+        "seconds": round(time.perf_counter() - started, 2),
+    }
+    return acc, detail
+
+
 def cross_validate(
     dataset: Dataset,
     params: IntentParams | None = None,
@@ -168,39 +202,37 @@ def cross_validate(
     source: str = "",
     keep_models: bool = False,
     only_folds: Sequence[int] | None = None,
+    workers: int = 1,
 ) -> IntentEvaluation:
     """k-fold CV by episode: train on k-1 folds (normalisation included), test on the rest.
 
     ``keep_models`` keeps each fold's trained recogniser in the result's ``models``;
-    ``only_folds`` runs just those folds of the same seeded split (fold f trains with seed + f).
+    ``only_folds`` runs just those folds of the same seeded split (fold f trains with seed + f);
+    ``workers`` > 1 trains that many folds at once, one process and one torch thread each.
     """
     params = params or IntentParams()
     test_folds = stratified_folds(dataset.labels, folds, seed)
     run = list(range(folds)) if only_folds is None else sorted(set(only_folds))
     if not run or not all(0 <= f < folds for f in run):
         raise ModeswitchError(f"folds to run must be in 0..{folds - 1}, got {only_folds}")
-    rows, fold_info, models = [], [], []
-    for f in tqdm(run, desc="intent CV", unit="fold", disable=not progress):
-        test_idx = test_folds[f]
-        train_idx = np.setdiff1d(np.arange(len(dataset)), test_idx)
-        started = time.perf_counter()
-        model = IntentRecognizer(params).fit(
-            dataset.subset(train_idx), seed=seed + f, progress=progress
-        )
-        test = dataset.subset(test_idx)
-        acc = accuracy_at_observation(model.belief_trajectories(test), test.labels, observation_pct)
-        rows.append(acc)
-        if keep_models:
-            models.append(model)
-        fold_info.append(
-            {
-                "fold": f,
-                "test_episodes": len(test_idx),
-                "epochs": model.training_info_["epochs"],
-                "best_epoch": model.training_info_["best_epoch"],
-                "seconds": round(time.perf_counter() - started, 2),
-            }
-        )
+    with tempfile.TemporaryDirectory(prefix="modeswitch-intent-cv-") as scratch:
+        jobs = [
+            _FoldJob(
+                dataset,
+                params,
+                f,
+                test_folds[f],
+                seed + f,
+                tuple(observation_pct),
+                Path(scratch) / f"fold{f}.safetensors" if keep_models else None,
+                progress and workers <= 1,
+            )
+            for f in run
+        ]
+        done = map_jobs(_train_fold, jobs, workers, "intent CV", "fold", progress)
+        rows = [acc for acc, _ in done]
+        fold_info = [detail for _, detail in done]
+        models = [IntentRecognizer.load(job.model_path) for job in jobs if job.model_path]
     info = {
         "folds": folds,
         "seed": seed,

@@ -9,6 +9,7 @@ own estimate (``estimated``, as at run time), plus the duration error of that es
 
 from __future__ import annotations
 
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -22,6 +23,7 @@ from modeswitch.atomic import write_json
 from modeswitch.data import Dataset
 from modeswitch.errors import ModeswitchError
 from modeswitch.intent.evaluate import stratified_folds
+from modeswitch.parallel import iterate_jobs
 from modeswitch.trajectory.metrics import channel_scale, duration_error, rrmse
 
 OBSERVATION_PCT = (50, 60, 70, 80, 90)
@@ -179,6 +181,48 @@ def _summarise(
     return out
 
 
+@dataclass(frozen=True)
+class _FitJob:
+    dataset: Dataset
+    name: str
+    make: Callable[[], Predictor]
+    train: np.ndarray
+    test: np.ndarray
+    observation_pct: tuple[int, ...]
+    curve_pct: tuple[int, ...]
+    normaliser: str
+    save_to: Path | None  # where a worker leaves the fitted predictor for ``on_fit``
+    progress: bool
+
+
+def _fit(job: _FitJob) -> tuple[Predictor, tuple[dict[str, list[float]], float, int | None]]:
+    """Fit one method on one fold's training episodes and measure it on the test fold."""
+    start = time.perf_counter()
+    predictor = job.make().fit(job.dataset.subset(job.train), progress=job.progress)
+    fit_time = time.perf_counter() - start
+    history = getattr(predictor, "history_", None)
+    measured = measure_fold(
+        predictor,
+        job.dataset,
+        job.train,
+        job.test,
+        job.observation_pct,
+        job.curve_pct,
+        job.normaliser,
+    )
+    return predictor, (measured, fit_time, len(history.val_loss) if history is not None else None)
+
+
+def _fit_in_worker(job: _FitJob) -> tuple[dict[str, list[float]], float, int | None]:
+    """``_fit`` in a worker process: the predictor, when wanted, comes back as a model folder."""
+    predictor, result = _fit(job)
+    if job.save_to is not None:
+        from modeswitch.trajectory.io import save_predictor
+
+        save_predictor(predictor, job.save_to)
+    return result
+
+
 def cross_validate(
     dataset: Dataset,
     methods: dict[str, Callable[[], Predictor]],
@@ -190,35 +234,52 @@ def cross_validate(
     normaliser: str = "episode_range",
     progress: bool = True,
     on_fit: Callable[[str, np.ndarray, Predictor], None] | None = None,
+    workers: int = 1,
 ) -> dict[str, Any]:
     """RRMSE of each method (a factory of unfitted predictors) on the same seeded folds.
 
-    ``on_fit(method, test_indices, predictor)`` sees every fitted predictor (to keep one)."""
+    ``on_fit(method, test_indices, predictor)`` sees every fitted predictor (to keep one).
+    ``workers`` > 1 fits that many at once, one process and one torch thread each; the
+    factories must then be picklable (``functools.partial(TrajectoryPredictor, config)``, not
+    a lambda) and the predictors savable, and the caller's script needs the
+    ``if __name__ == "__main__":`` guard that process pools ask for."""
     splits = kfold_splits(dataset.labels, folds, seed)
     per_method: dict[str, list[dict[str, list[float]]]] = {name: [] for name in methods}
     fit_times: dict[str, list[float]] = {name: [] for name in methods}
     epochs: dict[str, list[int | None]] = {name: [] for name in methods}
-    bar = tqdm(
-        total=folds * len(methods), desc="cross-validation", unit="fit", disable=not progress
-    )
-    for train, test in splits:
-        train_set = dataset.subset(train)
-        for name, make in methods.items():
-            bar.set_postfix(method=name)
-            start = time.perf_counter()
-            predictor = make().fit(train_set, progress=progress)
-            fit_times[name].append(time.perf_counter() - start)
-            history = getattr(predictor, "history_", None)
-            epochs[name].append(len(history.val_loss) if history is not None else None)
-            per_method[name].append(
-                measure_fold(
-                    predictor, dataset, train, test, observation_pct, curve_pct, normaliser
-                )
+    in_workers = workers > 1
+    with tempfile.TemporaryDirectory(prefix="modeswitch-trajectory-cv-") as scratch:
+        jobs = [
+            _FitJob(
+                dataset,
+                name,
+                make,
+                train,
+                test,
+                tuple(observation_pct),
+                tuple(curve_pct),
+                normaliser,
+                Path(scratch) / f"fold{f}-{name}" if on_fit and in_workers else None,
+                progress and not in_workers,
             )
-            if on_fit is not None:
-                on_fit(name, test, predictor)
-            bar.update()
-    bar.close()
+            for f, (train, test) in enumerate(splits)
+            for name, make in methods.items()
+        ]
+        if in_workers:
+            results = iterate_jobs(
+                _fit_in_worker, jobs, workers, "cross-validation", "fit", progress
+            )
+        else:  # in this process: ``on_fit`` sees the fitted predictor itself
+            bar = tqdm(jobs, desc="cross-validation", unit="fit", disable=not progress)
+            results = (_fit_in_process(job, on_fit) for job in bar)
+        for job, (measured, fit_time, n_epochs) in zip(jobs, results, strict=True):
+            per_method[job.name].append(measured)
+            fit_times[job.name].append(fit_time)
+            epochs[job.name].append(n_epochs)
+            if on_fit is not None and job.save_to is not None:
+                from modeswitch.trajectory.io import load_predictor
+
+                on_fit(job.name, job.test, load_predictor(job.save_to))
     return {
         "observation_pct": list(observation_pct),
         "curve_pct": list(curve_pct),
@@ -231,6 +292,15 @@ def cross_validate(
         },
         "paper_rrmse_pct": PAPER_RRMSE_PCT,
     }
+
+
+def _fit_in_process(
+    job: _FitJob, on_fit: Callable[[str, np.ndarray, Predictor], None] | None
+) -> tuple[dict[str, list[float]], float, int | None]:
+    predictor, result = _fit(job)
+    if on_fit is not None:
+        on_fit(job.name, job.test, predictor)
+    return result
 
 
 def rrmse_curve(results: dict[str, Any], method: str = "lstm", source: str = "") -> dict[str, Any]:
