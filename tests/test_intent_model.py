@@ -303,3 +303,29 @@ def test_cross_validation_on_two_processes_equals_the_serial_run():
         np.testing.assert_array_equal(
             a.belief_trajectories(episode)[0], b.belief_trajectories(episode)[0]
         )
+
+
+def test_a_few_dozen_univariate_episodes_with_an_obvious_difference_are_learned():
+    from modeswitch.intent.evaluate import correct_at_observation
+    from modeswitch.intent.train import SmallValidationWarning, batch_size_for
+
+    rng = np.random.default_rng(0)
+
+    def episodes(n, offset):
+        out = []
+        for i in range(n):
+            label = "ab"[i % 2]
+            slope = 1.0 if label == "a" else -1.0
+            t = np.arange(60) * 0.01
+            k = (slope * t * 3 + rng.normal(0, 0.3, 60))[None, :]
+            out.append(
+                Episode(label=label, k=k, t=t, slot_period_s=0.01, operator="u", seed=offset + i)
+            )
+        return Dataset(out, ("x",), ("a", "b"))
+
+    train, test = episodes(30, 0), episodes(40, 100)
+    assert batch_size_for(27, 64) == 7  # an epoch makes at least four updates
+    with pytest.warns(SmallValidationWarning, match="too few to stop early on"):
+        model = IntentRecognizer(IntentParams(max_epochs=60)).fit(train, seed=0, progress=False)
+    correct = correct_at_observation(model.belief_trajectories(test), test.labels, [50, 100])
+    assert correct.mean(axis=0).tolist() >= [0.9, 0.9]

@@ -5,6 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 
+class ModeswitchWarning(UserWarning):
+    """Something the user should know that does not stop the run; the CLI prints it on one
+    line as ``modeswitch: warning: ...``."""
+
+
 class ModeswitchError(Exception):
     """A user-facing error: bad input, a bad file or a bad parameter.
 

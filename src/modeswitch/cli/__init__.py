@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from collections.abc import Sequence
+from typing import TextIO
 
 from modeswitch import __version__
-from modeswitch.errors import ModeswitchError
+from modeswitch.errors import ModeswitchError, ModeswitchWarning
 
 # Each module exposes ``register(subparsers)``; its parsers set ``func`` to a handler(args) -> int.
 _GROUPS = (
@@ -39,7 +41,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning
+            return int(args.func(args) or 0)
     except ModeswitchError as exc:
         print(f"modeswitch: error: {exc}", file=sys.stderr)
         return 2
@@ -49,6 +53,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("modeswitch: interrupted", file=sys.stderr)
         return 130
+
+
+def _show_warning(
+    message: Warning | str,
+    category: type[Warning],
+    filename: str,
+    lineno: int,
+    file: TextIO | None = None,
+    line: str | None = None,
+) -> None:
+    """The tool's own warnings on one line; any other warning as Python prints it."""
+    if issubclass(category, ModeswitchWarning):
+        print(f"modeswitch: warning: {message}", file=sys.stderr)
+    else:
+        print(
+            warnings.formatwarning(message, category, filename, lineno, line),
+            end="",
+            file=sys.stderr,
+        )
 
 
 def _describe(exc: OSError) -> str:

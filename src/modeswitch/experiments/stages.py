@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from modeswitch.atomic import write_json
+from modeswitch.errors import ModeswitchWarning
 
 DONE_FILE = "stage.json"
 
@@ -56,7 +57,9 @@ def run_stage(
         if record is not None:
             return StageResult(name, key, folder, True, float(record["seconds"]), record["summary"])
         warnings.warn(
-            f"{folder}: the cached stage is damaged ({problem}); recomputing it", stacklevel=2
+            f"{folder}: the cached stage is damaged ({problem}); recomputing it",
+            ModeswitchWarning,
+            stacklevel=2,
         )
     work = root / "stages" / f".{name}-{key}.partial"
     if work.exists():

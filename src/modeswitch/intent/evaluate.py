@@ -40,12 +40,33 @@ def accuracy_at_observation(
     observation_pct: Sequence[float] = OBSERVATION_PCT,
 ) -> np.ndarray:
     """Accuracy of argmax L at each observation percentage, from per-slot belief trajectories."""
+    return correct_at_observation(beliefs, labels, observation_pct).mean(axis=0)
+
+
+def correct_at_observation(
+    beliefs: Sequence[np.ndarray],
+    labels: np.ndarray,
+    observation_pct: Sequence[float] = OBSERVATION_PCT,
+) -> np.ndarray:
+    """(episodes, observation lengths) bool: argmax L names the episode's class there."""
     lengths = np.array([len(b) for b in beliefs])
     cuts = prefix_lengths(lengths, observation_pct)
     predicted = np.array(
         [[np.argmax(b[n - 1]) for n in row] for b, row in zip(beliefs, cuts, strict=True)]
     )
-    return (predicted == np.asarray(labels)[:, None]).mean(axis=0)
+    return predicted == np.asarray(labels)[:, None]
+
+
+def accuracy_per_class(
+    correct: np.ndarray, labels: np.ndarray, classes: Sequence[str]
+) -> dict[str, list[float]]:
+    """Accuracy at each observation length over the episodes of each class (pooled)."""
+    labels = np.asarray(labels)
+    return {
+        name: _rounded(correct[labels == c].mean(axis=0))
+        for c, name in enumerate(classes)
+        if np.any(labels == c)
+    }
 
 
 def stratified_folds(labels: np.ndarray, folds: int, seed: int) -> list[np.ndarray]:
@@ -147,15 +168,17 @@ def evaluate_model(
     """Accuracy of a trained model on ``dataset`` (meaningful when it was not trained on it)."""
     check_dataset_matches(dataset, model.channels_, model.classes_)
     beliefs = model.belief_trajectories(dataset)
-    acc = accuracy_at_observation(
-        beliefs, model_label_indices(dataset, model.classes_), observation_pct
-    )
+    labels = model_label_indices(dataset, model.classes_)
+    correct = correct_at_observation(beliefs, labels, observation_pct)
     return IntentEvaluation(
         list(observation_pct),
-        acc[None, :],
+        correct.mean(axis=0)[None, :],
         "model",
         source or "trained model",
-        {"episodes": len(dataset)},
+        {
+            "episodes": len(dataset),
+            "accuracy_per_class": accuracy_per_class(correct, labels, model.classes_),
+        },
     )
 
 
@@ -172,14 +195,16 @@ class _FoldJob:
 
 
 def _train_fold(job: _FoldJob) -> tuple[np.ndarray, dict[str, Any]]:
-    """Train on every fold but one, measure accuracy on that one (runs in a worker process)."""
+    """(correct per test episode and observation length, fold details); in a worker process."""
     train_idx = np.setdiff1d(np.arange(len(job.dataset)), job.test_idx)
     started = time.perf_counter()
     model = IntentRecognizer(job.params).fit(
         job.dataset.subset(train_idx), seed=job.seed, progress=job.progress
     )
     test = job.dataset.subset(job.test_idx)
-    acc = accuracy_at_observation(model.belief_trajectories(test), test.labels, job.observation_pct)
+    correct = correct_at_observation(
+        model.belief_trajectories(test), test.labels, job.observation_pct
+    )
     if job.model_path is not None:
         model.save(job.model_path)
     detail = {
@@ -189,7 +214,7 @@ def _train_fold(job: _FoldJob) -> tuple[np.ndarray, dict[str, Any]]:
         "best_epoch": model.training_info_["best_epoch"],
         "seconds": round(time.perf_counter() - started, 2),
     }
-    return acc, detail
+    return correct, detail
 
 
 def cross_validate(
@@ -230,8 +255,10 @@ def cross_validate(
             for f in run
         ]
         done = map_jobs(_train_fold, jobs, workers, "intent CV", "fold", progress)
-        rows = [acc for acc, _ in done]
+        rows = [correct.mean(axis=0) for correct, _ in done]
         fold_info = [detail for _, detail in done]
+        pooled = np.concatenate([correct for correct, _ in done])
+        pooled_labels = np.concatenate([dataset.labels[test_folds[f]] for f in run])
         models = [IntentRecognizer.load(job.model_path) for job in jobs if job.model_path]
     info = {
         "folds": folds,
@@ -241,6 +268,7 @@ def cross_validate(
         **({} if only_folds is None else {"folds_run": run}),
         "fold_details": fold_info,
         "train_seconds_total": round(sum(d["seconds"] for d in fold_info), 2),
+        "accuracy_per_class": accuracy_per_class(pooled, pooled_labels, dataset.classes),
     }
     return IntentEvaluation(
         list(observation_pct),

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import copy
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,6 +19,7 @@ import torch
 import torch.nn.functional as F
 from tqdm.auto import tqdm
 
+from modeswitch.errors import ModeswitchWarning
 from modeswitch.intent.network import CausalFCN
 
 
@@ -84,6 +86,21 @@ def stratified_split(
     val_idx = np.array(sorted(val), dtype=np.int64)
     train_idx = np.setdiff1d(np.arange(len(labels)), val_idx)
     return train_idx, val_idx
+
+
+MIN_VALIDATION_EPISODES = 10  # fewer cannot tell a better epoch from noise
+MIN_STEPS_PER_EPOCH = 4
+
+
+class SmallValidationWarning(ModeswitchWarning):
+    """The validation split is too small to stop early on; training monitors its own loss."""
+
+
+def batch_size_for(n_train: int, batch_size: int) -> int:
+    """The batch size, smaller on a few dozen episodes so that an epoch makes at least
+    MIN_STEPS_PER_EPOCH updates (with 45 episodes and batches of 64, an epoch is one step and
+    early stopping ends training after a handful of them)."""
+    return max(1, min(batch_size, math.ceil(n_train / MIN_STEPS_PER_EPOCH)))
 
 
 def prefix_mask(lengths: torch.Tensor, time: int, min_fraction: float) -> torch.Tensor:
@@ -166,6 +183,16 @@ def train_network(
     """Train ``net`` in place on normalised inputs; returns the loss history."""
     rng = np.random.default_rng(seed)
     train_idx, val_idx = stratified_split(y, params.validation_fraction, rng)
+    if 0 < len(val_idx) < MIN_VALIDATION_EPISODES:
+        warnings.warn(
+            f"the validation split holds {len(val_idx)} episodes (fewer than "
+            f"{MIN_VALIDATION_EPISODES}), too few to stop early on: training on all "
+            f"{len(y)} episodes and stopping when the training loss stops falling",
+            SmallValidationWarning,
+            stacklevel=2,
+        )
+        train_idx, val_idx = np.arange(len(y)), np.array([], dtype=np.int64)
+    batch_size = batch_size_for(len(train_idx), params.batch_size)
     xt, lt, yt = (torch.from_numpy(a) for a in (x, lengths, y))
     optimiser = torch.optim.Adam(net.parameters(), lr=params.learning_rate)
     # Wang et al.'s FCN recipe: scale the rate down when the monitored loss stops improving.
@@ -198,7 +225,7 @@ def train_network(
     for epoch in bar:
         net.train()
         losses = []
-        for batch_idx in length_batches(train_idx, lengths, params.batch_size, rng):
+        for batch_idx in length_batches(train_idx, lengths, batch_size, rng):
             batch = torch.from_numpy(batch_idx)
             loss = prefix_loss(
                 net,
