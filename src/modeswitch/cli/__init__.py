@@ -45,10 +45,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             warnings.showwarning = _show_warning
             return int(args.func(args) or 0)
     except ModeswitchError as exc:
-        print(f"modeswitch: error: {exc}", file=sys.stderr)
+        print(f"modeswitch: error: {_one_line(str(exc))}", file=sys.stderr)
         return 2
     except OSError as exc:  # a file system error the checks could not foresee (disk full, ...)
-        print(f"modeswitch: error: {_describe(exc)}", file=sys.stderr)
+        print(f"modeswitch: error: {_one_line(_describe(exc))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("modeswitch: interrupted", file=sys.stderr)
@@ -65,13 +65,18 @@ def _show_warning(
 ) -> None:
     """The tool's own warnings on one line; any other warning as Python prints it."""
     if issubclass(category, ModeswitchWarning):
-        print(f"modeswitch: warning: {message}", file=sys.stderr)
+        print(f"modeswitch: warning: {_one_line(str(message))}", file=sys.stderr)
     else:
         print(
             warnings.formatwarning(message, category, filename, lineno, line),
             end="",
             file=sys.stderr,
         )
+
+
+def _one_line(text: str) -> str:
+    """A message quoting another library's (torch's size mismatches span lines) on one line."""
+    return " ".join(text.split())
 
 
 def _describe(exc: OSError) -> str:

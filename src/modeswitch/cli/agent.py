@@ -271,14 +271,20 @@ def _read_log(path: Path) -> list[dict[str, float]]:
         raise ModeswitchError(f"{path}: not a readable training log ({exc})") from None
     if not isinstance(log, list) or not all(isinstance(row, dict) for row in log):
         raise ModeswitchError(f"{path}: expected a JSON list of log rows")
+    for i, row in enumerate(log):
+        bad = [k for k, v in row.items() if not (v is None or isinstance(v, int | float))]
+        if bad or "step" not in row:
+            raise ModeswitchError(
+                f"{path}: row {i} needs a 'step' and numbers only (fields {bad or ['step']})"
+            )
     return log
 
 
 def evaluate_agent(agent: Path, beliefs: Path | None = None) -> dict[str, Any]:
     """The eval report: per policy summaries on the held-out episodes, and the goals."""
     policy, meta, test_table, model, env_config = _agent_context(agent, beliefs)
-    threshold = ThresholdPolicy(
-        meta["threshold"]["tau"], meta["threshold"]["min_time"], test_table.n_classes
+    threshold = ThresholdPolicy.from_agent_meta(
+        meta, str(Path(agent) / "agent.json"), test_table.n_classes
     )
     policies = {
         "dqn": policy,

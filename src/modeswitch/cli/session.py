@@ -174,14 +174,7 @@ def _completion(meta: dict[str, Any]) -> Any:
 def _threshold(meta: dict[str, Any], agent: Path, n_classes: int) -> Any:
     from modeswitch.switching.baselines import ThresholdPolicy
 
-    rule = meta.get("threshold")
-    if not isinstance(rule, dict) or not {"tau", "min_time"} <= set(rule):
-        raise ModeswitchError(
-            f"{agent / 'agent.json'}: field 'threshold' with 'tau' and "
-            f"'min_time' is missing; train the agent with 'modeswitch agent "
-            f"train' to tune one"
-        )
-    return ThresholdPolicy(float(rule["tau"]), float(rule["min_time"]), n_classes)
+    return ThresholdPolicy.from_agent_meta(meta, str(agent / "agent.json"), n_classes)
 
 
 def _check_args(args: argparse.Namespace) -> None:
@@ -211,10 +204,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     )
     from modeswitch.switching.dqn import load_agent
     from modeswitch.trajectory import load_predictor, nearest_template_classifier
+    from modeswitch.trajectory.io import check_fits
 
     dataset = load_dataset(args.data)
     recogniser = IntentRecognizer.load(args.intent)
     predictor = load_predictor(args.trajectory)
+    check_fits(predictor, dataset, args.trajectory, args.data)
     policy, meta = load_agent(args.agent)
     if args.policy == "threshold":
         policy = _threshold(meta, args.agent, len(dataset.classes))

@@ -222,6 +222,7 @@ def _measure_model(args: argparse.Namespace, dataset: Any) -> dict[str, Any]:
     from modeswitch.trajectory.evaluate import measure_fold
 
     predictor = load_predictor(args.model)
+    _check_fits(predictor, dataset, args)
     every = np.arange(len(dataset))
     fold = measure_fold(
         predictor, dataset, every, every, OBSERVATION_PCT, CURVE_PCT, "episode_range"
@@ -293,6 +294,7 @@ def _plot(args: argparse.Namespace) -> int:
 
     dataset = load_dataset(args.data)
     predictor = load_predictor(args.model)
+    _check_fits(predictor, dataset, args)
     rng = np.random.default_rng(args.seed)
     chosen = rng.choice(len(dataset), size=min(args.episodes, len(dataset)), replace=False)
     indices = sorted(chosen.tolist())
@@ -358,6 +360,7 @@ def _executed_curve(args: argparse.Namespace, dataset: Any) -> dict[str, Any]:
     )
 
     predictor = load_predictor(args.model)
+    _check_fits(predictor, dataset, args)
     train = load_dataset(args.train_data) if args.train_data is not None else dataset
     judge = (
         task_judge(fit_letter_judge(train))
@@ -390,12 +393,7 @@ def _panda_writer(dataset: Any, channels: tuple[str, ...]) -> Any:
         )
     from modeswitch.testbed.panda import PandaWriter, TestbedConfig
 
-    values = dataset.metadata.get("testbed", {})
-    known = TestbedConfig.__dataclass_fields__
-    config = TestbedConfig(
-        **{k: tuple(v) if isinstance(v, list) else v for k, v in values.items() if k in known}
-    )
-    return PandaWriter(config)
+    return PandaWriter(TestbedConfig.from_metadata(dataset.metadata.get("testbed"), "the data set"))
 
 
 def _panda_fk(channels: tuple[str, ...]) -> Any:
@@ -407,3 +405,9 @@ def _panda_fk(channels: tuple[str, ...]) -> Any:
     except ImportError:
         return None
     return PandaKinematics().tip_path
+
+
+def _check_fits(predictor: Any, dataset: Any, args: argparse.Namespace) -> None:
+    from modeswitch.trajectory.io import check_fits
+
+    check_fits(predictor, dataset, args.model, args.data)

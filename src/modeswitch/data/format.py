@@ -92,6 +92,18 @@ class Dataset:
     def n_channels(self) -> int:
         return len(self.channels)
 
+    def channel_rows(self, names: Sequence[str], purpose: str = "this step") -> list[int]:
+        """Row of each named channel in ``k``; a DataError lists the channels that are missing."""
+        missing = [name for name in names if name not in self.channels]
+        if missing:
+            raise DataError(
+                None,
+                f"{purpose} needs the channels {missing}, which the data set does not have "
+                f"(it has {list(self.channels)})",
+                field="channels",
+            )
+        return [self.channels.index(name) for name in names]
+
     @property
     def labels(self) -> np.ndarray:
         """Class index per episode (index into ``classes``)."""

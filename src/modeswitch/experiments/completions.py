@@ -98,7 +98,7 @@ class SecondHuman:
         reference = second_human(episode, switch, metadata=self.dataset.metadata)
         # pressed as the recorder presses the whole reference, then cut at the switch
         tips = self.kinematics.paper_to_tip_commands(reference.xyz, reference.pen_down)
-        rows = [self.dataset.channels.index(c) for c in self.channels_]
+        rows = self.dataset.channel_rows(self.channels_, "the second human")
         return self.kinematics.joint_path(tips[:, switch:], episode.k[rows, switch - 1])
 
 

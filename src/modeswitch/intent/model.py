@@ -243,7 +243,8 @@ class IntentRecognizer:
         check_state_dict(path, tensors, net.state_dict())
         net.load_state_dict(tensors)
         model.network_ = net.eval()
-        model.training_info_ = dict(meta.get("training") or {})
+        training = meta.get("training")
+        model.training_info_ = dict(training) if isinstance(training, dict) else {}
         return model
 
     # ------------------------------------------------------------------------------ helpers

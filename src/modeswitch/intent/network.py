@@ -13,6 +13,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+# Bounds far above any sensible network, so that a typo fails here and not in the allocator.
+MAX_WINDOW = 100_000
+MAX_WIDTH = 4096
+
 
 @dataclass(frozen=True)
 class Architecture:
@@ -44,9 +48,14 @@ class Architecture:
             raise ValueError("kernel sizes and dilations must be >= 1")
         if self.filters < 1 or self.dense_units < 1:
             raise ValueError("filters and dense_units must be >= 1")
-        if self.recent_window < 0:
+        if not 0 <= self.recent_window <= MAX_WINDOW:
             raise ValueError(
-                f"recent_window must be >= 0 (0: global pooling only), got {self.recent_window}"
+                f"recent_window must be in [0, {MAX_WINDOW}] slots (0: global pooling only), "
+                f"got {self.recent_window}"
+            )
+        if max(self.filters, self.dense_units, *self.kernel_sizes, *self.dilations) > MAX_WIDTH:
+            raise ValueError(
+                f"filters, dense_units, kernel sizes and dilations must be at most {MAX_WIDTH}"
             )
         if not 0.0 <= self.negative_slope < 1.0:
             raise ValueError(f"negative_slope must be in [0, 1), got {self.negative_slope}")

@@ -16,11 +16,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 from gymnasium.utils import seeding
 from tqdm import tqdm
 
+from modeswitch.errors import ModeswitchError
 from modeswitch.switching.env import N_UNIFORMS, TELE, CompletionLike, EnvArrays, EnvConfig
 from modeswitch.switching.episodes import EpisodeTable
 from modeswitch.switching.evaluate import SUMMARY_KEYS, rollout, summarize
@@ -42,6 +44,25 @@ class ThresholdPolicy:
     tau: float | np.ndarray
     min_time: float | np.ndarray
     n_classes: int
+
+    @classmethod
+    def from_agent_meta(cls, meta: dict[str, Any], where: str, n_classes: int) -> ThresholdPolicy:
+        """The rule tuned beside an agent, from its agent.json (``where`` names the file)."""
+        rule = meta.get("threshold")
+        if not isinstance(rule, dict) or not {"tau", "min_time"} <= set(rule):
+            raise ModeswitchError(
+                f"{where}: field 'threshold' with 'tau' and 'min_time' is missing; train the "
+                f"agent with 'modeswitch agent train' to tune one"
+            )
+        values = [rule["tau"], rule["min_time"]]
+        if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in values) or not (
+            np.all(np.isfinite(values))
+        ):
+            raise ModeswitchError(
+                f"{where}: field 'threshold': 'tau' and 'min_time' must be finite numbers, got "
+                f"{values}"
+            )
+        return cls(float(rule["tau"]), float(rule["min_time"]), n_classes)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         k = self.n_classes

@@ -14,14 +14,19 @@ joint accelerations a (finite difference of v over the slot), and the wrist forc
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import math
 import re
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+
+from modeswitch.errors import ModeswitchError
 
 ARM_JOINTS = tuple(range(7))
 HAND_LINK = 8
@@ -54,6 +59,38 @@ class TestbedConfig:
     def __post_init__(self) -> None:
         if self.slot_period_s <= 0 or self.substeps < 1:
             raise ValueError("slot_period_s must be positive and substeps at least 1")
+
+    @classmethod
+    def from_metadata(cls, values: Any, where: str) -> TestbedConfig:
+        """The testbed a data set was recorded on, from its metadata's 'testbed' object (the
+        defaults where it is absent); a ModeswitchError names the field that is not valid."""
+        if values is None:
+            return cls()
+        if not isinstance(values, dict):
+            raise ModeswitchError(f"{where}: metadata field 'testbed' must be an object")
+        known = {f.name: f for f in dataclasses.fields(cls)}
+        kwargs: dict[str, Any] = {}
+        for key, value in values.items():
+            if key not in known:
+                continue
+            if key == "paper_origin":
+                ok = isinstance(value, list | tuple) and len(value) == 3
+                value = tuple(value) if ok else value
+                ok = ok and all(_finite_number(v) for v in value)
+            else:
+                ok = _finite_number(value) and (
+                    value > 0 or (value == 0 and key != "slot_period_s")
+                )
+            if not ok or (key in ("substeps", "ik_iterations") and value != int(value)):
+                raise ModeswitchError(
+                    f"{where}: metadata field 'testbed.{key}' is {value!r}, expected "
+                    f"{'three numbers' if key == 'paper_origin' else 'a number >= 0'}"
+                )
+            kwargs[key] = int(value) if key in ("substeps", "ik_iterations") else value
+        try:
+            return cls(**kwargs)
+        except ValueError as exc:
+            raise ModeswitchError(f"{where}: metadata field 'testbed': {exc}") from None
 
     @property
     def physics_dt(self) -> float:
@@ -136,6 +173,10 @@ def pen_panda_urdf(pen_length_m: float, pen_mass_kg: float, pen_travel_m: float)
         tmp.write_text(text)
         tmp.replace(target)
     return str(target)
+
+
+def _finite_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
 
 
 class PandaWriter:

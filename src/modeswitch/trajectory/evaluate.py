@@ -75,7 +75,7 @@ def prefix_cases(
     channels: Sequence[str],
     normaliser: str = "episode_range",
 ) -> PrefixCases:
-    rows = [dataset.channels.index(c) for c in channels]
+    rows = dataset.channel_rows(channels, "the trajectory predictor")
     episodes = [dataset.episodes[int(i)] for i in indices]
     cut = [prefix_length(e.length, fraction) for e in episodes]
     return PrefixCases(

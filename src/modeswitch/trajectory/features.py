@@ -34,7 +34,7 @@ def select_channels(all_channels: Sequence[str], wanted: Sequence[str] | None = 
 
 def episode_arrays(dataset: Dataset, channels: Sequence[str]) -> list[np.ndarray]:
     """The selected channels of every episode, (channels, time) float64."""
-    index = [dataset.channels.index(c) for c in channels]
+    index = dataset.channel_rows(channels, "the trajectory predictor")
     return [np.asarray(e.k[index], dtype=np.float64) for e in dataset.episodes]
 
 

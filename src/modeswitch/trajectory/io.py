@@ -236,6 +236,25 @@ def _read_manifest(path: Path) -> dict[str, Any]:
     ):
         if key not in manifest:
             raise ModelFileError(f"{manifest_path}: missing field {key!r}")
+    for key in ("input_channels", "channels", "classes"):
+        names = manifest[key]
+        if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
+            raise ModelFileError(f"{manifest_path}: field {key!r} must be a list of names")
+    if not set(manifest["channels"]) <= set(manifest["input_channels"]):
+        raise ModelFileError(
+            f"{manifest_path}: field 'channels' names channels that are not input channels"
+        )
+    for key in ("slot_period_s", "mean_length"):
+        value = manifest[key]
+        if (
+            not isinstance(value, int | float)
+            or isinstance(value, bool)
+            or not value > 0
+            or (not np.isfinite(value))
+        ):
+            raise ModelFileError(
+                f"{manifest_path}: field {key!r} is {value!r}, expected a positive number"
+            )
     return manifest
 
 
@@ -329,3 +348,18 @@ def _assemble(
         train_time_s=float(training.get("train_time_s", 0.0)),
     )
     return predictor
+
+
+def check_fits(predictor: Any, dataset: Any, model_path: str | Path, data_path: str | Path) -> None:
+    """The data set has the channels, in the order, and the classes the model was trained on."""
+    if tuple(dataset.channels) != tuple(predictor.input_channels_):
+        raise ModelFileError(
+            f"{model_path}: the model reads the channels {list(predictor.input_channels_)}; "
+            f"{data_path} has {list(dataset.channels)}"
+        )
+    unknown = sorted(set(dataset.classes) - set(predictor.classes_))
+    if unknown:
+        raise ModelFileError(
+            f"{model_path}: the model knows the classes {list(predictor.classes_)}; {data_path} "
+            f"also has {unknown}"
+        )

@@ -36,7 +36,7 @@ def plot_predictions(
     fig, axes = plt.subplots(
         len(indices), columns, figsize=(6 * columns, 3.2 * len(indices)), squeeze=False
     )
-    rows = [dataset.channels.index(c) for c in predictor.channels_]
+    rows = dataset.channel_rows(predictor.channels_, "the trajectory model")
     for row, index in enumerate(indices):
         episode = dataset.episodes[index]
         switch = prefix_length(episode.length, fraction)

@@ -164,7 +164,7 @@ class TaskSpaceCompletion:
                 f"task-space completion needs the joint angles q1..q7 to find "
                 f"the pen path; the data set lacks {missing}"
             )
-        rows = [dataset.channels.index(c) for c in JOINT_CHANNELS]
+        rows = dataset.channel_rows(JOINT_CHANNELS, "the task-space completion")
         robot = self._robot()
         tips = [
             robot.tip_path(e.k[rows])
