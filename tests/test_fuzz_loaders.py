@@ -23,7 +23,7 @@ from modeswitch.errors import ModeswitchError
 from modeswitch.switching import EpisodeTable
 from modeswitch.switching.dqn import load_agent
 from modeswitch.trajectory import load_predictor
-from modeswitch.trajectory.io import FORMAT_NAME
+from modeswitch.trajectory.io import FORMAT_NAME, MANIFEST, WEIGHTS
 from test_data_format import make_dataset
 
 FUZZ = settings(
@@ -67,7 +67,7 @@ def test_random_bytes_never_crash_a_loader(tmp_path, blob):
     _loads_or_fails_cleanly(_intent_load, path)
     folder = tmp_path / "model"
     folder.mkdir(exist_ok=True)
-    for name in ("manifest.json", "agent.json", "weights.safetensors", "q_network.safetensors"):
+    for name in (MANIFEST, WEIGHTS, "agent.json", "q_network.safetensors"):
         (folder / name).write_bytes(blob)
     _loads_or_fails_cleanly(load_predictor, folder)
     _loads_or_fails_cleanly(load_agent, folder)
@@ -97,7 +97,7 @@ def test_random_json_never_crashes_a_loader(tmp_path, value, base):
     else:
         folder = tmp_path / base
         folder.mkdir(exist_ok=True)
-        name = "agent.json" if base == "agent" else "manifest.json"
+        name = "agent.json" if base == "agent" else MANIFEST
         doc = (
             {"format": "modeswitch-dqn-agent"}
             if base == "agent"

@@ -201,3 +201,174 @@ def test_an_absurd_number_of_training_steps_is_refused(tmp_path, capsys):
             capsys,
         )
         assert "--steps" in err
+
+
+# --- the hostile pass of session 6 ------------------------------------------------------------
+
+
+def test_a_multi_line_message_from_a_library_is_printed_on_one_line(tmp_path, capsys, monkeypatch):
+    import modeswitch.data.format as data_format
+    from modeswitch.errors import ModelFileError
+
+    def fail(path):
+        raise ModelFileError("m.safetensors: size mismatch for head.weight:\n\tcopying a param")
+
+    monkeypatch.setattr(data_format, "load_dataset", fail)
+    assert main(["dataset", "inspect", str(tmp_path / "d.npz")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "head.weight: copying a param" in err
+
+
+def test_a_missing_channel_is_named():
+    with pytest.raises(DataError, match=r"needs the channels \['q9'\]"):
+        make_dataset().channel_rows(["c0", "q9"], "the trajectory predictor")
+    assert make_dataset().channel_rows(["c1", "c0"]) == [1, 0]
+
+
+def test_a_trajectory_model_must_fit_the_data_set():
+    from types import SimpleNamespace
+
+    from modeswitch.errors import ModelFileError
+    from modeswitch.trajectory.io import check_fits
+
+    model = SimpleNamespace(input_channels_=("c0", "c1"), classes_=("a",))
+    with pytest.raises(ModelFileError, match="the model reads the channels"):
+        check_fits(
+            SimpleNamespace(input_channels_=("q1",), classes_=("a", "b")),
+            make_dataset(),
+            "m",
+            "d.npz",
+        )
+    with pytest.raises(ModelFileError, match=r"also has \['b'\]"):
+        check_fits(model, make_dataset(), "m", "d.npz")
+
+
+@pytest.mark.parametrize(
+    ("testbed", "message"),
+    [
+        ("a string", "must be an object"),
+        ({"slot_period_s": -0.01}, "testbed.slot_period_s"),
+        ({"substeps": "5"}, "testbed.substeps"),
+        ({"substeps": 2.5}, "testbed.substeps"),
+        ({"paper_origin": [0.5]}, "three numbers"),
+        ({"pen_mass_kg": float("nan")}, "testbed.pen_mass_kg"),
+    ],
+)
+def test_crafted_testbed_metadata_is_a_clear_error(testbed, message):
+    from modeswitch.errors import ModeswitchError
+    from modeswitch.testbed.panda import TestbedConfig
+
+    with pytest.raises(ModeswitchError, match=message):
+        TestbedConfig.from_metadata(testbed, "d.npz")
+    assert TestbedConfig.from_metadata({"paper_origin": [0.5, 0.0, 0.1], "unknown": 1}, "d.npz")
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"mean_length": float("nan")}, "'mean_length'"),
+        ({"slot_period_s": 0}, "'slot_period_s'"),
+        ({"channels": ["q9"]}, "not input channels"),
+        ({"classes": "ab"}, "'classes' must be a list"),
+    ],
+)
+def test_crafted_trajectory_manifests_are_clear_errors(tmp_path, change, message):
+    from modeswitch.errors import ModelFileError
+    from modeswitch.trajectory.io import FORMAT_NAME, MANIFEST, _read_manifest
+
+    manifest = {
+        "format": FORMAT_NAME,
+        "format_version": 1,
+        "config": {},
+        "input_channels": ["q1", "q2"],
+        "channels": ["q1"],
+        "classes": ["a", "b"],
+        "slot_period_s": 0.01,
+        "mean_length": 200.0,
+        "weights_sha256": "0",
+    }
+    (tmp_path / MANIFEST).write_text(json.dumps({**manifest, **change}))
+    with pytest.raises(ModelFileError, match=message):
+        _read_manifest(tmp_path)
+
+
+def test_intent_windows_and_widths_are_bounded():
+    from modeswitch.intent import IntentParams
+    from modeswitch.intent.model import IntentParamError
+
+    with pytest.raises(IntentParamError, match="recent_window"):
+        IntentParams(recent_window=10**8)
+    with pytest.raises(IntentParamError, match="at most 4096"):
+        IntentParams(filters=10**6)
+
+
+@pytest.mark.parametrize(
+    ("meta", "message"),
+    [
+        ({}, "field 'threshold'"),
+        ({"threshold": {"tau": "0.9", "min_time": 0.2}}, "finite numbers"),
+        ({"threshold": {"tau": 0.9, "min_time": None}}, "finite numbers"),
+    ],
+)
+def test_threshold_rules_in_agent_json_are_checked(meta, message):
+    from modeswitch.errors import ModeswitchError
+    from modeswitch.switching.baselines import ThresholdPolicy
+
+    with pytest.raises(ModeswitchError, match=message):
+        ThresholdPolicy.from_agent_meta(meta, "agent.json", 4)
+    rule = ThresholdPolicy.from_agent_meta({"threshold": {"tau": 0.9, "min_time": 1}}, "a", 4)
+    assert (rule.tau, rule.min_time) == (0.9, 1.0)
+
+
+def test_a_training_log_with_text_is_a_clear_error(tmp_path):
+    from modeswitch.cli.agent import _read_log
+    from modeswitch.errors import ModeswitchError
+
+    path = tmp_path / "training_log.json"
+    path.write_text(json.dumps([{"step": 1, "P_o": "x"}]))
+    with pytest.raises(ModeswitchError, match=r"row 0 .*\['P_o'\]"):
+        _read_log(path)
+    path.write_text(json.dumps([{"step": 1, "P_o": None}]))
+    assert _read_log(path) == [{"step": 1, "P_o": None}]
+
+
+def test_a_damaged_checkpoint_archive_is_a_clear_error(tmp_path):
+    from safetensors.torch import save as save_safetensors
+
+    from modeswitch.errors import ModelFileError
+    from modeswitch.switching.dqn import load_checkpoint
+
+    folder = tmp_path / "step-1"
+    folder.mkdir()
+    (tmp_path / "latest.json").write_text(json.dumps({"checkpoint": "step-1", "step": 1}))
+    (folder / "state.json").write_text("{}")
+    for name in ("networks", "optimizer"):
+        (folder / f"{name}.safetensors").write_bytes(save_safetensors({}))
+    (folder / "replay.npz").write_bytes(b"PK\x03\x04 truncated")
+    with pytest.raises(ModelFileError, match="cannot read the latest checkpoint"):
+        load_checkpoint(tmp_path, *([None] * 9))
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        [
+            "session",
+            "run",
+            "--intent",
+            "i",
+            "--trajectory",
+            "t",
+            "--agent",
+            "a",
+            "--jitter",
+            "1000000000000",
+        ],
+        ["session", "run", "--intent", "i", "--trajectory", "t", "--agent", "a", "--latency", "-1"],
+        ["agent", "train", "--beliefs", "b.npz", "--out", "a", "--num-envs", "100000"],
+    ],
+    ids=["jitter", "latency", "num-envs"],
+)
+def test_slot_counts_and_environment_counts_are_bounded(argv, capsys):
+    err = _argparse_error(argv, capsys)
+    assert "must be an integer in" in err

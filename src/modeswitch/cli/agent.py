@@ -110,7 +110,7 @@ def _register_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=arguments.training_steps, default=DQNConfig.total_steps)
     p.add_argument(
         "--num-envs",
-        type=arguments.positive_int,
+        type=arguments.environments,
         help="parallel environments (default: the recipe's)",
     )
     p.add_argument("--seed", type=arguments.seed, default=0)

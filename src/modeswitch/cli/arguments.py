@@ -33,6 +33,24 @@ def nonnegative_int(text: str) -> int:
     return value
 
 
+def bounded_int(low: int, high: int, what: str) -> Callable[[str], int]:
+    """An integer type in [low, high]; ``what`` says why the bound is there."""
+
+    def parse(text: str) -> int:
+        value = _integer(text)
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(
+                f"must be an integer in [{low}, {high}] ({what}), got {text!r}"
+            )
+        return value
+
+    return parse
+
+
+slots = bounded_int(0, 100_000, "at most 1000 s of 10 ms slots")
+environments = bounded_int(1, 65_536, "parallel environments")
+
+
 MAX_TRAINING_STEPS = 10**9  # about four days of DQN training on two cores
 
 

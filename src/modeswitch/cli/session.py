@@ -57,18 +57,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="mean burst length in slots (> 1: Gilbert-Elliott loss)",
     )
-    p.add_argument(
-        "--latency", type=arguments.nonnegative_int, default=0, help="fixed delay, slots"
-    )
+    p.add_argument("--latency", type=arguments.slots, default=0, help="fixed delay, slots")
     p.add_argument(
         "--jitter",
-        type=arguments.nonnegative_int,
+        type=arguments.slots,
         default=0,
         help="uniform extra delay 0..MAX slots",
     )
-    p.add_argument(
-        "--delay-bound", type=arguments.nonnegative_int, default=None, help="D_max, slots (eps_q)"
-    )
+    p.add_argument("--delay-bound", type=arguments.slots, default=None, help="D_max, slots (eps_q)")
     p.add_argument("--rho", type=float, default=0.85, help="operator coefficient")
     p.add_argument("--lost-packet", choices=("hold", "extrapolate"), default="hold")
     p.add_argument(

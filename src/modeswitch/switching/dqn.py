@@ -43,6 +43,7 @@ import hashlib
 import json
 import shutil
 import time
+import zipfile
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
@@ -902,7 +903,15 @@ def load_checkpoint(
             replay = {k: npz[k] for k in npz.files}
         with np.load(folder / "env.npz", allow_pickle=False) as npz:
             env_arrays = {k: npz[k] for k in npz.files}
-    except (OSError, KeyError, TypeError, ValueError, SafetensorError) as exc:
+    except (
+        OSError,
+        KeyError,
+        TypeError,
+        ValueError,
+        EOFError,
+        zipfile.BadZipFile,
+        SafetensorError,
+    ) as exc:
         raise ModelFileError(f"{ckpt_dir}: cannot read the latest checkpoint ({exc})") from None
     if meta.get("version") != CHECKPOINT_VERSION:
         raise ModelFileError(
