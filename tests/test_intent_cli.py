@@ -136,8 +136,7 @@ def test_one_fold_of_the_split_with_a_training_option(
         == 2
     )
     assert "0..2" in capsys.readouterr().err
-    assert (
+    with pytest.raises(SystemExit) as stop:
         main(["intent", "eval", "--data", str(data_file), "--min-prefix-fraction", "1.5", *FAST])
-        == 2
-    )
-    assert "min_prefix_fraction" in capsys.readouterr().err
+    assert stop.value.code == 2
+    assert "--min-prefix-fraction: must be a probability" in capsys.readouterr().err

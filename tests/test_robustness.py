@@ -372,3 +372,28 @@ def test_a_damaged_checkpoint_archive_is_a_clear_error(tmp_path):
 def test_slot_counts_and_environment_counts_are_bounded(argv, capsys):
     err = _argparse_error(argv, capsys)
     assert "must be an integer in" in err
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["intent", "train", "--data", "d.npz", "--out", "m.safetensors", "--learning-rate", "inf"],
+        ["agent", "train", "--beliefs", "b.npz", "--out", "a", "--slot-reward", "nan"],
+        ["agent", "train", "--beliefs", "b.npz", "--out", "a", "--psi", "1.5"],
+        ["session", "run", "--intent", "i", "--trajectory", "t", "--agent", "a", "--rho", "-1"],
+        ["agent", "synth-beliefs", "--out", "b.npz/"],
+    ],
+    ids=["learning-rate", "slot-reward", "psi", "rho", "trailing-slash"],
+)
+def test_odd_numbers_and_folder_names_are_refused_by_the_parser(argv, capsys):
+    _argparse_error(argv, capsys)
+
+
+def test_an_accuracy_file_with_text_is_a_clear_error(tmp_path):
+    from modeswitch.errors import ModeswitchError
+    from modeswitch.intent.plots import read_accuracy_json
+
+    path = tmp_path / "acc.json"
+    path.write_text(json.dumps({"observation_pct": [10, 20], "accuracy_mean": ["a", 0.5]}))
+    with pytest.raises(ModeswitchError, match="'accuracy_mean' must be a list of numbers"):
+        read_accuracy_json(path)

@@ -324,8 +324,10 @@ def test_cli_session_run_json_reports_both_systems(model_files, capsys):
 
 
 def test_cli_bad_inputs_are_clear_errors(model_files, capsys):
-    assert _cli(model_files, "--loss", "1.5") == 2
-    assert "--loss must be a probability" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as stop:
+        _cli(model_files, "--loss", "1.5")
+    assert stop.value.code == 2
+    assert "must be a probability in [0, 1]" in capsys.readouterr().err
     (model_files / "bad.txt").write_text("[999]")
     assert _cli(model_files, "--episodes-from", str(model_files / "bad.txt")) == 2
     assert "outside the data set's 0..17" in capsys.readouterr().err

@@ -76,13 +76,13 @@ def _register_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, type=arguments.output_dir, help="agent folder to write")
     p.add_argument(
         "--eps-f",
-        type=float,
+        type=arguments.probability,
         help="error-detection failure probability (default: measured on the training split)",
     )
-    p.add_argument("--rho", type=float, default=0.85)
-    p.add_argument("--eps-d", type=float, default=1e-5)
-    p.add_argument("--eps-q", type=float, default=1e-5)
-    p.add_argument("--psi", type=float, default=0.85)
+    p.add_argument("--rho", type=arguments.probability, default=0.85)
+    p.add_argument("--eps-d", type=arguments.probability, default=1e-5)
+    p.add_argument("--eps-q", type=arguments.probability, default=1e-5)
+    p.add_argument("--psi", type=arguments.probability, default=0.85)
     p.add_argument(
         "--reward",
         choices=REWARDS,
@@ -103,10 +103,10 @@ def _register_train(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--slot-reward",
-        type=float,
+        type=arguments.finite_float,
         help="reward per autonomous slot (default: the recipe's, switching/recipe.py)",
     )
-    p.add_argument("--detection-margin", type=float, default=0.0)
+    p.add_argument("--detection-margin", type=arguments.finite_float, default=0.0)
     p.add_argument("--steps", type=arguments.training_steps, default=DQNConfig.total_steps)
     p.add_argument(
         "--num-envs",

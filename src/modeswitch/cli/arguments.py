@@ -81,6 +81,24 @@ def observed_percent(text: str) -> float:
     return value
 
 
+def finite_float(text: str) -> float:
+    return _number(text)
+
+
+def positive_float(text: str) -> float:
+    value = _number(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}")
+    return value
+
+
+def probability(text: str) -> float:
+    value = _number(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be a probability in [0, 1], got {text!r}")
+    return value
+
+
 def _integer(text: str) -> int:
     try:
         return int(text)
@@ -104,7 +122,7 @@ def output_file(text: str) -> Path:
     Checked when the arguments are read, so that a bad target fails before any work is done.
     """
     path = Path(text)
-    if path.is_dir():
+    if path.is_dir() or text.endswith(("/", "\\")):
         raise argparse.ArgumentTypeError(f"{text!r} is a folder; expected a file name")
     _check_writable_parent(path, text)
     return path

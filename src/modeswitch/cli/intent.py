@@ -92,7 +92,9 @@ def _add_training_options(parser: argparse.ArgumentParser) -> None:
         "--patience", type=arguments.positive_int, default=None, help="early stopping (default 10)"
     )
     group.add_argument("--batch-size", type=arguments.positive_int, default=None, help="default 64")
-    group.add_argument("--learning-rate", type=float, default=None, help="Adam, default 1e-3")
+    group.add_argument(
+        "--learning-rate", type=arguments.positive_float, default=None, help="Adam, default 1e-3"
+    )
     group.add_argument(
         "--filters", type=arguments.positive_int, default=None, help="per conv layer, default 128"
     )
@@ -100,13 +102,13 @@ def _add_training_options(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--dilations", default=None, help="conv dilations, default 1,1,1")
     group.add_argument(
         "--min-prefix-fraction",
-        type=float,
+        type=arguments.probability,
         default=None,
         help="shortest training prefix, as a fraction of its episode (default 0.05)",
     )
     group.add_argument(
         "--prefix-weight-power",
-        type=float,
+        type=arguments.finite_float,
         default=None,
         help="a prefix of t of L slots weighs (t/L)^p in the loss",
     )

@@ -47,13 +47,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--loss",
-        type=float,
+        type=arguments.probability,
         default=None,
         help="packet loss probability (default: the finite-blocklength eps_d, 1e-5)",
     )
     p.add_argument(
         "--burst",
-        type=float,
+        type=arguments.finite_float,
         default=None,
         help="mean burst length in slots (> 1: Gilbert-Elliott loss)",
     )
@@ -65,11 +65,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="uniform extra delay 0..MAX slots",
     )
     p.add_argument("--delay-bound", type=arguments.slots, default=None, help="D_max, slots (eps_q)")
-    p.add_argument("--rho", type=float, default=0.85, help="operator coefficient")
+    p.add_argument("--rho", type=arguments.probability, default=0.85, help="operator coefficient")
     p.add_argument("--lost-packet", choices=("hold", "extrapolate"), default="hold")
     p.add_argument(
         "--stall-budget",
-        type=float,
+        type=arguments.positive_float,
         default=None,
         help="seconds per slot before a stall falls back (default: off in simulation)",
     )

@@ -12,6 +12,15 @@ from modeswitch.atomic import save_figure
 from modeswitch.errors import ModeswitchError
 
 
+def _numbers(data: dict[str, Any], key: str, path: Path) -> np.ndarray:
+    values = data[key]
+    if not isinstance(values, list) or not all(
+        isinstance(v, int | float) and not isinstance(v, bool) for v in values
+    ):
+        raise ModeswitchError(f"{path}: field {key!r} must be a list of numbers")
+    return np.asarray(values, dtype=float)
+
+
 def read_accuracy_json(path: str | Path) -> dict[str, Any]:
     """Read an ``intent eval`` result (accuracy_*) or an eps_c curve (error_*) as accuracy."""
     path = Path(path)
@@ -27,15 +36,14 @@ def read_accuracy_json(path: str | Path) -> dict[str, Any]:
             "of 'modeswitch intent eval --out' or an eps_c curve"
         )
     if "accuracy_mean" in data:
-        mean = np.asarray(data["accuracy_mean"], dtype=float)
+        mean = _numbers(data, "accuracy_mean", path)
     elif "error_mean" in data:
-        mean = 1.0 - np.asarray(data["error_mean"], dtype=float)
+        mean = 1.0 - _numbers(data, "error_mean", path)
     else:
         raise ModeswitchError(f"{path}: needs field 'accuracy_mean' or 'error_mean'")
-    std = np.asarray(
-        data.get("accuracy_std", data.get("error_std", np.zeros_like(mean))), dtype=float
-    )
-    pct = np.asarray(data["observation_pct"], dtype=float)
+    std_key = "accuracy_std" if "accuracy_std" in data else "error_std"
+    std = _numbers(data, std_key, path) if std_key in data else np.zeros_like(mean)
+    pct = _numbers(data, "observation_pct", path)
     if not (pct.shape == mean.shape == std.shape) or pct.ndim != 1:
         raise ModeswitchError(f"{path}: observation_pct, mean and std must be lists of one length")
     return {
