@@ -395,5 +395,156 @@ def test_an_accuracy_file_with_text_is_a_clear_error(tmp_path):
 
     path = tmp_path / "acc.json"
     path.write_text(json.dumps({"observation_pct": [10, 20], "accuracy_mean": ["a", 0.5]}))
-    with pytest.raises(ModeswitchError, match="'accuracy_mean' must be a list of numbers"):
+    with pytest.raises(ModeswitchError, match="'accuracy_mean' must be a list of finite numbers"):
         read_accuracy_json(path)
+
+
+# --- the hostile pass of session 6, second round ----------------------------------------------
+
+
+def test_an_agent_of_a_newer_version_is_refused(tmp_path):
+    from modeswitch.errors import ModelFileError
+    from modeswitch.switching import EnvConfig
+    from modeswitch.switching.dqn import DQNConfig, DQNPolicy, QNetwork, load_agent, save_agent
+
+    save_agent(
+        tmp_path,
+        DQNPolicy(QNetwork(6, (4,))),
+        DQNConfig(hidden_sizes=(4,)),
+        EnvConfig(reference_length=100.0),
+    )
+    meta = json.loads((tmp_path / "agent.json").read_text())
+    (tmp_path / "agent.json").write_text(json.dumps({**meta, "version": 99}))
+    with pytest.raises(ModelFileError, match="field 'version' is 99"):
+        load_agent(tmp_path)
+
+
+def test_held_out_indices_in_agent_json_are_checked():
+    from modeswitch.cli.agent import _episode_indices
+    from modeswitch.errors import ModeswitchError
+    from modeswitch.switching import synthetic
+
+    table = synthetic.SyntheticBeliefs().table(6, seed=0)
+    for bad in ([-1, 2], [1.5], [], "0", [6]):
+        with pytest.raises(ModeswitchError, match=r"split\.test_episodes"):
+            _episode_indices(bad, table, "agent")
+    assert _episode_indices([0, 5], table, "agent").tolist() == [0, 5]
+
+
+def test_non_finite_accuracies_and_float64_giants_are_refused(tmp_path):
+    from modeswitch.errors import ModeswitchError
+    from modeswitch.intent.plots import read_accuracy_json
+
+    path = tmp_path / "eps_c.json"
+    path.write_text('{"observation_pct": [10, 20], "error_mean": [NaN, 0.1]}')
+    with pytest.raises(ModeswitchError, match="finite numbers"):
+        read_accuracy_json(path)
+    data = tmp_path / "d.npz"
+    make_dataset().save(data)
+    with np.load(data) as npz:
+        giant = npz["k"].astype(np.float64) * 1e300
+    _rewrite(data, k=giant)
+    with pytest.raises(DataError, match="beyond the float32 range"):
+        load_dataset(data)
+
+
+def test_networks_and_banks_too_large_for_memory_are_refused():
+    from modeswitch.errors import ModeswitchError
+    from modeswitch.intent import IntentParams
+    from modeswitch.trajectory.task_space import TaskSpaceConfig
+
+    with pytest.raises(ModeswitchError, match="parameters"):
+        IntentParams(filters=4096, kernel_sizes=(4096, 4096, 4096))
+    with pytest.raises(ModeswitchError, match="match_points in"):
+        TaskSpaceConfig(match_points=10**8)
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["dataset", "plot", "d.npz", "--out", "p", "--per-class", "100000"],
+        [
+            "session",
+            "run",
+            "--intent",
+            "i",
+            "--trajectory",
+            "t",
+            "--agent",
+            "a",
+            "--workers",
+            "100000",
+        ],
+        ["agent", "synth-beliefs", "--out", "b.npz", "--episodes", "100000000"],
+        ["reproduce", "--data", "."],
+    ],
+    ids=["per-class", "workers", "synthetic-episodes", "data-is-a-folder"],
+)
+def test_more_counts_are_bounded(argv, capsys):
+    _argparse_error(argv, capsys)
+
+
+def test_broken_links_long_names_and_virtual_folders_are_refused_before_the_work(tmp_path, capsys):
+    (tmp_path / "dangling").symlink_to(tmp_path / "nowhere")
+    err = _argparse_error(
+        ["dataset", "build", "--out", str(tmp_path / "dangling" / "x.npz")], capsys
+    )
+    assert "broken symbolic link" in err
+    err = _argparse_error(
+        ["dataset", "build", "--out", str(tmp_path / ("x" * 250 + ".npz"))], capsys
+    )
+    assert "file name is longer" in err
+    if os.path.isdir("/proc/self"):
+        err = _argparse_error(["agent", "synth-beliefs", "--out", "/proc/version"], capsys)
+        assert "cannot create a file in '/proc'" in err
+
+
+def test_a_failed_temporary_file_names_the_target(tmp_path, monkeypatch):
+    import tempfile
+
+    def refuse(*args, **kwargs):
+        raise OSError(36, "File name too long", str(tmp_path / ".x.npz.abc.tmp"))
+
+    monkeypatch.setattr(tempfile, "mkstemp", refuse)
+    with pytest.raises(OSError) as raised:
+        atomic.write_json(tmp_path / "x.json", {})
+    assert raised.value.filename == str(tmp_path / "x.json")
+
+
+def test_trajectory_eval_writes_no_output_when_a_later_step_fails(tmp_path, monkeypatch, capsys):
+    import modeswitch.cli.trajectory as cli_trajectory
+    import modeswitch.data as data_package
+    from modeswitch.errors import ModeswitchError
+
+    def fail(args, dataset):
+        raise ModeswitchError("no genuine letters of class 'b' to judge against")
+
+    monkeypatch.setattr(data_package, "load_dataset", lambda path: make_dataset())
+    monkeypatch.setattr(cli_trajectory, "_measure_model", lambda args, dataset: {"methods": {}})
+    monkeypatch.setattr(cli_trajectory, "_executed_curve", fail)
+    out, curve = tmp_path / "r.json", tmp_path / "c.json"
+    code = main(
+        [
+            "trajectory",
+            "eval",
+            "--data",
+            "d.npz",
+            "--model",
+            str(tmp_path),
+            "--out",
+            str(out),
+            "--executed-curve-out",
+            str(curve),
+        ]
+    )
+    assert code == 2 and not out.exists() and not curve.exists()
+
+
+def test_reproduce_refuses_own_data_it_cannot_cross_validate_before_writing(tmp_path, capsys):
+    data = tmp_path / "one_class.npz"
+    make_dataset(lengths=(8, 8, 8, 8)).save(data)
+    _rewrite(data, labels=np.zeros(4, dtype=np.int64))  # every episode of class 'a'
+    out = tmp_path / "run"
+    assert main(["reproduce", "--profile", "tiny", "--data", str(data), "--out", str(out)]) == 2
+    assert "needs two classes or more" in capsys.readouterr().err
+    assert not out.exists()

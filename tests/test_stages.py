@@ -31,8 +31,7 @@ def test_interrupted_stage_leaves_no_finished_folder(tmp_path):
 
     with pytest.raises(RuntimeError):
         run_stage(tmp_path, "s", {"a": 1}, {}, crash)
-    finished = [p for p in (tmp_path / "stages").iterdir() if not p.name.startswith(".")]
-    assert finished == []
+    assert list((tmp_path / "stages").iterdir()) == []  # no finished folder, no partial one
     result = run_stage(tmp_path, "s", {"a": 1}, {}, lambda work: {"ok": True})
     assert not result.cached and result.summary == {"ok": True}
     assert not (result.folder / "half.txt").exists()

@@ -53,7 +53,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--out", required=True, type=arguments.output_file, help="belief table NPZ to write"
     )
-    p.add_argument("--episodes", type=arguments.positive_int, default=600)
+    p.add_argument(
+        "--episodes", type=arguments.bounded_int(1, 1_000_000, "synthetic episodes"), default=600
+    )
     p.add_argument("--seed", type=arguments.seed, default=0)
     p.add_argument(
         "--curves", type=arguments.output_dir, help="folder for realistic eps_c.json and eps_t.json"
@@ -250,7 +252,7 @@ def _agent_context(agent: Path, beliefs: Path | None):
     try:
         split = meta["split"]
         if "test_episodes" in split:  # the reproduce pipeline's held-out fold
-            test_table = table.subset(np.asarray(split["test_episodes"], dtype=np.int64))
+            test_table = table.subset(_episode_indices(split["test_episodes"], table, agent))
         else:
             _, test_table = table.split(float(split["test_fraction"]), int(split["seed"]))
         model = CompletionModel.from_description(meta["completion"])
@@ -262,6 +264,20 @@ def _agent_context(agent: Path, beliefs: Path | None):
             f"{exc})"
         ) from None
     return policy, meta, test_table, model, env_config
+
+
+def _episode_indices(values: Any, table: EpisodeTable, agent: Path) -> np.ndarray:
+    n = table.n_episodes
+    if not (
+        isinstance(values, list)
+        and values
+        and all(isinstance(v, int) and not isinstance(v, bool) and 0 <= v < n for v in values)
+    ):
+        raise ModeswitchError(
+            f"{Path(agent) / 'agent.json'}: field 'split.test_episodes' must list episode "
+            f"indices in 0..{n - 1} of the belief table"
+        )
+    return np.asarray(values, dtype=np.int64)
 
 
 def _read_log(path: Path) -> list[dict[str, float]]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -49,6 +50,7 @@ def bounded_int(low: int, high: int, what: str) -> Callable[[str], int]:
 
 slots = bounded_int(0, 100_000, "at most 1000 s of 10 ms slots")
 environments = bounded_int(1, 65_536, "parallel environments")
+workers = bounded_int(1, 256, "worker processes")
 
 
 MAX_TRAINING_STEPS = 10**9  # about four days of DQN training on two cores
@@ -116,6 +118,15 @@ def _number(text: str) -> float:
     return value
 
 
+def input_file(text: str) -> Path:
+    """A file the command reads: it must exist and be a file."""
+    path = Path(text)
+    if not path.is_file():
+        what = "is a folder" if path.is_dir() else "does not exist"
+        raise argparse.ArgumentTypeError(f"{text!r} {what}; expected a file")
+    return path
+
+
 def output_file(text: str) -> Path:
     """A file the command will write: not a folder, inside a folder it may create and write in.
 
@@ -149,19 +160,46 @@ def checked(kind: Callable[[str], Path], path: Path) -> Path:
 
 
 def _check_writable_parent(path: Path, text: str) -> None:
-    """The nearest existing ancestor of ``path`` is a folder this process can write in."""
+    """The nearest existing ancestor of ``path`` is a folder this process can write in, no
+    component is a broken symbolic link, and the file name fits the file system."""
     ancestor = path.absolute().parent
-    while not ancestor.exists():
+    while not os.path.lexists(ancestor):
         ancestor = ancestor.parent
+    if ancestor.is_symlink() and not ancestor.exists():
+        raise argparse.ArgumentTypeError(
+            f"cannot write {text!r}: {str(ancestor)!r} is a broken symbolic link"
+        )
     if not ancestor.is_dir():
         raise argparse.ArgumentTypeError(
             f"cannot write {text!r}: {str(ancestor)!r} is a file, not a folder"
         )
     _check_writable(ancestor, text)
+    try:
+        name_max = os.pathconf(ancestor, "PC_NAME_MAX")
+    except (OSError, ValueError):
+        name_max = 255
+    # the temporary file beside the target adds a dot, 8 random characters and ".tmp.npz"
+    if len(path.name.encode()) + TEMPORARY_NAME_EXTRA > name_max:
+        raise argparse.ArgumentTypeError(
+            f"cannot write {text!r}: the file name is longer than the "
+            f"{name_max - TEMPORARY_NAME_EXTRA} bytes this file system allows"
+        )
+
+
+TEMPORARY_NAME_EXTRA = 24
 
 
 def _check_writable(folder: Path, text: str) -> None:
+    """Writable by permissions, and in fact: root passes every permission check, so a probe
+    file is made and removed (it fails on read-only or virtual file systems such as /proc)."""
     if not os.access(folder, os.W_OK | os.X_OK):
         raise argparse.ArgumentTypeError(
             f"cannot write {text!r}: the folder {str(folder)!r} is not writable"
         )
+    try:
+        with tempfile.TemporaryFile(dir=folder, prefix=".modeswitch-probe-"):
+            pass
+    except OSError as exc:
+        raise argparse.ArgumentTypeError(
+            f"cannot write {text!r}: cannot create a file in {str(folder)!r} ({exc.strerror})"
+        ) from None

@@ -38,7 +38,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     build.add_argument(
         "--workers",
-        type=arguments.positive_int,
+        type=arguments.workers,
         default=None,
         help="processes (default: all cores)",
     )
@@ -65,7 +65,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     plot = commands.add_parser("plot", help="PNGs of the paths drawn and of one episode")
     plot.add_argument("path", type=Path)
     plot.add_argument("--out", type=arguments.output_dir, required=True, help="output folder")
-    plot.add_argument("--per-class", type=arguments.positive_int, default=8)
+    plot.add_argument(
+        "--per-class", type=arguments.bounded_int(1, 100, "letters per class"), default=8
+    )
     plot.add_argument("--episode", type=arguments.nonnegative_int, default=0)
     plot.set_defaults(func=_plot)
 

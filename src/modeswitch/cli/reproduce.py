@@ -17,7 +17,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument(
         "--data",
-        type=Path,
+        type=arguments.input_file,
         default=None,
         help="use this data set instead of building the testbed's",
     )

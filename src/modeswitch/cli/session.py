@@ -76,7 +76,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=arguments.seed, default=0)
     p.add_argument(
         "--workers",
-        type=arguments.positive_int,
+        type=arguments.workers,
         default=1,
         help="processes for the PyBullet execution",
     )

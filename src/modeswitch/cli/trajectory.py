@@ -182,17 +182,19 @@ def _eval(args: argparse.Namespace) -> int:
         curve_method = "model"
     else:
         raise ModeswitchError(f"--model {args.model!r}: expected lstm, cnn, both or a model folder")
+    curve = _executed_curve(args, dataset) if args.executed_curve_out is not None else None
     results["wall_time_s"] = round(time.perf_counter() - start, 1)
     results["torch_threads"] = args.threads
     results["data"] = str(args.data)
+    if curve is not None:
+        results["executed_eps_t"] = curve
+    # every output once all of the work has succeeded: a failure leaves none of them
     if args.out is not None:
         write_json(args.out, results)
     if args.curve_out is not None:
         write_curve(args.curve_out, rrmse_curve(results, curve_method))
-    if args.executed_curve_out is not None:
-        curve = _executed_curve(args, dataset)
+    if curve is not None:
         write_curve(args.executed_curve_out, curve)
-        results["executed_eps_t"] = curve
     print(json_text(results) if args.json else format_table(results))
     return 0
 

@@ -172,6 +172,12 @@ def check_dataset(dataset: Dataset, path: str | Path | None = None) -> None:
             )
         if not np.all(np.isfinite(e.k)):
             raise DataError(path, f"{where}: k holds NaN or infinite values", field="k")
+        if np.any(np.abs(e.k) > FLOAT32_MAX):
+            raise DataError(
+                path,
+                f"{where}: k holds values beyond the float32 range the models compute in",
+                field="k",
+            )
         if e.t.shape != (e.length,):
             raise DataError(
                 path, f"{where}: t has shape {e.t.shape}, expected ({e.length},)", field="t"
@@ -282,6 +288,8 @@ def load_dataset(path: str | Path) -> Dataset:
         )
     return _episodes_from_arrays(arrays, metadata, path)
 
+
+FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 # Field -> (numpy dtype kinds accepted, number of dimensions); "U" is text, "iu" integers.
 _KINDS = {

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from modeswitch.data.format import MIN_SLOTS, Dataset, Episode
+from modeswitch.data.format import FLOAT32_MAX, MIN_SLOTS, Dataset, Episode
 from modeswitch.errors import DataError
 
 TIME_COLUMNS = ("time", "t", "timestamp", "time_s")
@@ -48,9 +48,6 @@ class _Table:
     header: list[str]
     rows: list[list[str]]
     first_line: int
-
-
-FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
 def _read_table(path: Path) -> _Table:

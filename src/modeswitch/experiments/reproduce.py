@@ -16,6 +16,7 @@ from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from tqdm import tqdm
 
 from modeswitch import __version__
@@ -205,10 +206,38 @@ def reproduce(
 ) -> dict[str, Any]:
     """Run every stage of the profile into ``out``; return the results dictionary."""
     profile = resolve_profile(profile_name, seed)
+    if data is not None:
+        check_own_data(load_dataset(data), profile, data)  # before anything is written
     out.mkdir(parents=True, exist_ok=True)
     run = _Run(out, profile, progress)
     stages = tqdm(total=7, desc=f"reproduce ({profile.name})", unit="stage", disable=not progress)
+    try:
+        return _run_stages(run, profile, stages, data, out, progress)
+    finally:
+        stages.close()
 
+
+def check_own_data(dataset: Dataset, profile: Profile, path: Path) -> None:
+    """A user's data set can go through the profile: two classes or more, each with an episode
+    in every cross-validation fold."""
+    counts = np.bincount(dataset.labels, minlength=len(dataset.classes))
+    present = counts[counts > 0]
+    if present.size < 2 or present.min() < profile.intent.folds:
+        raise ModeswitchError(
+            f"{path}: the {profile.name} profile's {profile.intent.folds}-fold cross-validation "
+            f"needs two classes or more with at least {profile.intent.folds} episodes each; "
+            f"the data set has {dict(zip(dataset.classes, counts.tolist(), strict=True))}"
+        )
+
+
+def _run_stages(
+    run: _Run,
+    profile: Profile,
+    stages: Any,
+    data: Path | None,
+    out: Path,
+    progress: bool,
+) -> dict[str, Any]:
     data_stage, data_path = _dataset_stage(run, data)
     dataset = load_dataset(data_path)
     figures = {path.stem: path for path in plot_dataset(dataset, out / "figures")}
@@ -319,7 +348,6 @@ def reproduce(
     results["report_check"] = _browser_check(out / "report.html")
     write_json(out / "results.json", results)
     stages.update()
-    stages.close()
     return results
 
 

@@ -66,7 +66,11 @@ def run_stage(
         shutil.rmtree(work)
     work.mkdir(parents=True)
     start = time.perf_counter()
-    summary = body(work)
+    try:
+        summary = body(work)
+    except Exception:  # a failed stage leaves nothing behind; it starts afresh next time anyway
+        shutil.rmtree(work, ignore_errors=True)
+        raise
     seconds = time.perf_counter() - start
     write_json(
         work / DONE_FILE,

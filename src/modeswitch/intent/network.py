@@ -16,6 +16,7 @@ from torch import nn
 # Bounds far above any sensible network, so that a typo fails here and not in the allocator.
 MAX_WINDOW = 100_000
 MAX_WIDTH = 4096
+MAX_PARAMETERS = 50_000_000  # 200 MB of float32 weights
 
 
 @dataclass(frozen=True)
@@ -59,6 +60,20 @@ class Architecture:
             )
         if not 0.0 <= self.negative_slope < 1.0:
             raise ValueError(f"negative_slope must be in [0, 1), got {self.negative_slope}")
+        if self.parameter_count() > MAX_PARAMETERS:
+            raise ValueError(
+                f"the network would have {self.parameter_count():.3g} parameters, more than "
+                f"{MAX_PARAMETERS:.0e}: fewer filters or shorter kernels"
+            )
+
+    def parameter_count(self) -> int:
+        widths = [self.n_channels] + [self.filters] * len(self.kernel_sizes)
+        convs = sum((widths[i] * k + 1) * self.filters for i, k in enumerate(self.kernel_sizes))
+        return (
+            convs
+            + (self.pooled_width + 1) * self.dense_units
+            + (self.dense_units + 1) * self.n_classes
+        )
 
     @property
     def pooled_width(self) -> int:

@@ -15,9 +15,9 @@ from modeswitch.errors import ModeswitchError
 def _numbers(data: dict[str, Any], key: str, path: Path) -> np.ndarray:
     values = data[key]
     if not isinstance(values, list) or not all(
-        isinstance(v, int | float) and not isinstance(v, bool) for v in values
+        isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v) for v in values
     ):
-        raise ModeswitchError(f"{path}: field {key!r} must be a list of numbers")
+        raise ModeswitchError(f"{path}: field {key!r} must be a list of finite numbers")
     return np.asarray(values, dtype=float)
 
 

@@ -277,7 +277,7 @@ def _execute(
     if workers > 1 and len(todo) > 1:
         from concurrent.futures import ProcessPoolExecutor
 
-        with ProcessPoolExecutor(workers) as pool:
+        with ProcessPoolExecutor(min(workers, len(todo))) as pool:
             done = pool.map(
                 executor, [episodes[j] for j, _ in todo], [results[j].q_targets for j, _ in todo]
             )

@@ -1028,6 +1028,12 @@ def load_agent(path: str | Path) -> tuple[DQNPolicy, dict[str, Any]]:
         raise ModelFileError(f"{meta_path}: not a readable agent description ({exc})") from None
     if not isinstance(meta, dict):
         raise ModelFileError(f"{meta_path}: expected a JSON object, got {type(meta).__name__}")
+    version = meta.get("version", 1)
+    if not isinstance(version, int) or not 1 <= version <= CHECKPOINT_VERSION:
+        raise ModelFileError(
+            f"{meta_path}: field 'version' is {version!r}; this modeswitch reads agents of "
+            f"versions 1..{CHECKPOINT_VERSION}"
+        )
     if meta.get("format") != "modeswitch-dqn-agent":
         raise ModelFileError(
             f"{meta_path}: field 'format' is {meta.get('format')!r}, expected "

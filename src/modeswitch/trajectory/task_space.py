@@ -68,9 +68,12 @@ class TaskSpaceConfig:
     neighbours: int = 5
 
     def __post_init__(self) -> None:
-        if self.match_points < 4 or self.phase_candidates < 2 or self.neighbours < 1:
+        if not (4 <= self.match_points <= 4096 and 2 <= self.phase_candidates <= 4096) or not (
+            1 <= self.neighbours <= 4096
+        ):
             raise ModeswitchError(
-                "TaskSpaceConfig needs match_points >= 4, phase_candidates >= 2 and neighbours >= 1"
+                "TaskSpaceConfig needs match_points in [4, 4096], phase_candidates in [2, 4096] "
+                "and neighbours in [1, 4096]"
             )
         for name in ("shape_tolerance", "length_tolerance", "time_tolerance", "scale_tolerance"):
             if not getattr(self, name) > 0:
