@@ -18,10 +18,12 @@ from modeswitch.cli import main
 from modeswitch.completion import ErrorCurve
 from modeswitch.completion.calibration import IntentCalibration
 from modeswitch.data import load_dataset
+from modeswitch.data.format import _KINDS as DATASET_FIELDS
 from modeswitch.data.importer import import_csv_folder
 from modeswitch.errors import ModeswitchError
 from modeswitch.switching import EpisodeTable
 from modeswitch.switching.dqn import load_agent
+from modeswitch.switching.episodes import _TABLE_FIELDS as TABLE_FIELDS
 from modeswitch.trajectory import load_predictor
 from modeswitch.trajectory.io import FORMAT_NAME, MANIFEST, WEIGHTS
 from test_data_format import make_dataset
@@ -151,25 +153,7 @@ def valid_npz(tmp_path_factory):
     kind=st.sampled_from(["data", "table"]),
     drop=st.booleans(),
     changes=st.dictionaries(
-        st.sampled_from(
-            [
-                "format_version",
-                "metadata_json",
-                "channels",
-                "classes",
-                "labels",
-                "lengths",
-                "slot_period_s",
-                "operators",
-                "seeds",
-                "k",
-                "t",
-                "ee",
-                "pen_down",
-                "beliefs",
-                "offsets",
-            ]
-        ),
+        st.sampled_from(sorted(set(DATASET_FIELDS) | set(TABLE_FIELDS))),
         arrays,
         min_size=1,
         max_size=3,
