@@ -9,6 +9,7 @@ own estimate (``estimated``, as at run time), plus the duration error of that es
 
 from __future__ import annotations
 
+import functools
 import tempfile
 import time
 from collections.abc import Callable, Sequence
@@ -17,7 +18,6 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
-from tqdm import tqdm
 
 from modeswitch.atomic import write_json
 from modeswitch.data import Dataset
@@ -265,13 +265,9 @@ def cross_validate(
             for f, (train, test) in enumerate(splits)
             for name, make in methods.items()
         ]
-        if in_workers:
-            results = iterate_jobs(
-                _fit_in_worker, jobs, workers, "cross-validation", "fit", progress
-            )
-        else:  # in this process: ``on_fit`` sees the fitted predictor itself
-            bar = tqdm(jobs, desc="cross-validation", unit="fit", disable=not progress)
-            results = (_fit_in_process(job, on_fit) for job in bar)
+        # in this process ``on_fit`` sees the fitted predictor itself; workers save it instead
+        run = _fit_in_worker if in_workers else functools.partial(_fit_in_process, on_fit=on_fit)
+        results = iterate_jobs(run, jobs, workers, "cross-validation", "fit", progress)
         for job, (measured, fit_time, n_epochs) in zip(jobs, results, strict=True):
             per_method[job.name].append(measured)
             fit_times[job.name].append(fit_time)
