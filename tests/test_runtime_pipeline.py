@@ -190,7 +190,9 @@ def test_switch_stops_packets_and_error_detection_falls_back():
     switch = next(e.slot for e in result.events if e.kind == "switch")
     fallback = next(e.slot for e in result.events if e.kind == "detection_fallback")
     assert fallback == 40  # the first slot whose belief moved away from intention 0
-    assert not result.sent[switch + 1 : fallback + 1].any()
+    # the switch command is repeated in the first two autonomous slots, then nothing is sent
+    assert result.sent[switch + 1 : switch + 3].all()
+    assert not result.sent[switch + 3 : fallback + 1].any()
     assert result.sent[fallback + 1 :].all()
     assert result.robot_mode[switch] == AUTO and result.robot_mode[fallback + 1] == TELE
 
@@ -230,9 +232,71 @@ def test_lost_switch_command_leaves_the_robot_holding():
         K,
         config(),
     )[0]
-    assert np.all(result.robot_mode == TELE)
+    assert np.all(result.robot_mode == TELE)  # the switch command and its repeats are lost
     assert lossy[0].stats.sent == result.packets_sent == int(result.sent.sum())
     assert lossy[0].stats.lost == result.packets_sent
+
+
+class LosingSlots:
+    """A lossless channel that loses the packets of chosen slots."""
+
+    def __init__(self, lost):
+        self.inner, self.lost = PacketChannel(ChannelConfig()), set(lost)
+        self.config = self.inner.config
+
+    def transmit(self, slot, packet):
+        if slot not in self.lost:
+            self.inner.transmit(slot, packet)
+
+    def deliver(self, slot):
+        return self.inner.deliver(slot)
+
+
+def switch_at(slot):
+    def policy(obs):
+        return ((obs[:, -1] == TELE) & (obs[:, -2] >= slot / 60.0)).astype(np.int64)
+
+    return policy
+
+
+@pytest.mark.parametrize("repeats", [0, 1, 2])
+def test_a_lost_switch_command_is_recovered_from_its_repeats(repeats):
+    # the policy switches after observing 12 slots (decision at slot 11); its packet is lost
+    def run(lost):
+        return run_control_loop(
+            commands(),
+            [LosingSlots(lost)],
+            UniformRecogniser(1),
+            switch_at(12),
+            LinePredictor(),
+            CHANNELS,
+            K,
+            config(switch_repeats=repeats),
+        )[0]
+
+    clean = run(())
+    switch = next(e.slot for e in clean.events if e.kind == "switch")
+    assert switch == 11
+    assert clean.packets_sent == switch + 1 + repeats
+    assert clean.robot_mode[switch] == AUTO and np.all(clean.robot_mode[switch:] == AUTO)
+    # the repeats never take the robot out of its plan: same targets as with one packet
+    once = run_control_loop(
+        commands(),
+        [LosingSlots(())],
+        UniformRecogniser(1),
+        switch_at(12),
+        LinePredictor(),
+        CHANNELS,
+        K,
+        config(switch_repeats=0),
+    )[0]
+    assert np.array_equal(clean.q_targets, once.q_targets)
+    lossy = run({switch})
+    if repeats == 0:
+        assert np.all(lossy.robot_mode == TELE)  # holding the last command: the task is lost
+    else:  # the first repeat switches the robot one slot later, from one more slot of history
+        assert lossy.robot_mode[switch] == TELE and lossy.robot_mode[switch + 1] == AUTO
+        assert np.all(lossy.robot_mode[switch + 1 :] == AUTO)
 
 
 def test_sessions_in_lockstep_match_sessions_alone():

@@ -149,9 +149,14 @@ def test_measured_load_equals_packets_sent_and_channel_counts(data, recogniser):
         assert row["packets_sent"] == sent
         assert row["comm_load"] == sent / slots
         assert row["bits_per_slot"] == pytest.approx(256 * sent / slots)
-        # Sent only in teleoperation, and exactly the slots the operator side was teleoperating.
+        # Sent in every teleoperated slot, and in autonomy only the switch command's repeats:
+        # the first RuntimeConfig.switch_repeats autonomous slots after each switch.
         for r in run.results:
-            assert np.array_equal(r.sent, r.mode == 0)
+            repeats = np.zeros(r.slots, dtype=bool)
+            for e in r.events:
+                if e.kind == "switch":
+                    repeats[e.slot + 1 : e.slot + 3] = True
+            assert np.array_equal(r.sent, (r.mode == 0) | (repeats & (r.mode == 1)))
 
 
 def test_same_network_draws_for_both_systems_and_deterministic(data, recogniser):

@@ -122,6 +122,33 @@ def test_runtime_makes_the_training_environments_decisions(interval, observe_fal
     assert fallbacks >= 1  # the first episode's belief moves away after the switch
 
 
+def always_toggle(obs: np.ndarray) -> np.ndarray:
+    return np.ones(obs.shape[0], dtype=np.int64)
+
+
+@pytest.mark.parametrize("policy_returns", [True, False])
+def test_a_toggle_in_autonomy_returns_only_when_the_rules_let_the_policy_return(policy_returns):
+    table = EpisodeTable.from_trajectories([beliefs_switching_leader(30, 1, 1, 30)], [1])
+    env_config = EnvConfig(
+        reference_length=30.0, decision_interval=5, policy_returns=policy_returns
+    )
+    runtime = RuntimeConfig.from_agent_meta({"env": env_config.to_dict()})
+    assert runtime.rules.policy_returns is policy_returns
+    trace = trace_episode(always_toggle, table, flat_model(), env_config, 0)
+    side = OperatorSide(ReplayedBeliefs(table.episode_beliefs(0)), always_toggle, 1, 2, 3, runtime)
+    modes = [int(side.step(np.zeros((1, 2), dtype=np.float32)).mode[0]) for _ in range(30)]
+    assert modes == trace["mode"].tolist()
+    # decisions at slots 0, 5, 10, ...: each toggle sets the mode from the next slot on
+    if policy_returns:
+        assert modes[1:6] == [AUTO] * 5 and modes[6:11] == [TELE] * 5
+    else:
+        assert modes == [TELE] + [AUTO] * 29
+    vector = rollout(always_toggle, table, flat_model(), env_config)
+    expected_switches = 6 if policy_returns else 1
+    assert vector["switches"].reshape(-1).tolist() == [expected_switches]
+    assert trace["summary"]["switches"] == expected_switches
+
+
 def test_corrected_outcome_by_hand():
     right_then_wrong = beliefs_switching_leader(20, 0, 1, 12)
     table = EpisodeTable.from_trajectories([right_then_wrong, right_then_wrong], [0, 1])
@@ -246,7 +273,7 @@ def test_multiplier_search_finds_the_first_feasible_lambda_when_success_is_not_m
     import modeswitch.switching.dqn as dqn
 
     def success(q, lagrange, *args):  # at huge lambda the policy follows Q_task's noise
-        return (0.5 if lagrange < 1.0 else 0.9 if lagrange < 100.0 else 0.85), 0.4
+        return dqn.GreedyResult(0.5 if lagrange < 1.0 else 0.9 if lagrange < 100.0 else 0.85, 0.4)
 
     monkeypatch.setattr(dqn, "greedy_task_success", success)
     found = dqn.fit_multiplier(None, None, None, None, target=0.86)
@@ -254,3 +281,18 @@ def test_multiplier_search_finds_the_first_feasible_lambda_when_success_is_not_m
     # nowhere feasible: the most successful lambda
     found = dqn.fit_multiplier(None, None, None, None, target=0.95)
     assert 1.0 <= found < 100.0
+
+
+def test_multiplier_search_asks_for_a_confident_success_when_told(monkeypatch):
+    import modeswitch.switching.dqn as dqn
+
+    def success(q, lagrange, *args):  # success rises with lambda; 0.02 standard error
+        return dqn.GreedyResult(min(0.95, 0.8 + 0.05 * np.log10(lagrange + 1.0)), 0.4, 0.02)
+
+    monkeypatch.setattr(dqn, "greedy_task_success", success)
+    plain = dqn.fit_multiplier(None, None, None, None, target=0.86)
+    confident = dqn.fit_multiplier(None, None, None, None, target=0.86, confidence=0.95)
+    # the mean must clear 0.86 + 1.645 * 0.02 = 0.893
+    assert success(None, plain).success == pytest.approx(0.86, abs=2e-3)
+    assert success(None, confident).success == pytest.approx(0.893, abs=2e-3)
+    assert confident > plain

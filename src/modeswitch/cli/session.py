@@ -68,6 +68,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--rho", type=arguments.probability, default=0.85, help="operator coefficient")
     p.add_argument("--lost-packet", choices=("hold", "extrapolate"), default="hold")
     p.add_argument(
+        "--switch-repeats",
+        type=arguments.slots,
+        default=2,
+        help="autonomous slots after a switch that repeat its command, one packet each "
+        "(default 2; 0: sent once)",
+    )
+    p.add_argument(
         "--stall-budget",
         type=arguments.positive_float,
         default=None,
@@ -225,6 +232,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         meta,
         stall_budget_s=stall,
         lost_packet=args.lost_packet,
+        switch_repeats=args.switch_repeats,
         slot_period_s=float(dataset[0].slot_period_s),
     )
     models = SessionModels(recogniser, policy, predictor, tuple(recogniser.classes_))

@@ -115,9 +115,9 @@ STAGE_VERSIONS = {
     "dataset": 1,
     "intent": 3,
     "trajectory": 5,
-    "agent": 8,
-    "agent_other_mapping": 7,
-    "sessions": 6,
+    "agent": 10,
+    "agent_other_mapping": 9,
+    "sessions": 9,
 }
 
 DIFFERENCES = [

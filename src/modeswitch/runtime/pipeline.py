@@ -4,14 +4,18 @@ Operator side (``OperatorSide``, batched over sessions): every slot it takes the
 command k_t, updates the streaming recogniser (L(t)), applies error detection in autonomous mode,
 asks the policy for [L(t), T(t), M(t)] and sends a packet in teleoperation mode. The packet
 carries k_t, the mode of the *next* slot and the intention, so the switch-to-autonomy command
-rides on the last teleoperation packet. In autonomous mode nothing is sent.
+rides on the last teleoperation packet. In autonomous mode nothing is sent, except that the
+switch command is repeated in the first ``switch_repeats`` autonomous slots (with that slot's
+k_t): a lost switch command would otherwise leave the robot holding the last command while the
+operator side has stopped sending, and the task is lost.
 
 Teleoperator side (``Teleoperator``, one per session): in teleoperation it executes the joint
 angles of the newest received command, holding it (or extrapolating it with its velocity,
 ``lost_packet="extrapolate"``) over lost or late packets; on a switch command it predicts the
 remainder from its own received history (gaps interpolated, horizon estimated by the predictor)
 and executes it slot by slot; a teleoperation packet received in autonomous mode hands control
-back to the operator. Every joint target is rate-limited to the Panda's joint velocity limits,
+back to the operator; a repeat of the switch command (same intention) in autonomous mode
+changes nothing. Every joint target is rate-limited to the Panda's joint velocity limits,
 so a fallback never jumps.
 
 Fail-safe: a NaN, missing or misshapen command, an exception or a non-finite output from any
@@ -104,7 +108,8 @@ class RuntimeConfig:
     lost_packet: "hold" the newest command or "extrapolate" it with its velocity for at most
     ``max_extrapolation_slots``. max_tail_slots: how long after the operator's last slot the
     robot may go on (finishing its predicted remainder, receiving late packets); None: the
-    episode's own length.
+    episode's own length. switch_repeats: autonomous slots after a switch in which the switch
+    command is sent again (each a packet, counted in the load); 0: once, as the paper.
     """
 
     reference_length: float = 340.0
@@ -115,11 +120,13 @@ class RuntimeConfig:
     detection_margin: float = 0.0
     decision_interval: int = 1
     observe_fallback: bool = False
+    policy_returns: bool = True  # False: only error detection leaves autonomy (switching.rules)
     stall_budget_s: float | None = None
     lost_packet: str = "hold"
     max_extrapolation_slots: int = 10
     joint_velocity_limits: tuple[float, ...] = PANDA_JOINT_VELOCITY_LIMITS
     max_tail_slots: int | None = None
+    switch_repeats: int = 2
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.slot_period_s) and self.slot_period_s > 0):
@@ -139,8 +146,10 @@ class RuntimeConfig:
                 f"RuntimeConfig.lost_packet must be one of "
                 f"{list(LOST_PACKET_POLICIES)}, got {self.lost_packet!r}"
             )
-        if self.max_extrapolation_slots < 0 or (self.max_tail_slots or 0) < 0:
-            raise RuntimeParameterError("max_extrapolation_slots and max_tail_slots must be >= 0")
+        if min(self.max_extrapolation_slots, self.max_tail_slots or 0, self.switch_repeats) < 0:
+            raise RuntimeParameterError(
+                "max_extrapolation_slots, max_tail_slots and switch_repeats must be >= 0"
+            )
         limits = np.asarray(self.joint_velocity_limits, dtype=float)
         if limits.ndim != 1 or limits.size == 0 or not np.all(limits > 0):
             raise RuntimeParameterError("joint_velocity_limits must be positive, one per joint")
@@ -157,6 +166,7 @@ class RuntimeConfig:
             self.detection_margin,
             self.decision_interval,
             self.observe_fallback,
+            self.policy_returns,
         )
 
     @property
@@ -179,6 +189,7 @@ class RuntimeConfig:
             "detection_margin",
             "decision_interval",
             "observe_fallback",
+            "policy_returns",
         )
         values: dict[str, Any] = {k: env[k] for k in keys if k in env}
         if env.get("reference_length"):
@@ -238,6 +249,7 @@ class OperatorSide:
         self.beliefs = np.full((self.n, self.n_classes), 1.0 / self.n_classes, dtype=np.float32)
         self.last_command = np.zeros((self.n, self.n_channels), dtype=np.float32)
         self.fallbacks = np.zeros(self.n, dtype=np.int64)
+        self.repeats_left = np.zeros(self.n, dtype=np.int64)
         self._forced = np.zeros(self.n, dtype=bool)
         self.recogniser.reset()
 
@@ -271,7 +283,10 @@ class OperatorSide:
         self._apply(actions, beliefs, active & ~failsafe)
         self.mode[failsafe] = TELE
         self.intention[failsafe] = -1
-        send = active & (mode_now == TELE) & valid
+        repeat = active & (mode_now == AUTO) & (self.mode == AUTO) & (self.repeats_left > 0)
+        self.repeats_left[repeat] -= 1
+        self.repeats_left[self.mode == TELE] = 0
+        send = active & ((mode_now == TELE) | repeat) & valid
         step = OperatorStep(
             mode_now, send, self.mode.copy(), self.intention.copy(), beliefs.copy(), k.copy()
         )
@@ -363,7 +378,7 @@ class OperatorSide:
         return actions
 
     def _apply(self, actions: np.ndarray, beliefs: np.ndarray, allowed: np.ndarray) -> None:
-        toggle = allowed & (actions == 1)
+        toggle = allowed & self.rules.toggles(actions, self.mode)
         on = toggle & (self.mode == TELE)
         off = toggle & (self.mode == AUTO)
         for i in np.flatnonzero(on):
@@ -373,6 +388,7 @@ class OperatorSide:
             self.log(int(i), "switch_back", "policy returned to teleoperation")
         self.mode[on], self.mode[off] = AUTO, TELE
         self.intention[off] = -1
+        self.repeats_left[on] = self.config.switch_repeats
 
 
 # ---------------------------------------------------------------------------- teleoperator side
@@ -407,6 +423,7 @@ class Teleoperator:
         self.latest: Packet | None = None
         self._age = 0
         self.plan: np.ndarray | None = None
+        self.intention = -1  # the intention of the plan in execution
         self._plan_index = 0
         self.pending: Packet | None = None
         self.used: list[int] = []  # operator slots whose commands the robot executed
@@ -425,6 +442,8 @@ class Teleoperator:
 
     def _on_new_command(self, packet: Packet) -> None:
         if self.mode == AUTO:
+            if packet.next_mode == AUTO and packet.intention == self.intention:
+                return  # a repeat of the switch command this plan came from
             self.mode, self.plan = TELE, None
         self.pending = packet if packet.next_mode == AUTO else None
 
@@ -445,6 +464,7 @@ class Teleoperator:
         own = self.latest.k[self.q_rows].astype(np.float64)[:, None]
         self.used.append(self.latest.slot)
         self.plan = np.concatenate([own, predicted_q], axis=1)
+        self.intention = self.latest.intention
         self._plan_index, self.mode, self.pending = 0, AUTO, None
 
     def abandon_plan(self) -> None:

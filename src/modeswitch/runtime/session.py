@@ -448,11 +448,17 @@ def _detection_delays(report: SessionReport, run: SystemRun) -> tuple[list[int],
 
 
 def _lost_switches(results: list[ControlResult]) -> int:
+    """Switch commands lost with every repeat of them (the packets sent in autonomous mode
+    right after the switch)."""
     lost = 0
     for r in results:
         for e in r.events:
-            if e.kind == "switch" and r.sent[e.slot] and not r.delivered[e.slot]:
-                lost += 1
+            if e.kind != "switch" or not r.sent[e.slot]:
+                continue
+            end = e.slot + 1
+            while end < r.slots and r.mode[end] == AUTO and r.sent[end]:
+                end += 1
+            lost += not r.delivered[e.slot : end].any()
     return lost
 
 

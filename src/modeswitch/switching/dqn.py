@@ -26,7 +26,8 @@ greedy pass over the training episodes every ``lagrange_interval`` steps once ex
 decayed (raised when their mean
 task success is below psi + ``constraint_margin``, lowered above), and set at the end
 (``fit_multiplier``: a log grid, then bisection) to the smallest value whose greedy policy meets
-the target on the training episodes.
+the target on the training episodes with ``constraint_confidence`` (a one-sided lower bound of
+their mean task success, so that the constraint also holds on episodes not trained on).
 Keeping the two returns apart means a change of lambda needs no relearning (the targets use the
 current lambda only to pick the next action), the way PPO-Lagrangian keeps a cost critic beside
 its reward critic.
@@ -47,7 +48,8 @@ import zipfile
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from statistics import NormalDist
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -104,7 +106,11 @@ class DQNConfig:
     lagrange_lr: float = 1.0  # log-space step per unit of constraint violation
     lagrange_interval: int = 5_000  # env steps between dual updates
     lagrange_max: float = 1_000.0
-    constraint_margin: float = 0.01  # training target: mean task success >= psi + margin
+    constraint_margin: float = 0.0  # training target: task success >= psi + margin ...
+    # ... for the one-sided lower confidence bound of the training episodes' mean at this level
+    # (0.5: the mean itself); without it a multiplier that just meets psi on the training
+    # episodes misses it on held-out ones about half of the time.
+    constraint_confidence: float = 0.95
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
@@ -143,10 +149,11 @@ class DQNConfig:
             not 1e-3 <= self.lagrange_init <= self.lagrange_max
             or self.lagrange_lr < 0
             or not (0.0 <= self.constraint_margin < 1.0)
+            or not (0.5 <= self.constraint_confidence < 1.0)
         ):
             raise ModeswitchError(
-                "DQNConfig needs 1e-3 <= lagrange_init <= lagrange_max, "
-                "lagrange_lr >= 0 and constraint_margin in [0, 1)"
+                "DQNConfig needs 1e-3 <= lagrange_init <= lagrange_max, lagrange_lr >= 0, "
+                "constraint_margin in [0, 1) and constraint_confidence in [0.5, 1)"
             )
         if self.learning_rate <= 0 or self.reward_scale <= 0 or not self.hidden_sizes:
             raise ModeswitchError(
@@ -548,6 +555,7 @@ def train(
             env_config.psi + config.constraint_margin,
             config.lagrange_max,
             dual_arrays,
+            confidence=config.constraint_confidence,
         )
         if state.log:
             state.log[-1]["lagrange_fitted"] = state.lagrange
@@ -565,6 +573,19 @@ def _reward_rows(
     return np.concatenate([load, task[:, None]], axis=1)
 
 
+class GreedyResult(NamedTuple):
+    """The greedy policy over every episode once: mean task success, its standard error over
+    the episodes, and mean load reduction."""
+
+    success: float
+    reduction: float
+    success_sem: float = 0.0
+
+    def success_bound(self, confidence: float) -> float:
+        """One-sided lower confidence bound of the mean task success (normal approximation)."""
+        return self.success - NormalDist().inv_cdf(confidence) * self.success_sem
+
+
 def greedy_task_success(
     q: QNetwork,
     lagrange: float,
@@ -572,15 +593,16 @@ def greedy_task_success(
     completion: CompletionLike,
     env_config: EnvConfig,
     arrays: EnvArrays | None = None,
-) -> tuple[float, float]:
-    """(mean task success, mean load reduction) of the greedy policy at ``lagrange`` over
-    every episode of ``table`` once."""
+) -> GreedyResult:
+    """The greedy policy at ``lagrange`` over every episode of ``table`` once."""
     from modeswitch.switching.evaluate import rollout
 
     was_training = q.training
     result = rollout(DQNPolicy(q, lagrange), table, completion, env_config, arrays=arrays)
     q.train(was_training)
-    return float(np.mean(result["task_success"])), float(np.mean(result["load_reduction"]))
+    task = np.asarray(result["task_success"], dtype=np.float64).reshape(-1)
+    sem = float(task.std(ddof=1) / np.sqrt(task.size)) if task.size > 1 else 0.0
+    return GreedyResult(float(task.mean()), float(np.mean(result["load_reduction"])), sem)
 
 
 def _dual_step(
@@ -594,8 +616,13 @@ def _dual_step(
 ) -> None:
     """lambda <- lambda exp(lr (target - task success)), clipped to [1e-3, lagrange_max]."""
     assert state.lagrange is not None
-    success, _ = greedy_task_success(q, state.lagrange, table, completion, env_config, arrays)
-    gap = env_config.psi + config.constraint_margin - success
+    result = greedy_task_success(q, state.lagrange, table, completion, env_config, arrays)
+    success = result.success
+    gap = (
+        env_config.psi
+        + config.constraint_margin
+        - result.success_bound(config.constraint_confidence)
+    )
     state.lagrange = float(
         np.clip(state.lagrange * np.exp(config.lagrange_lr * gap), 1e-3, config.lagrange_max)
     )
@@ -612,9 +639,11 @@ def fit_multiplier(
     arrays: EnvArrays | None = None,
     grid: int = 25,
     iterations: int = 8,
+    confidence: float = 0.5,
 ) -> float:
     """The smallest lambda whose greedy policy reaches mean task success ``target`` on
-    ``table``: the dual step made exact for the learned Q_load and Q_task.
+    ``table`` (its lower bound at ``confidence``; 0.5: the mean): the dual step made exact for
+    the learned Q_load and Q_task.
 
     Task success is not monotone in lambda once the Q heads are estimates: at very large lambda
     the policy follows Q_task's noise and often never switches (P_mu, below a target above
@@ -624,7 +653,8 @@ def fit_multiplier(
     lambdas = np.geomspace(1e-3, lagrange_max, grid)
 
     def success(lagrange: float) -> float:
-        return greedy_task_success(q, lagrange, table, completion, env_config, arrays)[0]
+        result = greedy_task_success(q, lagrange, table, completion, env_config, arrays)
+        return result.success_bound(confidence)
 
     scores = []
     for i, lagrange in enumerate(lambdas):

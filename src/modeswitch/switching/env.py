@@ -79,6 +79,7 @@ class EnvConfig:
     observe_switch: bool = False
     # Append F(t): 1 once error detection has fallen back in this task (switching.rules).
     observe_fallback: bool = False
+    policy_returns: bool = True  # False: only error detection leaves autonomy (switching.rules)
 
     def __post_init__(self) -> None:
         _check_choice("reward", self.reward, REWARDS)
@@ -107,6 +108,7 @@ class EnvConfig:
             self.detection_margin,
             self.decision_interval,
             self.observe_fallback,
+            self.policy_returns,
         )
 
     @classmethod
@@ -372,7 +374,7 @@ class ModeSwitchEnv(gym.Env):
         slot_modes, slot_fallbacks = [], []
         for sub in range(self.config.decision_interval):
             j = int(self.arrays.offsets[self._episode]) + self._t
-            if sub == 0 and a == 1:
+            if sub == 0 and self.arrays.rules.toggles(np.array([a]), np.array([self._mode]))[0]:
                 self._toggle_mode(j)
             slot_modes.append(self._mode)
             reward += self.config.slot_reward if self._mode == AUTO else 0.0

@@ -50,6 +50,7 @@ def env_config(
             "slot_reward": 1.0 / length,
             "decision_interval": DECISION_INTERVAL,
             "observe_fallback": True,
+            "policy_returns": False,
         }
     return EnvConfig(**{"reward": reward, "reference_length": length, **base, **overrides})
 

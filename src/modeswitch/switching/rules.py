@@ -10,6 +10,8 @@ Timing, in slots: after observing slots 0..t the belief is L(t); when the mode o
 autonomous, error detection reads L(t) first; then, on a decision slot (t a multiple of
 ``decision_interval``), the policy sees S(t) = [L(t), T(t), M(t)] and its action (0 stay,
 1 toggle) sets the mode of slot t+1. Switching on, the robot takes argmax L(t) as the intention.
+With ``policy_returns=False`` a toggle in autonomous mode does nothing: only error detection
+(or a fail-safe) hands control back, and the policy's problem is when to switch.
 """
 
 from __future__ import annotations
@@ -35,7 +37,8 @@ class SwitchRules:
     ``detection_margin``. ``observe_fallback`` appends F(t), 1 once error detection has fallen
     back in this task (the system's own history, known on both sides): after a wrong switch the
     task is lost, and without F(t) a later confident belief looks the same as in a task still
-    to be won."""
+    to be won. ``policy_returns``: the policy's toggle in autonomous mode returns control to
+    the operator (the paper); False: it is ignored there, and only error detection falls back."""
 
     reference_length: float
     time_feature: str = "mean_fraction"
@@ -44,6 +47,7 @@ class SwitchRules:
     detection_margin: float = 0.0
     decision_interval: int = 1
     observe_fallback: bool = False
+    policy_returns: bool = True
 
     def __post_init__(self) -> None:
         if self.time_feature not in TIME_FEATURES:
@@ -90,6 +94,12 @@ class SwitchRules:
             seen = np.zeros(n) if fallbacks is None else np.asarray(fallbacks).reshape(n)
             columns.append((seen > 0).astype(np.float32)[:, None])
         return np.concatenate(columns, axis=1)
+
+    def toggles(self, actions: np.ndarray, mode: np.ndarray) -> np.ndarray:
+        """Where actions (n,) change the mode (n,): every 1, or with ``policy_returns=False``
+        only a 1 in teleoperation."""
+        toggle = np.asarray(actions) == 1
+        return toggle if self.policy_returns else toggle & (np.asarray(mode) == TELE)
 
     def is_decision(self, slot: np.ndarray | int) -> np.ndarray:
         return np.asarray(slot) % self.decision_interval == 0

@@ -151,7 +151,7 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
         return obs, reward, terminated, np.zeros(self.num_envs, dtype=bool), infos
 
     def _apply_switches(self, a: np.ndarray, j: np.ndarray, label: np.ndarray) -> None:
-        toggle = a == 1
+        toggle = self.arrays.rules.toggles(a, self.mode)
         on = toggle & (self.mode == TELE)
         self.mode = np.where(toggle, 1 - self.mode, self.mode)
         guess = self.arrays.argmax[j]
