@@ -5,9 +5,14 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from modeswitch.atomic import json_text
 from modeswitch.cli import arguments
+from modeswitch.errors import ModeswitchError
+
+if TYPE_CHECKING:
+    from modeswitch.data.format import Dataset
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -45,15 +50,59 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     build.add_argument("--out", type=arguments.output_file, required=True, help="output .npz file")
     build.set_defaults(func=_build)
 
-    imp = commands.add_parser("import", help="import a folder of CSV recordings")
-    imp.add_argument("folder", type=Path)
+    imp = commands.add_parser(
+        "import", help="import a folder of CSV recordings, or ROS bags and MCAP files"
+    )
+    imp.add_argument(
+        "sources",
+        nargs="*",
+        type=Path,
+        metavar="SOURCE",
+        help="a folder of CSV files, or recordings: rosbag2 folders, .bag, .mcap or .db3 files",
+    )
     imp.add_argument("--out", type=arguments.output_file, required=True, help="output .npz file")
-    imp.add_argument("--time-column", default=None)
-    imp.add_argument("--label-column", default="label")
     imp.add_argument(
         "--classes",
         default=None,
         help="comma-separated allowed labels (default: every label found)",
+    )
+    csv = imp.add_argument_group("CSV folders")
+    csv.add_argument("--time-column", default=None)
+    csv.add_argument("--label-column", default=None, help="(default: label)")
+    ros = imp.add_argument_group("ROS bags and MCAP files (docs/data-format.md)")
+    ros.add_argument(
+        "--bag", type=Path, action="append", default=[], help="a recording (repeatable)"
+    )
+    ros.add_argument(
+        "--mapping",
+        type=arguments.input_file,
+        default=None,
+        help="channel mapping TOML (default: Panda joint states and wrench, 27 channels)",
+    )
+    split = ros.add_mutually_exclusive_group()
+    split.add_argument(
+        "--label-topic", default=None, help="std_msgs/msg/String topic whose labels cut episodes"
+    )
+    split.add_argument(
+        "--segments",
+        type=arguments.input_file,
+        default=None,
+        help="CSV of start,end,label[,bag] (seconds from the bag's start) cutting episodes",
+    )
+    split.add_argument(
+        "--label", default=None, help="label of whole-bag episodes (default: the bag's folder)"
+    )
+    ros.add_argument(
+        "--slot-period",
+        type=arguments.positive_float,
+        default=None,
+        help="seconds per slot of the grid the topics are resampled onto (default: 0.01)",
+    )
+    ros.add_argument(
+        "--max-gap",
+        type=arguments.positive_float,
+        default=None,
+        help="longest stretch in seconds a topic may go without messages (default: 0.1)",
     )
     imp.set_defaults(func=_import)
 
@@ -95,18 +144,72 @@ def _build(args: argparse.Namespace) -> int:
     return 0
 
 
-def _import(args: argparse.Namespace) -> int:
-    from modeswitch.data.importer import ImportOptions, import_csv_folder
-    from modeswitch.data.inspect import format_summary, summarize
+_BAG_OPTIONS = ("mapping", "label_topic", "segments", "label", "slot_period", "max_gap")
+_CSV_OPTIONS = ("time_column", "label_column")
 
-    options = ImportOptions(
-        time_column=args.time_column, label_column=args.label_column, classes=_split(args.classes)
-    )
-    dataset = import_csv_folder(args.folder, options)
+
+def _import(args: argparse.Namespace) -> int:
+    from modeswitch.data.inspect import format_summary, summarize
+    from modeswitch.data.rosbag import recording_kind
+
+    sources = [*args.sources, *args.bag]
+    if not sources:
+        raise ModeswitchError(
+            "dataset import needs a folder of CSV files or one or more recordings "
+            "(rosbag2 folders, .bag, .mcap or .db3 files)"
+        )
+    if args.bag or all(recording_kind(p) is not None for p in sources):
+        dataset = _import_bags(args, sources)
+    elif len(sources) == 1:
+        dataset = _import_csv(args, sources[0])
+    else:
+        others = [str(p) for p in sources if recording_kind(p) is None]
+        raise ModeswitchError(
+            f"{others} are not recordings (rosbag2 folders, .bag, .mcap or .db3 files); "
+            "a CSV folder is imported on its own"
+        )
     dataset.save(args.out)
     print(f"wrote {args.out}")
     print(format_summary(summarize(dataset)))
     return 0
+
+
+def _given(args: argparse.Namespace, names: tuple[str, ...]) -> list[str]:
+    return [f"--{n.replace('_', '-')}" for n in names if getattr(args, n) is not None]
+
+
+def _import_csv(args: argparse.Namespace, folder: Path) -> Dataset:
+    from modeswitch.data.importer import LABEL_COLUMN, ImportOptions, import_csv_folder
+
+    if wrong := _given(args, _BAG_OPTIONS):
+        raise ModeswitchError(
+            f"{', '.join(wrong)}: for ROS bags and MCAP files only, and {str(folder)!r} is "
+            "not one (a rosbag2 folder holds metadata.yaml)"
+        )
+    options = ImportOptions(
+        time_column=args.time_column,
+        label_column=args.label_column or LABEL_COLUMN,
+        classes=_split(args.classes),
+    )
+    return import_csv_folder(folder, options)
+
+
+def _import_bags(args: argparse.Namespace, bags: list[Path]) -> Dataset:
+    from modeswitch.data.rosbag import BagOptions, ChannelMapping, import_bags, load_mapping
+
+    if wrong := _given(args, _CSV_OPTIONS):
+        raise ModeswitchError(f"{', '.join(wrong)}: for CSV folders only, not for recordings")
+    defaults = BagOptions()
+    options = BagOptions(
+        mapping=load_mapping(args.mapping) if args.mapping else ChannelMapping(),
+        slot_period_s=args.slot_period or defaults.slot_period_s,
+        max_gap_s=args.max_gap or defaults.max_gap_s,
+        label_topic=args.label_topic,
+        segments=args.segments,
+        label=args.label,
+        classes=_split(args.classes),
+    )
+    return import_bags(bags, options)
 
 
 def _inspect(args: argparse.Namespace) -> int:
@@ -121,7 +224,6 @@ def _inspect(args: argparse.Namespace) -> int:
 def _plot(args: argparse.Namespace) -> int:
     from modeswitch.data.format import load_dataset
     from modeswitch.data.inspect import plot_dataset
-    from modeswitch.errors import ModeswitchError
 
     dataset = load_dataset(args.path)
     if not 0 <= args.episode < len(dataset):

@@ -32,14 +32,17 @@ class ImportOptions:
     classes: tuple[str, ...] | None = None  # None: every label found is a class
 
     def __post_init__(self) -> None:
-        if self.classes is not None and (
-            len(set(self.classes)) != len(self.classes) or not all(self.classes)
-        ):
-            raise DataError(
-                None,
-                f"the class names must be unique and non-empty, got {list(self.classes)}",
-                field="classes",
-            )
+        check_classes(self.classes)
+
+
+def check_classes(classes: Sequence[str] | None) -> None:
+    """The allowed labels given by the user (None: any) are unique and non-empty."""
+    if classes is not None and (len(set(classes)) != len(classes) or not all(classes)):
+        raise DataError(
+            None,
+            f"the class names must be unique and non-empty, got {list(classes)}",
+            field="classes",
+        )
 
 
 @dataclass(frozen=True)
