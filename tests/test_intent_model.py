@@ -329,3 +329,24 @@ def test_a_few_dozen_univariate_episodes_with_an_obvious_difference_are_learned(
         model = IntentRecognizer(IntentParams(max_epochs=60)).fit(train, seed=0, progress=False)
     correct = correct_at_observation(model.belief_trajectories(test), test.labels, [50, 100])
     assert correct.mean(axis=0).tolist() >= [0.9, 0.9]
+
+
+def test_intent_params_hand_every_setting_to_the_parts_by_name() -> None:
+    import dataclasses
+
+    from modeswitch.intent.network import Architecture
+    from modeswitch.intent.train import TrainingParams
+
+    own = {f.name for f in dataclasses.fields(IntentParams)}
+    for part in (Architecture, TrainingParams):
+        missing = {f.name for f in dataclasses.fields(part)} - own - {"n_channels", "n_classes"}
+        assert not missing, f"IntentParams lacks {part.__name__} fields {sorted(missing)}"
+    params = IntentParams(
+        filters=9, recent_window=3, batch_size=7, patience=4, weight_ema=0.5, lr_factor=0.25
+    )
+    arch, training = params.architecture(2, 3), params.training()
+    assert (arch.n_channels, arch.n_classes, arch.filters, arch.recent_window) == (2, 3, 9, 3)
+    assert (training.batch_size, training.patience) == (7, 4)
+    assert (training.weight_ema, training.lr_factor) == (0.5, 0.25)
+    # the defaults of the flat settings are the training defaults
+    assert IntentParams().training() == TrainingParams()

@@ -77,30 +77,15 @@ class IntentParams:
             raise IntentParamError(f"invalid intent hyper-parameter: {exc}") from None
 
     def architecture(self, n_channels: int, n_classes: int) -> Architecture:
-        return Architecture(
-            n_channels,
-            n_classes,
-            self.filters,
-            self.kernel_sizes,
-            self.dilations,
-            self.dense_units,
-            self.negative_slope,
-            self.recent_window,
-        )
+        return Architecture(n_channels, n_classes, **self._fields_of(Architecture))
 
     def training(self) -> TrainingParams:
-        return TrainingParams(
-            self.batch_size,
-            self.learning_rate,
-            self.max_epochs,
-            self.patience,
-            self.validation_fraction,
-            self.min_prefix_fraction,
-            self.lr_patience,
-            self.lr_factor,
-            self.prefix_weight_power,
-            self.weight_ema,
-        )
+        return TrainingParams(**self._fields_of(TrainingParams))
+
+    def _fields_of(self, cls: type) -> dict[str, Any]:
+        """This object's values of ``cls``'s fields, by name (the sizes of the data excluded)."""
+        names = {f.name for f in dataclasses.fields(cls)} - {"n_channels", "n_classes"}
+        return {name: getattr(self, name) for name in names}
 
     def to_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)
