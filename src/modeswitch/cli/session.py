@@ -87,6 +87,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=1,
         help="processes for the PyBullet execution",
     )
+    p.add_argument(
+        "--backend",
+        choices=("torch", "onnx"),
+        default="torch",
+        help="where the recogniser and an lstm/cnn predictor run: our own code (default) "
+        "or onnxruntime, exported in memory (needs the onnx extra)",
+    )
     p.add_argument("--json", action="store_true", help="print the full report as JSON")
     p.add_argument(
         "--timeline", type=arguments.output_file, default=None, help="PNG timeline of one session"
@@ -180,6 +187,16 @@ def _threshold(meta: dict[str, Any], agent: Path, n_classes: int) -> Any:
     return ThresholdPolicy.from_agent_meta(meta, str(agent / "agent.json"), n_classes)
 
 
+def _on_onnxruntime(recogniser: Any, predictor: Any) -> tuple[Any, Any]:
+    """The recogniser and (an lstm/cnn) predictor exported in memory, run on onnxruntime."""
+    from modeswitch.intent.onnx_export import OnnxIntentModel
+    from modeswitch.onnx_support import require_onnxruntime
+    from modeswitch.trajectory.onnx_export import on_onnxruntime
+
+    require_onnxruntime()
+    return OnnxIntentModel.from_recognizer(recogniser), on_onnxruntime(predictor)
+
+
 def _check_args(args: argparse.Namespace) -> None:
     if args.loss is not None and not 0.0 <= args.loss <= 1.0:
         raise ModeswitchError(f"--loss must be a probability in [0, 1], got {args.loss}")
@@ -218,6 +235,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         policy = _threshold(meta, args.agent, len(dataset.classes))
     if tuple(recogniser.channels_) != tuple(dataset.channels):
         raise ModeswitchError(f"{args.intent}: the recogniser's channels differ from {args.data}'s")
+    if args.backend == "onnx":
+        recogniser, predictor = _on_onnxruntime(recogniser, predictor)
     index, how = held_out(dataset, meta, args)
     if args.timeline is not None and args.timeline_episode >= index.size:
         raise ModeswitchError(
@@ -259,6 +278,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             "trajectory": str(args.trajectory),
             "agent": str(args.agent),
             "policy": args.policy,
+            "backend": args.backend,
         },
     }
     if args.timeline is not None:

@@ -387,14 +387,18 @@ class TrajectoryPredictor:
         prefix_len = np.array([p.shape[1] for p in selected], dtype=np.float64)
         points = self._input_points(pad(selected), prefix_len)
         steps = self._steps(points, label_idx, prefix_len, horizon.astype(np.float64))
-        with torch.inference_mode():
-            offsets = self.net_(steps).numpy().astype(np.float64)
-        offsets = offsets * self._target_unit(horizon.astype(np.float64))
+        offsets = self._network_offsets(steps) * self._target_unit(horizon.astype(np.float64))
         offsets = offsets + self._prior(label_idx, prefix_len, horizon.astype(np.float64))
         return [
             rebuild_remainder(offsets[i], selected[i][:, -1], int(horizon[i]))
             for i in range(len(selected))
         ]
+
+    def _network_offsets(self, steps: torch.Tensor) -> np.ndarray:
+        """The network's completion call: steps (N, prefix_points, features) -> normalised
+        offsets (N, channels, output_points) float64 (``OnnxTrajectoryPredictor`` overrides it)."""
+        with torch.inference_mode():
+            return self.net_(steps).numpy().astype(np.float64)
 
     def predict(
         self, prefix: np.ndarray, label: int | str, horizon: int | None = None

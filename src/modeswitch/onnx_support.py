@@ -1,0 +1,139 @@
+"""ONNX plumbing shared by the exported models: export to bytes, graph folders, onnxruntime.
+
+An exported model is two files in a folder: ``<stem>.onnx`` (the graph, weights inside) and
+``<stem>.json`` (the sidecar: what the inputs and outputs are, the SHA-256 of the graph, and
+whatever a robot computer needs around the graph). ``onnx`` and ``onnxruntime`` are optional
+(``pip install modeswitch[onnx]``); they are imported only when used.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from modeswitch.atomic import write_bytes, write_json
+from modeswitch.errors import ModelFileError, ModeswitchError
+
+OPSET = 17
+SESSIONS = "sessions"  # the name of every graph's dynamic batch axis
+_INSTALL = "pip install 'modeswitch[onnx]' (onnx==1.23.2, onnxruntime==1.31.1)"
+
+
+@dataclass(frozen=True)
+class GraphExport:
+    """One exported graph in memory: the ONNX bytes and the sidecar, not yet written."""
+
+    stem: str
+    graph: bytes
+    sidecar: dict[str, Any]
+
+    def files(self, folder: Path) -> tuple[Path, Path]:
+        return folder / f"{self.stem}.onnx", folder / f"{self.stem}.json"
+
+
+def require_onnxruntime() -> Any:
+    try:
+        import onnxruntime
+    except ImportError:
+        raise ModeswitchError(f"the onnx backend needs onnxruntime: {_INSTALL}") from None
+    return onnxruntime
+
+
+def export_module(
+    module: Any,
+    example: tuple[Any, ...],
+    inputs: list[str],
+    outputs: list[str],
+    dynamic: dict[str, dict[int, str]],
+) -> bytes:
+    """The ONNX bytes of ``module`` traced on ``example`` by torch's TorchScript exporter
+    (offline, no onnxscript needed), constant-folded, weights embedded."""
+    import torch
+
+    buffer = io.BytesIO()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
+        torch.onnx.export(
+            module.eval(),
+            example,
+            buffer,
+            dynamo=False,
+            input_names=inputs,
+            output_names=outputs,
+            dynamic_axes=dynamic,
+            opset_version=OPSET,
+        )
+    graph = buffer.getvalue()
+    _check_graph(graph)
+    return graph
+
+
+def _check_graph(graph: bytes) -> None:
+    try:
+        import onnx
+    except ImportError:
+        raise ModeswitchError(f"exporting to ONNX needs the onnx package: {_INSTALL}") from None
+    onnx.checker.check_model(onnx.load_from_string(graph), full_check=True)
+
+
+def sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def tensor_spec(name: str, dtype: str, shape: list[int | str]) -> dict[str, Any]:
+    return {"name": name, "dtype": dtype, "shape": shape}
+
+
+def write_exports(folder: Path, exports: list[GraphExport]) -> list[Path]:
+    """Write each graph, then its sidecar, atomically (the sidecar's checksum names its graph,
+    so a graph from another export is detected when it is loaded)."""
+    written = []
+    for export in exports:
+        graph_path, sidecar_path = export.files(folder)
+        write_bytes(graph_path, export.graph)
+        write_json(sidecar_path, export.sidecar)
+        written += [graph_path, sidecar_path]
+    return written
+
+
+def read_export(folder: str | Path, stem: str, format_name: str) -> tuple[bytes, dict[str, Any]]:
+    """(graph bytes, sidecar) of ``<stem>`` in an export folder; ModelFileError if missing,
+    foreign, or if the graph does not match the sidecar's checksum."""
+    folder = Path(folder)
+    sidecar_path, graph_path = folder / f"{stem}.json", folder / f"{stem}.onnx"
+    if not sidecar_path.is_file() or not graph_path.is_file():
+        raise ModelFileError(f"{folder}: not an ONNX export folder (no {stem}.json/{stem}.onnx)")
+    try:
+        sidecar = json.loads(sidecar_path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ModelFileError(f"{sidecar_path}: not valid JSON ({exc})") from None
+    if not isinstance(sidecar, dict) or sidecar.get("format") != format_name:
+        raise ModelFileError(f"{sidecar_path}: field 'format' must be {format_name!r}")
+    if sidecar.get("format_version") != 1:
+        raise ModelFileError(f"{sidecar_path}: field 'format_version' must be 1")
+    graph = graph_path.read_bytes()
+    if sha256(graph) != sidecar.get("graph_sha256"):
+        raise ModelFileError(
+            f"{graph_path}: does not match the checksum in {sidecar_path.name} "
+            "(corrupt, truncated or from another export)"
+        )
+    return graph, sidecar
+
+
+def inference_session(graph: bytes) -> Any:
+    """An onnxruntime CPU session on one thread (intra- and inter-op), sequential execution."""
+    ort = require_onnxruntime()
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = 1
+    options.inter_op_num_threads = 1
+    options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    options.log_severity_level = 3
+    try:
+        return ort.InferenceSession(graph, options, providers=["CPUExecutionProvider"])
+    except Exception as exc:  # onnxruntime raises its own error types for invalid graphs
+        raise ModelFileError(f"onnxruntime cannot load the graph ({exc})") from None
