@@ -11,7 +11,7 @@ import pytest
 from modeswitch.cli import main
 from modeswitch.data import Dataset, Episode
 
-FAST = ["--filters", "8", "--batch-size", "8", "--epochs", "3", "--no-progress"]
+FAST = ["--filters", "8", "--batch-size", "8", "--epochs", "3", "--quiet"]
 
 
 @pytest.fixture(scope="module")
@@ -140,3 +140,13 @@ def test_one_fold_of_the_split_with_a_training_option(
         main(["intent", "eval", "--data", str(data_file), "--min-prefix-fraction", "1.5", *FAST])
     assert stop.value.code == 2
     assert "--min-prefix-fraction: must be a probability" in capsys.readouterr().err
+
+
+def test_quiet_is_the_progress_switch_here_too_and_no_progress_still_works() -> None:
+    from modeswitch.cli import build_parser
+
+    parser = build_parser()
+    base = ["intent", "train", "--data", "d.npz", "--out", "m.safetensors"]
+    assert parser.parse_args([*base, "--quiet"]).quiet is True
+    assert parser.parse_args([*base, "--no-progress"]).quiet is True
+    assert parser.parse_args(base).quiet is False

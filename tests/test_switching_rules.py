@@ -296,3 +296,25 @@ def test_multiplier_search_asks_for_a_confident_success_when_told(monkeypatch):
     assert success(None, plain).success == pytest.approx(0.86, abs=2e-3)
     assert success(None, confident).success == pytest.approx(0.893, abs=2e-3)
     assert confident > plain
+
+
+def test_both_configs_carry_every_switching_rule_and_hand_it_over_by_name():
+    import dataclasses
+
+    from modeswitch.switching.rules import SWITCH_RULE_FIELDS
+
+    for config in (EnvConfig, RuntimeConfig):
+        names = {f.name for f in dataclasses.fields(config)}
+        assert set(SWITCH_RULE_FIELDS) <= names, config.__name__
+    chosen = dict(
+        time_feature="slots",
+        max_time_feature=2.0,
+        error_detection=False,
+        detection_margin=0.2,
+        decision_interval=4,
+        observe_fallback=True,
+        policy_returns=False,
+    )
+    env = EnvConfig(reference_length=50.0, **chosen)
+    runtime = RuntimeConfig.from_agent_meta({"env": env.to_dict()})
+    assert runtime.rules == env.rules(50.0) == SwitchRules(50.0, **chosen)

@@ -121,7 +121,13 @@ def _add_training_options(parser: argparse.ArgumentParser) -> None:
     group.add_argument(
         "--threads", type=arguments.positive_int, default=None, help="torch threads (default: all)"
     )
-    group.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    group.add_argument(
+        "--quiet",
+        "--no-progress",
+        dest="quiet",
+        action="store_true",
+        help="no progress bars (--no-progress: the older name)",
+    )
 
 
 def _params(args: argparse.Namespace, base: Any = None) -> Any:
@@ -170,9 +176,7 @@ def _train(args: argparse.Namespace) -> int:
 
     _set_threads(args)
     dataset = load_dataset(args.data)
-    model = IntentRecognizer(_params(args)).fit(
-        dataset, seed=args.seed, progress=not args.no_progress
-    )
+    model = IntentRecognizer(_params(args)).fit(dataset, seed=args.seed, progress=not args.quiet)
     model.save(args.out)
     info = model.training_info_
     print(
@@ -202,7 +206,7 @@ def _eval(args: argparse.Namespace) -> int:
             params,
             folds=folds,
             seed=args.seed,
-            progress=not args.no_progress,
+            progress=not args.quiet,
             only_folds=args.fold,
             source=_cv_source(folds, args.fold, args.data),
         )

@@ -36,7 +36,7 @@ import numpy as np
 
 from modeswitch.errors import ModeswitchError
 from modeswitch.runtime.network import PacketChannel
-from modeswitch.switching.rules import AUTO, TELE, SwitchRules
+from modeswitch.switching.rules import AUTO, SWITCH_RULE_FIELDS, TELE, SwitchRules
 
 # Franka Emika Panda joint velocity limits, rad/s (datasheet).
 PANDA_JOINT_VELOCITY_LIMITS = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)
@@ -158,16 +158,7 @@ class RuntimeConfig:
     @property
     def rules(self) -> SwitchRules:
         """The switching rules the training environment applies (``switching.rules``)."""
-        return SwitchRules(
-            self.reference_length,
-            self.time_feature,
-            self.max_time_feature,
-            self.error_detection,
-            self.detection_margin,
-            self.decision_interval,
-            self.observe_fallback,
-            self.policy_returns,
-        )
+        return SwitchRules(**{name: getattr(self, name) for name in SWITCH_RULE_FIELDS})
 
     @property
     def stall_budget(self) -> float:
@@ -182,15 +173,7 @@ class RuntimeConfig:
                 "the agent was trained with observe_switch=True, which "
                 "the runtime does not provide; retrain it without"
             )
-        keys = (
-            "time_feature",
-            "max_time_feature",
-            "error_detection",
-            "detection_margin",
-            "decision_interval",
-            "observe_fallback",
-            "policy_returns",
-        )
+        keys = [name for name in SWITCH_RULE_FIELDS if name != "reference_length"]
         values: dict[str, Any] = {k: env[k] for k in keys if k in env}
         if env.get("reference_length"):
             values["reference_length"] = float(env["reference_length"])

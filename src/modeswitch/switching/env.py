@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike
 
 from modeswitch.errors import ModeswitchError
 from modeswitch.switching.episodes import EpisodeTable
-from modeswitch.switching.rules import AUTO, TELE, SwitchRules
+from modeswitch.switching.rules import AUTO, SWITCH_RULE_FIELDS, TELE, SwitchRules
 
 OUTCOMES = ("analytic", "sampled")
 REWARDS = ("paper", "constrained")
@@ -100,16 +100,8 @@ class EnvConfig:
     def rules(self, reference_length: float) -> SwitchRules:
         """The switching rules these options describe, for a time feature relative to
         ``reference_length`` slots."""
-        return SwitchRules(
-            reference_length,
-            self.time_feature,
-            self.max_time_feature,
-            self.error_detection,
-            self.detection_margin,
-            self.decision_interval,
-            self.observe_fallback,
-            self.policy_returns,
-        )
+        own = {name: getattr(self, name) for name in SWITCH_RULE_FIELDS}
+        return SwitchRules(**{**own, "reference_length": reference_length})
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> EnvConfig:

@@ -17,7 +17,7 @@ With ``policy_returns=False`` a toggle in autonomous mode does nothing: only err
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -115,6 +115,11 @@ class SwitchRules:
         return np.asarray(autonomous, dtype=bool) & (
             beliefs.max(axis=1) - held > self.detection_margin
         )
+
+
+# The settings a training environment (EnvConfig) and the runtime (RuntimeConfig) both carry and
+# hand to SwitchRules by name: a new rule is added here, in both configs, and nowhere else.
+SWITCH_RULE_FIELDS = tuple(f.name for f in fields(SwitchRules))
 
 
 def judged_switch(events: Iterable[tuple[int, str]]) -> int:
