@@ -15,7 +15,7 @@ from modeswitch.runtime import (
     RuntimeParameterError,
     run_control_loop,
 )
-from modeswitch.runtime.pipeline import Packet, Teleoperator
+from modeswitch.runtime.pipeline import Packet, RobotSide
 
 CHANNELS = tuple(f"{p}{i}" for p in "qv" for i in range(1, 8))
 K = 3
@@ -200,9 +200,7 @@ def test_switch_stops_packets_and_error_detection_falls_back():
 def test_hold_and_extrapolate_over_lost_packets_and_rate_limit():
     q0 = np.zeros(7)
     limits = (1.0,) * 7
-    robot = Teleoperator(
-        CHANNELS, q0, config(lost_packet="extrapolate", joint_velocity_limits=limits)
-    )
+    robot = RobotSide(CHANNELS, q0, config(lost_packet="extrapolate", joint_velocity_limits=limits))
     k = np.concatenate([np.full(7, 0.005), np.full(7, 0.5)])
     robot.receive([Packet(0, k, TELE, -1)])
     first = robot.target()
@@ -213,7 +211,7 @@ def test_hold_and_extrapolate_over_lost_packets_and_rate_limit():
     robot.receive([Packet(2, far, TELE, -1)])
     jump = robot.target()
     assert np.allclose(jump - (0.005 + 0.005), 0.01)  # at most 1 rad/s x 10 ms
-    hold = Teleoperator(CHANNELS, q0, config())
+    hold = RobotSide(CHANNELS, q0, config())
     hold.receive([Packet(0, k, TELE, -1)])
     hold.target()
     hold.receive([])
@@ -343,7 +341,7 @@ def test_bad_configuration_is_a_clear_error():
             config(),
         )
     with pytest.raises(RuntimeParameterError, match="joint_velocity_limits"):
-        Teleoperator(CHANNELS, np.zeros(7), config(joint_velocity_limits=(1.0, 1.0)))
+        RobotSide(CHANNELS, np.zeros(7), config(joint_velocity_limits=(1.0, 1.0)))
 
 
 def test_real_panda_executes_a_short_teleoperated_session():

@@ -1,4 +1,4 @@
-"""The per-slot runtime a deployment runs: operator side, packet channel, teleoperator side.
+"""The per-slot runtime a deployment runs: operator side, packet channel, robot side.
 
 Operator side (``OperatorSide``, batched over sessions): every slot it takes the operator's
 command k_t, updates the streaming recogniser (L(t)), applies error detection in autonomous mode,
@@ -9,14 +9,14 @@ switch command is repeated in the first ``switch_repeats`` autonomous slots (wit
 k_t): a lost switch command would otherwise leave the robot holding the last command while the
 operator side has stopped sending, and the task is lost.
 
-Teleoperator side (``Teleoperator``, one per session): in teleoperation it executes the joint
-angles of the newest received command, holding it (or extrapolating it with its velocity,
-``lost_packet="extrapolate"``) over lost or late packets; on a switch command it predicts the
-remainder from its own received history (gaps interpolated, horizon estimated by the predictor)
-and executes it slot by slot; a teleoperation packet received in autonomous mode hands control
-back to the operator; a repeat of the switch command (same intention) in autonomous mode
-changes nothing. Every joint target is rate-limited to the Panda's joint velocity limits,
-so a fallback never jumps.
+Robot side (``RobotSide``, the teleoperator of the teleoperation literature; one per session): in
+teleoperation it executes the joint angles of the newest received command, holding it (or
+extrapolating it with its velocity, ``lost_packet="extrapolate"``) over lost or late packets; on a
+switch command it predicts the remainder from its own received history (gaps interpolated, horizon
+estimated by the predictor) and executes it slot by slot; a teleoperation packet received in
+autonomous mode hands control back to the operator; a repeat of the switch command (same intention)
+in autonomous mode changes nothing. Every joint target is rate-limited to the Panda's joint
+velocity limits, so a fallback never jumps.
 
 Fail-safe: a NaN, missing or misshapen command, an exception or a non-finite output from any
 model, or a slot whose processing exceeds ``stall_budget_s`` (on an injectable clock) puts the
@@ -69,7 +69,7 @@ class Recogniser(Protocol):
 
 
 class Predictor(Protocol):
-    """What the teleoperator side needs from ``modeswitch.trajectory.TrajectoryPredictor``."""
+    """What the robot side needs from ``modeswitch.trajectory.TrajectoryPredictor``."""
 
     channels_: tuple[str, ...]
 
@@ -374,10 +374,10 @@ class OperatorSide:
         self.repeats_left[on] = self.config.switch_repeats
 
 
-# ---------------------------------------------------------------------------- teleoperator side
+# ---------------------------------------------------------------------------- robot side
 
 
-class Teleoperator:
+class RobotSide:
     """The robot's half of the runtime for one session (see the module docstring)."""
 
     def __init__(
@@ -513,7 +513,7 @@ class ControlResult:
 @dataclass
 class _Track:
     length: int
-    robot: Teleoperator
+    robot: RobotSide
     channel: PacketChannel
     mode: list[int] = field(default_factory=list)
     sent: list[bool] = field(default_factory=list)
@@ -563,7 +563,7 @@ def run_control_loop(
     tracks = [
         _Track(
             len(rows),
-            Teleoperator(names, starts[i], config, 2 * len(rows) + (tail or 0) + 8),
+            RobotSide(names, starts[i], config, 2 * len(rows) + (tail or 0) + 8),
             channels[i],
         )
         for i, rows in enumerate(slot_rows)
@@ -688,7 +688,7 @@ def _plan(
         tracks[i].robot.start_plan(q)
 
 
-def _joint_plan(remainder: np.ndarray, predictor: Predictor, robot: Teleoperator) -> np.ndarray:
+def _joint_plan(remainder: np.ndarray, predictor: Predictor, robot: RobotSide) -> np.ndarray:
     rows = joint_rows(predictor.channels_, "q")
     q = np.asarray(remainder, dtype=np.float64)
     if rows is None or len(rows) != len(robot.q_rows) or q.ndim != 2 or q.shape[1] < 1:
