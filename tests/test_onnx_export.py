@@ -275,3 +275,89 @@ def test_session_run_on_the_onnx_backend_gives_the_torch_backends_report(session
     assert reports["onnx"]["inputs"]["backend"] == "onnx"
     assert reports["onnx"]["systems"]["proposed"]["switches_per_episode"] >= 1
     assert reports["onnx"]["systems"] == reports["torch"]["systems"]
+
+
+def _copy_with_sidecar(exported, folder, stem, change):
+    """A copy of one graph of ``exported`` in ``folder`` with its sidecar edited by change()."""
+    folder.mkdir()
+    (folder / f"{stem}.onnx").write_bytes((exported / f"{stem}.onnx").read_bytes())
+    sidecar = json.loads((exported / f"{stem}.json").read_text())
+    change(sidecar)
+    (folder / f"{stem}.json").write_text(json.dumps(sidecar))
+    return folder
+
+
+def _set(path, value):
+    def change(sidecar):
+        *keys, last = path
+        target = sidecar
+        for key in keys:
+            target = target[key]
+        target[last] = value(target[last]) if callable(value) else value
+
+    return change
+
+
+def test_an_intent_sidecar_that_does_not_describe_its_graph_is_refused_when_loaded(
+    exported, tmp_path
+):
+    """The checksum covers the graph only: a sidecar edited by hand (or from another export)
+    must not load and then fail on the first update with onnxruntime's own error."""
+    changes = {
+        "a class less": (_set(["classes"], lambda c: c[:-1]), r"output 1 .*beliefs"),
+        "a channel more": (_set(["channels"], lambda c: [*c, "extra"]), r"input 1 .*k_t"),
+        "a window longer": (_set(["state", 0, "shape", 1], lambda n: n + 1), r"input 2"),
+        "a state dtype": (_set(["state", 0, "dtype"], "float64"), r"input 2 .*float32"),
+        "repeated classes": (_set(["classes"], lambda c: [c[0]] * len(c)), r"classes"),
+        "format_version true": (_set(["format_version"], True), r"format_version"),
+    }
+    for i, (what, (change, pattern)) in enumerate(changes.items()):
+        folder = _copy_with_sidecar(exported, tmp_path / str(i), "intent_step", change)
+        with pytest.raises(ModelFileError, match=pattern):
+            OnnxIntentModel.load(folder)
+            pytest.fail(what)
+
+
+def test_a_trajectory_sidecar_that_does_not_describe_its_graph_is_refused_when_loaded(
+    exported, tmp_path
+):
+    def one_class_less(sidecar):
+        sidecar["classes"].pop()
+        sidecar["templates"]["templates"].pop()
+
+    changes = {
+        "output points": (_set(["config", "output_points"], 5), r"output 1 .*offsets"),
+        "prefix points": (_set(["config", "prefix_points"], 10), r"input 1 .*steps"),
+        "a class less": (one_class_less, r"input 1 .*steps"),
+        "input channels": (_set(["input_channels"], lambda c: c[1:]), r"input_channels"),
+        "a zero std": (_set(["normalisation", "std", 0], 0.0), r"std"),
+    }
+    for i, (what, (change, pattern)) in enumerate(changes.items()):
+        folder = _copy_with_sidecar(exported, tmp_path / str(i), "trajectory_predict", change)
+        with pytest.raises(ModelFileError, match=pattern):
+            OnnxTrajectoryPredictor.load(folder)
+            pytest.fail(what)
+
+
+def test_without_onnxruntime_both_commands_say_what_to_install(
+    session_files, tmp_path, monkeypatch, capsys
+):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "onnxruntime", None)  # import onnxruntime -> ImportError
+    intent = str(session_files / "intent.safetensors")
+    out = tmp_path / "onnx"
+    assert main(["export", "onnx", "--intent", intent, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "needs onnxruntime" in err and err.count("\n") == 1 and not out.exists()
+    argv = [
+        "session",
+        "run",
+        *("--data", str(session_files / "data.npz"), "--intent", intent),
+        *("--trajectory", str(session_files / "trajectory")),
+        *("--agent", str(session_files / "agent"), "--policy", "threshold"),
+        *("--backend", "onnx", "--quiet"),
+    ]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "needs onnxruntime" in err and err.count("\n") == 1

@@ -395,7 +395,9 @@ def test_truncated_or_unreadable_recordings(tmp_path, labelled_bag):
     garbage.write_bytes(b"not a database" * 100)
     expect(r"x\.db3: cannot be read as a rosbag2 recording", [garbage])
     expect(r"missing\.bag: no such file", [tmp_path / "missing.bag"])
-    expect(r"not a recording", [tmp_path / "g"])
+    expect(r"g: no metadata\.yaml, so not a complete rosbag2 folder", [tmp_path / "g"])
+    (tmp_path / "empty").mkdir()
+    expect(r"empty: not a recording", [tmp_path / "empty"])
 
 
 def test_bad_mappings_name_the_key(tmp_path):
@@ -469,3 +471,118 @@ def test_cli_refuses_bag_options_for_a_csv_folder(tmp_path, capsys):
         == 2
     )
     assert "--label-topic: for ROS bags and MCAP files only" in capsys.readouterr().err
+
+
+# --- review: edge cases -------------------------------------------------------------------------
+
+
+def _with_joint_values(messages, change):
+    """``messages`` with each joint state rebuilt from change(t) -> (q, v) (None: no field)."""
+    build = Messages(ROS2)
+    out = []
+    for ns, topic, message in messages:
+        if topic == "/joint_states":
+            q, v = change((ns - T0) / 1e9)
+            message = build.joint_state(ns, q, v)
+        out.append((ns, topic, message))
+    return out
+
+
+def test_differences_beyond_float32_name_the_bag_the_segment_and_the_channel(tmp_path):
+    def change(t):  # positions within float32, but their difference over a slot is not
+        q = q_of(t)
+        q[3] = 3e38 if 0.2 < t < 0.25 else q[3]
+        return q, None
+
+    bag = write_bag2(tmp_path / "r" / "spike", _with_joint_values(recording(seconds=0.5), change))
+    message = expect(r"spike: the whole bag: channel 'v4' reaches", [bag])
+    assert "float32" in message and "difference" in message
+
+
+def test_fields_the_mapping_leaves_out_are_not_read(tmp_path):
+    def change(t):  # a driver that publishes NaN velocities
+        return q_of(t), np.full(7, np.nan)
+
+    bag = write_bag2(tmp_path / "r" / "nanvel", _with_joint_values(recording(seconds=0.5), change))
+    expect(r"field 'velocity': message 1 .* holds nan", [bag])
+    mapping = mapping_from_dict(
+        {"joint_state": {"velocity": [], "acceleration": []}, "wrench": {"torque": []}}
+    )
+    dataset = import_bags([bag], BagOptions(mapping))
+    assert dataset.channels == (*PANDA_CHANNELS[:7], "fx", "fy", "fz")
+    t = np.arange(51) * 0.01
+    np.testing.assert_allclose(dataset[0].k[:7], expected_k(t)[:7], atol=1e-9)
+
+
+def test_a_bag_column_naming_two_of_the_bags_is_refused(tmp_path):
+    one = write_bag2(tmp_path / "day1" / "trial", recording(seconds=1.0))
+    two = write_bag2(tmp_path / "day2" / "trial", recording(seconds=1.0))
+    csv = tmp_path / "segments.csv"
+    csv.write_text("start,end,label,bag\n0.0,0.5,a,trial\n")
+    expect(
+        r"segments\.csv, column 'bag': row 2 of .*'trial' names 2 of the bags",
+        [one, two],
+        segments=csv,
+    )
+
+
+def _mcap(path, messages, schemaless=(), summary_channels=True):
+    """A plain MCAP file; ``schemaless`` topics get no schema, and without
+    ``summary_channels`` the summary lists the chunks but not the channels."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("wb") as stream:
+        writer = McapWriter(stream, repeat_channels=summary_channels)
+        writer.start(profile="ros2", library="test")
+        channels = {}
+        for topic in sorted({topic for _, topic, _ in messages}):
+            schema = 0
+            if topic not in schemaless:
+                msgdef = ROS2.generate_msgdef(TYPES[topic], ros_version=2)[0]
+                schema = writer.register_schema(TYPES[topic], "ros2msg", msgdef.encode())
+            channels[topic] = writer.register_channel(topic, "cdr", schema)
+        for ns, topic, message in messages:
+            data = bytes(ROS2.serialize_cdr(message, TYPES[topic]))
+            writer.add_message(channels[topic], log_time=ns, data=data, publish_time=ns)
+        writer.finish()
+    return path
+
+
+def test_mcap_channel_without_a_schema_is_read_with_the_humble_type_the_mapping_names(tmp_path):
+    path = _mcap(tmp_path / "w" / "r.mcap", recording(seconds=0.5), schemaless=("/wrench",))
+    expect(r"no topic of type geometry_msgs/msg/WrenchStamped.*/wrench \(no schema\)", [path])
+    mapping = mapping_from_dict({"joint_state": {}, "wrench": {"topic": "/wrench"}})
+    dataset = import_bags([path], BagOptions(mapping))
+    np.testing.assert_allclose(dataset[0].k, expected_k(np.arange(51) * 0.01), atol=1e-9)
+
+
+def test_mcap_whose_summary_lists_no_channels_is_read_in_one_pass(tmp_path):
+    path = _mcap(tmp_path / "w" / "r.mcap", recording(seconds=0.5), summary_channels=False)
+    dataset = import_bags([path])
+    np.testing.assert_allclose(dataset[0].k, expected_k(np.arange(51) * 0.01), atol=1e-9)
+
+
+def test_a_topic_with_one_message(tmp_path):
+    messages = [m for m in recording(seconds=0.5) if m[1] != "/wrench" or m[0] == T0]
+    bag = write_bag2(tmp_path / "r" / "one", messages)
+    expect(r"topic '/wrench' has a message; expected at least 2", [bag])
+
+
+def test_the_same_bag_by_two_spellings_is_refused(tmp_path):
+    bag = write_bag2(tmp_path / "lab" / "s1", recording(seconds=0.5))
+    (tmp_path / "link").symlink_to(tmp_path / "lab")
+    for other in (tmp_path / "lab" / ".." / "lab" / "s1", tmp_path / "link" / "s1"):
+        expect(r"a bag is given more than once", [bag, other])
+
+
+def test_a_rosbag2_folder_without_metadata_says_so(tmp_path, capsys):
+    """An interrupted ``ros2 bag record`` leaves the storage file but no metadata.yaml; such a
+    folder given positionally must not be taken for a CSV folder "with no .csv files"."""
+    bag = write_bag2(tmp_path / "lab" / "s1", recording(seconds=0.5))
+    (bag / "metadata.yaml").unlink()
+    out = tmp_path / "out.npz"
+    for argv in ([str(bag)], ["--bag", str(bag)]):
+        assert main(["dataset", "import", *argv, "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert "s1: no metadata.yaml" in err and "'s1.db3'" in err and "reindex" in err, err
+        assert err.count("\n") == 1 and not out.exists()
+    assert len(import_bags([bag / "s1.db3"])) == 1  # the storage file itself is read

@@ -22,6 +22,7 @@ from modeswitch.errors import ModelFileError, ModeswitchError
 OPSET = 17
 SESSIONS = "sessions"  # the name of every graph's dynamic batch axis
 _INSTALL = "pip install 'modeswitch[onnx]' (onnx==1.23.2, onnxruntime==1.31.1)"
+_ORT_DTYPES = {"tensor(float)": "float32", "tensor(double)": "float64", "tensor(int64)": "int64"}
 
 
 @dataclass(frozen=True)
@@ -114,7 +115,8 @@ def read_export(folder: str | Path, stem: str, format_name: str) -> tuple[bytes,
         raise ModelFileError(f"{sidecar_path}: not valid JSON ({exc})") from None
     if not isinstance(sidecar, dict) or sidecar.get("format") != format_name:
         raise ModelFileError(f"{sidecar_path}: field 'format' must be {format_name!r}")
-    if sidecar.get("format_version") != 1:
+    version = sidecar.get("format_version")
+    if type(version) is not int or version != 1:
         raise ModelFileError(f"{sidecar_path}: field 'format_version' must be 1")
     graph = graph_path.read_bytes()
     if sha256(graph) != sidecar.get("graph_sha256"):
@@ -123,6 +125,36 @@ def read_export(folder: str | Path, stem: str, format_name: str) -> tuple[bytes,
             "(corrupt, truncated or from another export)"
         )
     return graph, sidecar
+
+
+def check_signature(
+    session: Any, inputs: list[dict[str, Any]], outputs: list[dict[str, Any]], origin: str
+) -> None:
+    """The graph on ``session`` has exactly the ``inputs`` and ``outputs`` (``tensor_spec``s:
+    names in order, dtypes, shapes with the dynamic axis by name) that its sidecar describes;
+    ModelFileError naming the first that differs."""
+    for kind, described, actual in (
+        ("input", inputs, session.get_inputs()),
+        ("output", outputs, session.get_outputs()),
+    ):
+        graph = [
+            tensor_spec(a.name, _ORT_DTYPES.get(a.type, a.type), list(a.shape)) for a in actual
+        ]
+        for i in range(max(len(graph), len(described))):
+            have = graph[i] if i < len(graph) else None
+            want = described[i] if i < len(described) else None
+            if have != want:
+                raise ModelFileError(
+                    f"{origin}: {kind} {i + 1} of the graph is {_spec_text(have)}, but the "
+                    f"sidecar describes {_spec_text(want)} (a sidecar edited or from another "
+                    "export)"
+                )
+
+
+def _spec_text(spec: dict[str, Any] | None) -> str:
+    if spec is None:
+        return "nothing"
+    return f"{spec['name']!r} {spec['dtype']} {spec['shape']}"
 
 
 def inference_session(graph: bytes) -> Any:

@@ -150,7 +150,7 @@ _CSV_OPTIONS = ("time_column", "label_column")
 
 def _import(args: argparse.Namespace) -> int:
     from modeswitch.data.inspect import format_summary, summarize
-    from modeswitch.data.rosbag import recording_kind
+    from modeswitch.data.rosbag import check_bag_folder, recording_kind
 
     sources = [*args.sources, *args.bag]
     if not sources:
@@ -161,6 +161,7 @@ def _import(args: argparse.Namespace) -> int:
     if args.bag or all(recording_kind(p) is not None for p in sources):
         dataset = _import_bags(args, sources)
     elif len(sources) == 1:
+        check_bag_folder(sources[0])
         dataset = _import_csv(args, sources[0])
     else:
         others = [str(p) for p in sources if recording_kind(p) is None]

@@ -47,7 +47,7 @@ _UNITS = {
     "force": "N",
     "torque": "N*m",
 }
-_KIND_NAMES = {"rosbag2": "rosbag2 recording", "rosbag1": "ROS 1 bag", "mcap": "MCAP file"}
+_KIND_NAMES = {"rosbag2": "a rosbag2 recording", "rosbag1": "a ROS 1 bag", "mcap": "an MCAP file"}
 _INSTALL = "reading ROS bags and MCAP files needs the extra 'ros': pip install 'modeswitch[ros]'"
 
 
@@ -333,16 +333,20 @@ def _segments_for(bag: Path, rows: list[_CsvSegment], n_bags: int, csv: Path) ->
     return mine
 
 
-def _check_unmatched(paths: Sequence[Path], rows: list[_CsvSegment], csv: Path) -> None:
-    names = {n for p in paths for n in (p.name, p.stem)}
+def _check_bag_column(paths: Sequence[Path], rows: list[_CsvSegment], csv: Path) -> None:
+    """Every row's bag names exactly one of the bags imported."""
     for row in rows:
-        if row.bag is not None and row.bag not in names:
-            raise DataError(
-                csv,
-                f"{row.segment.where}: no bag {row.bag!r} is imported "
-                f"(the bags are {[p.name for p in paths]})",
-                column=SEGMENT_BAG_COLUMN,
+        if row.bag is None:
+            continue
+        named = [str(p) for p in paths if row.bag in (p.name, p.stem)]
+        if len(named) != 1:
+            problem = (
+                f"no bag {row.bag!r} is imported (the bags are {[p.name for p in paths]})"
+                if not named
+                else f"{row.bag!r} names {len(named)} of the bags imported ({named}); "
+                "give the bags distinct file or folder names"
             )
+            raise DataError(csv, f"{row.segment.where}: {problem}", column=SEGMENT_BAG_COLUMN)
 
 
 def _label_segments(labels: list[tuple[float, str]]) -> list[Segment]:
@@ -369,6 +373,22 @@ def recording_kind(path: str | Path) -> str | None:
     return {".bag": "rosbag1", ".mcap": "mcap", ".db3": "rosbag2"}.get(path.suffix.lower())
 
 
+def check_bag_folder(path: str | Path) -> None:
+    """A DataError for a folder that holds rosbag2 storage files (.db3, .mcap) but neither
+    metadata.yaml nor CSV files: what an interrupted ``ros2 bag record`` leaves."""
+    path = Path(path)
+    if not path.is_dir() or (path / "metadata.yaml").exists() or any(path.glob("*.csv")):
+        return
+    storage = sorted(p.name for p in path.iterdir() if p.suffix.lower() in (".db3", ".mcap"))
+    if storage:
+        raise DataError(
+            path,
+            f"no metadata.yaml, so not a complete rosbag2 folder, but it holds {storage} (an "
+            "interrupted recording?): give that file itself, or restore metadata.yaml with "
+            "'ros2 bag reindex'",
+        )
+
+
 @dataclass
 class _Recording:
     path: Path
@@ -377,7 +397,9 @@ class _Recording:
     messages: dict[str, list[tuple[int, Any]]]  # topic -> (log time ns, message), in bag order
 
 
-Select = Callable[[dict[str, str]], list[str]]
+# (topic -> message type, "" where a channel has no schema) -> the topics to read, each with the
+# message type it is decoded as
+Select = Callable[[dict[str, str]], dict[str, str]]
 
 
 def _read(path: Path, select: Select) -> _Recording:
@@ -385,6 +407,7 @@ def _read(path: Path, select: Select) -> _Recording:
     if not path.exists():
         raise DataError(path, "no such file or folder")
     if kind is None:
+        check_bag_folder(path)
         raise DataError(
             path,
             "not a recording: expected a rosbag2 folder (with metadata.yaml), "
@@ -400,7 +423,7 @@ def _read(path: Path, select: Select) -> _Recording:
     except Exception as exc:  # damaged input makes the readers raise anything (struct, apsw, ...)
         raise DataError(
             path,
-            f"cannot be read as a {_KIND_NAMES[kind]}, it may be truncated or damaged "
+            f"cannot be read as {_KIND_NAMES[kind]}, it may be truncated or damaged "
             f"({exc.__class__.__name__}: {exc})",
         ) from None
 
@@ -429,46 +452,60 @@ def _read_rosbags(path: Path, select: Select) -> _Recording:
 
 
 def _read_mcap(path: Path, select: Select) -> _Recording:
-    from mcap.reader import make_reader
-
     with path.open("rb") as stream:
-        reader = make_reader(stream)
-        topics, schemas, start = _mcap_index(reader)
+        topics, schemas, start, linear = _mcap_index(stream)
         wanted = select(topics)
-        decode = _mcap_decoders(path, {t: schemas[t] for t in wanted})
+        decode = _mcap_decoders(path, {t: schemas[t] for t in wanted}, wanted)
         messages: dict[str, list[tuple[int, Any]]] = {topic: [] for topic in wanted}
-        for _, channel, message in reader.iter_messages(topics=wanted, log_time_order=False):
+        reader = _mcap_reader(stream, linear)
+        for _, channel, message in reader.iter_messages(topics=list(wanted), log_time_order=False):
             messages[channel.topic].append((message.log_time, decode[channel.topic](message.data)))
     return _Recording(path, topics, start, messages)
 
 
-def _mcap_index(reader: Any) -> tuple[dict[str, str], dict[str, Any], int]:
-    """Topic -> type, topic -> (schema, channel), and the first log time, from the summary
-    section when the file has one, else from a pass over the messages."""
-    summary = reader.get_summary()
-    if summary is not None and summary.channels and summary.statistics is not None:
+def _mcap_reader(stream: Any, linear: bool) -> Any:
+    """A reader from the file's start: one that seeks by the summary's index, or (linear) one
+    that reads every record in turn, which needs no summary."""
+    from mcap.reader import NonSeekingReader, make_reader
+
+    stream.seek(0)
+    return NonSeekingReader(stream) if linear else make_reader(stream)
+
+
+def _mcap_index(stream: Any) -> tuple[dict[str, str], dict[str, Any], int, bool]:
+    """Topic -> type, topic -> (schema, channel), the first log time, and whether the messages
+    must be read linearly: from the summary section when it lists the channels and the
+    statistics, else from a linear pass over the file."""
+    summary = _mcap_reader(stream, linear=False).get_summary()
+    linear = summary is None or not summary.channels or summary.statistics is None
+    if not linear:
         pairs = [(summary.schemas.get(c.schema_id), c) for c in summary.channels.values()]
         stats = summary.statistics
         start = stats.message_start_time if stats.message_count else 0
     else:
         seen: dict[int, tuple[Any, Any]] = {}
         start = None
-        for schema, channel, message in reader.iter_messages(log_time_order=False):
+        for schema, channel, message in _mcap_reader(stream, True).iter_messages(
+            log_time_order=False
+        ):
             seen.setdefault(channel.id, (schema, channel))
             start = message.log_time if start is None else min(start, message.log_time)
         pairs, start = list(seen.values()), start or 0
     schemas = {channel.topic: (schema, channel) for schema, channel in pairs}
     topics = {topic: schema.name if schema else "" for topic, (schema, _) in schemas.items()}
-    return topics, schemas, start
+    return topics, schemas, start, linear
 
 
-def _mcap_decoders(path: Path, wanted: dict[str, tuple[Any, Any]]) -> dict[str, Callable]:
-    """A CDR decoder per topic, with the types the file's ros2msg / ros2idl schemas define
-    (ROS 2 Humble's for a channel without a schema)."""
+def _mcap_decoders(
+    path: Path, wanted: dict[str, tuple[Any, Any]], types: dict[str, str]
+) -> dict[str, Callable]:
+    """A CDR decoder per topic, decoding as ``types[topic]``, with the types the file's
+    ros2msg / ros2idl schemas define (ROS 2 Humble's for a channel without a schema or with
+    an empty one)."""
     from rosbags.typesys import Stores, get_typestore
 
     own = get_typestore(Stores.EMPTY)
-    types: dict[str, Any] = {}
+    defined: dict[str, Any] = {}
     for topic, (schema, channel) in wanted.items():
         if channel.message_encoding != "cdr":
             raise DataError(
@@ -477,12 +514,12 @@ def _mcap_decoders(path: Path, wanted: dict[str, tuple[Any, Any]]) -> dict[str, 
                 "(ROS 2); read ROS 1 recordings from their .bag file",
             )
         if schema is not None and schema.data:
-            types.update(_schema_types(path, schema))
-    own.register(types)
+            defined.update(_schema_types(path, schema))
+    own.register(defined)
     decoders = {}
     for topic, (schema, _) in wanted.items():
         store = own if schema is not None and schema.data else _default_typestore()
-        decoders[topic] = functools.partial(store.deserialize_cdr, typename=schema.name)
+        decoders[topic] = functools.partial(store.deserialize_cdr, typename=types[topic])
     return decoders
 
 
@@ -512,18 +549,21 @@ def _schema_types(path: Path, schema: Any) -> dict[str, Any]:
 def _topic_list(topics: dict[str, str]) -> str:
     if not topics:
         return "the bag has no topics"
-    return "the bag has " + ", ".join(f"{t} ({m})" for t, m in sorted(topics.items()))
+    return "the bag has " + ", ".join(
+        f"{t} ({m or 'no schema'})" for t, m in sorted(topics.items())
+    )
 
 
 def _resolve(path: Path, topics: dict[str, str], role: str, topic: str | None) -> str:
     """The topic read for one role (joint_state, wrench, pose, label): the one named, which
-    must exist with the expected type, or else the bag's only topic of that type."""
+    must exist with the expected type (or with none: an MCAP channel without a schema is
+    decoded as the expected type), or else the bag's only topic of that type."""
     expected = _TYPES[role]
     what = "--label-topic" if role == "label" else f"[{role}] topic in the mapping"
     if topic is not None:
         if topic not in topics:
             raise DataError(path, f"no topic {topic!r} ({what}); {_topic_list(topics)}")
-        if topics[topic] != expected:
+        if topics[topic] not in (expected, ""):
             raise DataError(
                 path, f"topic {topic!r} carries {topics[topic]}, expected {expected} ({what})"
             )
@@ -548,10 +588,10 @@ def _selector(path: Path, mapping: ChannelMapping, label_topic: str | None) -> t
     if label_topic is not None:
         wanted["label"] = label_topic
 
-    def select(topics: dict[str, str]) -> list[str]:
+    def select(topics: dict[str, str]) -> dict[str, str]:
         for role, topic in wanted.items():
             roles[role] = _resolve(path, topics, role, topic)
-        return sorted(set(roles.values()))
+        return {topic: _TYPES[role] for role, topic in sorted(roles.items())}
 
     return select, roles
 
@@ -574,7 +614,7 @@ def _times(rec: _Recording, topic: str, time: str) -> np.ndarray:
     entries = rec.messages[topic]
     if len(entries) < 2:
         raise DataError(
-            rec.path, f"topic {topic!r} has {len(entries)} messages; expected at least 2"
+            rec.path, f"topic {topic!r} has {_count(len(entries), 'message')}; expected at least 2"
         )
     ns = np.array([_stamp_ns(m) if time == "header" else log for log, m in entries], np.int64)
     if time == "header" and np.any(ns == 0):
@@ -611,8 +651,11 @@ def _check_values(rec: _Recording, series: _Series) -> None:
 
 
 def _joint_series(rec: _Recording, topic: str, source: JointStateSource, time: str) -> _Series:
+    """Position and, where the mapping uses it (velocity or acceleration), velocity."""
     t = _times(rec, topic, time)
-    rows: dict[str, list[np.ndarray]] = {"position": [], "velocity": []}
+    rows: dict[str, list[np.ndarray]] = {"position": []}
+    if source.velocity or source.acceleration:
+        rows["velocity"] = []
     names: list[str] | None = None
     index: list[int] = []
     for i, (_, message) in enumerate(rec.messages[topic]):
@@ -627,19 +670,24 @@ def _joint_series(rec: _Recording, topic: str, source: JointStateSource, time: s
                     rec.path, f"{where}: {len(values)} {name} values for {len(names)} joints"
                 )
             rows[name].append(values[index] if len(values) else values)
-    has_velocity = [len(v) > 0 for v in rows["velocity"]]
-    if any(has_velocity) and not all(has_velocity):
-        i = has_velocity.index(False) if has_velocity[0] else has_velocity.index(True)
-        raise DataError(
-            rec.path,
-            f"topic {topic!r}: message {i + 1} at {t[i]:.3f} s "
-            f"{'lacks' if has_velocity[0] else 'has'} velocities, unlike message 1; "
-            "velocity must be in every message or in none (then it is a difference of position)",
-        )
     values = {"position": np.stack(rows["position"])}
-    if all(has_velocity):
+    if _has_velocity(rec.path, topic, t, rows.get("velocity", [])):
         values["velocity"] = np.stack(rows["velocity"])
     return _Series(topic, t, values)
+
+
+def _has_velocity(path: Path, topic: str, t: np.ndarray, velocities: list[np.ndarray]) -> bool:
+    """Whether every message carries velocities; an error if only some do."""
+    has = [len(v) > 0 for v in velocities]
+    if any(has) and not all(has):
+        i = has.index(False) if has[0] else has.index(True)
+        raise DataError(
+            path,
+            f"topic {topic!r}: message {i + 1} at {t[i]:.3f} s "
+            f"{'lacks' if has[0] else 'has'} velocities, unlike message 1; "
+            "velocity must be in every message or in none (then it is a difference of position)",
+        )
+    return bool(has) and all(has)
 
 
 def _joint_index(path: Path, where: str, names: list[str], joints: tuple[str, ...]) -> list[int]:
@@ -657,12 +705,14 @@ def _vector(value: Any) -> list[float]:
     return [float(value.x), float(value.y), float(value.z)]
 
 
-def _wrench_series(rec: _Recording, topic: str, time: str) -> _Series:
+def _wrench_series(rec: _Recording, topic: str, source: WrenchSource, time: str) -> _Series:
+    """The fields (force, torque) the mapping uses."""
     t = _times(rec, topic, time)
     wrenches = [m.wrench for _, m in rec.messages[topic]]
-    force = np.array([_vector(w.force) for w in wrenches])
-    torque = np.array([_vector(w.torque) for w in wrenches])
-    return _Series(topic, t, {"force": force, "torque": torque})
+    used = [name for name in ("force", "torque") if getattr(source, name)]
+    return _Series(
+        topic, t, {name: np.array([_vector(getattr(w, name)) for w in wrenches]) for name in used}
+    )
 
 
 def _pose_series(rec: _Recording, topic: str, time: str) -> _Series:
@@ -713,7 +763,7 @@ def _check_gaps(
 
 
 def _count(n: int, noun: str) -> str:
-    return f"a {noun}" if n == 1 else f"{n} {noun}s"
+    return f"a {noun}" if n == 1 else f"{'no' if n == 0 else n} {noun}s"
 
 
 def _window(series: list[_Series], segment: Segment) -> tuple[float, float, float]:
@@ -791,10 +841,12 @@ def _episode(rec: _Recording, streams: _Streams, segment: Segment, options: BagO
         rows += _joint_rows(mapping.joint_state, streams.joint, grid, period)
     if streams.wrench is not None and mapping.wrench is not None:
         rows += _wrench_rows(mapping.wrench, streams.wrench, grid)
+    k = np.concatenate(rows, axis=0)
+    _check_range(rec, k, mapping.channels, grid, segment, period)
     ee = _resample(streams.pose, "position", grid) if streams.pose is not None else None
     return Episode(
         label=segment.label,
-        k=np.concatenate(rows, axis=0),
+        k=k,
         t=grid - grid[0],
         slot_period_s=period,
         ee=ee,
@@ -804,12 +856,33 @@ def _episode(rec: _Recording, streams: _Streams, segment: Segment, options: BagO
     )
 
 
+def _check_range(
+    rec: _Recording,
+    k: np.ndarray,
+    channels: tuple[str, ...],
+    grid: np.ndarray,
+    segment: Segment,
+    period: float,
+) -> None:
+    """The slots (differences included) fit in float32, the precision the models use."""
+    bad = np.abs(k) > FLOAT32_MAX
+    if np.any(bad):
+        c, i = (int(x[0]) for x in np.nonzero(bad))
+        raise DataError(
+            rec.path,
+            f"{segment.where}: channel {channels[c]!r} reaches {k[c, i]:.3g} at {grid[i]:.3f} s "
+            f"(a difference over one slot of {period:g} s); values must be within the float32 "
+            f"range (|x| <= {FLOAT32_MAX:.3g}): check the topic's values or use a longer "
+            "--slot-period",
+        )
+
+
 def _streams(rec: _Recording, roles: dict[str, str], mapping: ChannelMapping) -> _Streams:
     joint = wrench = pose = None
     if mapping.joint_state is not None:
         joint = _joint_series(rec, roles["joint_state"], mapping.joint_state, mapping.time)
     if mapping.wrench is not None:
-        wrench = _wrench_series(rec, roles["wrench"], mapping.time)
+        wrench = _wrench_series(rec, roles["wrench"], mapping.wrench, mapping.time)
     if mapping.pose is not None:
         pose = _pose_series(rec, roles["pose"], mapping.time)
     streams = _Streams(joint, wrench, pose)
@@ -857,11 +930,11 @@ def import_bags(paths: Sequence[str | Path], options: BagOptions | None = None) 
     bags = [Path(p) for p in paths]
     if not bags:
         raise DataError(None, "no bags given")
-    if len({p.absolute() for p in bags}) != len(bags):
+    if len({p.resolve() for p in bags}) != len(bags):  # resolve: "a/../a", symbolic links
         raise DataError(None, f"a bag is given more than once: {[str(p) for p in bags]}")
     csv_rows = read_segments(options.segments) if options.segments is not None else None
     if csv_rows is not None and options.segments is not None:
-        _check_unmatched(bags, csv_rows, options.segments)
+        _check_bag_column(bags, csv_rows, options.segments)
     episodes = [e for path in bags for e in _bag_episodes(path, options, csv_rows, len(bags))]
     classes = options.classes or tuple(sorted({e.label for e in episodes}))
     metadata = {

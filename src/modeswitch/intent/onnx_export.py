@@ -33,6 +33,7 @@ from modeswitch.onnx_support import (
     OPSET,
     SESSIONS,
     GraphExport,
+    check_signature,
     export_module,
     inference_session,
     read_export,
@@ -150,10 +151,25 @@ def export_intent(model: IntentRecognizer, source: dict[str, Any] | None = None)
     return GraphExport(STEM, graph, _sidecar(model, layout, graph, source or {}))
 
 
+def signature(
+    n_channels: int, n_classes: int, layout: list[dict[str, Any]]
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """The step graph's inputs and outputs (``tensor_spec``s), as its sidecar lists them."""
+    inputs = [
+        tensor_spec("k_t", "float32", [SESSIONS, n_channels]),
+        *(tensor_spec(s["name"], s["dtype"], [SESSIONS, *s["shape"]]) for s in layout),
+    ]
+    outputs = [
+        tensor_spec("beliefs", "float32", [SESSIONS, n_classes]),
+        *(tensor_spec(f"{s['name']}_next", s["dtype"], [SESSIONS, *s["shape"]]) for s in layout),
+    ]
+    return inputs, outputs
+
+
 def _sidecar(
     model: IntentRecognizer, layout: list[dict[str, Any]], graph: bytes, source: dict[str, Any]
 ) -> dict[str, Any]:
-    n_channels, n_classes = len(model.channels_), len(model.classes_)
+    inputs, outputs = signature(len(model.channels_), len(model.classes_), layout)
     arch = model._require_fitted().arch
     return {
         "format": FORMAT,
@@ -183,17 +199,8 @@ def _sidecar(
             "negative_slope": arch.negative_slope,
             "recent_window": arch.recent_window,
         },
-        "inputs": [
-            tensor_spec("k_t", "float32", [SESSIONS, n_channels]),
-            *(tensor_spec(s["name"], s["dtype"], [SESSIONS, *s["shape"]]) for s in layout),
-        ],
-        "outputs": [
-            tensor_spec("beliefs", "float32", [SESSIONS, n_classes]),
-            *(
-                tensor_spec(f"{s['name']}_next", s["dtype"], [SESSIONS, *s["shape"]])
-                for s in layout
-            ),
-        ],
+        "inputs": inputs,
+        "outputs": outputs,
         "state": [
             {
                 "input": s["name"],
@@ -215,9 +222,8 @@ class OnnxIntentModel:
         self.sidecar = sidecar
         self.classes_, self.channels_, self.layout = _check_sidecar(sidecar, origin)
         self.session = inference_session(graph)
-        expected = ["k_t", *(s["name"] for s in self.layout)]
-        if [i.name for i in self.session.get_inputs()] != expected:
-            raise ModelFileError(f"{origin}: the graph's inputs are not {expected}")
+        inputs, outputs = signature(len(self.channels_), len(self.classes_), self.layout)
+        check_signature(self.session, inputs, outputs, origin)
 
     @classmethod
     def load(cls, folder: str | Path) -> OnnxIntentModel:
@@ -251,6 +257,9 @@ def _check_sidecar(
         ) from None
     if len(classes) < 2 or not channels or any(s["dtype"] not in _DTYPES for s in layout):
         raise ModelFileError(f"{origin}: needs >= 2 classes, >= 1 channel and known state dtypes")
+    for name, names in (("classes", classes), ("channels", channels)):
+        if len(set(names)) != len(names):
+            raise ModelFileError(f"{origin}: field {name!r} must hold distinct names")
     return classes, channels, layout
 
 

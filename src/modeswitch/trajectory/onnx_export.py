@@ -26,6 +26,7 @@ from modeswitch.errors import ModelFileError, ModeswitchError
 from modeswitch.onnx_support import (
     OPSET,
     GraphExport,
+    check_signature,
     export_module,
     inference_session,
     read_export,
@@ -58,9 +59,8 @@ def export_trajectory(predictor: Any, source: dict[str, Any] | None = None) -> G
         raise ModeswitchError(f"not a trajectory predictor: {type(predictor).__name__}")
     predictor._check_fitted()
     cfg = predictor.config
-    n_channels, n_classes = len(predictor.channels_), len(predictor.classes_)
-    features = 2 * n_channels + n_classes + N_HORIZON_FEATURES
-    example = torch.zeros(2, cfg.prefix_points, features)
+    inputs, outputs = signature(cfg, len(predictor.channels_), len(predictor.classes_))
+    example = torch.zeros(2, *inputs[0]["shape"][1:])
     dynamic = {"steps": {0: CASES}, "offsets": {0: CASES}}
     graph = export_module(predictor.net_, (example,), ["steps"], ["offsets"], dynamic)
     sidecar = {
@@ -77,12 +77,23 @@ def export_trajectory(predictor: Any, source: dict[str, Any] | None = None) -> G
             "modeswitch.trajectory.onnx_export.OnnxTrajectoryPredictor does both sides."
         ),
         "arch": cfg.arch,
-        "inputs": [tensor_spec("steps", "float32", [CASES, cfg.prefix_points, features])],
-        "outputs": [tensor_spec("offsets", "float32", [CASES, n_channels, cfg.output_points])],
+        "inputs": inputs,
+        "outputs": outputs,
         **_predictor_fields(predictor),
         "source": source or {},
     }
     return GraphExport(STEM, graph, sidecar)
+
+
+def signature(
+    config: PredictorConfig, n_channels: int, n_classes: int
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """The completion graph's input and output (``tensor_spec``s), as its sidecar lists them."""
+    features = 2 * n_channels + n_classes + N_HORIZON_FEATURES
+    return (
+        [tensor_spec("steps", "float32", [CASES, config.prefix_points, features])],
+        [tensor_spec("offsets", "float32", [CASES, n_channels, config.output_points])],
+    )
 
 
 def _predictor_fields(predictor: TrajectoryPredictor) -> dict[str, Any]:
@@ -118,6 +129,8 @@ class OnnxTrajectoryPredictor(TrajectoryPredictor):
                 f"{origin}: the description of the graph is not valid ({exc})"
             ) from None
         self.session = inference_session(graph)
+        inputs, outputs = signature(self.config, len(self.channels_), len(self.classes_))
+        check_signature(self.session, inputs, outputs, origin)
         self.sidecar = sidecar
 
     def _set_fields(self, sidecar: dict[str, Any]) -> None:
@@ -131,6 +144,10 @@ class OnnxTrajectoryPredictor(TrajectoryPredictor):
             np.asarray(norm[key], dtype=np.float64).reshape(len(self.channels_))
             for key in ("mean", "std", "scale")
         )
+        _check_names(self.channels_, self.input_channels_, self.classes_)
+        for key, values in (("mean", self.mean_), ("std", self.std_), ("scale", self.scale_)):
+            if not np.all(np.isfinite(values)) or (key != "mean" and not np.all(values > 0)):
+                raise ValueError(f"normalisation {key!r} must be finite (and > 0 but the mean)")
         templates = np.asarray(sidecar["templates"]["templates"], dtype=np.float64)
         mean_length = np.asarray(sidecar["templates"]["mean_length"], dtype=np.float64)
         if templates.ndim != 3 or templates.shape[:2] != (len(self.classes_), len(self.channels_)):
@@ -155,6 +172,20 @@ class OnnxTrajectoryPredictor(TrajectoryPredictor):
     def _network_offsets(self, steps: torch.Tensor) -> np.ndarray:
         (offsets,) = self.session.run(["offsets"], {"steps": steps.numpy()})
         return offsets.astype(np.float64)
+
+
+def _check_names(
+    channels: tuple[str, ...], input_channels: tuple[str, ...], classes: tuple[str, ...]
+) -> None:
+    """Distinct channel and class names; the predicted channels are among the inputs."""
+    for key, names in (("channels", channels), ("input_channels", input_channels)):
+        if len(set(names)) != len(names):
+            raise ValueError(f"{key!r} must hold distinct names")
+    if len(set(classes)) != len(classes):
+        raise ValueError("'classes' must hold distinct names")
+    missing = [c for c in channels if c not in input_channels]
+    if missing:
+        raise ValueError(f"'input_channels' lacks the predicted channels {missing}")
 
 
 def on_onnxruntime(predictor: Any) -> Any:
