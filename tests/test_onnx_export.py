@@ -361,3 +361,22 @@ def test_without_onnxruntime_both_commands_say_what_to_install(
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "needs onnxruntime" in err and err.count("\n") == 1
+
+
+def test_a_sidecar_edited_without_breaking_its_shapes_is_refused(exported, lstm, tmp_path):
+    # reversed classes would silently swap the beliefs' labels; another normalisation would
+    # silently change every prediction: the graph carries the digest of the sidecar it was made with
+    def reversed_classes(sidecar):
+        sidecar["classes"] = sidecar["classes"][::-1]
+
+    folder = _copy_with_sidecar(exported, tmp_path / "intent", "intent_step", reversed_classes)
+    with pytest.raises(ModelFileError, match=r"not what intent_step\.onnx was exported with"):
+        OnnxIntentModel.load(folder)
+    OnnxIntentModel.load(exported)  # the untouched export still loads
+
+    def other_mean(sidecar):
+        sidecar["normalisation"]["mean"][0] += 1.0
+
+    folder = _copy_with_sidecar(exported, tmp_path / "traj", "trajectory_predict", other_mean)
+    with pytest.raises(ModelFileError, match=r"not what trajectory_predict\.onnx was exported"):
+        OnnxTrajectoryPredictor.load(folder)

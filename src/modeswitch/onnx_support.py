@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from modeswitch.atomic import write_bytes, write_json
+from modeswitch.atomic import json_text, write_bytes, write_json
 from modeswitch.errors import ModelFileError, ModeswitchError
 
 OPSET = 17
@@ -90,6 +90,36 @@ def tensor_spec(name: str, dtype: str, shape: list[int | str]) -> dict[str, Any]
     return {"name": name, "dtype": dtype, "shape": shape}
 
 
+SIDECAR_DIGEST_KEY = "modeswitch_sidecar_sha256"
+
+
+def sealed(stem: str, graph: bytes, sidecar: dict[str, Any]) -> GraphExport:
+    """The export of ``graph`` with ``sidecar``, each naming the other: the graph's metadata
+    holds the digest of the sidecar's content and the sidecar the checksum of the graph, so an
+    edited sidecar (reordered classes, another normalisation) is refused at load like a foreign
+    graph."""
+    import onnx
+
+    model = onnx.load_from_string(graph)
+    entry = model.metadata_props.add()
+    entry.key, entry.value = SIDECAR_DIGEST_KEY, sidecar_digest(sidecar)
+    graph = model.SerializeToString()
+    return GraphExport(stem, graph, {**sidecar, "graph_sha256": sha256(graph)})
+
+
+def sidecar_digest(sidecar: dict[str, Any]) -> str:
+    """SHA-256 of the sidecar's content (its graph checksum left out), as it reads back."""
+    core = {k: v for k, v in sidecar.items() if k != "graph_sha256"}
+    canonical = json.loads(json_text(core))
+    return sha256(json.dumps(canonical, sort_keys=True, separators=(",", ":")).encode())
+
+
+def _sealed_digest(graph: bytes) -> str | None:
+    ort = require_onnxruntime()
+    session = ort.InferenceSession(graph, providers=["CPUExecutionProvider"])
+    return session.get_modelmeta().custom_metadata_map.get(SIDECAR_DIGEST_KEY)
+
+
 def write_exports(folder: Path, exports: list[GraphExport]) -> list[Path]:
     """Write each graph, then its sidecar, atomically (the sidecar's checksum names its graph,
     so a graph from another export is detected when it is loaded)."""
@@ -125,6 +155,16 @@ def read_export(folder: str | Path, stem: str, format_name: str) -> tuple[bytes,
             "(corrupt, truncated or from another export)"
         )
     return graph, sidecar
+
+
+def check_sealed(folder: str | Path, stem: str, graph: bytes, sidecar: dict[str, Any]) -> None:
+    """ModelFileError unless the sidecar's content is what the graph was exported with (the
+    last check of a load: the structural ones before it say more precisely what is wrong)."""
+    if _sealed_digest(graph) != sidecar_digest(sidecar):
+        raise ModelFileError(
+            f"{Path(folder) / f'{stem}.json'}: its content is not what {stem}.onnx was exported "
+            "with (edited by hand, or from another export)"
+        )
 
 
 def check_signature(

@@ -33,11 +33,12 @@ from modeswitch.onnx_support import (
     OPSET,
     SESSIONS,
     GraphExport,
+    check_sealed,
     check_signature,
     export_module,
     inference_session,
     read_export,
-    sha256,
+    sealed,
     tensor_spec,
 )
 
@@ -148,7 +149,7 @@ def export_intent(model: IntentRecognizer, source: dict[str, Any] | None = None)
     outputs = ["beliefs", *(f"{n}_next" for n in names)]
     dynamic = {n: {0: SESSIONS} for n in ["k_t", *names, *outputs]}
     graph = export_module(StreamStep(weights), example, ["k_t", *names], outputs, dynamic)
-    return GraphExport(STEM, graph, _sidecar(model, layout, graph, source or {}))
+    return sealed(STEM, graph, _sidecar(model, layout, source or {}))
 
 
 def signature(
@@ -167,7 +168,7 @@ def signature(
 
 
 def _sidecar(
-    model: IntentRecognizer, layout: list[dict[str, Any]], graph: bytes, source: dict[str, Any]
+    model: IntentRecognizer, layout: list[dict[str, Any]], source: dict[str, Any]
 ) -> dict[str, Any]:
     inputs, outputs = signature(len(model.channels_), len(model.classes_), layout)
     arch = model._require_fitted().arch
@@ -175,7 +176,6 @@ def _sidecar(
         "format": FORMAT,
         "format_version": 1,
         "graph": f"{STEM}.onnx",
-        "graph_sha256": sha256(graph),
         "opset": OPSET,
         "producer": {"modeswitch": __version__, "torch": torch.__version__},
         "usage": (
@@ -229,7 +229,9 @@ class OnnxIntentModel:
     def load(cls, folder: str | Path) -> OnnxIntentModel:
         """The ``intent_step`` graph of an export folder (``modeswitch export onnx``)."""
         graph, sidecar = read_export(folder, STEM, FORMAT)
-        return cls(graph, sidecar, str(Path(folder) / f"{STEM}.json"))
+        loaded = cls(graph, sidecar, str(Path(folder) / f"{STEM}.json"))
+        check_sealed(folder, STEM, graph, sidecar)
+        return loaded
 
     @classmethod
     def from_recognizer(cls, model: IntentRecognizer) -> OnnxIntentModel:

@@ -26,11 +26,12 @@ from modeswitch.errors import ModelFileError, ModeswitchError
 from modeswitch.onnx_support import (
     OPSET,
     GraphExport,
+    check_sealed,
     check_signature,
     export_module,
     inference_session,
     read_export,
-    sha256,
+    sealed,
     tensor_spec,
 )
 from modeswitch.trajectory.models import N_HORIZON_FEATURES
@@ -67,7 +68,6 @@ def export_trajectory(predictor: Any, source: dict[str, Any] | None = None) -> G
         "format": FORMAT,
         "format_version": 1,
         "graph": f"{STEM}.onnx",
-        "graph_sha256": sha256(graph),
         "opset": OPSET,
         "producer": {"modeswitch": __version__, "torch": torch.__version__},
         "usage": (
@@ -82,7 +82,7 @@ def export_trajectory(predictor: Any, source: dict[str, Any] | None = None) -> G
         **_predictor_fields(predictor),
         "source": source or {},
     }
-    return GraphExport(STEM, graph, sidecar)
+    return sealed(STEM, graph, sidecar)
 
 
 def signature(
@@ -158,7 +158,9 @@ class OnnxTrajectoryPredictor(TrajectoryPredictor):
     def load(cls, folder: str | Path) -> OnnxTrajectoryPredictor:
         """The ``trajectory_predict`` graph of an export folder (``modeswitch export onnx``)."""
         graph, sidecar = read_export(folder, STEM, FORMAT)
-        return cls(graph, sidecar, str(Path(folder) / f"{STEM}.json"))
+        loaded = cls(graph, sidecar, str(Path(folder) / f"{STEM}.json"))
+        check_sealed(folder, STEM, graph, sidecar)
+        return loaded
 
     @classmethod
     def from_predictor(cls, predictor: TrajectoryPredictor) -> OnnxTrajectoryPredictor:
