@@ -1,25 +1,149 @@
-"""Independent jobs on worker processes, in order, with a progress bar.
+"""Independent jobs on worker processes or Ray tasks, in order, with a progress bar.
 
 One torch thread per worker: on a small machine two single-threaded processes train two models
 faster than one process with two threads (measured in docs/benchmarks.md). Workers are spawned,
 not forked: a forked child of a process that has run torch's thread pool can hang.
+
+The backend is chosen by whoever runs the pipeline, not by the stages (their configurations are
+their cache keys, and the backend changes neither those nor the results): inside
+``with backend("ray"):`` every job of ``map_jobs`` and ``iterate_jobs`` is a Ray task of one CPU,
+on the local machine or on the cluster ``ray.init`` connects to. A task that fails or whose
+worker is lost is submitted again, up to ``RAY_RETRIES`` times, each time with a warning that
+names it; one that still fails raises a ``ModeswitchError`` naming the job. ``recording()``
+collects the wall time of every job, the per-task breakdown of docs/benchmarks.md.
 """
 
 from __future__ import annotations
 
+import functools
 import multiprocessing
+import os
+import socket
+import time
+import warnings
 from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field
 from typing import Any, TypeVar
 
 from tqdm.auto import tqdm
 
+from modeswitch.errors import ModeswitchError, ModeswitchWarning
+
 Job = TypeVar("Job")
+
+SERIAL = "serial"
+RAY = "ray"
+BACKENDS = (SERIAL, RAY)
+RAY_RETRIES = 2  # submissions after the first, for a task that raised or whose worker was lost
+RAY_MISSING = "--backend ray needs the extra 'ray': pip install -e '.[ray]'"
+
+
+@dataclass
+class TaskRecord:
+    """One job: its wall time where it ran, how many submissions it took and where it ran."""
+
+    index: int
+    seconds: float
+    attempts: int
+    where: str
+
+
+@dataclass
+class BatchRecord:
+    """One call of ``map_jobs``/``iterate_jobs``: its wall time and its jobs."""
+
+    desc: str
+    backend: str
+    seconds: float = 0.0
+    tasks: list[TaskRecord] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class _State:
+    backend: str = SERIAL
+    recorders: list[list[BatchRecord]] = field(default_factory=list)
+
+
+_STATE = _State()
 
 
 def one_torch_thread() -> None:
     import torch
 
     torch.set_num_threads(1)
+
+
+def current_backend() -> str:
+    return _STATE.backend
+
+
+def out_of_process(workers: int) -> bool:
+    """Whether ``map_jobs(..., workers)`` runs its jobs outside this process (more than one
+    worker, or the Ray backend): the jobs must then be picklable and hand back what they make."""
+    return workers > 1 or _STATE.backend == RAY
+
+
+def import_ray() -> Any:
+    """``ray``, or the one-line error that says how to install it."""
+    os.environ.setdefault("RAY_DISABLE_USAGE_STATS", "1")
+    try:
+        import ray
+    except ImportError:
+        raise ModeswitchError(RAY_MISSING) from None
+    return ray
+
+
+@contextmanager
+def backend(name: str, address: str | None = None) -> Iterator[None]:
+    """Run the jobs of ``map_jobs``/``iterate_jobs`` on ``name`` (``serial``: this process or
+    the callers' worker processes; ``ray``: Ray tasks) inside the block.
+
+    With ``ray``, a Ray already initialised in this process is used as it is; otherwise
+    ``ray.init`` starts a new local Ray on this machine's cores (``address`` None) or connects
+    to the cluster at ``address`` (``auto``: the one ``ray start`` or ``RAY_ADDRESS`` names),
+    and the block's end shuts it down again."""
+    if name not in BACKENDS:
+        raise ModeswitchError(f"backend {name!r} is unknown; expected one of {', '.join(BACKENDS)}")
+    if name == SERIAL and address is not None:
+        raise ModeswitchError("--address names a Ray cluster; it needs --backend ray")
+    started = False
+    if name == RAY:
+        ray = import_ray()
+        if not ray.is_initialized():
+            _init_ray(ray, address)
+            started = True
+    previous, _STATE.backend = _STATE.backend, name
+    try:
+        yield
+    finally:
+        _STATE.backend = previous
+        if started:
+            import_ray().shutdown()
+
+
+def _init_ray(ray: Any, address: str | None) -> None:
+    import logging
+
+    try:  # "local": a new Ray of this machine's cores, even where `ray start` left one running
+        ray.init(address=address or "local", include_dashboard=False, logging_level=logging.WARNING)
+    except (ConnectionError, RuntimeError, ValueError) as exc:
+        where = f"the Ray cluster at {address!r}" if address else "a local Ray"
+        raise ModeswitchError(f"cannot start {where}: {exc}") from exc
+
+
+@contextmanager
+def recording() -> Iterator[list[BatchRecord]]:
+    """Collect a ``BatchRecord`` for every call of ``map_jobs``/``iterate_jobs`` in the block."""
+    batches: list[BatchRecord] = []
+    _STATE.recorders.append(batches)
+    try:
+        yield batches
+    finally:
+        _STATE.recorders.remove(batches)
 
 
 def map_jobs(
@@ -30,11 +154,12 @@ def map_jobs(
     unit: str = "job",
     progress: bool = True,
 ) -> list[Any]:
-    """``[func(job) for job in jobs]``, on ``workers`` processes when there is more than one.
+    """``[func(job) for job in jobs]``, on ``workers`` processes when there is more than one,
+    or as Ray tasks inside ``with backend("ray")``.
 
     ``func`` must be a module-level function (it is sent to the workers by reference). The
     results come back in the order of ``jobs``; an exception in a job stops the pool and is
-    raised here.
+    raised here (on Ray, after ``RAY_RETRIES`` more tries, as a ``ModeswitchError``).
     """
     return list(iterate_jobs(func, jobs, workers, desc, unit, progress))
 
@@ -49,25 +174,134 @@ def iterate_jobs(
 ) -> Iterator[Any]:
     """Like ``map_jobs``, yielding each result as soon as it and those before it are done."""
     bar = tqdm(total=len(jobs), desc=desc, unit=unit, disable=not progress)
+    batch = BatchRecord(desc, _STATE.backend)
+    start = time.perf_counter()
+    results: Iterator[tuple[Any, TaskRecord]] | None = None
     try:
-        if workers <= 1 or len(jobs) <= 1:
-            for job in jobs:
-                yield func(job)
-                bar.update()
-            return
-        pool = multiprocessing.get_context("spawn").Pool(
-            min(workers, len(jobs)), initializer=one_torch_thread
-        )
-        try:
-            for result in pool.imap(func, jobs):
-                yield result
-                bar.update()
-        except BaseException:
-            pool.terminate()
-            raise
+        if _STATE.backend == RAY and jobs:
+            results = _on_ray(func, jobs, desc, bar)
+        elif workers <= 1 or len(jobs) <= 1:
+            results = _in_process(func, jobs, bar)
         else:
-            pool.close()  # a clean exit: terminating a finished pool leaks its semaphores
-        finally:
-            pool.join()
+            results = _on_pool(func, jobs, workers, bar)
+        for result, record in results:
+            batch.tasks.append(record)
+            yield result
     finally:
+        if results is not None:
+            results.close()  # a consumer that stopped early: stop the pool or cancel the tasks
         bar.close()
+        batch.seconds = time.perf_counter() - start
+        for recorder in _STATE.recorders:
+            recorder.append(batch)
+
+
+def _timed(func: Callable[[Job], Any], job: Job) -> tuple[Any, float, str]:
+    start = time.perf_counter()
+    result = func(job)
+    return result, time.perf_counter() - start, f"{socket.gethostname()}:{os.getpid()}"
+
+
+def _in_process(
+    func: Callable[[Job], Any], jobs: Sequence[Job], bar: Any
+) -> Iterator[tuple[Any, TaskRecord]]:
+    for index, job in enumerate(jobs):
+        result, seconds, where = _timed(func, job)
+        bar.update()
+        yield result, TaskRecord(index, seconds, 1, where)
+
+
+def _on_pool(
+    func: Callable[[Job], Any], jobs: Sequence[Job], workers: int, bar: Any
+) -> Iterator[tuple[Any, TaskRecord]]:
+    pool = multiprocessing.get_context("spawn").Pool(
+        min(workers, len(jobs)), initializer=one_torch_thread
+    )
+    try:
+        timed = pool.imap(functools.partial(_timed, func), jobs)
+        for index, (result, seconds, where) in enumerate(timed):
+            bar.update()
+            yield result, TaskRecord(index, seconds, 1, where)
+    except BaseException:
+        pool.terminate()
+        raise
+    else:
+        pool.close()  # a clean exit: terminating a finished pool leaks its semaphores
+    finally:
+        pool.join()
+
+
+def _ray_task(func: Callable[[Job], Any], job: Job) -> tuple[Any, float, str]:
+    """The body of every Ray task: one torch thread, then the job, timed."""
+    one_torch_thread()
+    return _timed(func, job)
+
+
+@functools.cache
+def _remote_task() -> Any:
+    # Ray's own retries are off: the driver resubmits, so that every retry is reported.
+    return import_ray().remote(num_cpus=1, max_retries=0, retry_exceptions=False)(_ray_task)
+
+
+def _on_ray(
+    func: Callable[[Job], Any], jobs: Sequence[Job], desc: str, bar: Any
+) -> Iterator[tuple[Any, TaskRecord]]:
+    """Every job a Ray task; the bar moves as tasks finish, the results come in order."""
+    ray, task = import_ray(), _remote_task()
+    func_ref = ray.put(func)
+    attempts = [1] * len(jobs)
+    pending = {task.remote(func_ref, job): i for i, job in enumerate(jobs)}
+    done: dict[int, tuple[Any, TaskRecord]] = {}
+    next_index = 0
+    try:
+        while pending:
+            (ref,), _ = ray.wait(list(pending), num_returns=1)
+            index = pending.pop(ref)
+            try:
+                result, seconds, where = ray.get(ref)
+            except Exception as exc:
+                _retry_or_raise(exc, index, len(jobs), attempts, desc, func)
+                attempts[index] += 1
+                pending[task.remote(func_ref, jobs[index])] = index
+                continue
+            done[index] = (result, TaskRecord(index, seconds, attempts[index], where))
+            bar.update()
+            while next_index in done:
+                yield done.pop(next_index)
+                next_index += 1
+    finally:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+
+
+def _retry_or_raise(
+    exc: Exception,
+    index: int,
+    total: int,
+    attempts: list[int],
+    desc: str,
+    func: Callable[..., Any],
+) -> None:
+    """Warn and return when the job may be tried again; raise when it may not: a
+    ``ModeswitchError`` of the job's own (a bad input fails every time) as it is, any other
+    failure after ``RAY_RETRIES`` retries as a ``ModeswitchError`` naming the job."""
+    cause = getattr(exc, "cause", None) or exc
+    if isinstance(cause, ModeswitchError):
+        raise cause from None
+    name = f"{desc}: job {index + 1} of {total} ({getattr(func, '__name__', type(func).__name__)})"
+    reason = f"{type(cause).__name__}: {_first_line(cause)}"
+    if attempts[index] > RAY_RETRIES:
+        raise ModeswitchError(
+            f"{name} failed on every one of {attempts[index]} Ray tries; the last: {reason}"
+        ) from exc
+    warnings.warn(
+        f"{name} failed on Ray try {attempts[index]} of {RAY_RETRIES + 1} ({reason}); "
+        "submitting it again",
+        ModeswitchWarning,
+        stacklevel=2,
+    )
+
+
+def _first_line(exc: BaseException) -> str:
+    lines = [line for line in str(exc).splitlines() if line.strip()]
+    return lines[0].strip() if lines else "no message"

@@ -20,6 +20,7 @@ _GROUPS = (
     "agent",
     "session",
     "export",
+    "sweep",
 )
 
 

@@ -16,7 +16,7 @@ import torch
 from modeswitch.atomic import write_json
 from modeswitch.completion import CompletionModel, ErrorCurve
 from modeswitch.errors import ModeswitchError
-from modeswitch.parallel import map_jobs
+from modeswitch.parallel import map_jobs, out_of_process
 from modeswitch.switching import EnvConfig, EpisodeTable, recipe
 from modeswitch.switching.baselines import (
     ThresholdPolicy,
@@ -105,7 +105,7 @@ def run_agent_stage(
             model,
             env_config,
             agent_dir if seed == config.seeds[0] else work / f"agent_seed{seed}",
-            progress and config.workers <= 1,
+            progress and not out_of_process(config.workers),
         )
         for seed in config.seeds
     ]

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from modeswitch import __version__
+from modeswitch import __version__, parallel
 from modeswitch.atomic import write_json
 from modeswitch.completion import CompletionModel, ErrorCurve
 from modeswitch.data.build import BuildSpec, build_dataset
@@ -42,7 +42,9 @@ from modeswitch.experiments.intent_stage import (
 from modeswitch.experiments.report import write_report
 from modeswitch.experiments.session_stage import SessionStageConfig, run_session_stage
 from modeswitch.experiments.stages import StageResult, run_stage
+from modeswitch.experiments.tasks import stage_tasks, task_report
 from modeswitch.experiments.trajectory_stage import TrajectoryStageConfig, run_trajectory_stage
+from modeswitch.parallel import SERIAL, BatchRecord, recording
 from modeswitch.switching.baselines import ThresholdPolicy
 
 
@@ -152,19 +154,30 @@ def resolve_profile(name: str, seed: int | None = None) -> Profile:
 
 @dataclass
 class _Run:
-    root: Path
+    root: Path  # the folder whose stages/ holds the stage cache
     profile: Profile
     progress: bool
     timings: dict[str, float] = field(default_factory=dict)
     keys: dict[str, str] = field(default_factory=dict)
+    tasks: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def stage(
         self, name: str, config: dict[str, Any], inputs: tuple[str, ...], body: Any
     ) -> StageResult:
         versioned = {**config, "stage_version": STAGE_VERSIONS[name], "modeswitch": __version__}
-        result = run_stage(self.root, name, versioned, {k: self.keys[k] for k in inputs}, body)
+        batches: list[BatchRecord] = []
+
+        def recorded(work: Path) -> dict[str, Any]:
+            with recording() as found:
+                try:
+                    return body(work)
+                finally:
+                    batches.extend(found)
+
+        result = run_stage(self.root, name, versioned, {k: self.keys[k] for k in inputs}, recorded)
         self.keys[name] = result.key
         self.timings[name] = result.seconds
+        self.tasks[name] = stage_tasks(result.seconds, result.cached, batches)
         return result
 
 
@@ -203,18 +216,47 @@ def reproduce(
     data: Path | None = None,
     seed: int | None = None,
     progress: bool = True,
+    backend: str = SERIAL,
+    address: str | None = None,
 ) -> dict[str, Any]:
-    """Run every stage of the profile into ``out``; return the results dictionary."""
+    """Run every stage of the profile into ``out``; return the results dictionary.
+
+    ``backend``: ``serial`` (this process and the stages' own worker processes) or ``ray``
+    (the stages' independent units as Ray tasks, on a local Ray or the cluster at
+    ``address``); it changes neither the stage cache keys nor the results."""
     profile = resolve_profile(profile_name, seed)
+    start = time.perf_counter()
+    with parallel.backend(backend, address):
+        started = time.perf_counter() - start
+        return reproduce_profile(profile, out, data, progress, backend_start_s=started)
+
+
+def reproduce_profile(
+    profile: Profile,
+    out: Path,
+    data: Path | None = None,
+    progress: bool = True,
+    cache: Path | None = None,
+    backend_start_s: float = 0.0,
+) -> dict[str, Any]:
+    """``reproduce`` of a resolved profile on the backend in force (``parallel.backend``);
+    ``cache``: the folder whose ``stages/`` holds the stage cache (default ``out``: runs of
+    several profiles, a sweep's points, can share one). Writes ``out/tasks.json``: the wall
+    time of every stage and of every one of its jobs, and what that projects to on N
+    machines."""
     if data is not None:
         check_own_data(load_dataset(data), profile, data)  # before anything is written
     out.mkdir(parents=True, exist_ok=True)
-    run = _Run(out, profile, progress)
+    run = _Run(cache or out, profile, progress)
     stages = tqdm(total=7, desc=f"reproduce ({profile.name})", unit="stage", disable=not progress)
+    start = time.perf_counter()
     try:
-        return _run_stages(run, profile, stages, data, out, progress)
+        results = _run_stages(run, profile, stages, data, out, progress)
     finally:
         stages.close()
+    total = time.perf_counter() - start + backend_start_s
+    write_json(out / "tasks.json", task_report(run.tasks, total, backend_start_s))
+    return results
 
 
 def check_own_data(dataset: Dataset, profile: Profile, path: Path) -> None:

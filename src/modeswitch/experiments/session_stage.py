@@ -17,6 +17,7 @@ from modeswitch.completion import CompletionModel
 from modeswitch.data import Dataset
 from modeswitch.experiments.completions import fit_letter_judge
 from modeswitch.intent import IntentRecognizer
+from modeswitch.parallel import RAY, current_backend, map_jobs, out_of_process
 from modeswitch.runtime import OperatorSkill, RuntimeConfig
 from modeswitch.runtime.session import (
     PandaSessionExecutor,
@@ -72,59 +73,38 @@ def run_session_stage(
         "runtime": runtime,
         "completion": completion,
         "seed": config.seed,
-        "workers": config.workers,
+        "workers": 1 if current_backend() == RAY else config.workers,
         "classifier": nearest_template_classifier(dataset.subset(train)),
         "letters": fit_letter_judge(dataset.subset(train)),
     }
-    executor = PandaSessionExecutor(dataset.channels)
-    report = run_sessions(
+    inputs = _SessionInputs(
         dataset,
         chosen,
+        chosen[: config.sweep_episodes],
         models,
-        executor,
-        network=channel_config(config.loss),
-        skill=OperatorSkill(rho=config.rho),
-        progress=progress,
-        **common,
+        PandaSessionExecutor(dataset.channels),
+        common,
+        config,
+        work,
+        progress and not out_of_process(1),
     )
-    plot_timeline(report, work / "session_timeline.png")
-    swept = chosen[: config.sweep_episodes]
-    by_loss = success_vs_loss(
-        dataset,
-        swept,
-        models,
-        executor,
-        config.losses,
-        rho=config.rho,
-        png=work / "fig8_measured_success_vs_loss.png",
-        progress=progress,
-        **common,
+    # The stage's session runs are independent: in this process one after the other (each on
+    # its configured workers), or one Ray task each on one CPU (runtime.session's own pool is
+    # then left at one process).
+    units = [("main", None), ("loss", None), ("rho", None)]
+    units += [("variant", variant) for variant in (variants or {}).values()]
+    done = map_jobs(
+        _run_unit,
+        [_SessionUnit(kind, variant, inputs) for kind, variant in units],
+        1,
+        "session runs",
+        "run",
+        progress,
     )
-    by_rho = success_vs_rho(
-        dataset,
-        swept,
-        models,
-        executor,
-        config.rhos,
-        png=work / "fig9_measured_success_vs_rho.png",
-        progress=progress,
-        **common,
-    )
-    others = {}
-    for name, (variant, model) in (variants or {}).items():
-        run = run_sessions(
-            dataset,
-            chosen,
-            replace(models, policy=variant),
-            executor,
-            network=channel_config(config.loss),
-            skill=OperatorSkill(rho=config.rho),
-            progress=progress,
-            **{**common, "completion": model},
-        )
-        others[name] = run.summary["systems"]["proposed"]
+    main, by_loss, by_rho = done[:3]
+    others = dict(zip((variants or {}), done[3:], strict=True))
     summary = {
-        "summary": report.summary,
+        "summary": main,
         "success_vs_loss": by_loss,
         "success_vs_rho": by_rho,
         "variants": others,
@@ -132,3 +112,71 @@ def run_session_stage(
     }
     write_json(work / "sessions.json", summary)
     return summary
+
+
+@dataclass(frozen=True)
+class _SessionInputs:
+    dataset: Dataset
+    chosen: np.ndarray
+    swept: np.ndarray
+    models: SessionModels
+    executor: PandaSessionExecutor
+    common: dict[str, Any]
+    config: SessionStageConfig
+    work: Path
+    progress: bool
+
+
+@dataclass(frozen=True)
+class _SessionUnit:
+    """One independent run of the stage: the main sessions (``main``), the sweep over the
+    packet loss (``loss``) or over rho (``rho``), or a proposed ``variant``'s sessions."""
+
+    kind: str
+    variant: tuple[Any, CompletionModel] | None
+    inputs: _SessionInputs
+
+
+def _run_unit(unit: _SessionUnit) -> dict[str, Any]:
+    i, config = unit.inputs, unit.inputs.config
+    if unit.kind == "loss":
+        return success_vs_loss(
+            i.dataset,
+            i.swept,
+            i.models,
+            i.executor,
+            config.losses,
+            rho=config.rho,
+            png=i.work / "fig8_measured_success_vs_loss.png",
+            progress=i.progress,
+            **i.common,
+        )
+    if unit.kind == "rho":
+        return success_vs_rho(
+            i.dataset,
+            i.swept,
+            i.models,
+            i.executor,
+            config.rhos,
+            png=i.work / "fig9_measured_success_vs_rho.png",
+            progress=i.progress,
+            **i.common,
+        )
+    models, common = i.models, i.common
+    if unit.variant is not None:
+        models = replace(models, policy=unit.variant[0])
+        common = {**common, "completion": unit.variant[1]}
+    report = run_sessions(
+        i.dataset,
+        i.chosen,
+        models,
+        i.executor,
+        network=channel_config(config.loss),
+        skill=OperatorSkill(rho=config.rho),
+        progress=i.progress,
+        **common,
+    )
+    if unit.variant is not None:
+        return report.summary["systems"]["proposed"]
+    plot_timeline(report, i.work / "session_timeline.png")
+    return report.summary

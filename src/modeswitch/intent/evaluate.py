@@ -20,7 +20,7 @@ from modeswitch.data import Dataset
 from modeswitch.errors import ModeswitchError
 from modeswitch.intent.inputs import check_dataset_matches
 from modeswitch.intent.model import IntentParams, IntentRecognizer
-from modeswitch.parallel import map_jobs
+from modeswitch.parallel import map_jobs, out_of_process
 
 OBSERVATION_PCT: tuple[int, ...] = (10, 20, 30, 40, 50, 60, 70, 80, 90, 100)
 
@@ -250,7 +250,7 @@ def cross_validate(
                 seed + f,
                 tuple(observation_pct),
                 Path(scratch) / f"fold{f}.safetensors" if keep_models else None,
-                progress and workers <= 1,
+                progress and not out_of_process(workers),
             )
             for f in run
         ]

@@ -23,7 +23,7 @@ from modeswitch.atomic import write_json
 from modeswitch.data import Dataset
 from modeswitch.errors import ModeswitchError
 from modeswitch.intent.evaluate import stratified_folds
-from modeswitch.parallel import iterate_jobs
+from modeswitch.parallel import iterate_jobs, out_of_process
 from modeswitch.trajectory.metrics import channel_scale, duration_error, rrmse
 
 OBSERVATION_PCT = (50, 60, 70, 80, 90)
@@ -247,7 +247,7 @@ def cross_validate(
     per_method: dict[str, list[dict[str, list[float]]]] = {name: [] for name in methods}
     fit_times: dict[str, list[float]] = {name: [] for name in methods}
     epochs: dict[str, list[int | None]] = {name: [] for name in methods}
-    in_workers = workers > 1
+    in_workers = out_of_process(workers)  # more than one worker, or Ray tasks
     with tempfile.TemporaryDirectory(prefix="modeswitch-trajectory-cv-") as scratch:
         jobs = [
             _FitJob(
