@@ -98,3 +98,17 @@ def check_dataset_matches(
                 f"the data set has classes {unknown} the model does not know "
                 f"(it knows {list(classes)})"
             )
+
+
+def check_stream_index(stream_index: Any, n_streams: int) -> np.ndarray:
+    """The streams ``stream_index`` names (an int or integers), each in [0, n_streams)."""
+    index = np.atleast_1d(np.asarray(stream_index))
+    if (
+        not np.issubdtype(index.dtype, np.integer)
+        or np.any(index < 0)
+        or np.any(index >= n_streams)
+    ):
+        raise ModeswitchError(
+            f"stream_index must be integers in [0, {n_streams}), got {stream_index!r}"
+        )
+    return index

@@ -26,7 +26,7 @@ from torch import nn
 
 from modeswitch import __version__
 from modeswitch.errors import ModelFileError, ModeswitchError
-from modeswitch.intent.inputs import check_slot
+from modeswitch.intent.inputs import check_slot, check_stream_index
 from modeswitch.intent.model import IntentRecognizer
 from modeswitch.intent.streaming import StreamWeights
 from modeswitch.onnx_support import (
@@ -301,7 +301,11 @@ class OnnxStreamingRecognizer:
 
     def reset(self, stream_index: Any = None) -> None:
         """Forget the history of one stream, a list of streams, or (None) all of them."""
-        index = slice(None) if stream_index is None else self._check_index(stream_index)
+        index = (
+            slice(None)
+            if stream_index is None
+            else check_stream_index(stream_index, self.n_streams)
+        )
         for array in self._buffers[self._turn].values():
             array[index] = 0
 
@@ -311,18 +315,6 @@ class OnnxStreamingRecognizer:
         self.model.session.run_with_iobinding(self._bindings[self._turn])
         self._turn = 1 - self._turn
         return self._beliefs.copy()
-
-    def _check_index(self, stream_index: Any) -> np.ndarray:
-        index = np.atleast_1d(np.asarray(stream_index))
-        if (
-            not np.issubdtype(index.dtype, np.integer)
-            or np.any(index < 0)
-            or np.any(index >= self.n_streams)
-        ):
-            raise ModeswitchError(
-                f"stream_index must be integers in [0, {self.n_streams}), got {stream_index!r}"
-            )
-        return index
 
 
 def verify_intent(

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from modeswitch.errors import ModeswitchError
-from modeswitch.intent.inputs import check_slot
+from modeswitch.intent.inputs import check_slot, check_stream_index
 
 
 @dataclass(frozen=True)
@@ -66,7 +66,11 @@ class StreamingRecognizer:
 
     def reset(self, stream_index: Any = None) -> None:
         """Forget the history of one stream, a list of streams, or (None) all of them."""
-        index = slice(None) if stream_index is None else self._check_index(stream_index)
+        index = (
+            slice(None)
+            if stream_index is None
+            else check_stream_index(stream_index, self.n_streams)
+        )
         for window in self._windows:
             window[index] = 0.0
         self._sum[index] = 0.0
@@ -112,15 +116,3 @@ class StreamingRecognizer:
         np.divide(
             self._recent_sum, np.minimum(self._count, window)[:, None], out=out, casting="same_kind"
         )
-
-    def _check_index(self, stream_index: Any) -> np.ndarray:
-        index = np.atleast_1d(np.asarray(stream_index))
-        if (
-            not np.issubdtype(index.dtype, np.integer)
-            or np.any(index < 0)
-            or np.any(index >= self.n_streams)
-        ):
-            raise ModeswitchError(
-                f"stream_index must be integers in [0, {self.n_streams}), got {stream_index!r}"
-            )
-        return index
