@@ -114,12 +114,6 @@ def sidecar_digest(sidecar: dict[str, Any]) -> str:
     return sha256(json.dumps(canonical, sort_keys=True, separators=(",", ":")).encode())
 
 
-def _sealed_digest(graph: bytes) -> str | None:
-    ort = require_onnxruntime()
-    session = ort.InferenceSession(graph, providers=["CPUExecutionProvider"])
-    return session.get_modelmeta().custom_metadata_map.get(SIDECAR_DIGEST_KEY)
-
-
 def write_exports(folder: Path, exports: list[GraphExport]) -> list[Path]:
     """Write each graph, then its sidecar, atomically (the sidecar's checksum names its graph,
     so a graph from another export is detected when it is loaded)."""
@@ -157,13 +151,14 @@ def read_export(folder: str | Path, stem: str, format_name: str) -> tuple[bytes,
     return graph, sidecar
 
 
-def check_sealed(folder: str | Path, stem: str, graph: bytes, sidecar: dict[str, Any]) -> None:
-    """ModelFileError unless the sidecar's content is what the graph was exported with (the
-    last check of a load: the structural ones before it say more precisely what is wrong)."""
-    if _sealed_digest(graph) != sidecar_digest(sidecar):
+def check_sealed(session: Any, sidecar: dict[str, Any], origin: str) -> None:
+    """ModelFileError unless the sidecar's content is what the session's graph was exported
+    with (checked after the structural ones, which say more precisely what is wrong)."""
+    sealed_with = session.get_modelmeta().custom_metadata_map.get(SIDECAR_DIGEST_KEY)
+    if sealed_with != sidecar_digest(sidecar):
         raise ModelFileError(
-            f"{Path(folder) / f'{stem}.json'}: its content is not what {stem}.onnx was exported "
-            "with (edited by hand, or from another export)"
+            f"{origin}: its content is not what {Path(origin).with_suffix('.onnx').name} was "
+            "exported with (edited by hand, or from another export)"
         )
 
 

@@ -224,14 +224,13 @@ class OnnxIntentModel:
         self.session = inference_session(graph)
         inputs, outputs = signature(len(self.channels_), len(self.classes_), self.layout)
         check_signature(self.session, inputs, outputs, origin)
+        check_sealed(self.session, sidecar, origin)
 
     @classmethod
     def load(cls, folder: str | Path) -> OnnxIntentModel:
         """The ``intent_step`` graph of an export folder (``modeswitch export onnx``)."""
         graph, sidecar = read_export(folder, STEM, FORMAT)
-        loaded = cls(graph, sidecar, str(Path(folder) / f"{STEM}.json"))
-        check_sealed(folder, STEM, graph, sidecar)
-        return loaded
+        return cls(graph, sidecar, str(Path(folder) / f"{STEM}.json"))
 
     @classmethod
     def from_recognizer(cls, model: IntentRecognizer) -> OnnxIntentModel:

@@ -131,6 +131,7 @@ class OnnxTrajectoryPredictor(TrajectoryPredictor):
         self.session = inference_session(graph)
         inputs, outputs = signature(self.config, len(self.channels_), len(self.classes_))
         check_signature(self.session, inputs, outputs, origin)
+        check_sealed(self.session, sidecar, origin)
         self.sidecar = sidecar
 
     def _set_fields(self, sidecar: dict[str, Any]) -> None:
@@ -158,9 +159,7 @@ class OnnxTrajectoryPredictor(TrajectoryPredictor):
     def load(cls, folder: str | Path) -> OnnxTrajectoryPredictor:
         """The ``trajectory_predict`` graph of an export folder (``modeswitch export onnx``)."""
         graph, sidecar = read_export(folder, STEM, FORMAT)
-        loaded = cls(graph, sidecar, str(Path(folder) / f"{STEM}.json"))
-        check_sealed(folder, STEM, graph, sidecar)
-        return loaded
+        return cls(graph, sidecar, str(Path(folder) / f"{STEM}.json"))
 
     @classmethod
     def from_predictor(cls, predictor: TrajectoryPredictor) -> OnnxTrajectoryPredictor:
