@@ -49,7 +49,7 @@ from benchmarks.common import BENCH_DIR, write_result
 from modeswitch.atomic import atomic_open
 from modeswitch.data import Dataset, Episode, load_dataset
 from modeswitch.intent import IntentParams, IntentRecognizer, cross_validate
-from modeswitch.intent.baselines import _padded_prefixes, random_prefix_lengths
+from modeswitch.intent.baselines import padded_prefixes, random_prefix_lengths
 from modeswitch.intent.evaluate import correct_at_observation, prefix_lengths, stratified_folds
 from modeswitch.intent.model import channel_statistics
 from modeswitch.testbed.lasa import lasa_shapes, load_lasa_shape
@@ -167,7 +167,7 @@ def minirocket() -> Any:
 
 def padded(series: list[np.ndarray], cuts: np.ndarray, length: int) -> np.ndarray:
     """(len(series) * cuts per series, channels, length) prefixes padded with their last value."""
-    return _padded_prefixes(series, cuts, max(length, MINIROCKET_MIN_LENGTH)).astype(np.float64)
+    return padded_prefixes(series, cuts, max(length, MINIROCKET_MIN_LENGTH)).astype(np.float64)
 
 
 def minirocket_per_length(split: Split) -> Scored:

@@ -53,7 +53,7 @@ class _Table:
     first_line: int
 
 
-def _read_table(path: Path) -> _Table:
+def read_table(path: Path) -> _Table:
     try:
         # utf-8-sig: spreadsheet programs put a byte-order mark before the first header
         with open(path, newline="", encoding="utf-8-sig") as handle:
@@ -89,7 +89,7 @@ def _time_column(table: _Table, options: ImportOptions) -> str:
     )
 
 
-def _parse_number(table: _Table, text: str, row: int, column: str) -> float:
+def parse_number(table: _Table, text: str, row: int, column: str) -> float:
     try:
         value = float(text)
     except ValueError:
@@ -124,7 +124,7 @@ def _numeric_block(table: _Table, columns: Sequence[str]) -> np.ndarray:
                 row=line,
             )
         for c, (col, name) in enumerate(zip(index, columns, strict=True)):
-            out[r, c] = _parse_number(table, cells[col].strip(), line, name)
+            out[r, c] = parse_number(table, cells[col].strip(), line, name)
     return out
 
 
@@ -209,12 +209,12 @@ def import_csv_folder(folder: str | Path, options: ImportOptions | None = None) 
     files = sorted(p for p in root.rglob("*.csv") if p.is_file())
     if not files:
         raise DataError(root, "the folder holds no .csv files")
-    first = _read_table(files[0])
+    first = read_table(files[0])
     time_name = _time_column(first, options)
     channels = _channel_columns(first, time_name, options)
     episodes = []
     for path in files:
-        table = first if path == files[0] else _read_table(path)
+        table = first if path == files[0] else read_table(path)
         if table.header != first.header:
             raise DataError(
                 path,

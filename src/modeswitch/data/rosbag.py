@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from modeswitch.data.format import FLOAT32_MAX, MIN_SLOTS, PANDA_CHANNELS, Dataset, Episode
-from modeswitch.data.importer import _parse_number, _read_table, check_classes
+from modeswitch.data.importer import check_classes, parse_number, read_table
 from modeswitch.errors import DataError, ModeswitchError
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
@@ -281,7 +281,7 @@ class _CsvSegment:
 def read_segments(path: str | Path) -> list[_CsvSegment]:
     """The rows of a segments CSV: start, end, label (seconds from the bag's start) and,
     optionally, the bag (file or folder name) a row belongs to."""
-    table = _read_table(Path(path))
+    table = read_table(Path(path))
     known = (*SEGMENT_COLUMNS, SEGMENT_BAG_COLUMN)
     missing = [c for c in SEGMENT_COLUMNS if c not in table.header]
     unknown = [c for c in table.header if c not in known]
@@ -299,9 +299,7 @@ def read_segments(path: str | Path) -> list[_CsvSegment]:
             raise DataError(
                 table.path, f"{len(cells)} cells, expected {len(table.header)}", row=line
             )
-        start, end = (
-            _parse_number(table, cells[col[c]].strip(), line, c) for c in ("start", "end")
-        )
+        start, end = (parse_number(table, cells[col[c]].strip(), line, c) for c in ("start", "end"))
         label = cells[col["label"]].strip()
         if end <= start:
             raise DataError(table.path, f"end {end} is not after start {start}", row=line)

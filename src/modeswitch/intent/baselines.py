@@ -158,7 +158,7 @@ def _normalised(dataset: Dataset, mean: np.ndarray, std: np.ndarray) -> list[np.
     return [(e.k - mean[:, None]) / std[:, None] for e in dataset.episodes]
 
 
-def _padded_prefixes(series: list[np.ndarray], cuts: np.ndarray, length: int) -> np.ndarray:
+def padded_prefixes(series: list[np.ndarray], cuts: np.ndarray, length: int) -> np.ndarray:
     """(cases * percentages, channels, length): each prefix padded with its last value."""
     out = np.empty((cuts.size, series[0].shape[0], length), dtype=np.float32)
     row = 0
@@ -183,11 +183,11 @@ def _minirocket_pooled(
 
     test_cuts = prefix_lengths(test.lengths, observation_pct)
     length = int(max(train_cuts.max(), test_cuts.max()))
-    x_train = _padded_prefixes(_normalised(train, mean, std), train_cuts, length)
+    x_train = padded_prefixes(_normalised(train, mean, std), train_cuts, length)
     y_train = np.repeat(train.labels, train_cuts.shape[1])
     clf = MiniRocketClassifier(random_state=seed).fit(x_train, y_train)
     del x_train
-    x_test = _padded_prefixes(_normalised(test, mean, std), test_cuts, length)
+    x_test = padded_prefixes(_normalised(test, mean, std), test_cuts, length)
     predicted = clf.predict(x_test).reshape(len(test), len(observation_pct))
     return (predicted == test.labels[:, None]).mean(axis=0)
 
