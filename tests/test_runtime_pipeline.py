@@ -16,6 +16,7 @@ from modeswitch.runtime import (
     run_control_loop,
 )
 from modeswitch.runtime.pipeline import Packet, RobotSide
+from modeswitch.trajectory.replan import Replan, replanned_plan
 
 CHANNELS = tuple(f"{p}{i}" for p in "qv" for i in range(1, 8))
 K = 3
@@ -195,6 +196,66 @@ def test_switch_stops_packets_and_error_detection_falls_back():
     assert not result.sent[switch + 3 : fallback + 1].any()
     assert result.sent[fallback + 1 :].all()
     assert result.robot_mode[switch] == AUTO and result.robot_mode[fallback + 1] == TELE
+
+
+class RecordingPredictor(LinePredictor):
+    """A LinePredictor that keeps every request (prefix, intention)."""
+
+    def __init__(self, horizon=20):
+        super().__init__(horizon)
+        self.requests = []
+
+    def predict_many(self, prefixes, labels, horizons=None):
+        self.requests.extend(zip([p.copy() for p in prefixes], list(labels), strict=True))
+        return super().predict_many(prefixes, labels, horizons)
+
+
+def test_replanning_keeps_autonomy_and_plans_on_from_the_robots_own_path():
+    class Drifting(UniformRecogniser):
+        def update(self, k_t):
+            out = super().update(k_t)
+            if self.slot > 40:
+                out[:] = [0.1, 0.8, 0.1]
+            return out
+
+    def run(on_detection):
+        predictor = RecordingPredictor()
+        result = run_control_loop(
+            commands(),
+            channels(),
+            Drifting(1),
+            switch_at(12),
+            predictor,
+            CHANNELS,
+            K,
+            config(on_detection=on_detection),
+        )[0]
+        return result, predictor.requests
+
+    result, requests = run("replan")
+    replan = next(e.slot for e in result.events if e.kind == "replan")
+    assert replan == 40 and "detection_fallback" not in kinds(result)
+    # autonomy throughout; the re-plan command goes out once and is repeated twice, like a switch
+    assert np.all(result.mode[12:] == AUTO) and np.all(result.robot_mode[11:] == AUTO)
+    assert result.sent[replan : replan + 3].all() and not result.sent[replan + 3 :].any()
+    assert result.intention[replan:].tolist() == [1] * (result.slots - replan)
+    (first, first_label), (second, second_label) = requests
+    assert (first_label, second_label) == (0, 1)
+    # the second plan's prefix: what was received up to the switch, then the robot's own joint
+    # targets (slots 12..39: the first plan, not the operator's commands it never received)
+    assert first.shape[1] == 12 and second.shape[1] == replan
+    assert np.array_equal(second[:, :12], first)
+    assert np.allclose(second[:7, 12:], result.q_targets[12:replan].T)
+    assert np.allclose(second[7:, 12:], np.diff(result.q_targets[11:replan], axis=0).T / 0.01)
+    # from the re-plan on the robot follows the second plan, which starts where it is
+    assert np.allclose(result.q_targets[replan], requests[1][0][:7, -1] * 2 - second[:7, -2])
+    # the closed-loop completions measure the protocol with the same plan the robot executed
+    plan = replanned_plan(
+        LinePredictor(), commands()[0][:, :12], 0, [Replan(replan - 12, 1)], CHANNELS, 0.01
+    )
+    assert np.allclose(result.q_targets[12 : 12 + plan.shape[1]], plan.T)
+    fallback, _ = run("fallback")
+    assert "detection_fallback" in kinds(fallback) and "replan" not in kinds(fallback)
 
 
 def test_hold_and_extrapolate_over_lost_packets_and_rate_limit():

@@ -149,6 +149,39 @@ def test_a_toggle_in_autonomy_returns_only_when_the_rules_let_the_policy_return(
     assert trace["summary"]["switches"] == expected_switches
 
 
+def test_replanning_runtime_and_environments_agree_and_a_corrected_intention_can_win():
+    # switched on 0 (wrong) at slot 4, the belief moves to the right 1 at slot 18
+    table = EpisodeTable.from_trajectories([beliefs_switching_leader(40, 0, 1, 18)], [1])
+    outcomes = {}
+    for on_detection in ("fallback", "replan"):
+        env_config = EnvConfig(
+            reference_length=40.0,
+            reward="constrained",
+            policy_returns=False,
+            on_detection=on_detection,
+        )
+        runtime = RuntimeConfig.from_agent_meta({"env": env_config.to_dict()})
+        assert runtime.rules.replans is (on_detection == "replan")
+        policy = ThresholdPolicy(tau=0.9, min_time=0.1, n_classes=3)
+        trace = trace_episode(policy, table, flat_model(eps_t=0.1), env_config, 0)
+        side = OperatorSide(ReplayedBeliefs(table.episode_beliefs(0)), policy, 1, 2, 3, runtime)
+        steps = [side.step(np.zeros((1, 2), dtype=np.float32)) for _ in range(40)]
+        assert [int(s.mode[0]) for s in steps] == trace["mode"].tolist()
+        vector = rollout(policy, table, flat_model(eps_t=0.1), env_config)
+        assert vector["task_success"].reshape(-1)[0] == pytest.approx(
+            trace["summary"]["task_success"]
+        )
+        outcomes[on_detection] = trace["summary"]["task_success"], steps, side.events
+    task, _, events = outcomes["fallback"]
+    # falling back, the wrong intention's ink stays: lost, although it switches again on the 1
+    assert task == 0.0 and [e.kind for e in events] == ["switch", "detection_fallback", "switch"]
+    task, steps, events = outcomes["replan"]
+    assert [(e.slot, e.kind) for e in events] == [(3, "switch"), (18, "replan")]
+    assert [int(s.intention[0]) for s in steps[4:]] == [0] * 14 + [1] * 22
+    # 4 teleoperated slots (0..3), the rest autonomous, ending on the right intention
+    assert task == pytest.approx((1 - 4 / 40 * 0.15) * 0.9)
+
+
 def test_corrected_outcome_by_hand():
     right_then_wrong = beliefs_switching_leader(20, 0, 1, 12)
     table = EpisodeTable.from_trajectories([right_then_wrong, right_then_wrong], [0, 1])

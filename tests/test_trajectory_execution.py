@@ -150,8 +150,10 @@ def test_executed_failure_curve(data):
         oracle_horizon=True,
         progress=False,
     )
-    assert perfect["mapping"] == "executed" and perfect["observation_pct"] == [30, 60, 90, 100]
-    assert perfect["error_mean"] == [0.0, 0.0, 0.0, 0.0]
+    assert perfect["mapping"] == "executed"
+    # nothing measured before 30 %: nothing observed is not credited, and 100 % needs no robot
+    assert perfect["observation_pct"] == [0, 30, 60, 90, 100]
+    assert perfect["error_mean"] == [1.0, 0.0, 0.0, 0.0, 0.0]
     details = []
     cv = executed_failure_curve(
         ConstantVelocity().fit(data),
@@ -163,8 +165,8 @@ def test_executed_failure_curve(data):
         progress=False,
         details=details,
     )
-    assert cv["error_mean"][0] > 0.5
-    assert cv["error_mean"][0] >= cv["error_mean"][1]
+    assert cv["error_mean"][1] > 0.5
+    assert cv["error_mean"][1] >= cv["error_mean"][2]
     assert len(details) == 2 * len(data)
 
 

@@ -182,6 +182,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         eps_q=args.eps_q,
         form=args.form,
         eps_f=args.eps_f,
+        replanning=env_config.on_detection == "replan",
     )
     eps_f = model.eps_f
     sizes = {"num_envs": args.num_envs} if args.num_envs is not None else {}

@@ -75,6 +75,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(default 2; 0: sent once)",
     )
     p.add_argument(
+        "--on-detection",
+        choices=("fallback", "replan"),
+        default=None,
+        help="when the belief leaves the switched-on intention in autonomous mode: hand back "
+        "to the operator, or re-plan autonomously on the new one (default: the agent's)",
+    )
+    p.add_argument(
         "--stall-budget",
         type=arguments.positive_float,
         default=None,
@@ -253,6 +260,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         lost_packet=args.lost_packet,
         switch_repeats=args.switch_repeats,
         slot_period_s=float(dataset[0].slot_period_s),
+        **({} if args.on_detection is None else {"on_detection": args.on_detection}),
     )
     models = SessionModels(recogniser, policy, predictor, tuple(recogniser.classes_))
     report = run_sessions(

@@ -5,6 +5,11 @@ error detection catches it, and needs both the teleoperated and the autonomous p
 with an ``IntentCalibration`` the probability that the switched-on intention is right comes from
 the recogniser's confidence at the switch instead of the average eps_c(x). ``form="paper"`` is
 the paper's section II-B as written. docs/switching.md, "The outcome", compares the two.
+
+``replanning=True`` models the runtime's re-planning protocol (``on_detection="replan"``): a
+belief that moves away from the switched-on intention re-plans the robot's remainder instead of
+handing back, so the task ends on the recogniser's final intention, right with probability
+1 - eps_c(1) whatever the confidence at the switch.
 """
 
 from __future__ import annotations
@@ -46,6 +51,7 @@ class CompletionModel:
     eps_q: float = 1e-5
     form: str = "corrected"
     calibration: IntentCalibration | None = None
+    replanning: bool = False
 
     def __post_init__(self) -> None:
         if self.form not in FORMS:
@@ -103,10 +109,14 @@ class CompletionModel:
         self, switch_fraction: ArrayLike, confidence: ArrayLike | None = None
     ) -> np.ndarray | np.float64:
         """P(the intention switched on is right): calibrated from the leading belief at the
-        switch when there is a calibration and a confidence, else 1 - eps_c(x)."""
+        switch when there is a calibration and a confidence, else 1 - eps_c(x); with
+        re-planning, the intention the task ends on: 1 - eps_c(1)."""
+        x = unit_interval("switch_fraction", switch_fraction)
+        if self.replanning:
+            return 1.0 - self.eps_c(np.ones_like(np.asarray(x, dtype=np.float64)))
         if self.calibration is not None and confidence is not None:
             return self.calibration(confidence)
-        return 1.0 - self.eps_c(unit_interval("switch_fraction", switch_fraction))
+        return 1.0 - self.eps_c(x)
 
     def autonomous_success(
         self, switch_fraction: ArrayLike, confidence: ArrayLike | None = None
@@ -139,6 +149,7 @@ class CompletionModel:
             "eps_q": self.eps_q,
             "form": self.form,
             "calibration": None if self.calibration is None else self.calibration.to_dict(),
+            "replanning": self.replanning,
         }
 
     @classmethod
@@ -153,4 +164,5 @@ class CompletionModel:
             eps_q=float(data["eps_q"]),  # type: ignore[arg-type]
             form=str(data.get("form", "paper")),
             calibration=None if calibration is None else IntentCalibration.from_dict(calibration),
+            replanning=bool(data.get("replanning", False)),
         )

@@ -75,6 +75,7 @@ def stage_model(
         eps_d=config.eps_d,
         eps_q=config.eps_q,
         form=config.form,
+        replanning=env_config.on_detection == "replan",
     )
 
 

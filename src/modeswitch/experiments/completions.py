@@ -29,6 +29,7 @@ from modeswitch.data.build import second_human
 from modeswitch.errors import ModeswitchError
 from modeswitch.parallel import map_jobs
 from modeswitch.runtime.operators import OperatorSkill, slip
+from modeswitch.switching.rules import SwitchRules
 from modeswitch.testbed.panda import PandaKinematics, PandaWriter
 from modeswitch.trajectory.criteria import LetterJudge, calibration_table, swapped_letters
 from modeswitch.trajectory.evaluate import prefix_length
@@ -44,6 +45,7 @@ from modeswitch.trajectory.execution import (
 )
 from modeswitch.trajectory.ink import Ink
 from modeswitch.trajectory.metrics import duration_error
+from modeswitch.trajectory.replan import Replan
 
 SWAP_FRACTIONS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7)
 SECOND_HUMAN = "second_human"
@@ -173,7 +175,7 @@ def recognised_intentions(
 
 def _job(args: tuple[Any, ...]) -> list[dict[str, Any]]:
     """One worker's share: a method's completions (or the second human's), judged."""
-    kind, predictor, dataset, study, judge_letters, train_idx, intentions, progress = args
+    kind, predictor, dataset, study, judge_letters, train_idx, intentions, replans, progress = args
     classifier = nearest_template_classifier(dataset.subset(train_idx))
     judges = {"task": task_judge(judge_letters), "strict": strict_judge(classifier)}
     with PandaWriter() as writer:
@@ -191,8 +193,38 @@ def _job(args: tuple[Any, ...]) -> list[dict[str, Any]]:
             indices=study.episodes,
             observation_pct=study.observation_pct,
             intentions=intentions,
+            replans=replans,
             progress=progress,
         )
+
+
+def replan_schedules(
+    beliefs: Sequence[np.ndarray], dataset: Dataset, study: CompletionStudy, margin: float = 0.0
+) -> tuple[dict[tuple[int, int], str], dict[tuple[int, int], list[Replan]]]:
+    """What the runtime's re-planning protocol does at each switch of the study: the intention
+    switched on (the leading belief in the last observed slot) and the re-plans that follow,
+    wherever error detection (``SwitchRules.detection_fires`` with ``margin``) fires on the
+    out-of-fold beliefs of the slots after it (``beliefs[i]`` (T_i, K))."""
+    rules = SwitchRules(reference_length=1.0, detection_margin=margin, on_detection="replan")
+    intentions, replans = {}, {}
+    for i in study.episodes:
+        episode, b = dataset.episodes[int(i)], np.asarray(beliefs[int(i)])
+        for pct in study.observation_pct:
+            switch = prefix_length(episode.length, pct / 100)
+            current, schedule = int(np.argmax(b[switch - 1])), []
+            for t in range(switch, min(episode.length, b.shape[0])):
+                fires = rules.detection_fires(b[t][None, :], np.array([current]), np.array([True]))
+                if fires[0]:
+                    current = int(np.argmax(b[t]))
+                    schedule.append(Replan(t - switch, dataset.classes[current]))
+            intentions[(int(i), int(pct))] = dataset.classes[int(np.argmax(b[switch - 1]))]
+            replans[(int(i), int(pct))] = schedule
+    return intentions, replans
+
+
+def final_intention(row: dict[str, Any]) -> str:
+    """The intention a judged row's task ended on: its last re-plan's, else the switch's."""
+    return row["replans"][-1][1] if row.get("replans") else row["intention"]
 
 
 def run_completions(
@@ -204,6 +236,7 @@ def run_completions(
     default: str,
     workers: int = 2,
     progress: bool = True,
+    replan_margin: float = 0.0,
 ) -> tuple[dict[str, Any], dict[str, list[dict[str, Any]]]]:
     """Every method's curves under both criteria, the second-human floor, a pen lifted at the
     hand-over (what the criteria credit a robot that does nothing with), the calibration and
@@ -227,6 +260,7 @@ def run_completions(
             replace(study, observation_pct=(pct,)),
             judge,
             train_idx,
+            None,
             None,
             False,
         )
@@ -253,27 +287,40 @@ def run_completions(
         "judge": {"thresholds": judge.thresholds_, "criterion": vars(judge.criterion)},
     }
     if beliefs is not None:
+        job = (default, predictors[default], dataset, study, judge, train_idx, workers, progress)
         recognised = _with_recognised_intention(
-            rows[default],
-            recognised_intentions(beliefs, dataset, study),
-            (default, predictors[default], dataset, study, judge, train_idx, workers, progress),
+            rows[default], recognised_intentions(beliefs, dataset, study), {}, job
         )
         rows[f"{default}_recognised_intention"] = recognised
+        replanned = _with_recognised_intention(
+            rows[default], *replan_schedules(beliefs, dataset, study, replan_margin), job
+        )
+        rows[f"{default}_replanned"] = replanned
+        ended_right = [r for r in replanned if final_intention(r) == r["intention_right"]]
         for c in ("task", "strict"):
             summary[f"{c}_recognised_intention"] = {default: failure_table(recognised, c)}
+            summary[f"{c}_replanned"] = {default: failure_table(replanned, c)}
+            summary[f"{c}_replanned_ended_right"] = {default: failure_table(ended_right, c)}
+        summary["replanned_ended_right"] = len(ended_right) / max(len(replanned), 1)
     return summary, rows
 
 
 def _with_recognised_intention(
-    right: list[dict[str, Any]], intentions: dict[tuple[int, int], str], job: tuple[Any, ...]
+    right: list[dict[str, Any]],
+    intentions: dict[tuple[int, int], str],
+    replans: dict[tuple[int, int], list[Replan]],
+    job: tuple[Any, ...],
 ) -> list[dict[str, Any]]:
-    """The rows with the recogniser's intention: where it is the right one the completion is
-    the same as with the right intention given, so only the others are executed."""
+    """The rows with the recogniser's intention (and, re-planning, its re-plans): where it is
+    the right one and nothing is re-planned the completion is the same as with the right
+    intention given, so only the others are executed. Each row keeps the right intention in
+    ``intention_right``."""
     kind, predictor, dataset, study, judge, train_idx, workers, progress = job
     wrong = [
         (r["episode"], r["observation_pct"])
         for r in right
         if intentions[(r["episode"], r["observation_pct"])] != r["intention"]
+        or replans.get((r["episode"], r["observation_pct"]))
     ]
     jobs = {}
     for pct in study.observation_pct:
@@ -287,6 +334,7 @@ def _with_recognised_intention(
                 judge,
                 train_idx,
                 intentions,
+                replans,
                 False,
             )
     redone = {
@@ -294,7 +342,10 @@ def _with_recognised_intention(
         for rows in _run_jobs(jobs, workers, progress).values()
         for r in rows
     }
-    return [redone.get((r["episode"], r["observation_pct"]), r) for r in right]
+    return [
+        {**redone.get((r["episode"], r["observation_pct"]), r), "intention_right": r["intention"]}
+        for r in right
+    ]
 
 
 def duration_errors(predictor: Any, dataset: Dataset, study: CompletionStudy) -> list[float]:

@@ -45,6 +45,7 @@ from modeswitch.experiments.stages import StageResult, run_stage
 from modeswitch.experiments.tasks import stage_tasks, task_report
 from modeswitch.experiments.trajectory_stage import TrajectoryStageConfig, run_trajectory_stage
 from modeswitch.parallel import SERIAL, BatchRecord, recording
+from modeswitch.switching import recipe
 from modeswitch.switching.baselines import ThresholdPolicy
 
 
@@ -116,10 +117,10 @@ PROFILES = {
 STAGE_VERSIONS = {
     "dataset": 1,
     "intent": 3,
-    "trajectory": 5,
-    "agent": 10,
-    "agent_other_mapping": 9,
-    "sessions": 9,
+    "trajectory": 6,
+    "agent": 11,
+    "agent_other_mapping": 10,
+    "sessions": 10,
 }
 
 DIFFERENCES = [
@@ -305,7 +306,7 @@ def _run_stages(
     upstream = ("intent", "trajectory") if trajectory is not None else ("intent",)
     mapping = profile.agent.eps_t_mapping
     eps_t = (
-        ErrorCurve.load(trajectory.folder / f"eps_t_{mapping}.json")
+        ErrorCurve.load(trajectory.folder / _eps_t_file(mapping, profile.agent))
         if trajectory
         else _paper_eps_t()
     )
@@ -320,7 +321,7 @@ def _run_stages(
     other_agent = None
     if trajectory is not None:
         other_mapping = "executed" if mapping == "rrmse" else "rrmse"
-        other_eps_t = ErrorCurve.load(trajectory.folder / f"eps_t_{other_mapping}.json")
+        other_eps_t = ErrorCurve.load(trajectory.folder / _eps_t_file(other_mapping, profile.agent))
         other_profile = replace(
             profile,
             agent=replace(
@@ -417,6 +418,18 @@ def _trajectory(
         )
 
     return run.stage("trajectory", asdict(profile.trajectory), ("dataset", "intent"), body)
+
+
+def _eps_t_file(mapping: str, agent: AgentStageConfig) -> str:
+    """The trajectory stage's eps_t curve for ``mapping``: a re-planning agent's executed
+    curve is the one measured under re-planning (on the tasks that ended on the right
+    intention: the environment fails the others itself)."""
+    replans = recipe.replans(agent.reward, agent.env)
+    return (
+        f"eps_t_{mapping}_replan.json"
+        if mapping == "executed" and replans
+        else (f"eps_t_{mapping}.json")
+    )
 
 
 def _paper_eps_t() -> ErrorCurve:

@@ -111,6 +111,17 @@ def run_trajectory_stage(
         work / "eps_t_executed_strict.json",
         failure_curve(completion["strict"][default], f"{source}; criterion strict"),
     )
+    if "task_replanned_ended_right" in completion:
+        write_json(
+            work / "eps_t_executed_replan.json",
+            failure_curve(
+                completion["task_replanned_ended_right"][default],
+                f"closed-loop completions of {completion['episodes']} held-out episodes by "
+                f"{default}, estimated horizon, switched on the recogniser's intention and "
+                "re-planned where its belief moved, those that ended on the right intention; "
+                "criterion task",
+            ),
+        )
     write_json(work / "executed_details.json", rows)
     plot_completion_failures(completion, work / "completion_failure.png")
     _closed_loop_figure(

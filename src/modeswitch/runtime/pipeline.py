@@ -37,6 +37,8 @@ import numpy as np
 from modeswitch.errors import ModeswitchError
 from modeswitch.runtime.network import PacketChannel
 from modeswitch.switching.rules import AUTO, SWITCH_RULE_FIELDS, TELE, SwitchRules
+from modeswitch.trajectory.replan import channel_rows as joint_rows
+from modeswitch.trajectory.replan import own_commands
 
 # Franka Emika Panda joint velocity limits, rad/s (datasheet).
 PANDA_JOINT_VELOCITY_LIMITS = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)
@@ -45,6 +47,7 @@ EVENT_KINDS = (
     "switch",
     "switch_back",
     "detection_fallback",
+    "replan",
     "bad_input",
     "model_error",
     "stall",
@@ -121,6 +124,7 @@ class RuntimeConfig:
     decision_interval: int = 1
     observe_fallback: bool = False
     policy_returns: bool = True  # False: only error detection leaves autonomy (switching.rules)
+    on_detection: str = "fallback"  # or "replan": autonomy goes on with the new intention
     stall_budget_s: float | None = None
     lost_packet: str = "hold"
     max_extrapolation_slots: int = 10
@@ -178,15 +182,6 @@ class RuntimeConfig:
         if env.get("reference_length"):
             values["reference_length"] = float(env["reference_length"])
         return cls(**{**values, **overrides})
-
-
-def joint_rows(channels: Sequence[str], prefix: str) -> list[int] | None:
-    """Indices of prefix1, prefix2, ... in ``channels`` (None when prefix1 is missing)."""
-    names = list(channels)
-    rows = []
-    while f"{prefix}{len(rows) + 1}" in names:
-        rows.append(names.index(f"{prefix}{len(rows) + 1}"))
-    return rows or None
 
 
 # -------------------------------------------------------------------------------- operator side
@@ -329,12 +324,17 @@ class OperatorSide:
         if self.slot == 0 or not auto.any():
             return
         for i in np.flatnonzero(self.rules.detection_fires(beliefs, self.intention, auto)):
-            self.log(
-                int(i),
-                "detection_fallback",
+            moved = (
                 f"belief moved from intention {int(self.intention[i])} to "
-                f"{int(np.argmax(beliefs[i]))}",
+                f"{int(np.argmax(beliefs[i]))}"
             )
+            if self.rules.replans:
+                # this slot's packet tells the robot, and the repeats follow as after a switch
+                self.log(int(i), "replan", f"{moved}; the robot re-plans")
+                self.intention[i] = int(np.argmax(beliefs[i]))
+                self.repeats_left[i] = self.config.switch_repeats + 1
+                continue
+            self.log(int(i), "detection_fallback", moved)
             self.mode[i] = TELE
             self.intention[i] = -1
             self.fallbacks[i] += 1
@@ -410,6 +410,11 @@ class RobotSide:
         self._plan_index = 0
         self.pending: Packet | None = None
         self.used: list[int] = []  # operator slots whose commands the robot executed
+        self.clock = 0  # robot slots run so far (the control loop's slot)
+        self._executed = np.zeros((len(q_rows), max_slots))  # its joint target, per slot
+        self._replanning = False  # the pending command re-plans the running task
+        self._task_from = -1  # operator slot of the switch command the task's first plan used
+        self._task_clock = -1  # robot slot that executed that command
 
     def receive(self, packets: Sequence[Packet]) -> None:
         """Packets delivered this slot, oldest first (the newest one counts)."""
@@ -424,35 +429,48 @@ class RobotSide:
             self._on_new_command(self.latest)
 
     def _on_new_command(self, packet: Packet) -> None:
-        if self.mode == AUTO:
-            if packet.next_mode == AUTO and packet.intention == self.intention:
+        if self.mode == AUTO and packet.next_mode == AUTO:
+            if packet.intention == self.intention:
                 return  # a repeat of the switch command this plan came from
+            if self.config.on_detection == "replan":
+                self.pending, self._replanning = packet, True
+                return
+        if self.mode == AUTO:
             self.mode, self.plan = TELE, None
         self.pending = packet if packet.next_mode == AUTO else None
+        self._replanning = False
 
     def prediction_request(self) -> tuple[np.ndarray, int] | None:
         """(received history up to the switch packet, gaps interpolated; intention) or None."""
         if self.pending is None:
             return None
-        end = self.pending.slot + 1
+        end = (self._task_from if self._replanning else self.pending.slot) + 1
         got = np.flatnonzero(self.received[:end])
         grid = np.arange(end)
         prefix = np.stack([np.interp(grid, got, row[got]) for row in self.history[:, :end]])
+        if self._replanning:  # then what it has executed itself since the switch
+            q = self._executed[:, self._task_clock + 1 : self.clock]
+            own = own_commands(prefix, q, self.channels, self.config.slot_period_s)
+            prefix = np.concatenate([prefix, own], axis=1)
         return prefix, int(self.pending.intention)
 
     def start_plan(self, predicted_q: np.ndarray) -> None:
         """Execute the switch packet's own command now, then this predicted remainder (joints,
         H) slot by slot."""
-        assert self.latest is not None
-        own = self.latest.k[self.q_rows].astype(np.float64)[:, None]
-        self.used.append(self.latest.slot)
-        self.plan = np.concatenate([own, predicted_q], axis=1)
-        self.intention = self.latest.intention
+        assert self.latest is not None and self.pending is not None
+        if self._replanning:  # on from where the robot is: the operator's k_t is not its own
+            self.plan, self._replanning = predicted_q, False
+        else:
+            own = self.latest.k[self.q_rows].astype(np.float64)[:, None]
+            self.used.append(self.latest.slot)
+            self.plan = np.concatenate([own, predicted_q], axis=1)
+            self._task_from, self._task_clock = self.pending.slot, self.clock
+        self.intention = self.pending.intention
         self._plan_index, self.mode, self.pending = 0, AUTO, None
 
     def abandon_plan(self) -> None:
         """The prediction failed: stay in teleoperation (the operator side is told to)."""
-        self.pending = None
+        self.pending, self._replanning = None, False
 
     @property
     def plan_remaining(self) -> int:
@@ -476,6 +494,9 @@ class RobotSide:
         else:
             wanted = self.q
         self.q = self.q + np.clip(wanted - self.q, -self._step_limit, self._step_limit)
+        if self.clock < self._executed.shape[1]:
+            self._executed[:, self.clock] = self.q
+        self.clock += 1
         return self.q.copy()
 
 

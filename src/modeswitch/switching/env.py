@@ -80,6 +80,7 @@ class EnvConfig:
     # Append F(t): 1 once error detection has fallen back in this task (switching.rules).
     observe_fallback: bool = False
     policy_returns: bool = True  # False: only error detection leaves autonomy (switching.rules)
+    on_detection: str = "fallback"  # or "replan": autonomy goes on with the new intention
 
     def __post_init__(self) -> None:
         _check_choice("reward", self.reward, REWARDS)
@@ -409,11 +410,15 @@ class ModeSwitchEnv(gym.Env):
         fires = self.arrays.rules.detection_fires(
             self.arrays.beliefs[j][None, :], np.array([self._intention]), np.array([True])
         )
-        if fires[0]:
-            self._mode = TELE
-            self._fallbacks += 1
-            self._anchor = -1
-            self._caught += self._intention != int(self.arrays.labels[self._episode])
+        if not fires[0]:
+            return
+        self._caught += self._intention != int(self.arrays.labels[self._episode])
+        if self.arrays.rules.replans:
+            self._intention = int(self.arrays.argmax[j])
+            return
+        self._mode = TELE
+        self._fallbacks += 1
+        self._anchor = -1
 
     def _finish(self, info: dict[str, Any]) -> float:
         ep = np.array([self._episode])
@@ -424,7 +429,7 @@ class ModeSwitchEnv(gym.Env):
             np.array([self._anchor]),
             np.array([self._last_switch]),
             self._uniforms[None, :],
-            np.array([self._wrong_switches]),
+            np.array([self._wrong_count()]),
         )
         bonus = float(self.arrays.bonus(ep, d, p_o, success)[0])
         last = self._anchor if self._anchor >= 0 else self._last_switch
@@ -446,6 +451,13 @@ class ModeSwitchEnv(gym.Env):
             )
         )
         return bonus
+
+    def _wrong_count(self) -> int:
+        """Switches the outcome counts as wrong: every one on a wrong intention, or with
+        re-planning whether the task ended on one (the earlier ones were re-planned)."""
+        if not self.arrays.rules.replans:
+            return self._wrong_switches
+        return int(self._last_switch >= 0 and self._intention != self.arrays.labels[self._episode])
 
     def _obs(self) -> np.ndarray:
         return self.arrays.observation(

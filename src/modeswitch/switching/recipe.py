@@ -2,8 +2,10 @@
 ``modeswitch agent train`` and the reproduce pipeline's agent stage.
 
 The default is the constrained problem of docs/switching.md: most autonomous slots subject to
-mean task success >= psi, with the corrected outcome (a wrong intention fails the task) and the
-recogniser's calibrated confidence in the analytic P_o. ``reward="paper"`` restores the paper's
+mean task success >= psi, with the corrected outcome (a wrong intention fails the task), the
+recogniser's calibrated confidence in the analytic P_o, and error detection that re-plans
+(``on_detection="replan"``: the task ends on the recogniser's final intention; docs/switching.md,
+"Re-planning"). ``reward="paper"`` restores the paper's
 reward, with the slot reward scaled so that a whole episode's slot rewards add up to at most
 ``PAPER_SLOT_REWARD_TOTAL`` (the paper's 1 per slot outweighs its terminal bonus of at most 100
 over ~340 slots, and the agent learns to ignore P_o > psi).
@@ -43,16 +45,26 @@ def env_config(
 ) -> EnvConfig:
     """The environment the agent trains in, for the episodes of ``train_table``."""
     length = train_table.mean_length
-    if reward == "paper":
-        base: dict[str, Any] = {"slot_reward": PAPER_SLOT_REWARD_TOTAL / length}
-    else:
-        base = {
-            "slot_reward": 1.0 / length,
-            "decision_interval": DECISION_INTERVAL,
-            "observe_fallback": True,
-            "policy_returns": False,
-        }
+    base = _recipe_options(reward, length)
     return EnvConfig(**{"reward": reward, "reference_length": length, **base, **overrides})
+
+
+def replans(reward: str, overrides: dict[str, Any]) -> bool:
+    """Whether the recipe's environment (with ``overrides``) re-plans on error detection."""
+    options = {**_recipe_options(reward, 1.0), **overrides}
+    return options.get("on_detection", "fallback") == "replan"
+
+
+def _recipe_options(reward: str, length: float) -> dict[str, Any]:
+    if reward == "paper":
+        return {"slot_reward": PAPER_SLOT_REWARD_TOTAL / length}
+    return {
+        "slot_reward": 1.0 / length,
+        "decision_interval": DECISION_INTERVAL,
+        "observe_fallback": True,
+        "policy_returns": False,
+        "on_detection": "replan",
+    }
 
 
 def dqn_overrides(env: EnvConfig, **overrides: Any) -> dict[str, Any]:
@@ -71,6 +83,7 @@ def completion_model(
     eps_q: float = 1e-5,
     form: str = "corrected",
     eps_f: float | None = None,
+    replanning: bool = False,
 ) -> CompletionModel:
     """The completion model the agent is trained and judged with: eps_f measured on the
     training beliefs (unless given) and, corrected, the recogniser's confidence calibrated on
@@ -82,7 +95,15 @@ def completion_model(
     if form == "corrected":
         calibration = IntentCalibration.fit(episode_beliefs(train_table), train_table.labels)
     return CompletionModel(
-        eps_c, eps_t, eps_f, rho=rho, eps_d=eps_d, eps_q=eps_q, form=form, calibration=calibration
+        eps_c,
+        eps_t,
+        eps_f,
+        rho=rho,
+        eps_d=eps_d,
+        eps_q=eps_q,
+        form=form,
+        calibration=calibration,
+        replanning=replanning,
     )
 
 

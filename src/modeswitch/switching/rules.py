@@ -12,6 +12,12 @@ autonomous, error detection reads L(t) first; then, on a decision slot (t a mult
 1 toggle) sets the mode of slot t+1. Switching on, the robot takes argmax L(t) as the intention.
 With ``policy_returns=False`` a toggle in autonomous mode does nothing: only error detection
 (or a fail-safe) hands control back, and the policy's problem is when to switch.
+
+What error detection does is ``on_detection``: "fallback" (the paper) hands control back to the
+operator; "replan" keeps the task autonomous and tells the robot the new leading intention, and
+the robot re-plans the remainder from what it has itself executed. The second suits letters that
+share their beginning (a, c and d share the bowl): the robot draws the common part on the early,
+ambiguous belief, and a later belief finishes it as the letter the operator is writing.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ from modeswitch.errors import ModeswitchError
 
 TELE, AUTO = 0, 1
 TIME_FEATURES = ("mean_fraction", "slots")
+ON_DETECTION = ("fallback", "replan")
 # Runtime events after which control is back with the operator and the judged switch restarts.
 FALLBACK_EVENTS = ("detection_fallback", "bad_input", "model_error", "stall", "prediction_error")
 
@@ -38,7 +45,9 @@ class SwitchRules:
     back in this task (the system's own history, known on both sides): after a wrong switch the
     task is lost, and without F(t) a later confident belief looks the same as in a task still
     to be won. ``policy_returns``: the policy's toggle in autonomous mode returns control to
-    the operator (the paper); False: it is ignored there, and only error detection falls back."""
+    the operator (the paper); False: it is ignored there, and only error detection falls back.
+    ``on_detection``: "fallback" to the operator or "replan" on the new leading intention
+    (module docstring)."""
 
     reference_length: float
     time_feature: str = "mean_fraction"
@@ -48,11 +57,16 @@ class SwitchRules:
     decision_interval: int = 1
     observe_fallback: bool = False
     policy_returns: bool = True
+    on_detection: str = "fallback"
 
     def __post_init__(self) -> None:
         if self.time_feature not in TIME_FEATURES:
             raise ModeswitchError(
                 f"time_feature must be one of {list(TIME_FEATURES)}, got {self.time_feature!r}"
+            )
+        if self.on_detection not in ON_DETECTION:
+            raise ModeswitchError(
+                f"on_detection must be one of {list(ON_DETECTION)}, got {self.on_detection!r}"
             )
         if not (np.isfinite(self.reference_length) and self.reference_length > 0):
             raise ModeswitchError(f"reference_length must be > 0, got {self.reference_length!r}")
@@ -101,13 +115,19 @@ class SwitchRules:
         toggle = np.asarray(actions) == 1
         return toggle if self.policy_returns else toggle & (np.asarray(mode) == TELE)
 
+    @property
+    def replans(self) -> bool:
+        """Error detection re-plans autonomously instead of falling back."""
+        return self.on_detection == "replan"
+
     def is_decision(self, slot: np.ndarray | int) -> np.ndarray:
         return np.asarray(slot) % self.decision_interval == 0
 
     def detection_fires(
         self, beliefs: np.ndarray, intention: np.ndarray, autonomous: np.ndarray
     ) -> np.ndarray:
-        """Where autonomous mode on ``intention`` must fall back given beliefs (n, K)."""
+        """Where autonomous mode on ``intention`` must fall back (or re-plan) given beliefs
+        (n, K)."""
         if not self.error_detection:
             return np.zeros(beliefs.shape[0], dtype=bool)
         rows = np.arange(beliefs.shape[0])

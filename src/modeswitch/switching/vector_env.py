@@ -165,10 +165,13 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
         fire = self.arrays.rules.detection_fires(
             self.arrays.beliefs[j], self.intention, (self.mode == AUTO) & ~skip
         )
+        self.caught += fire & (self.intention != label)
+        if self.arrays.rules.replans:
+            self.intention = np.where(fire, self.arrays.argmax[j], self.intention)
+            return
         self.mode[fire] = TELE
         self.fallbacks += fire
         self.anchor[fire] = -1
-        self.caught += fire & (self.intention != label)
 
     def _finish(self, done: np.ndarray, infos: dict[str, Any], obs: np.ndarray) -> np.ndarray:
         ar = self.arrays
@@ -180,7 +183,7 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
             self.anchor[done],
             self.last_switch[done],
             self.uniforms[done],
-            self.wrong_switches[done],
+            self._wrong_count(done),
         )
         bonus = ar.bonus(ep, d, p_o, success)
         z = ar.lengths[ep]
@@ -206,6 +209,13 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
             infos[key] = full
         infos["final_obs"] = obs.copy()
         return bonus
+
+    def _wrong_count(self, done: np.ndarray) -> np.ndarray:
+        """``ModeSwitchEnv._wrong_count`` for the finished sub-environments."""
+        if not self.arrays.rules.replans:
+            return self.wrong_switches[done]
+        label = self.arrays.labels[self.episode[done]]
+        return ((self.last_switch[done] >= 0) & (self.intention[done] != label)).astype(np.int64)
 
     def get_state(self) -> dict[str, Any]:
         """Everything needed to continue exactly where this vector env is (for checkpoints)."""

@@ -30,6 +30,9 @@ from tqdm import tqdm
 from modeswitch.data import Dataset, Episode
 from modeswitch.errors import ModeswitchError
 from modeswitch.trajectory.evaluate import CURVE_PCT, Predictor, prefix_length
+from modeswitch.trajectory.replan import Replan, replanned_plan
+
+JOINT_NAMES = tuple(f"q{i}" for i in range(1, 8))
 
 
 @dataclass(frozen=True)
@@ -212,13 +215,24 @@ def _outcome(
     channels: tuple[str, ...],
     oracle_horizon: bool,
     workspace: float,
+    replans: Sequence[Replan] = (),
+    dataset_channels: Sequence[str] = (),
 ) -> dict[str, Any]:
-    """Each judge's check of one completion; a completion that raises, is not finite or leaves
-    the workspace (goes farther than ``workspace`` letter sizes from the hand-over point)
-    fails every judge, with the reason."""
-    horizon = [episode.length - switch] if oracle_horizon else None
+    """Each judge's check of one completion (re-planned as ``replans`` say: the robot's plan
+    from the prefix and its own path, ``replan.replanned_plan``); a completion that raises, is
+    not finite or leaves the workspace (goes farther than ``workspace`` letter sizes from the
+    hand-over point) fails every judge, with the reason."""
+    horizon = episode.length - switch if oracle_horizon else None
     try:
-        predicted = predictor.predict_many([episode.k[:, :switch]], [label], horizon)[0]
+        prefix = episode.k[:, :switch]
+        if replans:
+            predicted = replanned_plan(
+                predictor, prefix, label, replans, dataset_channels, episode.slot_period_s, horizon
+            )
+            channels = JOINT_NAMES
+        else:
+            horizons = None if horizon is None else [horizon]
+            predicted = predictor.predict_many([prefix], [label], horizons)[0]
         if not np.all(np.isfinite(predicted)):
             raise ModeswitchError("the predicted remainder holds NaN or infinite values")
         execution = executor(episode, switch, predicted, channels)
@@ -260,11 +274,13 @@ def closed_loop_outcomes(
     oracle_horizon: bool = False,
     workspace: float = 3.0,
     progress: bool = True,
+    replans: dict[tuple[int, int], Sequence[Replan]] | None = None,
 ) -> list[dict[str, Any]]:
     """Execute the predictor's completion of each held-out episode (``indices``) at each
     observation length and judge it by every judge; one row per (episode, pct) with
     ``success`` and ``reasons`` per judge. ``intentions[(episode, pct)]`` is the label the
-    completion is conditioned on (default: the episode's own, the right intention)."""
+    completion is conditioned on (default: the episode's own, the right intention);
+    ``replans[(episode, pct)]`` the re-plans that follow (default: none)."""
     if not dataset.has_ee:
         raise ModeswitchError(
             "closed-loop completions need a data set with pen paths (ee); this one has none"
@@ -293,12 +309,17 @@ def closed_loop_outcomes(
                 channels,
                 oracle_horizon,
                 workspace,
+                (replans or {}).get((int(i), int(pct)), ()),
+                dataset.channels,
             )
             rows.append(
                 {
                     "episode": int(i),
                     "observation_pct": int(pct),
                     "intention": label,
+                    "replans": [
+                        [r.offset, r.label] for r in (replans or {}).get((int(i), int(pct)), ())
+                    ],
                     **{name: verdict(c) for name, c in checks.items()},
                 }
             )
@@ -333,15 +354,18 @@ def failure_table(rows: Sequence[dict[str, Any]], judge: str) -> dict[str, Any]:
 
 
 def failure_curve(table: dict[str, Any], source: str) -> dict[str, Any]:
-    """An eps_t curve (mapping ``executed``) from a ``failure_table``, with eps_t(100 %) = 0."""
+    """An eps_t curve (mapping ``executed``) from a ``failure_table``, with eps_t(100 %) = 0 and,
+    when the table starts later, eps_t(0) = 1: nothing was measured before its first length, and
+    a completion from nothing observed is not credited (linear in between, as every curve)."""
     n = table["episodes"]
     stds = [round(float(np.sqrt(p * (1 - p) / n)), 6) for p in table["failure_rate"]]
+    head = 0 if table["observation_pct"][0] == 0 else 1
     return {
         "name": "eps_t",
         "mapping": "executed",
-        "observation_pct": [*table["observation_pct"], 100],
-        "error_mean": [*table["failure_rate"], 0.0],
-        "error_std": [*stds, 0.0],
+        "observation_pct": [0] * head + [*table["observation_pct"], 100],
+        "error_mean": [1.0] * head + [*table["failure_rate"], 0.0],
+        "error_std": [0.0] * head + [*stds, 0.0],
         "source": source,
     }
 
