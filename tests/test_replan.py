@@ -11,7 +11,7 @@ from modeswitch.errors import ModeswitchError
 from modeswitch.experiments.completions import CompletionStudy, final_intention, replan_schedules
 from modeswitch.trajectory.replan import Replan, own_commands, replanned_plan
 
-CHANNELS = tuple(f"{p}{i}" for p in "qva" for i in range(1, 8)) + ("f",)
+CHANNELS = (*(f"{p}{i}" for p in "qva" for i in range(1, 8)), "f")
 
 
 class Ramp:
