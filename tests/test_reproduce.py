@@ -168,3 +168,14 @@ def test_agent_plot_cli_reads_a_pipeline_agent(tiny_run, tmp_path, capsys):
     assert main(["agent", "plot", "--agent", str(agent), "--out", str(tmp_path)]) == 0
     assert (tmp_path / "training_curve.png").stat().st_size > 0
     assert (tmp_path / "task_example.png").stat().st_size > 0
+
+
+def test_paper_eps_t_is_the_papers_lstm_testing_rrmse_row():
+    from modeswitch import paper
+    from modeswitch.switching import synthetic
+
+    curve = rep._paper_eps_t()
+    assert curve.observation_pct.tolist() == [50, 60, 70, 80, 90, 100]
+    assert curve.error_mean.tolist() == [0.1093, 0.0984, 0.0748, 0.0493, 0.0242, 0.0]
+    assert synthetic.PAPER_EPS_T == tuple(curve.error_mean[:-1].tolist()) == paper.LSTM_EPS_T
+    assert synthetic.PAPER_EPS_T_PCT == tuple(curve.observation_pct[:-1].tolist())

@@ -9,13 +9,10 @@ import platform
 from pathlib import Path
 from typing import Any
 
+from modeswitch import paper
 from modeswitch.atomic import atomic_open, json_text
 
 PAPER_ACCURACY_NOTE = "more than 90 % accuracy after 60 % of the task"
-PAPER_RRMSE = {
-    "lstm": {"train": [10.66, 9.37, 6.61, 4.24, 1.99], "test": [10.93, 9.84, 7.48, 4.93, 2.42]},
-    "cnn": {"train": [11.04, 9.49, 6.94, 5.01, 1.93], "test": [11.08, 9.91, 7.68, 5.30, 2.50]},
-}
 PAPER_HEADLINE = "up to 50 % communication load reduction with improved task completion"
 
 _CSS = """
@@ -90,7 +87,7 @@ def _trajectory_section(results: dict[str, Any], figures: dict[str, Path]) -> st
             row = [f"{pct:g} %", split]
             for name in ("lstm", "cnn"):
                 ours = traj[name][f"{split}_rrmse_pct"][i]
-                row += [ours, PAPER_RRMSE[name][split][i]]
+                row += [ours, paper.RRMSE_PCT[name][split][i]]
             rows.append(row)
     out = (
         "<h2>Trajectory-level prediction (paper table II)</h2>"

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from modeswitch import __version__, parallel
+from modeswitch import __version__, paper, parallel
 from modeswitch.atomic import write_json
 from modeswitch.completion import CompletionModel, ErrorCurve
 from modeswitch.data.build import BuildSpec, build_dataset
@@ -420,10 +420,11 @@ def _trajectory(
 
 
 def _paper_eps_t() -> ErrorCurve:
+    """The paper's LSTM testing RRMSE as eps_t, and no failure once the task is observed."""
     return ErrorCurve(
         "eps_t",
-        [50, 60, 70, 80, 90, 100],
-        [0.1093, 0.0984, 0.0748, 0.0493, 0.0242, 0.0],
+        [*paper.RRMSE_OBSERVATION_PCT, 100],
+        [*paper.LSTM_EPS_T, 0.0],
         mapping="rrmse",
         source="the paper's LSTM testing RRMSE (no trajectory stage ran)",
     )

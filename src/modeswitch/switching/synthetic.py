@@ -13,10 +13,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from modeswitch import paper
 from modeswitch.switching.episodes import EpisodeTable
 
-PAPER_EPS_T_PCT = (50.0, 60.0, 70.0, 80.0, 90.0)
-PAPER_EPS_T = (0.1093, 0.0984, 0.0748, 0.0493, 0.0242)
+PAPER_EPS_T_PCT = tuple(float(pct) for pct in paper.RRMSE_OBSERVATION_PCT)
+PAPER_EPS_T = paper.LSTM_EPS_T
 REALISTIC_EPS_C_PCT = (10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0, 100.0)
 REALISTIC_EPS_C = (0.70, 0.50, 0.30, 0.15, 0.06, 0.02, 0.02, 0.02, 0.02, 0.02)
 

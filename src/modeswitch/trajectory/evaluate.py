@@ -19,6 +19,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from modeswitch import paper
 from modeswitch.atomic import write_json
 from modeswitch.data import Dataset
 from modeswitch.errors import ModeswitchError
@@ -28,10 +29,7 @@ from modeswitch.trajectory.metrics import channel_scale, duration_error, rrmse
 
 OBSERVATION_PCT = (50, 60, 70, 80, 90)
 CURVE_PCT = (10, 20, 30, 40, 50, 60, 70, 80, 90)
-PAPER_RRMSE_PCT = {
-    "lstm": {"train": [10.66, 9.37, 6.61, 4.24, 1.99], "test": [10.93, 9.84, 7.48, 4.93, 2.42]},
-    "cnn": {"train": [11.04, 9.49, 6.94, 5.01, 1.93], "test": [11.08, 9.91, 7.68, 5.30, 2.50]},
-}
+PAPER_RRMSE_PCT = paper.RRMSE_PCT
 
 
 class Predictor(Protocol):
