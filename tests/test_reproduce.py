@@ -178,4 +178,4 @@ def test_paper_eps_t_is_the_papers_lstm_testing_rrmse_row():
     assert curve.observation_pct.tolist() == [50, 60, 70, 80, 90, 100]
     assert curve.error_mean.tolist() == [0.1093, 0.0984, 0.0748, 0.0493, 0.0242, 0.0]
     assert synthetic.PAPER_EPS_T == tuple(curve.error_mean[:-1].tolist()) == paper.LSTM_EPS_T
-    assert synthetic.PAPER_EPS_T_PCT == tuple(curve.observation_pct[:-1].tolist())
+    assert tuple(curve.observation_pct[:-1].tolist()) == synthetic.PAPER_EPS_T_PCT
