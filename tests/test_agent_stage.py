@@ -1,10 +1,13 @@
 """The pipeline's agent stage trains its seeds on worker processes: the same agents as in one."""
 
 import numpy as np
+import pytest
 
 from modeswitch.atomic import json_text
 from modeswitch.completion import CompletionModel, ErrorCurve
-from modeswitch.experiments.agent_stage import _SeedJob, _train_seed
+from modeswitch.errors import ModeswitchError
+from modeswitch.experiments.agent_stage import AgentStageConfig, _SeedJob, _train_seed
+from modeswitch.experiments.reproduce import PROFILES
 from modeswitch.parallel import map_jobs
 from modeswitch.switching import EnvConfig, synthetic
 from modeswitch.switching.dqn import DQNConfig
@@ -65,3 +68,31 @@ def _untimed(log):
     return json_text(
         [{k: v for k, v in row.items() if k not in ("wall_s", "steps_per_s")} for row in log]
     )
+
+
+@pytest.mark.parametrize(
+    ("overrides", "field", "valid"),
+    [
+        ({"dqn": {"total_step": 10}}, "agent.dqn", "total_steps"),
+        ({"env": {"psy": 0.9}}, "agent.env", "psi"),
+    ],
+)
+def test_a_typo_in_a_profile_fails_when_the_profile_is_built(overrides, field, valid):
+    with pytest.raises(ModeswitchError, match="unknown") as caught:
+        AgentStageConfig(**overrides)
+    message = str(caught.value)
+    assert field in message and f" {valid}," in message
+
+
+@pytest.mark.parametrize(
+    ("overrides", "field"),
+    [({"dqn": {"loss": "l3"}}, "agent.dqn"), ({"env": {"psi": 2.0}}, "agent.env")],
+)
+def test_a_bad_value_in_a_profile_fails_when_the_profile_is_built(overrides, field):
+    with pytest.raises(ModeswitchError, match=field):
+        AgentStageConfig(**overrides)
+
+
+def test_every_built_in_profile_passes_the_checks():
+    for profile in PROFILES.values():
+        assert AgentStageConfig(**vars(profile.agent)) == profile.agent

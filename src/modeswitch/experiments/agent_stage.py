@@ -6,7 +6,7 @@ fold 0's episodes, the same held-out episodes the closed-loop sessions use.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +47,30 @@ class AgentStageConfig:
     seeds: tuple[int, ...] = (0,)  # the first is the agent the sessions use
     workers: int = 2  # seeds trained at once, one process and one torch thread each
     other_mapping_seeds: int = 1  # how many of them the agent on the other eps_t mapping trains
+
+    def __post_init__(self) -> None:
+        """A typo in a profile's ``dqn`` or ``env`` overrides fails here, when the profile is
+        read, not when the agent stage starts after the stages before it."""
+        _check_keys("dqn", self.dqn, DQNConfig)
+        _check_keys("env", self.env, EnvConfig)
+        try:
+            env = recipe.env_options(1.0, self.reward, **self.env)
+        except (ModeswitchError, TypeError, ValueError) as exc:
+            raise ModeswitchError(f"profile field agent.env: {exc}") from None
+        try:
+            DQNConfig(**recipe.dqn_overrides(env, **self.dqn))
+        except (ModeswitchError, TypeError, ValueError) as exc:
+            raise ModeswitchError(f"profile field agent.dqn: {exc}") from None
+
+
+def _check_keys(name: str, overrides: dict[str, Any], config: type) -> None:
+    valid = sorted(f.name for f in fields(config))
+    unknown = sorted(set(overrides) - set(valid))
+    if unknown:
+        raise ModeswitchError(
+            f"profile field agent.{name}: unknown {config.__name__} key(s) {unknown}; "
+            f"valid keys: {', '.join(valid)}"
+        )
 
 
 def belief_table(

@@ -42,7 +42,11 @@ def env_config(
     train_table: EpisodeTable, reward: str = "constrained", **overrides: Any
 ) -> EnvConfig:
     """The environment the agent trains in, for the episodes of ``train_table``."""
-    length = train_table.mean_length
+    return env_options(train_table.mean_length, reward, **overrides)
+
+
+def env_options(length: float, reward: str = "constrained", **overrides: Any) -> EnvConfig:
+    """The environment of the recipe for episodes of ``length`` slots on average."""
     if reward == "paper":
         base: dict[str, Any] = {"slot_reward": PAPER_SLOT_REWARD_TOTAL / length}
     else:
