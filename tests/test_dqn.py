@@ -13,7 +13,18 @@ from modeswitch.completion import CompletionModel, ErrorCurve
 from modeswitch.errors import ModelFileError, ModeswitchError
 from modeswitch.switching import EnvConfig
 from modeswitch.switching.baselines import conventional_policy
-from modeswitch.switching.dqn import DQNConfig, NStepWindow, load_agent, save_agent, train
+from modeswitch.switching.dqn import (
+    AGENT_VERSION,
+    CHECKPOINT_VERSION,
+    DQNConfig,
+    NStepWindow,
+    TrainingState,
+    _clear_statistics,
+    _statistics_row,
+    load_agent,
+    save_agent,
+    train,
+)
 from modeswitch.switching.evaluate import evaluate_policies
 from modeswitch.switching.synthetic import (
     PAPER_EPS_T,
@@ -107,6 +118,35 @@ def test_one_step_window_passes_transitions_through():
     np.testing.assert_allclose(out[5], [0.9, 0.0, 0.9])
 
 
+STATE_JSON_FIELDS = (
+    "version",
+    "config",
+    "problem",
+    "vector_step",
+    "gradient_steps",
+    "wall_s",
+    "log",
+    "window",
+    "running_return",
+    "lagrange",
+    "optimizer",
+    "rng",
+    "env_rngs",
+)
+
+
+def test_a_log_row_averages_the_statistics_and_clearing_starts_afresh():
+    state = TrainingState(vector_step=64, wall_s=2.0, lagrange=3.0)
+    state.window = {"loss": [1.0, 3.0], "return": [0.5], "other": [7.0]}
+    row = _statistics_row(state, epsilon=0.25)
+    assert (row["step"], row["epsilon"], row["steps_per_s"]) == (64, 0.25, 32.0)
+    assert (row["loss"], row["return"], row["episodes"], row["lagrange"]) == (2.0, 0.5, 1, 3.0)
+    assert np.isnan(row["P_o"])
+    assert state.window["loss"] == [1.0, 3.0]  # building a row changes nothing
+    _clear_statistics(state.window)
+    assert state.window == {"other": [7.0]}
+
+
 @pytest.mark.parametrize("n_step", [1, 4])
 def test_resume_after_interruption_gives_the_uninterrupted_result(tmp_path, tables, n_step):
     train_t, _ = tables
@@ -125,6 +165,9 @@ def test_resume_after_interruption_gives_the_uninterrupted_result(tmp_path, tabl
     train(short, train_t, MODEL, config, out_dir=out, progress=False, stop_after_steps=9_000)
     latest = json.loads((out / "checkpoints" / "latest.json").read_text())
     assert latest["step"] == 8_000
+    state = json.loads((out / "checkpoints" / latest["checkpoint"] / "state.json").read_text())
+    assert state["version"] == CHECKPOINT_VERSION
+    assert set(state) == set(STATE_JSON_FIELDS)  # the layout older checkpoints have
     resumed, log_b = train(short, train_t, MODEL, config, out_dir=out, progress=False)
     for a, b in zip(
         straight.q_network.state_dict().values(),
@@ -163,7 +206,7 @@ def test_agent_file_round_trip_and_bad_files(tmp_path, tables):
     loaded, meta = load_agent(tmp_path / "agent")
     obs = np.random.default_rng(0).random((7, train_t.n_classes + 2), dtype=np.float32)
     np.testing.assert_array_equal(loaded(obs), policy(obs))
-    assert meta["note"] == "test"
+    assert meta["note"] == "test" and meta["version"] == AGENT_VERSION
     weights = tmp_path / "agent" / "q_network.safetensors"
     data = bytearray(weights.read_bytes())
     data[-8:] = bytes(b ^ 0xFF for b in data[-8:])  # flipped bytes inside a tensor

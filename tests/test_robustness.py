@@ -346,7 +346,7 @@ def test_a_damaged_checkpoint_archive_is_a_clear_error(tmp_path):
         (folder / f"{name}.safetensors").write_bytes(save_safetensors({}))
     (folder / "replay.npz").write_bytes(b"PK\x03\x04 truncated")
     with pytest.raises(ModelFileError, match="cannot read the latest checkpoint"):
-        load_checkpoint(tmp_path, *([None] * 9))
+        load_checkpoint(tmp_path, None, None)
 
 
 @pytest.mark.parametrize(

@@ -66,7 +66,8 @@ from modeswitch.switching.episodes import EpisodeTable
 from modeswitch.switching.rules import AUTO
 from modeswitch.switching.vector_env import ModeSwitchVectorEnv
 
-CHECKPOINT_VERSION = 3
+CHECKPOINT_VERSION = 3  # the layout of checkpoints/step-N/ (state.json and its files)
+AGENT_VERSION = 3  # the layout of an agent folder's agent.json
 LOSSES = ("mse", "huber")
 
 
@@ -412,6 +413,20 @@ class TrainingState:
         return self.vector_step
 
 
+@dataclass
+class TrainingRun:
+    """Everything a training run changes and a checkpoint saves and restores."""
+
+    q: QNetwork
+    target: QNetwork
+    optimizer: torch.optim.Optimizer
+    buffer: ReplayBuffer
+    window: NStepWindow
+    envs: ModeSwitchVectorEnv
+    state: TrainingState
+    rng: np.random.Generator
+
+
 def train(
     config: DQNConfig,
     table: EpisodeTable,
@@ -452,22 +467,11 @@ def train(
         if returns == 2
         else None
     )
+    run = TrainingRun(q, target, optimizer, buffer, window, envs, state, rng)
     ckpt_dir = Path(out_dir) / "checkpoints" if out_dir is not None else None
     problem = problem_key(table, completion, env_config) if ckpt_dir is not None else None
     if ckpt_dir is not None and resume and (ckpt_dir / "latest.json").is_file():
-        obs = load_checkpoint(
-            ckpt_dir,
-            config,
-            q,
-            target,
-            optimizer,
-            buffer,
-            window,
-            envs,
-            state,
-            rng,
-            problem=problem,
-        )
+        obs = load_checkpoint(ckpt_dir, config, run, problem=problem)
     evaluator = _make_evaluator(eval_table, completion, env_config, envs.arrays)
     n = config.num_envs
     bar = tqdm(
@@ -527,24 +531,15 @@ def train(
             or state.env_steps >= config.total_steps
         ):
             logging_started = time.perf_counter()
-            row = _log_row(state, epsilon, evaluator, q, config)
+            row = _statistics_row(state, epsilon)
+            if evaluator is not None and _evaluation_due(state, config):
+                row.update(_evaluation_columns(evaluator, q, state.lagrange))
+            _clear_statistics(state.window)
+            state.log.append(row)
             started += time.perf_counter() - logging_started  # wall_s excludes evaluations
             bar.set_postfix(P_o=f"{row.get('P_o', float('nan')):.3f}", eps=f"{epsilon:.2f}")
         if ckpt_dir is not None and _crossed(state.env_steps, n, config.checkpoint_interval):
-            save_checkpoint(
-                ckpt_dir,
-                config,
-                q,
-                target,
-                optimizer,
-                buffer,
-                window,
-                envs,
-                state,
-                rng,
-                obs,
-                problem=problem,
-            )
+            save_checkpoint(ckpt_dir, config, run, obs, problem=problem)
     bar.close()
     if returns == 2 and state.env_steps >= config.total_steps:
         state.lagrange = fit_multiplier(
@@ -738,6 +733,7 @@ def _gradient_step(
 
 
 _EPISODE_KEYS = ("P_o", "success", "task_success", "load_reduction", "switches", "fallbacks")
+_LOGGED_KEYS = ("loss", "return", *_EPISODE_KEYS, "greedy_task_success")
 
 
 def _record_episodes(
@@ -755,13 +751,8 @@ def _record_episodes(
         state.window.setdefault(key, []).extend(np.asarray(infos[key][done], float).tolist())
 
 
-def _log_row(
-    state: TrainingState,
-    epsilon: float,
-    evaluator: Callable[[DQNPolicy], dict[str, float]] | None,
-    q: QNetwork,
-    config: DQNConfig,
-) -> dict[str, float]:
+def _statistics_row(state: TrainingState, epsilon: float) -> dict[str, float]:
+    """A log row: the counters and the means of the statistics gathered since the last row."""
     w = state.window
     row: dict[str, float] = {
         "step": state.env_steps,
@@ -771,26 +762,35 @@ def _log_row(
         "steps_per_s": state.env_steps / max(state.wall_s, 1e-9),
         "episodes": len(w.get("return", [])),
     }
-    logged = ("loss", "return", *_EPISODE_KEYS, "greedy_task_success")
-    for key in logged:
+    for key in _LOGGED_KEYS:
         values = w.get(key, [])
         row[key] = float(np.mean(values)) if values else float("nan")
     if state.lagrange is not None:
         row["lagrange"] = state.lagrange
-    if (
-        evaluator is not None
-        and config.eval_interval
-        and (
-            _crossed(state.env_steps, config.num_envs, config.eval_interval)
-            or state.env_steps >= config.total_steps
-        )
-    ):
-        row.update({f"eval_{k}": v for k, v in evaluator(DQNPolicy(q, state.lagrange)).items()})
-        q.train()
-    for key in logged:
-        w.pop(key, None)
-    state.log.append(row)
     return row
+
+
+def _evaluation_due(state: TrainingState, config: DQNConfig) -> bool:
+    """A greedy evaluation every ``eval_interval`` env steps (0: never) and at the end."""
+    return bool(config.eval_interval) and (
+        _crossed(state.env_steps, config.num_envs, config.eval_interval)
+        or state.env_steps >= config.total_steps
+    )
+
+
+def _evaluation_columns(
+    evaluator: Callable[[DQNPolicy], dict[str, float]], q: QNetwork, lagrange: float | None
+) -> dict[str, float]:
+    """The greedy policy's held-out results as ``eval_*`` log columns (q left in training)."""
+    columns = {f"eval_{k}": v for k, v in evaluator(DQNPolicy(q, lagrange)).items()}
+    q.train()
+    return columns
+
+
+def _clear_statistics(window: dict[str, list[float]]) -> None:
+    """Start the next log row's statistics afresh."""
+    for key in _LOGGED_KEYS:
+        window.pop(key, None)
 
 
 def _make_evaluator(
@@ -850,36 +850,29 @@ def problem_key(table: EpisodeTable, completion: CompletionLike, env_config: Env
 def save_checkpoint(
     ckpt_dir: Path,
     config: DQNConfig,
-    q: QNetwork,
-    target: QNetwork,
-    optimizer: torch.optim.Optimizer,
-    buffer: ReplayBuffer,
-    window: NStepWindow,
-    envs: ModeSwitchVectorEnv,
-    state: TrainingState,
-    rng: np.random.Generator,
+    run: TrainingRun,
     obs: np.ndarray,
     keep: int = 2,
     problem: str | None = None,
 ) -> Path:
     """Write a complete checkpoint folder, then point ``latest.json`` at it (both atomic)."""
-    name = f"step-{state.env_steps:012d}"
+    name = f"step-{run.state.env_steps:012d}"
     final = ckpt_dir / name
     tmp = ckpt_dir / f".{name}.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    tensors = {f"q.{k}": v.contiguous() for k, v in q.state_dict().items()}
-    tensors.update({f"target.{k}": v.contiguous() for k, v in target.state_dict().items()})
+    tensors = {f"q.{k}": v.contiguous() for k, v in run.q.state_dict().items()}
+    tensors.update({f"target.{k}": v.contiguous() for k, v in run.target.state_dict().items()})
     write_bytes(tmp / "networks.safetensors", save_safetensors(tensors))
-    opt_tensors, opt_meta = _flatten_optimizer(optimizer)
+    opt_tensors, opt_meta = _flatten_optimizer(run.optimizer)
     write_bytes(tmp / "optimizer.safetensors", save_safetensors(opt_tensors))
-    env_state = envs.get_state()
-    save_npz(tmp / "replay.npz", **buffer.arrays())
+    env_state = run.envs.get_state()
+    save_npz(tmp / "replay.npz", **run.buffer.arrays())
     save_npz(
         tmp / "env.npz",
         obs=obs,
         **{f"env.{k}": v for k, v in env_state["arrays"].items()},
-        **{f"nstep.{k}": v for k, v in window.state().items()},
+        **{f"nstep.{k}": v for k, v in run.window.state().items()},
     )
     write_json(
         tmp / "state.json",
@@ -887,42 +880,83 @@ def save_checkpoint(
             "version": CHECKPOINT_VERSION,
             "config": config.to_dict(),
             "problem": problem,
-            "vector_step": state.vector_step,
-            "gradient_steps": state.gradient_steps,
-            "wall_s": state.wall_s,
-            "log": state.log,
-            "window": state.window,
-            "running_return": None
-            if state.running_return is None
-            else state.running_return.tolist(),
-            "lagrange": state.lagrange,
+            **_counters(run.state),
             "optimizer": opt_meta,
-            "rng": rng.bit_generator.state,
+            "rng": run.rng.bit_generator.state,
             "env_rngs": env_state["rngs"],
         },
     )
     shutil.rmtree(final, ignore_errors=True)
     tmp.rename(final)
-    write_json(ckpt_dir / "latest.json", {"checkpoint": name, "step": state.env_steps})
+    write_json(ckpt_dir / "latest.json", {"checkpoint": name, "step": run.state.env_steps})
     for old in sorted(ckpt_dir.glob("step-*"))[:-keep]:
         shutil.rmtree(old, ignore_errors=True)
     return final
 
 
+def _counters(state: TrainingState) -> dict[str, Any]:
+    """``state`` as state.json's fields."""
+    running = None if state.running_return is None else state.running_return.tolist()
+    return {
+        "vector_step": state.vector_step,
+        "gradient_steps": state.gradient_steps,
+        "wall_s": state.wall_s,
+        "log": state.log,
+        "window": state.window,
+        "running_return": running,
+        "lagrange": state.lagrange,
+    }
+
+
+def _restore_counters(state: TrainingState, meta: dict[str, Any]) -> None:
+    state.vector_step, state.gradient_steps = meta["vector_step"], meta["gradient_steps"]
+    state.wall_s, state.log, state.window = meta["wall_s"], meta["log"], meta["window"]
+    if meta.get("running_return") is not None:
+        state.running_return = np.array(meta["running_return"], dtype=np.float64)
+    state.lagrange = meta.get("lagrange")
+
+
+class _CheckpointFiles(NamedTuple):
+    folder: Path
+    meta: dict[str, Any]
+    networks: dict[str, torch.Tensor]
+    optimizer: dict[str, torch.Tensor]
+    replay: dict[str, np.ndarray]
+    env: dict[str, np.ndarray]
+
+
 def load_checkpoint(
-    ckpt_dir: Path,
-    config: DQNConfig,
-    q: QNetwork,
-    target: QNetwork,
-    optimizer: torch.optim.Optimizer,
-    buffer: ReplayBuffer,
-    window: NStepWindow,
-    envs: ModeSwitchVectorEnv,
-    state: TrainingState,
-    rng: np.random.Generator,
-    problem: str | None = None,
+    ckpt_dir: Path, config: DQNConfig, run: TrainingRun, problem: str | None = None
 ) -> np.ndarray:
-    """Restore everything ``save_checkpoint`` wrote; returns the current observations."""
+    """Restore everything ``save_checkpoint`` wrote into ``run``; returns the current
+    observations."""
+    files = _read_checkpoint(ckpt_dir)
+    _check_checkpoint(files, config, problem)
+    nets, meta = files.networks, files.meta
+    try:
+        run.q.load_state_dict({k[2:]: v for k, v in nets.items() if k.startswith("q.")})
+        run.target.load_state_dict({k[7:]: v for k, v in nets.items() if k.startswith("target.")})
+        run.optimizer.load_state_dict(_unflatten_optimizer(files.optimizer, meta["optimizer"]))
+    except (RuntimeError, ValueError) as exc:  # another reward, observation or network
+        raise ModeswitchError(
+            f"{files.folder}: the checkpoint was trained on a different problem "
+            f"({exc.__class__.__name__}); use a fresh --out"
+        ) from None
+    run.buffer.restore(files.replay)
+    run.window.restore({k[6:]: v for k, v in files.env.items() if k.startswith("nstep.")})
+    run.envs.set_state(
+        {
+            "arrays": {k[4:]: v for k, v in files.env.items() if k.startswith("env.")},
+            "rngs": meta["env_rngs"],
+        }
+    )
+    run.rng.bit_generator.state = meta["rng"]
+    _restore_counters(run.state, meta)
+    return files.env["obs"]
+
+
+def _read_checkpoint(ckpt_dir: Path) -> _CheckpointFiles:
+    """The files of the checkpoint ``latest.json`` names."""
     try:
         latest = json.loads((ckpt_dir / "latest.json").read_text(encoding="utf-8"))
         folder = ckpt_dir / latest["checkpoint"]
@@ -943,6 +977,12 @@ def load_checkpoint(
         SafetensorError,
     ) as exc:
         raise ModelFileError(f"{ckpt_dir}: cannot read the latest checkpoint ({exc})") from None
+    return _CheckpointFiles(folder, meta, nets, opt_tensors, replay, env_arrays)
+
+
+def _check_checkpoint(files: _CheckpointFiles, config: DQNConfig, problem: str | None) -> None:
+    """A run resumes only a checkpoint of its own version, problem and configuration."""
+    folder, meta = files.folder, files.meta
     if meta.get("version") != CHECKPOINT_VERSION:
         raise ModelFileError(
             f"{folder}: checkpoint version {meta.get('version')}, expected {CHECKPOINT_VERSION}"
@@ -959,30 +999,6 @@ def load_checkpoint(
             f"{folder}: the checkpoint was trained with a different "
             f"configuration; use a fresh --out or the same options"
         )
-    try:
-        q.load_state_dict({k[2:]: v for k, v in nets.items() if k.startswith("q.")})
-        target.load_state_dict({k[7:]: v for k, v in nets.items() if k.startswith("target.")})
-        optimizer.load_state_dict(_unflatten_optimizer(opt_tensors, meta["optimizer"]))
-    except (RuntimeError, ValueError) as exc:  # another reward, observation or network
-        raise ModeswitchError(
-            f"{folder}: the checkpoint was trained on a different problem "
-            f"({exc.__class__.__name__}); use a fresh --out"
-        ) from None
-    buffer.restore(replay)
-    window.restore({k[6:]: v for k, v in env_arrays.items() if k.startswith("nstep.")})
-    envs.set_state(
-        {
-            "arrays": {k[4:]: v for k, v in env_arrays.items() if k.startswith("env.")},
-            "rngs": meta["env_rngs"],
-        }
-    )
-    rng.bit_generator.state = meta["rng"]
-    state.vector_step, state.gradient_steps = meta["vector_step"], meta["gradient_steps"]
-    state.wall_s, state.log, state.window = meta["wall_s"], meta["log"], meta["window"]
-    if meta.get("running_return") is not None:
-        state.running_return = np.array(meta["running_return"], dtype=np.float64)
-    state.lagrange = meta.get("lagrange")
-    return env_arrays["obs"]
 
 
 def _resume_key(config: DQNConfig) -> dict[str, Any]:
@@ -1033,7 +1049,7 @@ def save_agent(
         folder / "agent.json",
         {
             "format": "modeswitch-dqn-agent",
-            "version": CHECKPOINT_VERSION,
+            "version": AGENT_VERSION,
             "q_network_sha256": digest,
             "obs_dim": policy.q_network.obs_dim,
             "returns": policy.q_network.returns,
@@ -1059,10 +1075,10 @@ def load_agent(path: str | Path) -> tuple[DQNPolicy, dict[str, Any]]:
     if not isinstance(meta, dict):
         raise ModelFileError(f"{meta_path}: expected a JSON object, got {type(meta).__name__}")
     version = meta.get("version", 1)
-    if not isinstance(version, int) or not 1 <= version <= CHECKPOINT_VERSION:
+    if not isinstance(version, int) or not 1 <= version <= AGENT_VERSION:
         raise ModelFileError(
             f"{meta_path}: field 'version' is {version!r}; this modeswitch reads agents of "
-            f"versions 1..{CHECKPOINT_VERSION}"
+            f"versions 1..{AGENT_VERSION}"
         )
     if meta.get("format") != "modeswitch-dqn-agent":
         raise ModelFileError(
