@@ -19,6 +19,7 @@ import torch
 import torch.nn.functional as F
 from tqdm.auto import tqdm
 
+from modeswitch.data.splits import stratified_split
 from modeswitch.errors import ModeswitchWarning
 from modeswitch.intent.network import CausalFCN
 
@@ -70,22 +71,6 @@ class History:
     @property
     def epochs(self) -> int:
         return len(self.train_loss)
-
-
-def stratified_split(
-    labels: np.ndarray, fraction: float, rng: np.random.Generator
-) -> tuple[np.ndarray, np.ndarray]:
-    """(train, validation) indices; each class with >= 2 cases gives about ``fraction`` of them."""
-    val: list[int] = []
-    for c in np.unique(labels):
-        members = rng.permutation(np.flatnonzero(labels == c))
-        n_val = round(fraction * len(members)) if len(members) >= 2 else 0
-        if fraction > 0 and len(members) >= 2:
-            n_val = max(1, n_val)
-        val.extend(members[:n_val].tolist())
-    val_idx = np.array(sorted(val), dtype=np.int64)
-    train_idx = np.setdiff1d(np.arange(len(labels)), val_idx)
-    return train_idx, val_idx
 
 
 MIN_VALIDATION_EPISODES = 10  # fewer cannot tell a better epoch from noise

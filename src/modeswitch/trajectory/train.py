@@ -19,6 +19,7 @@ from torch import nn
 from tqdm import tqdm
 
 from modeswitch.data import Dataset
+from modeswitch.data.splits import stratified_split
 from modeswitch.errors import ModeswitchError
 from modeswitch.trajectory.features import (
     derive_rates,
@@ -111,23 +112,6 @@ class TrainingHistory:
     train_time_s: float = 0.0
 
 
-def stratified_split(
-    labels: np.ndarray, fraction: float, rng: np.random.Generator
-) -> tuple[np.ndarray, np.ndarray]:
-    """(kept, held out) indices; each class gives ``fraction`` of its members (at least one
-    where it has two or more)."""
-    held = []
-    for c in np.unique(labels):
-        members = rng.permutation(np.flatnonzero(labels == c))
-        n_held = round(fraction * len(members))
-        if len(members) >= 2:
-            n_held = min(max(n_held, 1), len(members) - 1)
-        held.extend(members[:n_held].tolist())
-    held_arr = np.array(sorted(held), dtype=np.int64)
-    kept = np.setdiff1d(np.arange(len(labels)), held_arr)
-    return kept, held_arr
-
-
 class TrajectoryPredictor:
     """Predicts the remainder of a task trajectory from its observed prefix and its label.
 
@@ -172,7 +156,7 @@ class TrajectoryPredictor:
             cfg.hidden,
             cfg.kernel_size,
         )
-        fit_idx, val_idx = stratified_split(labels, cfg.validation_fraction, rng)
+        fit_idx, val_idx = stratified_split(labels, cfg.validation_fraction, rng, keep_one=True)
         self.history_ = self._train(series, labels, fit_idx, val_idx, rng, progress)
         return self
 
