@@ -20,6 +20,7 @@ import torch.nn.functional as F
 from tqdm.auto import tqdm
 
 from modeswitch.data.splits import stratified_split
+from modeswitch.early_stopping import EarlyStopping
 from modeswitch.errors import ModeswitchWarning
 from modeswitch.intent.network import CausalFCN
 
@@ -198,8 +199,7 @@ def train_network(
         else None
     )
     monitored = net if averaged is None else averaged.module
-    best = (math.inf, copy.deepcopy(net.state_dict()))
-    stale = 0
+    stopper = EarlyStopping(params.patience, initial_state=copy.deepcopy(net.state_dict()))
     bar = tqdm(
         range(params.max_epochs),
         desc="intent train",
@@ -233,14 +233,12 @@ def train_network(
         if scheduler is not None:
             scheduler.step(monitor)
         bar.set_postfix(loss=f"{history.train_loss[-1]:.4f}", val=f"{monitor:.4f}")
-        if monitor < best[0]:
-            best = (monitor, copy.deepcopy(monitored.state_dict()))
-            stale, history.best_epoch = 0, epoch
-        else:
-            stale += 1
-            if stale >= params.patience:
-                break
+        stopper.update(epoch, monitor, monitored)
+        if stopper.should_stop:
+            break
     bar.close()
-    net.load_state_dict(best[1])
+    history.best_epoch = stopper.best_epoch
+    assert stopper.best_state is not None
+    net.load_state_dict(stopper.best_state)
     net.eval()
     return history

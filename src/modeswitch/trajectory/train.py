@@ -7,7 +7,6 @@ ReLU for the CNN), ``TrajectoryPredictor`` is a scikit-learn-like fit/predict ob
 
 from __future__ import annotations
 
-import copy
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -20,6 +19,7 @@ from tqdm import tqdm
 
 from modeswitch.data import Dataset
 from modeswitch.data.splits import stratified_split
+from modeswitch.early_stopping import EarlyStopping
 from modeswitch.errors import ModeswitchError
 from modeswitch.trajectory.features import (
     derive_rates,
@@ -146,16 +146,17 @@ class TrajectoryPredictor:
         self.mean_length_ = float(np.mean([s.shape[1] for s in series]))
         self.templates_ = ClassTemplates.fit(series, labels, len(self.classes_), self.std_)
         rng = np.random.default_rng(cfg.seed)
-        torch.manual_seed(cfg.seed)
-        self.net_ = build_network(
-            cfg.arch,
-            len(self.channels_),
-            len(self.classes_),
-            cfg.output_points,
-            cfg.prefix_points,
-            cfg.hidden,
-            cfg.kernel_size,
-        )
+        with torch.random.fork_rng(devices=[]):  # seeded weights, the caller's torch RNG untouched
+            torch.manual_seed(cfg.seed)
+            self.net_ = build_network(
+                cfg.arch,
+                len(self.channels_),
+                len(self.classes_),
+                cfg.output_points,
+                cfg.prefix_points,
+                cfg.hidden,
+                cfg.kernel_size,
+            )
         fit_idx, val_idx = stratified_split(labels, cfg.validation_fraction, rng, keep_one=True)
         self.history_ = self._train(series, labels, fit_idx, val_idx, rng, progress)
         return self
@@ -248,7 +249,8 @@ class TrajectoryPredictor:
             optimiser, factor=0.5, patience=cfg.lr_patience, threshold=cfg.min_improvement
         )
         loss_fn = nn.MSELoss()
-        history, best, best_state, waited = TrainingHistory(), np.inf, None, 0
+        history = TrainingHistory()
+        stopper = EarlyStopping(cfg.patience, cfg.min_improvement)
         bar = tqdm(
             range(cfg.max_epochs),
             desc=f"train {cfg.arch}",
@@ -265,25 +267,18 @@ class TrajectoryPredictor:
             history.train_loss.append(self._epoch(x, y, optimiser, loss_fn, rng))
             history.val_loss.append(self._loss(val_x, val_y, loss_fn))
             schedule.step(history.val_loss[-1])
-            if history.val_loss[-1] < best * (1.0 - cfg.min_improvement):
-                best, best_state, waited = (
-                    history.val_loss[-1],
-                    copy.deepcopy(self.net_.state_dict()),
-                    0,
-                )
-                history.best_epoch = epoch
-            else:
-                waited += 1
+            stopper.update(epoch, history.val_loss[-1], self.net_)
             bar.set_postfix(
                 train=f"{history.train_loss[-1]:.4f}",
                 val=f"{history.val_loss[-1]:.4f}",
-                best=epoch - waited,
+                best=epoch - stopper.waited,
             )
-            if waited >= cfg.patience:
+            if stopper.should_stop:
                 break
         bar.close()
-        if best_state is not None:
-            self.net_.load_state_dict(best_state)
+        history.best_epoch = stopper.best_epoch
+        if stopper.best_state is not None:
+            self.net_.load_state_dict(stopper.best_state)
         self.net_.eval()
         history.train_time_s = time.perf_counter() - start
         return history
