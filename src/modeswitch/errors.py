@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
+import functools
+import warnings
+from collections.abc import Callable
 from pathlib import Path
+from typing import ParamSpec, TypeVar
+
+P = ParamSpec("P")
+R = TypeVar("R")
 
 
 class ModeswitchWarning(UserWarning):
@@ -47,3 +54,20 @@ class DataError(ModeswitchError):
 
 class ModelFileError(ModeswitchError):
     """A model file that is missing, corrupt, truncated or does not match what is expected."""
+
+
+def renamed(function: Callable[P, R], old_name: str) -> Callable[P, R]:
+    """``function`` under its old name, warning (DeprecationWarning) that it was renamed."""
+
+    @functools.wraps(function)
+    def old(*args: P.args, **kwargs: P.kwargs) -> R:
+        warnings.warn(
+            f"{function.__module__}.{old_name} was renamed {function.__name__}; the old name "
+            f"will be removed",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return function(*args, **kwargs)
+
+    old.__name__ = old.__qualname__ = old_name
+    return old

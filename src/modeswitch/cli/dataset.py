@@ -127,7 +127,7 @@ def _split(text: str | None) -> tuple[str, ...] | None:
 
 def _build(args: argparse.Namespace) -> int:
     from modeswitch.data.build import BuildSpec, build_dataset
-    from modeswitch.data.inspect import format_summary, summarize
+    from modeswitch.data.inspect import format_summary, summarise
 
     spec = BuildSpec(
         task_set=args.task_set,
@@ -140,7 +140,7 @@ def _build(args: argparse.Namespace) -> int:
     dataset = build_dataset(spec, workers=args.workers)
     dataset.save(args.out)
     print(f"wrote {args.out} in {time.perf_counter() - start:.1f} s")
-    print(format_summary(summarize(dataset)))
+    print(format_summary(summarise(dataset)))
     return 0
 
 
@@ -149,7 +149,7 @@ _CSV_OPTIONS = ("time_column", "label_column")
 
 
 def _import(args: argparse.Namespace) -> int:
-    from modeswitch.data.inspect import format_summary, summarize
+    from modeswitch.data.inspect import format_summary, summarise
     from modeswitch.data.rosbag import check_bag_folder, recording_kind
 
     sources = [*args.sources, *args.bag]
@@ -171,7 +171,7 @@ def _import(args: argparse.Namespace) -> int:
         )
     dataset.save(args.out)
     print(f"wrote {args.out}")
-    print(format_summary(summarize(dataset)))
+    print(format_summary(summarise(dataset)))
     return 0
 
 
@@ -215,9 +215,9 @@ def _import_bags(args: argparse.Namespace, bags: list[Path]) -> Dataset:
 
 def _inspect(args: argparse.Namespace) -> int:
     from modeswitch.data.format import load_dataset
-    from modeswitch.data.inspect import format_summary, summarize
+    from modeswitch.data.inspect import format_summary, summarise
 
-    summary = summarize(load_dataset(args.path))
+    summary = summarise(load_dataset(args.path))
     print(json_text(summary) if args.json else format_summary(summary))
     return 0
 

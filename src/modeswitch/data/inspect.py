@@ -10,11 +10,12 @@ import numpy as np
 
 from modeswitch.atomic import save_figure
 from modeswitch.data.format import Dataset
+from modeswitch.errors import renamed
 
 FORCE_CHANNELS = ("fx", "fy", "fz")
 
 
-def summarize(dataset: Dataset) -> dict[str, Any]:
+def summarise(dataset: Dataset) -> dict[str, Any]:
     """The ``dataset inspect --json`` object."""
     lengths = dataset.lengths
     counts = Counter(e.label for e in dataset)
@@ -38,6 +39,9 @@ def summarize(dataset: Dataset) -> dict[str, Any]:
     if force is not None:
         summary["force_n"] = force
     return summary
+
+
+summarize = renamed(summarise, "summarize")  # the spelling before #18
 
 
 def pen_force_summary(dataset: Dataset) -> dict[str, float] | None:

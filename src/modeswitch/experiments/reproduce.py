@@ -24,7 +24,7 @@ from modeswitch.atomic import write_json
 from modeswitch.completion import CompletionModel, ErrorCurve
 from modeswitch.data.build import BuildSpec, build_dataset
 from modeswitch.data.format import Dataset, load_dataset
-from modeswitch.data.inspect import plot_dataset, summarize
+from modeswitch.data.inspect import plot_dataset, summarise
 from modeswitch.errors import ModeswitchError
 from modeswitch.experiments.agent_stage import (
     AgentStageConfig,
@@ -191,7 +191,7 @@ def _dataset_stage(run: _Run, data: Path | None) -> tuple[StageResult, Path]:
 
         def body(work: Path) -> dict[str, Any]:
             dataset.save(work / "dataset.npz")
-            return summarize(dataset)
+            return summarise(dataset)
     else:
         spec = BuildSpec(task_set="letters", samples=run.profile.samples, seed=run.profile.seed)
         config = {
@@ -204,7 +204,7 @@ def _dataset_stage(run: _Run, data: Path | None) -> tuple[StageResult, Path]:
         def body(work: Path) -> dict[str, Any]:
             built = build_dataset(spec)
             built.save(work / "dataset.npz")
-            return summarize(built)
+            return summarise(built)
 
     result = run.stage("dataset", config, (), body)
     return result, result.folder / "dataset.npz"

@@ -25,7 +25,7 @@ from tqdm import tqdm
 from modeswitch.errors import ModeswitchError
 from modeswitch.switching.env import N_UNIFORMS, TELE, CompletionLike, EnvArrays, EnvConfig
 from modeswitch.switching.episodes import EpisodeTable
-from modeswitch.switching.evaluate import SUMMARY_KEYS, rollout, summarize
+from modeswitch.switching.evaluate import SUMMARY_KEYS, rollout, summarise
 from modeswitch.switching.vector_env import ModeSwitchVectorEnv
 
 
@@ -228,4 +228,4 @@ def oracle_summary(
     seed: int = 0,
 ) -> dict[str, float]:
     config = env_config or EnvConfig()
-    return summarize(oracle_results(table, completion, config, seed=seed), config.psi)
+    return summarise(oracle_results(table, completion, config, seed=seed), config.psi)

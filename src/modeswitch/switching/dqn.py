@@ -801,14 +801,14 @@ def _make_evaluator(
 ) -> Callable[[DQNPolicy], dict[str, float]] | None:
     if table is None:
         return None
-    from modeswitch.switching.evaluate import rollout, summarize
+    from modeswitch.switching.evaluate import rollout, summarise
 
     config = EnvConfig.from_dict(
         {**env_config.to_dict(), "reference_length": train_arrays.reference_length}
     )
 
     def evaluate(policy: DQNPolicy) -> dict[str, float]:
-        result = summarize(rollout(policy, table, completion, config))
+        result = summarise(rollout(policy, table, completion, config))
         return {
             k: result[k]
             for k in (

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from modeswitch.errors import renamed
 from modeswitch.switching.env import CompletionLike, EnvArrays, EnvConfig, ModeSwitchEnv
 from modeswitch.switching.episodes import EpisodeTable
 from modeswitch.switching.vector_env import ModeSwitchVectorEnv
@@ -75,7 +76,7 @@ def rollout(
     return {k: v.reshape(copies, n) if copies > 1 else v for k, v in results.items()}
 
 
-def summarize(per_episode: dict[str, np.ndarray], psi: float = 0.85) -> dict[str, float]:
+def summarise(per_episode: dict[str, np.ndarray], psi: float = 0.85) -> dict[str, float]:
     """The headline numbers over episodes (means per episode unless named otherwise)."""
     wrong = int(np.sum(per_episode["wrong_switches"]))
     caught = int(np.sum(per_episode["caught_wrong_switches"]))
@@ -97,6 +98,9 @@ def summarize(per_episode: dict[str, np.ndarray], psi: float = 0.85) -> dict[str
     }
 
 
+summarize = renamed(summarise, "summarize")  # the spelling before #18
+
+
 def evaluate_policies(
     policies: dict[str, Policy | dict[str, np.ndarray]],
     table: EpisodeTable,
@@ -114,7 +118,7 @@ def evaluate_policies(
             if isinstance(policy, dict)
             else rollout(policy, table, completion, config, seed=seed)
         )
-        out[name] = summarize(per_episode, config.psi)
+        out[name] = summarise(per_episode, config.psi)
     return out
 
 
