@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+import pytest
+
 from modeswitch.cli import main
+from modeswitch.cli.agent import _agent_context
+from modeswitch.switching.baselines import ThresholdPolicy
+from modeswitch.switching.evaluate import trace_episode
+from modeswitch.switching.rules import TELE
 
 
 def test_train_eval_plot_round_trip(tmp_path, capsys):
@@ -50,10 +57,28 @@ def test_train_eval_plot_round_trip(tmp_path, capsys):
     report = json.loads(capsys.readouterr().out)
     assert set(report["policies"]) == {"dqn", "conventional", "threshold", "oracle"}
     assert report["policies"]["conventional"]["comm_load_reduction"] == 0.0
-    assert all(0.0 <= r["comm_load_reduction"] <= 1.0 for r in report["policies"].values())
-    assert report["goals"]["dqn_vs_oracle_reduction"] >= 0.0
+    policies = report["policies"]
+    for name, reduction in _reductions_from_slot_modes(agent).items():
+        assert policies[name]["comm_load_reduction"] == pytest.approx(reduction)
+    assert report["goals"]["dqn_vs_oracle_reduction"] == pytest.approx(
+        policies["dqn"]["comm_load_reduction"] / policies["oracle"]["comm_load_reduction"]
+    )
     assert main(["agent", "plot", "--agent", str(agent), "--out", str(tmp_path / "png")]) == 0
     assert sorted(p.suffix for p in (tmp_path / "png").iterdir()) == [".png", ".png"]
+
+
+def _reductions_from_slot_modes(agent):
+    """Per policy, the mean over held-out episodes of the share of slots not teleoperated,
+    counted slot by slot on the single-episode environment."""
+    policy, meta, table, model, env = _agent_context(agent, None)
+    threshold = ThresholdPolicy.from_agent_meta(meta, "agent.json", table.n_classes)
+    out = {}
+    for name, chosen in {"dqn": policy, "threshold": threshold}.items():
+        modes = [
+            trace_episode(chosen, table, model, env, i)["mode"] for i in range(table.n_episodes)
+        ]
+        out[name] = float(np.mean([1.0 - np.mean(m == TELE) for m in modes]))
+    return out
 
 
 def test_eval_without_an_agent_is_a_clear_error(tmp_path, capsys):

@@ -4,6 +4,7 @@ its cache skips finished stages and reruns a stage whose configuration changed."
 import json
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from modeswitch.atomic import json_text
@@ -24,17 +25,16 @@ def test_results_json_has_the_documented_keys(tiny_run):
     results = json.loads((out / "results.json").read_text())
     intent = results["intent"]
     assert len(intent["observation_pct"]) == len(intent["accuracy_mean"]) == 10
-    assert all(0.0 <= a <= 1.0 for a in intent["accuracy_mean"])
-    assert all(s >= 0.0 for s in intent["accuracy_std"])
+    per_fold = _accuracy_per_fold_from_oof_beliefs(out, results)
+    assert intent["accuracy_mean"] == pytest.approx(np.mean(per_fold, axis=0), abs=1e-6)
+    assert intent["accuracy_std"] == pytest.approx(np.std(per_fold, axis=0, ddof=1), abs=1e-6)
     traj = results["trajectory"]
     assert traj["observation_pct"] == [50, 60, 70, 80, 90]
     for name in ("lstm", "cnn"):
         for key in ("train_rrmse_pct", "test_rrmse_pct"):
             assert len(traj[name][key]) == 5 and all(v > 0 for v in traj[name][key])
     policies = results["agent"]["policies"]
-    for name in ("dqn", "conventional", "threshold", "oracle"):
-        assert 0.0 <= policies[name]["comm_load_reduction"] <= 1.0
-        assert 0.0 <= policies[name]["task_completion_probability"] <= 1.0
+    assert set(policies) == {"dqn", "conventional", "threshold", "oracle"}
     assert policies["conventional"]["comm_load_reduction"] == 0.0
     assert policies["conventional"]["task_completion_probability"] == pytest.approx(
         0.85 * (1 - 1e-5) ** 2
@@ -52,17 +52,40 @@ def test_results_json_has_the_documented_keys(tiny_run):
         "vs_oracle_reduction",
     }
     assert agent["completion"]["calibration"]["format"] == "modeswitch-intent-calibration"
-    assert 0.0 <= policies["dqn"]["task_success"] <= 1.0
+    first_seed = agent["seeds"]["0"]  # the agent the sessions use is the first seed's
+    for key in ("comm_load_reduction", "task_completion_probability", "task_success"):
+        assert policies["dqn"][key] == first_seed[key]
+    oracle_reduction = policies["oracle"]["comm_load_reduction"]
+    assert agent["dqn_vs_oracle_reduction"] == pytest.approx(
+        policies["dqn"]["comm_load_reduction"] / oracle_reduction
+    )
     other = results["agent_other_mapping"]
     assert other["eps_t_mapping"] == "rrmse" and set(other["policies"]) >= {"dqn", "oracle"}
     sessions = results["sessions"]
     assert sessions["summary"]["episodes"] == 2
     variant = sessions["variants"]["threshold"]
-    assert 0.0 <= variant["comm_load"] <= 1.0 and 0.0 <= variant["success_rate"] <= 1.0
+    assert variant["comm_load"] == variant["packets_sent"] / variant["slots"]
+    assert variant["success_rate"] == variant["successes"] / sessions["summary"]["episodes"]
     conventional = sessions["summary"]["systems"]["conventional"]
     assert conventional["comm_load"] == pytest.approx(1.0, abs=0.02)
     assert sessions["summary"]["criterion"] == "task"
     assert "success_rate_strict" in conventional
+
+
+def _accuracy_per_fold_from_oof_beliefs(out, results):
+    """(folds, observation lengths) accuracy recomputed from the out-of-fold beliefs the intent
+    stage wrote."""
+    from modeswitch.experiments.intent_stage import load_oof_beliefs
+    from modeswitch.intent.evaluate import correct_at_observation
+
+    folder = out / "stages" / f"intent-{results['stage_keys']['intent']}"
+    beliefs, labels, fold, _ = load_oof_beliefs(folder / "oof_beliefs.npz")
+    pct = results["intent"]["observation_pct"]
+    per_fold = [
+        correct_at_observation([beliefs[i] for i in members], labels[members], pct).mean(axis=0)
+        for members in (np.flatnonzero(fold == f) for f in np.unique(fold))
+    ]
+    return np.array(per_fold)
 
 
 def test_completion_results_name_both_criteria_and_the_floor(tiny_run):

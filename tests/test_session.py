@@ -313,7 +313,7 @@ def test_cli_session_run_json_reports_both_systems(model_files, capsys):
     assert report["network"]["loss_model"] == "GilbertElliottLoss"
     for system in ("conventional", "proposed"):
         row = report["systems"][system]
-        assert 0.0 <= row["success_rate"] <= 1.0
+        assert row["success_rate"] == row["successes"] / len(report["indices"])
         assert row["comm_load"] == row["packets_sent"] / row["slots"]
     assert report["systems"]["conventional"]["comm_load"] == 1.0
     assert "switching" in report["cell"]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+import torch
 from stable_baselines3 import DQN
 
 from modeswitch.completion import CompletionModel, ErrorCurve
@@ -34,5 +35,9 @@ def test_sb3_dqn_trains_on_the_registered_env():
     agent.learn(total_timesteps=400)
     assert agent.num_timesteps == 400 and agent._n_updates > 0
     obs, _ = env.reset(seed=0)
-    action, _ = agent.predict(obs, deterministic=True)
-    assert int(action) in (0, 1)
+    for _ in range(10):  # the greedy action is argmax of the trained Q network, slot by slot
+        action, _ = agent.predict(obs, deterministic=True)
+        with torch.no_grad():
+            q_values = agent.q_net(torch.as_tensor(obs[None], dtype=torch.float32))
+        assert int(action) == int(q_values.argmax(dim=1)[0])
+        obs, *_ = env.step(int(action))
