@@ -19,12 +19,12 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from modeswitch import __version__, parallel
+from modeswitch import __version__, paper, parallel
 from modeswitch.atomic import write_json
 from modeswitch.completion import CompletionModel, ErrorCurve
 from modeswitch.data.build import BuildSpec, build_dataset
 from modeswitch.data.format import Dataset, load_dataset
-from modeswitch.data.inspect import plot_dataset, summarize
+from modeswitch.data.inspect import plot_dataset, summarise
 from modeswitch.errors import ModeswitchError
 from modeswitch.experiments.agent_stage import (
     AgentStageConfig,
@@ -192,7 +192,7 @@ def _dataset_stage(run: _Run, data: Path | None) -> tuple[StageResult, Path]:
 
         def body(work: Path) -> dict[str, Any]:
             dataset.save(work / "dataset.npz")
-            return summarize(dataset)
+            return summarise(dataset)
     else:
         spec = BuildSpec(task_set="letters", samples=run.profile.samples, seed=run.profile.seed)
         config = {
@@ -205,7 +205,7 @@ def _dataset_stage(run: _Run, data: Path | None) -> tuple[StageResult, Path]:
         def body(work: Path) -> dict[str, Any]:
             built = build_dataset(spec)
             built.save(work / "dataset.npz")
-            return summarize(built)
+            return summarise(built)
 
     result = run.stage("dataset", config, (), body)
     return result, result.folder / "dataset.npz"
@@ -433,10 +433,11 @@ def _eps_t_file(mapping: str, agent: AgentStageConfig) -> str:
 
 
 def _paper_eps_t() -> ErrorCurve:
+    """The paper's LSTM testing RRMSE as eps_t, and no failure once the task is observed."""
     return ErrorCurve(
         "eps_t",
-        [50, 60, 70, 80, 90, 100],
-        [0.1093, 0.0984, 0.0748, 0.0493, 0.0242, 0.0],
+        [*paper.RRMSE_OBSERVATION_PCT, 100],
+        [*paper.LSTM_EPS_T, 0.0],
         mapping="rrmse",
         source="the paper's LSTM testing RRMSE (no trajectory stage ran)",
     )

@@ -19,6 +19,8 @@ import torch
 import torch.nn.functional as F
 from tqdm.auto import tqdm
 
+from modeswitch.data.splits import stratified_split
+from modeswitch.early_stopping import EarlyStopping
 from modeswitch.errors import ModeswitchWarning
 from modeswitch.intent.network import CausalFCN
 
@@ -70,22 +72,6 @@ class History:
     @property
     def epochs(self) -> int:
         return len(self.train_loss)
-
-
-def stratified_split(
-    labels: np.ndarray, fraction: float, rng: np.random.Generator
-) -> tuple[np.ndarray, np.ndarray]:
-    """(train, validation) indices; each class with >= 2 cases gives about ``fraction`` of them."""
-    val: list[int] = []
-    for c in np.unique(labels):
-        members = rng.permutation(np.flatnonzero(labels == c))
-        n_val = round(fraction * len(members)) if len(members) >= 2 else 0
-        if fraction > 0 and len(members) >= 2:
-            n_val = max(1, n_val)
-        val.extend(members[:n_val].tolist())
-    val_idx = np.array(sorted(val), dtype=np.int64)
-    train_idx = np.setdiff1d(np.arange(len(labels)), val_idx)
-    return train_idx, val_idx
 
 
 MIN_VALIDATION_EPISODES = 10  # fewer cannot tell a better epoch from noise
@@ -213,8 +199,7 @@ def train_network(
         else None
     )
     monitored = net if averaged is None else averaged.module
-    best = (math.inf, copy.deepcopy(net.state_dict()))
-    stale = 0
+    stopper = EarlyStopping(params.patience, initial_state=copy.deepcopy(net.state_dict()))
     bar = tqdm(
         range(params.max_epochs),
         desc="intent train",
@@ -248,14 +233,12 @@ def train_network(
         if scheduler is not None:
             scheduler.step(monitor)
         bar.set_postfix(loss=f"{history.train_loss[-1]:.4f}", val=f"{monitor:.4f}")
-        if monitor < best[0]:
-            best = (monitor, copy.deepcopy(monitored.state_dict()))
-            stale, history.best_epoch = 0, epoch
-        else:
-            stale += 1
-            if stale >= params.patience:
-                break
+        stopper.update(epoch, monitor, monitored)
+        if stopper.should_stop:
+            break
     bar.close()
-    net.load_state_dict(best[1])
+    history.best_epoch = stopper.best_epoch
+    assert stopper.best_state is not None
+    net.load_state_dict(stopper.best_state)
     net.eval()
     return history

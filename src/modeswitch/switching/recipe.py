@@ -44,15 +44,18 @@ def env_config(
     train_table: EpisodeTable, reward: str = "constrained", **overrides: Any
 ) -> EnvConfig:
     """The environment the agent trains in, for the episodes of ``train_table``."""
-    length = train_table.mean_length
+    return env_options(train_table.mean_length, reward, **overrides)
+
+
+def env_options(length: float, reward: str = "constrained", **overrides: Any) -> EnvConfig:
+    """The environment of the recipe for episodes of ``length`` slots on average."""
     base = _recipe_options(reward, length)
     return EnvConfig(**{"reward": reward, "reference_length": length, **base, **overrides})
 
 
 def replans(reward: str, overrides: dict[str, Any]) -> bool:
     """Whether the recipe's environment (with ``overrides``) re-plans on error detection."""
-    options = {**_recipe_options(reward, 1.0), **overrides}
-    return options.get("on_detection", "fallback") == "replan"
+    return env_options(1.0, reward, **overrides).on_detection == "replan"
 
 
 def _recipe_options(reward: str, length: float) -> dict[str, Any]:
