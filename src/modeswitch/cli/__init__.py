@@ -19,6 +19,7 @@ _GROUPS = (
     "trajectory",
     "agent",
     "session",
+    "serve",
     "export",
     "sweep",
 )

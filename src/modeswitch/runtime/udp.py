@@ -255,6 +255,22 @@ class RobotRecord:
     ended: str = "running"
     clock: SlotClock | None = None
 
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any]) -> RobotRecord:
+        """Read back ``to_dict`` (without the timing)."""
+        return cls(
+            int(doc["session"]),
+            int(doc["start_slot"]),
+            int(doc["slots"]),
+            q_targets=list(np.asarray(doc["q_targets"], dtype=np.float64)),
+            robot_mode=list(doc["robot_mode"]),
+            delivered=list(doc["delivered"]),
+            executed=list(doc["executed"]),
+            events=[RuntimeEvent(**e) for e in doc["events"]],
+            drops=dict(doc["drops"]),
+            ended=str(doc["ended"]),
+        )
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "session": self.session,
@@ -284,6 +300,7 @@ class Hello:
     slot_period_s: float
     q_start: np.ndarray
     lockstep: bool
+    resume: bool = False  # the operator's clock runs already: align on this HELLO's arrival
 
     @classmethod
     def read(cls, d: wire.Datagram) -> Hello:
@@ -298,6 +315,7 @@ class Hello:
                 float(doc["slot_period_s"]),
                 np.asarray(doc["q_start"], dtype=np.float64),
                 bool(doc.get("lockstep", False)),
+                bool(doc.get("resume", False)),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise wire.WireError("malformed", f"hello: missing or bad field {exc}") from None
@@ -314,6 +332,7 @@ class Hello:
                 "slot_period_s": self.slot_period_s,
                 "q_start": [float(v) for v in self.q_start],
                 "lockstep": self.lockstep,
+                "resume": self.resume,
             }
         )
 
@@ -335,13 +354,14 @@ class RobotServer:
         *,
         silence_timeout_slots: int = SILENCE_TIMEOUT_SLOTS,
         tick_timeout_s: float = 5.0,
+        warm_up: bool = True,
         clock: Clock = time.monotonic,
     ) -> None:
         if silence_timeout_slots < 1:
             raise RuntimeParameterError("silence_timeout_slots must be >= 1")
         self.predictor, self.config = predictor, config or RuntimeConfig()
         self.silence_timeout_slots, self.tick_timeout_s = int(silence_timeout_slots), tick_timeout_s
-        self.clock = clock
+        self.clock, self.warm_up = clock, warm_up
         family, address = resolve(host, port)
         sock = socket.socket(family, socket.SOCK_DGRAM)
         try:
@@ -360,16 +380,37 @@ class RobotServer:
     ) -> list[RobotRecord]:
         """Serve ``sessions`` sessions (None: until idle for ``idle_timeout_s``, or forever)."""
         while sessions is None or len(self.records) < sessions:
-            hello = self._wait_hello(idle_timeout_s)
-            if hello is None:
+            accepted = self._wait_hello(idle_timeout_s)
+            if accepted is None:
                 break
-            self.records.append(RobotSession(self, *hello).run())
+            hello, sender = accepted
+            self._warm_up(hello)
+            session = RobotSession(self, hello, sender)
+            self.reply(
+                wire.READY,
+                hello.session,
+                hello.start_slot,
+                sender,
+                payload=wire.json_payload({"ok": True, "session": hello.session}),
+            )
+            self.records.append(session.run(self.clock()))
         return self.records
+
+    def _warm_up(self, hello: Hello) -> None:
+        """One prediction before the clock starts: a model's first call (lazy set-up, the
+        PyBullet IK of the task-space completion: 0.8 s) would otherwise cost slot deadlines."""
+        if self.predictor is None or not self.warm_up:
+            return
+        prefix = np.zeros((len(hello.channels), 4))
+        rows = joint_rows(hello.channels, "q") or []
+        prefix[rows] = hello.q_start[:, None]
+        with contextlib.suppress(Exception):
+            self.predictor.predict_many([prefix], [0])
 
     def close(self) -> None:
         self.endpoint.close()
 
-    def _wait_hello(self, idle_timeout_s: float | None) -> tuple[Hello, Any, float] | None:
+    def _wait_hello(self, idle_timeout_s: float | None) -> tuple[Hello, Any] | None:
         until = math.inf if idle_timeout_s is None else self.clock() + idle_timeout_s
         while self.clock() < until:
             d, sender, reason = self.endpoint.receive(min(0.2, max(until - self.clock(), 0.0)))
@@ -383,22 +424,22 @@ class RobotServer:
                 continue
             hello = self.accept(d, sender)
             if hello is not None:
-                return hello, sender, self.clock()
+                return hello, sender
         return None
 
     def accept(self, d: wire.Datagram, sender: Any) -> Hello | None:
-        """Check a HELLO; answer READY (ok or the reason it is refused)."""
+        """Check a HELLO; a refused one is answered READY with the reason."""
         try:
             hello = Hello.read(d)
             problem = self._refusal(hello)
         except wire.WireError as exc:
             self.drops[exc.reason] += 1
             hello, problem = None, str(exc)
-        document = {"ok": problem is None, "session": d.session}
-        if problem is not None:
-            document["error"] = problem
+        if problem is None:
+            return hello
+        document = {"ok": False, "session": d.session, "error": problem}
         self.reply(wire.READY, d.session, d.slot, sender, payload=wire.json_payload(document))
-        return hello if problem is None else None
+        return None
 
     def _refusal(self, hello: Hello) -> str | None:
         if not math.isclose(hello.slot_period_s, self.config.slot_period_s, rel_tol=1e-9):
@@ -431,7 +472,7 @@ class RobotServer:
 class RobotSession:
     """One session on the robot (see the module docstring)."""
 
-    def __init__(self, server: RobotServer, hello: Hello, operator: Any, started: float) -> None:
+    def __init__(self, server: RobotServer, hello: Hello, operator: Any) -> None:
         self.server, self.hello, self.operator = server, hello, operator
         config = server.config
         tail = config.max_tail_slots
@@ -441,14 +482,20 @@ class RobotSession:
         self.record = RobotRecord(hello.session, hello.start_slot, hello.slots)
         self.record.clock = SlotClock(
             config.slot_period_s,
-            started,
+            0.0,
             hello.start_slot,
             0.0 if hello.lockstep else DEADLINE_OFFSET,
         )
         self.pending: list[Packet] = []
-        self.heard, self.silent, self.tick = False, 0, hello.start_slot - 1
+        # the newest operator slot of a command or heartbeat (slots, not arrivals: a late robot
+        # catching up on buffered datagrams is not a silent link)
+        self.heard, self.tick = hello.start_slot - 1, hello.start_slot - 1
 
-    def run(self) -> RobotRecord:
+    def run(self, started: float) -> RobotRecord:
+        """Execute slots from the HELLO's start slot; ``started``: when slot 0 of the clock
+        began (the READY was sent)."""
+        assert self.record.clock is not None
+        self.record.clock.start = started
         slot = self.hello.start_slot
         while self.record.ended == "running":
             if not self._wait(slot):
@@ -496,7 +543,7 @@ class RobotSession:
             elif d.kind == wire.TICK:
                 self.tick = max(self.tick, d.slot)
             else:
-                self.heard = True
+                self.heard = max(self.heard, d.slot)
                 if d.kind == wire.COMMAND:
                     self.pending.append(
                         Packet(d.slot, d.values().astype(np.float64), d.next_mode, d.intention)
@@ -529,10 +576,8 @@ class RobotSession:
         started = self.server.clock()
         arrived = sorted((p for p in self.pending if p.slot <= slot), key=lambda p: p.slot)
         self.pending = [p for p in self.pending if p.slot > slot]
-        self.silent = 0 if self.heard else self.silent + 1
-        self.heard = False
-        if self.silent > self.server.silence_timeout_slots:
-            self._safe_stop(slot, f"no datagram for {self.silent} slots")
+        if (silent := slot - self.heard) > self.server.silence_timeout_slots:
+            self._safe_stop(slot, f"no command or heartbeat for {silent} slots")
             return
         self.robot.receive(arrived)
         self.record.delivered.extend(p.slot for p in arrived)
@@ -678,6 +723,7 @@ class OperatorProcess:
         self.cap = self.length + (self.length if tail is None else tail)
         self.record = OperatorRecord(session, self.length, len(channel_names))
         self.sequence, self.last_transmit, self.announcing = 0, -1, False
+        self.resuming = False  # set once connected: later HELLOs resume the session
 
     # -- datagrams --------------------------------------------------------------------------
 
@@ -703,6 +749,7 @@ class OperatorProcess:
             self.config.slot_period_s,
             q,
             self.lockstep,
+            resume=self.resuming,
         )
         self._send(wire.HELLO, slot, payload=hello.payload())
 
@@ -719,7 +766,7 @@ class OperatorProcess:
                     if not doc.get("ok"):
                         raise TransportError(f"the robot refused the session: {doc.get('error')}")
                     self.endpoint.refused = 0
-                    self.announcing = False
+                    self.announcing, self.resuming = False, True
                     return
         raise TransportError(
             f"no robot answered at {self.endpoint.sock.getpeername()[0]}:"
