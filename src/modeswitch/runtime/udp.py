@@ -38,6 +38,7 @@ import math
 import secrets
 import select
 import socket
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
@@ -301,6 +302,7 @@ class Hello:
     q_start: np.ndarray
     lockstep: bool
     resume: bool = False  # the operator's clock runs already: align on this HELLO's arrival
+    heartbeat_slots: int = HEARTBEAT_SLOTS
 
     @classmethod
     def read(cls, d: wire.Datagram) -> Hello:
@@ -316,6 +318,7 @@ class Hello:
                 np.asarray(doc["q_start"], dtype=np.float64),
                 bool(doc.get("lockstep", False)),
                 bool(doc.get("resume", False)),
+                int(doc.get("heartbeat_slots", HEARTBEAT_SLOTS)),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise wire.WireError("malformed", f"hello: missing or bad field {exc}") from None
@@ -333,6 +336,7 @@ class Hello:
                 "q_start": [float(v) for v in self.q_start],
                 "lockstep": self.lockstep,
                 "resume": self.resume,
+                "heartbeat_slots": self.heartbeat_slots,
             }
         )
 
@@ -373,13 +377,14 @@ class RobotServer:
         self.address: tuple[str, int] = sock.getsockname()[:2]
         self.drops: Counter[str] = Counter()  # datagrams outside any session
         self.records: list[RobotRecord] = []
+        self.stopping = threading.Event()  # ``stop()``: leave at the next slot, from any thread
         self._last_unknown = -math.inf
 
     def serve(
         self, sessions: int | None = None, idle_timeout_s: float | None = None
     ) -> list[RobotRecord]:
         """Serve ``sessions`` sessions (None: until idle for ``idle_timeout_s``, or forever)."""
-        while sessions is None or len(self.records) < sessions:
+        while (sessions is None or len(self.records) < sessions) and not self.stopping.is_set():
             accepted = self._wait_hello(idle_timeout_s)
             if accepted is None:
                 break
@@ -407,12 +412,17 @@ class RobotServer:
         with contextlib.suppress(Exception):
             self.predictor.predict_many([prefix], [0])
 
+    def stop(self) -> None:
+        """Make ``serve`` return at the next slot without a word to the operator (a crash, for
+        the operator; a signal handler's way out)."""
+        self.stopping.set()
+
     def close(self) -> None:
         self.endpoint.close()
 
     def _wait_hello(self, idle_timeout_s: float | None) -> tuple[Hello, Any] | None:
         until = math.inf if idle_timeout_s is None else self.clock() + idle_timeout_s
-        while self.clock() < until:
+        while self.clock() < until and not self.stopping.is_set():
             d, sender, reason = self.endpoint.receive(min(0.2, max(until - self.clock(), 0.0)))
             if reason is not None:
                 self.drops[reason] += 1
@@ -446,6 +456,11 @@ class RobotServer:
             return (
                 f"the robot runs {self.config.slot_period_s * 1e3:g} ms slots, the operator "
                 f"{hello.slot_period_s * 1e3:g} ms"
+            )
+        if hello.heartbeat_slots >= self.silence_timeout_slots:
+            return (
+                f"heartbeats every {hello.heartbeat_slots} slots do not fit the robot's "
+                f"silence bound of {self.silence_timeout_slots} slots"
             )
         rows = joint_rows(hello.channels, "q")
         if rows is None or len(rows) != hello.q_start.size:
@@ -498,6 +513,9 @@ class RobotSession:
         self.record.clock.start = started
         slot = self.hello.start_slot
         while self.record.ended == "running":
+            if self.server.stopping.is_set():
+                self.record.ended = "stopped"  # the process is going away, as on a crash
+                break
             if not self._wait(slot):
                 self._safe_stop(slot, "the operator stopped ticking")
                 break
@@ -514,10 +532,10 @@ class RobotSession:
         now = self.server.clock
         if self.hello.lockstep:
             until = now() + self.server.tick_timeout_s
-            while self.tick < slot:
+            while self.tick < slot and not self.server.stopping.is_set():
                 if now() > until:
                     return False
-                self._receive(until - now())
+                self._receive(min(until - now(), 0.2))
         else:
             deadline = clock.deadline(slot)
             while (left := deadline - now()) > 0:
@@ -724,6 +742,7 @@ class OperatorProcess:
         self.record = OperatorRecord(session, self.length, len(channel_names))
         self.sequence, self.last_transmit, self.announcing = 0, -1, False
         self.resuming = False  # set once connected: later HELLOs resume the session
+        self.refused_seen = 0
 
     # -- datagrams --------------------------------------------------------------------------
 
@@ -731,7 +750,12 @@ class OperatorProcess:
         d = wire.Datagram(kind, self.record.session, self.sequence, slot, **fields)
         self.sequence += 1
         self.endpoint.send(d)
-        if self.endpoint.refused:
+        self._check_refused()
+
+    def _check_refused(self) -> None:
+        """A refused send or receive: the robot went away; announce the session again."""
+        if self.endpoint.refused > self.refused_seen:
+            self.refused_seen = self.endpoint.refused
             self.announcing = True
 
     def _hello(self, slot: int) -> None:
@@ -750,6 +774,7 @@ class OperatorProcess:
             q,
             self.lockstep,
             resume=self.resuming,
+            heartbeat_slots=self.heartbeat_slots,
         )
         self._send(wire.HELLO, slot, payload=hello.payload())
 
@@ -765,7 +790,7 @@ class OperatorProcess:
                     doc = d.document()
                     if not doc.get("ok"):
                         raise TransportError(f"the robot refused the session: {doc.get('error')}")
-                    self.endpoint.refused = 0
+                    self.refused_seen = self.endpoint.refused
                     self.announcing, self.resuming = False, True
                     return
         raise TransportError(
@@ -860,6 +885,7 @@ class OperatorProcess:
             self._handle(d, slot)
 
     def _handle(self, d: wire.Datagram | None, slot: int) -> None:
+        self._check_refused()
         if d is None or d.session != self.record.session:
             return
         if d.kind == wire.READY:
@@ -871,7 +897,7 @@ class OperatorProcess:
         if not self.announcing or not d.document().get("ok"):
             return
         self.announcing = False
-        self.endpoint.refused = 0
+        self.refused_seen = self.endpoint.refused
         self.record.resumes += 1
         self.record.robot_stopped = False
         if self.operator.mode[0] == AUTO and self.operator.slot < self.length:
