@@ -107,7 +107,7 @@ def test_lockstep_session_over_sockets_equals_the_simulated_loop(name):
     silence = 12 if name == "perfect" else 50
     sim, udp, op, robot = both(commands(80)[0], network, 4, LinePredictor(), cfg, silence=silence)
     assert compare(sim, udp)["equal"], compare(sim, udp)
-    assert robot.ended == "done" and sum(robot.drops.values()) == 0
+    assert robot.ended == "done" and sum(robot.drops.values()) == 0 and robot.late == 0
     load = op.load()
     # the datagrams that left the socket are the simulated session's delivered packets
     assert sorted(op.transmitted) == np.flatnonzero(sim.sent & sim.delivered).tolist()
@@ -278,8 +278,7 @@ def test_real_time_session_reports_its_clock_and_equals_simulation_when_on_time(
     timing = op.clock.summary()
     assert timing["lateness"]["slots"] >= 80 and timing["processing"]["budget_ms"] == 20.0
     assert robot.clock.summary()["lateness"]["slots"] == len(robot.q_targets)
-    on_time = max(op.clock.lateness) + max(op.clock.processing) < 0.4 * PERIOD
-    if on_time:  # a datagram can only miss the robot's deadline on an overloaded machine
+    if robot.late == 0:  # a datagram can only miss the robot's deadline on an overloaded machine
         assert compare(sim, udp)["equal"]
 
 

@@ -254,6 +254,7 @@ class RobotRecord:
     events: list[RuntimeEvent] = field(default_factory=list)
     drops: dict[str, int] = field(default_factory=dict)
     ended: str = "running"
+    late: int = 0  # commands that arrived after the deadline of the slot they were sent for
     clock: SlotClock | None = None
 
     @classmethod
@@ -270,6 +271,7 @@ class RobotRecord:
             events=[RuntimeEvent(**e) for e in doc["events"]],
             drops=dict(doc["drops"]),
             ended=str(doc["ended"]),
+            late=int(doc.get("late_datagrams", 0)),
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -279,6 +281,7 @@ class RobotRecord:
             "slots": self.slots,
             "robot_slots": len(self.q_targets),
             "ended": self.ended,
+            "late_datagrams": self.late,
             "drops": dict(self.drops),
             "events": [e.__dict__ for e in self.events],
             "timing": self.clock.summary() if self.clock else None,
@@ -505,6 +508,7 @@ class RobotSession:
         # the newest operator slot of a command or heartbeat (slots, not arrivals: a late robot
         # catching up on buffered datagrams is not a silent link)
         self.heard, self.tick = hello.start_slot - 1, hello.start_slot - 1
+        self.waiting = hello.start_slot  # the slot whose deadline the robot waits for
 
     def run(self, started: float) -> RobotRecord:
         """Execute slots from the HELLO's start slot; ``started``: when slot 0 of the clock
@@ -529,7 +533,7 @@ class RobotSession:
         """Receive until this slot's deadline (lockstep: its TICK); False on a tick timeout."""
         clock = self.record.clock
         assert clock is not None
-        now = self.server.clock
+        now, self.waiting = self.server.clock, slot
         if self.hello.lockstep:
             until = now() + self.server.tick_timeout_s
             while self.tick < slot and not self.server.stopping.is_set():
@@ -563,6 +567,7 @@ class RobotSession:
             else:
                 self.heard = max(self.heard, d.slot)
                 if d.kind == wire.COMMAND:
+                    self.record.late += d.slot + d.flags < self.waiting
                     self.pending.append(
                         Packet(d.slot, d.values().astype(np.float64), d.next_mode, d.intention)
                     )
@@ -869,6 +874,7 @@ class OperatorProcess:
             self._send(
                 wire.COMMAND,
                 packet.slot,
+                flags=min(slot - packet.slot, 255),  # the delay the channel model gave it
                 next_mode=packet.next_mode,
                 intention=packet.intention,
                 payload=np.ascontiguousarray(packet.k, dtype="<f4").tobytes(),

@@ -12,7 +12,7 @@ offset bytes field     meaning
 8      4     sequence  u32, +1 per datagram the sender sends in the session (``duplicate``)
 12     4     slot      u32 slot (operator slot of a command; the start slot of a HELLO)
 16     1     next_mode u8 mode of the next slot (0 teleoperation, 1 autonomous)
-17     1     flags     u8 (``FEEDBACK``: ``FALLBACK``, ``SAFE_STOP``, ``DONE``, ``UNKNOWN``)
+17     1     flags     u8 ``COMMAND``: slots of injected delay; ``FEEDBACK``: ``FALLBACK`` etc.
 18     2     intention i16, the intention switched on (-1 in teleoperation)
 20     2     length    u16 payload bytes that follow; must equal the datagram's rest
 ====== ===== ========= ==================================================================
