@@ -78,3 +78,19 @@ def test_schedules_follow_error_detection_on_the_beliefs_after_the_switch():
     assert replans == {(0, 50): [Replan(2, "a")], (1, 50): []}
     assert final_intention({"intention": "c", "replans": [[2, "a"]]}) == "a"
     assert final_intention({"intention": "c", "replans": []}) == "c"
+
+
+def test_a_replan_off_a_wrong_intention_is_its_detection():
+    from types import SimpleNamespace
+
+    from modeswitch.runtime.pipeline import RuntimeEvent
+    from modeswitch.runtime.session import _detection_delays
+
+    intention = np.array([-1] * 4 + [2] * 5 + [0] * 5 + [1] * 6)  # c, then a, then b
+    events = [RuntimeEvent(0, 4, "switch", ""), RuntimeEvent(0, 9, "replan", "")]
+    events.append(RuntimeEvent(0, 14, "replan", ""))
+    result = SimpleNamespace(events=events, intention=intention)
+    report = SimpleNamespace(episodes=[SimpleNamespace(label="a")], classes=("a", "b", "c"))
+    delays, undetected, wrong = _detection_delays(report, SimpleNamespace(results=[result]))
+    # the wrong c is caught by the re-plan to a after 5 slots; the re-plan to b is never caught
+    assert (delays, undetected, wrong) == ([5], 1, 1)

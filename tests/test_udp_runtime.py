@@ -5,6 +5,7 @@ from __future__ import annotations
 import socket
 import threading
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -55,24 +56,47 @@ def serve_in_thread(server, sessions=1):
     return thread, out
 
 
-def both(cmd, network, seed, predictor, cfg, *, lockstep=True, policy=always_switch, **kw):
+class DriftingRecogniser(UniformRecogniser):
+    """Leads with class 0, then with class 1 from slot 40 on."""
+
+    def update(self, k_t):
+        out = super().update(k_t)
+        if self.slot > 40:
+            out[:] = [0.1, 0.8, 0.1]
+        return out
+
+
+def both(
+    cmd,
+    network,
+    seed,
+    predictor,
+    cfg,
+    *,
+    lockstep=True,
+    policy=always_switch,
+    recogniser=UniformRecogniser,
+    **kw,
+):
     """(simulated ControlResult, socket ControlResult, operator record, robot record)."""
     sim = run_control_loop(
         [cmd],
         [PacketChannel(network, seed=seed)],
-        UniformRecogniser(1),
+        recogniser(1),
         policy,
         predictor,
         CHANNELS,
         K,
         cfg,
     )[0]
-    server = RobotServer(predictor, cfg, silence_timeout_slots=kw.pop("silence", 50))
+    # the robot's own config keeps the default protocol: the session's HELLO carries its own
+    robot_cfg = replace(cfg, on_detection="fallback")
+    server = RobotServer(predictor, robot_cfg, silence_timeout_slots=kw.pop("silence", 50))
     thread, out = serve_in_thread(server)
     try:
         op = run_operator(
             cmd,
-            UniformRecogniser(1),
+            recogniser(1),
             policy,
             CHANNELS,
             K,
@@ -117,6 +141,18 @@ def test_lockstep_session_over_sockets_equals_the_simulated_loop(name):
     assert load["paper_bits_per_slot"] == 256 * sim.packets_sent / sim.slots
     assert load["heartbeat_datagrams"] > 0  # the autonomous stretch is kept alive
     assert any(e.kind == "switch" for e in sim.events)
+
+
+@pytest.mark.parametrize("on_detection", ["fallback", "replan"])
+def test_error_detection_over_sockets_equals_the_simulated_loop(on_detection):
+    cfg = config(slot_period_s=PERIOD, on_detection=on_detection)
+    network = NETWORKS["loss and latency"]
+    sim, udp, _, _ = both(
+        commands(80)[0], network, 4, LinePredictor(), cfg, recogniser=DriftingRecogniser
+    )
+    assert compare(sim, udp)["equal"], compare(sim, udp)
+    expected = "replan" if on_detection == "replan" else "detection_fallback"
+    assert expected in [e.kind for e in sim.events]
 
 
 def test_a_failed_prediction_reaches_the_operator_as_in_simulation():

@@ -120,7 +120,7 @@ STAGE_VERSIONS = {
     "trajectory": 6,
     "agent": 11,
     "agent_other_mapping": 10,
-    "sessions": 10,
+    "sessions": 11,
 }
 
 DIFFERENCES = [

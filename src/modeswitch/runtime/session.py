@@ -429,20 +429,21 @@ def _system_summary(report: SessionReport, run: SystemRun, bits_per_slot: int) -
 
 
 def _detection_delays(report: SessionReport, run: SystemRun) -> tuple[list[int], int, int]:
-    """Slots from each switch on a wrong intention to the next return to teleoperation."""
+    """Slots from each switch on a wrong intention to the next return to teleoperation or
+    re-plan (a re-plan on another wrong intention starts a new wait)."""
     back = {"switch_back", "detection_fallback", *FAILSAFE_KINDS}
     delays, undetected, wrong = [], 0, 0
     for episode, result in zip(report.episodes, run.results, strict=True):
         label = report.classes.index(episode.label)
         pending: int | None = None
         for event in result.events:
-            if event.kind == "switch":
-                intention = int(result.intention[event.slot])
-                pending = event.slot if intention != label else None
-                wrong += intention != label
-            elif event.kind in back and pending is not None:
+            if event.kind in back | {"replan"} and pending is not None:
                 delays.append(event.slot - pending)
                 pending = None
+            if event.kind in ("switch", "replan"):
+                intention = int(result.intention[event.slot])
+                pending = event.slot if intention != label else None
+                wrong += event.kind == "switch" and intention != label
         undetected += pending is not None
     return delays, undetected, wrong
 

@@ -42,7 +42,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -66,6 +66,7 @@ from modeswitch.runtime.pipeline import (
     _slot_rows,
     joint_rows,
 )
+from modeswitch.switching.rules import ON_DETECTION
 
 SILENCE_TIMEOUT_SLOTS = 50
 HEARTBEAT_SLOTS = 10
@@ -306,6 +307,7 @@ class Hello:
     lockstep: bool
     resume: bool = False  # the operator's clock runs already: align on this HELLO's arrival
     heartbeat_slots: int = HEARTBEAT_SLOTS
+    on_detection: str = "fallback"  # the session's protocol: a re-plan command re-plans
 
     @classmethod
     def read(cls, d: wire.Datagram) -> Hello:
@@ -322,11 +324,14 @@ class Hello:
                 bool(doc.get("lockstep", False)),
                 bool(doc.get("resume", False)),
                 int(doc.get("heartbeat_slots", HEARTBEAT_SLOTS)),
+                str(doc.get("on_detection", "fallback")),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise wire.WireError("malformed", f"hello: missing or bad field {exc}") from None
         if hello.slots < 1 or hello.max_delay_slots < 0 or not 0 <= hello.start_slot < hello.slots:
             raise wire.WireError("malformed", "hello: slots, max_delay_slots or start slot")
+        if hello.on_detection not in ON_DETECTION:
+            raise wire.WireError("malformed", f"hello: on_detection {hello.on_detection!r}")
         return hello
 
     def payload(self) -> bytes:
@@ -340,6 +345,7 @@ class Hello:
                 "lockstep": self.lockstep,
                 "resume": self.resume,
                 "heartbeat_slots": self.heartbeat_slots,
+                "on_detection": self.on_detection,
             }
         )
 
@@ -492,7 +498,7 @@ class RobotSession:
 
     def __init__(self, server: RobotServer, hello: Hello, operator: Any) -> None:
         self.server, self.hello, self.operator = server, hello, operator
-        config = server.config
+        config = replace(server.config, on_detection=hello.on_detection)
         tail = config.max_tail_slots
         self.cap = hello.slots + (hello.slots if tail is None else tail)
         self.robot = RobotSide(hello.channels, hello.q_start, config, 2 * self.cap + 8)
@@ -780,6 +786,7 @@ class OperatorProcess:
             self.lockstep,
             resume=self.resuming,
             heartbeat_slots=self.heartbeat_slots,
+            on_detection=self.config.on_detection,
         )
         self._send(wire.HELLO, slot, payload=hello.payload())
 
