@@ -93,4 +93,4 @@ def test_a_replan_off_a_wrong_intention_is_its_detection():
     report = SimpleNamespace(episodes=[SimpleNamespace(label="a")], classes=("a", "b", "c"))
     delays, undetected, wrong = _detection_delays(report, SimpleNamespace(results=[result]))
     # the wrong c is caught by the re-plan to a after 5 slots; the re-plan to b is never caught
-    assert (delays, undetected, wrong) == ([5], 1, 1)
+    assert (delays, undetected, wrong) == ([5], 1, 2)

@@ -182,6 +182,23 @@ def test_replanning_runtime_and_environments_agree_and_a_corrected_intention_can
     assert task == pytest.approx((1 - 4 / 40 * 0.15) * 0.9)
 
 
+def test_a_replan_commits_to_an_intention_as_a_switch_does():
+    # an "1" whose belief goes 0 -> 1 -> 0 -> 1: three re-plans, two onto a wrong intention
+    b = beliefs_switching_leader(60, 0, 1, 18)
+    b[30:40] = beliefs_switching_leader(10, 0, 0, 10)
+    table = EpisodeTable.from_trajectories([b], [1])
+    env_config = EnvConfig(
+        reference_length=60.0, reward="constrained", policy_returns=False, on_detection="replan"
+    )
+    policy = ThresholdPolicy(tau=0.9, min_time=0.05, n_classes=3)
+    summary = trace_episode(policy, table, flat_model(), env_config, 0)["summary"]
+    vector = rollout(policy, table, flat_model(), env_config)
+    # wrong: the switch on 0 and the re-plan back onto 0; each was caught by a later re-plan
+    assert (summary["wrong_switches"], summary["caught_wrong_switches"]) == (2, 2)
+    assert vector["wrong_switches"].reshape(-1).tolist() == [2]
+    assert summary["task_success"] > 0  # it ended on the right intention
+
+
 def test_corrected_outcome_by_hand():
     right_then_wrong = beliefs_switching_leader(20, 0, 1, 12)
     table = EpisodeTable.from_trajectories([right_then_wrong, right_then_wrong], [0, 1])

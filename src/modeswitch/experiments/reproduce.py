@@ -118,9 +118,9 @@ STAGE_VERSIONS = {
     "dataset": 1,
     "intent": 3,
     "trajectory": 6,
-    "agent": 11,
-    "agent_other_mapping": 10,
-    "sessions": 11,
+    "agent": 12,
+    "agent_other_mapping": 11,
+    "sessions": 12,
 }
 
 DIFFERENCES = [

@@ -429,8 +429,8 @@ def _system_summary(report: SessionReport, run: SystemRun, bits_per_slot: int) -
 
 
 def _detection_delays(report: SessionReport, run: SystemRun) -> tuple[list[int], int, int]:
-    """Slots from each switch on a wrong intention to the next return to teleoperation or
-    re-plan (a re-plan on another wrong intention starts a new wait)."""
+    """Slots from each switch (or re-plan) on a wrong intention to the next return to
+    teleoperation or re-plan; a re-plan commits to an intention as a switch does."""
     back = {"switch_back", "detection_fallback", *FAILSAFE_KINDS}
     delays, undetected, wrong = [], 0, 0
     for episode, result in zip(report.episodes, run.results, strict=True):
@@ -443,7 +443,7 @@ def _detection_delays(report: SessionReport, run: SystemRun) -> tuple[list[int],
             if event.kind in ("switch", "replan"):
                 intention = int(result.intention[event.slot])
                 pending = event.slot if intention != label else None
-                wrong += event.kind == "switch" and intention != label
+                wrong += intention != label
         undetected += pending is not None
     return delays, undetected, wrong
 

@@ -412,9 +412,11 @@ class ModeSwitchEnv(gym.Env):
         )
         if not fires[0]:
             return
-        self._caught += self._intention != int(self.arrays.labels[self._episode])
-        if self.arrays.rules.replans:
+        label = int(self.arrays.labels[self._episode])
+        self._caught += self._intention != label
+        if self.arrays.rules.replans:  # a re-plan commits to an intention as a switch does
             self._intention = int(self.arrays.argmax[j])
+            self._wrong_switches += self._intention != label
             return
         self._mode = TELE
         self._fallbacks += 1

@@ -166,8 +166,9 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
             self.arrays.beliefs[j], self.intention, (self.mode == AUTO) & ~skip
         )
         self.caught += fire & (self.intention != label)
-        if self.arrays.rules.replans:
+        if self.arrays.rules.replans:  # a re-plan commits to an intention as a switch does
             self.intention = np.where(fire, self.arrays.argmax[j], self.intention)
+            self.wrong_switches += fire & (self.intention != label)
             return
         self.mode[fire] = TELE
         self.fallbacks += fire
