@@ -380,3 +380,38 @@ def test_a_sidecar_edited_without_breaking_its_shapes_is_refused(exported, lstm,
     folder = _copy_with_sidecar(exported, tmp_path / "traj", "trajectory_predict", other_mean)
     with pytest.raises(ModelFileError, match=r"not what trajectory_predict\.onnx was exported"):
         OnnxTrajectoryPredictor.load(folder)
+
+
+def test_an_export_that_fails_midway_leaves_the_folder_as_it_was(tmp_path, monkeypatch):
+    from pathlib import Path
+
+    from modeswitch.onnx_support import GraphExport, write_exports
+
+    old = {"intent_step.onnx": b"old graph", "intent_step.json": b"{}\n"}
+    for name, data in old.items():
+        (tmp_path / name).write_bytes(data)
+    exports = [
+        GraphExport("intent_step", b"new graph", {"format": "x"}),
+        GraphExport("trajectory_predict", b"another", {"format": "y"}),
+    ]
+    real, calls = Path.write_bytes, []
+
+    def failing(self, data):
+        calls.append(self)
+        if len(calls) == 3:  # the second export's graph
+            raise OSError(28, "No space left on device")
+        return real(self, data)
+
+    monkeypatch.setattr(Path, "write_bytes", failing)
+    with pytest.raises(OSError, match="No space"):
+        write_exports(tmp_path, exports)
+    monkeypatch.setattr(Path, "write_bytes", real)
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == old  # no temporaries left
+    written = write_exports(tmp_path, exports)
+    assert [p.name for p in written] == [
+        "intent_step.onnx",
+        "intent_step.json",
+        "trajectory_predict.onnx",
+        "trajectory_predict.json",
+    ]
+    assert (tmp_path / "intent_step.onnx").read_bytes() == b"new graph"

@@ -213,6 +213,18 @@ def test_label_topic_cuts_a_rosbag2_into_episodes_on_the_slot_grid(labelled_bag,
     assert dataset.metadata["units"]["q1"] == "rad" and dataset.metadata["units"]["fz"] == "N"
 
 
+def test_the_seconds_before_the_first_label_are_reported_not_dropped_silently(tmp_path):
+    bag = write_bag2(tmp_path / "late", recording(labels=[(0.5, "a"), (1.5, "")]))
+    with pytest.warns(UserWarning, match=r"the 0\.500 s before the first label .* not imported"):
+        dataset = import_bags([bag], BagOptions(label_topic="/task"))
+    assert dataset.lengths.tolist() == [100]
+
+
+def test_a_slot_period_too_fine_for_any_link_is_refused(labelled_bag):
+    with pytest.raises(DataError, match=r"slot_period_s.*below 0\.0001 s"):
+        BagOptions(label_topic="/task", slot_period_s=1e-7)
+
+
 def test_default_mapping_and_slot_period_option(labelled_bag):
     dataset = import_bags([labelled_bag], BagOptions(label_topic="/task", slot_period_s=0.02))
     assert dataset.channels == PANDA_CHANNELS and not dataset.has_ee

@@ -8,6 +8,7 @@ whatever a robot computer needs around the graph). ``onnx`` and ``onnxruntime`` 
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import json
@@ -16,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from modeswitch.atomic import json_text, write_bytes, write_json
+from modeswitch.atomic import atomic_path, json_text
 from modeswitch.errors import ModelFileError, ModeswitchError
 
 OPSET = 17
@@ -115,14 +116,18 @@ def sidecar_digest(sidecar: dict[str, Any]) -> str:
 
 
 def write_exports(folder: Path, exports: list[GraphExport]) -> list[Path]:
-    """Write each graph, then its sidecar, atomically (the sidecar's checksum names its graph,
-    so a graph from another export is detected when it is loaded)."""
+    """Write every graph and sidecar, all or nothing: each goes to a temporary file beside its
+    target first, and only when all are written are they renamed into place (a failure leaves
+    the folder as it was). The seal (the sidecar holds its graph's checksum, the graph its
+    sidecar's digest) still detects a mixed folder when it is loaded."""
     written = []
-    for export in exports:
-        graph_path, sidecar_path = export.files(folder)
-        write_bytes(graph_path, export.graph)
-        write_json(sidecar_path, export.sidecar)
-        written += [graph_path, sidecar_path]
+    with contextlib.ExitStack() as staged:
+        for export in exports:
+            graph_path, sidecar_path = export.files(folder)
+            sidecar = (json_text(export.sidecar) + "\n").encode("utf-8")
+            for path, data in ((graph_path, export.graph), (sidecar_path, sidecar)):
+                staged.enter_context(atomic_path(path)).write_bytes(data)
+                written.append(path)
     return written
 
 

@@ -18,6 +18,7 @@ import functools
 import itertools
 import math
 import tomllib
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -35,6 +36,7 @@ POSE = "geometry_msgs/msg/PoseStamped"
 LABEL = "std_msgs/msg/String"
 PANDA_JOINTS: tuple[str, ...] = tuple(f"panda_joint{i}" for i in range(1, 8))
 BAG_SUFFIXES = (".bag", ".mcap", ".db3")
+MIN_SLOT_PERIOD_S = 1e-4
 TIME_SOURCES = ("header", "log")
 SEGMENT_COLUMNS = ("start", "end", "label")
 SEGMENT_BAG_COLUMN = "bag"
@@ -248,6 +250,13 @@ class BagOptions:
                 raise DataError(
                     None, f"must be a positive number of seconds, got {value}", field=name
                 )
+        if self.slot_period_s < MIN_SLOT_PERIOD_S:
+            raise DataError(
+                None,
+                f"{self.slot_period_s} s is below {MIN_SLOT_PERIOD_S} s (10 kHz): a slot "
+                "grid that fine makes millions of slots and no teleoperation link runs at it",
+                field="slot_period_s",
+            )
         if self.label_topic is not None and self.segments is not None:
             raise DataError(None, "give a label topic or a segments file, not both")
         if self.label is not None and (self.label_topic is not None or self.segments is not None):
@@ -345,6 +354,18 @@ def _check_bag_column(paths: Sequence[Path], rows: list[_CsvSegment], csv: Path)
                 "give the bags distinct file or folder names"
             )
             raise DataError(csv, f"{row.segment.where}: {problem}", column=SEGMENT_BAG_COLUMN)
+
+
+def _warn_unlabelled_start(path: Path, segments: list[Segment], slot_period_s: float) -> None:
+    """Say so when the recording starts before its first label: those seconds are in no
+    episode (a label starts a segment), and a user should not find out by counting slots."""
+    first = segments[0].start if segments else None
+    if first is not None and first >= slot_period_s:
+        warnings.warn(
+            f"{path}: the {first:.3f} s before the first label ({segments[0].where}) are in "
+            "no episode and were not imported",
+            stacklevel=3,
+        )
 
 
 def _label_segments(labels: list[tuple[float, str]]) -> list[Segment]:
@@ -908,6 +929,7 @@ def _bag_episodes(
     streams = _streams(rec, roles, options.mapping)
     if options.label_topic is not None:
         segments = _label_segments(_labels(rec, roles["label"]))
+        _warn_unlabelled_start(path, segments, options.slot_period_s)
     elif csv_rows is not None and options.segments is not None:
         segments = _segments_for(path, csv_rows, n_bags, options.segments)
     else:
