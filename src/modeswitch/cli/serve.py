@@ -14,6 +14,7 @@ import numpy as np
 
 from modeswitch.atomic import json_text, write_json
 from modeswitch.cli import arguments
+from modeswitch.cli.session import add_network_arguments
 from modeswitch.errors import ModeswitchError
 
 LISTENING = "modeswitch robot listening on"
@@ -108,22 +109,7 @@ def _operator_options(p: argparse.ArgumentParser) -> None:
         default=None,
         help="data-set index of the episode (default: the first held-out one)",
     )
-    p.add_argument(
-        "--loss",
-        type=arguments.probability,
-        default=None,
-        help="packet loss probability (default: the finite-blocklength eps_d, 1e-5)",
-    )
-    p.add_argument(
-        "--burst",
-        type=arguments.finite_float,
-        default=None,
-        help="mean burst length in slots (> 1: Gilbert-Elliott loss)",
-    )
-    p.add_argument("--latency", type=arguments.slots, default=0, help="fixed delay, slots")
-    p.add_argument("--jitter", type=arguments.slots, default=0, help="uniform extra delay 0..MAX")
-    p.add_argument("--delay-bound", type=arguments.slots, default=None, help="D_max, slots")
-    p.add_argument("--rho", type=arguments.probability, default=0.85, help="operator coefficient")
+    add_network_arguments(p)
     p.add_argument("--switch-repeats", type=arguments.slots, default=2)
     p.add_argument(
         "--stall-budget",

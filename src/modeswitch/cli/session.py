@@ -45,27 +45,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="file of episode indices (JSON list, or integers separated by spaces, "
         "commas or newlines); default: the agent's held-out split",
     )
-    p.add_argument(
-        "--loss",
-        type=arguments.probability,
-        default=None,
-        help="packet loss probability (default: the finite-blocklength eps_d, 1e-5)",
-    )
-    p.add_argument(
-        "--burst",
-        type=arguments.finite_float,
-        default=None,
-        help="mean burst length in slots (> 1: Gilbert-Elliott loss)",
-    )
-    p.add_argument("--latency", type=arguments.slots, default=0, help="fixed delay, slots")
-    p.add_argument(
-        "--jitter",
-        type=arguments.slots,
-        default=0,
-        help="uniform extra delay 0..MAX slots",
-    )
-    p.add_argument("--delay-bound", type=arguments.slots, default=None, help="D_max, slots (eps_q)")
-    p.add_argument("--rho", type=arguments.probability, default=0.85, help="operator coefficient")
+    add_network_arguments(p)
     p.add_argument("--lost-packet", choices=("hold", "extrapolate"), default="hold")
     p.add_argument(
         "--switch-repeats",
@@ -324,3 +304,28 @@ def _print(summary: dict[str, Any]) -> None:
         f"{cell['conventional']['max_operators']} conventional / "
         f"{cell['switching']['max_operators']} switching operators at 1 - 1e-5"
     )
+
+
+def add_network_arguments(p: argparse.ArgumentParser) -> None:
+    """The network and operator options of every command that runs sessions."""
+    p.add_argument(
+        "--loss",
+        type=arguments.probability,
+        default=None,
+        help="packet loss probability (default: the finite-blocklength eps_d, 1e-5)",
+    )
+    p.add_argument(
+        "--burst",
+        type=arguments.finite_float,
+        default=None,
+        help="mean burst length in slots (> 1: Gilbert-Elliott loss)",
+    )
+    p.add_argument("--latency", type=arguments.slots, default=0, help="fixed delay, slots")
+    p.add_argument(
+        "--jitter",
+        type=arguments.slots,
+        default=0,
+        help="uniform extra delay 0..MAX slots",
+    )
+    p.add_argument("--delay-bound", type=arguments.slots, default=None, help="D_max, slots (eps_q)")
+    p.add_argument("--rho", type=arguments.probability, default=0.85, help="operator coefficient")
