@@ -16,7 +16,12 @@ from modeswitch.runtime import (
     run_control_loop,
 )
 from modeswitch.runtime.pipeline import Packet, RobotSide
-from modeswitch.trajectory.replan import Replan, replanned_plan
+from modeswitch.trajectory.replan import (
+    PANDA_JOINT_VELOCITY_LIMITS,
+    Replan,
+    rate_limited,
+    replanned_plan,
+)
 
 CHANNELS = tuple(f"{p}{i}" for p in "qv" for i in range(1, 8))
 K = 3
@@ -256,6 +261,74 @@ def test_replanning_keeps_autonomy_and_plans_on_from_the_robots_own_path():
     assert np.allclose(result.q_targets[12 : 12 + plan.shape[1]], plan.T)
     fallback, _ = run("fallback")
     assert "detection_fallback" in kinds(fallback) and "replan" not in kinds(fallback)
+
+
+class JumpingPredictor(LinePredictor):
+    """A LinePredictor whose plans start 0.3 rad away: the rate limit binds."""
+
+    def predict_many(self, prefixes, labels, horizons=None):
+        return [p + 0.3 for p in super().predict_many(prefixes, labels, horizons)]
+
+
+class DriftingAt40(UniformRecogniser):
+    def update(self, k_t):
+        out = super().update(k_t)
+        if self.slot > 40:
+            out[:] = [0.1, 0.8, 0.1]
+        return out
+
+
+def test_a_replanned_plan_is_what_the_rate_limited_robot_executes():
+    panda = config(on_detection="replan", joint_velocity_limits=PANDA_JOINT_VELOCITY_LIMITS)
+    result = run_control_loop(
+        commands(),
+        channels(),
+        DriftingAt40(1),
+        switch_at(12),
+        JumpingPredictor(),
+        CHANNELS,
+        K,
+        panda,
+    )[0]
+    limit = np.asarray(PANDA_JOINT_VELOCITY_LIMITS) * 0.01
+    plan = replanned_plan(
+        JumpingPredictor(),
+        commands()[0][:, :12],
+        0,
+        [Replan(28, 1)],
+        CHANNELS,
+        0.01,
+        step_limit=limit,
+    )
+    start = result.q_targets[11]
+    reached = rate_limited(plan, start, limit)
+    assert np.abs(np.diff(result.q_targets[11:], axis=0)).max() <= limit.max() + 1e-12
+    assert np.allclose(result.q_targets[12 : 12 + plan.shape[1]], reached.T)
+    # the unlimited plan would not be: the limit binds
+    assert not np.allclose(plan, reached)
+
+
+def test_a_failed_replan_returns_the_robot_to_the_operator():
+    class FailsOnOne(LinePredictor):
+        def predict_many(self, prefixes, labels, horizons=None):
+            if 1 in list(labels):
+                raise RuntimeError("no plan for intention 1")
+            return super().predict_many(prefixes, labels, horizons)
+
+    result = run_control_loop(
+        commands(),
+        channels(),
+        DriftingAt40(1),
+        switch_at(12),
+        FailsOnOne(),
+        CHANNELS,
+        K,
+        config(on_detection="replan"),
+    )[0]
+    assert kinds(result)[:3] == ["switch", "replan", "prediction_error"]
+    # the robot leaves autonomy with the operator side and executes its commands again
+    assert np.all(result.robot_mode[41:60] == TELE) and np.all(result.mode[41:60] == TELE)
+    assert result.executed_command[42:60].all()
 
 
 def test_hold_and_extrapolate_over_lost_packets_and_rate_limit():

@@ -368,3 +368,54 @@ def test_both_configs_carry_every_switching_rule_and_hand_it_over_by_name():
     env = EnvConfig(reference_length=50.0, **chosen)
     runtime = RuntimeConfig.from_agent_meta({"env": env.to_dict()})
     assert runtime.rules == env.rules(50.0) == SwitchRules(50.0, **chosen)
+
+
+def test_a_replan_in_the_last_slot_counts_as_in_the_runtime():
+    # the belief moves to the right 1 only in the last slot: the robot still re-plans
+    table = EpisodeTable.from_trajectories([beliefs_switching_leader(40, 0, 1, 39)], [1])
+    env_config = EnvConfig(
+        reference_length=40.0, reward="constrained", policy_returns=False, on_detection="replan"
+    )
+    policy = ThresholdPolicy(tau=0.9, min_time=0.1, n_classes=3)
+    trace = trace_episode(policy, table, flat_model(eps_t=0.1), env_config, 0)
+    vector = rollout(policy, table, flat_model(eps_t=0.1), env_config)
+    runtime = RuntimeConfig.from_agent_meta({"env": env_config.to_dict()})
+    side = OperatorSide(ReplayedBeliefs(table.episode_beliefs(0)), policy, 1, 2, 3, runtime)
+    steps = [side.step(np.zeros((1, 2), dtype=np.float32)) for _ in range(40)]
+    assert [(e.slot, e.kind) for e in side.events] == [(3, "switch"), (39, "replan")]
+    assert int(steps[-1].intention[0]) == 1
+    expected = (1 - 4 / 40 * 0.15) * 0.9
+    assert trace["summary"]["task_success"] == pytest.approx(expected)
+    assert vector["task_success"].reshape(-1)[0] == pytest.approx(expected)
+
+
+def test_a_wrong_switch_handed_back_keeps_its_ink_under_replanning():
+    # switched on the wrong 0, the policy hands back, then switches on the right 1
+    table = EpisodeTable.from_trajectories([beliefs_switching_leader(30, 0, 1, 12)], [1])
+    env_config = EnvConfig(
+        reference_length=30.0,
+        reward="constrained",
+        decision_interval=5,
+        policy_returns=True,
+        on_detection="replan",
+        error_detection=False,
+    )
+    trace = trace_episode(always_toggle, table, flat_model(), env_config, 0)
+    assert trace["summary"]["switches"] > 2 and trace["summary"]["task_success"] == 0.0
+    vector = rollout(always_toggle, table, flat_model(), env_config)
+    assert vector["task_success"].reshape(-1).tolist() == [0.0]
+
+
+def test_the_replanning_model_and_recipe():
+    from modeswitch.switching import recipe
+
+    eps_c = ErrorCurve("eps_c", np.array([0.0, 100.0]), np.array([0.6, 0.1]))
+    eps_t = ErrorCurve("eps_t", np.array([0.0, 100.0]), np.array([0.2, 0.0]))
+    plain = CompletionModel(eps_c, eps_t, 0.0)
+    replanning = CompletionModel(eps_c, eps_t, 0.0, replanning=True)
+    # the task ends on the recogniser's final intention, whatever it believed at the switch
+    assert replanning.p_right(0.2) == pytest.approx(0.9)
+    assert plain.p_right(0.2) == pytest.approx(0.5)
+    assert CompletionModel.from_description(replanning.describe()).replanning is True
+    assert recipe.replans("constrained", {}) and not recipe.replans("paper", {})
+    assert not recipe.replans("constrained", {"on_detection": "fallback"})

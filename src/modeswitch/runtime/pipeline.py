@@ -37,11 +37,9 @@ import numpy as np
 from modeswitch.errors import ModeswitchError
 from modeswitch.runtime.network import PacketChannel
 from modeswitch.switching.rules import AUTO, SWITCH_RULE_FIELDS, TELE, SwitchRules
+from modeswitch.trajectory.replan import PANDA_JOINT_VELOCITY_LIMITS, own_commands
 from modeswitch.trajectory.replan import channel_rows as joint_rows
-from modeswitch.trajectory.replan import own_commands
 
-# Franka Emika Panda joint velocity limits, rad/s (datasheet).
-PANDA_JOINT_VELOCITY_LIMITS = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)
 LOST_PACKET_POLICIES = ("hold", "extrapolate")
 EVENT_KINDS = (
     "switch",
@@ -254,7 +252,7 @@ class OperatorSide:
         failsafe = active & ~valid
         beliefs, ok = self._recognise(k, active)
         failsafe |= active & ~ok
-        self._detect_errors(beliefs, active & ok & (mode_now == AUTO))
+        self._detect_errors(beliefs, active & ok & valid & (mode_now == AUTO))
         deciding = bool(self.rules.is_decision(self.slot))
         actions = self._decide(beliefs, active & ok & valid & deciding)
         failsafe |= active & (actions < 0)
@@ -469,7 +467,11 @@ class RobotSide:
         self._plan_index, self.mode, self.pending = 0, AUTO, None
 
     def abandon_plan(self) -> None:
-        """The prediction failed: stay in teleoperation (the operator side is told to)."""
+        """The prediction failed: stay in (or, for a re-plan, return to) teleoperation, holding
+        where the robot is until the operator's next command (the operator side is told to)."""
+        if self._replanning:
+            self.mode, self.plan = TELE, None
+            self.latest = None  # not the re-plan packet's k_t: the operator's hand is elsewhere
         self.pending, self._replanning = None, False
 
     @property

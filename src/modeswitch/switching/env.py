@@ -375,7 +375,9 @@ class ModeSwitchEnv(gym.Env):
             self._t += 1
             terminated = self._t == self._z - 1
             fallbacks = self._fallbacks
-            if not terminated and self._mode == AUTO and self.config.error_detection:
+            # a re-plan in the last slot still changes what the robot goes on to draw
+            last_counts = not terminated or self.arrays.rules.replans
+            if last_counts and self._mode == AUTO and self.config.error_detection:
                 self._detect_error(j + 1)
             slot_fallbacks.append(self._fallbacks > fallbacks)
             if terminated:
@@ -456,10 +458,11 @@ class ModeSwitchEnv(gym.Env):
 
     def _wrong_count(self) -> int:
         """Switches the outcome counts as wrong: every one on a wrong intention, or with
-        re-planning whether the task ended on one (the earlier ones were re-planned)."""
+        re-planning those no re-plan corrected (the one the task ended on, or one the policy
+        handed back: its ink stays)."""
         if not self.arrays.rules.replans:
             return self._wrong_switches
-        return int(self._last_switch >= 0 and self._intention != self.arrays.labels[self._episode])
+        return self._wrong_switches - self._caught
 
     def _obs(self) -> np.ndarray:
         return self.arrays.observation(

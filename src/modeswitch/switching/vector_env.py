@@ -131,7 +131,9 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
             ended = live & (self.t == ar.lengths[self.episode] - 1)
             terminated |= ended
             if self.config.error_detection:
-                self._detect_errors(np.minimum(j + 1, last_row), label, ~live | ended)
+                # a re-plan in the last slot still changes what the robot goes on to draw
+                last = ended & ~self.arrays.rules.replans
+                self._detect_errors(np.minimum(j + 1, last_row), label, ~live | last)
             if terminated.all():
                 break
         obs = ar.observation(self.episode, self.t, self.mode, self.anchor, self.fallbacks)
@@ -215,8 +217,7 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
         """``ModeSwitchEnv._wrong_count`` for the finished sub-environments."""
         if not self.arrays.rules.replans:
             return self.wrong_switches[done]
-        label = self.arrays.labels[self.episode[done]]
-        return ((self.last_switch[done] >= 0) & (self.intention[done] != label)).astype(np.int64)
+        return self.wrong_switches[done] - self.caught[done]
 
     def get_state(self) -> dict[str, Any]:
         """Everything needed to continue exactly where this vector env is (for checkpoints)."""

@@ -30,7 +30,7 @@ from tqdm import tqdm
 from modeswitch.data import Dataset, Episode
 from modeswitch.errors import ModeswitchError
 from modeswitch.trajectory.evaluate import CURVE_PCT, Predictor, prefix_length
-from modeswitch.trajectory.replan import Replan, replanned_plan
+from modeswitch.trajectory.replan import PANDA_JOINT_VELOCITY_LIMITS, Replan, replanned_plan
 
 JOINT_NAMES = tuple(f"q{i}" for i in range(1, 8))
 
@@ -226,8 +226,16 @@ def _outcome(
     try:
         prefix = episode.k[:, :switch]
         if replans:
+            limit = np.asarray(PANDA_JOINT_VELOCITY_LIMITS) * episode.slot_period_s
             predicted = replanned_plan(
-                predictor, prefix, label, replans, dataset_channels, episode.slot_period_s, horizon
+                predictor,
+                prefix,
+                label,
+                replans,
+                dataset_channels,
+                episode.slot_period_s,
+                horizon,
+                step_limit=limit,
             )
             channels = JOINT_NAMES
         else:

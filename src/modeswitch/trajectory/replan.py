@@ -17,6 +17,10 @@ import numpy as np
 
 from modeswitch.errors import ModeswitchError
 
+# Franka Emika Panda joint velocity limits, rad/s (datasheet): the runtime's robot rate-limits
+# every joint target to them, and a re-planned completion is measured the same way.
+PANDA_JOINT_VELOCITY_LIMITS = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)
+
 
 def channel_rows(channels: Sequence[str], prefix: str) -> list[int] | None:
     """Indices of prefix1, prefix2, ... in ``channels`` (None when prefix1 is missing)."""
@@ -64,16 +68,20 @@ def replanned_plan(
     channels: Sequence[str],
     slot_period_s: float,
     horizon: int | None = None,
+    step_limit: np.ndarray | None = None,
 ) -> np.ndarray:
     """The joint plan (joints, H) a robot executes when it switches after ``prefix`` (channels,
     P) on ``label`` and re-plans as ``replans`` say (offsets increasing): each plan is followed
     up to the next re-plan (the last pose held when it ends sooner), then the next one is
-    predicted from the prefix and everything executed since."""
+    predicted from the prefix and everything executed since. With ``step_limit`` (per joint and
+    slot, the runtime's rate limit) the executed parts are the rate-limited targets the robot
+    reached, as ``RobotSide.target`` makes them."""
     rows = channel_rows(predictor.channels_, "q")
     if rows is None:
         raise ModeswitchError(f"predictor channels {list(predictor.channels_)} hold no joints")
     horizons = None if horizon is None else [horizon]
     plan = np.asarray(predictor.predict_many([prefix], [label], horizons)[0])[rows]
+    start = prefix[channel_rows(channels, "q") or [], -1]
     for replan in replans:
         if replan.offset < 0:
             raise ModeswitchError(f"a re-plan offset must be >= 0, got {replan.offset}")
@@ -81,6 +89,8 @@ def replanned_plan(
         if 0 < done.shape[1] < replan.offset:
             held = np.repeat(done[:, -1:], replan.offset - done.shape[1], axis=1)
             done = np.concatenate([done, held], axis=1)
+        if step_limit is not None:  # what the robot reached: the earlier parts already are
+            done = rate_limited(done, start, step_limit)
         history = np.concatenate(
             [prefix, own_commands(prefix, done, channels, slot_period_s)], axis=1
         )
@@ -88,3 +98,14 @@ def replanned_plan(
         again = np.asarray(predictor.predict_many([history], [replan.label], left)[0])[rows]
         plan = np.concatenate([done, again], axis=1)
     return plan
+
+
+def rate_limited(targets: np.ndarray, start: np.ndarray, step_limit: np.ndarray) -> np.ndarray:
+    """The joint positions (joints, n) a robot reaches following ``targets`` from ``start``
+    when each joint moves at most ``step_limit`` per slot."""
+    out, q = np.empty_like(targets, dtype=np.float64), np.asarray(start, dtype=np.float64)
+    limit = np.asarray(step_limit, dtype=np.float64)
+    for i in range(targets.shape[1]):
+        q = q + np.clip(targets[:, i] - q, -limit, limit)
+        out[:, i] = q
+    return out
