@@ -57,7 +57,7 @@ def test_results_json_has_the_documented_keys(tiny_run):
         assert policies["dqn"][key] == first_seed[key]
     oracle_reduction = policies["oracle"]["comm_load_reduction"]
     assert agent["dqn_vs_oracle_reduction"] == pytest.approx(
-        policies["dqn"]["comm_load_reduction"] / oracle_reduction
+        policies["dqn"]["comm_load_reduction"] / max(oracle_reduction, 1e-12)
     )
     other = results["agent_other_mapping"]
     assert other["eps_t_mapping"] == "rrmse" and set(other["policies"]) >= {"dqn", "oracle"}
@@ -112,7 +112,9 @@ def test_completion_results_name_both_criteria_and_the_floor(tiny_run):
     # the curve the agent and the sessions use is task of the default method
     executed = tiny_run[1]["trajectory"]["eps_t_executed"]
     default = completion["task"][completion["default_method"]]
-    assert executed["error_mean"] == [*default["failure_rate"], 0.0]
+    # nothing credited before the first measured length, nothing left to do at 100 %
+    assert executed["observation_pct"] == [0, *default["observation_pct"], 100]
+    assert executed["error_mean"] == [1.0, *default["failure_rate"], 0.0]
     details = json.loads(
         next(tiny_run[0].glob("stages/trajectory-*/executed_details.json")).read_text()
     )

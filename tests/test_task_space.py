@@ -228,5 +228,7 @@ def test_command_line_trains_and_judges_the_task_space_completion(letters, tmp_p
     )
     curve = json.loads(curve_path.read_text())
     assert curve["mapping"] == "executed" and "criterion task" in curve["source"]
-    assert len(curve["error_mean"]) == 10 and curve["error_mean"][-1] == 0.0
-    assert np.mean(curve["error_mean"][4:9]) <= 0.5
+    # 10..90 % measured, with no credit at 0 % and nothing left to do at 100 %
+    assert curve["observation_pct"] == [0, *range(10, 100, 10), 100]
+    assert curve["error_mean"][0] == 1.0 and curve["error_mean"][-1] == 0.0
+    assert np.mean(curve["error_mean"][5:10]) <= 0.5

@@ -15,6 +15,7 @@ from modeswitch.trajectory import (
     nearest_template_classifier,
     panda_executor,
 )
+from modeswitch.trajectory.execution import failure_curve, failure_table
 from modeswitch.trajectory.synthetic import planar_fk, synthetic_dataset
 from modeswitch.trajectory.templates import resample_to_phase
 
@@ -167,6 +168,9 @@ def test_executed_failure_curve(data):
     )
     assert cv["error_mean"][1] > 0.5
     assert cv["error_mean"][1] >= cv["error_mean"][2]
+    # no completion measured at all (no task ended on the right intention, say): none credited
+    empty = failure_curve(failure_table([], "task"), "none")
+    assert empty["observation_pct"] == [0, 99, 100] and empty["error_mean"] == [1.0, 1.0, 0.0]
     assert len(details) == 2 * len(data)
 
 

@@ -365,6 +365,14 @@ def failure_curve(table: dict[str, Any], source: str) -> dict[str, Any]:
     """An eps_t curve (mapping ``executed``) from a ``failure_table``, with eps_t(100 %) = 0 and,
     when the table starts later, eps_t(0) = 1: nothing was measured before its first length, and
     a completion from nothing observed is not credited (linear in between, as every curve)."""
+    if not table["observation_pct"]:  # nothing was measured: no completion is credited
+        return {
+            "name": "eps_t",
+            "mapping": "executed",
+            "observation_pct": [0, 99, 100],
+            "error_mean": [1.0, 1.0, 0.0],
+            "source": f"{source} (no such completion: none credited)",
+        }
     n = table["episodes"]
     stds = [round(float(np.sqrt(p * (1 - p) / n)), 6) for p in table["failure_rate"]]
     head = 0 if table["observation_pct"][0] == 0 else 1
