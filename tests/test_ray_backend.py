@@ -70,7 +70,9 @@ def test_ray_run_records_every_task(both_runs):
     places = {t["where"] for b in tasks["stages"]["trajectory"]["batches"] for t in b["tasks"]}
     assert f"{socket.gethostname()}:{os.getpid()}" not in places  # in Ray's workers, not here
     serial = json.loads((root / "serial" / "tasks.json").read_text())
-    assert serial["backend"] == "serial" and serial["summary"]["trajectory"]["tasks"] == 14
+    # trajectory: 4 CV fits, 8 completion runs (4 kinds x 2 lengths), and 2 each for the
+    # recognised intention's and the re-planned switches' re-executions
+    assert serial["backend"] == "serial" and serial["summary"]["trajectory"]["tasks"] == 16
     projection = serial["projection_s"]
     assert projection["1"] >= projection["2"] >= projection["critical_path"] > 0
 
