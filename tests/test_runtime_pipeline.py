@@ -175,14 +175,17 @@ def test_stall_falls_back_with_an_injected_clock():
     assert result.mode[35] == TELE
 
 
-def test_switch_stops_packets_and_error_detection_falls_back():
-    class Drifting(UniformRecogniser):
-        def update(self, k_t):
-            out = super().update(k_t)
-            if self.slot > 40:
-                out[:] = [0.1, 0.8, 0.1]
-            return out
+class DriftingAt40(UniformRecogniser):
+    """Leads with class 0, then with class 1 from slot 40 on."""
 
+    def update(self, k_t):
+        out = super().update(k_t)
+        if self.slot > 40:
+            out[:] = [0.1, 0.8, 0.1]
+        return out
+
+
+def test_switch_stops_packets_and_error_detection_falls_back():
     once = {"done": False}
 
     def switch_once(obs):
@@ -191,7 +194,7 @@ def test_switch_stops_packets_and_error_detection_falls_back():
         return go.astype(np.int64)
 
     result = run_control_loop(
-        commands(), channels(), Drifting(1), switch_once, LinePredictor(), CHANNELS, K, config()
+        commands(), channels(), DriftingAt40(1), switch_once, LinePredictor(), CHANNELS, K, config()
     )[0]
     switch = next(e.slot for e in result.events if e.kind == "switch")
     fallback = next(e.slot for e in result.events if e.kind == "detection_fallback")
@@ -216,19 +219,12 @@ class RecordingPredictor(LinePredictor):
 
 
 def test_replanning_keeps_autonomy_and_plans_on_from_the_robots_own_path():
-    class Drifting(UniformRecogniser):
-        def update(self, k_t):
-            out = super().update(k_t)
-            if self.slot > 40:
-                out[:] = [0.1, 0.8, 0.1]
-            return out
-
     def run(on_detection):
         predictor = RecordingPredictor()
         result = run_control_loop(
             commands(),
             channels(),
-            Drifting(1),
+            DriftingAt40(1),
             switch_at(12),
             predictor,
             CHANNELS,
@@ -268,14 +264,6 @@ class JumpingPredictor(LinePredictor):
 
     def predict_many(self, prefixes, labels, horizons=None):
         return [p + 0.3 for p in super().predict_many(prefixes, labels, horizons)]
-
-
-class DriftingAt40(UniformRecogniser):
-    def update(self, k_t):
-        out = super().update(k_t)
-        if self.slot > 40:
-            out[:] = [0.1, 0.8, 0.1]
-        return out
 
 
 def test_a_replanned_plan_is_what_the_rate_limited_robot_executes():

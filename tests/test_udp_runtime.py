@@ -30,6 +30,7 @@ from modeswitch.runtime.udp import (
 )
 from test_runtime_pipeline import (
     CHANNELS,
+    DriftingAt40,
     K,
     LinePredictor,
     UniformRecogniser,
@@ -54,16 +55,6 @@ def serve_in_thread(server, sessions=1):
     )
     thread.start()
     return thread, out
-
-
-class DriftingRecogniser(UniformRecogniser):
-    """Leads with class 0, then with class 1 from slot 40 on."""
-
-    def update(self, k_t):
-        out = super().update(k_t)
-        if self.slot > 40:
-            out[:] = [0.1, 0.8, 0.1]
-        return out
 
 
 def both(
@@ -148,7 +139,7 @@ def test_error_detection_over_sockets_equals_the_simulated_loop(on_detection):
     cfg = config(slot_period_s=PERIOD, on_detection=on_detection)
     network = NETWORKS["loss and latency"]
     sim, udp, _, _ = both(
-        commands(80)[0], network, 4, LinePredictor(), cfg, recogniser=DriftingRecogniser
+        commands(80)[0], network, 4, LinePredictor(), cfg, recogniser=DriftingAt40
     )
     assert compare(sim, udp)["equal"], compare(sim, udp)
     expected = "replan" if on_detection == "replan" else "detection_fallback"
