@@ -20,7 +20,7 @@ first reaches 95 % of the better final feasible reduction (None: never).
 
 Inputs: MODESWITCH_BENCH_OOF (an intent stage folder; default the one the last quick reproduce
 used, from runs/quick/results.json), MODESWITCH_BENCH_EPS_T (default that run's trajectory
-stage's eps_t_executed.json),
+stage's eps_t_executed_replan.json, the curve of the recipe's re-planning agent),
 MODESWITCH_BENCH_STEPS (default 120000, the quick profile's).
 """
 
@@ -36,7 +36,7 @@ import torch
 
 from benchmarks.common import sb3_scoring_callback, write_result
 from modeswitch.completion import ErrorCurve
-from modeswitch.experiments.agent_stage import belief_table
+from modeswitch.experiments.agent_stage import AgentStageConfig, belief_table, stage_model
 from modeswitch.experiments.intent_stage import load_oof_beliefs
 from modeswitch.switching import recipe
 from modeswitch.switching.dqn import DQNConfig, train
@@ -55,7 +55,9 @@ def _quick_stage(name: str) -> str:
 
 OOF = Path(os.environ.get("MODESWITCH_BENCH_OOF", _quick_stage("intent")))
 EPS_T = Path(
-    os.environ.get("MODESWITCH_BENCH_EPS_T", f"{_quick_stage('trajectory')}/eps_t_executed.json")
+    os.environ.get(
+        "MODESWITCH_BENCH_EPS_T", f"{_quick_stage('trajectory')}/eps_t_executed_replan.json"
+    )
 )
 STEPS = int(os.environ.get("MODESWITCH_BENCH_STEPS", "120000"))
 EVAL_EVERY = int(os.environ.get("MODESWITCH_BENCH_EVAL_EVERY", str(max(STEPS // 24, 1000))))
@@ -70,9 +72,8 @@ def _setup():
     train_t = table.subset(np.flatnonzero(fold != 0))
     test_t = table.subset(np.flatnonzero(fold == 0))
     env = recipe.env_config(train_t)
-    model = recipe.completion_model(
-        ErrorCurve.load(OOF / "eps_c.json"), ErrorCurve.load(EPS_T), train_t
-    )
+    eps_c, eps_t = ErrorCurve.load(OOF / "eps_c.json"), ErrorCurve.load(EPS_T)
+    model = stage_model(eps_c, eps_t, train_t, AgentStageConfig(), env)
     return train_t, test_t, model, env
 
 

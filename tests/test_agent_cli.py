@@ -9,6 +9,7 @@ import pytest
 
 from modeswitch.cli import main
 from modeswitch.cli.agent import _agent_context
+from modeswitch.switching import recipe
 from modeswitch.switching.baselines import ThresholdPolicy
 from modeswitch.switching.evaluate import trace_episode
 from modeswitch.switching.rules import TELE
@@ -53,6 +54,9 @@ def test_train_eval_plot_round_trip(tmp_path, capsys):
         == 0
     )
     capsys.readouterr()
+    # the command line trains the recipe's problem, detection margin included
+    meta = json.loads((agent / "agent.json").read_text())
+    assert meta["env"]["detection_margin"] == recipe.REPLAN_DETECTION_MARGIN
     assert main(["agent", "eval", "--agent", str(agent), "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert set(report["policies"]) == {"dqn", "conventional", "threshold", "oracle"}

@@ -72,6 +72,25 @@ def test_results_json_has_the_documented_keys(tiny_run):
     assert "success_rate_strict" in conventional
 
 
+def test_the_replanned_completions_follow_the_agents_detection_rule(tiny_run):
+    """The trajectory stage measures the re-planned completions under the detection margin the
+    agent trains with and the sessions run with, the recipe's."""
+    from modeswitch.switching import recipe
+
+    out, results = tiny_run
+    keys = results["stage_keys"]
+    stage = json.loads(
+        (out / "stages" / f"trajectory-{keys['trajectory']}" / "stage.json").read_text()
+    )
+    agent = json.loads(
+        (out / "stages" / f"agent-{keys['agent']}" / "agent" / "agent.json").read_text()
+    )
+    assert recipe.REPLAN_DETECTION_MARGIN > 0
+    assert stage["config"]["replan_margin"] == recipe.REPLAN_DETECTION_MARGIN
+    assert agent["env"]["detection_margin"] == recipe.REPLAN_DETECTION_MARGIN
+    assert results["agent"]["env_config"]["on_detection"] == "replan"
+
+
 def _accuracy_per_fold_from_oof_beliefs(out, results):
     """(folds, observation lengths) accuracy recomputed from the out-of-fold beliefs the intent
     stage wrote."""

@@ -108,7 +108,12 @@ def _register_train(sub: argparse._SubParsersAction) -> None:
         type=arguments.finite_float,
         help="reward per autonomous slot (default: the recipe's, switching/recipe.py)",
     )
-    p.add_argument("--detection-margin", type=arguments.finite_float, default=0.0)
+    p.add_argument(
+        "--detection-margin",
+        type=arguments.finite_float,
+        help="error detection acts when the leading belief beats the switched-on intention's "
+        "by more than this (default: the recipe's, switching/recipe.py)",
+    )
     p.add_argument("--steps", type=arguments.training_steps, default=DQNConfig.total_steps)
     p.add_argument(
         "--num-envs",
@@ -168,15 +173,17 @@ def cmd_train(args: argparse.Namespace) -> int:
     table, sources = _load_inputs(args)
     train_table, _ = table.split(args.test_fraction, args.seed)
     eps_c, eps_t = _curves(args, train_table)
-    options = {"psi": args.psi, "outcome": args.outcome, "detection_margin": args.detection_margin}
+    options = {"psi": args.psi, "outcome": args.outcome}
     if args.slot_reward is not None:
         options["slot_reward"] = args.slot_reward
+    if args.detection_margin is not None:
+        options["detection_margin"] = args.detection_margin
     env_config = recipe.env_config(train_table, args.reward, **options)
     model = recipe.completion_model(
         eps_c,
         eps_t,
         train_table,
-        detection_margin=args.detection_margin,
+        detection_margin=env_config.detection_margin,
         rho=args.rho,
         eps_d=args.eps_d,
         eps_q=args.eps_q,

@@ -117,10 +117,10 @@ PROFILES = {
 STAGE_VERSIONS = {
     "dataset": 1,
     "intent": 3,
-    "trajectory": 6,
-    "agent": 12,
-    "agent_other_mapping": 11,
-    "sessions": 12,
+    "trajectory": 7,
+    "agent": 13,
+    "agent_other_mapping": 12,
+    "sessions": 13,
 }
 
 DIFFERENCES = [
@@ -411,13 +411,17 @@ def _trajectory(
         return None  # executing on the Panda needs its joint angles and the pen path
     profile = run.profile
 
+    # the re-planned completions follow the agent's error-detection rule
+    margin = recipe.detection_margin(profile.agent.reward, profile.agent.env)
+
     def body(work: Path) -> dict[str, Any]:
         beliefs = load_oof_beliefs(intent_folder / "oof_beliefs.npz")[0]
         return run_trajectory_stage(
-            dataset, test_idx, profile.trajectory, work, run.progress, beliefs
+            dataset, test_idx, profile.trajectory, work, run.progress, beliefs, margin
         )
 
-    return run.stage("trajectory", asdict(profile.trajectory), ("dataset", "intent"), body)
+    config = {**asdict(profile.trajectory), "replan_margin": margin}
+    return run.stage("trajectory", config, ("dataset", "intent"), body)
 
 
 def _eps_t_file(mapping: str, agent: AgentStageConfig) -> str:

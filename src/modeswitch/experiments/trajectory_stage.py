@@ -60,9 +60,11 @@ def run_trajectory_stage(
     work: Path,
     progress: bool = True,
     beliefs: list[np.ndarray] | None = None,
+    replan_margin: float = 0.0,
 ) -> dict[str, Any]:
     """``beliefs``: the recogniser's out-of-fold beliefs per episode (T, K), for the curves
-    with the recognised intention (None: only with the right intention given)."""
+    with the recognised intention (None: only with the right intention given);
+    ``replan_margin``: the agent's detection margin, which the re-planned completions follow."""
     methods = {
         arch: partial(TrajectoryPredictor, config.predictor(arch)) for arch in ("lstm", "cnn")
     }
@@ -97,7 +99,15 @@ def run_trajectory_stage(
         _spread(test_idx, config.executed_episodes), config.executed_pct, config.seed
     )
     completion, rows = run_completions(
-        dataset, train_idx, methods, study, beliefs, config.completion, config.workers, progress
+        dataset,
+        train_idx,
+        methods,
+        study,
+        beliefs,
+        config.completion,
+        config.workers,
+        progress,
+        replan_margin,
     )
     default = completion["default_method"]
     save_predictor(methods[default], work / "completion_model")

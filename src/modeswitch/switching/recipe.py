@@ -30,6 +30,11 @@ from modeswitch.switching.episodes import EpisodeTable
 from modeswitch.switching.evaluate import detection_failure_rate
 
 DECISION_INTERVAL = 10
+# A re-plan needs the new leading belief to beat the switched-on intention's by this much: near
+# the end of a letter the recogniser's belief flickers between the bowl letters, and each flicker
+# re-planned onto a wrong letter fails a task already written (chosen on the training episodes,
+# docs/switching.md, "The detection margin").
+REPLAN_DETECTION_MARGIN = 0.4
 PAPER_SLOT_REWARD_TOTAL = 10.0
 CONSTRAINED_DQN: dict[str, Any] = {
     "n_step": 64,
@@ -58,6 +63,12 @@ def replans(reward: str, overrides: dict[str, Any]) -> bool:
     return env_options(1.0, reward, **overrides).on_detection == "replan"
 
 
+def detection_margin(reward: str, overrides: dict[str, Any]) -> float:
+    """The detection margin of the recipe's environment (with ``overrides``): the trajectory
+    stage measures the re-planned completions under the same rule."""
+    return env_options(1.0, reward, **overrides).detection_margin
+
+
 def _recipe_options(reward: str, length: float) -> dict[str, Any]:
     if reward == "paper":
         return {"slot_reward": PAPER_SLOT_REWARD_TOTAL / length}
@@ -67,6 +78,7 @@ def _recipe_options(reward: str, length: float) -> dict[str, Any]:
         "observe_fallback": True,
         "policy_returns": False,
         "on_detection": "replan",
+        "detection_margin": REPLAN_DETECTION_MARGIN,
     }
 
 
