@@ -306,7 +306,7 @@ def _run_stages(
     upstream = ("intent", "trajectory") if trajectory is not None else ("intent",)
     mapping = profile.agent.eps_t_mapping
     eps_t = (
-        ErrorCurve.load(trajectory.folder / _eps_t_file(mapping, profile.agent))
+        ErrorCurve.load(trajectory.folder / eps_t_file(mapping, profile.agent))
         if trajectory
         else _paper_eps_t()
     )
@@ -321,7 +321,7 @@ def _run_stages(
     other_agent = None
     if trajectory is not None:
         other_mapping = "executed" if mapping == "rrmse" else "rrmse"
-        other_eps_t = ErrorCurve.load(trajectory.folder / _eps_t_file(other_mapping, profile.agent))
+        other_eps_t = ErrorCurve.load(trajectory.folder / eps_t_file(other_mapping, profile.agent))
         other_profile = replace(
             profile,
             agent=replace(
@@ -424,7 +424,7 @@ def _trajectory(
     return run.stage("trajectory", config, ("dataset", "intent"), body)
 
 
-def _eps_t_file(mapping: str, agent: AgentStageConfig) -> str:
+def eps_t_file(mapping: str, agent: AgentStageConfig) -> str:
     """The trajectory stage's eps_t curve for ``mapping``: a re-planning agent's executed
     curve is the one measured under re-planning (on the tasks that ended on the right
     intention: the environment fails the others itself)."""
