@@ -320,28 +320,30 @@ def test_constrained_learner_keeps_psi_where_the_paper_reward_does_not():
 def test_multiplier_search_finds_the_first_feasible_lambda_when_success_is_not_monotone(
     monkeypatch,
 ):
-    import modeswitch.switching.dqn as dqn
+    import modeswitch.switching.multiplier as multiplier
 
     def success(q, lagrange, *args):  # at huge lambda the policy follows Q_task's noise
-        return dqn.GreedyResult(0.5 if lagrange < 1.0 else 0.9 if lagrange < 100.0 else 0.85, 0.4)
+        return multiplier.GreedyResult(
+            0.5 if lagrange < 1.0 else 0.9 if lagrange < 100.0 else 0.85, 0.4
+        )
 
-    monkeypatch.setattr(dqn, "greedy_task_success", success)
-    found = dqn.fit_multiplier(None, None, None, None, target=0.86)
+    monkeypatch.setattr(multiplier, "greedy_task_success", success)
+    found = multiplier.fit_multiplier(None, None, None, None, target=0.86)
     assert 1.0 <= found < 1.05
     # nowhere feasible: the most successful lambda
-    found = dqn.fit_multiplier(None, None, None, None, target=0.95)
+    found = multiplier.fit_multiplier(None, None, None, None, target=0.95)
     assert 1.0 <= found < 100.0
 
 
 def test_multiplier_search_asks_for_a_confident_success_when_told(monkeypatch):
-    import modeswitch.switching.dqn as dqn
+    import modeswitch.switching.multiplier as multiplier
 
     def success(q, lagrange, *args):  # success rises with lambda; 0.02 standard error
-        return dqn.GreedyResult(min(0.95, 0.8 + 0.05 * np.log10(lagrange + 1.0)), 0.4, 0.02)
+        return multiplier.GreedyResult(min(0.95, 0.8 + 0.05 * np.log10(lagrange + 1.0)), 0.4, 0.02)
 
-    monkeypatch.setattr(dqn, "greedy_task_success", success)
-    plain = dqn.fit_multiplier(None, None, None, None, target=0.86)
-    confident = dqn.fit_multiplier(None, None, None, None, target=0.86, confidence=0.95)
+    monkeypatch.setattr(multiplier, "greedy_task_success", success)
+    plain = multiplier.fit_multiplier(None, None, None, None, target=0.86)
+    confident = multiplier.fit_multiplier(None, None, None, None, target=0.86, confidence=0.95)
     # the mean must clear 0.86 + 1.645 * 0.02 = 0.893
     assert success(None, plain).success == pytest.approx(0.86, abs=2e-3)
     assert success(None, confident).success == pytest.approx(0.893, abs=2e-3)

@@ -15,112 +15,29 @@ choice the paper leaves open.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields, replace
-from typing import Any, ClassVar, Protocol
+from dataclasses import replace
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
-from numpy.typing import ArrayLike
 
-from modeswitch.errors import ModeswitchError
+from modeswitch.switching.env_config import REWARDS, CompletionLike, EnvConfig
 from modeswitch.switching.episodes import EpisodeTable
-from modeswitch.switching.rules import AUTO, SWITCH_RULE_FIELDS, TELE, SwitchRules
+from modeswitch.switching.rules import AUTO, TELE
 
-OUTCOMES = ("analytic", "sampled")
-REWARDS = ("paper", "constrained")
-NETWORK_ERRORS = ("task", "packet")
-EPISODE_ORDERS = ("random", "sequential")
+__all__ = [
+    "AUTO",
+    "N_UNIFORMS",
+    "REWARDS",
+    "TELE",
+    "CompletionLike",
+    "EnvArrays",
+    "EnvConfig",
+    "ModeSwitchEnv",
+    "episode_summary",
+]
+
 N_UNIFORMS = 3  # per episode: which regime decides the outcome, tele draw, completion draw
-
-
-class CompletionLike(Protocol):
-    """What the environment needs from ``modeswitch.completion.CompletionModel``."""
-
-    rho: float
-    eps_d: float
-    eps_q: float
-    form: str
-
-    @property
-    def teleoperation_success(self) -> float: ...
-
-    def eps_t(self, observation_fraction: ArrayLike) -> Any: ...
-
-    def success_probability(
-        self, p_tele: ArrayLike, switch_fraction: ArrayLike, confidence: ArrayLike | None = None
-    ) -> Any: ...
-
-
-@dataclass(frozen=True)
-class EnvConfig:
-    """Environment options; defaults follow the paper where it says something."""
-
-    psi: float = 0.85
-    # "paper": 1 per autonomous slot (times slot_reward) and the bonus when the outcome says
-    # the task completed; "constrained": the slot rewards only, with the episode's task success
-    # in info["task_success"] for a learner that keeps mean task success >= psi (dqn.py).
-    reward: str = "paper"
-    outcome: str = "analytic"
-    slot_reward: float = 1.0
-    bonus_scale: float = 100.0
-    # Paid (negative) at the end when the task is judged not completed; 0: the paper's reward,
-    # under which a policy that misses psi on most episodes can out-earn one that meets it.
-    miss_penalty: float = 0.0
-    error_detection: bool = True
-    detection_margin: float = 0.0
-    time_feature: str = "mean_fraction"
-    reference_length: float | None = None
-    max_time_feature: float = 3.0
-    network_errors: str = "task"
-    episode_order: str = "random"
-    decision_interval: int = 1  # slots per agent decision; 1: every slot, as the paper
-    # Append T at the judged switch (the first switch to autonomy since the last fallback; 0 when
-    # there is none) to S(t). The outcome depends on it and the paper's S(t) cannot tell it.
-    observe_switch: bool = False
-    # Append F(t): 1 once error detection has fallen back in this task (switching.rules).
-    observe_fallback: bool = False
-    policy_returns: bool = True  # False: only error detection leaves autonomy (switching.rules)
-    on_detection: str = "fallback"  # or "replan": autonomy goes on with the new intention
-
-    def __post_init__(self) -> None:
-        _check_choice("reward", self.reward, REWARDS)
-        _check_choice("outcome", self.outcome, OUTCOMES)
-        _check_choice("network_errors", self.network_errors, NETWORK_ERRORS)
-        _check_choice("episode_order", self.episode_order, EPISODE_ORDERS)
-        if not 0.0 <= self.psi <= 1.0:
-            raise ModeswitchError(f"EnvConfig.psi must be in [0, 1], got {self.psi}")
-        try:  # the switching rules' own fields are checked where the rules live
-            self.rules(self.reference_length if self.reference_length is not None else 1.0)
-        except ModeswitchError as exc:
-            raise ModeswitchError(f"EnvConfig.{exc}") from None
-        if min(self.bonus_scale, self.slot_reward, self.miss_penalty) < 0:
-            raise ModeswitchError(
-                "EnvConfig.bonus_scale, slot_reward and miss_penalty must be >= 0"
-            )
-
-    def rules(self, reference_length: float) -> SwitchRules:
-        """The switching rules these options describe, for a time feature relative to
-        ``reference_length`` slots."""
-        own = {name: getattr(self, name) for name in SWITCH_RULE_FIELDS}
-        return SwitchRules(**{**own, "reference_length": reference_length})
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> EnvConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            raise ModeswitchError(
-                f"unknown environment option(s) {sorted(unknown)}; known: {sorted(known)}"
-            )
-        return cls(**data)
-
-    def to_dict(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
-
-
-def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
-    if value not in choices:
-        raise ModeswitchError(f"EnvConfig.{name} must be one of {list(choices)}, got {value!r}")
 
 
 class EnvArrays:
