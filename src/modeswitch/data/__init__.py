@@ -6,6 +6,7 @@ from modeswitch.data.format import (
     PANDA_UNITS,
     Dataset,
     Episode,
+    joint_rows,
     load_dataset,
     save_dataset,
 )
@@ -16,6 +17,7 @@ __all__ = [
     "PANDA_UNITS",
     "Dataset",
     "Episode",
+    "joint_rows",
     "load_dataset",
     "save_dataset",
 ]

@@ -65,6 +65,24 @@ class Episode:
         return int(self.k.shape[1])
 
 
+def joint_rows(
+    channels: Sequence[str], prefix: str = "q", count: int | None = None
+) -> list[int] | None:
+    """Rows of the numbered channels prefix1, prefix2, ... in ``channels``, in that order.
+
+    Without ``count``: as many as run consecutively from prefix1 (None when prefix1 is
+    missing). With ``count``: prefix1 .. prefix<count>, None unless all of them are there.
+    """
+    names = list(channels)
+    if count is not None:
+        wanted = [f"{prefix}{i}" for i in range(1, count + 1)]
+        return [names.index(n) for n in wanted] if all(n in names for n in wanted) else None
+    rows: list[int] = []
+    while f"{prefix}{len(rows) + 1}" in names:
+        rows.append(names.index(f"{prefix}{len(rows) + 1}"))
+    return rows or None
+
+
 @dataclass
 class Dataset:
     """A list of episodes sharing channel names and a class list."""
@@ -103,6 +121,10 @@ class Dataset:
                 field="channels",
             )
         return [self.channels.index(name) for name in names]
+
+    def joint_rows(self, prefix: str = "q", count: int | None = None) -> list[int] | None:
+        """Rows of the numbered channels prefix1, prefix2, ... (module function ``joint_rows``)."""
+        return joint_rows(self.channels, prefix, count)
 
     @property
     def labels(self) -> np.ndarray:

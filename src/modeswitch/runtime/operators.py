@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from modeswitch.data import Episode
+from modeswitch.data import Episode, joint_rows
 from modeswitch.errors import ModeswitchError
 
 JOINTS = 7
@@ -293,18 +293,11 @@ def episode_jacobian(q: np.ndarray, ee: np.ndarray) -> np.ndarray:
     return de @ np.linalg.pinv(dq, rcond=JACOBIAN_RCOND)
 
 
-def _channel_rows(channels: tuple[str, ...], prefix: str) -> list[int] | None:
-    names = [f"{prefix}{i}" for i in range(1, JOINTS + 1)]
-    if not all(n in channels for n in names):
-        return None
-    return [channels.index(n) for n in names]
-
-
 def slip(
     episode: Episode, channels: tuple[str, ...], error: OperatorError, skill: OperatorSkill
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """The slipped commands (channels, T) and intended pen path (3, T) (module docstring)."""
-    q_rows = _channel_rows(channels, "q")
+    q_rows = joint_rows(channels, "q", JOINTS)
     if q_rows is None:
         raise OperatorParameterError(
             f"the operator-skill model perturbs the joint angles q1..q7, but the channels are "
@@ -333,7 +326,7 @@ def slip(
     k = episode.k.copy()
     k[q_rows] += step_q[:, None] * s[None, :]
     for prefix, profile in (("v", ds / ramp_s), ("a", dds / ramp_s**2)):
-        rows = _channel_rows(channels, prefix)
+        rows = joint_rows(channels, prefix, JOINTS)
         if rows is not None:
             k[rows] += step_q[:, None] * profile[None, :]
     return k, ee

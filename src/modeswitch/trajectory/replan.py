@@ -15,20 +15,12 @@ from typing import Any
 
 import numpy as np
 
+from modeswitch.data.format import joint_rows
 from modeswitch.errors import ModeswitchError
 
 # Franka Emika Panda joint velocity limits, rad/s (datasheet): the runtime's robot rate-limits
 # every joint target to them, and a re-planned completion is measured the same way.
 PANDA_JOINT_VELOCITY_LIMITS = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)
-
-
-def channel_rows(channels: Sequence[str], prefix: str) -> list[int] | None:
-    """Indices of prefix1, prefix2, ... in ``channels`` (None when prefix1 is missing)."""
-    names = list(channels)
-    rows = []
-    while f"{prefix}{len(rows) + 1}" in names:
-        rows.append(names.index(f"{prefix}{len(rows) + 1}"))
-    return rows or None
 
 
 def own_commands(
@@ -37,13 +29,13 @@ def own_commands(
     """The robot's own slots as commands (channels, n): its joint targets ``q`` (joints, n) in
     q1.., their velocity and acceleration by differences in v1.. and a1.. (when present), every
     other channel held at the last received command (``received`` (channels, m >= 1))."""
-    q_rows = channel_rows(channels, "q")
+    q_rows = joint_rows(channels, "q")
     if q_rows is None or q.shape[0] != len(q_rows):
         raise ModeswitchError(f"channels {list(channels)} do not carry the {q.shape[0]} joints")
     own = np.repeat(received[:, -1:], q.shape[1], axis=1)
     own[q_rows] = q
     previous, last = q, received[q_rows, -1:]
-    for rows in (channel_rows(channels, "v"), channel_rows(channels, "a")):
+    for rows in (joint_rows(channels, "v"), joint_rows(channels, "a")):
         if rows is None or len(rows) != len(q_rows):
             break
         derivative = np.diff(np.concatenate([last, previous], axis=1), axis=1) / slot_period_s
@@ -76,12 +68,12 @@ def replanned_plan(
     predicted from the prefix and everything executed since. With ``step_limit`` (per joint and
     slot, the runtime's rate limit) the executed parts are the rate-limited targets the robot
     reached, as ``RobotSide.target`` makes them."""
-    rows = channel_rows(predictor.channels_, "q")
+    rows = joint_rows(predictor.channels_, "q")
     if rows is None:
         raise ModeswitchError(f"predictor channels {list(predictor.channels_)} hold no joints")
     horizons = None if horizon is None else [horizon]
     plan = np.asarray(predictor.predict_many([prefix], [label], horizons)[0])[rows]
-    start = prefix[channel_rows(channels, "q") or [], -1]
+    start = prefix[joint_rows(channels, "q") or [], -1]
     for replan in replans:
         if replan.offset < 0:
             raise ModeswitchError(f"a re-plan offset must be >= 0, got {replan.offset}")
