@@ -29,6 +29,7 @@ from modeswitch.runtime.pipeline import RuntimeConfig
 from modeswitch.runtime.session import (
     PandaSessionExecutor,
     SessionModels,
+    SessionSetup,
     channel_config,
     run_sessions,
 )
@@ -66,14 +67,16 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         episodes,
         models,
         PandaSessionExecutor(dataset.channels),
-        network=channel_config(args.loss),
-        skill=OperatorSkill(rho=args.rho),
-        runtime=runtime,
-        classifier=nearest_template_classifier(dataset.subset(train)),
-        letters=fit_letter_judge(dataset.subset(train)),
-        seed=0,
-        workers=2,
-        progress=True,
+        SessionSetup(
+            network=channel_config(args.loss),
+            skill=OperatorSkill(rho=args.rho),
+            runtime=runtime,
+            classifier=nearest_template_classifier(dataset.subset(train)),
+            letters=fit_letter_judge(dataset.subset(train)),
+            seed=0,
+            workers=2,
+            progress=True,
+        ),
     )
     systems = report.summary["systems"]
     proposed = report.runs["proposed"]

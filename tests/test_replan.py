@@ -84,13 +84,13 @@ def test_a_replan_off_a_wrong_intention_is_its_detection():
     from types import SimpleNamespace
 
     from modeswitch.runtime.pipeline import RuntimeEvent
-    from modeswitch.runtime.session import _detection_delays
+    from modeswitch.runtime.session import detection_delays
 
     intention = np.array([-1] * 4 + [2] * 5 + [0] * 5 + [1] * 6)  # c, then a, then b
     events = [RuntimeEvent(0, 4, "switch", ""), RuntimeEvent(0, 9, "replan", "")]
     events.append(RuntimeEvent(0, 14, "replan", ""))
     result = SimpleNamespace(events=events, intention=intention)
     report = SimpleNamespace(episodes=[SimpleNamespace(label="a")], classes=("a", "b", "c"))
-    delays, undetected, wrong = _detection_delays(report, SimpleNamespace(results=[result]))
+    delays, undetected, wrong = detection_delays(report, SimpleNamespace(results=[result]))
     # the wrong c is caught by the re-plan to a after 5 slots; the re-plan to b is never caught
     assert (delays, undetected, wrong) == ([5], 1, 2)

@@ -205,6 +205,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from modeswitch.runtime.session import (
         PandaSessionExecutor,
         SessionModels,
+        SessionSetup,
         channel_config,
         plot_timeline,
         run_sessions,
@@ -248,14 +249,16 @@ def cmd_run(args: argparse.Namespace) -> int:
         index,
         models,
         PandaSessionExecutor(dataset.channels),
-        network=channel_config(loss, args.burst, args.latency, args.jitter, args.delay_bound),
-        skill=OperatorSkill(rho=args.rho),
-        runtime=runtime,
-        completion=_completion(meta),
-        classifier=classifier,
-        seed=args.seed,
-        workers=args.workers,
-        progress=not args.quiet,
+        SessionSetup(
+            network=channel_config(loss, args.burst, args.latency, args.jitter, args.delay_bound),
+            skill=OperatorSkill(rho=args.rho),
+            runtime=runtime,
+            completion=_completion(meta),
+            classifier=classifier,
+            seed=args.seed,
+            workers=args.workers,
+            progress=not args.quiet,
+        ),
     )
     summary = {
         **report.summary,

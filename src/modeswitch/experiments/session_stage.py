@@ -22,6 +22,7 @@ from modeswitch.runtime import OperatorSkill, RuntimeConfig
 from modeswitch.runtime.session import (
     PandaSessionExecutor,
     SessionModels,
+    SessionSetup,
     channel_config,
     plot_timeline,
     run_sessions,
@@ -69,14 +70,14 @@ def run_session_stage(
     runtime = RuntimeConfig.from_agent_meta(
         meta, stall_budget_s=float("inf"), slot_period_s=slot_period
     )
-    common = {
-        "runtime": runtime,
-        "completion": completion,
-        "seed": config.seed,
-        "workers": 1 if current_backend() == RAY else config.workers,
-        "classifier": nearest_template_classifier(dataset.subset(train)),
-        "letters": fit_letter_judge(dataset.subset(train)),
-    }
+    common = SessionSetup(
+        runtime=runtime,
+        completion=completion,
+        seed=config.seed,
+        workers=1 if current_backend() == RAY else config.workers,
+        classifier=nearest_template_classifier(dataset.subset(train)),
+        letters=fit_letter_judge(dataset.subset(train)),
+    )
     inputs = _SessionInputs(
         dataset,
         chosen,
@@ -121,7 +122,7 @@ class _SessionInputs:
     swept: np.ndarray
     models: SessionModels
     executor: PandaSessionExecutor
-    common: dict[str, Any]
+    common: SessionSetup
     config: SessionStageConfig
     work: Path
     progress: bool
@@ -149,7 +150,7 @@ def _run_unit(unit: _SessionUnit) -> dict[str, Any]:
             rho=config.rho,
             png=i.work / "fig8_measured_success_vs_loss.png",
             progress=i.progress,
-            **i.common,
+            setup=i.common,
         )
     if unit.kind == "rho":
         return success_vs_rho(
@@ -160,21 +161,23 @@ def _run_unit(unit: _SessionUnit) -> dict[str, Any]:
             config.rhos,
             png=i.work / "fig9_measured_success_vs_rho.png",
             progress=i.progress,
-            **i.common,
+            setup=i.common,
         )
     models, common = i.models, i.common
     if unit.variant is not None:
         models = replace(models, policy=unit.variant[0])
-        common = {**common, "completion": unit.variant[1]}
+        common = replace(common, completion=unit.variant[1])
     report = run_sessions(
         i.dataset,
         i.chosen,
         models,
         i.executor,
-        network=channel_config(config.loss),
-        skill=OperatorSkill(rho=config.rho),
-        progress=i.progress,
-        **common,
+        replace(
+            common,
+            network=channel_config(config.loss),
+            skill=OperatorSkill(rho=config.rho),
+            progress=i.progress,
+        ),
     )
     if unit.variant is not None:
         return report.summary["systems"]["proposed"]

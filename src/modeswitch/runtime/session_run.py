@@ -1,0 +1,203 @@
+"""Simulated teleoperation sessions: conventional teleoperation against the proposed framework.
+
+Both systems meet the same operators (one ``OperatorSkill`` draw per episode) and the same
+network (a ``PacketChannel`` seeded per episode, which draws loss and jitter every slot whether
+or not a packet is sent, so slot t has the same fate in both systems). The control loop
+(``pipeline.run_control_loop``) produces each session's joint targets; the robot's execution of
+them (PyBullet or an injected executor) happens after the loop, since the targets do not depend
+on robot feedback. A task succeeds when the executed pen path passes ``check_completion``
+against the recorded path and no operator error reached the robot. See docs/runtime.md.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from modeswitch.data import Dataset, Episode
+from modeswitch.runtime.config import Policy, RuntimeConfig
+from modeswitch.runtime.network import ChannelConfig, PacketChannel
+from modeswitch.runtime.operators import EpisodeOperator
+from modeswitch.runtime.pipeline import ControlResult, run_control_loop
+from modeswitch.runtime.session_setup import (
+    SYSTEMS,
+    PathClassifier,
+    SessionError,
+    SessionExecutor,
+    SessionModels,
+    SessionReport,
+    SessionSetup,
+    SystemRun,
+    episode_seed,
+)
+from modeswitch.runtime.session_summary import summarise
+from modeswitch.switching.baselines import conventional_policy
+from modeswitch.trajectory.criteria import LetterJudge
+from modeswitch.trajectory.execution import CompletionTolerance, Execution
+from modeswitch.trajectory.execution import check_completion as _check_completion
+from modeswitch.trajectory.ink import Ink
+
+
+def run_sessions(
+    dataset: Dataset,
+    indices: Sequence[int] | np.ndarray,
+    models: SessionModels,
+    executor: SessionExecutor,
+    setup: SessionSetup | None = None,
+    **options: Any,
+) -> SessionReport:
+    """Sessions of both systems on episodes ``indices`` of ``dataset`` (module docstring).
+
+    ``setup``: how they run (``SessionSetup``); ``options``: fields of it to replace, by name
+    (``network=``, ``skill=``, ``seed=`` ...)."""
+    index = _check_inputs(dataset, indices, models)
+    setup = SessionSetup.of(setup, **options).resolved()
+    assert setup.network is not None and setup.skill is not None and setup.runtime is not None
+    episodes = [dataset.episodes[int(i)] for i in index]
+    errors = setup.skill.draw(episodes, np.random.default_rng(setup.seed))
+    operators = [
+        EpisodeOperator(e, dataset.channels, errors[j], setup.skill) for j, e in enumerate(episodes)
+    ]
+    seeds = [episode_seed(setup.seed, int(i)) for i in index]
+    cache: dict[tuple[int, str], Execution] = {}
+    bar = tqdm(total=2 * len(episodes), desc="sessions", unit="session", disable=not setup.progress)
+    runs = {}
+    for system in SYSTEMS:
+        policy = conventional_policy if system == "conventional" else models.policy
+        results = _control(
+            operators,
+            seeds,
+            setup.network,
+            models,
+            policy,
+            dataset.channels,
+            setup.runtime,
+            setup.batch_size,
+        )
+        executions = _execute(episodes, results, executor, cache, setup.workers, bar)
+        runs[system] = _judge(
+            operators, results, executions, setup.classifier, setup.tolerance, setup.letters
+        )
+    bar.close()
+    report = SessionReport(index, tuple(dataset.classes), episodes, errors, runs)
+    report.summary = summarise(report, setup)
+    return report
+
+
+def _check_inputs(dataset: Dataset, indices: Any, models: SessionModels) -> np.ndarray:
+    index = np.asarray(indices, dtype=np.int64).reshape(-1)
+    if index.size == 0:
+        raise SessionError("no episodes to run: the episode selection is empty")
+    if np.any(index < 0) or np.any(index >= len(dataset)):
+        raise SessionError(f"episode indices must lie in 0..{len(dataset) - 1}")
+    if not dataset.has_ee:
+        raise SessionError(
+            "sessions need a data set with end-effector paths (the success "
+            "check compares pen paths)"
+        )
+    if tuple(models.classes) != tuple(dataset.classes):
+        raise SessionError(
+            f"the models' classes {list(models.classes)} differ from the data "
+            f"set's {list(dataset.classes)}"
+        )
+    return index
+
+
+def _control(
+    operators: list[EpisodeOperator],
+    seeds: list[int],
+    network: ChannelConfig,
+    models: SessionModels,
+    policy: Policy,
+    channels: Sequence[str],
+    runtime: RuntimeConfig,
+    batch_size: int,
+) -> list[ControlResult]:
+    out: list[ControlResult] = []
+    for start in range(0, len(operators), batch_size):
+        batch = operators[start : start + batch_size]
+        links = [PacketChannel(network, seed=s) for s in seeds[start : start + batch_size]]
+        out.extend(
+            run_control_loop(
+                [op.commands for op in batch],
+                links,
+                models.recogniser.stream(len(batch)),
+                policy,
+                models.predictor,
+                channels,
+                len(models.classes),
+                runtime,
+            )
+        )
+    return out
+
+
+def _execute(
+    episodes: list[Episode],
+    results: list[ControlResult],
+    executor: SessionExecutor,
+    cache: dict[tuple[int, str], Execution],
+    workers: int,
+    bar: tqdm,
+) -> list[Execution]:
+    """Executions, reusing identical target sequences (conventional and proposed often agree)."""
+    keys = [
+        (j, hashlib.sha1(np.ascontiguousarray(r.q_targets).tobytes()).hexdigest())
+        for j, r in enumerate(results)
+    ]
+    todo = sorted({k for k in keys if k not in cache})
+    if workers > 1 and len(todo) > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(min(workers, len(todo))) as pool:
+            done = pool.map(
+                executor, [episodes[j] for j, _ in todo], [results[j].q_targets for j, _ in todo]
+            )
+            for key, execution in zip(todo, done, strict=True):
+                cache[key] = execution
+                bar.update()
+    else:
+        for key in todo:
+            cache[key] = executor(episodes[key[0]], results[key[0]].q_targets)
+            bar.update()
+    bar.update(len(keys) - len(todo))
+    return [cache[k] for k in keys]
+
+
+def _judge(
+    operators: list[EpisodeOperator],
+    results: list[ControlResult],
+    executions: list[Execution],
+    classifier: PathClassifier | None,
+    tolerance: CompletionTolerance | None,
+    letters: LetterJudge | None,
+) -> SystemRun:
+    checks, reached = [], []
+    for op, result, execution in zip(operators, results, executions, strict=True):
+        episode = op.episode
+        checks.append(
+            _check_completion(
+                episode.ee[:, :0],
+                execution,
+                episode.ee,
+                episode.label,
+                episode.pen_down,
+                classifier,
+                tolerance,
+            )
+        )
+        reached.append(op.error_reaches_robot(result.executed_command))
+    reached_arr = np.asarray(reached, dtype=bool)
+    strict = np.array([c.success for c in checks], dtype=bool) & ~reached_arr
+    if letters is None:
+        return SystemRun(results, executions, checks, reached_arr, strict, "strict", strict)
+    task_checks = [
+        letters.judge(Ink.from_path(x.ee, x.pen_contact), op.episode.label)
+        for op, x in zip(operators, executions, strict=True)
+    ]
+    task = np.array([c.success for c in task_checks], dtype=bool) & ~reached_arr
+    return SystemRun(results, executions, checks, reached_arr, task, "task", strict, task_checks)
