@@ -12,9 +12,9 @@ import numpy as np
 from modeswitch.completion import CompletionModel, teleoperation_success
 from modeswitch.runtime.cell import TracePool, analyse_cell
 from modeswitch.runtime.config import FAILSAFE_KINDS
-from modeswitch.runtime.network import binomial_interval
 from modeswitch.runtime.pipeline import ControlResult
 from modeswitch.runtime.session_setup import SessionReport, SessionSetup, SystemRun
+from modeswitch.stats import binomial_interval
 from modeswitch.switching.rules import AUTO, FALLBACK_EVENTS, TELE, judged_switch
 
 
