@@ -23,70 +23,41 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import ndtr
 
 from modeswitch.errors import ModeswitchError
 from modeswitch.testbed.glyphs import letter_strokes, smooth_path
 from modeswitch.testbed.operators import OperatorProfile
+from modeswitch.testbed.pen_motion import (
+    LIFT_MOVE,
+    MAX_PEN_SPEED_M_S,
+    PATH_SPACING_M,
+    TREMOR_HZ,
+    Motion,
+    Piece,
+    Style,
+    evaluate_pieces,
+    hold,
+    min_jerk,
+    narrowband_signal,
+    pen_lift,
+    stroke_motion,
+    submovements,
+    vertical_move,
+)
 from modeswitch.testbed.reference import Reference, check_slot_period, slot_times
 
 LETTERS: tuple[str, ...] = ("a", "b", "c", "d")
 
 X_HEIGHT_M = 0.035  # nominal x-height: "a", "c" are 3.5 cm tall, "b", "d" 5.25 cm
 ASCENDER = 1.5  # ascender line in x-heights (Hershey simplex)
-PATH_SPACING_M = 1e-4  # arc-length resolution of the pen paths
 PATH_SMOOTHING_M = 0.002  # low-pass width along the path (rounds the font's polygon corners)
 LIFT_HEIGHT_M = (0.004, 0.009)  # range of the pen-lift height
-TREMOR_HZ = (8.0, 12.0)
-_LOGNORMAL_SPAN = 3.0  # a sub-movement lasts from -3 to +3 sigma of its log-time (99.7 %)
-MAX_PEN_SPEED_M_S = 0.15  # fastest planned pen speed, writing or in the air (before tremor)
-_LIFT_RISE = 0.3  # fraction of a pen lift spent rising (and as much descending)
-_LIFT_MOVE = (0.15, 0.85)  # fraction of a pen lift during which the pen moves sideways
-
-# A piece of the timeline: tau (seconds since the piece began) -> (xy (n, 2), z (n,)).
-_Motion = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
-@dataclass(frozen=True)
-class _Style:
-    """One sample's way of writing: drawn once per letter from the operator profile."""
-
-    x_height_m: float
-    aspect: float
-    slant_rad: float
-    rotation_rad: float
-    offset_m: np.ndarray
-    speed_m_s: float
-    lift_speed_m_s: float
-    lift_height_m: float
-
-
-@dataclass(frozen=True)
-class _Piece:
-    start_s: float
-    duration_s: float
-    motion: _Motion
-    # tau -> how far through the piece (0..1); None: tau / duration (time is progress)
-    fraction: Callable[[np.ndarray], np.ndarray] | None = None
-
-    def progress(self, tau: np.ndarray) -> np.ndarray:
-        if self.fraction is not None:
-            return self.fraction(tau)
-        if self.duration_s <= 0:
-            return np.ones_like(tau)
-        return np.clip(tau / self.duration_s, 0.0, 1.0)
-
-
-def min_jerk(u: np.ndarray) -> np.ndarray:
-    """The minimum-jerk position profile 10u^3 - 15u^4 + 6u^5 on [0, 1], held outside."""
-    u = np.clip(u, 0.0, 1.0)
-    return u**3 * (10.0 - 15.0 * u + 6.0 * u * u)
-
-
-def _sample_style(rng: np.random.Generator, profile: OperatorProfile) -> _Style:
+def _sample_style(rng: np.random.Generator, profile: OperatorProfile) -> Style:
     speed_factor = float(np.exp(rng.normal(0.0, profile.speed_cv)))
     slant_mean, slant_sd = profile.slant_deg
-    return _Style(
+    return Style(
         x_height_m=X_HEIGHT_M * float(np.exp(rng.normal(0.0, profile.size_cv))),
         aspect=float(np.exp(rng.normal(0.0, profile.aspect_sd))),
         slant_rad=float(np.deg2rad(rng.normal(slant_mean, slant_sd))),
@@ -116,7 +87,7 @@ def _smooth_field(rng: np.random.Generator, amplitude: float) -> Callable[[np.nd
 
 def _letter_paths(
     letter: str,
-    style: _Style,
+    style: Style,
     profile: OperatorProfile,
     field: Callable[[np.ndarray], np.ndarray],
     rng: np.random.Generator,
@@ -135,119 +106,11 @@ def _letter_paths(
     return paths
 
 
-@dataclass(frozen=True)
-class _Submovements:
-    """A stroke's lognormal sub-movements: effective starts and spans (s), log-time spreads
-    and lengths (m)."""
-
-    starts: np.ndarray
-    spans: np.ndarray
-    sigmas: np.ndarray
-    distances: np.ndarray
-
-    def slowed(self, factor: float) -> _Submovements:
-        return _Submovements(self.starts * factor, self.spans * factor, self.sigmas, self.distances)
-
-    @property
-    def duration_s(self) -> float:
-        return float(np.max(self.starts + self.spans))
-
-    def cumulative(self, tau: np.ndarray) -> np.ndarray:
-        """Summed lognormal CDFs: the distance covered by time ``tau``."""
-        mus = np.log(self.spans / (2.0 * np.sinh(_LOGNORMAL_SPAN * self.sigmas)))
-        onsets = self.starts - np.exp(mus - _LOGNORMAL_SPAN * self.sigmas)
-        lag = np.maximum(tau[:, None] - onsets, 1e-12)
-        return np.sum(self.distances * ndtr((np.log(lag) - mus) / self.sigmas), axis=1)
-
-    def progress(self, tau: np.ndarray) -> np.ndarray:
-        """Distance along the stroke, from exactly 0 at tau = 0 to its length at the end."""
-        duration = self.duration_s
-        begin, end = self.cumulative(np.array([0.0, duration]))
-        scaled = (self.cumulative(np.clip(tau, 0.0, duration)) - begin) / (end - begin)
-        return self.distances.sum() * np.clip(scaled, 0.0, 1.0)
-
-    def peak_speed(self) -> float:
-        tau = np.linspace(0.0, self.duration_s, 400)
-        return float(np.max(np.diff(self.progress(tau)) / np.diff(tau)))
-
-
-def _submovements(
-    length_m: float, style: _Style, profile: OperatorProfile, rng: np.random.Generator
-) -> _Submovements:
-    """Plan a stroke as overlapping lognormal sub-movements (sigma-lognormal model).
-
-    The stroke takes about ``length / speed``; a sub-movement may overlap the next by the
-    profile's fraction, or, in a hesitation, the next one waits. A plan faster than the speed
-    limit is slowed down uniformly.
-    """
-    count = max(2, round(length_m / (0.01 * profile.submovement_cm)))
-    overlaps = rng.uniform(*profile.overlap, size=count - 1)
-    gaps = np.zeros(count - 1)
-    if rng.random() < profile.hesitation_prob:
-        where = int(rng.integers(count - 1))
-        gaps[where] = rng.gamma(4.0, profile.hesitation_s / 4.0)
-        overlaps[where] = 0.0
-    target_s = length_m / style.speed_m_s
-    base_s = target_s / (1.0 + np.sum(1.0 - overlaps))
-    spans = base_s * np.exp(rng.normal(0.0, 0.1, size=count))
-    plan = _Submovements(
-        starts=np.r_[0.0, np.cumsum(spans[:-1] * (1.0 - overlaps) + gaps)],
-        spans=spans,
-        sigmas=rng.uniform(*profile.lognormal_sigma, size=count),
-        distances=length_m * spans / spans.sum(),
-    )
-    peak = plan.peak_speed()
-    return plan.slowed(peak / MAX_PEN_SPEED_M_S) if peak > MAX_PEN_SPEED_M_S else plan
-
-
-def _along(path: np.ndarray, distance: np.ndarray) -> np.ndarray:
-    """Points at the given arc-length distances on an equally spaced path."""
-    position = np.clip(distance / PATH_SPACING_M, 0.0, len(path) - 1.0)
-    low = np.minimum(np.floor(position).astype(int), len(path) - 2)
-    fraction = (position - low)[:, None]
-    return path[low] * (1.0 - fraction) + path[low + 1] * fraction
-
-
-def _stroke_motion(path: np.ndarray, plan: _Submovements) -> _Motion:
-    def motion(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return _along(path, plan.progress(tau)), np.zeros(len(tau))
-
-    return motion
-
-
-def _hold(point: np.ndarray, height_m: float) -> _Motion:
-    def motion(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return np.tile(point, (len(tau), 1)), np.full(len(tau), height_m)
-
-    return motion
-
-
-def _vertical(point: np.ndarray, from_m: float, to_m: float, duration_s: float) -> _Motion:
-    def motion(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        z = from_m + (to_m - from_m) * min_jerk(tau / duration_s)
-        return np.tile(point, (len(tau), 1)), z
-
-    return motion
-
-
-def _pen_lift(start: np.ndarray, end: np.ndarray, height_m: float, duration_s: float) -> _Motion:
-    """Rise, move through the air and descend; the move starts only once the pen is clear."""
-
-    def motion(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        u = tau / duration_s
-        z = height_m * (min_jerk(u / _LIFT_RISE) - min_jerk((u - 1.0 + _LIFT_RISE) / _LIFT_RISE))
-        begin, finish = _LIFT_MOVE
-        xy = start + np.outer(min_jerk((u - begin) / (finish - begin)), end - start)
-        return xy, z
-
-    return motion
-
-
-def _lift_duration(start: np.ndarray, end: np.ndarray, style: _Style) -> float:
+def _lift_duration(start: np.ndarray, end: np.ndarray, style: Style) -> float:
     """Long enough to rise and descend, and for a minimum-jerk move at the in-air peak speed."""
     peak_speed = min(style.lift_speed_m_s, MAX_PEN_SPEED_M_S)
     move_s = 1.875 * float(np.linalg.norm(end - start)) / peak_speed
-    return max(0.3, move_s / (_LIFT_MOVE[1] - _LIFT_MOVE[0]))
+    return max(0.3, move_s / (LIFT_MOVE[1] - LIFT_MOVE[0]))
 
 
 def _jittered(rng: np.random.Generator, mean_s: float) -> float:
@@ -256,89 +119,46 @@ def _jittered(rng: np.random.Generator, mean_s: float) -> float:
 
 
 def _timeline(
-    paths: list[np.ndarray], style: _Style, profile: OperatorProfile, rng: np.random.Generator
-) -> list[_Piece]:
-    pieces: list[_Piece] = []
+    paths: list[np.ndarray], style: Style, profile: OperatorProfile, rng: np.random.Generator
+) -> list[Piece]:
+    pieces: list[Piece] = []
     clock = 0.0
 
-    def add(duration_s: float, motion: _Motion, fraction: Callable | None = None) -> None:
+    def add(duration_s: float, motion: Motion, fraction: Callable | None = None) -> None:
         nonlocal clock
-        pieces.append(_Piece(clock, duration_s, motion, fraction))
+        pieces.append(Piece(clock, duration_s, motion, fraction))
         clock += duration_s
 
     lift = style.lift_height_m
     descent_s = 0.12 + 0.4 * _jittered(rng, profile.settle_s)
-    add(_jittered(rng, 0.3 * profile.settle_s), _hold(paths[0][0], lift))
-    add(descent_s, _vertical(paths[0][0], lift, 0.0, descent_s))
-    add(_jittered(rng, 0.2 * profile.settle_s), _hold(paths[0][0], 0.0))
+    add(_jittered(rng, 0.3 * profile.settle_s), hold(paths[0][0], lift))
+    add(descent_s, vertical_move(paths[0][0], lift, 0.0, descent_s))
+    add(_jittered(rng, 0.2 * profile.settle_s), hold(paths[0][0], 0.0))
     for index, path in enumerate(paths):
         length = PATH_SPACING_M * (len(path) - 1)
-        plan = _submovements(length, style, profile, rng)
+        plan = submovements(length, style, profile, rng)
         add(
             plan.duration_s,
-            _stroke_motion(path, plan),
+            stroke_motion(path, plan),
             lambda tau, plan=plan, length=length: plan.progress(tau) / max(length, 1e-12),
         )
-        add(_jittered(rng, profile.pause_s), _hold(path[-1], 0.0))
+        add(_jittered(rng, profile.pause_s), hold(path[-1], 0.0))
         if index + 1 < len(paths):
             target = paths[index + 1][0]
             lift_s = _lift_duration(path[-1], target, style)
-            add(lift_s, _pen_lift(path[-1], target, lift, lift_s))
-            add(_jittered(rng, 0.3 * profile.pause_s), _hold(target, 0.0))
+            add(lift_s, pen_lift(path[-1], target, lift, lift_s))
+            add(_jittered(rng, 0.3 * profile.pause_s), hold(target, 0.0))
     rise_s = 0.12 + 0.4 * _jittered(rng, profile.settle_s)
-    add(rise_s, _vertical(paths[-1][-1], 0.0, lift, rise_s))
-    add(_jittered(rng, 0.3 * profile.settle_s), _hold(paths[-1][-1], lift))
+    add(rise_s, vertical_move(paths[-1][-1], 0.0, lift, rise_s))
+    add(_jittered(rng, 0.3 * profile.settle_s), hold(paths[-1][-1], lift))
     return pieces
-
-
-def _evaluate(pieces: list[_Piece], t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    starts = np.array([piece.start_s for piece in pieces])
-    owner = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(pieces) - 1)
-    xy = np.empty((len(t), 2))
-    z = np.empty(len(t))
-    for index, piece in enumerate(pieces):
-        mask = owner == index
-        if mask.any():
-            xy[mask], z[mask] = piece.motion(np.minimum(t[mask] - piece.start_s, piece.duration_s))
-    return xy, z
-
-
-def _narrowband_signal(
-    rng: np.random.Generator, band_hz: tuple[float, float], rms: float
-) -> Callable[[np.ndarray], np.ndarray]:
-    """A smooth random signal t -> (T, 2): a few sinusoids in ``band_hz``, slowly
-    amplitude-modulated. Everything random is drawn now, so it can be evaluated at any times."""
-    components = 3
-    frequencies = rng.uniform(*band_hz, size=(components, 2))
-    phases = rng.uniform(0.0, 2.0 * np.pi, size=(components, 2))
-    weights = rng.rayleigh(1.0, size=(components, 2))
-    envelope_hz = rng.uniform(0.3, 1.2, size=(components, 2))
-    envelope_phase = rng.uniform(0.0, 2.0 * np.pi, size=(components, 2))
-    expected_rms = np.sqrt(0.5 * 1.125 * np.sum(weights**2, axis=0))
-
-    def signal(t: np.ndarray) -> np.ndarray:
-        angle = 2.0 * np.pi * t[:, None, None] * frequencies + phases
-        envelope = 1.0 + 0.5 * np.sin(2.0 * np.pi * t[:, None, None] * envelope_hz + envelope_phase)
-        return np.sum(weights * envelope * np.sin(angle), axis=1) * (rms / expected_rms)
-
-    return signal
-
-
-def physiological_tremor(rng: np.random.Generator, t: np.ndarray, rms_m: float) -> np.ndarray:
-    """Physiological tremor (8-12 Hz, narrow band, waxing and waning) in x and y, (T, 2) metres."""
-    return _narrowband_signal(rng, TREMOR_HZ, rms_m)(t)
-
-
-def slow_drift(rng: np.random.Generator, t: np.ndarray, rms_m: float) -> np.ndarray:
-    """The hand's slow wandering (0.1-0.8 Hz) in x and y, (T, 2) metres."""
-    return _narrowband_signal(rng, (0.1, 0.8), rms_m)(t)
 
 
 @dataclass(frozen=True)
 class _Writing:
     """One sample written out: its timeline and its hand noise, evaluable at any time."""
 
-    pieces: list[_Piece]
+    pieces: list[Piece]
     tremor: Callable[[np.ndarray], np.ndarray]
     drift: Callable[[np.ndarray], np.ndarray]
 
@@ -348,7 +168,7 @@ class _Writing:
 
     def at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pen xy (T, 2) with the hand's noise, and height z (T,) at times ``t``."""
-        xy, z = _evaluate(self.pieces, t)
+        xy, z = evaluate_pieces(self.pieces, t)
         xy += self.tremor(t)
         xy += self.drift(t)
         return xy, z
@@ -373,15 +193,15 @@ class _Writing:
 
 def _write(
     letter: str,
-    style: _Style,
+    style: Style,
     field: Callable[[np.ndarray], np.ndarray],
     profile: OperatorProfile,
     rng: np.random.Generator,
 ) -> _Writing:
     paths = _letter_paths(letter, style, profile, field, rng)
     pieces = _timeline(paths, style, profile, rng)
-    tremor = _narrowband_signal(rng, TREMOR_HZ, 1e-3 * profile.tremor_rms_mm)
-    drift = _narrowband_signal(rng, (0.1, 0.8), 1e-3 * profile.drift_rms_mm)
+    tremor = narrowband_signal(rng, TREMOR_HZ, 1e-3 * profile.tremor_rms_mm)
+    drift = narrowband_signal(rng, (0.1, 0.8), 1e-3 * profile.drift_rms_mm)
     return _Writing(pieces, tremor, drift)
 
 

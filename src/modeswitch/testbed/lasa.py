@@ -23,7 +23,7 @@ import numpy as np
 import scipy.io
 
 from modeswitch.errors import DataError, ModeswitchError
-from modeswitch.testbed.handwriting import min_jerk, physiological_tremor
+from modeswitch.testbed.pen_motion import min_jerk, physiological_tremor
 from modeswitch.testbed.reference import Reference, check_slot_period, slot_times
 
 # Four letter-like shapes whose stroke topologies differ as much as those of a, b, c, d:
