@@ -38,7 +38,4 @@ class PandaSessionExecutor:
         q_start = episode.k[self.q_rows, 0]
         v_start = episode.k[self.v_rows, 0] if self.v_rows else np.zeros(7)
         record = self._writer.execute(q_start, v_start, np.asarray(q_targets))
-        return Execution(
-            ee=np.asarray(record.tip).T,
-            pen_contact=np.asarray(record.contact_force) > self.contact_threshold_n,
-        )
+        return Execution.from_recording(record, self.contact_threshold_n)

@@ -36,9 +36,8 @@ from modeswitch.runtime.session_setup import (
 )
 from modeswitch.runtime.session_summary import summarise
 from modeswitch.switching.baselines import conventional_policy
+from modeswitch.trajectory.completion_check import CompletionTolerance, Execution, strict_judge
 from modeswitch.trajectory.criteria import LetterJudge
-from modeswitch.trajectory.execution import CompletionTolerance, Execution
-from modeswitch.trajectory.execution import check_completion as _check_completion
 from modeswitch.trajectory.ink import Ink
 
 
@@ -177,19 +176,9 @@ def _judge(
     letters: LetterJudge | None,
 ) -> SystemRun:
     checks, reached = [], []
+    whole_task = strict_judge(classifier, tolerance)
     for op, result, execution in zip(operators, results, executions, strict=True):
-        episode = op.episode
-        checks.append(
-            _check_completion(
-                episode.ee[:, :0],
-                execution,
-                episode.ee,
-                episode.label,
-                episode.pen_down,
-                classifier,
-                tolerance,
-            )
-        )
+        checks.append(whole_task(op.episode, 0, execution))  # judged from slot 0: the whole task
         reached.append(op.error_reaches_robot(result.executed_command))
     reached_arr = np.asarray(reached, dtype=bool)
     strict = np.array([c.success for c in checks], dtype=bool) & ~reached_arr
