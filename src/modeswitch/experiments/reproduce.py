@@ -3,7 +3,8 @@
 data set -> intent CV (fig. 3, eps_c, out-of-fold beliefs) -> trajectory CV (table II, eps_t in
 both mappings) -> agent (figs. 4, 5, headline) -> analytic sweeps (figs. 6-9) -> report.html.
 Each stage's folder is keyed by a hash of its configuration and of its inputs' keys, so a rerun
-skips finished stages and a changed stage reruns with everything downstream of it.
+skips finished stages and a changed stage reruns with everything downstream of it. The profiles
+and stage versions are in ``experiments.profiles``.
 """
 
 from __future__ import annotations
@@ -34,123 +35,36 @@ from modeswitch.experiments.agent_stage import (
 from modeswitch.experiments.analytic import analytic_results, plot_analytic
 from modeswitch.experiments.browser_check import check_report_in_browser, find_chromium
 from modeswitch.experiments.intent_stage import (
-    IntentStageConfig,
     fold_indices,
     load_oof_beliefs,
     run_intent_stage,
 )
+from modeswitch.experiments.profiles import (
+    DIFFERENCES,
+    PROFILES,
+    STAGE_VERSIONS,
+    Profile,
+    resolve_profile,
+)
 from modeswitch.experiments.report import write_report
-from modeswitch.experiments.session_stage import SessionStageConfig, run_session_stage
+from modeswitch.experiments.session_stage import run_session_stage
 from modeswitch.experiments.stages import StageResult, run_stage
 from modeswitch.experiments.tasks import stage_tasks, task_report
-from modeswitch.experiments.trajectory_stage import TrajectoryStageConfig, run_trajectory_stage
+from modeswitch.experiments.trajectory_stage import run_trajectory_stage
 from modeswitch.parallel import SERIAL, BatchRecord, recording
 from modeswitch.switching import recipe
 from modeswitch.switching.baselines import ThresholdPolicy
 
-
-@dataclass(frozen=True)
-class Profile:
-    """Sizes of every stage. ``paper`` follows the paper; ``quick`` aims at 10 minutes on 2
-    cores; ``tiny`` is for the test suite."""
-
-    name: str
-    samples: int
-    seed: int = 0
-    intent: IntentStageConfig = field(default_factory=IntentStageConfig)
-    trajectory: TrajectoryStageConfig = field(default_factory=TrajectoryStageConfig)
-    agent: AgentStageConfig = field(default_factory=AgentStageConfig)
-    sessions: SessionStageConfig = field(default_factory=SessionStageConfig)
-
-
-PROFILES = {
-    "tiny": Profile(
-        "tiny",
-        samples=16,
-        intent=IntentStageConfig(folds=2, max_epochs=2, patience=2, filters=8),
-        trajectory=TrajectoryStageConfig(
-            folds=2, max_epochs=2, executed_episodes=4, executed_pct=(50, 80), workers=1
-        ),
-        agent=AgentStageConfig(
-            dqn={
-                "total_steps": 4000,
-                "num_envs": 8,
-                "learning_starts": 500,
-                "log_interval": 1000,
-                "checkpoint_interval": 2000,
-                "batch_size": 32,
-            }
-        ),
-        sessions=SessionStageConfig(episodes=2, losses=(1e-5, 0.5), rhos=(0.85,), workers=1),
-    ),
-    "quick": Profile(
-        "quick",
-        samples=600,
-        intent=IntentStageConfig(folds=3, max_epochs=24, patience=8, filters=128),
-        trajectory=TrajectoryStageConfig(
-            folds=3, max_epochs=24, executed_episodes=40, executed_pct=(10, 30, 50, 70, 90)
-        ),
-        agent=AgentStageConfig(dqn={"total_steps": 120_000}, seeds=(0, 1, 2)),
-        sessions=SessionStageConfig(
-            episodes=40, sweep_episodes=12, losses=(1e-5, 0.3), rhos=(0.6, 1.0)
-        ),
-    ),
-    "paper": Profile(
-        "paper",
-        samples=600,
-        intent=IntentStageConfig(folds=5, max_epochs=200, patience=10, filters=128),
-        trajectory=TrajectoryStageConfig(folds=5, max_epochs=1000, executed_episodes=120),
-        agent=AgentStageConfig(
-            dqn={"total_steps": 300_000}, seeds=(0, 1, 2), other_mapping_seeds=3
-        ),
-        sessions=SessionStageConfig(
-            episodes=120,
-            sweep_episodes=60,
-            losses=(1e-5, 0.01, 0.05, 0.1, 0.2, 0.3, 0.5),
-            rhos=(0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 1.0),
-        ),
-    ),
-}
-
-# A stage's cache key covers its configuration, not its code: bump its version here whenever a
-# change to the code would change what the stage writes, so old cached results are not reused.
-STAGE_VERSIONS = {
-    "dataset": 1,
-    "intent": 3,
-    "trajectory": 6,
-    "agent": 12,
-    "agent_other_mapping": 11,
-    "sessions": 12,
-}
-
-DIFFERENCES = [
-    "Data: the paper's 600 trajectories came from a physical testbed and are not public; ours "
-    "come from a simulated Franka Panda writing a, b, c, d with a spring-loaded pen, driven by a "
-    "sigma-lognormal handwriting model on Hershey glyphs (docs/testbed.md). In our letters a, c "
-    "and d start with the same bowl, so no recogniser can tell them apart before the stem.",
-    "Accuracy is measured at x % of each episode's own length, by k-fold cross-validation by "
-    "episode; the recogniser is one causal CNN for every prefix length.",
-    "RRMSE is not defined in the paper; ours is the RMSE over the predicted horizon divided by "
-    "each joint's range over the episode, averaged over the joint angles (docs/metrics.md).",
-    "eps_t below 50 % observation is not in the paper; we measure it down to 10 %.",
-    "The paper does not give eps_f; we measure it from the recogniser's beliefs: the share of "
-    "wrong-intention switches that error detection never catches.",
-    "The agent is trained on out-of-fold beliefs and evaluated on a held-out fold.",
-    "The agent solves a constrained problem by default: most autonomous slots subject to mean "
-    "task success >= psi, with a learned Lagrange multiplier (docs/switching.md). Under the "
-    "paper's reward its optimum is to switch at once, which loses the task. It decides every "
-    "10 slots (0.1 s), not every slot.",
-    "The completion model is corrected by default: a wrong intention fails the task even when "
-    "error detection catches it, and P_o = (1 - P_t (1 - P_mu)) P_sigma. Figs. 6-9 use the "
-    "paper's form; the agent, the oracle and the sessions' analytic P_o use the corrected one.",
+__all__ = [
+    "DIFFERENCES",
+    "PROFILES",
+    "STAGE_VERSIONS",
+    "Profile",
+    "check_own_data",
+    "reproduce",
+    "reproduce_profile",
+    "resolve_profile",
 ]
-
-
-def resolve_profile(name: str, seed: int | None = None) -> Profile:
-    if name not in PROFILES:
-        raise ModeswitchError(f"profile {name!r} is unknown; expected one of {', '.join(PROFILES)}")
-    profile = PROFILES[name]
-    return profile if seed is None else replace(profile, seed=seed)
 
 
 @dataclass
