@@ -159,16 +159,7 @@ def held_out(
     return index.astype(np.int64), how
 
 
-def _completion(meta: dict[str, Any]) -> Any:
-    c = meta.get("completion")
-    if not isinstance(c, dict):
-        return None
-    from modeswitch.completion import CompletionModel
-
-    return CompletionModel.from_description({"rho": 0.85, "eps_d": 1e-5, "eps_q": 1e-5, **c})
-
-
-def _threshold(meta: dict[str, Any], agent: Path, n_classes: int) -> Any:
+def threshold_policy(meta: dict[str, Any], agent: Path, n_classes: int) -> Any:
     from modeswitch.switching.baselines import ThresholdPolicy
 
     return ThresholdPolicy.from_agent_meta(meta, str(agent / "agent.json"), n_classes)
@@ -184,7 +175,7 @@ def _on_onnxruntime(recogniser: Any, predictor: Any) -> tuple[Any, Any]:
     return OnnxIntentModel.from_recognizer(recogniser), on_onnxruntime(predictor)
 
 
-def _check_args(args: argparse.Namespace) -> None:
+def check_session_args(args: argparse.Namespace) -> None:
     if args.loss is not None and not 0.0 <= args.loss <= 1.0:
         raise ModeswitchError(f"--loss must be a probability in [0, 1], got {args.loss}")
     if args.burst is not None and not args.burst >= 1.0:
@@ -198,7 +189,8 @@ def _check_args(args: argparse.Namespace) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    _check_args(args)
+    check_session_args(args)
+    from modeswitch.completion import CompletionModel
     from modeswitch.data import load_dataset
     from modeswitch.intent import IntentRecognizer
     from modeswitch.runtime import OperatorSkill, RuntimeConfig, default_loss_probability
@@ -220,7 +212,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     check_fits(predictor, dataset, args.trajectory, args.data)
     policy, meta = load_agent(args.agent)
     if args.policy == "threshold":
-        policy = _threshold(meta, args.agent, len(dataset.classes))
+        policy = threshold_policy(meta, args.agent, len(dataset.classes))
     if tuple(recogniser.channels_) != tuple(dataset.channels):
         raise ModeswitchError(f"{args.intent}: the recogniser's channels differ from {args.data}'s")
     if args.backend == "onnx":
@@ -253,7 +245,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             network=channel_config(loss, args.burst, args.latency, args.jitter, args.delay_bound),
             skill=OperatorSkill(rho=args.rho),
             runtime=runtime,
-            completion=_completion(meta),
+            completion=CompletionModel.from_agent_meta(meta),
             classifier=classifier,
             seed=args.seed,
             workers=args.workers,

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -151,6 +152,16 @@ class CompletionModel:
             "calibration": None if self.calibration is None else self.calibration.to_dict(),
             "replanning": self.replanning,
         }
+
+    @classmethod
+    def from_agent_meta(cls, meta: dict[str, Any]) -> CompletionModel | None:
+        """The model an agent was trained with, from its ``agent.json`` (its ``completion``
+        description); None when it has none. A description without rho, eps_d or eps_q takes
+        the paper's defaults (0.85, 1e-5, 1e-5)."""
+        description = meta.get("completion")
+        if not isinstance(description, dict):
+            return None
+        return cls.from_description({"rho": 0.85, "eps_d": 1e-5, "eps_q": 1e-5, **description})
 
     @classmethod
     def from_description(cls, data: dict[str, object]) -> CompletionModel:
