@@ -122,6 +122,13 @@ def save_npz(target: str | Path, **arrays: np.ndarray) -> None:
         np.savez_compressed(handle, **arrays)
 
 
+def load_npz(source: str | Path) -> dict[str, np.ndarray]:
+    """Every array of an NPZ file (``save_npz``'s), read without unpickling; a damaged or
+    foreign file raises what numpy and zipfile raise (OSError, ValueError, BadZipFile, ...)."""
+    with np.load(source, allow_pickle=False) as npz:
+        return {key: npz[key] for key in npz.files}
+
+
 def save_figure(fig: Any, target: str | Path, dpi: int = 120) -> None:
     """Save a matplotlib figure as PNG atomically."""
     with atomic_path(target, suffix=".png") as tmp:

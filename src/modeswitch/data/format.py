@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from modeswitch.atomic import save_npz
+from modeswitch.atomic import load_npz, save_npz
 from modeswitch.errors import DataError
 
 FORMAT_VERSION = 1
@@ -278,8 +278,7 @@ def load_dataset(path: str | Path) -> Dataset:
     if not path.is_file():
         raise DataError(path, "no such data set file")
     try:
-        with np.load(path, allow_pickle=False) as npz:
-            arrays = {key: npz[key] for key in npz.files}
+        arrays = load_npz(path)
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
         raise DataError(
             path,

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from modeswitch.atomic import save_npz, write_json
+from modeswitch.atomic import load_npz, save_npz, write_json
 from modeswitch.data import Dataset
 from modeswitch.intent import IntentParams, cross_validate, stratified_folds
 from modeswitch.intent.plots import plot_accuracy
@@ -97,9 +97,9 @@ def load_oof_beliefs(
     path: Path,
 ) -> tuple[list[np.ndarray], np.ndarray, np.ndarray, tuple[str, ...]]:
     """(beliefs per episode, labels, fold per episode, classes) from ``oof_beliefs.npz``."""
-    with np.load(path, allow_pickle=False) as npz:
-        flat, offsets = npz["beliefs"], npz["offsets"]
-        labels, fold = npz["labels"], npz["fold"]
-        classes = tuple(str(c) for c in npz["classes"])
+    arrays = load_npz(path)
+    flat, offsets = arrays["beliefs"], arrays["offsets"]
+    labels, fold = arrays["labels"], arrays["fold"]
+    classes = tuple(str(c) for c in arrays["classes"])
     beliefs = [flat[offsets[i] : offsets[i + 1]] for i in range(len(labels))]
     return beliefs, labels, fold, classes
