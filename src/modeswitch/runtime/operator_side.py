@@ -9,7 +9,7 @@ command again). See ``runtime.pipeline`` for the whole loop.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -44,6 +44,23 @@ class OperatorStep:
             int(self.next_mode[session]),
             int(self.intention[session]),
         )
+
+
+@dataclass(kw_only=True)
+class OperatorTrace:
+    """One session's operator side slot by slot: mode, packet sent, beliefs L(t), intention."""
+
+    mode: list[int] = field(default_factory=list)
+    sent: list[bool] = field(default_factory=list)
+    beliefs: list[np.ndarray] = field(default_factory=list)
+    intention: list[int] = field(default_factory=list)
+
+    def append(self, step: OperatorStep, session: int) -> None:
+        """Record session ``session``'s part of one slot's ``OperatorStep``."""
+        self.mode.append(int(step.mode[session]))
+        self.sent.append(bool(step.send[session]))
+        self.beliefs.append(step.beliefs[session])
+        self.intention.append(int(step.intention[session]))
 
 
 class OperatorSide:

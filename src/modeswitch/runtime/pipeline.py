@@ -48,7 +48,7 @@ from modeswitch.runtime.config import (
     RuntimeParameterError,
 )
 from modeswitch.runtime.network import PacketChannel
-from modeswitch.runtime.operator_side import OperatorSide, OperatorStep, slot_rows
+from modeswitch.runtime.operator_side import OperatorSide, OperatorStep, OperatorTrace, slot_rows
 from modeswitch.runtime.robot_side import RobotSide, joint_plan, predict_plans, robot_finished
 from modeswitch.switching.rules import AUTO, TELE
 from modeswitch.trajectory.replan import PANDA_JOINT_VELOCITY_LIMITS
@@ -64,6 +64,7 @@ __all__ = [
     "ControlResult",
     "OperatorSide",
     "OperatorStep",
+    "OperatorTrace",
     "Packet",
     "Policy",
     "Predictor",
@@ -112,16 +113,16 @@ class ControlResult:
         length: int,
         n_classes: int,
         *,
-        operator: Any,
+        operator: OperatorTrace,
         delivered_slots: Sequence[int],
         executed_slots: Sequence[int],
         q_targets: Sequence[np.ndarray],
         robot_mode: Sequence[int],
         events: list[RuntimeEvent],
     ) -> ControlResult:
-        """The result from per-slot records: ``operator`` has the lists ``mode``, ``sent``,
-        ``beliefs`` and ``intention`` of its ``length`` operator slots; the robot's delivered
-        and executed operator slots may reach past them (the tail)."""
+        """The result from per-slot records: ``operator`` (an ``OperatorTrace``) of its
+        ``length`` operator slots; the robot's delivered and executed operator slots may reach
+        past them (the tail)."""
         delivered = np.zeros(length, dtype=bool)
         delivered[[s for s in delivered_slots if s < length]] = True
         executed = np.zeros(length, dtype=bool)
@@ -140,14 +141,10 @@ class ControlResult:
 
 
 @dataclass
-class _Track:
+class _Track(OperatorTrace):
     length: int
     robot: RobotSide
     channel: PacketChannel
-    mode: list[int] = field(default_factory=list)
-    sent: list[bool] = field(default_factory=list)
-    beliefs: list[np.ndarray] = field(default_factory=list)
-    intention: list[int] = field(default_factory=list)
     targets: list[np.ndarray] = field(default_factory=list)
     robot_mode: list[int] = field(default_factory=list)
     delivered_slots: list[int] = field(default_factory=list)
@@ -225,10 +222,7 @@ def _record_operator(
 ) -> None:
     for i in np.flatnonzero(active):
         track = tracks[i]
-        track.mode.append(int(step.mode[i]))
-        track.sent.append(bool(step.send[i]))
-        track.beliefs.append(step.beliefs[i])
-        track.intention.append(int(step.intention[i]))
+        track.append(step, i)
         if step.send[i]:
             track.channel.transmit(slot, step.packet(i, slot))
 

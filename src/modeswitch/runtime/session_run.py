@@ -1,12 +1,6 @@
-"""Simulated teleoperation sessions: conventional teleoperation against the proposed framework.
-
-Both systems meet the same operators (one ``OperatorSkill`` draw per episode) and the same
-network (a ``PacketChannel`` seeded per episode, which draws loss and jitter every slot whether
-or not a packet is sent, so slot t has the same fate in both systems). The control loop
-(``pipeline.run_control_loop``) produces each session's joint targets; the robot's execution of
-them (PyBullet or an injected executor) happens after the loop, since the targets do not depend
-on robot feedback. A task succeeds when the executed pen path passes ``check_completion``
-against the recorded path and no operator error reached the robot. See docs/runtime.md.
+"""Running and judging the sessions (``run_sessions``): both systems' control loops on the same
+operators and network draws, the robot's executions (identical target sequences run once), and
+each task's verdict. ``runtime.session`` describes the whole.
 """
 
 from __future__ import annotations

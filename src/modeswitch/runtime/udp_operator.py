@@ -27,7 +27,7 @@ from modeswitch.runtime.config import (
     RuntimeParameterError,
 )
 from modeswitch.runtime.network import ChannelConfig, PacketChannel
-from modeswitch.runtime.operator_side import OperatorSide, slot_rows
+from modeswitch.runtime.operator_side import OperatorSide, OperatorTrace, slot_rows
 from modeswitch.runtime.udp_transport import (
     HEARTBEAT_SLOTS,
     Endpoint,
@@ -40,16 +40,12 @@ from modeswitch.switching.rules import AUTO
 
 
 @dataclass
-class OperatorRecord:
+class OperatorRecord(OperatorTrace):
     """What the operator side did in one session over the socket (operator slots)."""
 
     session: int
     slots: int
     n_channels: int
-    mode: list[int] = field(default_factory=list)
-    sent: list[bool] = field(default_factory=list)
-    beliefs: list[np.ndarray] = field(default_factory=list)
-    intention: list[int] = field(default_factory=list)
     events: list[RuntimeEvent] = field(default_factory=list)
     transmitted: list[int] = field(default_factory=list)  # slots of the COMMAND datagrams sent
     resumes: int = 0
@@ -239,11 +235,7 @@ class OperatorProcess:
             self._send(wire.TICK, slot)
 
     def _record(self, step: Any, slot: int) -> None:
-        r = self.record
-        r.mode.append(int(step.mode[0]))
-        r.sent.append(bool(step.send[0]))
-        r.beliefs.append(step.beliefs[0])
-        r.intention.append(int(step.intention[0]))
+        self.record.append(step, 0)
         if step.send[0]:
             self.channel.transmit(slot, step.packet(0, slot))
             self.last_transmit = slot
