@@ -1,7 +1,9 @@
 """The user intention recogniser (task-level predictor, paper section III-A).
 
-``IntentRecognizer(params).fit(dataset)`` trains one causal FCN for every observation length;
-``belief_trajectories`` gives L(t) at every slot of every episode in one batched pass;
+``IntentRecognizer(params).fit(dataset)`` trains one model for every observation length: the
+causal FCN (``method="fcn"``), the streaming MiniRocket-style feature recogniser
+(``method="rocket"``, ``intent/rocket.py``) or both with their probabilities averaged
+(``method="ensemble"``); ``belief_trajectories`` gives L(t) at every slot of every episode;
 ``stream(n)`` gives a constant-cost slot-by-slot recogniser with the same outputs.
 """
 
@@ -27,6 +29,16 @@ from modeswitch.intent.io import (
     write_model_file,
 )
 from modeswitch.intent.network import Architecture, CausalFCN
+from modeswitch.intent.rocket import (
+    ROCKET_PREFIX,
+    RocketModel,
+    RocketParams,
+    RocketStream,
+    fit_rocket,
+    rocket_description,
+    rocket_from_file,
+    rocket_tensors,
+)
 from modeswitch.intent.streaming import StreamingRecognizer, StreamWeights
 from modeswitch.intent.train import History, TrainingParams, train_network
 
@@ -38,7 +50,9 @@ _FIELDS_BEFORE_THEY_EXISTED = {
     "lr_factor": 0.5,
     "prefix_weight_power": 0.0,
     "weight_ema": 0.0,
+    "method": "fcn",
 }
+METHODS = ("fcn", "rocket", "ensemble")
 
 
 class IntentParamError(ModeswitchError, ValueError):
@@ -66,21 +80,50 @@ class IntentParams:
     lr_factor: float = 0.5
     prefix_weight_power: float = 2.0
     weight_ema: float = 0.0
+    method: str = "fcn"
+    rocket_features: int = RocketParams.rocket_features
+    rocket_max_dilations: int = RocketParams.rocket_max_dilations
+    rocket_views: int = RocketParams.rocket_views
+    rocket_pooling: tuple[str, ...] = RocketParams.rocket_pooling
+    rocket_recent: int = RocketParams.rocket_recent
+    rocket_gates: int = RocketParams.rocket_gates
+    rocket_prefixes: int = RocketParams.rocket_prefixes
+    rocket_alphas: tuple[float, ...] = RocketParams.rocket_alphas
+    rocket_cv_folds: int = RocketParams.rocket_cv_folds
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "kernel_sizes", tuple(int(k) for k in self.kernel_sizes))
         object.__setattr__(self, "dilations", tuple(int(d) for d in self.dilations))
+        object.__setattr__(self, "rocket_pooling", tuple(str(p) for p in self.rocket_pooling))
+        object.__setattr__(self, "rocket_alphas", tuple(float(a) for a in self.rocket_alphas))
+        if self.method not in METHODS:
+            raise IntentParamError(
+                f"invalid intent hyper-parameter: method must be one of {list(METHODS)}, "
+                f"got {self.method!r}"
+            )
         try:
             self.architecture(1, 2)
             self.training()
-        except ValueError as exc:
+            self.rocket()
+        except (ValueError, TypeError) as exc:
             raise IntentParamError(f"invalid intent hyper-parameter: {exc}") from None
+
+    @property
+    def uses_fcn(self) -> bool:
+        return self.method in ("fcn", "ensemble")
+
+    @property
+    def uses_rocket(self) -> bool:
+        return self.method in ("rocket", "ensemble")
 
     def architecture(self, n_channels: int, n_classes: int) -> Architecture:
         return Architecture(n_channels, n_classes, **self._fields_of(Architecture))
 
     def training(self) -> TrainingParams:
         return TrainingParams(**self._fields_of(TrainingParams))
+
+    def rocket(self) -> RocketParams:
+        return RocketParams(**self._fields_of(RocketParams))
 
     def _fields_of(self, cls: type) -> dict[str, Any]:
         """This object's values of ``cls``'s fields, by name (the sizes of the data excluded)."""
@@ -89,8 +132,8 @@ class IntentParams:
 
     def to_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)
-        out["kernel_sizes"] = list(self.kernel_sizes)
-        out["dilations"] = list(self.dilations)
+        for name in ("kernel_sizes", "dilations", "rocket_pooling", "rocket_alphas"):
+            out[name] = list(getattr(self, name))
         return out
 
     @classmethod
@@ -110,6 +153,7 @@ class IntentRecognizer:
             raise IntentParamError(f"params must be an IntentParams, got {type(params).__name__}")
         self.params = params or IntentParams()
         self.network_: CausalFCN | None = None
+        self.rocket_: RocketModel | None = None
         self.classes_: tuple[str, ...] = ()
         self.channels_: tuple[str, ...] = ()
         self.mean_ = np.zeros(0, dtype=np.float32)
@@ -128,28 +172,38 @@ class IntentRecognizer:
         X, lengths = dataset.padded(np.float32)
         self.classes_, self.channels_ = tuple(dataset.classes), tuple(dataset.channels)
         self.mean_, self.std_ = channel_statistics(X, lengths)
+        normalised = self._normalise(X, lengths)
+        self.training_info_ = {
+            "seed": int(seed),
+            "episodes": len(dataset),
+            "method": self.params.method,
+        }
+        if self.params.uses_fcn:
+            self._fit_fcn(normalised, lengths, dataset, seed, progress)
+        if self.params.uses_rocket:
+            episodes = [normalised[i, :, :n] for i, n in enumerate(lengths.tolist())]
+            self.rocket_, info = fit_rocket(
+                episodes, dataset.labels, len(self.classes_), self.params.rocket(), seed
+            )
+            self.training_info_["rocket"] = info
+        self.training_info_["seconds"] = round(time.perf_counter() - started, 3)
+        return self
+
+    def _fit_fcn(
+        self, X: np.ndarray, lengths: np.ndarray, dataset: Dataset, seed: int, progress: bool
+    ) -> None:
         arch = self.params.architecture(dataset.n_channels, len(dataset.classes))
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             self.network_ = CausalFCN(arch)
         self.history_ = train_network(
-            self.network_,
-            self._normalise(X, lengths),
-            lengths,
-            dataset.labels,
-            self.params.training(),
-            seed,
-            progress,
+            self.network_, X, lengths, dataset.labels, self.params.training(), seed, progress
         )
-        self.training_info_ = {
-            "seed": int(seed),
-            "episodes": len(dataset),
-            "epochs": self.history_.epochs,
-            "best_epoch": self.history_.best_epoch,
-            "best_val_loss": float(min(self.history_.val_loss)),
-            "seconds": round(time.perf_counter() - started, 3),
-        }
-        return self
+        self.training_info_.update(
+            epochs=self.history_.epochs,
+            best_epoch=self.history_.best_epoch,
+            best_val_loss=float(min(self.history_.val_loss)),
+        )
 
     # ---------------------------------------------------------------------------- inference
     def predict_proba(self, X: Any, lengths: Any | None = None) -> np.ndarray:
@@ -174,13 +228,23 @@ class IntentRecognizer:
                 out[row] = beliefs[j, : lens[row]].copy()
         return out
 
-    def stream(self, n_streams: int = 1) -> StreamingRecognizer:
+    def stream(self, n_streams: int = 1) -> StreamingRecognizer | RocketStream | EnsembleStream:
         """A slot-by-slot recogniser for ``n_streams`` streams with the same outputs."""
-        return StreamingRecognizer(self._stream_weights(), n_streams)
+        self._require_fitted()
+        fcn = StreamingRecognizer(self._stream_weights(), n_streams) if self.network_ else None
+        rocket = (
+            RocketStream(self.rocket_, self.mean_, self.std_, n_streams) if self.rocket_ else None
+        )
+        if fcn is not None and rocket is not None:
+            return EnsembleStream(fcn, rocket)
+        return fcn or rocket  # type: ignore[return-value]
 
     # --------------------------------------------------------------------------- model files
     def save(self, path: str | Path) -> None:
-        net = self._require_fitted()
+        self._require_fitted()
+        tensors = dict(self.network_.state_dict()) if self.network_ is not None else {}
+        if self.rocket_ is not None:
+            tensors.update(rocket_tensors(self.rocket_))
         meta = {
             "architecture": {
                 **self.params.to_dict(),
@@ -193,7 +257,9 @@ class IntentRecognizer:
             "normalisation": {"mean": self.mean_.tolist(), "std": self.std_.tolist()},
             "training": self.training_info_,
         }
-        write_model_file(path, net.state_dict(), meta)
+        if self.rocket_ is not None:
+            meta["rocket"] = rocket_description(self.rocket_)
+        write_model_file(path, tensors, meta)
 
     @classmethod
     def load(cls, path: str | Path) -> IntentRecognizer:
@@ -224,18 +290,33 @@ class IntentRecognizer:
         model.std_ = float_vector(norm, "std", len(channels), path).astype(np.float32)
         if np.any(model.std_ <= 0):
             raise ModelFileError(f"{path}: field 'std' must be positive")
-        net = CausalFCN(params.architecture(len(channels), len(classes)))
-        check_state_dict(path, tensors, net.state_dict())
-        net.load_state_dict(tensors)
-        model.network_ = net.eval()
+        fcn_tensors = {k: v for k, v in tensors.items() if not k.startswith(ROCKET_PREFIX)}
+        if params.uses_fcn:
+            net = CausalFCN(params.architecture(len(channels), len(classes)))
+            check_state_dict(path, fcn_tensors, net.state_dict())
+            net.load_state_dict(fcn_tensors)
+            model.network_ = net.eval()
+        elif fcn_tensors:
+            raise ModelFileError(
+                f"{path}: method {params.method!r} has no network, but the file holds "
+                f"weights {sorted(fcn_tensors)[:3]}"
+            )
+        if params.uses_rocket:
+            model.rocket_ = rocket_from_file(path, tensors, meta, len(channels), len(classes))
         training = meta.get("training")
         model.training_info_ = dict(training) if isinstance(training, dict) else {}
         return model
 
     # ------------------------------------------------------------------------------ helpers
-    def _require_fitted(self) -> CausalFCN:
-        if self.network_ is None:
+    def _require_fitted(self) -> None:
+        if self.network_ is None and self.rocket_ is None:
             raise ModeswitchError("the intent recogniser is not fitted; call fit() or load()")
+
+    def _require_network(self) -> CausalFCN:
+        if self.network_ is None:
+            raise ModeswitchError(
+                f"the intent recogniser (method {self.params.method!r}) has no network"
+            )
         return self.network_
 
     def _inputs(self, X: Any, lengths: Any | None) -> tuple[np.ndarray, np.ndarray]:
@@ -254,19 +335,34 @@ class IntentRecognizer:
         return out.astype(np.float32, copy=False)
 
     def _batched_beliefs(self, xs: np.ndarray, lens: np.ndarray):
-        """Yield (rows, beliefs (rows, time, classes)) in batches of similar length."""
-        net = self._require_fitted()
-        net.eval()
+        """Yield (rows, beliefs (rows, time, classes)) in batches of similar length; with both
+        parts, the mean of their probabilities."""
         order = np.argsort(lens, kind="stable")
+        for start in range(0, len(order), _INFERENCE_BATCH):
+            rows = order[start : start + _INFERENCE_BATCH]
+            horizon = int(lens[rows].max())
+            parts = []
+            if self.network_ is not None:
+                parts.append(self._network_beliefs(xs[rows, :, :horizon]))
+            if self.rocket_ is not None:
+                parts.append(self._rocket_beliefs(xs[rows, :, :horizon], lens[rows]))
+            yield rows, parts[0] if len(parts) == 1 else (parts[0] + parts[1]) / 2
+
+    def _network_beliefs(self, xs: np.ndarray) -> np.ndarray:
+        net = self._require_network()
+        net.eval()
         with torch.no_grad():
-            for start in range(0, len(order), _INFERENCE_BATCH):
-                rows = order[start : start + _INFERENCE_BATCH]
-                horizon = int(lens[rows].max())
-                logits = net(torch.from_numpy(xs[rows, :, :horizon]))
-                yield rows, torch.softmax(logits, dim=2).numpy()
+            return torch.softmax(net(torch.from_numpy(xs)), dim=2).numpy()
+
+    def _rocket_beliefs(self, xs: np.ndarray, lens: np.ndarray) -> np.ndarray:
+        assert self.rocket_ is not None
+        out = np.zeros((len(lens), xs.shape[2], len(self.classes_)), dtype=np.float32)
+        for j, n in enumerate(lens.tolist()):
+            out[j, :n] = self.rocket_.belief_trajectory(xs[j, :, :n])
+        return out
 
     def _stream_weights(self) -> StreamWeights:
-        net = self._require_fitted()
+        net = self._require_network()
         arch = net.arch
 
         def array(t: torch.Tensor) -> np.ndarray:
@@ -299,3 +395,22 @@ def channel_statistics(X: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray, 
     std = slots.std(axis=1)
     std[~(std > 1e-8 * np.maximum(1.0, np.abs(mean)))] = 1.0
     return mean.astype(np.float32), std.astype(np.float32)
+
+
+class EnsembleStream:
+    """The mean of the FCN's and the feature recogniser's streaming probabilities."""
+
+    def __init__(self, fcn: StreamingRecognizer, rocket: RocketStream) -> None:
+        self._fcn, self._rocket = fcn, rocket
+        self.n_streams = fcn.n_streams
+
+    @property
+    def slots_seen(self) -> np.ndarray:
+        return self._fcn.slots_seen
+
+    def reset(self, stream_index: Any = None) -> None:
+        self._fcn.reset(stream_index)
+        self._rocket.reset(stream_index)
+
+    def update(self, k_t: Any) -> np.ndarray:
+        return (self._fcn.update(k_t) + self._rocket.update(k_t)) / 2

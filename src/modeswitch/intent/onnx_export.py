@@ -139,6 +139,11 @@ def initial_state(layout: list[dict[str, Any]], n_sessions: int) -> dict[str, np
 
 def export_intent(model: IntentRecognizer, source: dict[str, Any] | None = None) -> GraphExport:
     """The streaming step of a fitted recogniser as ``intent_step.onnx`` + its sidecar."""
+    if model.params.method != "fcn":
+        raise ModeswitchError(
+            f"ONNX export supports the FCN recogniser only; this model's method is "
+            f"{model.params.method!r} (train with method 'fcn' to export it)"
+        )
     weights = model._stream_weights()
     layout = state_layout(weights)
     names = [s["name"] for s in layout]
@@ -171,7 +176,7 @@ def _sidecar(
     model: IntentRecognizer, layout: list[dict[str, Any]], source: dict[str, Any]
 ) -> dict[str, Any]:
     inputs, outputs = signature(len(model.channels_), len(model.classes_), layout)
-    arch = model._require_fitted().arch
+    arch = model._require_network().arch
     return {
         "format": FORMAT,
         "format_version": 1,
