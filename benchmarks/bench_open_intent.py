@@ -56,7 +56,9 @@ from modeswitch.testbed.lasa import lasa_shapes, load_lasa_shape
 
 SEED = 0
 SETS = ("GunPoint", "BasicMotions", "LASA-4/3", "LASA-3/4", "letters")
-METHODS = ("ours", "minirocket_per_length", "minirocket_streaming", "dtw_1nn")
+METHODS = ("ours", "ours_rocket", "minirocket_per_length", "minirocket_streaming", "dtw_1nn")
+# the recognisers whose goals are checked: the default, and the feature recogniser beside it
+OURS = {"ours": IntentParams(), "ours_rocket": IntentParams(method="rocket")}
 LASA_STEP = 4
 LETTERS_STEP = 4
 LETTERS_FOLDS = 5
@@ -265,22 +267,28 @@ def one_thread() -> None:
     torch.set_num_threads(1)
 
 
-def ours(split: Split) -> Scored:
+def ours(split: Split, params: IntentParams | None = None) -> Scored:
     one_thread()
     started = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        model = IntentRecognizer(IntentParams()).fit(split.train, seed=SEED, progress=False)
+        model = IntentRecognizer(params or IntentParams()).fit(split.train, seed=SEED)
     fit_s = time.perf_counter() - started
     started = time.perf_counter()
     correct = correct_at_observation(model.belief_trajectories(split.test), split.test.labels, PCT)
     info = {
-        "epochs": model.training_info_["epochs"],
-        "best_epoch": model.training_info_["best_epoch"],
+        "method": model.params.method,
+        "epochs": model.training_info_.get("epochs"),
+        "best_epoch": model.training_info_.get("best_epoch"),
+        "rocket": model.training_info_.get("rocket"),
         "torch_threads": torch.get_num_threads(),
         "warnings": sorted({str(w.message) for w in caught}),
     }
     return Scored(correct, fit_s, time.perf_counter() - started, info)
+
+
+def ours_rocket(split: Split) -> Scored:
+    return ours(split, OURS["ours_rocket"])
 
 
 BASELINES: dict[str, Callable[[Split], Scored]] = {
@@ -365,9 +373,11 @@ def largest_fall(accuracy: Sequence[float]) -> tuple[float, int | None, int | No
     return best
 
 
-def goal_checks(methods: dict[str, dict[str, Any]], name: str) -> dict[str, Any]:
-    """Issue 15 point 3, measured: booleans with the numbers they compare."""
-    ours_acc = methods["ours"]["accuracy"]
+def goal_checks(
+    methods: dict[str, dict[str, Any]], name: str, which: str = "ours"
+) -> dict[str, Any]:
+    """Issue 15 point 3, measured for ``which`` of ours: booleans with the numbers they compare."""
+    ours_acc = methods[which]["accuracy"]
     full = methods["minirocket_per_length"]["accuracy"][-1]
     streaming = methods["minirocket_streaming"]["accuracy"]
     from_index = PCT.index(GOAL_STREAMING_FROM_PCT)
@@ -398,14 +408,15 @@ def goal_checks(methods: dict[str, dict[str, Any]], name: str) -> dict[str, Any]
         },
     }
     if name == "letters":
-        checks["letters_at_least_0.90_at_60"] = letters_goal(methods["ours"])
+        checks["letters_at_least_0.90_at_60"] = letters_goal(methods[which])
     return checks
 
 
 def letters_goal(ours_result: dict[str, Any]) -> dict[str, Any]:
     j = PCT.index(GOAL_LETTERS_PCT)
     per_fold = [row[j] for row in ours_result["accuracy_per_split"]]
-    folds = ours_result["info"]["folds"]
+    info = ours_result["info"]
+    folds = info[0].get("folds", len(info)) if isinstance(info, list) else info["folds"]
     every_fold = min(per_fold) >= GOAL_LETTERS_ACCURACY - TIE
     return {
         "met": every_fold if folds == LETTERS_FOLDS else None,
@@ -425,16 +436,23 @@ def run_set(
     ours_letters: dict[str, Any] | None,
     dtw_via: str,
     bar: tqdm,
+    wanted: Sequence[str] = METHODS,
+    previous: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     started = time.perf_counter()
     splits = set_splits(name, letters)
-    methods: dict[str, dict[str, Any]] = {}
-    for method in METHODS:
+    methods: dict[str, dict[str, Any]] = dict((previous or {}).get("methods", {}))
+    for method in wanted:
         bar.set_description(f"{name} {method}")
         if method == "ours" and ours_letters is not None:
             methods[method] = ours_letters
         else:
-            runner = {**BASELINES, "ours": ours, "dtw_1nn": DTW_VIA[dtw_via]}[method]
+            runner = {
+                **BASELINES,
+                "ours": ours,
+                "ours_rocket": ours_rocket,
+                "dtw_1nn": DTW_VIA[dtw_via],
+            }[method]
             folds = tqdm(splits, desc="split", leave=False, disable=len(splits) == 1)
             methods[method] = summary([runner(split) for split in folds])
         bar.update(1)
@@ -447,8 +465,13 @@ def run_set(
         "channels": first.train.n_channels,
         "classes": len(first.train.classes),
         "length": [int(first.train.lengths.min()), int(first.train.lengths.max())],
-        "methods": methods,
+        "methods": {m: methods[m] for m in METHODS if m in methods},
         "goals": goal_checks(methods, name),
+        **(
+            {"goals_rocket": goal_checks(methods, name, "ours_rocket")}
+            if "ours_rocket" in methods
+            else {}
+        ),
         "wall_s": round(time.perf_counter() - started, 1),
         "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
@@ -480,8 +503,11 @@ def markdown(sets: dict[str, Any]) -> str:
         for method, row in result["methods"].items():
             cells = " | ".join(f"{a:.3f}" for a in row["accuracy"])
             lines.append(f"| {method} | {cells} | {row['fit_s']} |")
-        goals = ", ".join(f"{goal}: {check['met']}" for goal, check in result["goals"].items())
-        lines += ["", f"goals: {goals}", ""]
+        for key in ("goals", "goals_rocket"):
+            if key in result:
+                met = ", ".join(f"{goal}: {check['met']}" for goal, check in result[key].items())
+                lines.append(f"\n{key}: {met}")
+        lines.append("")
     return "\n".join(lines)
 
 
@@ -496,6 +522,16 @@ def selected_sets(text: str | None) -> list[str]:
     return chosen
 
 
+def selected_methods(text: str | None) -> list[str]:
+    if not text:
+        return list(METHODS)
+    wanted = [m.strip() for m in text.split(",") if m.strip()]
+    unknown = sorted(set(wanted) - set(METHODS))
+    if unknown or not wanted:
+        raise SystemExit(f"unknown methods {unknown}; choose from {list(METHODS)}")
+    return [m for m in METHODS if m in wanted]
+
+
 def parse(argv: list[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="bench_open_intent", description=__doc__)
     parser.add_argument("--sets", help=f"comma-separated subset of {','.join(SETS)} (or LASA)")
@@ -505,6 +541,11 @@ def parse(argv: list[str]) -> argparse.Namespace:
         choices=sorted(DTW_VIA),
         default="cost-matrix",
         help="1-NN DTW from one cost matrix per pair (default) or aeon's classifier per length",
+    )
+    parser.add_argument(
+        "--methods",
+        help=f"comma-separated subset of {','.join(METHODS)}: run only these, keep the other "
+        "methods' results of the previous run",
     )
     parser.add_argument(
         "--letters-ours",
@@ -524,10 +565,12 @@ def main(argv: list[str] | None = None) -> None:
     path = BENCH_DIR / "intent_open.json"
     previous = json.loads(path.read_text()).get("sets", {}) if path.is_file() else {}
     sets = {n: previous[n] for n in SETS if n in previous and n not in names}
-    with tqdm(total=len(names) * len(METHODS), unit="method") as bar:
+    wanted = selected_methods(args.methods)
+    with tqdm(total=len(names) * len(wanted), unit="method") as bar:
         for name in names:
             mine = ours_letters if name == "letters" else None
-            sets[name] = run_set(name, letters, mine, args.dtw_via, bar)
+            old = previous.get(name) if args.methods else None
+            sets[name] = run_set(name, letters, mine, args.dtw_via, bar, wanted, old)
     sets = {n: sets[n] for n in SETS if n in sets}
     result = {"observation_pct": list(PCT), "settings": settings(args), "sets": sets}
     write_result("intent_open", result)

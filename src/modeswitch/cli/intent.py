@@ -86,6 +86,13 @@ def _add_training_options(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("training (defaults: the paper's settings)")
     group.add_argument("--seed", type=arguments.seed, default=0)
     group.add_argument(
+        "--method",
+        choices=("fcn", "rocket", "ensemble"),
+        default=None,
+        help="fcn: the causal CNN (default); rocket: the streaming MiniRocket-style feature "
+        "recogniser (fits in seconds, suits a few dozen short recordings); ensemble: both",
+    )
+    group.add_argument(
         "--epochs", type=arguments.positive_int, default=None, help="maximum epochs (default 200)"
     )
     group.add_argument(
@@ -135,6 +142,7 @@ def _params(args: argparse.Namespace, base: Any = None) -> Any:
 
     values = (base or IntentParams()).to_dict()
     overrides = {
+        "method": args.method,
         "max_epochs": args.epochs,
         "patience": args.patience,
         "batch_size": args.batch_size,
@@ -179,9 +187,14 @@ def _train(args: argparse.Namespace) -> int:
     model = IntentRecognizer(_params(args)).fit(dataset, seed=args.seed, progress=not args.quiet)
     model.save(args.out)
     info = model.training_info_
+    trained = (
+        f"{info['epochs']} epochs (best {info['best_epoch'] + 1})"
+        if "epochs" in info
+        else f"{info['rocket']['features']} features"
+    )
     print(
         f"wrote {args.out}: {len(dataset)} episodes, {len(model.classes_)} classes, "
-        f"{info['epochs']} epochs (best {info['best_epoch'] + 1}), {info['seconds']:.1f} s"
+        f"method {model.params.method}, {trained}, {info['seconds']:.1f} s"
     )
     return 0
 

@@ -210,8 +210,8 @@ def _train_fold(job: _FoldJob) -> tuple[np.ndarray, dict[str, Any]]:
     detail = {
         "fold": job.fold,
         "test_episodes": len(job.test_idx),
-        "epochs": model.training_info_["epochs"],
-        "best_epoch": model.training_info_["best_epoch"],
+        "epochs": model.training_info_.get("epochs"),
+        "best_epoch": model.training_info_.get("best_epoch"),
         "seconds": round(time.perf_counter() - started, 2),
     }
     return correct, detail

@@ -1,0 +1,194 @@
+"""The streaming feature recogniser (method "rocket"): it learns, streaming equals batch, its
+files round-trip, bad settings are refused."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from modeswitch.data import Dataset, Episode
+from modeswitch.errors import ModelFileError, ModeswitchError
+from modeswitch.intent import IntentParamError, IntentParams, IntentRecognizer
+from modeswitch.intent.evaluate import correct_at_observation
+from modeswitch.intent.rocket import RocketParams, dilation_grid
+
+ROCKET = IntentParams(method="rocket", rocket_features=600)
+
+
+def two_slopes(n: int, offset: int, length: int = 60) -> Dataset:
+    """Univariate episodes rising (a) or falling (b) under noise."""
+    rng = np.random.default_rng(offset)
+    episodes = []
+    for i in range(n):
+        label = "ab"[i % 2]
+        t = np.arange(length) * 0.01
+        k = ((1.0 if label == "a" else -1.0) * t * 3 + rng.normal(0, 0.3, length))[None, :]
+        episodes.append(Episode(label, k, t, 0.01, operator="u", seed=offset + i))
+    return Dataset(episodes, ("x",), ("a", "b"))
+
+
+def wiggles(n_per_class: int = 8, seed: int = 0) -> Dataset:
+    """Three channels, three classes of unequal lengths: a sine whose frequency names the class."""
+    rng = np.random.default_rng(seed)
+    episodes = []
+    for c in range(3):
+        for _ in range(n_per_class):
+            length = int(rng.integers(30, 70))
+            u = np.arange(length) / 20.0
+            k = np.stack([np.sin((c + 1) * u), np.cos(u) * (c - 1), rng.normal(0, 0.2, length)])
+            episodes.append(Episode(f"c{c}", k + rng.normal(0, 0.1, k.shape), 0.01 * u, 0.01))
+    return Dataset(episodes, ("p", "q", "r"), ("c0", "c1", "c2"))
+
+
+@pytest.fixture(scope="module")
+def model() -> IntentRecognizer:
+    return IntentRecognizer(ROCKET).fit(wiggles(), seed=0)
+
+
+def test_a_few_dozen_univariate_episodes_with_an_obvious_difference_are_learned() -> None:
+    train, test = two_slopes(30, 0), two_slopes(40, 100)
+    fitted = IntentRecognizer(ROCKET).fit(train, seed=0)
+    correct = correct_at_observation(fitted.belief_trajectories(test), test.labels, [50, 100])
+    assert correct.mean(axis=0).tolist() >= [0.9, 0.9]
+    assert fitted.training_info_["method"] == "rocket"
+
+
+def test_streaming_equals_batch_on_every_slot_across_resets(model: IntentRecognizer) -> None:
+    data = wiggles(seed=1)
+    beliefs = model.belief_trajectories(data)
+    stream = model.stream(n_streams=2)
+    order = [(0, 9), (17, 3)]  # episode on stream 0, episode on stream 1; then fresh ones
+    for first, second in order:
+        stream.reset()
+        n = min(len(beliefs[first]), len(beliefs[second]))
+        for t in range(n):
+            k_t = np.stack([data.episodes[first].k[:, t], data.episodes[second].k[:, t]])
+            out = stream.update(k_t)
+            np.testing.assert_allclose(out[0], beliefs[first][t], atol=1e-5)
+            np.testing.assert_allclose(out[1], beliefs[second][t], atol=1e-5)
+    # a reset of the stream whose episode ended restarts that one only
+    going = 0 if len(beliefs[first]) > n else 1
+    episode = (first, second)[going]
+    assert len(beliefs[episode]) > n
+    stream.reset(1 - going)
+    assert stream.slots_seen[going] == n and stream.slots_seen[1 - going] == 0
+    rows = [data.episodes[5].k[:, 0]] * 2
+    rows[going] = data.episodes[episode].k[:, n]
+    out = stream.update(np.stack(rows))
+    np.testing.assert_allclose(out[going], beliefs[episode][n], atol=1e-5)
+    np.testing.assert_allclose(out[1 - going], beliefs[5][0], atol=1e-5)
+
+
+@pytest.mark.filterwarnings("ignore:the validation split holds")
+def test_the_ensemble_streams_the_mean_of_both(model: IntentRecognizer) -> None:
+    params = dataclasses.replace(
+        ROCKET, method="ensemble", filters=8, dense_units=8, max_epochs=3, recent_window=4
+    )
+    data = wiggles()
+    both = IntentRecognizer(params).fit(data, seed=0)
+    beliefs = both.belief_trajectories(data.subset([4]))[0]
+    stream = both.stream()
+    for t, k_t in enumerate(data.episodes[4].k.T):
+        np.testing.assert_allclose(stream.update(k_t[None]), beliefs[t][None], atol=1e-5)
+    assert both.network_ is not None and both.rocket_ is not None
+
+
+def test_save_and_load_round_trip(model: IntentRecognizer, tmp_path: Path) -> None:
+    path = tmp_path / "rocket.safetensors"
+    model.save(path)
+    loaded = IntentRecognizer.load(path)
+    assert loaded.params == model.params and loaded.network_ is None
+    data = wiggles(seed=2)
+    np.testing.assert_array_equal(loaded.predict_proba(data), model.predict_proba(data))
+
+
+def test_a_corrupt_feature_description_is_refused(model: IntentRecognizer, tmp_path: Path):
+    path = tmp_path / "rocket.safetensors"
+    model.save(path)
+    blob = path.read_bytes()
+    (size,) = struct.unpack("<Q", blob[:8])
+    header = json.loads(blob[8 : 8 + size])
+    meta = json.loads(header["__metadata__"]["modeswitch_intent"])
+    meta["rocket"]["gates"] = 2
+    header["__metadata__"]["modeswitch_intent"] = json.dumps(meta)
+    text = json.dumps(header).encode()
+    path.write_bytes(struct.pack("<Q", len(text)) + text + blob[8 + size :])
+    with pytest.raises(ModelFileError, match=r"rocket\.coef"):
+        IntentRecognizer.load(path)
+
+
+def test_predict_proba_is_the_last_belief_of_each_prefix(model: IntentRecognizer) -> None:
+    data = wiggles(seed=3)
+    X, lengths = data.padded()
+    cut = np.maximum(1, lengths // 2)
+    proba = model.predict_proba(X, cut)
+    beliefs = model.belief_trajectories(data)
+    np.testing.assert_allclose(proba, [b[n - 1] for b, n in zip(beliefs, cut, strict=True)])
+
+
+def test_same_seed_same_model() -> None:
+    data = wiggles()
+    a = IntentRecognizer(ROCKET).fit(data, seed=4).predict_proba(data)
+    b = IntentRecognizer(ROCKET).fit(data, seed=4).predict_proba(data)
+    np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"method": "svm"}, "method must be one of"),
+        ({"rocket_gates": 0}, "rocket_gates"),
+        ({"rocket_pooling": ("max",)}, "rocket_pooling"),
+        ({"rocket_alphas": (-1.0,)}, "rocket_alphas"),
+        ({"rocket_features": 10}, "rocket_features"),
+        ({"rocket_recent": 0}, "rocket_recent"),
+    ],
+)
+def test_bad_settings_are_refused(changes: dict, message: str) -> None:
+    with pytest.raises(IntentParamError, match=message):
+        IntentParams(**changes)
+
+
+def test_every_rocket_setting_is_an_intent_setting() -> None:
+    own = {f.name for f in dataclasses.fields(IntentParams)}
+    assert {f.name for f in dataclasses.fields(RocketParams)} <= own
+    assert IntentParams().rocket() == RocketParams()
+
+
+def test_onnx_export_names_the_method_it_cannot_export(model: IntentRecognizer) -> None:
+    from modeswitch.intent.onnx_export import export_intent
+
+    with pytest.raises(ModeswitchError, match="method is 'rocket'"):
+        export_intent(model)
+
+
+def test_dilations_grow_with_the_longest_training_episode() -> None:
+    assert dilation_grid(9, 8).tolist() == [1]
+    assert dilation_grid(150, 8).tolist() == [1, 2, 3, 5, 8, 12, 18]
+
+
+def test_a_file_from_before_the_methods_loads_as_the_fcn(tmp_path: Path) -> None:
+    data = wiggles()
+    fcn = IntentRecognizer(IntentParams(filters=4, dense_units=4, max_epochs=1, recent_window=0))
+    with pytest.warns(UserWarning):
+        fcn.fit(data, seed=0)
+    path = tmp_path / "fcn.safetensors"
+    fcn.save(path)
+    blob = path.read_bytes()
+    (size,) = struct.unpack("<Q", blob[:8])
+    header = json.loads(blob[8 : 8 + size])
+    meta = json.loads(header["__metadata__"]["modeswitch_intent"])
+    for section in ("params", "architecture"):
+        for key in [k for k in meta[section] if k == "method" or k.startswith("rocket_")]:
+            meta[section].pop(key)
+    header["__metadata__"]["modeswitch_intent"] = json.dumps(meta)
+    text = json.dumps(header).encode()
+    path.write_bytes(struct.pack("<Q", len(text)) + text + blob[8 + size :])
+    loaded = IntentRecognizer.load(path)
+    assert loaded.params.method == "fcn" and loaded.rocket_ is None
+    np.testing.assert_array_equal(loaded.predict_proba(data), fcn.predict_proba(data))
