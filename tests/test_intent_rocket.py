@@ -15,7 +15,7 @@ from modeswitch.data import Dataset, Episode
 from modeswitch.errors import ModelFileError, ModeswitchError
 from modeswitch.intent import IntentParamError, IntentParams, IntentRecognizer
 from modeswitch.intent.evaluate import correct_at_observation
-from modeswitch.intent.rocket import RocketParams, dilation_grid
+from modeswitch.intent.rocket_features import RocketParams, dilation_grid
 
 ROCKET = IntentParams(method="rocket", rocket_features=600)
 

@@ -29,12 +29,11 @@ from modeswitch.intent.io import (
     write_model_file,
 )
 from modeswitch.intent.network import Architecture, CausalFCN
-from modeswitch.intent.rocket import (
+from modeswitch.intent.rocket import RocketModel, fit_rocket
+from modeswitch.intent.rocket_features import RocketParams
+from modeswitch.intent.rocket_stream import (
     ROCKET_PREFIX,
-    RocketModel,
-    RocketParams,
     RocketStream,
-    fit_rocket,
     rocket_description,
     rocket_from_file,
     rocket_tensors,

@@ -1,0 +1,226 @@
+"""A streaming feature recogniser in the MiniRocket style (Dempster et al. 2021), written for
+prefixes: every feature is a running mean, so it updates in O(1) per slot.
+
+Features. The 84 kernels of length 9 with weights -1 and 2 (three positions at 2, summing to
+zero), at dilations spaced exponentially up to the longest training episode, are applied
+*causally* (the output at slot t uses slots t - 8d ... t; before slot 0 the first slot is
+repeated). Each (kernel, dilation) pair convolves one *view*: the sum of a random subset of the
+channels (a sum of convolutions is the convolution of the sum, so this is MiniRocket's channel
+combination). Each pair has a few biases, quantiles of its outputs on a training episode; a
+feature is the proportion of slots so far whose output exceeds its bias (PPV), and optionally
+beside it an exponential moving average of the same indicator (``rocket_recent``: time
+constant in slots, 0 off), which lets a recent event weigh more than 1/t.
+
+The classifier on these features is in ``intent/rocket.py``, slot-by-slot inference in
+``intent/rocket_stream.py``.
+
+Exactness. Views and convolutions are computed in float64 from float32 inputs with small
+integer weights, so batch and streaming get the same convolution outputs and the same
+indicators; they differ only in the rounding of the final sums (~1e-12).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import lfilter
+
+KERNEL_LENGTH = 9
+# the three positions of weight 2 of each kernel; the other six weigh -1
+TRIPLES = np.array(list(itertools.combinations(range(KERNEL_LENGTH), 3)), dtype=np.int64)
+N_KERNELS = len(TRIPLES)  # 84
+_GOLDEN = (math.sqrt(5.0) + 1.0) / 2.0
+MAX_TRAINING_ROWS = 6000
+# running mean of the indicators (PPV); their running count over a reference length, with the
+# elapsed slots over the same length beside it; their exponential moving average
+POOLINGS = ("mean", "sum", "recent")  # prefixes in the classifier's design matrix (memory and time)
+
+
+@dataclass(frozen=True)
+class RocketParams:
+    """Hyper-parameters of the feature recogniser (fields of ``IntentParams`` by name)."""
+
+    rocket_features: int = 4_000
+    rocket_max_dilations: int = 8
+    rocket_views: int = 8
+    rocket_pooling: tuple[str, ...] = ("sum", "recent")
+    rocket_recent: int = 16
+    rocket_gates: int = 5
+    rocket_prefixes: int = 16
+    rocket_alphas: tuple[float, ...] = tuple(float(a) for a in np.logspace(-2, 4, 13))
+    rocket_cv_folds: int = 3
+    min_prefix_fraction: float = 0.05
+
+    def __post_init__(self) -> None:
+        if not N_KERNELS <= self.rocket_features <= 100_000:
+            raise ValueError(
+                f"rocket_features must be in [{N_KERNELS}, 100000], got {self.rocket_features}"
+            )
+        if not 1 <= self.rocket_max_dilations <= 64:
+            raise ValueError(
+                f"rocket_max_dilations must be in [1, 64], got {self.rocket_max_dilations}"
+            )
+        pooling = self.rocket_pooling
+        if not pooling or len(set(pooling)) != len(pooling) or not set(pooling) <= set(POOLINGS):
+            raise ValueError(
+                f"rocket_pooling must be distinct names out of {list(POOLINGS)}, "
+                f"got {list(pooling)}"
+            )
+        if self.rocket_recent < 1:
+            raise ValueError(f"rocket_recent must be >= 1 slot, got {self.rocket_recent}")
+        if not 1 <= self.rocket_views <= 64:
+            raise ValueError(f"rocket_views must be in [1, 64], got {self.rocket_views}")
+        if not 1 <= self.rocket_gates <= 16:
+            raise ValueError(f"rocket_gates must be in [1, 16], got {self.rocket_gates}")
+        if self.rocket_prefixes < 1:
+            raise ValueError(f"rocket_prefixes must be >= 1, got {self.rocket_prefixes}")
+        alphas = self.rocket_alphas
+        if not alphas or not all(a > 0 and math.isfinite(a) for a in alphas):
+            raise ValueError(f"rocket_alphas must be positive numbers, got {list(alphas)}")
+        if self.rocket_cv_folds < 2:
+            raise ValueError(f"rocket_cv_folds must be >= 2, got {self.rocket_cv_folds}")
+
+
+# ---------------------------------------------------------------------------- the features
+def kernel_weights() -> np.ndarray:
+    """(84, 9): weight 2 at each kernel's three positions, -1 at the other six."""
+    weights = -np.ones((N_KERNELS, KERNEL_LENGTH))
+    np.put_along_axis(weights, TRIPLES, 2.0, axis=1)
+    return weights
+
+
+WEIGHTS = kernel_weights()
+
+
+@dataclass(frozen=True)
+class RocketFeatures:
+    """The fixed convolutions and biases. A *pair* is (dilation, kernel, view), in that order
+    (index (d * 84 + k) * G + g); each pair has the same number of biases, and feature
+    p * biases_per_pair + j compares pair p with its j-th bias."""
+
+    views: np.ndarray  # (G, channels) 0/1 float64: the channel subsets summed
+    dilations: np.ndarray  # (D,) int64
+    biases: np.ndarray  # (pairs, biases per pair) float64
+    pooling: tuple[str, ...] = ("mean",)
+    reference_length: int = 1  # "sum": counts and elapsed slots are divided by it
+    recent: int = 16  # "recent": the moving average's time constant in slots
+    gates: int = 1  # classifiers blended by the elapsed slots (see gate_weights)
+
+    @property
+    def n_indicators(self) -> int:
+        return int(self.biases.size)
+
+    @property
+    def n_features(self) -> int:
+        """Classifier inputs: one per indicator and pooling, and the elapsed slots with "sum"."""
+        return self.n_indicators * len(self.pooling) + ("sum" in self.pooling)
+
+    @property
+    def reach(self) -> int:
+        """Slots the longest kernel spans (the streaming history)."""
+        return (KERNEL_LENGTH - 1) * int(self.dilations.max()) + 1
+
+    @property
+    def ema_rate(self) -> float:
+        return 1.0 / self.recent
+
+    def gate_weights(self, slots: np.ndarray) -> np.ndarray:
+        """(len(slots), gates): hat functions of u = min(slots / reference_length, 1) at
+        u = 0, 1 / (gates - 1), ..., 1; they sum to 1, at most two are non-zero."""
+        if self.gates == 1:
+            return np.ones((len(slots), 1))
+        u = np.minimum(np.asarray(slots, dtype=np.float64) / self.reference_length, 1.0)
+        centres = np.arange(self.gates)
+        return np.maximum(0.0, 1.0 - np.abs(u[:, None] * (self.gates - 1) - centres))
+
+    def convolutions(self, x: np.ndarray) -> np.ndarray:
+        """Causal convolution outputs (pairs, time) of one normalised episode (channels, time)."""
+        views = self.views @ x.astype(np.float64)  # (G, time)
+        pad = self.reach - 1
+        padded = np.concatenate([np.repeat(views[:, :1], pad, axis=1), views], axis=1)
+        n_views, time = views.shape
+        out = np.empty((len(self.dilations), N_KERNELS, n_views, time))
+        for i, d in enumerate(self.dilations.tolist()):
+            # tap j lags (8 - j) * d slots
+            taps = np.stack([padded[:, pad - lag : pad - lag + time] for lag in causal_lags(d)])
+            out[i] = (WEIGHTS @ taps.reshape(KERNEL_LENGTH, -1)).reshape(N_KERNELS, n_views, time)
+        return out.reshape(-1, time)
+
+    def indicators(self, x: np.ndarray) -> np.ndarray:
+        """(time, F) float64: does each feature's convolution exceed its bias at each slot."""
+        conv = self.convolutions(x).T  # (time, pairs)
+        return (conv[:, :, None] > self.biases).reshape(len(conv), -1).astype(np.float64)
+
+    def features(self, x: np.ndarray, ends: np.ndarray) -> np.ndarray:
+        """(len(ends), n_features) float32: the features after the prefixes of ``ends`` slots."""
+        ind = self.indicators(x)
+        counts = np.cumsum(ind, axis=0)[ends - 1]
+        blocks = {
+            "mean": lambda: counts / ends[:, None],
+            "sum": lambda: counts / self.reference_length,
+            "recent": lambda: exponential_average(ind, self.ema_rate)[ends - 1],
+        }
+        out = [blocks[name]() for name in self.pooling]
+        if "sum" in self.pooling:
+            out.append(ends[:, None] / self.reference_length)
+        return np.hstack(out).astype(np.float32)
+
+
+def causal_lags(d: int) -> list[int]:
+    return [(KERNEL_LENGTH - 1 - j) * d for j in range(KERNEL_LENGTH)]
+
+
+def exponential_average(values: np.ndarray, rate: float) -> np.ndarray:
+    """e_t = rate * v_t + (1 - rate) e_{t-1} along axis 0, starting from e_{-1} = 0."""
+    return lfilter([rate], [1.0, -(1.0 - rate)], values, axis=0)
+
+
+def dilation_grid(reference_length: int, max_dilations: int) -> np.ndarray:
+    """MiniRocket's dilations: 2^u for u evenly spaced in [0, log2((L - 1) / 8)], floored."""
+    top = max(0.0, math.log2(max(reference_length - 1, 1) / (KERNEL_LENGTH - 1)))
+    return np.unique(np.floor(2.0 ** np.linspace(0.0, top, max_dilations)).astype(np.int64))
+
+
+def channel_views(n_channels: int, most: int, rng: np.random.Generator) -> np.ndarray:
+    """(G, channels): every channel alone when there are at most ``most``; else ``most``
+    random subsets, sizes log-uniform in [1, min(channels, 9)] as MiniRocket's combinations."""
+    if n_channels <= most:
+        return np.eye(n_channels)
+    top = math.log2(min(n_channels, KERNEL_LENGTH) + 1)
+    views = np.zeros((most, n_channels))
+    for row in views:
+        size = max(1, int(2.0 ** rng.uniform(0.0, top)))
+        row[rng.choice(n_channels, size=size, replace=False)] = 1.0
+    return views
+
+
+def fit_features(
+    episodes: list[np.ndarray], params: RocketParams, rng: np.random.Generator
+) -> RocketFeatures:
+    """Draw the views and fit each pair's biases: quantiles of its outputs on one random
+    training episode, at low-discrepancy levels (as MiniRocket)."""
+    lengths = [e.shape[1] for e in episodes]
+    dilations = dilation_grid(max(lengths), params.rocket_max_dilations)
+    views = channel_views(episodes[0].shape[0], params.rocket_views, rng)
+    n_pairs = N_KERNELS * len(dilations) * len(views)
+    per_pair = max(1, params.rocket_features // n_pairs)
+    levels = ((np.arange(1, n_pairs * per_pair + 1) * _GOLDEN) % 1.0).reshape(n_pairs, per_pair)
+    unfitted = RocketFeatures(views, dilations, np.zeros((n_pairs, per_pair)))
+    source = rng.integers(0, len(episodes), n_pairs)
+    biases = np.empty((n_pairs, per_pair))
+    for e in np.unique(source):
+        conv = unfitted.convolutions(episodes[e])
+        for pair in np.flatnonzero(source == e):
+            biases[pair] = np.quantile(conv[pair], levels[pair])
+    return RocketFeatures(
+        views,
+        dilations,
+        biases,
+        tuple(params.rocket_pooling),
+        int(np.median(lengths)),
+        params.rocket_recent,
+        params.rocket_gates,
+    )
