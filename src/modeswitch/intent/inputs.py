@@ -112,3 +112,9 @@ def check_stream_index(stream_index: Any, n_streams: int) -> np.ndarray:
             f"stream_index must be integers in [0, {n_streams}), got {stream_index!r}"
         )
     return index
+
+
+def stream_selection(stream_index: Any, n_streams: int) -> slice | np.ndarray:
+    """What a streaming recogniser's ``reset(stream_index)`` resets: every stream (None), or
+    the checked streams ``stream_index`` names."""
+    return slice(None) if stream_index is None else check_stream_index(stream_index, n_streams)

@@ -26,7 +26,7 @@ from torch import nn
 
 from modeswitch import __version__
 from modeswitch.errors import ModelFileError, ModeswitchError
-from modeswitch.intent.inputs import check_slot, check_stream_index
+from modeswitch.intent.inputs import check_slot, stream_selection
 from modeswitch.intent.model import IntentRecognizer
 from modeswitch.intent.streaming import StreamWeights
 from modeswitch.onnx_support import (
@@ -305,11 +305,7 @@ class OnnxStreamingRecognizer:
 
     def reset(self, stream_index: Any = None) -> None:
         """Forget the history of one stream, a list of streams, or (None) all of them."""
-        index = (
-            slice(None)
-            if stream_index is None
-            else check_stream_index(stream_index, self.n_streams)
-        )
+        index = stream_selection(stream_index, self.n_streams)
         for array in self._buffers[self._turn].values():
             array[index] = 0
 

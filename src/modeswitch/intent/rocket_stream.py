@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from modeswitch.errors import ModeswitchError
-from modeswitch.intent.inputs import check_slot, check_stream_index
+from modeswitch.intent.inputs import check_slot, stream_selection
 from modeswitch.intent.rocket import RocketModel, softmax
 from modeswitch.intent.rocket_features import (
     KERNEL_LENGTH,
@@ -69,11 +69,7 @@ class RocketStream:
         return self._count.copy()
 
     def reset(self, stream_index: Any = None) -> None:
-        index = (
-            slice(None)
-            if stream_index is None
-            else check_stream_index(stream_index, self.n_streams)
-        )
+        index = stream_selection(stream_index, self.n_streams)
         self._pooled[index] = 0.0
         self._count[index] = 0
         self._fresh = True

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from modeswitch.errors import ModeswitchError
-from modeswitch.intent.inputs import check_slot, check_stream_index
+from modeswitch.intent.inputs import check_slot, stream_selection
 
 
 @dataclass(frozen=True)
@@ -66,11 +66,7 @@ class StreamingRecognizer:
 
     def reset(self, stream_index: Any = None) -> None:
         """Forget the history of one stream, a list of streams, or (None) all of them."""
-        index = (
-            slice(None)
-            if stream_index is None
-            else check_stream_index(stream_index, self.n_streams)
-        )
+        index = stream_selection(stream_index, self.n_streams)
         for window in self._windows:
             window[index] = 0.0
         self._sum[index] = 0.0
