@@ -26,7 +26,6 @@ MODESWITCH_BENCH_STEPS (default 120000, the quick profile's).
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Any
@@ -34,7 +33,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from benchmarks.common import sb3_scoring_callback, write_result
+from benchmarks.common import run_stage, sb3_scoring_callback, write_result
 from modeswitch.completion import ErrorCurve
 from modeswitch.experiments.agent_stage import AgentStageConfig, belief_table, stage_model
 from modeswitch.experiments.intent_stage import load_oof_beliefs
@@ -42,21 +41,11 @@ from modeswitch.switching import recipe
 from modeswitch.switching.dqn import DQNConfig, train
 from modeswitch.switching.evaluate import rollout
 
-
-def _quick_stage(name: str) -> str:
-    """The stage folder the last quick reproduce used (runs/quick/results.json's stage keys)."""
-    results = Path("runs/quick/results.json")
-    if results.is_file():
-        key = json.loads(results.read_text()).get("stage_keys", {}).get(name)
-        if key:
-            return f"runs/quick/stages/{name}-{key}"
-    return f"runs/quick/stages/{name}"
-
-
-OOF = Path(os.environ.get("MODESWITCH_BENCH_OOF", _quick_stage("intent")))
+QUICK = Path("runs/quick")
+OOF = Path(os.environ.get("MODESWITCH_BENCH_OOF", str(run_stage(QUICK, "intent"))))
 EPS_T = Path(
     os.environ.get(
-        "MODESWITCH_BENCH_EPS_T", f"{_quick_stage('trajectory')}/eps_t_executed_replan.json"
+        "MODESWITCH_BENCH_EPS_T", str(run_stage(QUICK, "trajectory") / "eps_t_executed_replan.json")
     )
 )
 STEPS = int(os.environ.get("MODESWITCH_BENCH_STEPS", "120000"))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import time
@@ -63,3 +64,14 @@ def sb3_scoring_callback(points: list[dict[str, Any]], every: int, score: Any) -
             return True
 
     return Score()
+
+
+def run_stage(run: Path, name: str) -> Path:
+    """The stage folder a reproduce run at ``run`` used (its results.json's stage keys; the
+    unkeyed name when the run has none)."""
+    results = run / "results.json"
+    if results.is_file():
+        key = json.loads(results.read_text()).get("stage_keys", {}).get(name)
+        if key:
+            return run / "stages" / f"{name}-{key}"
+    return run / "stages" / name

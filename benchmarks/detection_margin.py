@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.common import write_result
+from benchmarks.common import run_stage, write_result
 from modeswitch.completion import ErrorCurve
 from modeswitch.experiments.agent_stage import belief_table, stage_model
 from modeswitch.experiments.intent_stage import load_oof_beliefs
@@ -32,11 +32,6 @@ from modeswitch.switching import recipe
 from modeswitch.switching.baselines import ThresholdPolicy, fit_threshold, oracle_results
 from modeswitch.switching.dqn import fit_multiplier, greedy_task_success, load_agent
 from modeswitch.switching.evaluate import rollout
-
-
-def _stage(run: Path, name: str) -> Path:
-    keys = json.loads((run / "results.json").read_text())["stage_keys"]
-    return run / "stages" / f"{name}-{keys[name]}"
 
 
 def _row(policy: Any, table: Any, model: Any, env: Any) -> dict[str, float]:
@@ -49,15 +44,15 @@ def _row(policy: Any, table: Any, model: Any, env: Any) -> dict[str, float]:
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     profile = resolve_profile(args.profile)
-    intent = _stage(args.run, "intent")
+    intent = run_stage(args.run, "intent")
     beliefs, labels, fold, classes = load_oof_beliefs(intent / "oof_beliefs.npz")
     table = belief_table(beliefs, labels, classes)
     train_t = table.subset(np.flatnonzero(fold != 0))
     test_t = table.subset(np.flatnonzero(fold == 0))
     eps_c = ErrorCurve.load(intent / "eps_c.json")
-    eps_t_path = _stage(args.run, "trajectory") / eps_t_file("executed", profile.agent)
+    eps_t_path = run_stage(args.run, "trajectory") / eps_t_file("executed", profile.agent)
     eps_t = ErrorCurve.load(eps_t_path)
-    policy, meta = load_agent(_stage(args.run, "agent") / "agent")
+    policy, meta = load_agent(run_stage(args.run, "agent") / "agent")
     dqn = meta["dqn"]
     rows = []
     for margin in args.margins:
