@@ -11,7 +11,7 @@ import time
 import numpy as np
 
 from benchmarks.common import write_result
-from modeswitch.data.build import BuildSpec, build_dataset
+from modeswitch.data.build import BuildConfig, build_dataset
 from modeswitch.data.inspect import pen_force_summary
 
 SAMPLES = int(os.environ.get("MODESWITCH_BENCH_SAMPLES", "600"))
@@ -27,13 +27,13 @@ def _pen_height_error_mm(dataset, origin) -> dict[str, float]:
 
 
 def main() -> None:
-    spec = BuildSpec(task_set="letters", samples=SAMPLES, seed=0)
+    spec = BuildConfig(task_set="letters", samples=SAMPLES, seed=0)
     workers = os.cpu_count() or 1
     start = time.perf_counter()
     dataset = build_dataset(spec, workers=workers, progress=False)
     wall = time.perf_counter() - start
 
-    serial_spec = BuildSpec(task_set="letters", samples=20, seed=1)
+    serial_spec = BuildConfig(task_set="letters", samples=20, seed=1)
     start = time.perf_counter()
     build_dataset(serial_spec, workers=1, progress=False)
     per_episode = (time.perf_counter() - start) / 20

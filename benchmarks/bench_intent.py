@@ -30,8 +30,8 @@ from modeswitch.atomic import atomic_open, write_json
 from modeswitch.data import load_dataset
 from modeswitch.intent import (
     OBSERVATION_PCT,
-    IntentParams,
-    IntentRecognizer,
+    IntentConfig,
+    IntentRecogniser,
     cross_validate,
     stratified_folds,
 )
@@ -154,7 +154,7 @@ def _our_accuracy(
         start = time.perf_counter()
         ours = cross_validate(
             dataset,
-            IntentParams(max_epochs=args.max_epochs),
+            IntentConfig(max_epochs=args.max_epochs),
             folds=args.folds,
             seed=args.seed,
             keep_models=True,
@@ -178,9 +178,9 @@ def _timing_model(args: argparse.Namespace, dataset: Any) -> Any:
     """The model whose streaming cost is measured: --model, else the default architecture
     trained for one epoch (the cost of an update does not depend on the weights' values)."""
     if args.model is not None:
-        return IntentRecognizer.load(args.model)
+        return IntentRecogniser.load(args.model)
     subset = dataset.subset(np.arange(min(len(dataset), 64)))
-    return IntentRecognizer(IntentParams(max_epochs=1)).fit(subset, seed=args.seed)
+    return IntentRecogniser(IntentConfig(max_epochs=1)).fit(subset, seed=args.seed)
 
 
 def baseline_accuracy(
@@ -270,7 +270,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA)
     parser.add_argument("--folds", type=int, default=5)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--max-epochs", type=int, default=IntentParams().max_epochs)
+    parser.add_argument("--max-epochs", type=int, default=IntentConfig().max_epochs)
     parser.add_argument(
         "--baseline-points",
         type=int,

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from benchmarks.common import write_result
-from modeswitch.intent import IntentParams, IntentRecognizer
+from modeswitch.intent import IntentConfig, IntentRecogniser
 from modeswitch.intent.network import CausalFCN
 from modeswitch.intent.onnx_export import (
     OnnxIntentModel,
@@ -46,9 +46,9 @@ def _single_thread() -> Any:
     return threadpool_limits(limits=1)
 
 
-def default_model(n_channels: int = 27, n_classes: int = 4, seed: int = 0) -> IntentRecognizer:
+def default_model(n_channels: int = 27, n_classes: int = 4, seed: int = 0) -> IntentRecogniser:
     """The default architecture, untrained, with unit normalisation."""
-    model = IntentRecognizer(IntentParams())
+    model = IntentRecogniser(IntentConfig())
     torch.manual_seed(seed)
     model.network_ = CausalFCN(model.params.architecture(n_channels, n_classes)).eval()
     model.classes_ = tuple(f"class{i}" for i in range(n_classes))
@@ -58,7 +58,7 @@ def default_model(n_channels: int = 27, n_classes: int = 4, seed: int = 0) -> In
     return model
 
 
-def _torch_step(model: IntentRecognizer, n: int) -> Callable[[np.ndarray], np.ndarray]:
+def _torch_step(model: IntentRecogniser, n: int) -> Callable[[np.ndarray], np.ndarray]:
     """The exported module itself, run by torch, carrying its state like the graph."""
     weights = model._stream_weights()
     step = StreamStep(weights).eval()
@@ -83,13 +83,13 @@ def _percentiles(samples: list[float]) -> dict[str, float]:
     }
 
 
-def stream_latency(model: IntentRecognizer, n: int, slots: int, seed: int = 0) -> dict[str, Any]:
+def stream_latency(model: IntentRecogniser, n: int, slots: int, seed: int = 0) -> dict[str, Any]:
     """Per-call latency of ``n`` sessions updated together, for each backend. The backends
     run the same slots in turns of ``BLOCK`` slots each (a backend's weights stay in the
     cache within a turn, as on a robot computer running one of them)."""
     backends = {
         "numpy": model.stream(n).update,
-        "onnxruntime": OnnxIntentModel.from_recognizer(model).stream(n).update,
+        "onnxruntime": OnnxIntentModel.from_recogniser(model).stream(n).update,
         "torch_step": _torch_step(model, n),
     }
     rng = np.random.default_rng(seed)
@@ -172,7 +172,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--slots", type=int, default=2000, help="timed slots per case")
     parser.add_argument("--sessions", type=int, nargs="+", default=[1, 64])
     args = parser.parse_args(argv)
-    model = default_model() if args.model is None else IntentRecognizer.load(args.model)
+    model = default_model() if args.model is None else IntentRecogniser.load(args.model)
     started = time.perf_counter()
     result = {
         "model": args.model or "default architecture, untrained (27 channels, 4 classes)",

@@ -12,7 +12,7 @@ test series' own length (``modeswitch.intent.evaluate.prefix_lengths``). Sets:
   stage: 3 folds, 24-epoch cap) unless ``--letters-ours train`` runs the 5-fold CV here; the
   baselines see every 4th slot (25 Hz), which keeps 1-NN DTW to minutes.
 
-Methods: ``ours`` (``IntentRecognizer`` with its defaults, one model for every prefix);
+Methods: ``ours`` (``IntentRecogniser`` with its defaults, one model for every prefix);
 ``minirocket_per_length`` (one aeon MiniRocket per observation percentage, trained on the
 training series cut at that percentage: it knows the prefix length; at 100 % it is MiniRocket
 on the full series); ``minirocket_streaming`` (one MiniRocket trained on 5 prefixes per
@@ -48,7 +48,7 @@ from benchmarks.bench_small_sets import PCT, aeon_dataset
 from benchmarks.common import BENCH_DIR, write_result
 from modeswitch.atomic import atomic_open
 from modeswitch.data import Dataset, Episode, load_dataset
-from modeswitch.intent import IntentParams, IntentRecognizer, cross_validate
+from modeswitch.intent import IntentConfig, IntentRecogniser, cross_validate
 from modeswitch.intent.baselines import padded_prefixes, random_prefix_lengths
 from modeswitch.intent.evaluate import correct_at_observation, prefix_lengths, stratified_folds
 from modeswitch.intent.model import channel_statistics
@@ -58,7 +58,7 @@ SEED = 0
 SETS = ("GunPoint", "BasicMotions", "LASA-4/3", "LASA-3/4", "letters")
 METHODS = ("ours", "ours_rocket", "minirocket_per_length", "minirocket_streaming", "dtw_1nn")
 # the recognisers whose goals are checked: the default, and the feature recogniser beside it
-OURS = {"ours": IntentParams(), "ours_rocket": IntentParams(method="rocket")}
+OURS = {"ours": IntentConfig(), "ours_rocket": IntentConfig(method="rocket")}
 LASA_STEP = 4
 LETTERS_STEP = 4
 LETTERS_FOLDS = 5
@@ -267,12 +267,12 @@ def one_thread() -> None:
     torch.set_num_threads(1)
 
 
-def ours(split: Split, params: IntentParams | None = None) -> Scored:
+def ours(split: Split, params: IntentConfig | None = None) -> Scored:
     one_thread()
     started = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        model = IntentRecognizer(params or IntentParams()).fit(split.train, seed=SEED)
+        model = IntentRecogniser(params or IntentConfig()).fit(split.train, seed=SEED)
     fit_s = time.perf_counter() - started
     started = time.perf_counter()
     correct = correct_at_observation(model.belief_trajectories(split.test), split.test.labels, PCT)
@@ -347,7 +347,7 @@ def ours_cross_validated(dataset: Dataset) -> dict[str, Any]:
     """Our 5-fold CV on the full-rate letters, as ``modeswitch intent eval --folds 5``."""
     one_thread()
     started = time.perf_counter()
-    result = cross_validate(dataset, IntentParams(), LETTERS_FOLDS, SEED, PCT, progress=True)
+    result = cross_validate(dataset, IntentConfig(), LETTERS_FOLDS, SEED, PCT, progress=True)
     return {
         "accuracy": rounded(result.accuracy_mean),
         "accuracy_per_split": [rounded(row) for row in result.accuracy],

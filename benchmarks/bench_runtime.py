@@ -47,15 +47,15 @@ from modeswitch.runtime.network import BernoulliLoss
 
 
 def _models(args: argparse.Namespace, dataset: Any) -> tuple[Any, Any, Any, dict[str, Any]]:
-    from modeswitch.intent import IntentParams, IntentRecognizer
+    from modeswitch.intent import IntentConfig, IntentRecogniser
     from modeswitch.switching.dqn import DQNPolicy, QNetwork, load_agent
     from modeswitch.trajectory import TrajectoryPredictor, load_predictor
 
     small = dataset.subset(np.arange(0, len(dataset), max(1, len(dataset) // 40))[:40])
     if args.intent:
-        recogniser = IntentRecognizer.load(args.intent)
+        recogniser = IntentRecogniser.load(args.intent)
     else:
-        recogniser = IntentRecognizer(IntentParams(max_epochs=1)).fit(small)
+        recogniser = IntentRecogniser(IntentConfig(max_epochs=1)).fit(small)
     if args.trajectory:
         predictor = load_predictor(args.trajectory)
     else:
@@ -66,7 +66,7 @@ def _models(args: argparse.Namespace, dataset: Any) -> tuple[Any, Any, Any, dict
         torch.manual_seed(0)
         policy, meta = DQNPolicy(QNetwork(len(dataset.classes) + 2, (64, 64))), {}
     sources = {
-        "intent": str(args.intent or "1-epoch fit, default IntentParams"),
+        "intent": str(args.intent or "1-epoch fit, default IntentConfig"),
         "trajectory": str(args.trajectory or "1-epoch fit, default PredictorConfig"),
         "agent": str(args.agent or "untrained QNetwork (64, 64)"),
     }

@@ -17,7 +17,7 @@ import torch
 
 from modeswitch.atomic import write_json
 from modeswitch.data import Dataset, Episode
-from modeswitch.intent import IntentParams, IntentRecognizer
+from modeswitch.intent import IntentConfig, IntentRecogniser
 from modeswitch.intent.evaluate import correct_at_observation
 
 PCT = (10, 20, 30, 40, 50, 60, 70, 80, 90, 100)
@@ -54,7 +54,7 @@ def main() -> None:
         start = time.perf_counter()
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            model = IntentRecognizer(IntentParams()).fit(train, seed=0, progress=False)
+            model = IntentRecogniser(IntentConfig()).fit(train, seed=0, progress=False)
         correct = correct_at_observation(model.belief_trajectories(test), test.labels, PCT)
         rows[name] = {
             "train_episodes": len(train),

@@ -71,11 +71,11 @@ def switch_at_half(obs: np.ndarray) -> np.ndarray:
 def _models(args: argparse.Namespace, n_classes: int) -> tuple[Any, Any, Any, dict[str, Any]]:
     if not args.intent:
         return (lambda: Uniform(n_classes)), Line(), switch_at_half, {}
-    from modeswitch.intent import IntentRecognizer
+    from modeswitch.intent import IntentRecogniser
     from modeswitch.switching.dqn import load_agent
     from modeswitch.trajectory import load_predictor
 
-    recogniser = IntentRecognizer.load(args.intent)
+    recogniser = IntentRecogniser.load(args.intent)
     policy, meta = load_agent(args.agent)
     return (lambda: recogniser.stream(1)), load_predictor(args.trajectory), policy, meta
 

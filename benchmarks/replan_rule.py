@@ -23,7 +23,7 @@ import numpy as np
 from benchmarks.common import write_result
 from modeswitch.data import load_dataset
 from modeswitch.experiments.completions import fit_letter_judge
-from modeswitch.intent import IntentRecognizer
+from modeswitch.intent import IntentRecogniser
 from modeswitch.runtime.operators import OperatorSkill
 from modeswitch.runtime.pipeline import RuntimeConfig
 from modeswitch.runtime.session import (
@@ -49,7 +49,7 @@ def newest(stages: Path, name: str) -> Path:
 def run(args: argparse.Namespace) -> dict[str, Any]:
     stages = args.run / "stages"
     dataset = load_dataset(next(newest(stages, "dataset").glob("dataset.npz")))
-    recogniser = IntentRecognizer.load(newest(stages, "intent") / "intent_fold0.safetensors")
+    recogniser = IntentRecogniser.load(newest(stages, "intent") / "intent_fold0.safetensors")
     predictor = load_predictor(newest(stages, "trajectory") / "task_space_fold0")
     _, meta = load_agent(newest(stages, "agent") / "agent")
     episodes = json.loads((newest(stages, "sessions") / "sessions.json").read_text())["episodes"]

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from modeswitch.comms import NRLinkParameters
+from modeswitch.comms import NRLinkConfig
 from modeswitch.errors import ModeswitchError
 from modeswitch.runtime.cell import (
     CellParameterError,
@@ -32,7 +32,7 @@ def _switching_pool(share: float) -> TracePool:
 
 @pytest.mark.parametrize("total", [5e6, 20e6, 100e6])
 def test_conventional_teleoperation_sustains_exactly_floor_of_w_total_over_w1(total):
-    link = NRLinkParameters()
+    link = NRLinkConfig()
     analysis = analyse_cell(
         TracePool.conventional(LENGTHS), total_bandwidth_hz=total, monte_carlo_windows=50
     )
@@ -126,7 +126,7 @@ def test_traces_of_varying_length_and_their_duties():
 
 
 def test_per_packet_bandwidth_and_capacity():
-    link = NRLinkParameters()
+    link = NRLinkConfig()
     assert per_packet_bandwidth() == pytest.approx(float(link.required_bandwidth()))
     assert slot_capacity(10.0, 2.5) == 4
     assert slot_capacity(9.99, 2.5) == 3

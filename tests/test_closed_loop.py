@@ -3,7 +3,7 @@ completes the letter; finishing with another letter's remainder does not."""
 
 import pytest
 
-from modeswitch.data.build import BuildSpec, build_dataset
+from modeswitch.data.build import BuildConfig, build_dataset
 from modeswitch.testbed.panda import PandaWriter
 from modeswitch.trajectory.execution import (
     check_completion,
@@ -15,7 +15,7 @@ from modeswitch.trajectory.execution import (
 @pytest.fixture(scope="module")
 def letters():
     return build_dataset(
-        BuildSpec(task_set="letters", samples=8, seed=21), workers=2, progress=False
+        BuildConfig(task_set="letters", samples=8, seed=21), workers=2, progress=False
     )
 
 

@@ -9,7 +9,7 @@ import pytest
 
 from modeswitch.comms import (
     CommsParameterError,
-    NRLinkParameters,
+    NRLinkConfig,
     achievable_rate,
     communication_load,
     decoding_error_probability,
@@ -187,13 +187,13 @@ def test_communication_load_is_d_over_z_times_b():
         (lambda: communication_load(-1, 100, 256), "tele_slots"),
         (lambda: communication_load(10, 0, 256), "task_slots"),
         (lambda: communication_load(10, 100, 0), "bits_per_slot"),
-        (lambda: NRLinkParameters(numerology=7), "numerology"),
-        (lambda: NRLinkParameters(minislot_symbols=0), "minislot_symbols"),
-        (lambda: NRLinkParameters(bandwidth_hz=-1.0), "bandwidth_hz"),
-        (lambda: NRLinkParameters(decoding_error_probability=0.0), "decoding_error_probability"),
-        (lambda: NRLinkParameters(distance_m=5.0), "distance_m"),
-        (lambda: NRLinkParameters(path_loss_model="rma"), "path_loss_model"),
-        (lambda: NRLinkParameters().snr(0.0), "bandwidth_hz"),
+        (lambda: NRLinkConfig(numerology=7), "numerology"),
+        (lambda: NRLinkConfig(minislot_symbols=0), "minislot_symbols"),
+        (lambda: NRLinkConfig(bandwidth_hz=-1.0), "bandwidth_hz"),
+        (lambda: NRLinkConfig(decoding_error_probability=0.0), "decoding_error_probability"),
+        (lambda: NRLinkConfig(distance_m=5.0), "distance_m"),
+        (lambda: NRLinkConfig(path_loss_model="rma"), "path_loss_model"),
+        (lambda: NRLinkConfig().snr(0.0), "bandwidth_hz"),
     ],
 )
 def test_invalid_values_name_the_parameter(call, name):
@@ -209,15 +209,15 @@ def test_invalid_value_message_shows_the_value():
 
 def test_nr_numerology_and_minislot():
     for mu, spacing in enumerate([15e3, 30e3, 60e3, 120e3]):
-        link = NRLinkParameters(numerology=mu)
+        link = NRLinkConfig(numerology=mu)
         assert link.subcarrier_spacing_hz == spacing
         assert link.minislot_duration_s == pytest.approx(2 * 1e-3 / 2**mu / 14)
-    link = NRLinkParameters(numerology=1, minislot_symbols=4, bandwidth_hz=2e6)
+    link = NRLinkConfig(numerology=1, minislot_symbols=4, bandwidth_hz=2e6)
     assert link.blocklength() == pytest.approx(4 * 0.5e-3 / 14 * 2e6)
 
 
 def test_nr_defaults_are_the_papers():
-    link = NRLinkParameters()
+    link = NRLinkConfig()
     assert link.bits_per_slot == 256
     assert link.decoding_error_probability == 1e-5
     assert link.queuing_delay_violation_probability == 1e-5
@@ -247,7 +247,7 @@ def test_umi_path_loss_against_tr_38_901():
 
 
 def test_nr_link_snr_and_bits_from_first_principles():
-    link = NRLinkParameters()
+    link = NRLinkConfig()
     path_loss = umi_street_canyon_path_loss_db(100.0, 3.5e9)
     received_dbm = 23.0 - path_loss
     noise_dbm = -174.0 + 10 * math.log10(link.bandwidth_hz)
@@ -259,7 +259,7 @@ def test_nr_link_snr_and_bits_from_first_principles():
 
 
 def test_nr_link_required_bandwidth_and_users():
-    link = NRLinkParameters()
+    link = NRLinkConfig()
     width = link.required_bandwidth()
     assert link.bits_per_minislot(bandwidth_hz=width) == pytest.approx(256, rel=1e-9)
     assert link.packet_error_probability(bandwidth_hz=width) == pytest.approx(1e-5, rel=1e-6)

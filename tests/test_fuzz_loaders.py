@@ -76,9 +76,9 @@ def test_random_bytes_never_crash_a_loader(tmp_path, blob):
 
 
 def _intent_load(path: Path):
-    from modeswitch.intent import IntentRecognizer
+    from modeswitch.intent import IntentRecogniser
 
-    return IntentRecognizer.load(path)
+    return IntentRecogniser.load(path)
 
 
 # --- random JSON ------------------------------------------------------------------------------

@@ -13,10 +13,10 @@ from modeswitch.testbed.handwriting import (
     nominal_letter_path,
 )
 from modeswitch.testbed.operators import (
-    OPERATOR_PROFILES,
-    OperatorProfile,
-    get_profile,
-    sample_profile,
+    HANDWRITING_STYLES,
+    HandwritingStyle,
+    get_style,
+    sample_style,
 )
 
 STROKES = {"a": 2, "b": 2, "c": 1, "d": 2}
@@ -25,7 +25,7 @@ STROKES = {"a": 2, "b": 2, "c": 1, "d": 2}
 def _samples(per_letter: int, seed: int = 0):
     rng = np.random.default_rng(seed)
     return [
-        letter_reference(letter, rng, sample_profile(rng))
+        letter_reference(letter, rng, sample_style(rng))
         for letter in LETTERS
         for _ in range(per_letter)
     ]
@@ -62,7 +62,7 @@ def test_catmull_rom_passes_through_every_vertex_and_resamples_evenly():
 
 
 def test_same_seed_gives_identical_arrays_and_other_seeds_differ():
-    profile = OPERATOR_PROFILES["intermediate"]
+    profile = HANDWRITING_STYLES["intermediate"]
     for letter in LETTERS:
         first = letter_reference(letter, np.random.default_rng(7), profile)
         again = letter_reference(letter, np.random.default_rng(7), profile)
@@ -78,7 +78,7 @@ def test_reference_layout(samples):
         assert ref.t[0] == 0.0
         assert np.allclose(np.diff(ref.t), ref.slot_period_s)
         assert ref.xyz.shape == (len(ref.t), 3) and ref.pen_down.dtype == bool
-        assert ref.operator in OPERATOR_PROFILES
+        assert ref.operator in HANDWRITING_STYLES
         assert ref.label in LETTERS
         assert not ref.xyz.flags.writeable
 
@@ -145,7 +145,7 @@ def test_each_letter_is_nearest_to_its_own_template(samples):
 
 
 def test_tremor_is_physiological():
-    profile = OPERATOR_PROFILES["novice"]
+    profile = HANDWRITING_STYLES["novice"]
     steady = dataclasses.replace(profile, tremor_rms_mm=0.0)
     shaky = letter_reference("c", np.random.default_rng(3), profile).xyz[:, 0]
     calm = letter_reference("c", np.random.default_rng(3), steady).xyz[:, 0]
@@ -160,41 +160,41 @@ def test_tremor_is_physiological():
 def test_novices_are_slower_and_shakier_than_experts():
     def mean_duration(name: str) -> float:
         rng = np.random.default_rng(11)
-        profile = get_profile(name)
+        profile = get_style(name)
         return np.mean([letter_reference(x, rng, profile).duration_s for x in LETTERS * 5])
 
     assert mean_duration("novice") > mean_duration("expert") + 0.5
-    novice, expert = OPERATOR_PROFILES["novice"], OPERATOR_PROFILES["expert"]
+    novice, expert = HANDWRITING_STYLES["novice"], HANDWRITING_STYLES["expert"]
     assert novice.tremor_rms_mm > expert.tremor_rms_mm
     assert novice.pause_s > expert.pause_s
 
 
 def test_sample_profile_uses_every_profile_reproducibly():
-    drawn = [sample_profile(np.random.default_rng(s)).name for s in range(60)]
-    assert set(drawn) == set(OPERATOR_PROFILES)
-    assert drawn == [sample_profile(np.random.default_rng(s)).name for s in range(60)]
+    drawn = [sample_style(np.random.default_rng(s)).name for s in range(60)]
+    assert set(drawn) == set(HANDWRITING_STYLES)
+    assert drawn == [sample_style(np.random.default_rng(s)).name for s in range(60)]
 
 
 def test_slot_period_is_honoured():
-    fine = letter_reference("b", np.random.default_rng(2), get_profile("expert"), 0.005)
-    coarse = letter_reference("b", np.random.default_rng(2), get_profile("expert"), 0.02)
+    fine = letter_reference("b", np.random.default_rng(2), get_style("expert"), 0.005)
+    coarse = letter_reference("b", np.random.default_rng(2), get_style("expert"), 0.02)
     assert fine.slot_period_s == 0.005 and np.allclose(np.diff(fine.t), 0.005)
     assert fine.duration_s == pytest.approx(coarse.duration_s, abs=0.02)
 
 
 def test_bad_input_is_a_clear_error():
-    profile = get_profile("expert")
+    profile = get_style("expert")
     rng = np.random.default_rng(0)
     with pytest.raises(ModeswitchError, match="unknown letter 'e'"):
         letter_reference("e", rng, profile)
-    with pytest.raises(ModeswitchError, match="OperatorProfile"):
+    with pytest.raises(ModeswitchError, match="HandwritingStyle"):
         letter_reference("a", rng, "expert")
     with pytest.raises(ModeswitchError, match="slot_period_s"):
         letter_reference("a", rng, profile, slot_period_s=0.0)
-    with pytest.raises(ModeswitchError, match="unknown operator profile"):
-        get_profile("wizard")
+    with pytest.raises(ModeswitchError, match="unknown handwriting style"):
+        get_style("wizard")
     with pytest.raises(ModeswitchError, match="speed_cm_s"):
         dataclasses.replace(profile, speed_cm_s=-1.0)
     with pytest.raises(ModeswitchError, match="hesitation_prob"):
         dataclasses.replace(profile, hesitation_prob=1.5)
-    assert isinstance(profile, OperatorProfile)
+    assert isinstance(profile, HandwritingStyle)

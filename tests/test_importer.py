@@ -9,7 +9,7 @@ import pytest
 
 from modeswitch.cli import main
 from modeswitch.data import load_dataset
-from modeswitch.data.importer import ImportOptions, import_csv_folder
+from modeswitch.data.importer import ImportConfig, import_csv_folder
 from modeswitch.errors import DataError
 
 
@@ -55,7 +55,7 @@ def test_label_column_and_optional_paths(tmp_path):
 
 def expect_error(root: Path, pattern: str, **options):
     with pytest.raises(DataError, match=pattern):
-        import_csv_folder(root, ImportOptions(**options))
+        import_csv_folder(root, ImportConfig(**options))
 
 
 def test_columns_that_differ_from_the_others(folder):

@@ -13,7 +13,7 @@ from safetensors.torch import save as save_safetensors
 
 from modeswitch.data import Dataset, Episode
 from modeswitch.errors import ModelFileError
-from modeswitch.intent import IntentParams, IntentRecognizer
+from modeswitch.intent import IntentConfig, IntentRecogniser
 
 
 def tiny_dataset() -> Dataset:
@@ -31,15 +31,15 @@ def tiny_dataset() -> Dataset:
 
 
 @pytest.fixture(scope="module")
-def model() -> IntentRecognizer:
-    params = IntentParams(
+def model() -> IntentRecogniser:
+    params = IntentConfig(
         filters=4, dense_units=4, kernel_sizes=(3, 2), dilations=(1, 2), max_epochs=1
     )
-    return IntentRecognizer(params).fit(tiny_dataset(), seed=0)
+    return IntentRecogniser(params).fit(tiny_dataset(), seed=0)
 
 
 @pytest.fixture()
-def saved(model: IntentRecognizer, tmp_path: Path) -> Path:
+def saved(model: IntentRecogniser, tmp_path: Path) -> Path:
     path = tmp_path / "intent.safetensors"
     model.save(path)
     return path
@@ -61,8 +61,8 @@ def _rewrite(path: Path, edit_meta=None, edit_tensors=None) -> None:
     path.write_bytes(save_safetensors(tensors, metadata={"modeswitch_intent": json.dumps(meta)}))
 
 
-def test_round_trip_keeps_everything(model: IntentRecognizer, saved: Path) -> None:
-    loaded = IntentRecognizer.load(saved)
+def test_round_trip_keeps_everything(model: IntentRecogniser, saved: Path) -> None:
+    loaded = IntentRecogniser.load(saved)
     data = tiny_dataset()
     np.testing.assert_array_equal(loaded.predict_proba(data), model.predict_proba(data))
     assert loaded.classes_ == model.classes_ and loaded.channels_ == model.channels_
@@ -81,7 +81,7 @@ def test_the_file_is_plain_safetensors_with_a_json_description(saved: Path) -> N
 
 def test_missing_file(tmp_path: Path) -> None:
     with pytest.raises(ModelFileError, match="no such model file"):
-        IntentRecognizer.load(tmp_path / "nothing.safetensors")
+        IntentRecogniser.load(tmp_path / "nothing.safetensors")
 
 
 @pytest.mark.parametrize("keep", [0, 5, 40, -10])
@@ -89,27 +89,27 @@ def test_truncated_file(saved: Path, keep: int) -> None:
     data = saved.read_bytes()
     saved.write_bytes(data[:keep])
     with pytest.raises(ModelFileError, match=str(saved.name)):
-        IntentRecognizer.load(saved)
+        IntentRecogniser.load(saved)
 
 
 def test_foreign_file(tmp_path: Path) -> None:
     path = tmp_path / "foreign.safetensors"
     path.write_bytes(save_safetensors({"w": torch.zeros(2)}))
     with pytest.raises(ModelFileError, match="missing or not valid JSON"):
-        IntentRecognizer.load(path)
+        IntentRecogniser.load(path)
     path.write_bytes(b"PK\x03\x04 this is a zip, not a model" * 4)
     with pytest.raises(ModelFileError, match="not a modeswitch intent model"):
-        IntentRecognizer.load(path)
+        IntentRecogniser.load(path)
 
 
-def test_flipped_bytes_in_the_weights_are_caught(model: IntentRecognizer, saved: Path) -> None:
+def test_flipped_bytes_in_the_weights_are_caught(model: IntentRecogniser, saved: Path) -> None:
     data = bytearray(saved.read_bytes())
     (n,) = struct.unpack("<Q", data[:8])
     middle = 8 + n + (len(data) - 8 - n) // 2
     data[middle : middle + 4] = bytes(b ^ 0xFF for b in data[middle : middle + 4])
     saved.write_bytes(bytes(data))
     with pytest.raises(ModelFileError, match="checksum"):
-        IntentRecognizer.load(saved)
+        IntentRecogniser.load(saved)
 
 
 def test_corrupt_json(saved: Path) -> None:
@@ -118,7 +118,7 @@ def test_corrupt_json(saved: Path) -> None:
     data[start : start + 1] = b"@"  # the description's opening brace
     saved.write_bytes(bytes(data))
     with pytest.raises(ModelFileError, match="not valid JSON"):
-        IntentRecognizer.load(saved)
+        IntentRecogniser.load(saved)
 
 
 @pytest.mark.parametrize(
@@ -137,7 +137,7 @@ def test_corrupt_json(saved: Path) -> None:
 def test_mismatched_description(saved: Path, edit, message: str) -> None:
     _rewrite(saved, edit_meta=edit)
     with pytest.raises(ModelFileError, match=message):
-        IntentRecognizer.load(saved)
+        IntentRecogniser.load(saved)
 
 
 @pytest.mark.parametrize(
@@ -152,18 +152,18 @@ def test_mismatched_description(saved: Path, edit, message: str) -> None:
 def test_mismatched_weights(saved: Path, edit, message: str) -> None:
     _rewrite(saved, edit_tensors=edit)
     with pytest.raises(ModelFileError, match=message):
-        IntentRecognizer.load(saved)
+        IntentRecogniser.load(saved)
 
 
-def test_save_is_atomic_and_overwrites(model: IntentRecognizer, saved: Path) -> None:
+def test_save_is_atomic_and_overwrites(model: IntentRecogniser, saved: Path) -> None:
     model.save(saved)
     assert [p.name for p in saved.parent.iterdir()] == [saved.name]
 
 
 def test_a_file_from_before_the_new_fields_loads_as_trained(tmp_path: Path) -> None:
     newer = ("recent_window", "lr_patience", "lr_factor", "prefix_weight_power", "weight_ema")
-    legacy = IntentRecognizer(
-        IntentParams(
+    legacy = IntentRecogniser(
+        IntentConfig(
             filters=4, dense_units=4, max_epochs=1, recent_window=0, prefix_weight_power=0.0
         )
     )
@@ -177,7 +177,7 @@ def test_a_file_from_before_the_new_fields_loads_as_trained(tmp_path: Path) -> N
             meta["architecture"].pop(key, None)
 
     _rewrite(path, edit_meta=drop_new_fields)
-    loaded = IntentRecognizer.load(path)
+    loaded = IntentRecogniser.load(path)
     assert loaded.params.recent_window == 0 and loaded.params.prefix_weight_power == 0.0
     np.testing.assert_array_equal(
         loaded.predict_proba(tiny_dataset()), legacy.predict_proba(tiny_dataset())

@@ -10,9 +10,9 @@ import torch.nn.functional as F
 from modeswitch.data import Dataset, Episode
 from modeswitch.errors import ModeswitchError
 from modeswitch.intent import (
-    IntentParamError,
-    IntentParams,
-    IntentRecognizer,
+    IntentConfig,
+    IntentConfigError,
+    IntentRecogniser,
     accuracy_at_observation,
     cross_validate,
     prefix_lengths,
@@ -21,7 +21,7 @@ from modeswitch.intent import (
 from modeswitch.intent.network import Architecture, CausalFCN
 from modeswitch.intent.train import prefix_loss
 
-SMALL = IntentParams(filters=16, dense_units=16, batch_size=16, max_epochs=60, patience=10)
+SMALL = IntentConfig(filters=16, dense_units=16, batch_size=16, max_epochs=60, patience=10)
 
 
 def curves(
@@ -54,18 +54,18 @@ def curves(
 
 
 @pytest.fixture(scope="module")
-def trained() -> IntentRecognizer:
-    return IntentRecognizer(SMALL).fit(curves(), seed=0)
+def trained() -> IntentRecogniser:
+    return IntentRecogniser(SMALL).fit(curves(), seed=0)
 
 
-def test_learns_well_above_chance_once_classes_differ(trained: IntentRecognizer) -> None:
+def test_learns_well_above_chance_once_classes_differ(trained: IntentRecogniser) -> None:
     test = curves(seed=1)
     acc = accuracy_at_observation(trained.belief_trajectories(test), test.labels, (20, 60, 100))
     assert acc[1] >= 0.9 and acc[2] >= 0.9  # chance is 1/3
     assert acc[0] < 0.7  # at 20 % the classes are identical: nothing to learn
 
 
-def test_predict_proba_is_the_belief_at_the_prefix_end(trained: IntentRecognizer) -> None:
+def test_predict_proba_is_the_belief_at_the_prefix_end(trained: IntentRecogniser) -> None:
     test = curves(n_per_class=3, seed=2)
     X, lengths = test.padded()
     cut = np.maximum(1, lengths // 2)
@@ -86,7 +86,7 @@ def test_streaming_equals_batch_on_every_prefix(
     kernels: tuple[int, ...], dilations: tuple[int, ...], window: int
 ) -> None:
     data = curves(n_per_class=4, lengths=(30, 300))
-    params = IntentParams(
+    params = IntentConfig(
         filters=16,
         dense_units=8,
         kernel_sizes=kernels,
@@ -94,7 +94,7 @@ def test_streaming_equals_batch_on_every_prefix(
         recent_window=window,
         max_epochs=2,
     )
-    model = IntentRecognizer(params).fit(data, seed=3)
+    model = IntentRecogniser(params).fit(data, seed=3)
     X, lengths = data.padded()
     beliefs = model.belief_trajectories(data)
     stream = model.stream(len(data))
@@ -106,7 +106,7 @@ def test_streaming_equals_batch_on_every_prefix(
     assert worst < 1e-5
 
 
-def test_stream_reset_restarts_one_stream_only(trained: IntentRecognizer) -> None:
+def test_stream_reset_restarts_one_stream_only(trained: IntentRecogniser) -> None:
     data = curves(n_per_class=1)
     X, _ = data.padded()
     stream = trained.stream(2)
@@ -121,8 +121,8 @@ def test_stream_reset_restarts_one_stream_only(trained: IntentRecognizer) -> Non
 
 def test_stream_reset_also_clears_the_recent_window() -> None:
     data = curves(n_per_class=2)
-    params = IntentParams(filters=8, dense_units=8, recent_window=5, max_epochs=1)
-    model = IntentRecognizer(params).fit(data, seed=0)
+    params = IntentConfig(filters=8, dense_units=8, recent_window=5, max_epochs=1)
+    model = IntentRecogniser(params).fit(data, seed=0)
     X, _ = data.padded()
     stream = model.stream(2)
     for t in range(23):  # stream 1 wraps its ring buffer several times, then restarts
@@ -137,17 +137,17 @@ def test_stream_reset_also_clears_the_recent_window() -> None:
 
 def test_same_seed_same_model_different_seed_different_model() -> None:
     data = curves(n_per_class=6)
-    params = IntentParams(filters=8, dense_units=8, batch_size=8, max_epochs=3)
-    a = IntentRecognizer(params).fit(data, seed=5).predict_proba(data)
-    b = IntentRecognizer(params).fit(data, seed=5).predict_proba(data)
-    c = IntentRecognizer(params).fit(data, seed=6).predict_proba(data)
+    params = IntentConfig(filters=8, dense_units=8, batch_size=8, max_epochs=3)
+    a = IntentRecogniser(params).fit(data, seed=5).predict_proba(data)
+    b = IntentRecogniser(params).fit(data, seed=5).predict_proba(data)
+    c = IntentRecogniser(params).fit(data, seed=6).predict_proba(data)
     np.testing.assert_array_equal(a, b)
     assert np.abs(a - c).max() > 1e-4
 
 
 def test_normalisation_is_fitted_on_the_training_data_only() -> None:
     data = curves(n_per_class=4)
-    model = IntentRecognizer(IntentParams(filters=4, dense_units=4, max_epochs=1)).fit(data)
+    model = IntentRecogniser(IntentConfig(filters=4, dense_units=4, max_epochs=1)).fit(data)
     slots = np.concatenate([e.k for e in data.episodes], axis=1)
     np.testing.assert_allclose(model.mean_, slots.mean(axis=1), rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(model.std_, slots.std(axis=1), rtol=1e-4)
@@ -165,7 +165,7 @@ def test_cross_validation_folds_are_stratified_and_disjoint() -> None:
 
 def test_cross_validate_reports_every_observation_length() -> None:
     data = curves(n_per_class=6, n_classes=2)
-    params = IntentParams(filters=8, dense_units=8, batch_size=8, max_epochs=2)
+    params = IntentConfig(filters=8, dense_units=8, batch_size=8, max_epochs=2)
     result = cross_validate(data, params, folds=3, seed=0, progress=False)
     assert result.accuracy.shape == (3, 10)
     curve = result.error_curve()
@@ -181,7 +181,7 @@ def test_prefix_lengths_cut_each_episode_at_its_own_length() -> None:
 
 def test_any_channel_and_class_count_works() -> None:
     data = curves(n_per_class=3, n_classes=5, n_channels=1, lengths=(8, 20))
-    model = IntentRecognizer(IntentParams(filters=4, dense_units=4, max_epochs=1)).fit(data)
+    model = IntentRecogniser(IntentConfig(filters=4, dense_units=4, max_epochs=1)).fit(data)
     assert model.predict_proba(data).shape == (15, 5)
 
 
@@ -198,19 +198,19 @@ def test_any_channel_and_class_count_works() -> None:
     ],
 )
 def test_bad_inputs_are_rejected_at_the_door(
-    trained: IntentRecognizer, X: np.ndarray, lengths: list | None, message: str
+    trained: IntentRecogniser, X: np.ndarray, lengths: list | None, message: str
 ) -> None:
     with pytest.raises(ModeswitchError, match=message):
         trained.predict_proba(X, lengths)
 
 
-def test_nan_after_the_prefix_is_ignored(trained: IntentRecognizer) -> None:
+def test_nan_after_the_prefix_is_ignored(trained: IntentRecogniser) -> None:
     X = np.zeros((1, 4, 10), dtype=np.float32)
     X[0, :, 6:] = np.nan
     assert np.isfinite(trained.predict_proba(X, [6])).all()
 
 
-def test_bad_stream_slots_are_rejected(trained: IntentRecognizer) -> None:
+def test_bad_stream_slots_are_rejected(trained: IntentRecogniser) -> None:
     stream = trained.stream(3)
     with pytest.raises(ModeswitchError, match=r"\(3, 4\)"):
         stream.update(np.zeros((3, 5)))
@@ -220,23 +220,23 @@ def test_bad_stream_slots_are_rejected(trained: IntentRecognizer) -> None:
         stream.reset(3)
 
 
-def test_dataset_with_other_channels_is_rejected(trained: IntentRecognizer) -> None:
+def test_dataset_with_other_channels_is_rejected(trained: IntentRecogniser) -> None:
     other = curves(n_per_class=2, n_channels=5)
     with pytest.raises(ModeswitchError, match="channels"):
         trained.belief_trajectories(other)
 
 
 def test_invalid_hyper_parameters_are_rejected() -> None:
-    with pytest.raises(IntentParamError, match="kernel_sizes"):
-        IntentParams(kernel_sizes=(8, 5), dilations=(1,))
-    with pytest.raises(IntentParamError, match="learning_rate"):
-        IntentParams(learning_rate=0.0)
-    with pytest.raises(IntentParamError, match="recent_window"):
-        IntentParams(recent_window=-1)
-    with pytest.raises(IntentParamError, match="lr_factor"):
-        IntentParams(lr_patience=3, lr_factor=1.0)
+    with pytest.raises(IntentConfigError, match="kernel_sizes"):
+        IntentConfig(kernel_sizes=(8, 5), dilations=(1,))
+    with pytest.raises(IntentConfigError, match="learning_rate"):
+        IntentConfig(learning_rate=0.0)
+    with pytest.raises(IntentConfigError, match="recent_window"):
+        IntentConfig(recent_window=-1)
+    with pytest.raises(IntentConfigError, match="lr_factor"):
+        IntentConfig(lr_patience=3, lr_factor=1.0)
     with pytest.raises(ModeswitchError, match="not fitted"):
-        IntentRecognizer().predict_proba(np.zeros((1, 4, 5)))
+        IntentRecogniser().predict_proba(np.zeros((1, 4, 5)))
 
 
 def _hand_loss(
@@ -276,9 +276,9 @@ def test_prefix_loss_weights_each_prefix_by_its_fraction_of_the_episode() -> Non
 def test_weight_averaging_changes_the_kept_weights_and_stays_seeded() -> None:
     data = curves(n_per_class=4)
     base = dict(filters=8, dense_units=8, batch_size=4, max_epochs=3)
-    plain = IntentRecognizer(IntentParams(**base)).fit(data, seed=1)
+    plain = IntentRecogniser(IntentConfig(**base)).fit(data, seed=1)
     averaged = [
-        IntentRecognizer(IntentParams(**base, weight_ema=0.9)).fit(data, seed=1) for _ in range(2)
+        IntentRecogniser(IntentConfig(**base, weight_ema=0.9)).fit(data, seed=1) for _ in range(2)
     ]
     X, lengths = data.padded()
     p = [m.predict_proba(X, lengths) for m in (plain, *averaged)]
@@ -289,7 +289,7 @@ def test_weight_averaging_changes_the_kept_weights_and_stays_seeded() -> None:
 def test_cross_validation_on_two_processes_equals_the_serial_run():
     from test_intent_io import tiny_dataset
 
-    params = IntentParams(
+    params = IntentConfig(
         filters=4, dense_units=4, kernel_sizes=(3, 2), dilations=(1, 2), max_epochs=2
     )
     data = tiny_dataset()
@@ -326,7 +326,7 @@ def test_a_few_dozen_univariate_episodes_with_an_obvious_difference_are_learned(
     train, test = episodes(30, 0), episodes(40, 100)
     assert batch_size_for(27, 64) == 7  # an epoch makes at least four updates
     with pytest.warns(SmallValidationWarning, match="too few to stop early on"):
-        model = IntentRecognizer(IntentParams(max_epochs=60)).fit(train, seed=0, progress=False)
+        model = IntentRecogniser(IntentConfig(max_epochs=60)).fit(train, seed=0, progress=False)
     correct = correct_at_observation(model.belief_trajectories(test), test.labels, [50, 100])
     assert correct.mean(axis=0).tolist() >= [0.9, 0.9]
 
@@ -335,13 +335,13 @@ def test_intent_params_hand_every_setting_to_the_parts_by_name() -> None:
     import dataclasses
 
     from modeswitch.intent.network import Architecture
-    from modeswitch.intent.train import TrainingParams
+    from modeswitch.intent.train import TrainingConfig
 
-    own = {f.name for f in dataclasses.fields(IntentParams)}
-    for part in (Architecture, TrainingParams):
+    own = {f.name for f in dataclasses.fields(IntentConfig)}
+    for part in (Architecture, TrainingConfig):
         missing = {f.name for f in dataclasses.fields(part)} - own - {"n_channels", "n_classes"}
-        assert not missing, f"IntentParams lacks {part.__name__} fields {sorted(missing)}"
-    params = IntentParams(
+        assert not missing, f"IntentConfig lacks {part.__name__} fields {sorted(missing)}"
+    params = IntentConfig(
         filters=9, recent_window=3, batch_size=7, patience=4, weight_ema=0.5, lr_factor=0.25
     )
     arch, training = params.architecture(2, 3), params.training()
@@ -349,4 +349,4 @@ def test_intent_params_hand_every_setting_to_the_parts_by_name() -> None:
     assert (training.batch_size, training.patience) == (7, 4)
     assert (training.weight_ema, training.lr_factor) == (0.5, 0.25)
     # the defaults of the flat settings are the training defaults
-    assert IntentParams().training() == TrainingParams()
+    assert IntentConfig().training() == TrainingConfig()

@@ -13,11 +13,11 @@ import pytest
 
 from modeswitch.data import Dataset, Episode
 from modeswitch.errors import ModelFileError, ModeswitchError
-from modeswitch.intent import IntentParamError, IntentParams, IntentRecognizer
+from modeswitch.intent import IntentConfig, IntentConfigError, IntentRecogniser
 from modeswitch.intent.evaluate import correct_at_observation
-from modeswitch.intent.rocket_features import RocketParams, dilation_grid
+from modeswitch.intent.rocket_features import RocketConfig, dilation_grid
 
-ROCKET = IntentParams(method="rocket", rocket_features=600)
+ROCKET = IntentConfig(method="rocket", rocket_features=600)
 
 
 def two_slopes(n: int, offset: int, length: int = 60) -> Dataset:
@@ -46,19 +46,19 @@ def wiggles(n_per_class: int = 8, seed: int = 0) -> Dataset:
 
 
 @pytest.fixture(scope="module")
-def model() -> IntentRecognizer:
-    return IntentRecognizer(ROCKET).fit(wiggles(), seed=0)
+def model() -> IntentRecogniser:
+    return IntentRecogniser(ROCKET).fit(wiggles(), seed=0)
 
 
 def test_a_few_dozen_univariate_episodes_with_an_obvious_difference_are_learned() -> None:
     train, test = two_slopes(30, 0), two_slopes(40, 100)
-    fitted = IntentRecognizer(ROCKET).fit(train, seed=0)
+    fitted = IntentRecogniser(ROCKET).fit(train, seed=0)
     correct = correct_at_observation(fitted.belief_trajectories(test), test.labels, [50, 100])
     assert correct.mean(axis=0).tolist() >= [0.9, 0.9]
     assert fitted.training_info_["method"] == "rocket"
 
 
-def test_streaming_equals_batch_on_every_slot_across_resets(model: IntentRecognizer) -> None:
+def test_streaming_equals_batch_on_every_slot_across_resets(model: IntentRecogniser) -> None:
     data = wiggles(seed=1)
     beliefs = model.belief_trajectories(data)
     stream = model.stream(n_streams=2)
@@ -85,12 +85,12 @@ def test_streaming_equals_batch_on_every_slot_across_resets(model: IntentRecogni
 
 
 @pytest.mark.filterwarnings("ignore:the validation split holds")
-def test_the_ensemble_streams_the_mean_of_both(model: IntentRecognizer) -> None:
+def test_the_ensemble_streams_the_mean_of_both(model: IntentRecogniser) -> None:
     params = dataclasses.replace(
         ROCKET, method="ensemble", filters=8, dense_units=8, max_epochs=3, recent_window=4
     )
     data = wiggles()
-    both = IntentRecognizer(params).fit(data, seed=0)
+    both = IntentRecogniser(params).fit(data, seed=0)
     beliefs = both.belief_trajectories(data.subset([4]))[0]
     stream = both.stream()
     for t, k_t in enumerate(data.episodes[4].k.T):
@@ -98,16 +98,16 @@ def test_the_ensemble_streams_the_mean_of_both(model: IntentRecognizer) -> None:
     assert both.network_ is not None and both.rocket_ is not None
 
 
-def test_save_and_load_round_trip(model: IntentRecognizer, tmp_path: Path) -> None:
+def test_save_and_load_round_trip(model: IntentRecogniser, tmp_path: Path) -> None:
     path = tmp_path / "rocket.safetensors"
     model.save(path)
-    loaded = IntentRecognizer.load(path)
+    loaded = IntentRecogniser.load(path)
     assert loaded.params == model.params and loaded.network_ is None
     data = wiggles(seed=2)
     np.testing.assert_array_equal(loaded.predict_proba(data), model.predict_proba(data))
 
 
-def test_a_corrupt_feature_description_is_refused(model: IntentRecognizer, tmp_path: Path):
+def test_a_corrupt_feature_description_is_refused(model: IntentRecogniser, tmp_path: Path):
     path = tmp_path / "rocket.safetensors"
     model.save(path)
     blob = path.read_bytes()
@@ -119,10 +119,10 @@ def test_a_corrupt_feature_description_is_refused(model: IntentRecognizer, tmp_p
     text = json.dumps(header).encode()
     path.write_bytes(struct.pack("<Q", len(text)) + text + blob[8 + size :])
     with pytest.raises(ModelFileError, match=r"rocket\.coef"):
-        IntentRecognizer.load(path)
+        IntentRecogniser.load(path)
 
 
-def test_predict_proba_is_the_last_belief_of_each_prefix(model: IntentRecognizer) -> None:
+def test_predict_proba_is_the_last_belief_of_each_prefix(model: IntentRecogniser) -> None:
     data = wiggles(seed=3)
     X, lengths = data.padded()
     cut = np.maximum(1, lengths // 2)
@@ -133,8 +133,8 @@ def test_predict_proba_is_the_last_belief_of_each_prefix(model: IntentRecognizer
 
 def test_same_seed_same_model() -> None:
     data = wiggles()
-    a = IntentRecognizer(ROCKET).fit(data, seed=4).predict_proba(data)
-    b = IntentRecognizer(ROCKET).fit(data, seed=4).predict_proba(data)
+    a = IntentRecogniser(ROCKET).fit(data, seed=4).predict_proba(data)
+    b = IntentRecogniser(ROCKET).fit(data, seed=4).predict_proba(data)
     np.testing.assert_array_equal(a, b)
 
 
@@ -150,17 +150,17 @@ def test_same_seed_same_model() -> None:
     ],
 )
 def test_bad_settings_are_refused(changes: dict, message: str) -> None:
-    with pytest.raises(IntentParamError, match=message):
-        IntentParams(**changes)
+    with pytest.raises(IntentConfigError, match=message):
+        IntentConfig(**changes)
 
 
 def test_every_rocket_setting_is_an_intent_setting() -> None:
-    own = {f.name for f in dataclasses.fields(IntentParams)}
-    assert {f.name for f in dataclasses.fields(RocketParams)} <= own
-    assert IntentParams().rocket() == RocketParams()
+    own = {f.name for f in dataclasses.fields(IntentConfig)}
+    assert {f.name for f in dataclasses.fields(RocketConfig)} <= own
+    assert IntentConfig().rocket() == RocketConfig()
 
 
-def test_onnx_export_names_the_method_it_cannot_export(model: IntentRecognizer) -> None:
+def test_onnx_export_names_the_method_it_cannot_export(model: IntentRecogniser) -> None:
     from modeswitch.intent.onnx_export import export_intent
 
     with pytest.raises(ModeswitchError, match="method is 'rocket'"):
@@ -174,7 +174,7 @@ def test_dilations_grow_with_the_longest_training_episode() -> None:
 
 def test_a_file_from_before_the_methods_loads_as_the_fcn(tmp_path: Path) -> None:
     data = wiggles()
-    fcn = IntentRecognizer(IntentParams(filters=4, dense_units=4, max_epochs=1, recent_window=0))
+    fcn = IntentRecogniser(IntentConfig(filters=4, dense_units=4, max_epochs=1, recent_window=0))
     with pytest.warns(UserWarning):
         fcn.fit(data, seed=0)
     path = tmp_path / "fcn.safetensors"
@@ -189,6 +189,6 @@ def test_a_file_from_before_the_methods_loads_as_the_fcn(tmp_path: Path) -> None
     header["__metadata__"]["modeswitch_intent"] = json.dumps(meta)
     text = json.dumps(header).encode()
     path.write_bytes(struct.pack("<Q", len(text)) + text + blob[8 + size :])
-    loaded = IntentRecognizer.load(path)
+    loaded = IntentRecogniser.load(path)
     assert loaded.params.method == "fcn" and loaded.rocket_ is None
     np.testing.assert_array_equal(loaded.predict_proba(data), fcn.predict_proba(data))

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from modeswitch.comms import NRLinkParameters
+from modeswitch.comms import NRLinkConfig
 from modeswitch.errors import ModeswitchError
 from modeswitch.runtime.network import (
     DELIVERED,
@@ -31,7 +31,7 @@ def _all_sent(n: int) -> np.ndarray:
 
 
 def test_default_loss_is_the_finite_blocklength_error_of_a_link_dimensioned_for_eps_d():
-    link = NRLinkParameters()
+    link = NRLinkConfig()
     p = default_loss_probability()
     assert p == pytest.approx(link.decoding_error_probability, rel=1e-6)
     assert p == pytest.approx(

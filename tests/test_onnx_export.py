@@ -13,7 +13,7 @@ pytest.importorskip("onnx")
 
 from modeswitch.cli import main
 from modeswitch.errors import ModelFileError
-from modeswitch.intent import IntentParams, IntentRecognizer
+from modeswitch.intent import IntentConfig, IntentRecogniser
 from modeswitch.intent.onnx_export import OnnxIntentModel, export_intent
 from modeswitch.onnx_support import write_exports
 from modeswitch.trajectory import TrajectoryPredictor, prefix_cases, save_predictor
@@ -37,7 +37,7 @@ def data():
 
 @pytest.fixture(scope="module")
 def recogniser(data):
-    params = IntentParams(
+    params = IntentConfig(
         filters=8,
         kernel_sizes=(4, 3),
         dilations=(1, 2),
@@ -45,7 +45,7 @@ def recogniser(data):
         recent_window=5,
         max_epochs=2,
     )
-    return IntentRecognizer(params).fit(data.subset(TRAIN), seed=0)
+    return IntentRecogniser(params).fit(data.subset(TRAIN), seed=0)
 
 
 @pytest.fixture(scope="module")
@@ -91,14 +91,14 @@ def test_the_default_architecture_exports_too(data):
     """128 filters, kernels 8-5-3, recent window 16 (random weights, as the benchmark)."""
     from modeswitch.intent.network import CausalFCN
 
-    model = IntentRecognizer(IntentParams())
+    model = IntentRecogniser(IntentConfig())
     torch.manual_seed(0)
     model.network_ = CausalFCN(model.params.architecture(data.n_channels, 3)).eval()
     model.classes_, model.channels_ = tuple(data.classes), tuple(data.channels)
     model.mean_ = np.zeros(data.n_channels, dtype=np.float32)
     model.std_ = np.ones(data.n_channels, dtype=np.float32)
     held_out = data.subset(HELD_OUT[:3])
-    ours, theirs, lengths = _streams(model, OnnxIntentModel.from_recognizer(model), held_out)
+    ours, theirs, lengths = _streams(model, OnnxIntentModel.from_recogniser(model), held_out)
     batch = model.belief_trajectories(held_out)
     for i, n in enumerate(lengths):
         assert np.abs(theirs[i, :n] - ours[i, :n]).max() < 1e-5

@@ -12,7 +12,7 @@ import pytest
 from modeswitch import atomic
 from modeswitch.cli import main
 from modeswitch.data import FORMAT_VERSION, load_dataset
-from modeswitch.data.importer import ImportOptions
+from modeswitch.data.importer import ImportConfig
 from modeswitch.errors import DataError
 from test_data_format import _rewrite, make_dataset
 from test_importer import good_rows, write_csv
@@ -132,7 +132,7 @@ def test_crafted_npz_fields_name_the_field(tmp_path, field, value, message):
 
 def test_duplicate_class_names_are_refused(tmp_path, recordings, capsys):
     with pytest.raises(DataError, match="class names must be unique"):
-        ImportOptions(classes=("a", "a", "b"))
+        ImportConfig(classes=("a", "a", "b"))
     assert (
         main(
             [
@@ -293,13 +293,13 @@ def test_crafted_trajectory_manifests_are_clear_errors(tmp_path, change, message
 
 
 def test_intent_windows_and_widths_are_bounded():
-    from modeswitch.intent import IntentParams
-    from modeswitch.intent.model import IntentParamError
+    from modeswitch.intent import IntentConfig
+    from modeswitch.intent.model import IntentConfigError
 
-    with pytest.raises(IntentParamError, match="recent_window"):
-        IntentParams(recent_window=10**8)
-    with pytest.raises(IntentParamError, match="at most 4096"):
-        IntentParams(filters=10**6)
+    with pytest.raises(IntentConfigError, match="recent_window"):
+        IntentConfig(recent_window=10**8)
+    with pytest.raises(IntentConfigError, match="at most 4096"):
+        IntentConfig(filters=10**6)
 
 
 @pytest.mark.parametrize(
@@ -450,11 +450,11 @@ def test_non_finite_accuracies_and_float64_giants_are_refused(tmp_path):
 
 def test_networks_and_banks_too_large_for_memory_are_refused():
     from modeswitch.errors import ModeswitchError
-    from modeswitch.intent import IntentParams
+    from modeswitch.intent import IntentConfig
     from modeswitch.trajectory.task_space import TaskSpaceConfig
 
     with pytest.raises(ModeswitchError, match="parameters"):
-        IntentParams(filters=4096, kernel_sizes=(4096, 4096, 4096))
+        IntentConfig(filters=4096, kernel_sizes=(4096, 4096, 4096))
     with pytest.raises(ModeswitchError, match="match_points in"):
         TaskSpaceConfig(match_points=10**8)
 

@@ -20,7 +20,7 @@ from rosbags.typesys import Stores, get_typestore
 from modeswitch.cli import main
 from modeswitch.data import PANDA_CHANNELS, load_dataset
 from modeswitch.data.rosbag import (
-    BagOptions,
+    BagConfig,
     JointStateSource,
     import_bags,
     load_mapping,
@@ -199,7 +199,7 @@ def test_label_topic_cuts_a_rosbag2_into_episodes_on_the_slot_grid(labelled_bag,
     mapping = write_mapping(
         tmp_path / "m.toml", '[joint_state]\n[wrench]\n[pose]\ntopic = "/pen_tip"\n'
     )
-    dataset = import_bags([labelled_bag], BagOptions(load_mapping(mapping), label_topic="/task"))
+    dataset = import_bags([labelled_bag], BagConfig(load_mapping(mapping), label_topic="/task"))
     assert dataset.channels == PANDA_CHANNELS
     assert dataset.classes == ("a", "b")
     assert [e.label for e in dataset] == ["a", "b"]
@@ -216,17 +216,17 @@ def test_label_topic_cuts_a_rosbag2_into_episodes_on_the_slot_grid(labelled_bag,
 def test_the_seconds_before_the_first_label_are_reported_not_dropped_silently(tmp_path):
     bag = write_bag2(tmp_path / "late", recording(labels=[(0.5, "a"), (1.5, "")]))
     with pytest.warns(UserWarning, match=r"the 0\.500 s before the first label .* not imported"):
-        dataset = import_bags([bag], BagOptions(label_topic="/task"))
+        dataset = import_bags([bag], BagConfig(label_topic="/task"))
     assert dataset.lengths.tolist() == [100]
 
 
 def test_a_slot_period_too_fine_for_any_link_is_refused(labelled_bag):
     with pytest.raises(DataError, match=r"slot_period_s.*below 0\.0001 s"):
-        BagOptions(label_topic="/task", slot_period_s=1e-7)
+        BagConfig(label_topic="/task", slot_period_s=1e-7)
 
 
 def test_default_mapping_and_slot_period_option(labelled_bag):
-    dataset = import_bags([labelled_bag], BagOptions(label_topic="/task", slot_period_s=0.02))
+    dataset = import_bags([labelled_bag], BagConfig(label_topic="/task", slot_period_s=0.02))
     assert dataset.channels == PANDA_CHANNELS and not dataset.has_ee
     assert dataset.lengths.tolist() == [50, 40]
     t = 1.0 + np.arange(40) * 0.02
@@ -237,7 +237,7 @@ def test_one_episode_per_bag_labelled_by_its_folder(tmp_path):
     bag = write_bag2(tmp_path / "circle" / "trial01", recording(seconds=0.5))
     dataset = import_bags([bag])
     assert dataset.classes == ("circle",) and dataset.lengths.tolist() == [51]
-    assert import_bags([bag], BagOptions(label="loop")).classes == ("loop",)
+    assert import_bags([bag], BagConfig(label="loop")).classes == ("loop",)
 
 
 def test_velocity_absent_gives_velocity_and_acceleration_by_differences(tmp_path):
@@ -248,7 +248,7 @@ def test_velocity_absent_gives_velocity_and_acceleration_by_differences(tmp_path
         messages.append((ns, "/joint_states", build.joint_state(ns, 0.1 * J + 0.5 * J * t**2)))
     bag = write_bag2(tmp_path / "rec" / "quad", messages)
     mapping = mapping_from_dict({"joint_state": {}})
-    episode = import_bags([bag], BagOptions(mapping))[0]
+    episode = import_bags([bag], BagConfig(mapping))[0]
     t = np.arange(60) * 0.01
     v = 0.5 * J[:, None] * (2 * t - 0.01)  # backward difference of 0.5 j t^2 over one slot
     v[:, 0] = v[:, 1]
@@ -273,7 +273,7 @@ def test_mapping_picks_topics_joints_and_channel_names(tmp_path):
         'time = "log"\n[joint_state]\ntopic = "/arm"\njoints = ["wrist", "shoulder"]\n'
         'position = ["w", "s"]\nvelocity = []\nacceleration = []\n',
     )
-    dataset = import_bags([bag], BagOptions(load_mapping(mapping)))
+    dataset = import_bags([bag], BagConfig(load_mapping(mapping)))
     assert dataset.channels == ("w", "s")
     np.testing.assert_allclose(dataset[0].k, [3 * np.arange(10), np.arange(10)], atol=1e-9)
 
@@ -290,7 +290,7 @@ def test_plain_mcap_file_written_by_another_tool(tmp_path):
     path = write_plain_mcap(
         tmp_path / "wave" / "r.mcap", recording(seconds=1.0, labels=[(0.5, "w")])
     )
-    dataset = import_bags([path], BagOptions(label_topic="/task"))
+    dataset = import_bags([path], BagConfig(label_topic="/task"))
     assert dataset.classes == ("w",) and dataset.lengths.tolist() == [51]
     t = 0.5 + np.arange(51) * 0.01
     np.testing.assert_allclose(dataset[0].k, expected_k(t), atol=1e-9)
@@ -299,7 +299,7 @@ def test_plain_mcap_file_written_by_another_tool(tmp_path):
 def test_rosbag2_with_mcap_storage_as_folder_and_as_file(tmp_path):
     bag = write_bag2(tmp_path / "m" / "bag", recording(seconds=1.0), StoragePlugin.MCAP)
     (inner,) = bag.glob("*.mcap")
-    folder, file = (import_bags([p], BagOptions(label="x")) for p in (bag, inner))
+    folder, file = (import_bags([p], BagConfig(label="x")) for p in (bag, inner))
     assert folder.lengths.tolist() == file.lengths.tolist() == [101]
     np.testing.assert_allclose(folder[0].k, file[0].k)
     np.testing.assert_allclose(folder[0].k, expected_k(np.arange(101) * 0.01), atol=1e-9)
@@ -310,7 +310,7 @@ def test_sidecar_csv_segments_several_bags(tmp_path):
     two = write_bag1(tmp_path / "two.bag", recording(ROS1, seconds=1.0))
     csv = tmp_path / "segments.csv"
     csv.write_text("start,end,label,bag\n0.0,0.5,a,one\n0.5,1.0,b,one\n0.2,0.6,a,two.bag\n")
-    dataset = import_bags([one, two], BagOptions(segments=csv))
+    dataset = import_bags([one, two], BagConfig(segments=csv))
     assert [e.label for e in dataset] == ["a", "b", "a"]
     assert dataset.lengths.tolist() == [50, 50, 40]
     t = 0.2 + np.arange(40) * 0.01
@@ -322,7 +322,7 @@ def test_sidecar_csv_segments_several_bags(tmp_path):
 
 def expect(pattern, paths, **options):
     with pytest.raises(ModeswitchError, match=pattern) as info:
-        import_bags(paths, BagOptions(**options))
+        import_bags(paths, BagConfig(**options))
     return str(info.value)
 
 
@@ -392,7 +392,7 @@ def test_gaps_longer_than_the_limit_are_reported_with_their_times(tmp_path):
         r".*0\.300 s from 0\.300 s to 0\.600 s",
         [bag],
     )
-    assert len(import_bags([bag], BagOptions(max_gap_s=0.5))) == 1
+    assert len(import_bags([bag], BagConfig(max_gap_s=0.5))) == 1
 
 
 def test_truncated_or_unreadable_recordings(tmp_path, labelled_bag):
@@ -444,7 +444,7 @@ def test_bad_segments_files_and_options(labelled_bag, tmp_path):
     expect(r"has a gap longer .* to 2\.500 s", [labelled_bag], segments=csv)
     expect(r"unknown label 'b'", [labelled_bag], label_topic="/task", classes=("a",))
     with pytest.raises(DataError, match="not both"):
-        BagOptions(label_topic="/task", segments=csv)
+        BagConfig(label_topic="/task", segments=csv)
     assert JointStateSource().channels == PANDA_CHANNELS[:21]
 
 
@@ -520,7 +520,7 @@ def test_fields_the_mapping_leaves_out_are_not_read(tmp_path):
     mapping = mapping_from_dict(
         {"joint_state": {"velocity": [], "acceleration": []}, "wrench": {"torque": []}}
     )
-    dataset = import_bags([bag], BagOptions(mapping))
+    dataset = import_bags([bag], BagConfig(mapping))
     assert dataset.channels == (*PANDA_CHANNELS[:7], "fx", "fy", "fz")
     t = np.arange(51) * 0.01
     np.testing.assert_allclose(dataset[0].k[:7], expected_k(t)[:7], atol=1e-9)
@@ -563,7 +563,7 @@ def test_mcap_channel_without_a_schema_is_read_with_the_humble_type_the_mapping_
     path = _mcap(tmp_path / "w" / "r.mcap", recording(seconds=0.5), schemaless=("/wrench",))
     expect(r"no topic of type geometry_msgs/msg/WrenchStamped.*/wrench \(no schema\)", [path])
     mapping = mapping_from_dict({"joint_state": {}, "wrench": {"topic": "/wrench"}})
-    dataset = import_bags([path], BagOptions(mapping))
+    dataset = import_bags([path], BagConfig(mapping))
     np.testing.assert_allclose(dataset[0].k, expected_k(np.arange(51) * 0.01), atol=1e-9)
 
 

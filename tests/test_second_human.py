@@ -9,12 +9,12 @@ from modeswitch.data import Episode
 from modeswitch.data.build import second_human
 from modeswitch.errors import ModeswitchError
 from modeswitch.testbed.handwriting import letter_continuation, letter_reference
-from modeswitch.testbed.operators import sample_profile
+from modeswitch.testbed.operators import sample_style
 
 
 def original(letter: str, seed: int):
     rng = np.random.default_rng(seed)
-    profile = sample_profile(rng)
+    profile = sample_style(rng)
     return letter_reference(letter, rng, profile), profile
 
 
@@ -25,7 +25,7 @@ def test_continuation_matches_the_original_exactly_up_to_the_switch(letter, seed
     reference, profile = original(letter, seed)
     switch = round(fraction * reference.slots)
     rng = np.random.default_rng(seed)
-    sample_profile(rng)
+    sample_style(rng)
     second = letter_continuation(letter, rng, profile, switch, np.random.default_rng(99))
     np.testing.assert_array_equal(second.xyz[:switch], reference.xyz[:switch])
     np.testing.assert_array_equal(second.pen_down[:switch], reference.pen_down[:switch])
@@ -74,4 +74,4 @@ def test_second_human_refuses_foreign_episodes():
         second_human(recorded, 5)
     rng = np.random.default_rng(11)
     with pytest.raises(ModeswitchError, match="switch_slot"):
-        letter_continuation("a", rng, sample_profile(rng), 0, np.random.default_rng(1))
+        letter_continuation("a", rng, sample_style(rng), 0, np.random.default_rng(1))

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from modeswitch.cli import main
-from modeswitch.intent import IntentParams, IntentRecognizer
+from modeswitch.intent import IntentConfig, IntentRecogniser
 from modeswitch.trajectory.synthetic import synthetic_dataset
 
 
@@ -20,12 +20,12 @@ def model_files(tmp_path_factory):
     from modeswitch.trajectory import TrajectoryPredictor, save_predictor
 
     data = synthetic_dataset(n_per_class=6, n_classes=3, n_joints=7, seed=1)
-    params = IntentParams(
+    params = IntentConfig(
         filters=8, kernel_sizes=(3, 3), dilations=(1, 1), dense_units=8, max_epochs=2
     )
     folder = tmp_path_factory.mktemp("models")
     data.save(folder / "data.npz")
-    IntentRecognizer(params).fit(data, seed=0).save(folder / "intent.safetensors")
+    IntentRecogniser(params).fit(data, seed=0).save(folder / "intent.safetensors")
     predictor = TrajectoryPredictor(
         hidden=8, max_epochs=2, prefix_points=12, recent_slots=4, output_points=8
     ).fit(data, progress=False)

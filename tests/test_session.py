@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from modeswitch.intent import IntentParams, IntentRecognizer
+from modeswitch.intent import IntentConfig, IntentRecogniser
 from modeswitch.runtime import (
     OperatorSkill,
     SessionModels,
@@ -33,10 +33,10 @@ def data():
 
 @pytest.fixture(scope="module")
 def recogniser(data):
-    params = IntentParams(
+    params = IntentConfig(
         filters=8, kernel_sizes=(3, 3), dilations=(1, 1), dense_units=8, max_epochs=2
     )
-    return IntentRecognizer(params).fit(data, seed=0)
+    return IntentRecogniser(params).fit(data, seed=0)
 
 
 class TruthPredictor:

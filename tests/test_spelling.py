@@ -1,4 +1,6 @@
-"""One spelling, summarise (#18): the American names still work, warning that they moved."""
+"""One spelling and one suffix (#18): the names before it still work, warning that they moved."""
+
+import importlib
 
 import numpy as np
 import pytest
@@ -15,3 +17,26 @@ def test_the_old_spellings_warn_and_give_the_same_summaries():
         old = evaluate.summarize(per_episode, 0.9)
     assert old == evaluate.summarise(per_episode, 0.9)
     assert inspect.summarize.__wrapped__ is inspect.summarise
+
+
+OLD_NAMES = [
+    ("modeswitch.intent", "IntentRecognizer", "IntentRecogniser"),
+    ("modeswitch.intent", "IntentParams", "IntentConfig"),
+    ("modeswitch.intent.train", "TrainingParams", "TrainingConfig"),
+    ("modeswitch.intent.rocket_features", "RocketParams", "RocketConfig"),
+    ("modeswitch.comms", "NRLinkParameters", "NRLinkConfig"),
+    ("modeswitch.data.build", "BuildSpec", "BuildConfig"),
+    ("modeswitch.data.importer", "ImportOptions", "ImportConfig"),
+    ("modeswitch.data.rosbag", "BagOptions", "BagConfig"),
+    ("modeswitch.testbed.operators", "OperatorProfile", "HandwritingStyle"),
+    ("modeswitch.experiments.reproduce", "Profile", "ProfileConfig"),
+]
+
+
+@pytest.mark.parametrize(("module", "old", "new"), OLD_NAMES)
+def test_the_names_before_one_suffix_warn_and_are_the_new_objects(module, old, new):
+    mod = importlib.import_module(module)
+    with pytest.warns(DeprecationWarning, match=f"{old} was renamed {new}"):
+        assert getattr(mod, old) is getattr(mod, new)
+    with pytest.raises(AttributeError, match="no attribute 'NoSuchName'"):
+        mod.NoSuchName  # noqa: B018

@@ -11,7 +11,7 @@ import pytest
 
 from modeswitch.errors import ModeswitchError
 from modeswitch.testbed.handwriting import LETTERS, letter_reference
-from modeswitch.testbed.operators import sample_profile
+from modeswitch.testbed.operators import sample_style
 from modeswitch.trajectory.criteria import (
     LetterJudge,
     TaskCriterion,
@@ -23,7 +23,7 @@ from modeswitch.trajectory.ink import Ink, letter_shape
 
 def reference_ink(letter: str, seed: int) -> Ink:
     rng = np.random.default_rng(seed)
-    reference = letter_reference(letter, rng, sample_profile(rng))
+    reference = letter_reference(letter, rng, sample_style(rng))
     return Ink.from_path(reference.xyz.T, reference.pen_down)
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from modeswitch.data import Dataset, Episode
-from modeswitch.data.build import BuildSpec, build_dataset
+from modeswitch.data.build import BuildConfig, build_dataset
 from modeswitch.errors import ModelFileError, ModeswitchError
 from modeswitch.experiments.completions import fit_letter_judge
 from modeswitch.testbed.panda import PandaWriter
@@ -25,7 +25,7 @@ from modeswitch.trajectory.task_space import TaskSpaceCompletion, TaskSpaceConfi
 @pytest.fixture(scope="module")
 def letters():
     return build_dataset(
-        BuildSpec(task_set="letters", samples=8, seed=21), workers=2, progress=False
+        BuildConfig(task_set="letters", samples=8, seed=21), workers=2, progress=False
     )
 
 
@@ -33,7 +33,7 @@ def letters():
 def others():
     """Other letters, for judges that have not seen the letters they judge."""
     return build_dataset(
-        BuildSpec(task_set="letters", samples=8, seed=22), workers=2, progress=False
+        BuildConfig(task_set="letters", samples=8, seed=22), workers=2, progress=False
     )
 
 

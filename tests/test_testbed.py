@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from modeswitch.data.build import BuildSpec, build_dataset
+from modeswitch.data.build import BuildConfig, build_dataset
 from modeswitch.testbed.handwriting import letter_reference
-from modeswitch.testbed.operators import OPERATOR_PROFILES
+from modeswitch.testbed.operators import HANDWRITING_STYLES
 from modeswitch.testbed.panda import PandaKinematics, PandaWriter
 from modeswitch.testbed.panda import TestbedConfig as Config
 
@@ -20,7 +20,7 @@ def writer():
 
 @pytest.fixture(scope="module")
 def letter(writer):
-    profile = next(iter(OPERATOR_PROFILES.values()))
+    profile = next(iter(HANDWRITING_STYLES.values()))
     reference = letter_reference("b", np.random.default_rng(3), profile)
     return reference, writer.write(reference.t, reference.xyz, reference.pen_down)
 
@@ -91,14 +91,14 @@ def test_executing_the_recorded_joints_redraws_the_letter(letter, writer):
 
 
 def test_build_is_deterministic_and_worker_independent():
-    spec = BuildSpec(task_set="letters", samples=3, seed=11)
+    spec = BuildConfig(task_set="letters", samples=3, seed=11)
     serial = build_dataset(spec, workers=1, progress=False)
     parallel = build_dataset(spec, workers=2, progress=False)
     for a, b in zip(serial, parallel, strict=True):
         np.testing.assert_array_equal(a.k, b.k)
         np.testing.assert_array_equal(a.ee, b.ee)
     other = build_dataset(
-        BuildSpec(task_set="letters", samples=3, seed=12), workers=1, progress=False
+        BuildConfig(task_set="letters", samples=3, seed=12), workers=1, progress=False
     )
     assert not np.array_equal(serial[0].ee[:, :50], other[0].ee[:, :50])
 

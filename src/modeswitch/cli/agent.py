@@ -135,14 +135,14 @@ def _load_inputs(args: argparse.Namespace) -> tuple[EpisodeTable, dict[str, Any]
     from modeswitch.data import load_dataset
 
     try:
-        from modeswitch.intent import IntentRecognizer  # type: ignore[attr-defined]
+        from modeswitch.intent import IntentRecogniser  # type: ignore[attr-defined]
     except ImportError:
         raise ModeswitchError(
             "the intention recogniser (modeswitch.intent) is not available; "
             "pass --beliefs NPZ instead"
         ) from None
     dataset = load_dataset(args.data)
-    recogniser = IntentRecognizer.load(args.intent)
+    recogniser = IntentRecogniser.load(args.intent)
     beliefs = recogniser.belief_trajectories(dataset)
     table = EpisodeTable.from_trajectories(beliefs, dataset.labels, dataset.classes)
     return table, {"data": str(args.data), "intent": str(args.intent)}

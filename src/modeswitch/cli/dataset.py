@@ -126,10 +126,10 @@ def _split(text: str | None) -> tuple[str, ...] | None:
 
 
 def _build(args: argparse.Namespace) -> int:
-    from modeswitch.data.build import BuildSpec, build_dataset
+    from modeswitch.data.build import BuildConfig, build_dataset
     from modeswitch.data.inspect import format_summary, summarise
 
-    spec = BuildSpec(
+    spec = BuildConfig(
         task_set=args.task_set,
         samples=args.samples,
         seed=args.seed,
@@ -180,14 +180,14 @@ def _given(args: argparse.Namespace, names: tuple[str, ...]) -> list[str]:
 
 
 def _import_csv(args: argparse.Namespace, folder: Path) -> Dataset:
-    from modeswitch.data.importer import LABEL_COLUMN, ImportOptions, import_csv_folder
+    from modeswitch.data.importer import LABEL_COLUMN, ImportConfig, import_csv_folder
 
     if wrong := _given(args, _BAG_OPTIONS):
         raise ModeswitchError(
             f"{', '.join(wrong)}: for ROS bags and MCAP files only, and {str(folder)!r} is "
             "not one (a rosbag2 folder holds metadata.yaml)"
         )
-    options = ImportOptions(
+    options = ImportConfig(
         time_column=args.time_column,
         label_column=args.label_column or LABEL_COLUMN,
         classes=_split(args.classes),
@@ -196,12 +196,12 @@ def _import_csv(args: argparse.Namespace, folder: Path) -> Dataset:
 
 
 def _import_bags(args: argparse.Namespace, bags: list[Path]) -> Dataset:
-    from modeswitch.data.rosbag import BagOptions, ChannelMapping, import_bags, load_mapping
+    from modeswitch.data.rosbag import BagConfig, ChannelMapping, import_bags, load_mapping
 
     if wrong := _given(args, _CSV_OPTIONS):
         raise ModeswitchError(f"{', '.join(wrong)}: for CSV folders only, not for recordings")
-    defaults = BagOptions()
-    options = BagOptions(
+    defaults = BagConfig()
+    options = BagConfig(
         mapping=load_mapping(args.mapping) if args.mapping else ChannelMapping(),
         slot_period_s=args.slot_period or defaults.slot_period_s,
         max_gap_s=args.max_gap or defaults.max_gap_s,

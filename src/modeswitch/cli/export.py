@@ -48,10 +48,10 @@ def _file_sha256(path: Path) -> str:
 
 
 def _intent(path: Path) -> tuple[Any, float]:
-    from modeswitch.intent import IntentRecognizer
+    from modeswitch.intent import IntentRecogniser
     from modeswitch.intent.onnx_export import export_intent, verify_intent
 
-    model = IntentRecognizer.load(path)
+    model = IntentRecogniser.load(path)
     export = export_intent(model, {"model": str(path), "model_sha256": _file_sha256(path)})
     return export, verify_intent(model, export)
 

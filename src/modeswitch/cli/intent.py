@@ -138,9 +138,9 @@ def _add_training_options(parser: argparse.ArgumentParser) -> None:
 
 
 def _params(args: argparse.Namespace, base: Any = None) -> Any:
-    from modeswitch.intent import IntentParams
+    from modeswitch.intent import IntentConfig
 
-    values = (base or IntentParams()).to_dict()
+    values = (base or IntentConfig()).to_dict()
     overrides = {
         "method": args.method,
         "max_epochs": args.epochs,
@@ -157,7 +157,7 @@ def _params(args: argparse.Namespace, base: Any = None) -> Any:
     values.update({k: v for k, v in overrides.items() if v is not None})
     if args.kernels is not None and args.dilations is None:
         values["dilations"] = [1] * len(values["kernel_sizes"])
-    return IntentParams.from_dict(values)
+    return IntentConfig.from_dict(values)
 
 
 def _int_list(text: str | None, flag: str) -> list[int] | None:
@@ -180,11 +180,11 @@ def _set_threads(args: argparse.Namespace) -> None:
 
 def _train(args: argparse.Namespace) -> int:
     from modeswitch.data import load_dataset
-    from modeswitch.intent import IntentRecognizer
+    from modeswitch.intent import IntentRecogniser
 
     _set_threads(args)
     dataset = load_dataset(args.data)
-    model = IntentRecognizer(_params(args)).fit(dataset, seed=args.seed, progress=not args.quiet)
+    model = IntentRecogniser(_params(args)).fit(dataset, seed=args.seed, progress=not args.quiet)
     model.save(args.out)
     info = model.training_info_
     trained = (
@@ -201,12 +201,12 @@ def _train(args: argparse.Namespace) -> int:
 
 def _eval(args: argparse.Namespace) -> int:
     from modeswitch.data import load_dataset
-    from modeswitch.intent import IntentRecognizer, cross_validate, evaluate_model
+    from modeswitch.intent import IntentRecogniser, cross_validate, evaluate_model
 
     _set_threads(args)
     dataset = load_dataset(args.data)
     started = time.perf_counter()
-    model = IntentRecognizer.load(args.model) if args.model else None
+    model = IntentRecogniser.load(args.model) if args.model else None
     if args.fold is not None and model is not None and args.folds is None:
         raise ModeswitchError("--fold picks folds of a cross-validation: give --folds too")
     if model is not None and args.folds is None:

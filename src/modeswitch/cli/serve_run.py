@@ -28,7 +28,7 @@ def session_inputs(args: argparse.Namespace) -> dict[str, Any]:
     """Data set, episode, commands, models, runtime and network of ``session run``."""
     from modeswitch.cli.session import check_session_args, held_out, threshold_policy
     from modeswitch.data import load_dataset
-    from modeswitch.intent import IntentRecognizer
+    from modeswitch.intent import IntentRecogniser
     from modeswitch.runtime import OperatorSkill, RuntimeConfig, default_loss_probability
     from modeswitch.runtime.operators import EpisodeOperator
     from modeswitch.runtime.session import channel_config, episode_seed
@@ -37,7 +37,7 @@ def session_inputs(args: argparse.Namespace) -> dict[str, Any]:
     args.workers = 1
     check_session_args(args)
     dataset = load_dataset(args.data)
-    recogniser = IntentRecognizer.load(args.intent)
+    recogniser = IntentRecogniser.load(args.intent)
     if tuple(recogniser.channels_) != tuple(dataset.channels):
         raise ModeswitchError(f"{args.intent}: the recogniser's channels differ from {args.data}'s")
     policy, meta = load_agent(args.agent)

@@ -172,7 +172,7 @@ def _on_onnxruntime(recogniser: Any, predictor: Any) -> tuple[Any, Any]:
     from modeswitch.trajectory.onnx_export import on_onnxruntime
 
     require_onnxruntime()
-    return OnnxIntentModel.from_recognizer(recogniser), on_onnxruntime(predictor)
+    return OnnxIntentModel.from_recogniser(recogniser), on_onnxruntime(predictor)
 
 
 def check_session_args(args: argparse.Namespace) -> None:
@@ -192,7 +192,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     check_session_args(args)
     from modeswitch.completion import CompletionModel
     from modeswitch.data import load_dataset
-    from modeswitch.intent import IntentRecognizer
+    from modeswitch.intent import IntentRecogniser
     from modeswitch.runtime import OperatorSkill, RuntimeConfig, default_loss_probability
     from modeswitch.runtime.session import (
         PandaSessionExecutor,
@@ -207,7 +207,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from modeswitch.trajectory.io import check_fits
 
     dataset = load_dataset(args.data)
-    recogniser = IntentRecognizer.load(args.intent)
+    recogniser = IntentRecogniser.load(args.intent)
     predictor = load_predictor(args.trajectory)
     check_fits(predictor, dataset, args.trajectory, args.data)
     policy, meta = load_agent(args.agent)

@@ -13,15 +13,16 @@ from modeswitch.comms.normal_approximation import (
     shannon_capacity,
 )
 from modeswitch.comms.nr import (
-    NRLinkParameters,
+    NRLinkConfig,
     db_to_linear,
     dbm_to_watts,
     umi_street_canyon_path_loss_db,
 )
+from modeswitch.errors import renamed_names
 
 __all__ = [
     "CommsParameterError",
-    "NRLinkParameters",
+    "NRLinkConfig",
     "achievable_rate",
     "channel_dispersion",
     "communication_load",
@@ -37,3 +38,6 @@ __all__ = [
     "umi_street_canyon_path_loss_db",
     "users_supported",
 ]
+
+# The name before #18 (one suffix for the settings) still works, warning that it moved.
+__getattr__ = renamed_names(__name__, {"NRLinkParameters": "NRLinkConfig"})

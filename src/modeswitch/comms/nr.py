@@ -22,6 +22,7 @@ from modeswitch.comms.normal_approximation import (
     max_bits,
     received_snr,
 )
+from modeswitch.errors import renamed_names
 
 SPEED_OF_LIGHT_M_PER_S = 299_792_458.0
 SYMBOLS_PER_SLOT = 14
@@ -77,7 +78,7 @@ def umi_street_canyon_path_loss_db(
 
 
 @dataclass(frozen=True)
-class NRLinkParameters:
+class NRLinkConfig:
     """A 5G NR link carrying one teleoperation packet of ``bits_per_slot`` bits per slot.
 
     The packet goes out in one mini-slot of ``minislot_symbols`` OFDM symbols (tau) over
@@ -266,4 +267,8 @@ class NRLinkParameters:
 
 def _check(ok: bool, name: str, value: object, expected: str) -> None:
     if not ok:
-        raise CommsParameterError(f"NRLinkParameters.{name} must be {expected}, got {value!r}")
+        raise CommsParameterError(f"NRLinkConfig.{name} must be {expected}, got {value!r}")
+
+
+# The names before #18 (one suffix, one spelling) still work, warning that they moved.
+__getattr__ = renamed_names(__name__, {"NRLinkParameters": "NRLinkConfig"})

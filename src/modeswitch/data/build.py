@@ -18,7 +18,7 @@ from tqdm import tqdm
 
 from modeswitch import __version__
 from modeswitch.data.format import FORMAT_VERSION, PANDA_CHANNELS, PANDA_UNITS, Dataset, Episode
-from modeswitch.errors import ModeswitchError
+from modeswitch.errors import ModeswitchError, renamed_names
 from modeswitch.testbed.panda import PandaWriter, TestbedConfig
 
 TASK_SETS = ("letters", "lasa")
@@ -27,7 +27,7 @@ LASA_DEMOS_PER_SHAPE = 7
 
 
 @dataclass(frozen=True)
-class BuildSpec:
+class BuildConfig:
     """What to build: the task set, how many episodes, the seed and the testbed parameters."""
 
     task_set: str = "letters"
@@ -55,10 +55,10 @@ class _Job:
     seed: int
     demo: int  # LASA demonstration index, -1 for synthetic letters
     augmented: bool
-    spec: BuildSpec
+    spec: BuildConfig
 
 
-def letters_jobs(spec: BuildSpec) -> list[_Job]:
+def letters_jobs(spec: BuildConfig) -> list[_Job]:
     from modeswitch.testbed.handwriting import LETTERS
 
     n = spec.samples or DEFAULT_SAMPLES["letters"]
@@ -68,7 +68,7 @@ def letters_jobs(spec: BuildSpec) -> list[_Job]:
     ]
 
 
-def lasa_jobs(spec: BuildSpec) -> list[_Job]:
+def lasa_jobs(spec: BuildConfig) -> list[_Job]:
     from modeswitch.testbed.lasa import DEFAULT_LASA_SHAPES, lasa_shapes
 
     shapes = spec.lasa_shapes or DEFAULT_LASA_SHAPES
@@ -110,9 +110,9 @@ def simulate_job(job: _Job) -> Episode:
     slot = spec.testbed.slot_period_s
     if spec.task_set == "letters":
         from modeswitch.testbed.handwriting import letter_reference
-        from modeswitch.testbed.operators import sample_profile
+        from modeswitch.testbed.operators import sample_style
 
-        reference = letter_reference(job.label, rng, sample_profile(rng), slot_period_s=slot)
+        reference = letter_reference(job.label, rng, sample_style(rng), slot_period_s=slot)
     else:
         from modeswitch.testbed.lasa import lasa_reference
 
@@ -156,7 +156,7 @@ def _run_jobs(jobs: Sequence[_Job], workers: int, progress: bool) -> Iterator[Ep
     bar.close()
 
 
-def build_dataset(spec: BuildSpec, workers: int | None = None, progress: bool = True) -> Dataset:
+def build_dataset(spec: BuildConfig, workers: int | None = None, progress: bool = True) -> Dataset:
     """Simulate every episode of ``spec`` (on ``workers`` processes, default: all cores)."""
     jobs = letters_jobs(spec) if spec.task_set == "letters" else lasa_jobs(spec)
     workers = min(workers or os.cpu_count() or 1, len(jobs))
@@ -165,7 +165,7 @@ def build_dataset(spec: BuildSpec, workers: int | None = None, progress: bool = 
     return Dataset(episodes, PANDA_CHANNELS, classes, build_metadata(spec, len(episodes)))
 
 
-def build_metadata(spec: BuildSpec, n_episodes: int) -> dict[str, Any]:
+def build_metadata(spec: BuildConfig, n_episodes: int) -> dict[str, Any]:
     return {
         "task_set": spec.task_set,
         "seed": spec.seed,
@@ -193,7 +193,7 @@ def second_human(
     profile must reproduce it (checked against the recorded operator's name).
     """
     from modeswitch.testbed.handwriting import LETTERS, letter_continuation, letter_reference
-    from modeswitch.testbed.operators import sample_profile
+    from modeswitch.testbed.operators import sample_style
 
     if metadata is not None and metadata.get("task_set") != "letters":
         raise ModeswitchError(
@@ -206,7 +206,7 @@ def second_human(
             "the simulated testbed; no second human can be regenerated"
         )
     rng = np.random.default_rng(episode.seed)
-    profile = sample_profile(rng)
+    profile = sample_style(rng)
     if profile.name != episode.operator:
         raise ModeswitchError(
             f"seed {episode.seed} gives operator {profile.name!r}, but the "
@@ -225,3 +225,7 @@ def second_human(
     return letter_continuation(
         episode.label, rng, profile, switch_slot, future, slot_period_s=episode.slot_period_s
     )
+
+
+# The names before #18 (one suffix, one spelling) still work, warning that they moved.
+__getattr__ = renamed_names(__name__, {"BuildSpec": "BuildConfig"})

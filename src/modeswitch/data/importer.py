@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from modeswitch.data.format import FLOAT32_MAX, MIN_SLOTS, Dataset, Episode
-from modeswitch.errors import DataError
+from modeswitch.errors import DataError, renamed_names
 
 TIME_COLUMNS = ("time", "t", "timestamp", "time_s")
 LABEL_COLUMN = "label"
@@ -26,7 +26,7 @@ PEN_COLUMN = "pen_down"
 
 
 @dataclass(frozen=True)
-class ImportOptions:
+class ImportConfig:
     time_column: str | None = None  # None: the first of TIME_COLUMNS present
     label_column: str = LABEL_COLUMN
     classes: tuple[str, ...] | None = None  # None: every label found is a class
@@ -70,7 +70,7 @@ def read_table(path: Path) -> _Table:
     return _Table(path, header, lines[1:], first_line=2)
 
 
-def _time_column(table: _Table, options: ImportOptions) -> str:
+def _time_column(table: _Table, options: ImportConfig) -> str:
     if options.time_column is not None:
         if options.time_column not in table.header:
             raise DataError(
@@ -128,7 +128,7 @@ def _numeric_block(table: _Table, columns: Sequence[str]) -> np.ndarray:
     return out
 
 
-def _label(table: _Table, root: Path, options: ImportOptions) -> str:
+def _label(table: _Table, root: Path, options: ImportConfig) -> str:
     if options.label_column in table.header:
         col = table.header.index(options.label_column)
         values = {cells[col].strip() for cells in table.rows if len(cells) > col}
@@ -157,7 +157,7 @@ def _label(table: _Table, root: Path, options: ImportOptions) -> str:
     return label
 
 
-def _episode(table: _Table, root: Path, options: ImportOptions, channels: list[str]) -> Episode:
+def _episode(table: _Table, root: Path, options: ImportConfig, channels: list[str]) -> Episode:
     time_name = _time_column(table, options)
     if len(table.rows) < MIN_SLOTS:
         raise DataError(table.path, f"{len(table.rows)} slots, expected at least {MIN_SLOTS}")
@@ -191,7 +191,7 @@ def _episode(table: _Table, root: Path, options: ImportOptions, channels: list[s
     )
 
 
-def _channel_columns(table: _Table, time_name: str, options: ImportOptions) -> list[str]:
+def _channel_columns(table: _Table, time_name: str, options: ImportConfig) -> list[str]:
     reserved = {time_name, options.label_column, *EE_COLUMNS, PEN_COLUMN}
     channels = [c for c in table.header if c not in reserved]
     if not channels:
@@ -200,9 +200,9 @@ def _channel_columns(table: _Table, time_name: str, options: ImportOptions) -> l
     return channels
 
 
-def import_csv_folder(folder: str | Path, options: ImportOptions | None = None) -> Dataset:
+def import_csv_folder(folder: str | Path, options: ImportConfig | None = None) -> Dataset:
     """Read every ``*.csv`` under ``folder`` (recursively, in sorted order) into a Dataset."""
-    options = options or ImportOptions()
+    options = options or ImportConfig()
     root = Path(folder)
     if not root.is_dir():
         raise DataError(root, "not a folder; expected a folder of CSV files")
@@ -232,3 +232,7 @@ def import_csv_folder(folder: str | Path, options: ImportOptions | None = None) 
         "files": [str(p.relative_to(root)) for p in files],
     }
     return Dataset(episodes, tuple(channels), classes, metadata)
+
+
+# The names before #18 (one suffix, one spelling) still work, warning that they moved.
+__getattr__ = renamed_names(__name__, {"ImportOptions": "ImportConfig"})

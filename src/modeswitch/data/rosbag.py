@@ -11,7 +11,7 @@ The channel mapping is a small TOML file. See docs/data-format.md, "ROS 2 bags a
 rosbags reads bag folders and ROS 1 bags, the ``mcap`` package reads plain MCAP files (with
 rosbags' type system decoding their CDR messages); both are the optional extra ``ros``.
 
-This module is the importer (``BagOptions``, ``import_bags``); its parts are ``bag_mapping``
+This module is the importer (``BagConfig``, ``import_bags``); its parts are ``bag_mapping``
 (the channel mapping), ``bag_reading`` (one recording's messages), ``bag_messages`` (topics and
 messages as arrays) and ``bag_alignment`` (segments and the slot grid).
 """
@@ -72,7 +72,7 @@ from modeswitch.data.bag_reading import (
 )
 from modeswitch.data.format import FLOAT32_MAX, MIN_SLOTS, Dataset, Episode
 from modeswitch.data.importer import check_classes
-from modeswitch.errors import DataError
+from modeswitch.errors import DataError, renamed_names
 
 __all__ = [
     "BAG_SUFFIXES",
@@ -83,7 +83,7 @@ __all__ = [
     "POSE",
     "TIME_SOURCES",
     "WRENCH",
-    "BagOptions",
+    "BagConfig",
     "ChannelMapping",
     "JointStateSource",
     "PoseSource",
@@ -104,7 +104,7 @@ MIN_SLOT_PERIOD_S = 1e-4
 
 
 @dataclass(frozen=True)
-class BagOptions:
+class BagConfig:
     """How ``import_bags`` reads recordings.
 
     Episodes: one per bag (labelled ``label``, or else the name of the folder the bag is in),
@@ -158,7 +158,7 @@ class _Streams:
         return [s for s in (self.joint, self.wrench, self.pose) if s is not None]
 
 
-def _episode(rec: Recording, streams: _Streams, segment: Segment, options: BagOptions) -> Episode:
+def _episode(rec: Recording, streams: _Streams, segment: Segment, options: BagConfig) -> Episode:
     series = streams.all
     check_start, start, last = data_window(series, segment)
     check_end = last if segment.end is None else segment.end
@@ -227,7 +227,7 @@ def _streams(rec: Recording, roles: dict[str, str], mapping: ChannelMapping) -> 
     return streams
 
 
-def _bag_label(path: Path, options: BagOptions) -> str:
+def _bag_label(path: Path, options: BagConfig) -> str:
     if options.label is not None:
         return options.label.strip()
     parent = path.absolute().parent.name
@@ -239,7 +239,7 @@ def _bag_label(path: Path, options: BagOptions) -> str:
 
 
 def _bag_episodes(
-    path: Path, options: BagOptions, csv_rows: list[CsvSegment] | None, n_bags: int
+    path: Path, options: BagConfig, csv_rows: list[CsvSegment] | None, n_bags: int
 ) -> list[Episode]:
     select, roles = topic_selector(path, options.mapping, options.label_topic)
     rec = read_recording(path, select)
@@ -261,9 +261,9 @@ def _bag_episodes(
     return [_episode(rec, streams, segment, options) for segment in segments]
 
 
-def import_bags(paths: Sequence[str | Path], options: BagOptions | None = None) -> Dataset:
+def import_bags(paths: Sequence[str | Path], options: BagConfig | None = None) -> Dataset:
     """Read ROS bags and MCAP files into one Dataset (see docs/data-format.md)."""
-    options = options or BagOptions()
+    options = options or BagConfig()
     bags = [Path(p) for p in paths]
     if not bags:
         raise DataError(None, "no bags given")
@@ -287,9 +287,13 @@ def import_bags(paths: Sequence[str | Path], options: BagOptions | None = None) 
     return Dataset(episodes, options.mapping.channels, classes, metadata)
 
 
-def _segmentation(options: BagOptions) -> str:
+def _segmentation(options: BagConfig) -> str:
     if options.label_topic is not None:
         return f"label topic {options.label_topic}"
     if options.segments is not None:
         return f"segments file {options.segments}"
     return "one episode per bag"
+
+
+# The names before #18 (one suffix, one spelling) still work, warning that they moved.
+__getattr__ = renamed_names(__name__, {"BagOptions": "BagConfig"})

@@ -15,7 +15,7 @@ import numpy as np
 
 from modeswitch.atomic import load_npz, save_npz, write_json
 from modeswitch.data import Dataset
-from modeswitch.intent import IntentParams, cross_validate, stratified_folds
+from modeswitch.intent import IntentConfig, cross_validate, stratified_folds
 from modeswitch.intent.plots import plot_accuracy
 
 
@@ -28,8 +28,8 @@ class IntentStageConfig:
     filters: int = 128
     workers: int = 2  # folds trained at once, one process and one torch thread each
 
-    def params(self) -> IntentParams:
-        return IntentParams(
+    def params(self) -> IntentConfig:
+        return IntentConfig(
             filters=self.filters, max_epochs=self.max_epochs, patience=self.patience
         )
 

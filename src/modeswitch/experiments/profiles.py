@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
-from modeswitch.errors import ModeswitchError
+from modeswitch.errors import ModeswitchError, renamed_names
 from modeswitch.experiments.agent_stage import AgentStageConfig
 from modeswitch.experiments.intent_stage import IntentStageConfig
 from modeswitch.experiments.session_stage import SessionStageConfig
@@ -13,7 +13,7 @@ from modeswitch.experiments.trajectory_stage import TrajectoryStageConfig
 
 
 @dataclass(frozen=True)
-class Profile:
+class ProfileConfig:
     """Sizes of every stage. ``paper`` follows the paper; ``quick`` aims at 10 minutes on 2
     cores; ``tiny`` is for the test suite."""
 
@@ -27,7 +27,7 @@ class Profile:
 
 
 PROFILES = {
-    "tiny": Profile(
+    "tiny": ProfileConfig(
         "tiny",
         samples=16,
         intent=IntentStageConfig(folds=2, max_epochs=2, patience=2, filters=8),
@@ -46,7 +46,7 @@ PROFILES = {
         ),
         sessions=SessionStageConfig(episodes=2, losses=(1e-5, 0.5), rhos=(0.85,), workers=1),
     ),
-    "quick": Profile(
+    "quick": ProfileConfig(
         "quick",
         samples=600,
         intent=IntentStageConfig(folds=3, max_epochs=24, patience=8, filters=128),
@@ -58,7 +58,7 @@ PROFILES = {
             episodes=40, sweep_episodes=12, losses=(1e-5, 0.3), rhos=(0.6, 1.0)
         ),
     ),
-    "paper": Profile(
+    "paper": ProfileConfig(
         "paper",
         samples=600,
         intent=IntentStageConfig(folds=5, max_epochs=200, patience=10, filters=128),
@@ -109,8 +109,12 @@ DIFFERENCES = [
 ]
 
 
-def resolve_profile(name: str, seed: int | None = None) -> Profile:
+def resolve_profile(name: str, seed: int | None = None) -> ProfileConfig:
     if name not in PROFILES:
         raise ModeswitchError(f"profile {name!r} is unknown; expected one of {', '.join(PROFILES)}")
     profile = PROFILES[name]
     return profile if seed is None else replace(profile, seed=seed)
+
+
+# The names before #18 (one suffix, one spelling) still work, warning that they moved.
+__getattr__ = renamed_names(__name__, {"Profile": "ProfileConfig"})

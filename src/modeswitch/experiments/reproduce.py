@@ -23,10 +23,10 @@ from tqdm import tqdm
 from modeswitch import __version__, paper, parallel
 from modeswitch.atomic import write_json
 from modeswitch.completion import CompletionModel, ErrorCurve
-from modeswitch.data.build import BuildSpec, build_dataset
+from modeswitch.data.build import BuildConfig, build_dataset
 from modeswitch.data.format import Dataset, load_dataset
 from modeswitch.data.inspect import plot_dataset, summarise
-from modeswitch.errors import ModeswitchError
+from modeswitch.errors import ModeswitchError, renamed_names
 from modeswitch.experiments.agent_stage import (
     AgentStageConfig,
     belief_table,
@@ -43,7 +43,7 @@ from modeswitch.experiments.profiles import (
     DIFFERENCES,
     PROFILES,
     STAGE_VERSIONS,
-    Profile,
+    ProfileConfig,
     resolve_profile,
 )
 from modeswitch.experiments.report import write_report
@@ -59,7 +59,7 @@ __all__ = [
     "DIFFERENCES",
     "PROFILES",
     "STAGE_VERSIONS",
-    "Profile",
+    "ProfileConfig",
     "check_own_data",
     "reproduce",
     "reproduce_profile",
@@ -70,7 +70,7 @@ __all__ = [
 @dataclass
 class _Run:
     root: Path  # the folder whose stages/ holds the stage cache
-    profile: Profile
+    profile: ProfileConfig
     progress: bool
     timings: dict[str, float] = field(default_factory=dict)
     keys: dict[str, str] = field(default_factory=dict)
@@ -108,7 +108,7 @@ def _dataset_stage(run: _Run, data: Path | None) -> tuple[StageResult, Path]:
             dataset.save(work / "dataset.npz")
             return summarise(dataset)
     else:
-        spec = BuildSpec(task_set="letters", samples=run.profile.samples, seed=run.profile.seed)
+        spec = BuildConfig(task_set="letters", samples=run.profile.samples, seed=run.profile.seed)
         config = {
             "task_set": spec.task_set,
             "samples": spec.samples,
@@ -147,7 +147,7 @@ def reproduce(
 
 
 def reproduce_profile(
-    profile: Profile,
+    profile: ProfileConfig,
     out: Path,
     data: Path | None = None,
     progress: bool = True,
@@ -174,7 +174,7 @@ def reproduce_profile(
     return results
 
 
-def check_own_data(dataset: Dataset, profile: Profile, path: Path) -> None:
+def check_own_data(dataset: Dataset, profile: ProfileConfig, path: Path) -> None:
     """A user's data set can go through the profile: two classes or more, each with an episode
     in every cross-validation fold."""
     counts = np.bincount(dataset.labels, minlength=len(dataset.classes))
@@ -189,7 +189,7 @@ def check_own_data(dataset: Dataset, profile: Profile, path: Path) -> None:
 
 def _run_stages(
     run: _Run,
-    profile: Profile,
+    profile: ProfileConfig,
     stages: Any,
     data: Path | None,
     out: Path,
@@ -366,7 +366,7 @@ def _agent_body(
     intent_folder: Path,
     eps_c: ErrorCurve,
     eps_t: ErrorCurve,
-    profile: Profile,
+    profile: ProfileConfig,
     progress: bool,
 ) -> dict[str, Any]:
     beliefs, labels, fold, classes = load_oof_beliefs(intent_folder / "oof_beliefs.npz")
@@ -375,7 +375,7 @@ def _agent_body(
 
 
 def _results(
-    profile: Profile,
+    profile: ProfileConfig,
     data: Path | None,
     data_stage: StageResult,
     dataset: Dataset,
@@ -412,3 +412,7 @@ def _software() -> dict[str, str]:
         "gymnasium": gymnasium.__version__,
         "pybullet": version("pybullet"),
     }
+
+
+# The names before #18 (one suffix, one spelling) still work, warning that they moved.
+__getattr__ = renamed_names(__name__, {"Profile": "ProfileConfig"})

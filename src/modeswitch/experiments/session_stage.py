@@ -16,7 +16,7 @@ from modeswitch.atomic import write_json
 from modeswitch.completion import CompletionModel
 from modeswitch.data import Dataset
 from modeswitch.experiments.completions import fit_letter_judge
-from modeswitch.intent import IntentRecognizer
+from modeswitch.intent import IntentRecogniser
 from modeswitch.parallel import RAY, current_backend, map_jobs, out_of_process
 from modeswitch.runtime import OperatorSkill, RuntimeConfig
 from modeswitch.runtime.session import (
@@ -60,7 +60,7 @@ def run_session_stage(
     """``variants``: more proposed systems, name -> (policy, the completion model its analytic
     P_o is computed with), each run on the same operators and network draws (no sweeps)."""
     policy, meta = load_agent(agent_dir)
-    recogniser = IntentRecognizer.load(intent_model)
+    recogniser = IntentRecogniser.load(intent_model)
     models = SessionModels(
         recogniser, policy, load_predictor(predictor_dir), tuple(recogniser.classes_)
     )

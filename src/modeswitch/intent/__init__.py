@@ -2,12 +2,13 @@
 
 See ``docs/intent.md``. The main objects:
 
-- ``IntentRecognizer(IntentParams()).fit(dataset)``: the causal FCN classifier; ``predict_proba``,
+- ``IntentRecogniser(IntentConfig()).fit(dataset)``: the causal FCN classifier; ``predict_proba``,
   ``belief_trajectories`` (L(t) at every slot), ``stream(n)``, ``save``/``load``.
-- ``StreamingRecognizer``: slot-by-slot L(t) for many streams at a constant cost per slot.
+- ``StreamingRecogniser``: slot-by-slot L(t) for many streams at a constant cost per slot.
 - ``cross_validate`` / ``evaluate_model``: accuracy against observation length and eps_c(x).
 """
 
+from modeswitch.errors import renamed_names
 from modeswitch.intent.evaluate import (
     OBSERVATION_PCT,
     IntentEvaluation,
@@ -18,16 +19,16 @@ from modeswitch.intent.evaluate import (
     stratified_folds,
     write_error_curve,
 )
-from modeswitch.intent.model import IntentParamError, IntentParams, IntentRecognizer
-from modeswitch.intent.streaming import StreamingRecognizer
+from modeswitch.intent.model import IntentConfig, IntentConfigError, IntentRecogniser
+from modeswitch.intent.streaming import StreamingRecogniser
 
 __all__ = [
     "OBSERVATION_PCT",
+    "IntentConfig",
+    "IntentConfigError",
     "IntentEvaluation",
-    "IntentParamError",
-    "IntentParams",
-    "IntentRecognizer",
-    "StreamingRecognizer",
+    "IntentRecogniser",
+    "StreamingRecogniser",
     "accuracy_at_observation",
     "cross_validate",
     "evaluate_model",
@@ -35,3 +36,14 @@ __all__ = [
     "stratified_folds",
     "write_error_curve",
 ]
+
+# The names before #18 (one suffix, one spelling) still work, warning that they moved.
+__getattr__ = renamed_names(
+    __name__,
+    {
+        "IntentParams": "IntentConfig",
+        "IntentParamError": "IntentConfigError",
+        "IntentRecognizer": "IntentRecogniser",
+        "StreamingRecognizer": "StreamingRecogniser",
+    },
+)

@@ -19,7 +19,7 @@ from modeswitch.atomic import write_json
 from modeswitch.data import Dataset
 from modeswitch.errors import ModeswitchError
 from modeswitch.intent.inputs import check_dataset_matches
-from modeswitch.intent.model import IntentParams, IntentRecognizer
+from modeswitch.intent.model import IntentConfig, IntentRecogniser
 from modeswitch.parallel import map_jobs, out_of_process
 
 OBSERVATION_PCT: tuple[int, ...] = (10, 20, 30, 40, 50, 60, 70, 80, 90, 100)
@@ -105,7 +105,7 @@ class IntentEvaluation:
     mode: str  # "cross-validation" or "model"
     source: str
     info: dict[str, Any] = field(default_factory=dict)
-    models: list[IntentRecognizer] = field(default_factory=list, repr=False)
+    models: list[IntentRecogniser] = field(default_factory=list, repr=False)
 
     @property
     def accuracy_mean(self) -> np.ndarray:
@@ -160,7 +160,7 @@ def write_error_curve(path: str | Path, evaluation: IntentEvaluation) -> None:
 
 
 def evaluate_model(
-    model: IntentRecognizer,
+    model: IntentRecogniser,
     dataset: Dataset,
     source: str = "",
     observation_pct: Sequence[float] = OBSERVATION_PCT,
@@ -185,7 +185,7 @@ def evaluate_model(
 @dataclass(frozen=True)
 class _FoldJob:
     dataset: Dataset
-    params: IntentParams
+    params: IntentConfig
     fold: int
     test_idx: np.ndarray
     seed: int
@@ -198,7 +198,7 @@ def _train_fold(job: _FoldJob) -> tuple[np.ndarray, dict[str, Any]]:
     """(correct per test episode and observation length, fold details); in a worker process."""
     train_idx = np.setdiff1d(np.arange(len(job.dataset)), job.test_idx)
     started = time.perf_counter()
-    model = IntentRecognizer(job.params).fit(
+    model = IntentRecogniser(job.params).fit(
         job.dataset.subset(train_idx), seed=job.seed, progress=job.progress
     )
     test = job.dataset.subset(job.test_idx)
@@ -219,7 +219,7 @@ def _train_fold(job: _FoldJob) -> tuple[np.ndarray, dict[str, Any]]:
 
 def cross_validate(
     dataset: Dataset,
-    params: IntentParams | None = None,
+    params: IntentConfig | None = None,
     folds: int = 5,
     seed: int = 0,
     observation_pct: Sequence[float] = OBSERVATION_PCT,
@@ -235,7 +235,7 @@ def cross_validate(
     ``only_folds`` runs just those folds of the same seeded split (fold f trains with seed + f);
     ``workers`` > 1 trains that many folds at once, one process and one torch thread each.
     """
-    params = params or IntentParams()
+    params = params or IntentConfig()
     test_folds = stratified_folds(dataset.labels, folds, seed)
     run = list(range(folds)) if only_folds is None else sorted(set(only_folds))
     if not run or not all(0 <= f < folds for f in run):
@@ -259,7 +259,7 @@ def cross_validate(
         fold_info = [detail for _, detail in done]
         pooled = np.concatenate([correct for correct, _ in done])
         pooled_labels = np.concatenate([dataset.labels[test_folds[f]] for f in run])
-        models = [IntentRecognizer.load(job.model_path) for job in jobs if job.model_path]
+        models = [IntentRecogniser.load(job.model_path) for job in jobs if job.model_path]
     info = {
         "folds": folds,
         "seed": seed,

@@ -1,6 +1,6 @@
 """The user intention recogniser (task-level predictor, paper section III-A).
 
-``IntentRecognizer(params).fit(dataset)`` trains one model for every observation length: the
+``IntentRecogniser(params).fit(dataset)`` trains one model for every observation length: the
 causal FCN (``method="fcn"``), the streaming MiniRocket-style feature recogniser
 (``method="rocket"``, ``intent/rocket.py``) or both with their probabilities averaged
 (``method="ensemble"``); ``belief_trajectories`` gives L(t) at every slot of every episode;
@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from modeswitch.data import Dataset
-from modeswitch.errors import ModelFileError, ModeswitchError
+from modeswitch.errors import ModelFileError, ModeswitchError, renamed_names
 from modeswitch.intent.inputs import as_batch, check_dataset_matches
 from modeswitch.intent.io import (
     check_state_dict,
@@ -30,7 +30,7 @@ from modeswitch.intent.io import (
 )
 from modeswitch.intent.network import Architecture, CausalFCN
 from modeswitch.intent.rocket import RocketModel, fit_rocket
-from modeswitch.intent.rocket_features import RocketParams
+from modeswitch.intent.rocket_features import RocketConfig
 from modeswitch.intent.rocket_stream import (
     ROCKET_PREFIX,
     RocketStream,
@@ -38,8 +38,8 @@ from modeswitch.intent.rocket_stream import (
     rocket_from_file,
     rocket_tensors,
 )
-from modeswitch.intent.streaming import StreamingRecognizer, StreamWeights
-from modeswitch.intent.train import History, TrainingParams, train_network
+from modeswitch.intent.streaming import StreamingRecogniser, StreamWeights
+from modeswitch.intent.train import History, TrainingConfig, train_network
 
 _INFERENCE_BATCH = 64
 # Fields added after format version 1 was first written: files without them were trained so.
@@ -54,12 +54,12 @@ _FIELDS_BEFORE_THEY_EXISTED = {
 METHODS = ("fcn", "rocket", "ensemble")
 
 
-class IntentParamError(ModeswitchError, ValueError):
+class IntentConfigError(ModeswitchError, ValueError):
     """An invalid hyper-parameter."""
 
 
 @dataclass(frozen=True)
-class IntentParams:
+class IntentConfig:
     """Hyper-parameters: architecture (paper: 128 filters, LeakyReLU, GAP, two dense layers)
     and training (paper: batch 64, early stopping with patience 10)."""
 
@@ -80,15 +80,15 @@ class IntentParams:
     prefix_weight_power: float = 2.0
     weight_ema: float = 0.0
     method: str = "fcn"
-    rocket_features: int = RocketParams.rocket_features
-    rocket_max_dilations: int = RocketParams.rocket_max_dilations
-    rocket_views: int = RocketParams.rocket_views
-    rocket_pooling: tuple[str, ...] = RocketParams.rocket_pooling
-    rocket_recent: int = RocketParams.rocket_recent
-    rocket_gates: int = RocketParams.rocket_gates
-    rocket_prefixes: int = RocketParams.rocket_prefixes
-    rocket_alphas: tuple[float, ...] = RocketParams.rocket_alphas
-    rocket_cv_folds: int = RocketParams.rocket_cv_folds
+    rocket_features: int = RocketConfig.rocket_features
+    rocket_max_dilations: int = RocketConfig.rocket_max_dilations
+    rocket_views: int = RocketConfig.rocket_views
+    rocket_pooling: tuple[str, ...] = RocketConfig.rocket_pooling
+    rocket_recent: int = RocketConfig.rocket_recent
+    rocket_gates: int = RocketConfig.rocket_gates
+    rocket_prefixes: int = RocketConfig.rocket_prefixes
+    rocket_alphas: tuple[float, ...] = RocketConfig.rocket_alphas
+    rocket_cv_folds: int = RocketConfig.rocket_cv_folds
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "kernel_sizes", tuple(int(k) for k in self.kernel_sizes))
@@ -96,7 +96,7 @@ class IntentParams:
         object.__setattr__(self, "rocket_pooling", tuple(str(p) for p in self.rocket_pooling))
         object.__setattr__(self, "rocket_alphas", tuple(float(a) for a in self.rocket_alphas))
         if self.method not in METHODS:
-            raise IntentParamError(
+            raise IntentConfigError(
                 f"invalid intent hyper-parameter: method must be one of {list(METHODS)}, "
                 f"got {self.method!r}"
             )
@@ -105,7 +105,7 @@ class IntentParams:
             self.training()
             self.rocket()
         except (ValueError, TypeError) as exc:
-            raise IntentParamError(f"invalid intent hyper-parameter: {exc}") from None
+            raise IntentConfigError(f"invalid intent hyper-parameter: {exc}") from None
 
     @property
     def uses_fcn(self) -> bool:
@@ -118,11 +118,11 @@ class IntentParams:
     def architecture(self, n_channels: int, n_classes: int) -> Architecture:
         return Architecture(n_channels, n_classes, **self._fields_of(Architecture))
 
-    def training(self) -> TrainingParams:
-        return TrainingParams(**self._fields_of(TrainingParams))
+    def training(self) -> TrainingConfig:
+        return TrainingConfig(**self._fields_of(TrainingConfig))
 
-    def rocket(self) -> RocketParams:
-        return RocketParams(**self._fields_of(RocketParams))
+    def rocket(self) -> RocketConfig:
+        return RocketConfig(**self._fields_of(RocketConfig))
 
     def _fields_of(self, cls: type) -> dict[str, Any]:
         """This object's values of ``cls``'s fields, by name (the sizes of the data excluded)."""
@@ -136,21 +136,21 @@ class IntentParams:
         return out
 
     @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> IntentParams:
+    def from_dict(cls, values: dict[str, Any]) -> IntentConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
-            raise IntentParamError(f"unknown intent hyper-parameter(s) {unknown}")
+            raise IntentConfigError(f"unknown intent hyper-parameter(s) {unknown}")
         return cls(**values)
 
 
-class IntentRecognizer:
+class IntentRecogniser:
     """Classifies a partial trajectory k_{0:t} into one of the tasks; outputs L(t)."""
 
-    def __init__(self, params: IntentParams | None = None) -> None:
-        if params is not None and not isinstance(params, IntentParams):
-            raise IntentParamError(f"params must be an IntentParams, got {type(params).__name__}")
-        self.params = params or IntentParams()
+    def __init__(self, params: IntentConfig | None = None) -> None:
+        if params is not None and not isinstance(params, IntentConfig):
+            raise IntentConfigError(f"params must be an IntentConfig, got {type(params).__name__}")
+        self.params = params or IntentConfig()
         self.network_: CausalFCN | None = None
         self.rocket_: RocketModel | None = None
         self.classes_: tuple[str, ...] = ()
@@ -161,7 +161,7 @@ class IntentRecognizer:
         self.training_info_: dict[str, Any] = {}
 
     # ----------------------------------------------------------------------------- training
-    def fit(self, dataset: Dataset, seed: int = 0, progress: bool = False) -> IntentRecognizer:
+    def fit(self, dataset: Dataset, seed: int = 0, progress: bool = False) -> IntentRecogniser:
         """Fit normalisation and network on ``dataset`` (all of it is training data)."""
         if not isinstance(dataset, Dataset):
             raise ModeswitchError(f"fit needs a modeswitch Dataset, got {type(dataset).__name__}")
@@ -227,10 +227,10 @@ class IntentRecognizer:
                 out[row] = beliefs[j, : lens[row]].copy()
         return out
 
-    def stream(self, n_streams: int = 1) -> StreamingRecognizer | RocketStream | EnsembleStream:
+    def stream(self, n_streams: int = 1) -> StreamingRecogniser | RocketStream | EnsembleStream:
         """A slot-by-slot recogniser for ``n_streams`` streams with the same outputs."""
         self._require_fitted()
-        fcn = StreamingRecognizer(self._stream_weights(), n_streams) if self.network_ else None
+        fcn = StreamingRecogniser(self._stream_weights(), n_streams) if self.network_ else None
         rocket = (
             RocketStream(self.rocket_, self.mean_, self.std_, n_streams) if self.rocket_ else None
         )
@@ -261,13 +261,13 @@ class IntentRecognizer:
         write_model_file(path, tensors, meta)
 
     @classmethod
-    def load(cls, path: str | Path) -> IntentRecognizer:
+    def load(cls, path: str | Path) -> IntentRecogniser:
         tensors, meta = read_model_file(path)
         try:
-            params = IntentParams.from_dict(
+            params = IntentConfig.from_dict(
                 {**_FIELDS_BEFORE_THEY_EXISTED, **require(meta, "params", dict, path)}
             )
-        except (IntentParamError, TypeError) as exc:
+        except (IntentConfigError, TypeError) as exc:
             raise ModelFileError(f"{path}: field 'params' is not valid ({exc})") from None
         classes = [str(c) for c in require(meta, "classes", list, path)]
         channels = [str(c) for c in require(meta, "channels", list, path)]
@@ -399,7 +399,7 @@ def channel_statistics(X: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray, 
 class EnsembleStream:
     """The mean of the FCN's and the feature recogniser's streaming probabilities."""
 
-    def __init__(self, fcn: StreamingRecognizer, rocket: RocketStream) -> None:
+    def __init__(self, fcn: StreamingRecogniser, rocket: RocketStream) -> None:
         self._fcn, self._rocket = fcn, rocket
         self.n_streams = fcn.n_streams
 
@@ -413,3 +413,14 @@ class EnsembleStream:
 
     def update(self, k_t: Any) -> np.ndarray:
         return (self._fcn.update(k_t) + self._rocket.update(k_t)) / 2
+
+
+# The names before #18 (one suffix, one spelling) still work, warning that they moved.
+__getattr__ = renamed_names(
+    __name__,
+    {
+        "IntentParams": "IntentConfig",
+        "IntentParamError": "IntentConfigError",
+        "IntentRecognizer": "IntentRecogniser",
+    },
+)

@@ -1,6 +1,6 @@
 """The streaming recogniser's per-slot step as an ONNX graph, and a recogniser running it.
 
-``export_intent(model)`` re-expresses one ``StreamingRecognizer.update`` as a torch module
+``export_intent(model)`` re-expresses one ``StreamingRecogniser.update`` as a torch module
 (``StreamStep``) over the trained weights and exports it: inputs ``k_t`` (sessions, channels)
 raw commands and every state tensor, outputs ``beliefs`` (sessions, classes) and the next
 state. The state is explicit, so a robot computer runs the graph slot by slot with nothing
@@ -10,7 +10,7 @@ float32 convolutions over ring buffers of the last inputs, float64 running sums 
 global and the recent-window means.
 
 ``OnnxIntentModel`` (from a saved export or from a recogniser) has ``stream(n)`` like
-``IntentRecognizer``; its ``OnnxStreamingRecognizer`` has the ``update``/``reset`` protocol
+``IntentRecogniser``; its ``OnnxStreamingRecogniser`` has the ``update``/``reset`` protocol
 the runtime uses, on a single-threaded onnxruntime session.
 """
 
@@ -25,9 +25,9 @@ import torch.nn.functional as F
 from torch import nn
 
 from modeswitch import __version__
-from modeswitch.errors import ModelFileError, ModeswitchError
+from modeswitch.errors import ModelFileError, ModeswitchError, renamed_names
 from modeswitch.intent.inputs import check_slot, stream_selection
-from modeswitch.intent.model import IntentRecognizer
+from modeswitch.intent.model import IntentRecogniser
 from modeswitch.intent.streaming import StreamWeights
 from modeswitch.onnx_support import (
     OPSET,
@@ -68,7 +68,7 @@ def state_layout(weights: StreamWeights) -> list[dict[str, Any]]:
 
 
 class StreamStep(nn.Module):
-    """One ``StreamingRecognizer.update`` for every session as a pure function of the state.
+    """One ``StreamingRecogniser.update`` for every session as a pure function of the state.
 
     The ring of recent features is a float32 shift register per session (its oldest entry is
     the feature of W slots ago, or zero); the numpy recogniser keeps the same float32 values
@@ -137,7 +137,7 @@ def initial_state(layout: list[dict[str, Any]], n_sessions: int) -> dict[str, np
     }
 
 
-def export_intent(model: IntentRecognizer, source: dict[str, Any] | None = None) -> GraphExport:
+def export_intent(model: IntentRecogniser, source: dict[str, Any] | None = None) -> GraphExport:
     """The streaming step of a fitted recogniser as ``intent_step.onnx`` + its sidecar."""
     if model.params.method != "fcn":
         raise ModeswitchError(
@@ -173,7 +173,7 @@ def signature(
 
 
 def _sidecar(
-    model: IntentRecognizer, layout: list[dict[str, Any]], source: dict[str, Any]
+    model: IntentRecogniser, layout: list[dict[str, Any]], source: dict[str, Any]
 ) -> dict[str, Any]:
     inputs, outputs = signature(len(model.channels_), len(model.classes_), layout)
     arch = model._require_network().arch
@@ -221,7 +221,7 @@ def _sidecar(
 
 
 class OnnxIntentModel:
-    """An exported streaming step on onnxruntime, with ``stream(n)`` like IntentRecognizer."""
+    """An exported streaming step on onnxruntime, with ``stream(n)`` like IntentRecogniser."""
 
     def __init__(self, graph: bytes, sidecar: dict[str, Any], origin: str = "export") -> None:
         self.sidecar = sidecar
@@ -238,13 +238,13 @@ class OnnxIntentModel:
         return cls(graph, sidecar, str(Path(folder) / f"{STEM}.json"))
 
     @classmethod
-    def from_recognizer(cls, model: IntentRecognizer) -> OnnxIntentModel:
+    def from_recogniser(cls, model: IntentRecogniser) -> OnnxIntentModel:
         """Export a fitted recogniser in memory and run it on onnxruntime."""
         export = export_intent(model)
         return cls(export.graph, export.sidecar)
 
-    def stream(self, n_streams: int = 1) -> OnnxStreamingRecognizer:
-        return OnnxStreamingRecognizer(self, n_streams)
+    def stream(self, n_streams: int = 1) -> OnnxStreamingRecogniser:
+        return OnnxStreamingRecogniser(self, n_streams)
 
 
 def _check_sidecar(
@@ -269,8 +269,8 @@ def _check_sidecar(
     return classes, channels, layout
 
 
-class OnnxStreamingRecognizer:
-    """L(t) for ``n_streams`` streams on onnxruntime; the same protocol as StreamingRecognizer.
+class OnnxStreamingRecogniser:
+    """L(t) for ``n_streams`` streams on onnxruntime; the same protocol as StreamingRecogniser.
 
     Two sets of state buffers take turns as the graph's inputs and outputs (onnxruntime I/O
     bindings to fixed numpy buffers), so a slot allocates nothing but the returned beliefs.
@@ -318,7 +318,7 @@ class OnnxStreamingRecognizer:
 
 
 def verify_intent(
-    model: IntentRecognizer, export: GraphExport, sessions: int = 3, slots: int = 64, seed: int = 0
+    model: IntentRecogniser, export: GraphExport, sessions: int = 3, slots: int = 64, seed: int = 0
 ) -> float:
     """Largest |onnxruntime - numpy streaming| belief difference over ``slots`` random slots
     (drawn around the channel normalisation) of ``sessions`` sessions."""
@@ -330,3 +330,7 @@ def verify_intent(
         k = model.mean_ + model.std_ * rng.standard_normal((sessions, len(model.channels_)))
         worst = max(worst, float(np.abs(ours.update(k) - theirs.update(k)).max()))
     return worst
+
+
+# The names before #18 (one suffix, one spelling) still work, warning that they moved.
+__getattr__ = renamed_names(__name__, {"OnnxStreamingRecognizer": "OnnxStreamingRecogniser"})

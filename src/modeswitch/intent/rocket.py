@@ -15,8 +15,8 @@ from scipy.linalg import solve
 
 from modeswitch.intent.rocket_features import (
     MAX_TRAINING_ROWS,
+    RocketConfig,
     RocketFeatures,
-    RocketParams,
     exponential_average,
     fit_features,
 )
@@ -90,7 +90,7 @@ def training_prefixes(
 
 
 def fit_rocket(
-    episodes: list[np.ndarray], labels: np.ndarray, n_classes: int, params: RocketParams, seed: int
+    episodes: list[np.ndarray], labels: np.ndarray, n_classes: int, params: RocketConfig, seed: int
 ) -> tuple[RocketModel, dict[str, Any]]:
     """Fit features and classifier on normalised episodes; returns the model and a summary."""
     rng = np.random.default_rng(seed)
@@ -147,7 +147,7 @@ def choose_alpha(
     groups: np.ndarray,
     labels: np.ndarray,
     n_classes: int,
-    params: RocketParams,
+    params: RocketConfig,
     seed: int,
 ) -> tuple[float, float, dict[str, float]]:
     """The ridge penalty, and the softmax temperature on its scores, with the lowest

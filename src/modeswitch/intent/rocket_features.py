@@ -28,6 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import lfilter
 
+from modeswitch.errors import renamed_names
+
 KERNEL_LENGTH = 9
 # the three positions of weight 2 of each kernel; the other six weigh -1
 TRIPLES = np.array(list(itertools.combinations(range(KERNEL_LENGTH), 3)), dtype=np.int64)
@@ -40,8 +42,8 @@ POOLINGS = ("mean", "sum", "recent")  # prefixes in the classifier's design matr
 
 
 @dataclass(frozen=True)
-class RocketParams:
-    """Hyper-parameters of the feature recogniser (fields of ``IntentParams`` by name)."""
+class RocketConfig:
+    """Hyper-parameters of the feature recogniser (fields of ``IntentConfig`` by name)."""
 
     rocket_features: int = 4_000
     rocket_max_dilations: int = 8
@@ -198,7 +200,7 @@ def channel_views(n_channels: int, most: int, rng: np.random.Generator) -> np.nd
 
 
 def fit_features(
-    episodes: list[np.ndarray], params: RocketParams, rng: np.random.Generator
+    episodes: list[np.ndarray], params: RocketConfig, rng: np.random.Generator
 ) -> RocketFeatures:
     """Draw the views and fit each pair's biases: quantiles of its outputs on one random
     training episode, at low-discrepancy levels (as MiniRocket)."""
@@ -224,3 +226,7 @@ def fit_features(
         params.rocket_recent,
         params.rocket_gates,
     )
+
+
+# The names before #18 (one suffix, one spelling) still work, warning that they moved.
+__getattr__ = renamed_names(__name__, {"RocketParams": "RocketConfig"})

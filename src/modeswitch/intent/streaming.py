@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from modeswitch.errors import ModeswitchError
+from modeswitch.errors import ModeswitchError, renamed_names
 from modeswitch.intent.inputs import check_slot, stream_selection
 
 
@@ -35,7 +35,7 @@ class StreamWeights:
     recent_window: int = 0
 
 
-class StreamingRecognizer:
+class StreamingRecogniser:
     """L(t) for ``n_streams`` independent streams, one slot of each per ``update`` call."""
 
     def __init__(self, weights: StreamWeights, n_streams: int) -> None:
@@ -112,3 +112,7 @@ class StreamingRecognizer:
         np.divide(
             self._recent_sum, np.minimum(self._count, window)[:, None], out=out, casting="same_kind"
         )
+
+
+# The names before #18 (one suffix, one spelling) still work, warning that they moved.
+__getattr__ = renamed_names(__name__, {"StreamingRecognizer": "StreamingRecogniser"})

@@ -21,12 +21,12 @@ from tqdm.auto import tqdm
 
 from modeswitch.data.splits import stratified_split
 from modeswitch.early_stopping import EarlyStopping
-from modeswitch.errors import ModeswitchWarning
+from modeswitch.errors import ModeswitchWarning, renamed_names
 from modeswitch.intent.network import CausalFCN
 
 
 @dataclass(frozen=True)
-class TrainingParams:
+class TrainingConfig:
     batch_size: int = 64
     learning_rate: float = 1e-3
     max_epochs: int = 200
@@ -137,7 +137,7 @@ def length_batches(
 
 
 def _mean_loss(
-    net: CausalFCN, x: torch.Tensor, lengths: torch.Tensor, y: torch.Tensor, params: TrainingParams
+    net: CausalFCN, x: torch.Tensor, lengths: torch.Tensor, y: torch.Tensor, params: TrainingConfig
 ) -> float:
     net.eval()
     total = 0.0
@@ -162,7 +162,7 @@ def train_network(
     x: np.ndarray,
     lengths: np.ndarray,
     y: np.ndarray,
-    params: TrainingParams,
+    params: TrainingConfig,
     seed: int,
     progress: bool = True,
 ) -> History:
@@ -242,3 +242,7 @@ def train_network(
     net.load_state_dict(stopper.best_state)
     net.eval()
     return history
+
+
+# The names before #18 (one suffix, one spelling) still work, warning that they moved.
+__getattr__ = renamed_names(__name__, {"TrainingParams": "TrainingConfig"})

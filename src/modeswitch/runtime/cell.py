@@ -1,6 +1,6 @@
 """How many teleoperators one cell's bandwidth sustains, with and without mode switching.
 
-Every packet needs W_1 = ``NRLinkParameters.required_bandwidth()`` (b bits in one mini-slot at
+Every packet needs W_1 = ``NRLinkConfig.required_bandwidth()`` (b bits in one mini-slot at
 eps_d), so a cell of W_total serves C = floor(W_total / W_1) packets per slot. N operators share
 it; an operator transmits in a slot when its per-slot transmit indicator is True (teleoperation
 mode; always during a conventional task). Operators run tasks back to back, each repeating its
@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy import stats
 
-from modeswitch.comms import NRLinkParameters
+from modeswitch.comms import NRLinkConfig
 from modeswitch.errors import ModeswitchError
 
 DEFAULT_TARGET = 1e-5
@@ -108,9 +108,9 @@ class TracePool:
         return float(self.duty.mean())
 
 
-def per_packet_bandwidth(link: NRLinkParameters | None = None) -> float:
+def per_packet_bandwidth(link: NRLinkConfig | None = None) -> float:
     """W_1: the bandwidth one b-bit packet needs in one mini-slot at eps_d (Hz)."""
-    link = link or NRLinkParameters()
+    link = link or NRLinkConfig()
     return float(link.required_bandwidth())
 
 
@@ -364,7 +364,7 @@ def analyse_cell(
     conventional: TracePool | None = None,
     *,
     total_bandwidth_hz: float = 20e6,
-    link: NRLinkParameters | None = None,
+    link: NRLinkConfig | None = None,
     target: float = DEFAULT_TARGET,
     monte_carlo_windows: int = 0,
     seed: int = 0,

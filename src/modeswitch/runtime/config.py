@@ -40,7 +40,7 @@ class RuntimeParameterError(ModeswitchError, ValueError):
 
 
 class Recogniser(Protocol):
-    """What the operator side needs from ``modeswitch.intent.StreamingRecognizer``."""
+    """What the operator side needs from ``modeswitch.intent.StreamingRecogniser``."""
 
     def update(self, k_t: Any) -> np.ndarray: ...
 

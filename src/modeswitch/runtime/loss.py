@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from modeswitch.comms import NRLinkParameters
+from modeswitch.comms import NRLinkConfig
 from modeswitch.errors import ModeswitchError
 
 
@@ -42,7 +42,7 @@ def check_slots(name: str, value: int | None, *, allow_none: bool = False) -> in
 
 
 @functools.lru_cache(maxsize=64)
-def default_loss_probability(link: NRLinkParameters | None = None) -> float:
+def default_loss_probability(link: NRLinkConfig | None = None) -> float:
     """The finite-blocklength decoding error of one b-bit packet on a link dimensioned for eps_d.
 
     The link gets exactly the bandwidth it needs, W_1 = ``link.required_bandwidth()`` (the same
@@ -51,7 +51,7 @@ def default_loss_probability(link: NRLinkParameters | None = None) -> float:
     defaults. (At the link's configured 1.44 MHz the 256-bit packet has a large margin, 989
     bits per mini-slot, and the decoding error underflows to 0.0; see docs/runtime.md.)
     """
-    link = link or NRLinkParameters()
+    link = link or NRLinkConfig()
     bandwidth = float(link.required_bandwidth())
     if not math.isfinite(bandwidth):
         raise NetworkParameterError(

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike
 
-from modeswitch.comms import NRLinkParameters
+from modeswitch.comms import NRLinkConfig
 from modeswitch.runtime.loss import (
     BernoulliLoss,
     GilbertElliottLoss,
@@ -198,7 +198,7 @@ class PacketChannel:
     @classmethod
     def from_link(
         cls,
-        link: NRLinkParameters | None = None,
+        link: NRLinkConfig | None = None,
         seed: int | None = 0,
         **config: object,
     ) -> PacketChannel:

@@ -40,7 +40,7 @@ class SessionError(ModeswitchError, ValueError):
 
 @dataclass(frozen=True)
 class SessionModels:
-    """The models a session runs: ``recogniser`` has ``stream(n)`` (an IntentRecognizer),
+    """The models a session runs: ``recogniser`` has ``stream(n)`` (an IntentRecogniser),
     ``policy`` maps observations (n, K+2) to actions, ``predictor`` predicts remainders."""
 
     recogniser: Any

@@ -26,7 +26,7 @@ import numpy as np
 
 from modeswitch.errors import ModeswitchError
 from modeswitch.testbed.glyphs import letter_strokes, smooth_path
-from modeswitch.testbed.operators import OperatorProfile
+from modeswitch.testbed.operators import HandwritingStyle
 from modeswitch.testbed.pen_motion import (
     LIFT_MOVE,
     MAX_PEN_SPEED_M_S,
@@ -54,7 +54,7 @@ PATH_SMOOTHING_M = 0.002  # low-pass width along the path (rounds the font's pol
 LIFT_HEIGHT_M = (0.004, 0.009)  # range of the pen-lift height
 
 
-def _sample_style(rng: np.random.Generator, profile: OperatorProfile) -> Style:
+def _sample_style(rng: np.random.Generator, profile: HandwritingStyle) -> Style:
     speed_factor = float(np.exp(rng.normal(0.0, profile.speed_cv)))
     slant_mean, slant_sd = profile.slant_deg
     return Style(
@@ -88,7 +88,7 @@ def _smooth_field(rng: np.random.Generator, amplitude: float) -> Callable[[np.nd
 def _letter_paths(
     letter: str,
     style: Style,
-    profile: OperatorProfile,
+    profile: HandwritingStyle,
     field: Callable[[np.ndarray], np.ndarray],
     rng: np.random.Generator,
 ) -> list[np.ndarray]:
@@ -119,7 +119,7 @@ def _jittered(rng: np.random.Generator, mean_s: float) -> float:
 
 
 def _timeline(
-    paths: list[np.ndarray], style: Style, profile: OperatorProfile, rng: np.random.Generator
+    paths: list[np.ndarray], style: Style, profile: HandwritingStyle, rng: np.random.Generator
 ) -> list[Piece]:
     pieces: list[Piece] = []
     clock = 0.0
@@ -195,7 +195,7 @@ def _write(
     letter: str,
     style: Style,
     field: Callable[[np.ndarray], np.ndarray],
-    profile: OperatorProfile,
+    profile: HandwritingStyle,
     rng: np.random.Generator,
 ) -> _Writing:
     paths = _letter_paths(letter, style, profile, field, rng)
@@ -211,7 +211,7 @@ def _reference(
     xy: np.ndarray,
     z: np.ndarray,
     period: float,
-    profile: OperatorProfile,
+    profile: HandwritingStyle,
 ) -> Reference:
     pen_down = z <= 0.0
     z = np.where(pen_down, 0.0, z)
@@ -233,7 +233,7 @@ def _check_letter(letter: str) -> None:
 def letter_reference(
     letter: str,
     rng: np.random.Generator,
-    profile: OperatorProfile,
+    profile: HandwritingStyle,
     slot_period_s: float = 0.01,
 ) -> Reference:
     """One handwritten sample of ``letter`` by an operator of ``profile``, one row per slot.
@@ -241,8 +241,8 @@ def letter_reference(
     Everything random comes from ``rng``: the same generator state gives identical arrays.
     """
     _check_letter(letter)
-    if not isinstance(profile, OperatorProfile):
-        raise ModeswitchError(f"profile must be an OperatorProfile, got {type(profile).__name__}")
+    if not isinstance(profile, HandwritingStyle):
+        raise ModeswitchError(f"profile must be an HandwritingStyle, got {type(profile).__name__}")
     period = check_slot_period(slot_period_s)
     style = _sample_style(rng, profile)
     writing = _write(letter, style, _smooth_field(rng, profile.shape_noise), profile, rng)
@@ -254,7 +254,7 @@ def letter_reference(
 def letter_continuation(
     letter: str,
     rng: np.random.Generator,
-    profile: OperatorProfile,
+    profile: HandwritingStyle,
     switch_slot: int,
     future_rng: np.random.Generator,
     slot_period_s: float = 0.01,

@@ -1,4 +1,5 @@
-"""Operator profiles, from novice to expert: how fast, how steadily and how consistently one writes.
+"""Handwriting styles of operators, from novice to expert: how fast, how steadily and how
+consistently one writes.
 
 Each number is the centre or spread of a per-sample draw in :mod:`modeswitch.testbed.handwriting`.
 The trends follow the handwriting literature: skilled writers are faster and more consistent, and
@@ -12,11 +13,11 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from modeswitch.errors import ModeswitchError
+from modeswitch.errors import ModeswitchError, renamed_names
 
 
 @dataclass(frozen=True)
-class OperatorProfile:
+class HandwritingStyle:
     """One kind of operator; all times in seconds, lengths as named."""
 
     name: str
@@ -42,34 +43,34 @@ class OperatorProfile:
         for name in positive:
             value = getattr(self, name)
             if not value > 0:
-                raise ModeswitchError(f"OperatorProfile.{name} must be > 0, got {value}")
+                raise ModeswitchError(f"HandwritingStyle.{name} must be > 0, got {value}")
         for field in fields(self):
             value = getattr(self, field.name)
             if isinstance(value, float) and (not np.isfinite(value) or value < 0):
                 raise ModeswitchError(
-                    f"OperatorProfile.{field.name} must be finite and >= 0, got {value}"
+                    f"HandwritingStyle.{field.name} must be finite and >= 0, got {value}"
                 )
         if not 0 <= self.hesitation_prob <= 1:
             raise ModeswitchError(
-                f"OperatorProfile.hesitation_prob must be in [0, 1], got {self.hesitation_prob}"
+                f"HandwritingStyle.hesitation_prob must be in [0, 1], got {self.hesitation_prob}"
             )
         low, high = self.lognormal_sigma
         if not 0.05 <= low <= high <= 1.0:
             raise ModeswitchError(
-                f"OperatorProfile.lognormal_sigma must satisfy 0.05 <= low <= high <= 1, "
+                f"HandwritingStyle.lognormal_sigma must satisfy 0.05 <= low <= high <= 1, "
                 f"got {self.lognormal_sigma}"
             )
         low, high = self.overlap
         if not 0 <= low <= high < 1:
             raise ModeswitchError(
-                f"OperatorProfile.overlap must satisfy 0 <= low <= high < 1, got {self.overlap}"
+                f"HandwritingStyle.overlap must satisfy 0 <= low <= high < 1, got {self.overlap}"
             )
 
 
-OPERATOR_PROFILES: dict[str, OperatorProfile] = {
+HANDWRITING_STYLES: dict[str, HandwritingStyle] = {
     profile.name: profile
     for profile in (
-        OperatorProfile(
+        HandwritingStyle(
             name="novice",
             speed_cm_s=5.5,
             speed_cv=0.15,
@@ -88,7 +89,7 @@ OPERATOR_PROFILES: dict[str, OperatorProfile] = {
             aspect_sd=0.09,
             settle_s=0.22,
         ),
-        OperatorProfile(
+        HandwritingStyle(
             name="intermediate",
             speed_cm_s=6.1,
             speed_cv=0.14,
@@ -107,7 +108,7 @@ OPERATOR_PROFILES: dict[str, OperatorProfile] = {
             aspect_sd=0.07,
             settle_s=0.2,
         ),
-        OperatorProfile(
+        HandwritingStyle(
             name="proficient",
             speed_cm_s=6.6,
             speed_cv=0.11,
@@ -126,7 +127,7 @@ OPERATOR_PROFILES: dict[str, OperatorProfile] = {
             aspect_sd=0.055,
             settle_s=0.18,
         ),
-        OperatorProfile(
+        HandwritingStyle(
             name="expert",
             speed_cm_s=7.4,
             speed_cv=0.08,
@@ -149,16 +150,28 @@ OPERATOR_PROFILES: dict[str, OperatorProfile] = {
 }
 
 
-def get_profile(name: str) -> OperatorProfile:
-    """The named profile, or a clear error listing the known names."""
-    if name not in OPERATOR_PROFILES:
+def get_style(name: str) -> HandwritingStyle:
+    """The named style, or a clear error listing the known names."""
+    if name not in HANDWRITING_STYLES:
         raise ModeswitchError(
-            f"unknown operator profile {name!r}; expected one of {sorted(OPERATOR_PROFILES)}"
+            f"unknown handwriting style {name!r}; expected one of {sorted(HANDWRITING_STYLES)}"
         )
-    return OPERATOR_PROFILES[name]
+    return HANDWRITING_STYLES[name]
 
 
-def sample_profile(rng: np.random.Generator) -> OperatorProfile:
-    """One profile drawn uniformly, so a data set mixes every skill level."""
-    names = tuple(OPERATOR_PROFILES)
-    return OPERATOR_PROFILES[names[int(rng.integers(len(names)))]]
+def sample_style(rng: np.random.Generator) -> HandwritingStyle:
+    """One style drawn uniformly, so a data set mixes every skill level."""
+    names = tuple(HANDWRITING_STYLES)
+    return HANDWRITING_STYLES[names[int(rng.integers(len(names)))]]
+
+
+# The names before #18 (one suffix, one spelling) still work, warning that they moved.
+__getattr__ = renamed_names(
+    __name__,
+    {
+        "OperatorProfile": "HandwritingStyle",
+        "OPERATOR_PROFILES": "HANDWRITING_STYLES",
+        "sample_profile": "sample_style",
+        "get_profile": "get_style",
+    },
+)

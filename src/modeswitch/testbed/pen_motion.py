@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import ndtr
 
-from modeswitch.testbed.operators import OperatorProfile
+from modeswitch.testbed.operators import HandwritingStyle
 
 PATH_SPACING_M = 1e-4  # arc-length resolution of the pen paths
 TREMOR_HZ = (8.0, 12.0)
@@ -96,7 +96,7 @@ class Submovements:
 
 
 def submovements(
-    length_m: float, style: Style, profile: OperatorProfile, rng: np.random.Generator
+    length_m: float, style: Style, profile: HandwritingStyle, rng: np.random.Generator
 ) -> Submovements:
     """Plan a stroke as overlapping lognormal sub-movements (sigma-lognormal model).
 
