@@ -32,6 +32,7 @@ from modeswitch.intent import (
     OBSERVATION_PCT,
     IntentConfig,
     IntentRecogniser,
+    TrainingConfig,
     cross_validate,
     stratified_folds,
 )
@@ -154,7 +155,7 @@ def _our_accuracy(
         start = time.perf_counter()
         ours = cross_validate(
             dataset,
-            IntentConfig(max_epochs=args.max_epochs),
+            IntentConfig(training=TrainingConfig(max_epochs=args.max_epochs)),
             folds=args.folds,
             seed=args.seed,
             keep_models=True,
@@ -180,7 +181,9 @@ def _timing_model(args: argparse.Namespace, dataset: Any) -> Any:
     if args.model is not None:
         return IntentRecogniser.load(args.model)
     subset = dataset.subset(np.arange(min(len(dataset), 64)))
-    return IntentRecogniser(IntentConfig(max_epochs=1)).fit(subset, seed=args.seed)
+    return IntentRecogniser(IntentConfig(training=TrainingConfig(max_epochs=1))).fit(
+        subset, seed=args.seed
+    )
 
 
 def baseline_accuracy(
@@ -270,7 +273,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA)
     parser.add_argument("--folds", type=int, default=5)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--max-epochs", type=int, default=IntentConfig().max_epochs)
+    parser.add_argument("--max-epochs", type=int, default=TrainingConfig().max_epochs)
     parser.add_argument(
         "--baseline-points",
         type=int,

@@ -47,7 +47,7 @@ from modeswitch.runtime.network import BernoulliLoss
 
 
 def _models(args: argparse.Namespace, dataset: Any) -> tuple[Any, Any, Any, dict[str, Any]]:
-    from modeswitch.intent import IntentConfig, IntentRecogniser
+    from modeswitch.intent import IntentConfig, IntentRecogniser, TrainingConfig
     from modeswitch.switching.dqn import DQNPolicy, QNetwork, load_agent
     from modeswitch.trajectory import TrajectoryPredictor, load_predictor
 
@@ -55,7 +55,9 @@ def _models(args: argparse.Namespace, dataset: Any) -> tuple[Any, Any, Any, dict
     if args.intent:
         recogniser = IntentRecogniser.load(args.intent)
     else:
-        recogniser = IntentRecogniser(IntentConfig(max_epochs=1)).fit(small)
+        recogniser = IntentRecogniser(IntentConfig(training=TrainingConfig(max_epochs=1))).fit(
+            small
+        )
     if args.trajectory:
         predictor = load_predictor(args.trajectory)
     else:

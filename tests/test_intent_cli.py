@@ -77,10 +77,10 @@ def test_user_errors_exit_2_with_a_message(
     assert "bad.safetensors" in capsys.readouterr().err
     assert main(["intent", "eval", "--data", str(data_file), "--folds", "5", *FAST]) == 2
     assert "folds" in capsys.readouterr().err
-    assert (
+    with pytest.raises(SystemExit) as stopped:  # argparse's one-line error
         main(["intent", "train", "--data", str(data_file), "--out", str(bad), "--kernels", "3,x"])
-        == 2
-    )
+    assert stopped.value.code == 2
+    assert "--kernel-sizes/--kernels: expected an integer, got 'x'" in capsys.readouterr().err
     assert (
         main(
             [
@@ -126,9 +126,9 @@ def test_one_fold_of_the_split_with_a_training_option(
     )
     saved = json.loads(results.read_text())
     assert len(saved["accuracy_per_fold"]) == 1 and saved["folds_run"] == [1]
-    assert saved["params"]["min_prefix_fraction"] == 0.5
-    assert saved["params"]["recent_window"] == 4
-    assert saved["params"]["prefix_weight_power"] == 2.0
+    assert saved["params"]["training"]["min_prefix_fraction"] == 0.5
+    assert saved["params"]["network"]["recent_window"] == 4
+    assert saved["params"]["training"]["prefix_weight_power"] == 2.0
     assert "fold 1" in saved["source"]
     capsys.readouterr()
     assert (
@@ -136,10 +136,10 @@ def test_one_fold_of_the_split_with_a_training_option(
         == 2
     )
     assert "0..2" in capsys.readouterr().err
-    with pytest.raises(SystemExit) as stop:
-        main(["intent", "eval", "--data", str(data_file), "--min-prefix-fraction", "1.5", *FAST])
-    assert stop.value.code == 2
-    assert "--min-prefix-fraction: must be a probability" in capsys.readouterr().err
+    argv = ["intent", "eval", "--data", str(data_file), "--min-prefix-fraction", "1.5", *FAST]
+    assert main(argv) == 2  # the settings refuse it, naming the option
+    err = capsys.readouterr().err
+    assert "--min-prefix-fraction" in err and "min_prefix_fraction must be in [0, 1]" in err
 
 
 def test_quiet_is_the_progress_switch_here_too_and_no_progress_still_works() -> None:

@@ -13,7 +13,7 @@ from safetensors.torch import save as save_safetensors
 
 from modeswitch.data import Dataset, Episode
 from modeswitch.errors import ModelFileError
-from modeswitch.intent import IntentConfig, IntentRecogniser
+from modeswitch.intent import FCNConfig, IntentConfig, IntentRecogniser, TrainingConfig
 
 
 def tiny_dataset() -> Dataset:
@@ -33,7 +33,8 @@ def tiny_dataset() -> Dataset:
 @pytest.fixture(scope="module")
 def model() -> IntentRecogniser:
     params = IntentConfig(
-        filters=4, dense_units=4, kernel_sizes=(3, 2), dilations=(1, 2), max_epochs=1
+        network=FCNConfig(filters=4, dense_units=4, kernel_sizes=(3, 2), dilations=(1, 2)),
+        training=TrainingConfig(max_epochs=1),
     )
     return IntentRecogniser(params).fit(tiny_dataset(), seed=0)
 
@@ -129,7 +130,8 @@ def test_corrupt_json(saved: Path) -> None:
         (lambda m: m.pop("classes"), "'classes' is missing"),
         (lambda m: m["normalisation"].update(mean=[0.0, 1.0]), "'mean' must hold 3"),
         (lambda m: m["normalisation"].update(std=[1.0, 0.0, 1.0]), "'std' must be positive"),
-        (lambda m: m["params"].update(filters=8), "weight .* has shape"),
+        (lambda m: m["params"]["network"].update(filters=8), "weight .* has shape"),
+        (lambda m: m["params"]["training"].update(bogus=1), "'params' is not valid"),
         (lambda m: m["params"].update(bogus=1), "'params' is not valid"),
         (lambda m: m.update(channels=["x", "y"]), "n_channels"),
     ],
@@ -164,7 +166,8 @@ def test_a_file_from_before_the_new_fields_loads_as_trained(tmp_path: Path) -> N
     newer = ("recent_window", "lr_patience", "lr_factor", "prefix_weight_power", "weight_ema")
     legacy = IntentRecogniser(
         IntentConfig(
-            filters=4, dense_units=4, max_epochs=1, recent_window=0, prefix_weight_power=0.0
+            network=FCNConfig(filters=4, dense_units=4, recent_window=0),
+            training=TrainingConfig(max_epochs=1, prefix_weight_power=0.0),
         )
     )
     legacy.fit(tiny_dataset(), seed=0)
@@ -172,13 +175,43 @@ def test_a_file_from_before_the_new_fields_loads_as_trained(tmp_path: Path) -> N
     legacy.save(path)
 
     def drop_new_fields(meta: dict) -> None:
+        meta["params"] = {
+            k: v for k, v in _flat(meta["params"]).items() if k not in newer and k != "method"
+        }
         for key in newer:
-            meta["params"].pop(key)
             meta["architecture"].pop(key, None)
 
     _rewrite(path, edit_meta=drop_new_fields)
     loaded = IntentRecogniser.load(path)
-    assert loaded.params.recent_window == 0 and loaded.params.prefix_weight_power == 0.0
+    assert loaded.params.network.recent_window == 0
+    assert loaded.params.training.prefix_weight_power == 0.0
     np.testing.assert_array_equal(
         loaded.predict_proba(tiny_dataset()), legacy.predict_proba(tiny_dataset())
+    )
+
+
+def _flat(params: dict) -> dict:
+    """The settings as files before #18 stored them: one flat list of the blocks' fields (the
+    feature recogniser's shared the training's ``min_prefix_fraction``)."""
+    rocket = {k: v for k, v in params["rocket"].items() if k != "rocket_min_prefix_fraction"}
+    return {"method": params["method"], **params["network"], **params["training"], **rocket}
+
+
+def test_a_file_with_the_flat_settings_before_the_blocks_loads_with_the_same_ones(
+    tmp_path: Path,
+) -> None:
+    params = IntentConfig(
+        network=FCNConfig(filters=4, dense_units=4, recent_window=3),
+        training=TrainingConfig(max_epochs=1, min_prefix_fraction=0.2, lr_factor=0.25),
+    )
+    model = IntentRecogniser(params).fit(tiny_dataset(), seed=0)
+    path = tmp_path / "flat.safetensors"
+    model.save(path)
+    _rewrite(path, edit_meta=lambda meta: meta.update(params=_flat(meta["params"])))
+    loaded = IntentRecogniser.load(path)
+    assert loaded.params.network == params.network
+    assert loaded.params.training == params.training
+    assert loaded.params.rocket.rocket_min_prefix_fraction == 0.2
+    np.testing.assert_array_equal(
+        loaded.predict_proba(tiny_dataset()), model.predict_proba(tiny_dataset())
     )

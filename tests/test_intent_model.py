@@ -8,11 +8,13 @@ import torch
 import torch.nn.functional as F
 
 from modeswitch.data import Dataset, Episode
-from modeswitch.errors import ModeswitchError
+from modeswitch.errors import ConfigError, ModeswitchError
 from modeswitch.intent import (
+    FCNConfig,
     IntentConfig,
     IntentConfigError,
     IntentRecogniser,
+    TrainingConfig,
     accuracy_at_observation,
     cross_validate,
     prefix_lengths,
@@ -21,7 +23,10 @@ from modeswitch.intent import (
 from modeswitch.intent.network import Architecture, CausalFCN
 from modeswitch.intent.train import prefix_loss
 
-SMALL = IntentConfig(filters=16, dense_units=16, batch_size=16, max_epochs=60, patience=10)
+SMALL = IntentConfig(
+    network=FCNConfig(filters=16, dense_units=16),
+    training=TrainingConfig(batch_size=16, max_epochs=60, patience=10),
+)
 
 
 def curves(
@@ -87,12 +92,14 @@ def test_streaming_equals_batch_on_every_prefix(
 ) -> None:
     data = curves(n_per_class=4, lengths=(30, 300))
     params = IntentConfig(
-        filters=16,
-        dense_units=8,
-        kernel_sizes=kernels,
-        dilations=dilations,
-        recent_window=window,
-        max_epochs=2,
+        network=FCNConfig(
+            filters=16,
+            dense_units=8,
+            kernel_sizes=kernels,
+            dilations=dilations,
+            recent_window=window,
+        ),
+        training=TrainingConfig(max_epochs=2),
     )
     model = IntentRecogniser(params).fit(data, seed=3)
     X, lengths = data.padded()
@@ -121,7 +128,10 @@ def test_stream_reset_restarts_one_stream_only(trained: IntentRecogniser) -> Non
 
 def test_stream_reset_also_clears_the_recent_window() -> None:
     data = curves(n_per_class=2)
-    params = IntentConfig(filters=8, dense_units=8, recent_window=5, max_epochs=1)
+    params = IntentConfig(
+        network=FCNConfig(filters=8, dense_units=8, recent_window=5),
+        training=TrainingConfig(max_epochs=1),
+    )
     model = IntentRecogniser(params).fit(data, seed=0)
     X, _ = data.padded()
     stream = model.stream(2)
@@ -137,7 +147,10 @@ def test_stream_reset_also_clears_the_recent_window() -> None:
 
 def test_same_seed_same_model_different_seed_different_model() -> None:
     data = curves(n_per_class=6)
-    params = IntentConfig(filters=8, dense_units=8, batch_size=8, max_epochs=3)
+    params = IntentConfig(
+        network=FCNConfig(filters=8, dense_units=8),
+        training=TrainingConfig(batch_size=8, max_epochs=3),
+    )
     a = IntentRecogniser(params).fit(data, seed=5).predict_proba(data)
     b = IntentRecogniser(params).fit(data, seed=5).predict_proba(data)
     c = IntentRecogniser(params).fit(data, seed=6).predict_proba(data)
@@ -147,7 +160,11 @@ def test_same_seed_same_model_different_seed_different_model() -> None:
 
 def test_normalisation_is_fitted_on_the_training_data_only() -> None:
     data = curves(n_per_class=4)
-    model = IntentRecogniser(IntentConfig(filters=4, dense_units=4, max_epochs=1)).fit(data)
+    model = IntentRecogniser(
+        IntentConfig(
+            network=FCNConfig(filters=4, dense_units=4), training=TrainingConfig(max_epochs=1)
+        )
+    ).fit(data)
     slots = np.concatenate([e.k for e in data.episodes], axis=1)
     np.testing.assert_allclose(model.mean_, slots.mean(axis=1), rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(model.std_, slots.std(axis=1), rtol=1e-4)
@@ -165,7 +182,10 @@ def test_cross_validation_folds_are_stratified_and_disjoint() -> None:
 
 def test_cross_validate_reports_every_observation_length() -> None:
     data = curves(n_per_class=6, n_classes=2)
-    params = IntentConfig(filters=8, dense_units=8, batch_size=8, max_epochs=2)
+    params = IntentConfig(
+        network=FCNConfig(filters=8, dense_units=8),
+        training=TrainingConfig(batch_size=8, max_epochs=2),
+    )
     result = cross_validate(data, params, folds=3, seed=0, progress=False)
     assert result.accuracy.shape == (3, 10)
     curve = result.error_curve()
@@ -181,7 +201,11 @@ def test_prefix_lengths_cut_each_episode_at_its_own_length() -> None:
 
 def test_any_channel_and_class_count_works() -> None:
     data = curves(n_per_class=3, n_classes=5, n_channels=1, lengths=(8, 20))
-    model = IntentRecogniser(IntentConfig(filters=4, dense_units=4, max_epochs=1)).fit(data)
+    model = IntentRecogniser(
+        IntentConfig(
+            network=FCNConfig(filters=4, dense_units=4), training=TrainingConfig(max_epochs=1)
+        )
+    ).fit(data)
     assert model.predict_proba(data).shape == (15, 5)
 
 
@@ -227,14 +251,14 @@ def test_dataset_with_other_channels_is_rejected(trained: IntentRecogniser) -> N
 
 
 def test_invalid_hyper_parameters_are_rejected() -> None:
-    with pytest.raises(IntentConfigError, match="kernel_sizes"):
-        IntentConfig(kernel_sizes=(8, 5), dilations=(1,))
-    with pytest.raises(IntentConfigError, match="learning_rate"):
-        IntentConfig(learning_rate=0.0)
-    with pytest.raises(IntentConfigError, match="recent_window"):
-        IntentConfig(recent_window=-1)
-    with pytest.raises(IntentConfigError, match="lr_factor"):
-        IntentConfig(lr_patience=3, lr_factor=1.0)
+    with pytest.raises(ConfigError, match="kernel_sizes"):
+        IntentConfig(network=FCNConfig(kernel_sizes=(8, 5), dilations=(1,)))
+    with pytest.raises(ConfigError, match="learning_rate"):
+        IntentConfig(training=TrainingConfig(learning_rate=0.0))
+    with pytest.raises(ConfigError, match="recent_window"):
+        IntentConfig(network=FCNConfig(recent_window=-1))
+    with pytest.raises(ConfigError, match="lr_factor"):
+        IntentConfig(training=TrainingConfig(lr_patience=3, lr_factor=1.0))
     with pytest.raises(ModeswitchError, match="not fitted"):
         IntentRecogniser().predict_proba(np.zeros((1, 4, 5)))
 
@@ -275,10 +299,14 @@ def test_prefix_loss_weights_each_prefix_by_its_fraction_of_the_episode() -> Non
 
 def test_weight_averaging_changes_the_kept_weights_and_stays_seeded() -> None:
     data = curves(n_per_class=4)
-    base = dict(filters=8, dense_units=8, batch_size=4, max_epochs=3)
-    plain = IntentRecogniser(IntentConfig(**base)).fit(data, seed=1)
+    network, base = FCNConfig(filters=8, dense_units=8), dict(batch_size=4, max_epochs=3)
+    plain = IntentRecogniser(IntentConfig(network=network, training=TrainingConfig(**base)))
+    plain.fit(data, seed=1)
     averaged = [
-        IntentRecogniser(IntentConfig(**base, weight_ema=0.9)).fit(data, seed=1) for _ in range(2)
+        IntentRecogniser(
+            IntentConfig(network=network, training=TrainingConfig(**base, weight_ema=0.9))
+        ).fit(data, seed=1)
+        for _ in range(2)
     ]
     X, lengths = data.padded()
     p = [m.predict_proba(X, lengths) for m in (plain, *averaged)]
@@ -290,7 +318,8 @@ def test_cross_validation_on_two_processes_equals_the_serial_run():
     from test_intent_io import tiny_dataset
 
     params = IntentConfig(
-        filters=4, dense_units=4, kernel_sizes=(3, 2), dilations=(1, 2), max_epochs=2
+        network=FCNConfig(filters=4, dense_units=4, kernel_sizes=(3, 2), dilations=(1, 2)),
+        training=TrainingConfig(max_epochs=2),
     )
     data = tiny_dataset()
     serial = cross_validate(data, params, folds=2, seed=3, progress=False, keep_models=True)
@@ -326,27 +355,33 @@ def test_a_few_dozen_univariate_episodes_with_an_obvious_difference_are_learned(
     train, test = episodes(30, 0), episodes(40, 100)
     assert batch_size_for(27, 64) == 7  # an epoch makes at least four updates
     with pytest.warns(SmallValidationWarning, match="too few to stop early on"):
-        model = IntentRecogniser(IntentConfig(max_epochs=60)).fit(train, seed=0, progress=False)
+        model = IntentRecogniser(IntentConfig(training=TrainingConfig(max_epochs=60))).fit(
+            train, seed=0, progress=False
+        )
     correct = correct_at_observation(model.belief_trajectories(test), test.labels, [50, 100])
     assert correct.mean(axis=0).tolist() >= [0.9, 0.9]
 
 
-def test_intent_params_hand_every_setting_to_the_parts_by_name() -> None:
+def test_the_settings_are_composed_of_one_block_per_part() -> None:
     import dataclasses
 
     from modeswitch.intent.network import Architecture
-    from modeswitch.intent.train import TrainingConfig
 
-    own = {f.name for f in dataclasses.fields(IntentConfig)}
-    for part in (Architecture, TrainingConfig):
-        missing = {f.name for f in dataclasses.fields(part)} - own - {"n_channels", "n_classes"}
-        assert not missing, f"IntentConfig lacks {part.__name__} fields {sorted(missing)}"
     params = IntentConfig(
-        filters=9, recent_window=3, batch_size=7, patience=4, weight_ema=0.5, lr_factor=0.25
+        network=FCNConfig(filters=9, recent_window=3),
+        training=TrainingConfig(batch_size=7, patience=4, weight_ema=0.5, lr_factor=0.25),
     )
-    arch, training = params.architecture(2, 3), params.training()
+    arch = params.architecture(2, 3)
     assert (arch.n_channels, arch.n_classes, arch.filters, arch.recent_window) == (2, 3, 9, 3)
-    assert (training.batch_size, training.patience) == (7, 4)
-    assert (training.weight_ema, training.lr_factor) == (0.5, 0.25)
-    # the defaults of the flat settings are the training defaults
-    assert IntentConfig().training() == TrainingConfig()
+    assert (params.training.batch_size, params.training.patience) == (7, 4)
+    # the network's file shape and its settings have the same fields and the same defaults
+    shape = {f.name: f.default for f in dataclasses.fields(Architecture)}
+    settings = {f.name: f.default for f in dataclasses.fields(FCNConfig)}
+    assert {k: shape[k] for k in settings} == settings
+    assert IntentConfig.from_dict(params.to_dict()) == params
+    with pytest.raises(IntentConfigError, match="must be a TrainingConfig"):
+        IntentConfig(training=FCNConfig())  # type: ignore[arg-type]
+    with pytest.raises(
+        IntentConfigError, match=r"unknown intent hyper-parameter\(s\) \['filter'\]"
+    ):
+        IntentConfig.from_dict({"network": {"filter": 3}})

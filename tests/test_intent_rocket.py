@@ -13,11 +13,18 @@ import pytest
 
 from modeswitch.data import Dataset, Episode
 from modeswitch.errors import ModelFileError, ModeswitchError
-from modeswitch.intent import IntentConfig, IntentConfigError, IntentRecogniser
+from modeswitch.intent import (
+    FCNConfig,
+    IntentConfig,
+    IntentConfigError,
+    IntentRecogniser,
+    TrainingConfig,
+)
 from modeswitch.intent.evaluate import correct_at_observation
 from modeswitch.intent.rocket_features import RocketConfig, dilation_grid
+from test_intent_io import _flat
 
-ROCKET = IntentConfig(method="rocket", rocket_features=600)
+ROCKET = IntentConfig(method="rocket", rocket=RocketConfig(rocket_features=600))
 
 
 def two_slopes(n: int, offset: int, length: int = 60) -> Dataset:
@@ -87,7 +94,10 @@ def test_streaming_equals_batch_on_every_slot_across_resets(model: IntentRecogni
 @pytest.mark.filterwarnings("ignore:the validation split holds")
 def test_the_ensemble_streams_the_mean_of_both(model: IntentRecogniser) -> None:
     params = dataclasses.replace(
-        ROCKET, method="ensemble", filters=8, dense_units=8, max_epochs=3, recent_window=4
+        ROCKET,
+        method="ensemble",
+        network=FCNConfig(filters=8, dense_units=8, recent_window=4),
+        training=TrainingConfig(max_epochs=3),
     )
     data = wiggles()
     both = IntentRecogniser(params).fit(data, seed=0)
@@ -142,22 +152,23 @@ def test_same_seed_same_model() -> None:
     ("changes", "message"),
     [
         ({"method": "svm"}, "method must be one of"),
-        ({"rocket_gates": 0}, "rocket_gates"),
-        ({"rocket_pooling": ("max",)}, "rocket_pooling"),
-        ({"rocket_alphas": (-1.0,)}, "rocket_alphas"),
-        ({"rocket_features": 10}, "rocket_features"),
-        ({"rocket_recent": 0}, "rocket_recent"),
+        ({"rocket": {"rocket_gates": 0}}, "rocket_gates"),
+        ({"rocket": {"rocket_pooling": ["max"]}}, "rocket_pooling"),
+        ({"rocket": {"rocket_alphas": [-1.0]}}, "rocket_alphas"),
+        ({"rocket": {"rocket_features": 10}}, "rocket_features"),
+        ({"rocket": {"rocket_recent": 0}}, "rocket_recent"),
+        ({"rocket": {"rocket_min_prefix_fraction": 1.5}}, "rocket_min_prefix_fraction"),
     ],
 )
 def test_bad_settings_are_refused(changes: dict, message: str) -> None:
     with pytest.raises(IntentConfigError, match=message):
-        IntentConfig(**changes)
+        IntentConfig.from_dict(changes)
 
 
-def test_every_rocket_setting_is_an_intent_setting() -> None:
-    own = {f.name for f in dataclasses.fields(IntentConfig)}
-    assert {f.name for f in dataclasses.fields(RocketConfig)} <= own
-    assert IntentConfig().rocket() == RocketConfig()
+def test_the_feature_recogniser_settings_are_their_own_block() -> None:
+    assert IntentConfig().rocket == RocketConfig()
+    flat = IntentConfig.from_dict({"method": "rocket", "min_prefix_fraction": 0.3})
+    assert flat.rocket.rocket_min_prefix_fraction == flat.training.min_prefix_fraction == 0.3
 
 
 def test_onnx_export_names_the_method_it_cannot_export(model: IntentRecogniser) -> None:
@@ -174,7 +185,12 @@ def test_dilations_grow_with_the_longest_training_episode() -> None:
 
 def test_a_file_from_before_the_methods_loads_as_the_fcn(tmp_path: Path) -> None:
     data = wiggles()
-    fcn = IntentRecogniser(IntentConfig(filters=4, dense_units=4, max_epochs=1, recent_window=0))
+    fcn = IntentRecogniser(
+        IntentConfig(
+            network=FCNConfig(filters=4, dense_units=4, recent_window=0),
+            training=TrainingConfig(max_epochs=1),
+        )
+    )
     with pytest.warns(UserWarning):
         fcn.fit(data, seed=0)
     path = tmp_path / "fcn.safetensors"
@@ -183,9 +199,9 @@ def test_a_file_from_before_the_methods_loads_as_the_fcn(tmp_path: Path) -> None
     (size,) = struct.unpack("<Q", blob[:8])
     header = json.loads(blob[8 : 8 + size])
     meta = json.loads(header["__metadata__"]["modeswitch_intent"])
-    for section in ("params", "architecture"):
-        for key in [k for k in meta[section] if k == "method" or k.startswith("rocket_")]:
-            meta[section].pop(key)
+    meta["params"] = {
+        k: v for k, v in _flat(meta["params"]).items() if k != "method" and "rocket" not in k
+    }
     header["__metadata__"]["modeswitch_intent"] = json.dumps(meta)
     text = json.dumps(header).encode()
     path.write_bytes(struct.pack("<Q", len(text)) + text + blob[8 + size :])

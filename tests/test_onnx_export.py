@@ -13,7 +13,7 @@ pytest.importorskip("onnx")
 
 from modeswitch.cli import main
 from modeswitch.errors import ModelFileError
-from modeswitch.intent import IntentConfig, IntentRecogniser
+from modeswitch.intent import FCNConfig, IntentConfig, IntentRecogniser, TrainingConfig
 from modeswitch.intent.onnx_export import OnnxIntentModel, export_intent
 from modeswitch.onnx_support import write_exports
 from modeswitch.trajectory import TrajectoryPredictor, prefix_cases, save_predictor
@@ -38,12 +38,10 @@ def data():
 @pytest.fixture(scope="module")
 def recogniser(data):
     params = IntentConfig(
-        filters=8,
-        kernel_sizes=(4, 3),
-        dilations=(1, 2),
-        dense_units=8,
-        recent_window=5,
-        max_epochs=2,
+        network=FCNConfig(
+            filters=8, kernel_sizes=(4, 3), dilations=(1, 2), dense_units=8, recent_window=5
+        ),
+        training=TrainingConfig(max_epochs=2),
     )
     return IntentRecogniser(params).fit(data.subset(TRAIN), seed=0)
 

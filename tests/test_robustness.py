@@ -293,13 +293,13 @@ def test_crafted_trajectory_manifests_are_clear_errors(tmp_path, change, message
 
 
 def test_intent_windows_and_widths_are_bounded():
-    from modeswitch.intent import IntentConfig
-    from modeswitch.intent.model import IntentConfigError
+    from modeswitch.errors import ConfigError
+    from modeswitch.intent import FCNConfig, IntentConfig
 
-    with pytest.raises(IntentConfigError, match="recent_window"):
-        IntentConfig(recent_window=10**8)
-    with pytest.raises(IntentConfigError, match="at most 4096"):
-        IntentConfig(filters=10**6)
+    with pytest.raises(ConfigError, match="recent_window"):
+        IntentConfig(network=FCNConfig(recent_window=10**8))
+    with pytest.raises(ConfigError, match="at most 4096"):
+        IntentConfig(network=FCNConfig(filters=10**6))
 
 
 @pytest.mark.parametrize(
@@ -450,11 +450,11 @@ def test_non_finite_accuracies_and_float64_giants_are_refused(tmp_path):
 
 def test_networks_and_banks_too_large_for_memory_are_refused():
     from modeswitch.errors import ModeswitchError
-    from modeswitch.intent import IntentConfig
+    from modeswitch.intent import FCNConfig, IntentConfig
     from modeswitch.trajectory.task_space import TaskSpaceConfig
 
     with pytest.raises(ModeswitchError, match="parameters"):
-        IntentConfig(filters=4096, kernel_sizes=(4096, 4096, 4096))
+        IntentConfig(network=FCNConfig(filters=4096, kernel_sizes=(4096, 4096, 4096)))
     with pytest.raises(ModeswitchError, match="match_points in"):
         TaskSpaceConfig(match_points=10**8)
 

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from modeswitch.cli import main
-from modeswitch.intent import IntentConfig, IntentRecogniser
+from modeswitch.intent import FCNConfig, IntentConfig, IntentRecogniser, TrainingConfig
 from modeswitch.trajectory.synthetic import synthetic_dataset
 
 
@@ -21,7 +21,8 @@ def model_files(tmp_path_factory):
 
     data = synthetic_dataset(n_per_class=6, n_classes=3, n_joints=7, seed=1)
     params = IntentConfig(
-        filters=8, kernel_sizes=(3, 3), dilations=(1, 1), dense_units=8, max_epochs=2
+        network=FCNConfig(filters=8, kernel_sizes=(3, 3), dilations=(1, 1), dense_units=8),
+        training=TrainingConfig(max_epochs=2),
     )
     folder = tmp_path_factory.mktemp("models")
     data.save(folder / "data.npz")

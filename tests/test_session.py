@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from modeswitch.intent import IntentConfig, IntentRecogniser
+from modeswitch.intent import FCNConfig, IntentConfig, IntentRecogniser, TrainingConfig
 from modeswitch.runtime import (
     OperatorSkill,
     SessionModels,
@@ -34,7 +34,8 @@ def data():
 @pytest.fixture(scope="module")
 def recogniser(data):
     params = IntentConfig(
-        filters=8, kernel_sizes=(3, 3), dilations=(1, 1), dense_units=8, max_epochs=2
+        network=FCNConfig(filters=8, kernel_sizes=(3, 3), dilations=(1, 1), dense_units=8),
+        training=TrainingConfig(max_epochs=2),
     )
     return IntentRecogniser(params).fit(data, seed=0)
 

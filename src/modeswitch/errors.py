@@ -53,6 +53,10 @@ class DataError(ModeswitchError):
         super().__init__(f"{', '.join(where)}: {problem}" if where else problem)
 
 
+class ConfigError(ModeswitchError, ValueError):
+    """A setting out of its range: raised when a settings dataclass is built."""
+
+
 class ModelFileError(ModeswitchError):
     """A model file that is missing, corrupt, truncated or does not match what is expected."""
 

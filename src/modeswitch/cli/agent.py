@@ -13,6 +13,7 @@ import numpy as np
 
 from modeswitch.atomic import json_text, write_bytes, write_json
 from modeswitch.cli import arguments
+from modeswitch.cli.settings_options import add_settings_options, settings_overrides
 from modeswitch.completion import FORMS, CompletionModel, ErrorCurve
 from modeswitch.errors import ModeswitchError
 from modeswitch.switching import EnvConfig, EpisodeTable, recipe
@@ -25,6 +26,18 @@ from modeswitch.switching.baselines import (
 from modeswitch.switching.dqn import DQNConfig, load_agent, save_agent, train
 from modeswitch.switching.env import REWARDS
 from modeswitch.switching.evaluate import evaluate_policies, trace_episode
+
+# Settings with a command-line option of their own above (or, reference_length and reward,
+# set from the data and --reward).
+_DQN_FLAGS_ABOVE = ("total_steps", "num_envs", "seed")
+_ENV_FLAGS_ABOVE = (
+    "psi",
+    "reward",
+    "outcome",
+    "slot_reward",
+    "detection_margin",
+    "reference_length",
+)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -123,7 +136,17 @@ def _register_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=arguments.seed, default=0)
     p.add_argument("--test-fraction", type=arguments.open_fraction, default=0.2)
     p.add_argument("--no-resume", action="store_true")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    arguments.add_quiet(p)
+    dqn = p.add_argument_group(
+        "DQN settings (DQNConfig, switching/dqn_config.py); default: the recipe's "
+        "(switching/recipe.py) where it sets one, else the value shown"
+    )
+    add_settings_options(dqn, DQNConfig, skip=_DQN_FLAGS_ABOVE)
+    env = p.add_argument_group(
+        "environment settings (EnvConfig, switching/env_config.py); default: the recipe's "
+        "where it sets one, else the value shown"
+    )
+    add_settings_options(env, EnvConfig, skip=_ENV_FLAGS_ABOVE)
     p.set_defaults(func=cmd_train)
 
 
@@ -173,7 +196,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     table, sources = _load_inputs(args)
     train_table, _ = table.split(args.test_fraction, args.seed)
     eps_c, eps_t = _curves(args, train_table)
-    options = {"psi": args.psi, "outcome": args.outcome}
+    options = {"psi": args.psi, "outcome": args.outcome, **settings_overrides(args, EnvConfig)}
     if args.slot_reward is not None:
         options["slot_reward"] = args.slot_reward
     if args.detection_margin is not None:
@@ -193,8 +216,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     )
     eps_f = model.eps_f
     sizes = {"num_envs": args.num_envs} if args.num_envs is not None else {}
+    given = settings_overrides(args, DQNConfig)
     config = DQNConfig(
-        **recipe.dqn_overrides(env_config, total_steps=args.steps, seed=args.seed, **sizes)
+        **recipe.dqn_overrides(env_config, total_steps=args.steps, seed=args.seed, **sizes, **given)
     )
     policy, log = train(
         config,

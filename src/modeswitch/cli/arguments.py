@@ -87,6 +87,10 @@ def finite_float(text: str) -> float:
     return _number(text)
 
 
+def integer(text: str) -> int:
+    return _integer(text)
+
+
 def positive_float(text: str) -> float:
     value = _number(text)
     if not value > 0:
@@ -203,3 +207,9 @@ def _check_writable(folder: Path, text: str) -> None:
         raise argparse.ArgumentTypeError(
             f"cannot write {text!r}: cannot create a file in {str(folder)!r} ({exc.strerror})"
         ) from None
+
+
+def add_quiet(parser: argparse.ArgumentParser | argparse._ArgumentGroup, *old: str) -> None:
+    """The one progress flag of every command that shows progress: ``--quiet`` (``old``:
+    earlier names that still work)."""
+    parser.add_argument("--quiet", *old, dest="quiet", action="store_true", help="no progress bars")

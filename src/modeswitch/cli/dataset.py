@@ -48,6 +48,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="processes (default: all cores)",
     )
     build.add_argument("--out", type=arguments.output_file, required=True, help="output .npz file")
+    arguments.add_quiet(build)
     build.set_defaults(func=_build)
 
     imp = commands.add_parser(
@@ -137,7 +138,7 @@ def _build(args: argparse.Namespace) -> int:
         lasa_augment=args.augment,
     )
     start = time.perf_counter()
-    dataset = build_dataset(spec, workers=args.workers)
+    dataset = build_dataset(spec, workers=args.workers, progress=not args.quiet)
     dataset.save(args.out)
     print(f"wrote {args.out} in {time.perf_counter() - start:.1f} s")
     print(format_summary(summarise(dataset)))

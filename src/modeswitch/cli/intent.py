@@ -15,7 +15,18 @@ from typing import Any
 
 from modeswitch.atomic import json_text, write_json
 from modeswitch.cli import arguments
+from modeswitch.cli.settings_options import (
+    add_settings_options,
+    apply_settings,
+    settings_from_args,
+    settings_overrides,
+)
 from modeswitch.errors import ModeswitchError
+from modeswitch.intent import FCNConfig, IntentConfig, RocketConfig, TrainingConfig
+from modeswitch.intent.config import IntentConfigError
+
+# Option names from before they were generated from the settings (#18).
+_OLD_FLAGS = {"max_epochs": ("--epochs",), "kernel_sizes": ("--kernels",)}
 
 
 def register(subparsers: Any) -> None:
@@ -92,81 +103,30 @@ def _add_training_options(parser: argparse.ArgumentParser) -> None:
         help="fcn: the causal CNN (default); rocket: the streaming MiniRocket-style feature "
         "recogniser (fits in seconds, suits a few dozen short recordings); ensemble: both",
     )
-    group.add_argument(
-        "--epochs", type=arguments.positive_int, default=None, help="maximum epochs (default 200)"
-    )
-    group.add_argument(
-        "--patience", type=arguments.positive_int, default=None, help="early stopping (default 10)"
-    )
-    group.add_argument("--batch-size", type=arguments.positive_int, default=None, help="default 64")
-    group.add_argument(
-        "--learning-rate", type=arguments.positive_float, default=None, help="Adam, default 1e-3"
-    )
-    group.add_argument(
-        "--filters", type=arguments.positive_int, default=None, help="per conv layer, default 128"
-    )
-    group.add_argument("--kernels", default=None, help="conv kernel sizes, default 8,5,3")
-    group.add_argument("--dilations", default=None, help="conv dilations, default 1,1,1")
-    group.add_argument(
-        "--min-prefix-fraction",
-        type=arguments.probability,
-        default=None,
-        help="shortest training prefix, as a fraction of its episode (default 0.05)",
-    )
-    group.add_argument(
-        "--prefix-weight-power",
-        type=arguments.finite_float,
-        default=None,
-        help="a prefix of t of L slots weighs (t/L)^p in the loss",
-    )
-    group.add_argument(
-        "--recent-window",
-        type=arguments.nonnegative_int,
-        default=None,
-        help="also pool the features of the last W slots (0: global mean only)",
-    )
+    for block in (FCNConfig, TrainingConfig, RocketConfig):
+        add_settings_options(group, block, aliases=_OLD_FLAGS)
     group.add_argument(
         "--threads", type=arguments.positive_int, default=None, help="torch threads (default: all)"
     )
-    group.add_argument(
-        "--quiet",
-        "--no-progress",
-        dest="quiet",
-        action="store_true",
-        help="no progress bars (--no-progress: the older name)",
-    )
+    arguments.add_quiet(group, "--no-progress")  # --no-progress: the name before #18
 
 
 def _params(args: argparse.Namespace, base: Any = None) -> Any:
-    from modeswitch.intent import IntentConfig
-
-    values = (base or IntentConfig()).to_dict()
-    overrides = {
-        "method": args.method,
-        "max_epochs": args.epochs,
-        "patience": args.patience,
-        "batch_size": args.batch_size,
-        "learning_rate": args.learning_rate,
-        "filters": args.filters,
-        "kernel_sizes": _int_list(args.kernels, "--kernels"),
-        "dilations": _int_list(args.dilations, "--dilations"),
-        "min_prefix_fraction": args.min_prefix_fraction,
-        "prefix_weight_power": args.prefix_weight_power,
-        "recent_window": args.recent_window,
-    }
-    values.update({k: v for k, v in overrides.items() if v is not None})
-    if args.kernels is not None and args.dilations is None:
-        values["dilations"] = [1] * len(values["kernel_sizes"])
-    return IntentConfig.from_dict(values)
-
-
-def _int_list(text: str | None, flag: str) -> list[int] | None:
-    if text is None:
-        return None
+    """The settings of the options given, over ``base`` (default: the defaults)."""
+    base = base or IntentConfig()
+    network = settings_overrides(args, FCNConfig)
+    if "kernel_sizes" in network and "dilations" not in network:
+        network["dilations"] = (1,) * len(network["kernel_sizes"])
+    method = args.method if args.method is not None else base.method
     try:
-        return [int(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise ModeswitchError(f"{flag} must be comma-separated integers, got {text!r}") from None
+        return IntentConfig(
+            method=method,
+            network=apply_settings(FCNConfig, base.network, network),
+            training=settings_from_args(args, TrainingConfig, base.training),
+            rocket=settings_from_args(args, RocketConfig, base.rocket),
+        )
+    except IntentConfigError as exc:
+        raise ModeswitchError(str(exc)) from None
 
 
 def _set_threads(args: argparse.Namespace) -> None:

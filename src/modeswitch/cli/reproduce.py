@@ -24,6 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--seed", type=arguments.seed, default=None)
     add_backend_arguments(parser)
+    arguments.add_quiet(parser)
     parser.set_defaults(func=_reproduce)
 
 
@@ -65,6 +66,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         seed=args.seed,
         backend=args.backend,
         address=args.address,
+        progress=not args.quiet,
     )
     print(
         json_text(

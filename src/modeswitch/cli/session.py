@@ -86,7 +86,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--timeline", type=arguments.output_file, default=None, help="PNG timeline of one session"
     )
     p.add_argument("--timeline-episode", type=arguments.nonnegative_int, default=0)
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    arguments.add_quiet(p)
     p.set_defaults(func=cmd_run)
 
 

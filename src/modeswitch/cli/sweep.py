@@ -57,6 +57,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "points/*/seed*/, and the shared stages/",
     )
     add_backend_arguments(parser)
+    arguments.add_quiet(parser)
     parser.set_defaults(func=_sweep)
 
 
@@ -72,7 +73,15 @@ def _sweep(args: argparse.Namespace) -> int:
     check_backend_arguments(args)
     default = Path("runs") / f"sweep-{args.profile}"
     out = args.out or arguments.checked(arguments.output_dir, default)
-    table = sweep(args.profile, grid, args.seeds, out, backend=args.backend, address=args.address)
+    table = sweep(
+        args.profile,
+        grid,
+        args.seeds,
+        out,
+        progress=not args.quiet,
+        backend=args.backend,
+        address=args.address,
+    )
     print(
         json_text(
             {

@@ -9,6 +9,12 @@ from typing import Any
 
 from modeswitch.atomic import json_text, write_json
 from modeswitch.cli import arguments
+from modeswitch.cli.settings_options import (
+    add_settings_options,
+    apply_settings,
+    settings_overrides,
+)
+from modeswitch.trajectory.train import PredictorConfig
 
 ARCHS = ("lstm", "cnn")
 TASK_SPACE = "task_space"
@@ -109,27 +115,30 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _add_training_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=arguments.seed, default=0)
-    parser.add_argument("--max-epochs", type=arguments.positive_int, default=1000)
-    parser.add_argument("--patience", type=arguments.positive_int, default=20)
     parser.add_argument(
         "--channels",
         default=None,
         help="comma-separated channels to predict (default: q*, else all)",
     )
     parser.add_argument("--threads", type=arguments.positive_int, default=2, help="torch threads")
-    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    arguments.add_quiet(parser)
+    group = parser.add_argument_group(
+        "predictor settings (PredictorConfig, trajectory/train.py; --model picks the arch)"
+    )
+    add_settings_options(group, PredictorConfig, skip=("arch", "channels", "seed"))
 
 
 def _config(args: argparse.Namespace, arch: str) -> Any:
-    from modeswitch.trajectory import PredictorConfig
-
     channels = tuple(c.strip() for c in args.channels.split(",")) if args.channels else None
-    return PredictorConfig(
-        arch=arch,
-        max_epochs=args.max_epochs,
-        patience=args.patience,
-        seed=args.seed,
-        channels=channels,
+    return apply_settings(
+        PredictorConfig,
+        None,
+        {
+            **settings_overrides(args, PredictorConfig),
+            "arch": arch,
+            "seed": args.seed,
+            "channels": channels,
+        },
     )
 
 

@@ -7,7 +7,7 @@ them, never on a recogniser's memory of its training episodes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +15,11 @@ import numpy as np
 
 from modeswitch.atomic import load_npz, save_npz, write_json
 from modeswitch.data import Dataset
-from modeswitch.intent import IntentConfig, cross_validate, stratified_folds
+from modeswitch.intent import (
+    IntentConfig,
+    cross_validate,
+    stratified_folds,
+)
 from modeswitch.intent.plots import plot_accuracy
 
 
@@ -23,15 +27,8 @@ from modeswitch.intent.plots import plot_accuracy
 class IntentStageConfig:
     folds: int = 5
     seed: int = 0
-    max_epochs: int = 200
-    patience: int = 10
-    filters: int = 128
     workers: int = 2  # folds trained at once, one process and one torch thread each
-
-    def params(self) -> IntentConfig:
-        return IntentConfig(
-            filters=self.filters, max_epochs=self.max_epochs, patience=self.patience
-        )
+    model: IntentConfig = field(default_factory=IntentConfig)  # what each fold trains
 
 
 def fold_indices(dataset: Dataset, folds: int, seed: int) -> list[np.ndarray]:
@@ -44,7 +41,7 @@ def run_intent_stage(
 ) -> dict[str, Any]:
     evaluation = cross_validate(
         dataset,
-        config.params(),
+        config.model,
         folds=config.folds,
         seed=config.seed,
         progress=progress,

@@ -10,6 +10,8 @@ from modeswitch.experiments.agent_stage import AgentStageConfig
 from modeswitch.experiments.intent_stage import IntentStageConfig
 from modeswitch.experiments.session_stage import SessionStageConfig
 from modeswitch.experiments.trajectory_stage import TrajectoryStageConfig
+from modeswitch.intent import FCNConfig, IntentConfig, TrainingConfig
+from modeswitch.trajectory import PredictorConfig
 
 
 @dataclass(frozen=True)
@@ -30,9 +32,19 @@ PROFILES = {
     "tiny": ProfileConfig(
         "tiny",
         samples=16,
-        intent=IntentStageConfig(folds=2, max_epochs=2, patience=2, filters=8),
+        intent=IntentStageConfig(
+            folds=2,
+            model=IntentConfig(
+                network=FCNConfig(filters=8),
+                training=TrainingConfig(max_epochs=2, patience=2),
+            ),
+        ),
         trajectory=TrajectoryStageConfig(
-            folds=2, max_epochs=2, executed_episodes=4, executed_pct=(50, 80), workers=1
+            folds=2,
+            executed_episodes=4,
+            executed_pct=(50, 80),
+            workers=1,
+            predictor=PredictorConfig(max_epochs=2),
         ),
         agent=AgentStageConfig(
             dqn={
@@ -49,9 +61,18 @@ PROFILES = {
     "quick": ProfileConfig(
         "quick",
         samples=600,
-        intent=IntentStageConfig(folds=3, max_epochs=24, patience=8, filters=128),
+        intent=IntentStageConfig(
+            folds=3,
+            model=IntentConfig(
+                network=FCNConfig(filters=128),
+                training=TrainingConfig(max_epochs=24, patience=8),
+            ),
+        ),
         trajectory=TrajectoryStageConfig(
-            folds=3, max_epochs=24, executed_episodes=40, executed_pct=(10, 30, 50, 70, 90)
+            folds=3,
+            executed_episodes=40,
+            executed_pct=(10, 30, 50, 70, 90),
+            predictor=PredictorConfig(max_epochs=24),
         ),
         agent=AgentStageConfig(dqn={"total_steps": 120_000}, seeds=(0, 1, 2)),
         sessions=SessionStageConfig(
@@ -61,8 +82,16 @@ PROFILES = {
     "paper": ProfileConfig(
         "paper",
         samples=600,
-        intent=IntentStageConfig(folds=5, max_epochs=200, patience=10, filters=128),
-        trajectory=TrajectoryStageConfig(folds=5, max_epochs=1000, executed_episodes=120),
+        intent=IntentStageConfig(
+            folds=5,
+            model=IntentConfig(
+                network=FCNConfig(filters=128),
+                training=TrainingConfig(max_epochs=200, patience=10),
+            ),
+        ),
+        trajectory=TrajectoryStageConfig(
+            folds=5, executed_episodes=120, predictor=PredictorConfig(max_epochs=1000)
+        ),
         agent=AgentStageConfig(
             dqn={"total_steps": 300_000}, seeds=(0, 1, 2), other_mapping_seeds=3
         ),

@@ -9,7 +9,7 @@ episodes of the test fold, with the completion methods fitted on the other folds
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -40,17 +40,18 @@ from modeswitch.trajectory.task_space import TaskSpaceCompletion
 @dataclass(frozen=True)
 class TrajectoryStageConfig:
     folds: int = 5
-    seed: int = 0
-    max_epochs: int = 1000
+    seed: int = 0  # the folds, and each predictor's (which overrides ``predictor.seed``)
     executed_episodes: int = 40
     executed_pct: tuple[int, ...] = (10, 20, 30, 40, 50, 60, 70, 80, 90)
     workers: int = 2
     # the completion the agent and the sessions use: chosen on session 4's held-out results
     # (docs/trajectory.md), fixed here so that this run's curve is not picked on itself
     completion: str = "task_space"
+    # what each fold's LSTM and CNN train with (the arch is each method's)
+    predictor: PredictorConfig = field(default_factory=PredictorConfig)
 
-    def predictor(self, arch: str) -> PredictorConfig:
-        return PredictorConfig(arch=arch, max_epochs=self.max_epochs, seed=self.seed)
+    def predictor_config(self, arch: str) -> PredictorConfig:
+        return replace(self.predictor, arch=arch, seed=self.seed)
 
 
 def run_trajectory_stage(
@@ -66,7 +67,8 @@ def run_trajectory_stage(
     with the recognised intention (None: only with the right intention given);
     ``replan_margin``: the agent's detection margin, which the re-planned completions follow."""
     methods = {
-        arch: partial(TrajectoryPredictor, config.predictor(arch)) for arch in ("lstm", "cnn")
+        arch: partial(TrajectoryPredictor, config.predictor_config(arch))
+        for arch in ("lstm", "cnn")
     }
     kept: dict[str, TrajectoryPredictor] = {}
 
@@ -88,7 +90,7 @@ def run_trajectory_stage(
     write_json(work / "eps_t_rrmse.json", curve_rrmse)
     train_idx = np.setdiff1d(np.arange(len(dataset)), test_idx)
     # The CV's LSTM for the held-out fold when the folds agree, else one trained for it.
-    predictor = kept.get("lstm") or TrajectoryPredictor(config.predictor("lstm")).fit(
+    predictor = kept.get("lstm") or TrajectoryPredictor(config.predictor_config("lstm")).fit(
         dataset.subset(train_idx), progress=progress
     )
     save_predictor(predictor, work / "lstm_fold0")

@@ -2,13 +2,15 @@
 
 See ``docs/intent.md``. The main objects:
 
-- ``IntentRecogniser(IntentConfig()).fit(dataset)``: the causal FCN classifier; ``predict_proba``,
+- ``IntentRecogniser(IntentConfig(method, network=FCNConfig(...), training=TrainingConfig(...)))``
+  ``.fit(dataset)``: the causal FCN classifier; ``predict_proba``,
   ``belief_trajectories`` (L(t) at every slot), ``stream(n)``, ``save``/``load``.
 - ``StreamingRecogniser``: slot-by-slot L(t) for many streams at a constant cost per slot.
 - ``cross_validate`` / ``evaluate_model``: accuracy against observation length and eps_c(x).
 """
 
 from modeswitch.errors import renamed_names
+from modeswitch.intent.config import IntentConfig, IntentConfigError
 from modeswitch.intent.evaluate import (
     OBSERVATION_PCT,
     IntentEvaluation,
@@ -19,16 +21,22 @@ from modeswitch.intent.evaluate import (
     stratified_folds,
     write_error_curve,
 )
-from modeswitch.intent.model import IntentConfig, IntentConfigError, IntentRecogniser
+from modeswitch.intent.model import IntentRecogniser
+from modeswitch.intent.network import FCNConfig
+from modeswitch.intent.rocket_features import RocketConfig
 from modeswitch.intent.streaming import StreamingRecogniser
+from modeswitch.intent.train import TrainingConfig
 
 __all__ = [
     "OBSERVATION_PCT",
+    "FCNConfig",
     "IntentConfig",
     "IntentConfigError",
     "IntentEvaluation",
     "IntentRecogniser",
+    "RocketConfig",
     "StreamingRecogniser",
+    "TrainingConfig",
     "accuracy_at_observation",
     "cross_validate",
     "evaluate_model",

@@ -49,7 +49,8 @@ import numpy as np
 from modeswitch.data import Dataset
 from modeswitch.errors import ModeswitchError
 from modeswitch.intent.evaluate import prefix_lengths
-from modeswitch.intent.model import IntentConfig, channel_statistics
+from modeswitch.intent.model import channel_statistics
+from modeswitch.intent.train import TrainingConfig
 
 STREAMING_BASELINES = ("minirocket", "dtw_1nn")
 GRID_BASELINES = ("minirocket_grid",)
@@ -148,7 +149,7 @@ def random_prefix_lengths(
     """(cases, per_episode) prefix lengths at fractions drawn uniformly from [min_fraction, 1]
     (default: the shortest prefix our recogniser trains on)."""
     if min_fraction is None:
-        min_fraction = IntentConfig().min_prefix_fraction
+        min_fraction = TrainingConfig().min_prefix_fraction
     rng = np.random.default_rng(seed)
     fractions = rng.uniform(min_fraction, 1.0, (len(lengths), per_episode))
     return np.clip(np.ceil(fractions * lengths[:, None]).astype(np.int64), 1, lengths[:, None])

@@ -9,9 +9,7 @@ causal FCN (``method="fcn"``), the streaming MiniRocket-style feature recogniser
 
 from __future__ import annotations
 
-import dataclasses
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +18,7 @@ import torch
 
 from modeswitch.data import Dataset
 from modeswitch.errors import ModelFileError, ModeswitchError, renamed_names
+from modeswitch.intent.config import IntentConfig, IntentConfigError
 from modeswitch.intent.inputs import as_batch, check_dataset_matches
 from modeswitch.intent.io import (
     check_state_dict,
@@ -28,9 +27,8 @@ from modeswitch.intent.io import (
     require,
     write_model_file,
 )
-from modeswitch.intent.network import Architecture, CausalFCN
+from modeswitch.intent.network import CausalFCN
 from modeswitch.intent.rocket import RocketModel, fit_rocket
-from modeswitch.intent.rocket_features import RocketConfig
 from modeswitch.intent.rocket_stream import (
     ROCKET_PREFIX,
     RocketStream,
@@ -39,109 +37,9 @@ from modeswitch.intent.rocket_stream import (
     rocket_tensors,
 )
 from modeswitch.intent.streaming import StreamingRecogniser, StreamWeights
-from modeswitch.intent.train import History, TrainingConfig, train_network
+from modeswitch.intent.train import History, train_network
 
 _INFERENCE_BATCH = 64
-# Fields added after format version 1 was first written: files without them were trained so.
-_FIELDS_BEFORE_THEY_EXISTED = {
-    "recent_window": 0,
-    "lr_patience": 0,
-    "lr_factor": 0.5,
-    "prefix_weight_power": 0.0,
-    "weight_ema": 0.0,
-    "method": "fcn",
-}
-METHODS = ("fcn", "rocket", "ensemble")
-
-
-class IntentConfigError(ModeswitchError, ValueError):
-    """An invalid hyper-parameter."""
-
-
-@dataclass(frozen=True)
-class IntentConfig:
-    """Hyper-parameters: architecture (paper: 128 filters, LeakyReLU, GAP, two dense layers)
-    and training (paper: batch 64, early stopping with patience 10)."""
-
-    filters: int = 128
-    kernel_sizes: tuple[int, ...] = (8, 5, 3)
-    dilations: tuple[int, ...] = (1, 1, 1)
-    dense_units: int = 128
-    negative_slope: float = 0.01
-    recent_window: int = 16
-    batch_size: int = 64
-    learning_rate: float = 1e-3
-    max_epochs: int = 200
-    patience: int = 10
-    validation_fraction: float = 0.1
-    min_prefix_fraction: float = 0.05
-    lr_patience: int = 0
-    lr_factor: float = 0.5
-    prefix_weight_power: float = 2.0
-    weight_ema: float = 0.0
-    method: str = "fcn"
-    rocket_features: int = RocketConfig.rocket_features
-    rocket_max_dilations: int = RocketConfig.rocket_max_dilations
-    rocket_views: int = RocketConfig.rocket_views
-    rocket_pooling: tuple[str, ...] = RocketConfig.rocket_pooling
-    rocket_recent: int = RocketConfig.rocket_recent
-    rocket_gates: int = RocketConfig.rocket_gates
-    rocket_prefixes: int = RocketConfig.rocket_prefixes
-    rocket_alphas: tuple[float, ...] = RocketConfig.rocket_alphas
-    rocket_cv_folds: int = RocketConfig.rocket_cv_folds
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "kernel_sizes", tuple(int(k) for k in self.kernel_sizes))
-        object.__setattr__(self, "dilations", tuple(int(d) for d in self.dilations))
-        object.__setattr__(self, "rocket_pooling", tuple(str(p) for p in self.rocket_pooling))
-        object.__setattr__(self, "rocket_alphas", tuple(float(a) for a in self.rocket_alphas))
-        if self.method not in METHODS:
-            raise IntentConfigError(
-                f"invalid intent hyper-parameter: method must be one of {list(METHODS)}, "
-                f"got {self.method!r}"
-            )
-        try:
-            self.architecture(1, 2)
-            self.training()
-            self.rocket()
-        except (ValueError, TypeError) as exc:
-            raise IntentConfigError(f"invalid intent hyper-parameter: {exc}") from None
-
-    @property
-    def uses_fcn(self) -> bool:
-        return self.method in ("fcn", "ensemble")
-
-    @property
-    def uses_rocket(self) -> bool:
-        return self.method in ("rocket", "ensemble")
-
-    def architecture(self, n_channels: int, n_classes: int) -> Architecture:
-        return Architecture(n_channels, n_classes, **self._fields_of(Architecture))
-
-    def training(self) -> TrainingConfig:
-        return TrainingConfig(**self._fields_of(TrainingConfig))
-
-    def rocket(self) -> RocketConfig:
-        return RocketConfig(**self._fields_of(RocketConfig))
-
-    def _fields_of(self, cls: type) -> dict[str, Any]:
-        """This object's values of ``cls``'s fields, by name (the sizes of the data excluded)."""
-        names = {f.name for f in dataclasses.fields(cls)} - {"n_channels", "n_classes"}
-        return {name: getattr(self, name) for name in names}
-
-    def to_dict(self) -> dict[str, Any]:
-        out = dataclasses.asdict(self)
-        for name in ("kernel_sizes", "dilations", "rocket_pooling", "rocket_alphas"):
-            out[name] = list(getattr(self, name))
-        return out
-
-    @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> IntentConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise IntentConfigError(f"unknown intent hyper-parameter(s) {unknown}")
-        return cls(**values)
 
 
 class IntentRecogniser:
@@ -182,7 +80,7 @@ class IntentRecogniser:
         if self.params.uses_rocket:
             episodes = [normalised[i, :, :n] for i, n in enumerate(lengths.tolist())]
             self.rocket_, info = fit_rocket(
-                episodes, dataset.labels, len(self.classes_), self.params.rocket(), seed
+                episodes, dataset.labels, len(self.classes_), self.params.rocket, seed
             )
             self.training_info_["rocket"] = info
         self.training_info_["seconds"] = round(time.perf_counter() - started, 3)
@@ -196,7 +94,7 @@ class IntentRecogniser:
             torch.manual_seed(seed)
             self.network_ = CausalFCN(arch)
         self.history_ = train_network(
-            self.network_, X, lengths, dataset.labels, self.params.training(), seed, progress
+            self.network_, X, lengths, dataset.labels, self.params.training, seed, progress
         )
         self.training_info_.update(
             epochs=self.history_.epochs,
@@ -246,7 +144,7 @@ class IntentRecogniser:
             tensors.update(rocket_tensors(self.rocket_))
         meta = {
             "architecture": {
-                **self.params.to_dict(),
+                **self.params.to_dict()["network"],
                 "n_channels": len(self.channels_),
                 "n_classes": len(self.classes_),
             },
@@ -264,9 +162,7 @@ class IntentRecogniser:
     def load(cls, path: str | Path) -> IntentRecogniser:
         tensors, meta = read_model_file(path)
         try:
-            params = IntentConfig.from_dict(
-                {**_FIELDS_BEFORE_THEY_EXISTED, **require(meta, "params", dict, path)}
-            )
+            params = IntentConfig.from_dict(require(meta, "params", dict, path))
         except (IntentConfigError, TypeError) as exc:
             raise ModelFileError(f"{path}: field 'params' is not valid ({exc})") from None
         classes = [str(c) for c in require(meta, "classes", list, path)]

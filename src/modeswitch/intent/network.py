@@ -7,11 +7,13 @@ one forward pass over a whole episode yields the class logits for every prefix l
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from modeswitch.errors import ConfigError
 
 # Bounds far above any sensible network, so that a typo fails here and not in the allocator.
 MAX_WINDOW = 100_000
@@ -20,48 +22,69 @@ MAX_PARAMETERS = 50_000_000  # 200 MB of float32 weights
 
 
 @dataclass(frozen=True)
+class FCNConfig:
+    """The network's settings (paper: 128 filters, LeakyReLU, GAP, two dense layers); with the
+    data's sizes they make its ``Architecture``."""
+
+    filters: int = 128  # per convolution layer
+    kernel_sizes: tuple[int, ...] = (8, 5, 3)  # one per convolution layer
+    dilations: tuple[int, ...] = (1, 1, 1)  # one per convolution layer
+    dense_units: int = 128  # of the hidden dense layer
+    negative_slope: float = 0.01  # LeakyReLU
+    recent_window: int = 16  # also pool the features of the last W slots (0: global mean only)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "kernel_sizes", tuple(int(k) for k in self.kernel_sizes))
+        object.__setattr__(self, "dilations", tuple(int(d) for d in self.dilations))
+        self.architecture(1, 2)  # the checks at the door
+
+    def architecture(self, n_channels: int, n_classes: int) -> Architecture:
+        return Architecture(n_channels, n_classes, **asdict(self))
+
+
+@dataclass(frozen=True)
 class Architecture:
     """Everything needed to rebuild the network (stored in the model file)."""
 
     n_channels: int
     n_classes: int
-    filters: int = 128
-    kernel_sizes: tuple[int, ...] = (8, 5, 3)
-    dilations: tuple[int, ...] = (1, 1, 1)
-    dense_units: int = 128
-    negative_slope: float = 0.01
-    recent_window: int = 0
+    filters: int = FCNConfig.filters
+    kernel_sizes: tuple[int, ...] = FCNConfig.kernel_sizes
+    dilations: tuple[int, ...] = FCNConfig.dilations
+    dense_units: int = FCNConfig.dense_units
+    negative_slope: float = FCNConfig.negative_slope
+    recent_window: int = FCNConfig.recent_window
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "kernel_sizes", tuple(int(k) for k in self.kernel_sizes))
         object.__setattr__(self, "dilations", tuple(int(d) for d in self.dilations))
         if self.n_channels < 1 or self.n_classes < 2:
-            raise ValueError(
+            raise ConfigError(
                 f"need at least 1 channel and 2 classes, got {self.n_channels} "
                 f"channels and {self.n_classes} classes"
             )
         if not self.kernel_sizes or len(self.kernel_sizes) != len(self.dilations):
-            raise ValueError(
+            raise ConfigError(
                 f"kernel_sizes {self.kernel_sizes} and dilations {self.dilations} "
                 "must be non-empty and of equal length"
             )
         if min(self.kernel_sizes) < 1 or min(self.dilations) < 1:
-            raise ValueError("kernel sizes and dilations must be >= 1")
+            raise ConfigError("kernel sizes and dilations must be >= 1")
         if self.filters < 1 or self.dense_units < 1:
-            raise ValueError("filters and dense_units must be >= 1")
+            raise ConfigError("filters and dense_units must be >= 1")
         if not 0 <= self.recent_window <= MAX_WINDOW:
-            raise ValueError(
+            raise ConfigError(
                 f"recent_window must be in [0, {MAX_WINDOW}] slots (0: global pooling only), "
                 f"got {self.recent_window}"
             )
         if max(self.filters, self.dense_units, *self.kernel_sizes, *self.dilations) > MAX_WIDTH:
-            raise ValueError(
+            raise ConfigError(
                 f"filters, dense_units, kernel sizes and dilations must be at most {MAX_WIDTH}"
             )
         if not 0.0 <= self.negative_slope < 1.0:
-            raise ValueError(f"negative_slope must be in [0, 1), got {self.negative_slope}")
+            raise ConfigError(f"negative_slope must be in [0, 1), got {self.negative_slope}")
         if self.parameter_count() > MAX_PARAMETERS:
-            raise ValueError(
+            raise ConfigError(
                 f"the network would have {self.parameter_count():.3g} parameters, more than "
                 f"{MAX_PARAMETERS:.0e}: fewer filters or shorter kernels"
             )

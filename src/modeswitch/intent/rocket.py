@@ -97,7 +97,7 @@ def fit_rocket(
     features = fit_features(episodes, params, rng)
     lengths = np.array([e.shape[1] for e in episodes])
     per_episode = max(2, min(params.rocket_prefixes, MAX_TRAINING_ROWS // len(episodes)))
-    ends = training_prefixes(lengths, per_episode, params.min_prefix_fraction, rng)
+    ends = training_prefixes(lengths, per_episode, params.rocket_min_prefix_fraction, rng)
     rows = np.vstack([features.features(e, n) for e, n in zip(episodes, ends, strict=True)])
     groups = np.repeat(np.arange(len(episodes)), per_episode)
     targets = np.repeat(labels, per_episode)

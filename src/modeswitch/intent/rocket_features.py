@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import lfilter
 
-from modeswitch.errors import renamed_names
+from modeswitch.errors import ConfigError, renamed_names
 
 KERNEL_LENGTH = 9
 # the three positions of weight 2 of each kernel; the other six weigh -1
@@ -43,47 +43,55 @@ POOLINGS = ("mean", "sum", "recent")  # prefixes in the classifier's design matr
 
 @dataclass(frozen=True)
 class RocketConfig:
-    """Hyper-parameters of the feature recogniser (fields of ``IntentConfig`` by name)."""
+    """The feature recogniser's settings (``IntentConfig.rocket``)."""
 
-    rocket_features: int = 4_000
-    rocket_max_dilations: int = 8
-    rocket_views: int = 8
-    rocket_pooling: tuple[str, ...] = ("sum", "recent")
-    rocket_recent: int = 16
-    rocket_gates: int = 5
-    rocket_prefixes: int = 16
+    rocket_features: int = 4_000  # pooled convolution features in all
+    rocket_max_dilations: int = 8  # dilations per kernel at most
+    rocket_views: int = 8  # channel combinations the kernels see
+    rocket_pooling: tuple[str, ...] = ("sum", "recent")  # design matrix: of "mean", "sum", "recent"
+    rocket_recent: int = 16  # slots of the 'recent' pooling's moving average
+    rocket_gates: int = 5  # gates of the elapsed-slots feature
+    rocket_prefixes: int = 16  # random training prefixes per episode
+    # ridge penalties tried by cross-validation
     rocket_alphas: tuple[float, ...] = tuple(float(a) for a in np.logspace(-2, 4, 13))
-    rocket_cv_folds: int = 3
-    min_prefix_fraction: float = 0.05
+    rocket_cv_folds: int = 3  # folds of that cross-validation, grouped by episode
+    rocket_min_prefix_fraction: float = 0.05  # shortest training prefix, of its episode
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "rocket_pooling", tuple(str(p) for p in self.rocket_pooling))
+        object.__setattr__(self, "rocket_alphas", tuple(float(a) for a in self.rocket_alphas))
         if not N_KERNELS <= self.rocket_features <= 100_000:
-            raise ValueError(
+            raise ConfigError(
                 f"rocket_features must be in [{N_KERNELS}, 100000], got {self.rocket_features}"
             )
         if not 1 <= self.rocket_max_dilations <= 64:
-            raise ValueError(
+            raise ConfigError(
                 f"rocket_max_dilations must be in [1, 64], got {self.rocket_max_dilations}"
             )
         pooling = self.rocket_pooling
         if not pooling or len(set(pooling)) != len(pooling) or not set(pooling) <= set(POOLINGS):
-            raise ValueError(
+            raise ConfigError(
                 f"rocket_pooling must be distinct names out of {list(POOLINGS)}, "
                 f"got {list(pooling)}"
             )
         if self.rocket_recent < 1:
-            raise ValueError(f"rocket_recent must be >= 1 slot, got {self.rocket_recent}")
+            raise ConfigError(f"rocket_recent must be >= 1 slot, got {self.rocket_recent}")
         if not 1 <= self.rocket_views <= 64:
-            raise ValueError(f"rocket_views must be in [1, 64], got {self.rocket_views}")
+            raise ConfigError(f"rocket_views must be in [1, 64], got {self.rocket_views}")
         if not 1 <= self.rocket_gates <= 16:
-            raise ValueError(f"rocket_gates must be in [1, 16], got {self.rocket_gates}")
+            raise ConfigError(f"rocket_gates must be in [1, 16], got {self.rocket_gates}")
         if self.rocket_prefixes < 1:
-            raise ValueError(f"rocket_prefixes must be >= 1, got {self.rocket_prefixes}")
+            raise ConfigError(f"rocket_prefixes must be >= 1, got {self.rocket_prefixes}")
         alphas = self.rocket_alphas
         if not alphas or not all(a > 0 and math.isfinite(a) for a in alphas):
-            raise ValueError(f"rocket_alphas must be positive numbers, got {list(alphas)}")
+            raise ConfigError(f"rocket_alphas must be positive numbers, got {list(alphas)}")
         if self.rocket_cv_folds < 2:
-            raise ValueError(f"rocket_cv_folds must be >= 2, got {self.rocket_cv_folds}")
+            raise ConfigError(f"rocket_cv_folds must be >= 2, got {self.rocket_cv_folds}")
+        if not 0.0 <= self.rocket_min_prefix_fraction <= 1.0:
+            raise ConfigError(
+                "rocket_min_prefix_fraction must be in [0, 1], got "
+                f"{self.rocket_min_prefix_fraction}"
+            )
 
 
 # ---------------------------------------------------------------------------- the features

@@ -21,46 +21,48 @@ from tqdm.auto import tqdm
 
 from modeswitch.data.splits import stratified_split
 from modeswitch.early_stopping import EarlyStopping
-from modeswitch.errors import ModeswitchWarning, renamed_names
+from modeswitch.errors import ConfigError, ModeswitchWarning, renamed_names
 from modeswitch.intent.network import CausalFCN
 
 
 @dataclass(frozen=True)
 class TrainingConfig:
-    batch_size: int = 64
-    learning_rate: float = 1e-3
-    max_epochs: int = 200
-    patience: int = 10
-    validation_fraction: float = 0.1
-    min_prefix_fraction: float = 0.05
-    lr_patience: int = 0
-    lr_factor: float = 0.5
-    prefix_weight_power: float = 2.0
-    weight_ema: float = 0.0
+    batch_size: int = 64  # episodes per gradient step
+    learning_rate: float = 1e-3  # Adam
+    max_epochs: int = 200  # epochs at most
+    patience: int = 10  # epochs without a validation improvement before stopping
+    validation_fraction: float = 0.1  # share of the episodes kept for early stopping
+    min_prefix_fraction: float = 0.05  # shortest training prefix, as a fraction of its episode
+    lr_patience: int = 0  # epochs without improvement before the rate falls (0: constant rate)
+    lr_factor: float = 0.5  # the learning rate's factor when it falls
+    prefix_weight_power: float = 2.0  # a prefix of t of L slots weighs (t/L) ** this in the loss
+    weight_ema: float = 0.0  # exponential average of the weights kept (0: off)
 
     def __post_init__(self) -> None:
         if self.batch_size < 1 or self.max_epochs < 1 or self.patience < 1:
-            raise ValueError("batch_size, max_epochs and patience must be >= 1")
+            raise ConfigError("batch_size, max_epochs and patience must be >= 1")
         if not self.learning_rate > 0:
-            raise ValueError(f"learning_rate must be positive, got {self.learning_rate}")
+            raise ConfigError(f"learning_rate must be positive, got {self.learning_rate}")
         if not 0.0 <= self.validation_fraction < 1.0:
-            raise ValueError(
+            raise ConfigError(
                 f"validation_fraction must be in [0, 1), got {self.validation_fraction}"
             )
         if not 0.0 <= self.min_prefix_fraction <= 1.0:
-            raise ValueError(
+            raise ConfigError(
                 f"min_prefix_fraction must be in [0, 1], got {self.min_prefix_fraction}"
             )
         if self.lr_patience < 0:
-            raise ValueError(f"lr_patience must be >= 0 (0: constant rate), got {self.lr_patience}")
+            raise ConfigError(
+                f"lr_patience must be >= 0 (0: constant rate), got {self.lr_patience}"
+            )
         if not 0.0 <= self.prefix_weight_power <= 4.0:
-            raise ValueError(
+            raise ConfigError(
                 f"prefix_weight_power must be in [0, 4], got {self.prefix_weight_power}"
             )
         if not 0.0 <= self.weight_ema < 1.0:
-            raise ValueError(f"weight_ema must be in [0, 1) (0: off), got {self.weight_ema}")
+            raise ConfigError(f"weight_ema must be in [0, 1) (0: off), got {self.weight_ema}")
         if not 0.0 < self.lr_factor < 1.0:
-            raise ValueError(f"lr_factor must be in (0, 1), got {self.lr_factor}")
+            raise ConfigError(f"lr_factor must be in (0, 1), got {self.lr_factor}")
 
 
 @dataclass

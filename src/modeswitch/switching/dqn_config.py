@@ -14,38 +14,38 @@ LOSSES = ("mse", "huber")
 class DQNConfig:
     """Every hyper-parameter of the agent and its training run (steps count env steps)."""
 
-    total_steps: int = 300_000
-    num_envs: int = 128
-    learning_rate: float = 5e-4
+    total_steps: int = 300_000  # environment steps over all parallel environments
+    num_envs: int = 128  # parallel environments stepped as one batch
+    learning_rate: float = 5e-4  # Adam
     buffer_size: int = 100_000  # kappa
     gamma: float = 1.0  # episodic task: the completion bonus at the end must not be discounted away
     target_update_interval: int = 250  # C, in gradient steps
-    batch_size: int = 256
+    batch_size: int = 256  # transitions per gradient step
     # A random exploratory action switches modes with this probability (1/50: a random run
     # switches about every 50 slots, spreading first switches over the whole task).
     explore_switch_probability: float = 0.02
-    start_epsilon: float = 1.0
-    end_epsilon: float = 0.02
-    exploration_fraction: float = 0.4
-    learning_starts: int = 10_000
-    updates_per_step: int = 1
-    hidden_sizes: tuple[int, ...] = (64, 64)
-    loss: str = "huber"
-    double_dqn: bool = False
+    start_epsilon: float = 1.0  # epsilon-greedy exploration at the start ...
+    end_epsilon: float = 0.02  # ... and after exploration_fraction of the steps
+    exploration_fraction: float = 0.4  # share of total_steps over which epsilon falls linearly
+    learning_starts: int = 10_000  # environment steps of random play before the first update
+    updates_per_step: int = 1  # gradient steps per batch of environment steps
+    hidden_sizes: tuple[int, ...] = (64, 64)  # widths of the Q network's hidden layers
+    loss: str = "huber"  # TD loss: 'huber' or 'mse'
+    double_dqn: bool = False  # the online network picks the target's action
     n_step: int = 1  # 1: the paper's one-step target
-    dueling: bool = False
-    reward_scale: float = 1.0
+    dueling: bool = False  # separate value and advantage streams
+    reward_scale: float = 1.0  # rewards are multiplied by this before learning
     max_grad_norm: float | None = None  # None: no clipping (the paper's plain SGD update)
-    seed: int = 0
-    torch_threads: int = 1
-    log_interval: int = 10_000
+    seed: int = 0  # network initialisation, exploration and replay sampling
+    torch_threads: int = 1  # torch threads for the learner
+    log_interval: int = 10_000  # environment steps between training-log rows
     eval_interval: int = 0  # 0: no greedy evaluation during training
-    checkpoint_interval: int = 50_000
+    checkpoint_interval: int = 50_000  # environment steps between resumable checkpoints
     # The Lagrange multiplier (reward="constrained" only).
-    lagrange_init: float = 1.0
+    lagrange_init: float = 1.0  # the multiplier lambda at the start
     lagrange_lr: float = 1.0  # log-space step per unit of constraint violation
     lagrange_interval: int = 5_000  # env steps between dual updates
-    lagrange_max: float = 1_000.0
+    lagrange_max: float = 1_000.0  # the multiplier's upper clip
     constraint_margin: float = 0.0  # training target: task success >= psi + margin ...
     # ... for the one-sided lower confidence bound of the training episodes' mean at this level
     # (0.5: the mean itself); without it a multiplier that just meets psi on the training

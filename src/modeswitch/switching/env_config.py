@@ -38,24 +38,27 @@ class CompletionLike(Protocol):
 class EnvConfig:
     """Environment options; defaults follow the paper where it says something."""
 
-    psi: float = 0.85
+    psi: float = 0.85  # the required task completion probability
     # "paper": 1 per autonomous slot (times slot_reward) and the bonus when the outcome says
     # the task completed; "constrained": the slot rewards only, with the episode's task success
     # in info["task_success"] for a learner that keeps mean task success >= psi (dqn.py).
     reward: str = "paper"
+    # what earns the paper reward's bonus: "analytic" (P_o) or "sampled" (a draw of it)
     outcome: str = "analytic"
-    slot_reward: float = 1.0
-    bonus_scale: float = 100.0
+    slot_reward: float = 1.0  # reward per autonomous slot
+    bonus_scale: float = 100.0  # the paper's terminal bonus: this times P_o when the task completes
     # Paid (negative) at the end when the task is judged not completed; 0: the paper's reward,
     # under which a policy that misses psi on most episodes can out-earn one that meets it.
     miss_penalty: float = 0.0
-    error_detection: bool = True
-    detection_margin: float = 0.0
+    error_detection: bool = True  # fall back (or re-plan) when the belief changes in autonomy
+    detection_margin: float = 0.0  # ... when the new leader beats the switched-on one by this
+    # S(t)'s time: "mean_fraction" (slots over reference_length) or "slots"
     time_feature: str = "mean_fraction"
-    reference_length: float | None = None
-    max_time_feature: float = 3.0
+    reference_length: float | None = None  # slots the time divides by (None: the mean length)
+    max_time_feature: float = 3.0  # the time feature's clip
+    # teleoperated success: "task" (P_mu) or "packet" (rho times the link's success per packet)
     network_errors: str = "task"
-    episode_order: str = "random"
+    episode_order: str = "random"  # the episodes at reset: "random" or "sequential"
     decision_interval: int = 1  # slots per agent decision; 1: every slot, as the paper
     # Append T at the judged switch (the first switch to autonomy since the last fallback; 0 when
     # there is none) to S(t). The outcome depends on it and the paper's S(t) cannot tell it.

@@ -42,22 +42,22 @@ class PredictorConfig:
     arch: str = "lstm"  # "lstm" or "cnn"
     hidden: int = 128  # LSTM cells or CNN filters
     kernel_size: int = 5  # CNN only
-    batch_size: int = 128
-    learning_rate: float = 1e-3
-    max_epochs: int = 1000
+    batch_size: int = 128  # prefixes per gradient step
+    learning_rate: float = 1e-3  # Adam
+    max_epochs: int = 1000  # epochs at most
     patience: int = 20  # epochs without a validation improvement before stopping
     lr_patience: int = 8  # epochs without improvement before the learning rate is halved
     min_improvement: float = 1e-3  # relative improvement of the validation loss that counts
     prefix_points: int = 40  # network input steps, the last ``recent_slots`` at full resolution
-    recent_slots: int = 8
-    output_points: int = 32
+    recent_slots: int = 8  # the last slots of the prefix kept at full resolution
+    output_points: int = 32  # points of the predicted remainder
     residual_to_template: bool = False  # predict the remainder's difference from the template
     horizon_scaling: float = 0.5  # output unit grows as (H / mean length) ** this
     observation_range: tuple[float, float] = (0.1, 0.95)  # prefixes drawn from this fraction
     prefixes_per_episode: int = 8  # fresh random prefixes of each episode per epoch
-    validation_fraction: float = 0.15
+    validation_fraction: float = 0.15  # share of the episodes kept for early stopping
     channels: tuple[str, ...] | None = None  # None: channels starting with "q", else all
-    seed: int = 0
+    seed: int = 0  # initialisation, prefixes and the validation split
 
     def __post_init__(self) -> None:
         checks = {

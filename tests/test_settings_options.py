@@ -1,0 +1,142 @@
+"""Every setting reachable from the command line, documented in its dataclass (#18)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from modeswitch.cli import build_parser, main
+from modeswitch.cli.settings_options import field_docs, settings_from_args, settings_overrides
+from modeswitch.intent import FCNConfig, IntentConfig, RocketConfig, TrainingConfig
+from modeswitch.switching import EnvConfig
+from modeswitch.switching.dqn_config import DQNConfig
+from modeswitch.trajectory import PredictorConfig
+
+SETTINGS = (DQNConfig, EnvConfig, FCNConfig, TrainingConfig, RocketConfig, PredictorConfig)
+# command -> the settings it generates options for, and the fields it has flags of its own for
+COMMANDS = {
+    ("agent", "train"): {
+        DQNConfig: {"total_steps", "num_envs", "seed"},
+        EnvConfig: {"psi", "reward", "outcome", "slot_reward", "detection_margin"},
+    },
+    ("intent", "train"): {FCNConfig: set(), TrainingConfig: set(), RocketConfig: set()},
+    ("trajectory", "train"): {PredictorConfig: {"arch", "channels", "seed"}},
+}
+
+
+@pytest.mark.parametrize("cls", SETTINGS, ids=lambda c: c.__name__)
+def test_every_setting_says_what_it_means_where_it_is_declared(cls: type) -> None:
+    docs = field_docs(cls)
+    missing = [f.name for f in dataclasses.fields(cls) if not docs.get(f.name)]
+    assert not missing, f"{cls.__name__} fields without a comment: {missing}"
+
+
+def _help(command: tuple[str, ...]) -> str:
+    parser = build_parser()
+    sub = parser._subparsers._group_actions[0].choices[command[0]]  # type: ignore[union-attr]
+    leaf = sub._subparsers._group_actions[0].choices[command[1]]  # type: ignore[union-attr]
+    return leaf.format_help()
+
+
+@pytest.mark.parametrize("command", list(COMMANDS), ids=" ".join)
+def test_every_setting_has_an_option_with_its_default_in_the_help(command) -> None:
+    text = " ".join(_help(command).split())
+    for cls, own in COMMANDS[command].items():
+        for f in dataclasses.fields(cls):
+            if f.name in own or f.name == "reference_length":
+                continue
+            assert "--" + f.name.replace("_", "-") in text, f"{cls.__name__}.{f.name}"
+    assert "(default: 0.95)" in text or command != ("agent", "train")
+
+
+def test_the_options_given_override_the_base_and_nothing_else() -> None:
+    args = build_parser().parse_args(
+        [
+            "agent",
+            "train",
+            "--out",
+            "a",
+            "--gamma",
+            "0.5",
+            "--hidden-sizes",
+            "32,16",
+            "--double-dqn",
+            "--max-grad-norm",
+            "none",
+            "--on-detection",
+            "replan",
+        ]
+    )
+    assert settings_overrides(args, DQNConfig) == {
+        "gamma": 0.5,
+        "hidden_sizes": (32, 16),
+        "double_dqn": True,
+        "max_grad_norm": None,
+    }
+    assert settings_overrides(args, EnvConfig) == {"on_detection": "replan"}
+    base = DQNConfig(max_grad_norm=10.0, batch_size=7)
+    config = settings_from_args(args, DQNConfig, base)
+    assert (config.gamma, config.hidden_sizes, config.double_dqn) == (0.5, (32, 16), True)
+    assert config.max_grad_norm is None and config.batch_size == 7
+
+
+def test_the_intent_options_build_the_blocks_and_keep_the_old_names(tmp_path: Path) -> None:
+    from modeswitch.cli.intent import _params
+
+    given = ["--epochs", "3", "--kernels", "4,3", "--rocket-gates", "2", "--weight-ema", "0.5"]
+    args = build_parser().parse_args(
+        ["intent", "train", "--data", "d", "--out", "m", "--method", "ensemble", *given]
+    )
+    params = _params(args)
+    assert params == IntentConfig(
+        method="ensemble",
+        network=FCNConfig(kernel_sizes=(4, 3), dilations=(1, 1)),
+        training=TrainingConfig(max_epochs=3, weight_ema=0.5),
+        rocket=RocketConfig(rocket_gates=2),
+    )
+    base = IntentConfig(network=FCNConfig(filters=8), training=TrainingConfig(patience=2))
+    again = _params(
+        build_parser().parse_args(["intent", "train", "--data", "d", "--out", "m"]), base
+    )
+    assert again == base
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["intent", "train", "--rocket-features", "5"], "invalid RocketConfig setting"),
+        (["intent", "train", "--kernels", "4,3", "--dilations", "1"], "equal length"),
+        (["trajectory", "train", "--model", "lstm", "--patience", "0"], "patience"),
+        (["agent", "train", "--gamma", "2"], "gamma"),
+    ],
+)
+def test_a_value_the_settings_refuse_is_a_clear_error(argv, message, tmp_path, capsys) -> None:
+    from modeswitch.completion import ErrorCurve
+    from test_intent_io import tiny_dataset
+
+    data = tmp_path / "d.npz"
+    tiny_dataset().save(data)
+    beliefs = tmp_path / "b.npz"
+    _belief_table().save(beliefs)
+    curve = tmp_path / "eps_t.json"
+    ErrorCurve("eps_t", np.array([10.0, 100.0]), np.array([0.5, 0.0])).save(curve)
+    inputs = {
+        "intent": ["--data", str(data), "--out", str(tmp_path / "m.safetensors")],
+        "trajectory": ["--data", str(data), "--out", str(tmp_path / "t")],
+        "agent": ["--beliefs", str(beliefs), "--eps-t", str(curve), "--out", str(tmp_path / "a")],
+    }[argv[0]]
+    assert main([*argv, *inputs, "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert not (tmp_path / "m.safetensors").exists() and not (tmp_path / "a").exists()
+
+
+def _belief_table():
+    from modeswitch.switching import EpisodeTable
+
+    rng = np.random.default_rng(0)
+    beliefs = [rng.dirichlet(np.ones(2), size=20) for _ in range(10)]
+    return EpisodeTable.from_trajectories(beliefs, np.arange(10) % 2, ("a", "b"))
