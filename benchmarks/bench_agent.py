@@ -59,7 +59,11 @@ def _setup():
     # problem (docs/switching.md).
     env_config = recipe.env_config(train_t, "paper")
     model = recipe.completion_model(
-        ErrorCurve.load(OOF / "eps_c.json"), ErrorCurve.load(EPS_T), train_t, form="paper"
+        ErrorCurve.load(OOF / "eps_c.json"),
+        ErrorCurve.load(EPS_T),
+        train_t,
+        env_config,
+        form="paper",
     )
     return train_t, test_t, model, env_config
 

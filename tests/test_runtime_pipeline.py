@@ -16,6 +16,7 @@ from modeswitch.runtime import (
     run_control_loop,
 )
 from modeswitch.runtime.pipeline import Packet, RobotSide
+from modeswitch.switching.rules import SWITCH_RULE_FIELDS, SwitchRules
 from modeswitch.trajectory.replan import (
     PANDA_JOINT_VELOCITY_LIMITS,
     Replan,
@@ -73,8 +74,10 @@ def channels(n=1, loss=0.0, **kw):
 
 
 def config(**kw):
-    base = dict(reference_length=60.0, joint_velocity_limits=LIMITS, stall_budget_s=float("inf"))
-    return RuntimeConfig(**{**base, **kw})
+    """The runtime's settings, its switching rules given among them by name."""
+    rules = {k: kw.pop(k) for k in list(kw) if k in SWITCH_RULE_FIELDS}
+    base = dict(joint_velocity_limits=LIMITS, stall_budget_s=float("inf"))
+    return RuntimeConfig(rules=SwitchRules(**{"reference_length": 60.0, **rules}), **{**base, **kw})
 
 
 def always_switch(obs):
@@ -499,4 +502,8 @@ def test_agent_meta_with_a_feature_the_runtime_lacks_is_rejected():
 
     with pytest.raises(RuntimeParameterError, match="observe_switch"):
         RuntimeConfig.from_agent_meta({"env": {"observe_switch": True}})
-    assert RuntimeConfig.from_agent_meta({"env": {"decision_interval": 3}}).decision_interval == 3
+    meta = {"env": {"decision_interval": 3}}
+    assert RuntimeConfig.from_agent_meta(meta).rules.decision_interval == 3
+    assert RuntimeConfig.from_agent_meta(meta, decision_interval=5).rules.decision_interval == 5
+    with pytest.raises(RuntimeParameterError, match=r"RuntimeConfig\.rules\.detection_margin"):
+        RuntimeConfig.from_agent_meta(meta, detection_margin=2.0)

@@ -79,11 +79,11 @@ def models(data, recogniser, policy):
 
 def runtime():
     from modeswitch.runtime import RuntimeConfig
+    from modeswitch.switching.rules import SwitchRules
 
     return RuntimeConfig(
-        reference_length=110.0,
+        rules=SwitchRules(reference_length=110.0, error_detection=False),
         joint_velocity_limits=LIMITS,
-        error_detection=False,
         stall_budget_s=float("inf"),
     )
 

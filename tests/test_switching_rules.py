@@ -350,14 +350,20 @@ def test_multiplier_search_asks_for_a_confident_success_when_told(monkeypatch):
     assert confident > plain
 
 
-def test_both_configs_carry_every_switching_rule_and_hand_it_over_by_name():
+def test_the_env_carries_every_switching_rule_and_the_runtime_holds_the_same_block():
     import dataclasses
 
     from modeswitch.switching.rules import SWITCH_RULE_FIELDS
 
-    for config in (EnvConfig, RuntimeConfig):
-        names = {f.name for f in dataclasses.fields(config)}
-        assert set(SWITCH_RULE_FIELDS) <= names, config.__name__
+    env_defaults = {f.name: f.default for f in dataclasses.fields(EnvConfig)}
+    rule_defaults = {f.name: f.default for f in dataclasses.fields(SwitchRules)}
+    for name in SWITCH_RULE_FIELDS:
+        assert name in env_defaults, name
+        if name != "reference_length":  # the env's None: the table's mean length
+            assert env_defaults[name] == rule_defaults[name], name
+    runtime_fields = {f.name: f.type for f in dataclasses.fields(RuntimeConfig)}
+    assert runtime_fields["rules"] == "SwitchRules"
+    assert not set(SWITCH_RULE_FIELDS) & set(runtime_fields)
     chosen = dict(
         time_feature="slots",
         max_time_feature=2.0,

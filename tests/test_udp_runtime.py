@@ -5,7 +5,6 @@ from __future__ import annotations
 import socket
 import threading
 import time
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -81,7 +80,7 @@ def both(
         cfg,
     )[0]
     # the robot's own config keeps the default protocol: the session's HELLO carries its own
-    robot_cfg = replace(cfg, on_detection="fallback")
+    robot_cfg = cfg.with_rules(on_detection="fallback")
     server = RobotServer(predictor, robot_cfg, silence_timeout_slots=kw.pop("silence", 50))
     thread, out = serve_in_thread(server)
     try:

@@ -206,13 +206,12 @@ def cmd_train(args: argparse.Namespace) -> int:
         eps_c,
         eps_t,
         train_table,
-        detection_margin=env_config.detection_margin,
+        env_config,
         rho=args.rho,
         eps_d=args.eps_d,
         eps_q=args.eps_q,
         form=args.form,
         eps_f=args.eps_f,
-        replanning=env_config.on_detection == "replan",
     )
     eps_f = model.eps_f
     sizes = {"num_envs": args.num_envs} if args.num_envs is not None else {}

@@ -94,12 +94,11 @@ def stage_model(
         eps_c,
         eps_t,
         train_table,
-        detection_margin=env_config.detection_margin,
+        env_config,
         rho=config.rho,
         eps_d=config.eps_d,
         eps_q=config.eps_q,
         form=config.form,
-        replanning=env_config.on_detection == "replan",
     )
 
 

@@ -118,22 +118,22 @@ def _trajectory_section(results: dict[str, Any], figures: dict[str, Path]) -> st
     return out
 
 
+def _policy_table(policies: dict[str, Any]) -> str:
+    """One row per policy of an agent stage's results."""
+    columns = ("comm_load_reduction", "task_completion_probability", "success_rate")
+    rows = [
+        [name, *(r[c] for c in columns), r["switches"], r["fallbacks"]]
+        for name, r in policies.items()
+    ]
+    header = ["policy", "load reduction (1 - d/Z)", "P_o", "sampled success"]
+    return _table([*header, "switches / episode", "fallbacks / episode"], rows)
+
+
 def _agent_section(results: dict[str, Any], figures: dict[str, Path]) -> str:
     agent = results.get("agent")
     if not agent:
         return ""
     psi = agent["psi"]
-    rows = [
-        [
-            name,
-            r["comm_load_reduction"],
-            r["task_completion_probability"],
-            r["success_rate"],
-            r["switches"],
-            r["fallbacks"],
-        ]
-        for name, r in agent["policies"].items()
-    ]
     dqn = agent["policies"]["dqn"]
     ok_load = dqn["comm_load_reduction"] >= 0.5
     ok_po = dqn["task_completion_probability"] >= psi
@@ -141,17 +141,7 @@ def _agent_section(results: dict[str, Any], figures: dict[str, Path]) -> str:
         "<h2>The mode-switching agent (paper figs. 4 and 5, and the headline)</h2>"
         + _img(figures["fig4"], "DQN training: task completion probability against steps")
         + _img(figures["fig5"], "One held-out task: mode over time, switches and fallbacks")
-        + _table(
-            [
-                "policy",
-                "load reduction (1 - d/Z)",
-                "P_o",
-                "sampled success",
-                "switches / episode",
-                "fallbacks / episode",
-            ],
-            rows,
-        )
+        + _policy_table(agent["policies"])
         + f"<p>Paper: {PAPER_HEADLINE}. Ours (held-out episodes, ψ = {psi}): "
         + _verdict(
             ok_load and ok_po,
@@ -168,31 +158,10 @@ def _other_mapping(other: dict[str, Any] | None, agent: dict[str, Any]) -> str:
     if not other:
         return ""
     mapping = other.get("eps_t_mapping", "other")
-    rows = [
-        [
-            name,
-            r["comm_load_reduction"],
-            r["task_completion_probability"],
-            r["success_rate"],
-            r["switches"],
-            r["fallbacks"],
-        ]
-        for name, r in other["policies"].items()
-    ]
     dqn = other["policies"]["dqn"]
     return (
         f"<h3>The same stage with the {html.escape(str(mapping))} eps_t</h3>"
-        + _table(
-            [
-                "policy",
-                "load reduction (1 - d/Z)",
-                "P_o",
-                "sampled success",
-                "switches / episode",
-                "fallbacks / episode",
-            ],
-            rows,
-        )
+        + _policy_table(other["policies"])
         + "<p>"
         + _verdict(
             dqn["task_completion_probability"] >= other["psi"],

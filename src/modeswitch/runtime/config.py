@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -19,6 +19,8 @@ from modeswitch.switching.rules import SWITCH_RULE_FIELDS, SwitchRules
 from modeswitch.trajectory.replan import PANDA_JOINT_VELOCITY_LIMITS
 
 LOST_PACKET_POLICIES = ("hold", "extrapolate")
+# T(t)'s reference when no agent says otherwise: about the mean length of our letters, in slots
+DEFAULT_REFERENCE_LENGTH = 340.0
 EVENT_KINDS = (
     "switch",
     "switch_back",
@@ -79,44 +81,39 @@ class Packet:
 
 @dataclass(frozen=True)
 class RuntimeConfig:
-    """Runtime options (slots and seconds); the switching ones come from the agent's EnvConfig.
+    """Runtime options (slots and seconds).
 
-    reference_length: slots that T(t) = (t+1) / reference_length is relative to (the agent's
-    training mean length); ``time_feature="slots"`` uses t+1 instead. stall_budget_s: a slot
-    whose processing takes longer falls back to teleoperation (None: the slot period; inf: off).
-    lost_packet: "hold" the newest command or "extrapolate" it with its velocity for at most
-    ``max_extrapolation_slots``. max_tail_slots: how long after the operator's last slot the
-    robot may go on (finishing its predicted remainder, receiving late packets); None: the
-    episode's own length. switch_repeats: autonomous slots after a switch in which the switch
-    command is sent again (each a packet, counted in the load); 0: once, as the paper.
+    rules: the switching rules, the same block the training environment builds from its
+    ``EnvConfig`` (``from_agent_meta`` reads them from the agent's ``agent.json``).
+    stall_budget_s: a slot whose processing takes longer falls back to teleoperation (None: the
+    slot period; inf: off). lost_packet: "hold" the newest command or "extrapolate" it with its
+    velocity for at most ``max_extrapolation_slots``. max_tail_slots: how long after the
+    operator's last slot the robot may go on (finishing its predicted remainder, receiving late
+    packets); None: the episode's own length. switch_repeats: autonomous slots after a switch in
+    which the switch command is sent again (each a packet, counted in the load); 0: once, as
+    the paper.
     """
 
-    reference_length: float = 340.0
-    slot_period_s: float = 0.01
-    time_feature: str = "mean_fraction"
-    max_time_feature: float = 3.0
-    error_detection: bool = True
-    detection_margin: float = 0.0
-    decision_interval: int = 1
-    observe_fallback: bool = False
-    policy_returns: bool = True  # False: only error detection leaves autonomy (switching.rules)
-    on_detection: str = "fallback"  # or "replan": autonomy goes on with the new intention
-    stall_budget_s: float | None = None
-    lost_packet: str = "hold"
-    max_extrapolation_slots: int = 10
-    joint_velocity_limits: tuple[float, ...] = PANDA_JOINT_VELOCITY_LIMITS
-    max_tail_slots: int | None = None
-    switch_repeats: int = 2
+    rules: SwitchRules = field(
+        default_factory=lambda: SwitchRules(reference_length=DEFAULT_REFERENCE_LENGTH)
+    )
+    slot_period_s: float = 0.01  # seconds per slot
+    stall_budget_s: float | None = None  # a slower slot falls back (None: the slot period)
+    lost_packet: str = "hold"  # or "extrapolate" a lost command with its velocity
+    max_extrapolation_slots: int = 10  # at most this many slots extrapolated
+    joint_velocity_limits: tuple[float, ...] = PANDA_JOINT_VELOCITY_LIMITS  # rad/s per joint
+    max_tail_slots: int | None = None  # after the operator's last slot (None: its length)
+    switch_repeats: int = 2  # autonomous slots after a switch that resend the command
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.slot_period_s) and self.slot_period_s > 0):
             raise RuntimeParameterError(
                 f"RuntimeConfig.slot_period_s must be > 0, got {self.slot_period_s!r}"
             )
-        try:  # the switching rules' own fields are checked where the rules live
-            self.rules  # noqa: B018
-        except ModeswitchError as exc:
-            raise RuntimeParameterError(f"RuntimeConfig.{exc}") from None
+        if not isinstance(self.rules, SwitchRules):
+            raise RuntimeParameterError(
+                f"RuntimeConfig.rules must be a SwitchRules, got {type(self.rules).__name__}"
+            )
         if self.stall_budget_s is not None and not self.stall_budget_s > 0:
             raise RuntimeParameterError(
                 f"RuntimeConfig.stall_budget_s must be > 0 or None, got {self.stall_budget_s!r}"
@@ -135,10 +132,12 @@ class RuntimeConfig:
             raise RuntimeParameterError("joint_velocity_limits must be positive, one per joint")
         object.__setattr__(self, "joint_velocity_limits", tuple(float(v) for v in limits))
 
-    @property
-    def rules(self) -> SwitchRules:
-        """The switching rules the training environment applies (``switching.rules``)."""
-        return SwitchRules(**{name: getattr(self, name) for name in SWITCH_RULE_FIELDS})
+    def with_rules(self, **changes: Any) -> RuntimeConfig:
+        """This configuration with some switching rules changed."""
+        try:
+            return replace(self, rules=replace(self.rules, **changes))
+        except ModeswitchError as exc:
+            raise RuntimeParameterError(f"RuntimeConfig.rules.{exc}") from None
 
     @property
     def stall_budget(self) -> float:
@@ -159,6 +158,10 @@ class RuntimeConfig:
             )
         keys = [name for name in SWITCH_RULE_FIELDS if name != "reference_length"]
         values: dict[str, Any] = {k: env[k] for k in keys if k in env}
-        if env.get("reference_length"):
-            values["reference_length"] = float(env["reference_length"])
-        return cls(**{**values, **overrides})
+        values["reference_length"] = float(env.get("reference_length") or DEFAULT_REFERENCE_LENGTH)
+        values.update({k: overrides.pop(k) for k in list(overrides) if k in SWITCH_RULE_FIELDS})
+        try:
+            rules = SwitchRules(**values)
+        except ModeswitchError as exc:
+            raise RuntimeParameterError(f"RuntimeConfig.rules.{exc}") from None
+        return cls(rules=rules, **overrides)

@@ -73,7 +73,7 @@ class RobotSide:
         if self.mode == AUTO and packet.next_mode == AUTO:
             if packet.intention == self.intention:
                 return  # a repeat of the switch command this plan came from
-            if self.config.on_detection == "replan":
+            if self.config.rules.on_detection == "replan":
                 self.pending, self._replanning = packet, True
                 return
         if self.mode == AUTO:

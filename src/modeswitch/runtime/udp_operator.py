@@ -165,7 +165,7 @@ class OperatorProcess:
             self.lockstep,
             resume=self.resuming,
             heartbeat_slots=self.heartbeat_slots,
-            on_detection=self.config.on_detection,
+            on_detection=self.config.rules.on_detection,
         )
         self._send(wire.HELLO, slot, payload=hello.payload())
 

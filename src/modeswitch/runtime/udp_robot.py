@@ -11,7 +11,7 @@ import math
 import threading
 import time
 from collections import Counter
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -249,7 +249,7 @@ class RobotSession:
 
     def __init__(self, server: RobotServer, hello: Hello, operator: Any) -> None:
         self.server, self.hello, self.operator = server, hello, operator
-        config = replace(server.config, on_detection=hello.on_detection)
+        config = server.config.with_rules(on_detection=hello.on_detection)
         self.cap = config.slot_cap(hello.slots)
         self.robot = RobotSide(hello.channels, hello.q_start, config, 2 * self.cap + 8)
         self.receiver = wire.Receiver(hello.session, len(hello.channels), hello.slots)

@@ -50,23 +50,28 @@ class EnvConfig:
     # Paid (negative) at the end when the task is judged not completed; 0: the paper's reward,
     # under which a policy that misses psi on most episodes can out-earn one that meets it.
     miss_penalty: float = 0.0
-    error_detection: bool = True  # fall back (or re-plan) when the belief changes in autonomy
-    detection_margin: float = 0.0  # ... when the new leader beats the switched-on one by this
+    # fall back (or re-plan) when the belief changes in autonomy
+    error_detection: bool = SwitchRules.error_detection
+    # ... when the new leading belief beats the switched-on intention's by more than this
+    detection_margin: float = SwitchRules.detection_margin
     # S(t)'s time: "mean_fraction" (slots over reference_length) or "slots"
-    time_feature: str = "mean_fraction"
+    time_feature: str = SwitchRules.time_feature
     reference_length: float | None = None  # slots the time divides by (None: the mean length)
-    max_time_feature: float = 3.0  # the time feature's clip
+    max_time_feature: float = SwitchRules.max_time_feature  # the time feature's clip
     # teleoperated success: "task" (P_mu) or "packet" (rho times the link's success per packet)
     network_errors: str = "task"
     episode_order: str = "random"  # the episodes at reset: "random" or "sequential"
-    decision_interval: int = 1  # slots per agent decision; 1: every slot, as the paper
+    # slots per agent decision; 1: every slot, as the paper
+    decision_interval: int = SwitchRules.decision_interval
     # Append T at the judged switch (the first switch to autonomy since the last fallback; 0 when
     # there is none) to S(t). The outcome depends on it and the paper's S(t) cannot tell it.
     observe_switch: bool = False
     # Append F(t): 1 once error detection has fallen back in this task (switching.rules).
-    observe_fallback: bool = False
-    policy_returns: bool = True  # False: only error detection leaves autonomy (switching.rules)
-    on_detection: str = "fallback"  # or "replan": autonomy goes on with the new intention
+    observe_fallback: bool = SwitchRules.observe_fallback
+    # False: only error detection leaves autonomy (switching.rules)
+    policy_returns: bool = SwitchRules.policy_returns
+    # on detection: "fallback" to the operator, or "replan" (autonomy goes on, re-planned)
+    on_detection: str = SwitchRules.on_detection
 
     def __post_init__(self) -> None:
         _check_choice("reward", self.reward, REWARDS)

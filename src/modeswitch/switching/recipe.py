@@ -91,20 +91,19 @@ def completion_model(
     eps_c: ErrorCurve,
     eps_t: ErrorCurve,
     train_table: EpisodeTable,
+    env: EnvConfig,
     *,
-    detection_margin: float = 0.0,
     rho: float = 0.85,
     eps_d: float = 1e-5,
     eps_q: float = 1e-5,
     form: str = "corrected",
     eps_f: float | None = None,
-    replanning: bool = False,
 ) -> CompletionModel:
-    """The completion model the agent is trained and judged with: eps_f measured on the
-    training beliefs (unless given) and, corrected, the recogniser's confidence calibrated on
-    them."""
+    """The completion model the agent is trained and judged with in ``env``: eps_f measured
+    on the training beliefs under its detection rule (unless given) and, corrected, the
+    recogniser's confidence calibrated on them."""
     if eps_f is None:
-        measured = detection_failure_rate(train_table, detection_margin)
+        measured = detection_failure_rate(train_table, env.detection_margin)
         eps_f = 0.0 if np.isnan(measured) else float(measured)
     calibration = None
     if form == "corrected":
@@ -118,7 +117,7 @@ def completion_model(
         eps_q=eps_q,
         form=form,
         calibration=calibration,
-        replanning=replanning,
+        replanning=env.on_detection == "replan",
     )
 
 

@@ -137,8 +137,8 @@ class SwitchRules:
         )
 
 
-# The settings a training environment (EnvConfig) and the runtime (RuntimeConfig) both carry and
-# hand to SwitchRules by name: a new rule is added here, in both configs, and nowhere else.
+# The settings a training environment's EnvConfig carries and hands to SwitchRules by name (the
+# runtime's RuntimeConfig holds a SwitchRules): a new rule is added here and in EnvConfig.
 SWITCH_RULE_FIELDS = tuple(f.name for f in fields(SwitchRules))
 
 

@@ -82,6 +82,18 @@ def check_model_target(out_dir: str | Path) -> Path:
     return out_dir
 
 
+def predictor_description(predictor: TrajectoryPredictor) -> dict[str, Any]:
+    """A fitted LSTM/CNN predictor's settings and data shape, as its saved files record them."""
+    return {
+        "config": predictor.config.to_dict(),
+        "input_channels": list(predictor.input_channels_),
+        "channels": list(predictor.channels_),
+        "classes": list(predictor.classes_),
+        "slot_period_s": predictor.slot_period_s_,
+        "mean_length": predictor.mean_length_,
+    }
+
+
 def save_predictor(
     predictor: TrajectoryPredictor | TaskSpaceCompletion, out_dir: str | Path
 ) -> Path:
@@ -102,12 +114,7 @@ def save_predictor(
             {
                 "format": FORMAT_NAME,
                 "format_version": FORMAT_VERSION,
-                "config": predictor.config.to_dict(),
-                "input_channels": list(predictor.input_channels_),
-                "channels": list(predictor.channels_),
-                "classes": list(predictor.classes_),
-                "slot_period_s": predictor.slot_period_s_,
-                "mean_length": predictor.mean_length_,
+                **predictor_description(predictor),
                 "training": {
                     "epochs": len(h.val_loss),
                     "best_epoch": h.best_epoch,

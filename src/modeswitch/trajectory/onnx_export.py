@@ -34,6 +34,7 @@ from modeswitch.onnx_support import (
     sealed,
     tensor_spec,
 )
+from modeswitch.trajectory.io import predictor_description
 from modeswitch.trajectory.models import N_HORIZON_FEATURES
 from modeswitch.trajectory.task_space import TaskSpaceCompletion
 from modeswitch.trajectory.templates import ClassTemplates
@@ -98,12 +99,7 @@ def signature(
 
 def _predictor_fields(predictor: TrajectoryPredictor) -> dict[str, Any]:
     return {
-        "config": predictor.config.to_dict(),
-        "input_channels": list(predictor.input_channels_),
-        "channels": list(predictor.channels_),
-        "classes": list(predictor.classes_),
-        "slot_period_s": predictor.slot_period_s_,
-        "mean_length": predictor.mean_length_,
+        **predictor_description(predictor),
         "normalisation": {
             "mean": np.asarray(predictor.mean_, dtype=np.float64).tolist(),
             "std": np.asarray(predictor.std_, dtype=np.float64).tolist(),
