@@ -237,3 +237,18 @@ def test_oracle_is_an_upper_bound_on_per_episode_load_reduction(tables):
         rule = rollout(ThresholdPolicy(tau, min_time, test_t.n_classes), test_t, MODEL, config)
         completes = rule["P_o"] > config.psi
         assert np.all(oracle["load_reduction"][completes] >= rule["load_reduction"][completes])
+
+
+def test_training_is_seeded_on_a_fork_of_torchs_rng(tables):
+    train_t, _ = tables
+    short = replace(SMALL, total_steps=2_000, learning_starts=500, log_interval=1_000)
+    config = EnvConfig()
+    torch.manual_seed(123)
+    expected = torch.rand(3)
+    torch.manual_seed(123)
+    first, _ = train(short, train_t, MODEL, config, progress=False)
+    assert torch.equal(torch.rand(3), expected)  # the caller's stream goes on where it was
+    torch.manual_seed(7)  # and the training does not depend on it
+    second, _ = train(short, train_t, MODEL, config, progress=False)
+    for a, b in zip(first.q_network.parameters(), second.q_network.parameters(), strict=True):
+        assert torch.equal(a, b)

@@ -19,7 +19,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file
 from safetensors.torch import save as save_safetensors
 
-from modeswitch.atomic import save_npz, write_bytes, write_json
+from modeswitch.atomic import load_npz, save_npz, write_bytes, write_json
 from modeswitch.errors import ModelFileError, ModeswitchError
 from modeswitch.switching.dqn_config import DQNConfig
 from modeswitch.switching.env import CompletionLike, EnvConfig
@@ -198,10 +198,8 @@ def _read_checkpoint(ckpt_dir: Path) -> _CheckpointFiles:
         meta = json.loads((folder / "state.json").read_text(encoding="utf-8"))
         nets = load_file(str(folder / "networks.safetensors"))
         opt_tensors = load_file(str(folder / "optimizer.safetensors"))
-        with np.load(folder / "replay.npz", allow_pickle=False) as npz:
-            replay = {k: npz[k] for k in npz.files}
-        with np.load(folder / "env.npz", allow_pickle=False) as npz:
-            env_arrays = {k: npz[k] for k in npz.files}
+        replay = load_npz(folder / "replay.npz")
+        env_arrays = load_npz(folder / "env.npz")
     except (
         OSError,
         KeyError,

@@ -40,11 +40,12 @@ a run killed at any moment (kill -9) resumes from the last complete checkpoint.
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import Any, ParamSpec, TypeVar
 
 import numpy as np
 import torch
@@ -68,6 +69,9 @@ from modeswitch.switching.qnetwork import DQNPolicy, QNetwork, return_weights, s
 from modeswitch.switching.replay import NStepWindow, ReplayBuffer
 from modeswitch.switching.rules import AUTO
 from modeswitch.switching.vector_env import ModeSwitchVectorEnv
+
+P = ParamSpec("P")
+R = TypeVar("R")
 
 __all__ = [
     "AGENT_VERSION",
@@ -94,6 +98,19 @@ __all__ = [
 ]
 
 
+def _forked_torch_rng(function: Callable[P, R]) -> Callable[P, R]:
+    """``function`` on a fork of torch's global RNG: it may seed it, the caller's stays as it
+    was (the convention of every seeded fit here)."""
+
+    @functools.wraps(function)
+    def forked(*args: P.args, **kwargs: P.kwargs) -> R:
+        with torch.random.fork_rng(devices=[]):
+            return function(*args, **kwargs)
+
+    return forked
+
+
+@_forked_torch_rng
 def train(
     config: DQNConfig,
     table: EpisodeTable,

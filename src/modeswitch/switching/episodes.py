@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from modeswitch.atomic import save_npz
+from modeswitch.atomic import load_npz, save_npz
 from modeswitch.data.format import check_fields
 from modeswitch.errors import DataError
 
@@ -133,8 +133,7 @@ class EpisodeTable:
         if not path.is_file():
             raise DataError(path, "no such belief table file")
         try:
-            with np.load(path, allow_pickle=False) as npz:
-                arrays = {key: npz[key] for key in npz.files}
+            arrays = load_npz(path)
         except (zipfile.BadZipFile, EOFError, OSError, ValueError) as exc:
             raise DataError(
                 path, f"not a readable belief table ({exc.__class__.__name__}: {exc})"
