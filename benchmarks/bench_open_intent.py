@@ -336,8 +336,9 @@ def ours_from_file(path: Path, dataset: Dataset) -> dict[str, Any]:
             "folds": saved["folds"],
             "seed": saved["seed"],
             "full_rate": True,
-            "max_epochs": params.get("max_epochs"),
-            "patience": params.get("patience"),
+            # the nested settings, or the flat ones of a result from before the blocks
+            "max_epochs": params.get("training", params).get("max_epochs"),
+            "patience": params.get("training", params).get("patience"),
             "fold_details": saved.get("fold_details", []),
         },
     }

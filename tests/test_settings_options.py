@@ -140,3 +140,44 @@ def _belief_table():
     rng = np.random.default_rng(0)
     beliefs = [rng.dirichlet(np.ones(2), size=20) for _ in range(10)]
     return EpisodeTable.from_trajectories(beliefs, np.arange(10) % 2, ("a", "b"))
+
+
+def test_a_fixed_length_setting_takes_exactly_its_values(capsys) -> None:
+    parser = build_parser()
+    argv = ["trajectory", "train", "--data", "d", "--out", "o", "--model", "lstm"]
+    args = parser.parse_args([*argv, "--observation-range", "0.2,0.8"])
+    assert settings_overrides(args, PredictorConfig) == {"observation_range": (0.2, 0.8)}
+    for bad in ("0.1", "0.1,0.5,0.9", ""):
+        with pytest.raises(SystemExit):
+            parser.parse_args([*argv, "--observation-range", bad])
+        assert "expected 2 comma-separated values" in capsys.readouterr().err
+
+
+def test_the_shortest_prefix_option_sets_both_recognisers_unless_told_apart() -> None:
+    from modeswitch.cli.intent import _params
+
+    base = ["intent", "train", "--data", "d", "--out", "m", "--min-prefix-fraction", "0.3"]
+    both = _params(build_parser().parse_args(base))
+    assert both.training.min_prefix_fraction == both.rocket.rocket_min_prefix_fraction == 0.3
+    apart = _params(build_parser().parse_args([*base, "--rocket-min-prefix-fraction", "0.1"]))
+    assert (apart.training.min_prefix_fraction, apart.rocket.rocket_min_prefix_fraction) == (
+        0.3,
+        0.1,
+    )
+
+
+def test_settings_given_where_nothing_uses_them_are_named_in_a_warning(tmp_path, capsys):
+    from modeswitch.intent import IntentRecogniser
+    from test_intent_io import tiny_dataset
+
+    data, model = tmp_path / "d.npz", tmp_path / "m.safetensors"
+    tiny_dataset().save(data)
+    small = IntentConfig(
+        network=FCNConfig(filters=4, dense_units=4), training=TrainingConfig(max_epochs=1)
+    )
+    with pytest.warns(UserWarning):  # the tiny set is too small to stop early on
+        IntentRecogniser(small).fit(tiny_dataset()).save(model)
+    argv = ["intent", "eval", "--data", str(data), "--model", str(model), "--json"]
+    assert main([*argv, "--max-epochs", "3", "--filters", "2"]) == 0
+    err = capsys.readouterr().err
+    assert "--filters, --max-epochs ignored: --model without --folds evaluates that model" in err

@@ -21,7 +21,6 @@ def test_the_old_spellings_warn_and_give_the_same_summaries():
 
 OLD_NAMES = [
     ("modeswitch.intent", "IntentRecognizer", "IntentRecogniser"),
-    ("modeswitch.intent", "IntentParams", "IntentConfig"),
     ("modeswitch.intent.train", "TrainingParams", "TrainingConfig"),
     ("modeswitch.intent.rocket_features", "RocketParams", "RocketConfig"),
     ("modeswitch.comms", "NRLinkParameters", "NRLinkConfig"),
@@ -40,3 +39,22 @@ def test_the_names_before_one_suffix_warn_and_are_the_new_objects(module, old, n
         assert getattr(mod, old) is getattr(mod, new)
     with pytest.raises(AttributeError, match="no attribute 'NoSuchName'"):
         mod.NoSuchName  # noqa: B018
+
+
+def test_the_flat_intent_params_and_their_error_still_work():
+    import modeswitch.intent as intent
+    from modeswitch.errors import ConfigError
+    from modeswitch.intent.onnx_export import OnnxIntentModel
+
+    with pytest.warns(DeprecationWarning, match="IntentParams was renamed IntentConfig"):
+        old = intent.IntentParams(filters=8, max_epochs=3, min_prefix_fraction=0.2)
+    assert old == intent.IntentConfig(
+        network=intent.FCNConfig(filters=8),
+        training=intent.TrainingConfig(max_epochs=3, min_prefix_fraction=0.2),
+        rocket=intent.RocketConfig(rocket_min_prefix_fraction=0.2),
+    )
+    with pytest.warns(DeprecationWarning, match="IntentParamError was renamed"):
+        assert intent.IntentParamError is ConfigError  # what the blocks raise
+    with pytest.raises(ConfigError):
+        intent.FCNConfig(filters=0)
+    assert OnnxIntentModel.from_recognizer.__name__ == "from_recognizer"

@@ -78,9 +78,12 @@ def renamed(function: Callable[P, R], old_name: str) -> Callable[P, R]:
     return old
 
 
-def renamed_names(module: str, names: dict[str, str]) -> Callable[[str], Any]:
+def renamed_names(
+    module: str, names: dict[str, str], objects: dict[str, Any] | None = None
+) -> Callable[[str], Any]:
     """A module ``__getattr__`` (PEP 562) that serves each old name of ``names`` (old -> new)
-    as the new object, warning (DeprecationWarning) that it was renamed."""
+    as the new object (or as ``objects[old]``, where the old name needs an adapter), warning
+    (DeprecationWarning) that it was renamed."""
 
     def __getattr__(name: str) -> Any:
         if name not in names:
@@ -90,6 +93,8 @@ def renamed_names(module: str, names: dict[str, str]) -> Callable[[str], Any]:
             DeprecationWarning,
             stacklevel=2,
         )
+        if objects and name in objects:
+            return objects[name]
         return getattr(sys.modules[module], names[name])
 
     return __getattr__

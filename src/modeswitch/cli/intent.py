@@ -18,8 +18,8 @@ from modeswitch.cli import arguments
 from modeswitch.cli.settings_options import (
     add_settings_options,
     apply_settings,
-    settings_from_args,
     settings_overrides,
+    warn_unused,
 )
 from modeswitch.errors import ModeswitchError
 from modeswitch.intent import FCNConfig, IntentConfig, RocketConfig, TrainingConfig
@@ -27,6 +27,7 @@ from modeswitch.intent.config import IntentConfigError
 
 # Option names from before they were generated from the settings (#18).
 _OLD_FLAGS = {"max_epochs": ("--epochs",), "kernel_sizes": ("--kernels",)}
+_BLOCKS = (FCNConfig, TrainingConfig, RocketConfig)
 
 
 def register(subparsers: Any) -> None:
@@ -103,7 +104,7 @@ def _add_training_options(parser: argparse.ArgumentParser) -> None:
         help="fcn: the causal CNN (default); rocket: the streaming MiniRocket-style feature "
         "recogniser (fits in seconds, suits a few dozen short recordings); ensemble: both",
     )
-    for block in (FCNConfig, TrainingConfig, RocketConfig):
+    for block in _BLOCKS:
         add_settings_options(group, block, aliases=_OLD_FLAGS)
     group.add_argument(
         "--threads", type=arguments.positive_int, default=None, help="torch threads (default: all)"
@@ -117,13 +118,17 @@ def _params(args: argparse.Namespace, base: Any = None) -> Any:
     network = settings_overrides(args, FCNConfig)
     if "kernel_sizes" in network and "dilations" not in network:
         network["dilations"] = (1,) * len(network["kernel_sizes"])
+    rocket = settings_overrides(args, RocketConfig)
+    training = settings_overrides(args, TrainingConfig)
+    if "min_prefix_fraction" in training:  # one option for both, as before the blocks
+        rocket.setdefault("rocket_min_prefix_fraction", training["min_prefix_fraction"])
     method = args.method if args.method is not None else base.method
     try:
         return IntentConfig(
             method=method,
             network=apply_settings(FCNConfig, base.network, network),
-            training=settings_from_args(args, TrainingConfig, base.training),
-            rocket=settings_from_args(args, RocketConfig, base.rocket),
+            training=apply_settings(TrainingConfig, base.training, training),
+            rocket=apply_settings(RocketConfig, base.rocket, rocket),
         )
     except IntentConfigError as exc:
         raise ModeswitchError(str(exc)) from None
@@ -170,6 +175,7 @@ def _eval(args: argparse.Namespace) -> int:
     if args.fold is not None and model is not None and args.folds is None:
         raise ModeswitchError("--fold picks folds of a cross-validation: give --folds too")
     if model is not None and args.folds is None:
+        warn_unused(args, _BLOCKS, "--model without --folds evaluates that model as trained")
         result = evaluate_model(model, dataset, source=f"model {args.model} on {args.data}")
     else:
         folds = 5 if args.folds is None else args.folds

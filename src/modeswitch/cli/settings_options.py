@@ -17,12 +17,13 @@ import inspect
 import re
 import types
 import typing
-from collections.abc import Callable, Collection, Mapping
+import warnings
+from collections.abc import Callable, Collection, Mapping, Sequence
 from functools import cache
 from typing import Any
 
 from modeswitch.cli import arguments
-from modeswitch.errors import ModeswitchError
+from modeswitch.errors import ModeswitchError, ModeswitchWarning
 
 _COMMENT = re.compile(r"^\s*#\s?(.*)$")
 _FIELD = re.compile(r"^\s*(\w+)\s*:[^#]*?(?:#\s?(.*))?$")
@@ -59,6 +60,18 @@ def settings_overrides(args: argparse.Namespace, cls: type, prefix: str = "") ->
     given = vars(args)
     names = (f.name for f in dataclasses.fields(cls))
     return {n: given[_dest(cls, prefix, n)] for n in names if _dest(cls, prefix, n) in given}
+
+
+def given_flags(args: argparse.Namespace, *classes: type) -> list[str]:
+    """The generated options of ``classes`` given on the command line."""
+    return [_flag("", name) for cls in classes for name in settings_overrides(args, cls)]
+
+
+def warn_unused(args: argparse.Namespace, classes: Sequence[type], why: str) -> None:
+    """A warning naming the options of ``classes`` given where nothing uses them."""
+    flags = given_flags(args, *classes)
+    if flags:
+        warnings.warn(f"{', '.join(flags)} ignored: {why}", ModeswitchWarning, stacklevel=2)
 
 
 def settings_from_args(
@@ -142,9 +155,10 @@ def _parser(hint: Any) -> tuple[Callable[[str], Any], str, str]:
     if hint is str:
         return str, "TEXT", "str"
     if typing.get_origin(hint) is tuple:
-        item = args[0]
-        parse, metavar, _ = _parser(item)
-        return _sequence(parse), f"{metavar},...", "tuple"
+        parse, metavar, _ = _parser(args[0])
+        if len(args) == 2 and args[1] is Ellipsis:
+            return _sequence(parse), f"{metavar},...", "tuple"
+        return _sequence(parse, len(args)), ",".join([metavar] * len(args)), "tuple"
     raise TypeError(f"no command-line type for {hint!r}")
 
 
@@ -163,8 +177,16 @@ def _or_none(parse: Callable[[str], Any]) -> Callable[[str], Any]:
     return parse_or_none
 
 
-def _sequence(parse: Callable[[str], Any]) -> Callable[[str], tuple[Any, ...]]:
+def _sequence(
+    parse: Callable[[str], Any], length: int | None = None
+) -> Callable[[str], tuple[Any, ...]]:
+    """Comma-separated values: at least one, or exactly ``length``."""
+
     def parse_all(text: str) -> tuple[Any, ...]:
-        return tuple(parse(v.strip()) for v in text.split(",") if v.strip())
+        values = tuple(parse(v.strip()) for v in text.split(",") if v.strip())
+        if not values or (length is not None and len(values) != length):
+            wanted = f"{length} comma-separated values" if length else "comma-separated values"
+            raise argparse.ArgumentTypeError(f"expected {wanted}, got {text!r}")
+        return values
 
     return parse_all

@@ -13,6 +13,7 @@ from modeswitch.cli.settings_options import (
     add_settings_options,
     apply_settings,
     settings_overrides,
+    warn_unused,
 )
 from modeswitch.trajectory.train import PredictorConfig
 
@@ -159,6 +160,8 @@ def _train(args: argparse.Namespace) -> int:
     if args.model == TASK_SPACE:
         from modeswitch.trajectory.task_space import TaskSpaceCompletion
 
+        warn_unused(args, [PredictorConfig], "they train the LSTM and CNN, not task_space")
+
         bank = TaskSpaceCompletion().fit(dataset, progress=not args.quiet)
         save_predictor(bank, args.out)
         print(f"wrote {args.out}: task_space, a bank of {len(bank.tips_)} letters")
@@ -187,6 +190,7 @@ def _eval(args: argparse.Namespace) -> int:
         results = _cross_validate(args, dataset)
         curve_method = "lstm" if "lstm" in results["methods"] else args.model
     elif Path(args.model).is_dir() or Path(args.model).exists():
+        warn_unused(args, [PredictorConfig], "a model folder is evaluated as trained")
         results = _measure_model(args, dataset)
         curve_method = "model"
     else:

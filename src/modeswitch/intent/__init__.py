@@ -9,8 +9,8 @@ See ``docs/intent.md``. The main objects:
 - ``cross_validate`` / ``evaluate_model``: accuracy against observation length and eps_c(x).
 """
 
-from modeswitch.errors import renamed_names
-from modeswitch.intent.config import IntentConfig, IntentConfigError
+from modeswitch.errors import ConfigError, renamed_names
+from modeswitch.intent.config import IntentConfig, IntentConfigError, config_from_flat
 from modeswitch.intent.evaluate import (
     OBSERVATION_PCT,
     IntentEvaluation,
@@ -50,8 +50,10 @@ __getattr__ = renamed_names(
     __name__,
     {
         "IntentParams": "IntentConfig",
-        "IntentParamError": "IntentConfigError",
+        "IntentParamError": "modeswitch.errors.ConfigError",
         "IntentRecognizer": "IntentRecogniser",
         "StreamingRecognizer": "StreamingRecogniser",
     },
+    # IntentParams took the blocks' fields flat; its errors are now the blocks' ConfigError
+    objects={"IntentParams": config_from_flat, "IntentParamError": ConfigError},
 )

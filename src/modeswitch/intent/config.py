@@ -85,7 +85,9 @@ class IntentConfig:
     def from_dict(cls, values: dict[str, Any]) -> IntentConfig:
         """The nested form of ``to_dict``, or the flat one of files before the blocks."""
         flat = set(values) - {"method", *BLOCKS}
-        return cls._from_nested(_nest(values) if flat else values)
+        if flat:
+            return cls._from_nested(_nest({**_FLAT_FIELDS_BEFORE_THEY_EXISTED, **values}))
+        return cls._from_nested(values)
 
     @classmethod
     def _from_nested(cls, values: dict[str, Any]) -> IntentConfig:
@@ -110,10 +112,16 @@ class IntentConfig:
         return cls(method=values.get("method", "fcn"), **blocks)
 
 
+def config_from_flat(**values: Any) -> IntentConfig:
+    """The settings from the flat keyword arguments of ``IntentParams`` before #18, with its
+    defaults (the blocks' own): ``IntentParams(filters=8, max_epochs=3)`` still works."""
+    return IntentConfig._from_nested(_nest(values))
+
+
 def _nest(flat: dict[str, Any]) -> dict[str, Any]:
-    """The flat settings of a file before the blocks, as blocks."""
-    values = {**_FLAT_FIELDS_BEFORE_THEY_EXISTED, **flat}
-    out: dict[str, Any] = {"method": values.pop("method")}
+    """Flat settings (the blocks' fields by name), as blocks."""
+    values = dict(flat)
+    out: dict[str, Any] = {"method": values.pop("method", "fcn")}
     owners = {
         f.name: (f"{name}.{f.name}",)
         for name, block in BLOCKS.items()

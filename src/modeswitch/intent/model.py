@@ -17,8 +17,8 @@ import numpy as np
 import torch
 
 from modeswitch.data import Dataset
-from modeswitch.errors import ModelFileError, ModeswitchError, renamed_names
-from modeswitch.intent.config import IntentConfig, IntentConfigError
+from modeswitch.errors import ConfigError, ModelFileError, ModeswitchError, renamed_names
+from modeswitch.intent.config import IntentConfig, IntentConfigError, config_from_flat
 from modeswitch.intent.inputs import as_batch, check_dataset_matches
 from modeswitch.intent.io import (
     check_state_dict,
@@ -316,7 +316,9 @@ __getattr__ = renamed_names(
     __name__,
     {
         "IntentParams": "IntentConfig",
-        "IntentParamError": "IntentConfigError",
+        "IntentParamError": "modeswitch.errors.ConfigError",
         "IntentRecognizer": "IntentRecogniser",
     },
+    # IntentParams took the blocks' fields flat; its errors are now the blocks' ConfigError
+    objects={"IntentParams": config_from_flat, "IntentParamError": ConfigError},
 )

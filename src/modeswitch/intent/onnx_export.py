@@ -25,7 +25,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from modeswitch import __version__
-from modeswitch.errors import ModelFileError, ModeswitchError, renamed_names
+from modeswitch.errors import ModelFileError, ModeswitchError, renamed, renamed_names
 from modeswitch.intent.inputs import check_slot, stream_selection
 from modeswitch.intent.model import IntentRecogniser
 from modeswitch.intent.streaming import StreamWeights
@@ -242,6 +242,8 @@ class OnnxIntentModel:
         """Export a fitted recogniser in memory and run it on onnxruntime."""
         export = export_intent(model)
         return cls(export.graph, export.sidecar)
+
+    from_recognizer = classmethod(renamed(from_recogniser.__func__, "from_recognizer"))  # pre-#18
 
     def stream(self, n_streams: int = 1) -> OnnxStreamingRecogniser:
         return OnnxStreamingRecogniser(self, n_streams)

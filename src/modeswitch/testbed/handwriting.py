@@ -242,7 +242,7 @@ def letter_reference(
     """
     _check_letter(letter)
     if not isinstance(profile, HandwritingStyle):
-        raise ModeswitchError(f"profile must be an HandwritingStyle, got {type(profile).__name__}")
+        raise ModeswitchError(f"profile must be a HandwritingStyle, got {type(profile).__name__}")
     period = check_slot_period(slot_period_s)
     style = _sample_style(rng, profile)
     writing = _write(letter, style, _smooth_field(rng, profile.shape_noise), profile, rng)

@@ -73,7 +73,8 @@ class PredictorConfig:
             "prefix_points": self.prefix_points >= self.recent_slots + 2,
             "recent_slots": self.recent_slots >= 0,
             "output_points": self.output_points >= 2,
-            "observation_range": 0 < self.observation_range[0] <= self.observation_range[1] < 1,
+            "observation_range": len(self.observation_range) == 2
+            and 0 < self.observation_range[0] <= self.observation_range[1] < 1,
             "residual_to_template": isinstance(self.residual_to_template, bool),
             "horizon_scaling": 0 <= self.horizon_scaling <= 1,
             "prefixes_per_episode": self.prefixes_per_episode >= 1,
