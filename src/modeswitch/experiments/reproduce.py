@@ -117,7 +117,7 @@ def _dataset_stage(run: _Run, data: Path | None) -> tuple[StageResult, Path]:
         }
 
         def body(work: Path) -> dict[str, Any]:
-            built = build_dataset(spec)
+            built = build_dataset(spec, progress=run.progress)
             built.save(work / "dataset.npz")
             return summarise(built)
 
