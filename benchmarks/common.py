@@ -7,7 +7,9 @@ import os
 import platform
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
+
+import numpy as np
 
 from modeswitch.atomic import write_json
 
@@ -75,3 +77,47 @@ def run_stage(run: Path, name: str) -> Path:
         if key:
             return run / "stages" / f"{name}-{key}"
     return run / "stages" / name
+
+
+def float_list(text: str) -> list[float]:
+    """A comma-separated list of numbers (an argparse type)."""
+    return [float(v) for v in text.split(",")]
+
+
+class AgentRun(NamedTuple):
+    """What a reproduce run's agent stage trained on and produced (fold ``fold`` per episode)."""
+
+    profile: Any
+    table: Any
+    fold: np.ndarray
+    eps_c: Any
+    eps_t_path: Path
+    eps_t: Any
+    policy: Any
+    meta: dict[str, Any]
+
+
+def agent_run(run: Path, profile_name: str) -> AgentRun:
+    """The out-of-fold belief table, the curves (the executed eps_t) and the seed-0 agent of
+    the reproduce run at ``run``."""
+    from modeswitch.completion import ErrorCurve
+    from modeswitch.experiments.agent_stage import belief_table
+    from modeswitch.experiments.intent_stage import load_oof_beliefs
+    from modeswitch.experiments.reproduce import eps_t_file, resolve_profile
+    from modeswitch.switching.dqn import load_agent
+
+    profile = resolve_profile(profile_name)
+    intent = run_stage(run, "intent")
+    beliefs, labels, fold, classes = load_oof_beliefs(intent / "oof_beliefs.npz")
+    eps_t_path = run_stage(run, "trajectory") / eps_t_file("executed", profile.agent)
+    policy, meta = load_agent(run_stage(run, "agent") / "agent")
+    return AgentRun(
+        profile,
+        belief_table(beliefs, labels, classes),
+        fold,
+        ErrorCurve.load(intent / "eps_c.json"),
+        eps_t_path,
+        ErrorCurve.load(eps_t_path),
+        policy,
+        meta,
+    )

@@ -20,31 +20,20 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.common import run_stage, write_result
-from modeswitch.completion import ErrorCurve
-from modeswitch.experiments.agent_stage import belief_table, stage_model
-from modeswitch.experiments.intent_stage import load_oof_beliefs
-from modeswitch.experiments.reproduce import eps_t_file, resolve_profile
+from benchmarks.common import agent_run, float_list, write_result
+from modeswitch.experiments.agent_stage import stage_model
 from modeswitch.switching import recipe
 from modeswitch.switching.baselines import oracle_results
-from modeswitch.switching.dqn import greedy_task_success, load_agent
+from modeswitch.switching.dqn import greedy_task_success
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
-    profile = resolve_profile(args.profile)
-    intent = run_stage(args.run, "intent")
-    beliefs, labels, fold, classes = load_oof_beliefs(intent / "oof_beliefs.npz")
-    table = belief_table(beliefs, labels, classes)
+    profile, table, fold, eps_c, _, eps_t, policy, meta = agent_run(args.run, args.profile)
     held_out = profile.agent.test_fold
     train_t = table.subset(np.flatnonzero(fold != held_out))
     folds = {int(f): table.subset(np.flatnonzero(fold == f)) for f in np.unique(fold)}
-    eps_c = ErrorCurve.load(intent / "eps_c.json")
-    eps_t = ErrorCurve.load(
-        run_stage(args.run, "trajectory") / eps_t_file("executed", profile.agent)
-    )
     env = recipe.env_config(train_t, profile.agent.reward)
     model = stage_model(eps_c, eps_t, train_t, profile.agent, env)
-    policy, meta = load_agent(run_stage(args.run, "agent") / "agent")
     oracle = oracle_results(folds[held_out], model, env)
     oracle_reduction = float(np.mean(oracle["load_reduction"]))
     rows = []
@@ -79,9 +68,7 @@ def main() -> None:
     parser.add_argument("--run", type=Path, default=Path("runs/quick"))
     parser.add_argument("--profile", default="quick")
     parser.add_argument(
-        "--lambdas",
-        type=lambda text: [float(v) for v in text.split(",")],
-        default=[0.5, 0.77, 1.0, 1.15, 1.3, 1.5, 1.73, 2.6],
+        "--lambdas", type=float_list, default=[0.5, 0.77, 1.0, 1.15, 1.3, 1.5, 1.73, 2.6]
     )
     write_result("constraint_window", run(parser.parse_args()))
 

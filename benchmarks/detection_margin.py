@@ -23,14 +23,11 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.common import run_stage, write_result
-from modeswitch.completion import ErrorCurve
-from modeswitch.experiments.agent_stage import belief_table, stage_model
-from modeswitch.experiments.intent_stage import load_oof_beliefs
-from modeswitch.experiments.reproduce import eps_t_file, resolve_profile
+from benchmarks.common import agent_run, float_list, write_result
+from modeswitch.experiments.agent_stage import stage_model
 from modeswitch.switching import recipe
 from modeswitch.switching.baselines import ThresholdPolicy, fit_threshold, oracle_results
-from modeswitch.switching.dqn import fit_multiplier, greedy_task_success, load_agent
+from modeswitch.switching.dqn import fit_multiplier, greedy_task_success
 from modeswitch.switching.evaluate import rollout
 
 
@@ -43,16 +40,9 @@ def _row(policy: Any, table: Any, model: Any, env: Any) -> dict[str, float]:
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
-    profile = resolve_profile(args.profile)
-    intent = run_stage(args.run, "intent")
-    beliefs, labels, fold, classes = load_oof_beliefs(intent / "oof_beliefs.npz")
-    table = belief_table(beliefs, labels, classes)
+    profile, table, fold, eps_c, eps_t_path, eps_t, policy, meta = agent_run(args.run, args.profile)
     train_t = table.subset(np.flatnonzero(fold != 0))
     test_t = table.subset(np.flatnonzero(fold == 0))
-    eps_c = ErrorCurve.load(intent / "eps_c.json")
-    eps_t_path = run_stage(args.run, "trajectory") / eps_t_file("executed", profile.agent)
-    eps_t = ErrorCurve.load(eps_t_path)
-    policy, meta = load_agent(run_stage(args.run, "agent") / "agent")
     dqn = meta["dqn"]
     rows = []
     for margin in args.margins:
@@ -108,11 +98,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--run", type=Path, default=Path("runs/quick"))
     parser.add_argument("--profile", default="quick")
-    parser.add_argument(
-        "--margins",
-        type=lambda text: [float(v) for v in text.split(",")],
-        default=[0.0, 0.1, 0.2, 0.3, 0.4, 0.5],
-    )
+    parser.add_argument("--margins", type=float_list, default=[0.0, 0.1, 0.2, 0.3, 0.4, 0.5])
     write_result("detection_margin", run(parser.parse_args()))
 
 
