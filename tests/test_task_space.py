@@ -63,7 +63,7 @@ def test_own_remainder_passes_both_criteria_on_the_panda(letters, others, model)
             progress=False,
         )
     for row in rows:
-        assert row["task"]["success"], row
+        assert row["task"]["success"], row["task"]
         assert row["strict"]["success"], row
 
 

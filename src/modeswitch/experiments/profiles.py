@@ -109,10 +109,10 @@ PROFILES = {
 STAGE_VERSIONS = {
     "dataset": 1,
     "intent": 3,
-    "trajectory": 7,
+    "trajectory": 8,
     "agent": 13,
     "agent_other_mapping": 12,
-    "sessions": 13,
+    "sessions": 14,
 }
 
 DIFFERENCES = [

@@ -11,17 +11,24 @@ letters of the training episodes only:
 2. Human range: the mean shape distance to the ``shape_neighbours`` nearest training letters of
    the intended class is at most that class's threshold, the ``percentile`` of the same
    statistic over the training letters themselves (each left out of its own neighbours).
-3. In its place: the ink's centroid lies inside the region that holds ``placement_level`` of
-   the class's training letters' centroids, under a Gaussian fitted to them (Mahalanobis
-   distance against the chi-square quantile with 2 degrees of freedom). A slip that carries
-   the rest of the letter away from where it began moves the letter off its place on the line.
-   Set ``placement_level`` to None for recordings whose letters lie anywhere on the page.
-4. Continuous at the hand-over: the robot's first pen position is within ``max_gap_fraction``
+3. In its place: the ink's box on the page (left, bottom, right and top edges) lies inside the
+   region that holds ``placement_level`` of the class's training letters' boxes, under a
+   Gaussian fitted to them (Mahalanobis distance against the chi-square quantile with 4 degrees
+   of freedom). A slip that carries the rest of the letter away stretches the letter past its
+   line: its box moves by the whole slip where its centroid moves by part of it. Set
+   ``placement_level`` to None for recordings whose letters lie anywhere on the page.
+4. No slip: part of the letter is not shifted against its nearest genuine letters. The
+   statistic is how much of the mean squared point-wise residual against each of the
+   ``shape_neighbours`` nearest training letters of the class one change point explains (a
+   constant offset of the points after it against those before it); the smallest over the
+   neighbours must be at most the ``slip_percentile`` of the same statistic over the training
+   letters (left out, all classes pooled). ``slip_percentile`` None switches it off.
+5. Continuous at the hand-over: the robot's first pen position is within ``max_gap_fraction``
    of the letter's size of the operator's last one, and no step of the robot's path jumps by
    more than that.
-5. Pen in contact where it writes: ink is where the pen touched the paper (the executed pen-paper
+6. Pen in contact where it writes: ink is where the pen touched the paper (the executed pen-paper
    force), so a floating pen leaves a letter without its strokes and a dragged one adds a line;
-   both fail 1, 2 or 3.
+   both fail 1 to 4.
 
 ``calibration_table`` reports how the judge treats held-out genuine letters, letters carrying an
 operator slip and letters finished as another class. See docs/trajectory.md.
@@ -33,6 +40,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.stats import chi2
 
 from modeswitch.errors import ModeswitchError
 from modeswitch.trajectory.ink import Ink, letter_shape, shape_distance
@@ -46,9 +54,10 @@ class TaskCriterion:
 
     points: int = 64
     vote_neighbours: int = 5
-    shape_neighbours: int = 1
-    percentile: float = 98.0
-    placement_level: float | None = 0.995
+    shape_neighbours: int = 3
+    percentile: float = 99.0
+    placement_level: float | None = 0.999
+    slip_percentile: float | None = 99.0
     max_gap_fraction: float = 0.1
     smoothing_slots: float = 2.0
 
@@ -58,6 +67,11 @@ class TaskCriterion:
         if not 50.0 <= self.percentile <= 100.0:
             raise ModeswitchError(
                 f"TaskCriterion.percentile must be in [50, 100], got {self.percentile}"
+            )
+        if self.slip_percentile is not None and not 50.0 <= self.slip_percentile <= 100.0:
+            raise ModeswitchError(
+                f"TaskCriterion.slip_percentile must be in [50, 100] or None, "
+                f"got {self.slip_percentile}"
             )
         if self.placement_level is not None and not 0.5 <= self.placement_level < 1.0:
             raise ModeswitchError(
@@ -94,20 +108,20 @@ class LetterJudge:
         return letter_shape(ink, c.points, c.smoothing_slots)
 
     def fit(self, inks: Sequence[Ink], labels: Sequence[str]) -> LetterJudge:
-        shapes, kept, centres = [], [], []
+        shapes, kept, boxes = [], [], []
         for ink, label in zip(inks, labels, strict=True):
             s = self.shape(ink)
             if s is not None:
                 shapes.append(s)
                 kept.append(str(label))
-                centres.append(ink.points.mean(axis=0))
+                boxes.append(letter_box(ink))
         if not shapes:
             raise ModeswitchError(
                 "the task criterion needs genuine letters with ink to fit on; got none"
             )
         self.labels_ = np.asarray(kept)
         self.classes_ = tuple(sorted(set(kept)))
-        need = self.criterion.shape_neighbours + 1
+        need = 2  # one left out, one to compare with; fewer neighbours than asked when few
         for name in self.classes_:
             if np.sum(self.labels_ == name) < need:
                 raise ModeswitchError(
@@ -115,41 +129,64 @@ class LetterJudge:
                     f"of class {name!r}, got {int(np.sum(self.labels_ == name))}"
                 )
         self.shapes_ = np.stack(shapes)
+        # one letter of each class is left out of its own neighbours: at most n - 1 of them
+        self.neighbours_ = {
+            name: min(self.criterion.shape_neighbours, int(np.sum(self.labels_ == name)) - 1)
+            for name in self.classes_
+        }
         self.thresholds_ = {
             name: float(np.percentile(self._left_out_distances(name), self.criterion.percentile))
             for name in self.classes_
         }
-        centres_arr = np.asarray(centres)
-        self.centres_ = {
-            name: centres_arr[self.labels_ == name].mean(axis=0) for name in self.classes_
-        }
-        # fewer letters than this cannot estimate a 2-D spread: the place is then not judged
+        self._fit_placement(np.asarray(boxes))
+        level = self.criterion.slip_percentile
+        self.slip_threshold_ = (
+            float("inf")
+            if level is None
+            else float(np.percentile(self._left_out_slip_scores(), level))
+        )
+        return self
+
+    def _fit_placement(self, boxes: np.ndarray) -> None:
+        self.boxes_ = {name: boxes[self.labels_ == name].mean(axis=0) for name in self.classes_}
+        # fewer letters than this cannot estimate the boxes' spread: the place is then not judged
         self.precisions_ = {
             name: (
-                np.linalg.inv(np.cov(centres_arr[self.labels_ == name].T))
+                np.linalg.pinv(np.cov(boxes[self.labels_ == name].T))
                 if np.sum(self.labels_ == name) >= MIN_PLACEMENT_LETTERS
-                else np.zeros((2, 2))
+                else np.zeros((4, 4))
             )
             for name in self.classes_
         }
         level = self.criterion.placement_level
-        # chi-square quantile, 2 degrees of freedom: -2 ln(1 - level)
-        self.placement_limit_ = float("inf") if level is None else float(-2 * np.log(1 - level))
-        return self
+        self.placement_limit_ = float("inf") if level is None else float(chi2.ppf(level, 4))
 
     def placement(self, ink: Ink, label: str) -> float:
-        """Squared Mahalanobis distance of the ink's centroid from where ``label`` is written."""
-        offset = ink.points.mean(axis=0) - self.centres_[label]
+        """Squared Mahalanobis distance of the ink's box from where ``label`` is written."""
+        offset = letter_box(ink) - self.boxes_[label]
         return float(offset @ self.precisions_[label] @ offset)
 
     def _left_out_distances(self, name: str) -> np.ndarray:
         members = self.shapes_[self.labels_ == name]
-        k = self.criterion.shape_neighbours
+        k = self.neighbours_[name]
         out = np.empty(len(members))
         for i, s in enumerate(members):
             d = np.delete(shape_distance(members, s), i)
             out[i] = np.mean(np.partition(d, k - 1)[:k])
         return out
+
+    def _left_out_slip_scores(self) -> np.ndarray:
+        out = np.empty(len(self.shapes_))
+        for i, s in enumerate(self.shapes_):
+            same = np.flatnonzero(self.labels_ == self.labels_[i])
+            out[i] = self._slip_score(s, self.shapes_[same[same != i]], self.labels_[i])
+        return out
+
+    def _slip_score(self, shape: np.ndarray, members: np.ndarray, label: str) -> float:
+        d = shape_distance(members, shape)
+        k = self.neighbours_[label]
+        nearest = np.argpartition(d, k - 1)[:k]
+        return float(min(change_point_score(shape - members[j]) for j in nearest))
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "shapes_"):
@@ -171,8 +208,13 @@ class LetterJudge:
         self._check_fitted()
         members = self.shapes_[self.labels_ == label]
         d = shape_distance(members, shape)
-        k = min(self.criterion.shape_neighbours, len(d))
+        k = self.neighbours_[label]
         return float(np.mean(np.partition(d, k - 1)[:k]))
+
+    def slip_score(self, shape: np.ndarray, label: str) -> float:
+        """The change-point statistic of ``shape`` against its nearest letters of ``label``."""
+        self._check_fitted()
+        return self._slip_score(shape, self.shapes_[self.labels_ == label], label)
 
     def judge(self, ink: Ink, label: str, handover: int | None = None) -> TaskCheck:
         """Judge a finished letter; ``handover`` is the slot of ``ink`` where the robot took
@@ -186,13 +228,13 @@ class LetterJudge:
         threshold = self.thresholds_[label]
         gap = _handover_gap(ink, handover)
         shape = self.shape(ink)
-        reasons = []
         if shape is None:
             return TaskCheck(
                 False, None, float("inf"), threshold, gap, float("inf"), ["no ink on the paper"]
             )
         recognised = self.classify(shape)
         distance = self.distance(shape, label)
+        reasons = []
         if recognised != label:
             reasons.append(f"reads as {recognised!r}, intended {label!r}")
         if distance > threshold:
@@ -200,18 +242,47 @@ class LetterJudge:
                 f"shape distance {distance:.3f} > {threshold:.3f}, outside the human "
                 f"range of {label!r}"
             )
-        displacement = float(np.linalg.norm(ink.points.mean(axis=0) - self.centres_[label]))
+        offset = letter_box(ink) - self.boxes_[label]
+        displacement = float(np.max(np.abs(offset)))
         if self.placement(ink, label) > self.placement_limit_:
             reasons.append(
-                f"{displacement * 1000:.1f} mm from where {label!r} is written, "
+                f"an edge {displacement * 1000:.1f} mm from where {label!r} is written, "
                 f"outside the human range"
             )
+        if self.slip_threshold_ < float("inf"):
+            slipped = self.slip_score(shape, label)
+            if slipped > self.slip_threshold_:
+                reasons.append(
+                    f"part of the letter shifted against the nearest {label!r} "
+                    f"(change-point score {slipped:.4f} > {self.slip_threshold_:.4f})"
+                )
         allowed = self.criterion.max_gap_fraction * ink.size
         if gap > allowed:
             reasons.append(
                 f"jump of {gap * 1000:.1f} mm at or after the hand-over > {allowed * 1000:.1f} mm"
             )
         return TaskCheck(not reasons, recognised, distance, threshold, gap, displacement, reasons)
+
+
+def letter_box(ink: Ink) -> np.ndarray:
+    """The inked points' box on the page: (left, bottom, right, top)."""
+    points = ink.points
+    return np.r_[points.min(axis=0), points.max(axis=0)]
+
+
+def change_point_score(residual: np.ndarray, margin: int = 4) -> float:
+    """How much of the mean squared point-wise ``residual`` (P, 2) one change point explains:
+    the largest drop of its mean square when the points before and after a point (at least
+    ``margin`` on each side) each get their own constant offset."""
+    n = len(residual)
+    if n < 2 * margin + 1:
+        return 0.0
+    cumulative = np.cumsum(residual, axis=0)
+    split = np.arange(margin, n - margin)
+    before = cumulative[split - 1] / split[:, None]
+    after = (cumulative[-1] - cumulative[split - 1]) / (n - split)[:, None]
+    drop = split * (n - split) / n * np.sum((before - after) ** 2, axis=1)
+    return float(np.max(drop) / n)
 
 
 def _handover_gap(ink: Ink, handover: int | None) -> float:
