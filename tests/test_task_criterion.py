@@ -112,9 +112,7 @@ def test_calibration_table_counts_each_kind(judge, held_out):
     assert table["swapped_rejected"] == 1.0
 
 
-def test_a_slip_that_stretches_the_letter_is_caught_by_its_box_or_its_change_point(
-    judge, held_out
-):
+def test_a_slip_that_stretches_the_letter_is_caught_by_its_box_or_its_change_point(judge, held_out):
     """A slip along the letter's own height keeps the shape of a taller letter of the same
     class; the letter's box on the page (its bottom edge moves by the whole slip) and the change
     point of its residual against the nearest genuine letters still tell it apart."""
