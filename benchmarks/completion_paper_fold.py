@@ -39,7 +39,19 @@ def main() -> None:
     judge = fit_letter_judge(dataset.subset(train))
     runs = {"task_space": model, SECOND_HUMAN: None}
     jobs = {
-        (name, p): (name, m, dataset, CompletionStudy(test, (p,), 0), judge, train, None, False)
+        # a worker's job: kind, predictor, data, study, judge, training episodes, intentions,
+        # re-plans (None: the right intention, nothing re-planned), progress
+        (name, p): (
+            name,
+            m,
+            dataset,
+            CompletionStudy(test, (p,), 0),
+            judge,
+            train,
+            None,
+            None,
+            False,
+        )
         for name, m in runs.items()
         for p in PCT
     }
