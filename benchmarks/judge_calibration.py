@@ -14,12 +14,13 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Iterator
 
 import numpy as np
 from tqdm import tqdm
 
 from benchmarks.common import write_result
-from modeswitch.data import load_dataset
+from modeswitch.data import Dataset, load_dataset
 from modeswitch.experiments.completions import calibrate, fit_letter_judge
 from modeswitch.experiments.intent_stage import fold_indices
 from modeswitch.trajectory.criteria import TaskCriterion
@@ -28,18 +29,30 @@ SPLITS = {"quick": 3, "paper": 5}
 KINDS = ("genuine_accepted", "slip_rejected", "swapped_rejected")
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def letters_data(description: str, argv: list[str] | None) -> tuple[str, Dataset]:
+    """The ``--data`` argument (default: the default data set's usual path) and its data set."""
+    parser = argparse.ArgumentParser(description=description.splitlines()[0])
     parser.add_argument("--data", default="runs/data/letters.npz")
-    args = parser.parse_args(argv)
+    path = parser.parse_args(argv).data
+    return path, load_dataset(path)
+
+
+def fold_splits(dataset: Dataset) -> Iterator[tuple[str, int, int, np.ndarray, np.ndarray]]:
+    """(split name, folds, fold, training indices, held-out indices) of every fold of both
+    splits, the folds of ``intent_stage.fold_indices`` that the stages use."""
+    for name, folds in SPLITS.items():
+        for fold in range(folds):
+            test = fold_indices(dataset, folds, fold)[0]
+            yield name, folds, fold, np.setdiff1d(np.arange(len(dataset)), test), test
+
+
+def main(argv: list[str] | None = None) -> None:
     start = time.perf_counter()
-    dataset = load_dataset(args.data)
-    out: dict[str, object] = {"data": args.data, "criterion": TaskCriterion().__dict__}
-    jobs = [(name, folds, fold) for name, folds in SPLITS.items() for fold in range(folds)]
+    path, dataset = letters_data(__doc__, argv)
+    out: dict[str, object] = {"data": path, "criterion": TaskCriterion().__dict__}
     tables: dict[str, list[dict[str, float]]] = {name: [] for name in SPLITS}
-    for name, folds, fold in tqdm(jobs, desc="calibrating", unit="fold"):
-        test = fold_indices(dataset, folds, fold)[0]
-        train = np.setdiff1d(np.arange(len(dataset)), test)
+    splits = list(fold_splits(dataset))
+    for name, _folds, fold, train, test in tqdm(splits, desc="calibrating", unit="fold"):
         judge = fit_letter_judge(dataset.subset(train))
         tables[name].append({"fold": fold, **calibrate(judge, dataset.subset(test), 0)})
     for name, rows in tables.items():

@@ -11,7 +11,6 @@ PATH]``; writes runs/bench/judge_selection.json. About 10 minutes on one core.
 
 from __future__ import annotations
 
-import argparse
 import time
 from dataclasses import asdict
 
@@ -19,10 +18,9 @@ import numpy as np
 from tqdm import tqdm
 
 from benchmarks.common import write_result
-from benchmarks.judge_calibration import KINDS, SPLITS
-from modeswitch.data import load_dataset
+from benchmarks.judge_calibration import KINDS, fold_splits, letters_data
+from modeswitch.data import Dataset
 from modeswitch.experiments.completions import calibrate, episode_ink
-from modeswitch.experiments.intent_stage import fold_indices
 from modeswitch.trajectory.criteria import LetterJudge, TaskCriterion
 
 CANDIDATES = {
@@ -43,23 +41,17 @@ CANDIDATES = {
 }
 
 
-def inner_splits(dataset, seed: int = 0):
-    """(bank, judged) episode indices of each training set, cut 2/3 : 1/3."""
-    for folds in SPLITS.values():
-        for fold in range(folds):
-            test = fold_indices(dataset, folds, fold)[0]
-            train = np.setdiff1d(np.arange(len(dataset)), test)
-            order = np.random.default_rng([seed, folds, fold]).permutation(train)
-            cut = len(train) // 3
-            yield folds, fold, np.sort(order[cut:]), np.sort(order[:cut])
+def inner_splits(dataset: Dataset, seed: int = 0):
+    """(folds, fold, bank, judged) episode indices of each training set, cut 2/3 : 1/3."""
+    for _name, folds, fold, train, _test in fold_splits(dataset):
+        order = np.random.default_rng([seed, folds, fold]).permutation(train)
+        cut = len(train) // 3
+        yield folds, fold, np.sort(order[cut:]), np.sort(order[:cut])
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", default="runs/data/letters.npz")
-    args = parser.parse_args(argv)
     start = time.perf_counter()
-    dataset = load_dataset(args.data)
+    path, dataset = letters_data(__doc__, argv)
     splits = list(inner_splits(dataset))
     rows: dict[str, list[dict[str, float]]] = {name: [] for name in CANDIDATES}
     for folds, fold, bank, judged in tqdm(splits, desc="inner splits", unit="split"):
@@ -69,7 +61,7 @@ def main(argv: list[str] | None = None) -> None:
             judge = LetterJudge(criterion).fit(inks, labels)
             table = calibrate(judge, dataset.subset(judged), 100 + fold)
             rows[name].append({"folds": folds, "fold": fold, **table})
-    out: dict[str, object] = {"data": args.data, "candidates": {}}
+    out: dict[str, object] = {"data": path, "candidates": {}}
     for name, found in rows.items():
         mean = {k: round(float(np.mean([r[k] for r in found])), 4) for k in KINDS}
         low = {k: round(float(np.min([r[k] for r in found])), 4) for k in KINDS}
