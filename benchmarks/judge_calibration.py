@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import time
 from collections.abc import Iterator
+from dataclasses import asdict
 
 import numpy as np
 from tqdm import tqdm
@@ -49,7 +50,7 @@ def fold_splits(dataset: Dataset) -> Iterator[tuple[str, int, int, np.ndarray, n
 def main(argv: list[str] | None = None) -> None:
     start = time.perf_counter()
     path, dataset = letters_data(__doc__, argv)
-    out: dict[str, object] = {"data": path, "criterion": TaskCriterion().__dict__}
+    out: dict[str, object] = {"data": path, "criterion": asdict(TaskCriterion())}
     tables: dict[str, list[dict[str, float]]] = {name: [] for name in SPLITS}
     splits = list(fold_splits(dataset))
     for name, _folds, fold, train, test in tqdm(splits, desc="calibrating", unit="fold"):

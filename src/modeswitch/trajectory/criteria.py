@@ -244,7 +244,7 @@ class LetterJudge:
             )
         offset = letter_box(ink) - self.boxes_[label]
         displacement = float(np.max(np.abs(offset)))
-        if self.placement(ink, label) > self.placement_limit_:
+        if offset @ self.precisions_[label] @ offset > self.placement_limit_:
             reasons.append(
                 f"an edge {displacement * 1000:.1f} mm from where {label!r} is written, "
                 f"outside the human range"
