@@ -6,7 +6,13 @@ import pytest
 from modeswitch.atomic import json_text
 from modeswitch.completion import CompletionModel, ErrorCurve
 from modeswitch.errors import ModeswitchError
-from modeswitch.experiments.agent_stage import AgentStageConfig, _SeedJob, _train_seed
+from modeswitch.experiments.agent_stage import (
+    AgentStageConfig,
+    _SeedJob,
+    _train_seed,
+    run_agent_stage,
+)
+from modeswitch.experiments.report import _cross_fit_table
 from modeswitch.experiments.reproduce import PROFILES
 from modeswitch.parallel import map_jobs
 from modeswitch.switching import EnvConfig, synthetic
@@ -96,3 +102,66 @@ def test_a_bad_value_in_a_profile_fails_when_the_profile_is_built(overrides, fie
 def test_every_built_in_profile_passes_the_checks():
     for profile in PROFILES.values():
         assert AgentStageConfig(**vars(profile.agent)) == profile.agent
+
+
+TINY_DQN = {
+    "total_steps": 600,
+    "num_envs": 8,
+    "learning_starts": 200,
+    "log_interval": 300,
+    "checkpoint_interval": 300,
+    "batch_size": 32,
+}
+
+
+def _stage_inputs():
+    table = synthetic.SyntheticBeliefs().table(18, seed=1)
+    fold = np.arange(table.n_episodes) % 3
+    eps_c = ErrorCurve(
+        "eps_c", np.array(synthetic.REALISTIC_EPS_C_PCT), np.array(synthetic.REALISTIC_EPS_C)
+    )
+    eps_t = ErrorCurve(
+        "eps_t",
+        np.array(synthetic.PAPER_EPS_T_PCT),
+        np.array(synthetic.PAPER_EPS_T),
+        mapping="rrmse",
+    )
+    return table, fold, eps_c, eps_t
+
+
+def test_cross_fitted_seeds_are_scored_on_every_episode_by_agents_that_held_it_out(tmp_path):
+    table, fold, eps_c, eps_t = _stage_inputs()
+    config = AgentStageConfig(dqn=TINY_DQN, seeds=(0, 1), workers=1, cross_fit=True)
+    summary = run_agent_stage(table, fold, eps_c, eps_t, config, tmp_path, progress=False)
+    cross = summary["cross_fit"]
+    assert cross["folds"] == [0, 1, 2] and cross["episodes"] == table.n_episodes
+    for seed in ("0", "1"):
+        row = cross["seeds"][seed]
+        # fold 0 is scored by the stage's own agent of this seed
+        assert row["folds"]["0"] == pytest.approx(summary["seeds"][seed]["task_success"])
+        # equal folds: the pooled success is the mean of the folds'
+        assert row["task_success"] == pytest.approx(np.mean(list(row["folds"].values())))
+        assert len(row["lagrange_multipliers"]) == 3
+        assert 0.0 <= row["task_success_se"] <= 0.5
+    for k in (1, 2):  # one agent per seed and other held-out fold, each with its checkpoints
+        for seed in (0, 1):
+            assert any((tmp_path / "cross_fit" / f"fold{k}_seed{seed}").iterdir())
+    assert cross["seed_spread"]["task_success"]["min"] <= cross["seeds"]["1"]["task_success"]
+    table_html = _cross_fit_table(cross)
+    assert table_html.count("<tr>") == 3 and f"all {table.n_episodes} episodes" in table_html
+
+
+def test_without_cross_fitting_only_the_held_out_fold_is_scored(tmp_path):
+    table, fold, eps_c, eps_t = _stage_inputs()
+    config = AgentStageConfig(dqn=TINY_DQN, seeds=(0,), workers=1)
+    summary = run_agent_stage(table, fold, eps_c, eps_t, config, tmp_path, progress=False)
+    assert summary["cross_fit"] is None
+    assert summary["test_episodes"] == 6 and summary["train_episodes"] == 12
+    assert not (tmp_path / "cross_fit").exists()
+
+
+def test_a_test_fold_outside_the_folds_is_refused(tmp_path):
+    table, fold, eps_c, eps_t = _stage_inputs()
+    config = AgentStageConfig(dqn=TINY_DQN, test_fold=5, workers=1)
+    with pytest.raises(ModeswitchError, match="test_fold 5"):
+        run_agent_stage(table, fold, eps_c, eps_t, config, tmp_path, progress=False)

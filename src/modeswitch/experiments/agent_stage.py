@@ -1,7 +1,9 @@
 """The agent stage: the DQN against conventional teleoperation, the threshold rule and the oracle.
 
 The agent trains on the out-of-fold beliefs of every episode outside fold 0 and is evaluated on
-fold 0's episodes, the same held-out episodes the closed-loop sessions use.
+fold 0's episodes, the same held-out episodes the closed-loop sessions use. Cross-fitted, every
+seed is also trained once with each other fold held out, so that the seeds are scored on every
+episode, each by an agent that never saw it.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from modeswitch.switching.baselines import (
     oracle_results,
 )
 from modeswitch.switching.dqn import DQNConfig, DQNPolicy, QNetwork, save_agent, train
-from modeswitch.switching.evaluate import evaluate_policies, trace_episode
+from modeswitch.switching.evaluate import evaluate_policies, rollout, summarise, trace_episode
 from modeswitch.switching.plots import plot_task_example, plot_training_curve
 
 
@@ -47,6 +49,10 @@ class AgentStageConfig:
     seeds: tuple[int, ...] = (0,)  # the first is the agent the sessions use
     workers: int = 2  # seeds trained at once, one process and one torch thread each
     other_mapping_seeds: int = 1  # how many of them the agent on the other eps_t mapping trains
+    # Also train every seed with each other fold held out and score it on all the episodes
+    # (``cross_fit`` in the results): one fold's mean is too noisy to judge psi and the share of
+    # the oracle's reduction by (docs/switching.md).
+    cross_fit: bool = False
 
     def __post_init__(self) -> None:
         """A typo in a profile's ``dqn`` or ``env`` overrides fails here, when the profile is
@@ -102,6 +108,53 @@ def stage_model(
     )
 
 
+@dataclass(frozen=True)
+class _Split:
+    """One held-out fold: the agent's training problem on the other folds, and its test."""
+
+    fold: int
+    test_idx: np.ndarray
+    train_table: EpisodeTable
+    test_table: EpisodeTable
+    env_config: EnvConfig
+    model: CompletionModel
+    dqn_config: DQNConfig
+
+
+def _split(
+    table: EpisodeTable,
+    fold: np.ndarray,
+    held_out: int,
+    eps_c: ErrorCurve,
+    eps_t: ErrorCurve,
+    config: AgentStageConfig,
+) -> _Split:
+    test_idx = np.flatnonzero(fold == held_out)
+    train_table = table.subset(np.flatnonzero(fold != held_out))
+    env_config = recipe.env_config(train_table, config.reward, **config.env)
+    model = stage_model(eps_c, eps_t, train_table, config, env_config)
+    dqn_config = DQNConfig(**recipe.dqn_overrides(env_config, **config.dqn))
+    return _Split(
+        held_out, test_idx, train_table, table.subset(test_idx), env_config, model, dqn_config
+    )
+
+
+def _held_out_folds(fold: np.ndarray, config: AgentStageConfig) -> list[int]:
+    if config.test_fold not in fold:
+        raise ModeswitchError(
+            f"AgentStageConfig.test_fold {config.test_fold} is not one of the folds "
+            f"{sorted(set(fold.tolist()))}"
+        )
+    others = sorted(int(k) for k in set(fold.tolist()) if k != config.test_fold)
+    return [config.test_fold, *(others if config.cross_fit else [])]
+
+
+def _seed_dir(work: Path, split: _Split, seed: int, config: AgentStageConfig) -> Path:
+    if split.fold != config.test_fold:
+        return work / "cross_fit" / f"fold{split.fold}_seed{seed}"
+    return work / "agent" if seed == config.seeds[0] else work / f"agent_seed{seed}"
+
+
 def run_agent_stage(
     table: EpisodeTable,
     fold: np.ndarray,
@@ -113,36 +166,33 @@ def run_agent_stage(
 ) -> dict[str, Any]:
     if not config.seeds:
         raise ModeswitchError("AgentStageConfig.seeds must name at least one training seed")
-    test_idx = np.flatnonzero(fold == config.test_fold)
-    train_idx = np.flatnonzero(fold != config.test_fold)
-    train_table, test_table = table.subset(train_idx), table.subset(test_idx)
-    env_config = recipe.env_config(train_table, config.reward, **config.env)
-    model = stage_model(eps_c, eps_t, train_table, config, env_config)
-    dqn_config = DQNConfig(**recipe.dqn_overrides(env_config, **config.dqn))
+    splits = [_split(table, fold, k, eps_c, eps_t, config) for k in _held_out_folds(fold, config)]
+    main = splits[0]
+    test_table, model, env_config = main.test_table, main.model, main.env_config
     agent_dir = work / "agent"
-    fit = fit_threshold(train_table, model, env_config, seed=dqn_config.seed)
+    fit = fit_threshold(main.train_table, model, env_config, seed=main.dqn_config.seed)
     oracle = oracle_results(test_table, model, env_config)
     jobs = [
         _SeedJob(
-            replace(dqn_config, seed=seed),
-            train_table,
-            model,
-            env_config,
-            agent_dir if seed == config.seeds[0] else work / f"agent_seed{seed}",
+            replace(split.dqn_config, seed=seed),
+            split.train_table,
+            split.model,
+            split.env_config,
+            _seed_dir(work, split, seed, config),
             progress and not out_of_process(config.workers),
         )
+        for split in splits
         for seed in config.seeds
     ]
-    seeds: dict[str, dict[str, float]] = {}
-    policy, log = None, []
     trained_seeds = map_jobs(_train_seed, jobs, config.workers, "DQN seeds", "seed", progress)
-    for job, (weights, seed_log) in zip(jobs, trained_seeds, strict=True):
-        trained = weights.policy(job.config)
-        held_out = evaluate_policies({"dqn": trained}, test_table, model, env_config)["dqn"]
-        seeds[str(job.config.seed)] = _seed_row(held_out, trained, oracle)
-        if policy is None:
-            policy, log, dqn_config = trained, seed_log, job.config
-    assert policy is not None
+    trained = [
+        weights.policy(job.config) for job, (weights, _) in zip(jobs, trained_seeds, strict=True)
+    ]
+    seeds: dict[str, dict[str, float]] = {}
+    for job, policy_k in zip(jobs[: len(config.seeds)], trained, strict=False):
+        held_out = evaluate_policies({"dqn": policy_k}, test_table, model, env_config)["dqn"]
+        seeds[str(job.config.seed)] = _seed_row(held_out, policy_k, oracle)
+    policy, log, dqn_config = trained[0], trained_seeds[0][1], jobs[0].config
     policies = {
         "dqn": policy,
         "conventional": conventional_policy,
@@ -153,7 +203,7 @@ def run_agent_stage(
     agent_dir.mkdir(parents=True, exist_ok=True)
     table.save(agent_dir / "beliefs.npz")  # so that 'modeswitch agent eval' finds its episodes
     extra = {
-        "split": {"test_fold": config.test_fold, "test_episodes": test_idx.tolist()},
+        "split": {"test_fold": config.test_fold, "test_episodes": main.test_idx.tolist()},
         "inputs": {"beliefs": "beliefs.npz"},
         "completion": model.describe(),
         "threshold": {"tau": fit.tau, "min_time": fit.min_time, "feasible": fit.feasible},
@@ -174,18 +224,77 @@ def run_agent_stage(
         "form": model.form,
         "lagrange_multiplier": policy.lagrange,
         "completion": model.describe(),
-        "test_episodes": int(test_idx.size),
-        "train_episodes": int(train_idx.size),
-        "example_episode": int(test_idx[example]),
+        "test_episodes": int(main.test_idx.size),
+        "train_episodes": main.train_table.n_episodes,
+        "example_episode": int(main.test_idx[example]),
         "training_log_rows": len(log),
         "dqn_vs_oracle_reduction": results["dqn"]["comm_load_reduction"]
         / max(oracle_reduction, 1e-12),
         "seeds": seeds,
         "seed_spread": _spread(seeds),
+        "cross_fit": _cross_fit(splits, trained, oracle, config) if config.cross_fit else None,
         "dqn_config": dqn_config.to_dict(),
         "env_config": env_config.to_dict(),
         "threshold": {"tau": fit.tau, "min_time": fit.min_time},
     }
+
+
+def _cross_fit(
+    splits: list[_Split],
+    trained: list[DQNPolicy],
+    main_oracle: dict[str, np.ndarray],
+    config: AgentStageConfig,
+) -> dict[str, Any]:
+    """Every seed scored on every episode, each episode by the agent that held its fold out:
+    the per-episode results of the folds pooled, and the oracle's the same way."""
+    oracles = [main_oracle] + [
+        oracle_results(s.test_table, s.model, s.env_config) for s in splits[1:]
+    ]
+    oracle = _pool(oracles)
+    oracle_reduction = float(np.mean(oracle["load_reduction"]))
+    n_seeds = len(config.seeds)
+    seeds: dict[str, dict[str, Any]] = {}
+    for i, seed in enumerate(config.seeds):
+        per_fold = [
+            rollout(trained[k * n_seeds + i], s.test_table, s.model, s.env_config)
+            for k, s in enumerate(splits)
+        ]
+        pooled = _pool(per_fold)
+        summary = summarise(pooled, splits[0].env_config.psi)
+        success = pooled["task_success"]
+        seeds[str(seed)] = {
+            "comm_load_reduction": summary["comm_load_reduction"],
+            "task_completion_probability": summary["task_completion_probability"],
+            "task_success": summary["task_success"],
+            "task_success_se": float(np.std(success, ddof=1) / np.sqrt(success.size)),
+            "vs_oracle_reduction": summary["comm_load_reduction"] / max(oracle_reduction, 1e-12),
+            "lagrange_multipliers": [
+                _multiplier(trained[k * n_seeds + i]) for k in range(len(splits))
+            ],
+            "folds": {
+                str(s.fold): summarise(r, s.env_config.psi)["task_success"]
+                for s, r in zip(splits, per_fold, strict=True)
+            },
+        }
+    return {
+        "folds": [s.fold for s in splits],
+        "episodes": int(sum(s.test_idx.size for s in splits)),
+        "psi": splits[0].env_config.psi,
+        "oracle": {
+            "comm_load_reduction": oracle_reduction,
+            "task_success": float(np.mean(oracle["task_success"])),
+        },
+        "seeds": seeds,
+        "seed_spread": _spread(seeds),
+    }
+
+
+def _pool(per_fold: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    return {key: np.concatenate([r[key] for r in per_fold]) for key in per_fold[0]}
+
+
+def _multiplier(policy: DQNPolicy) -> float:
+    return policy.lagrange if policy.lagrange is not None else float("nan")
 
 
 @dataclass(frozen=True)
@@ -238,7 +347,7 @@ def _seed_row(
         "task_completion_probability": held_out["task_completion_probability"],
         "task_success": held_out["task_success"],
         "vs_oracle_reduction": reduction / max(float(np.mean(oracle["load_reduction"])), 1e-12),
-        "lagrange_multiplier": policy.lagrange if policy.lagrange is not None else float("nan"),
+        "lagrange_multiplier": _multiplier(policy),
     }
 
 

@@ -74,7 +74,7 @@ PROFILES = {
             executed_pct=(10, 30, 50, 70, 90),
             predictor=PredictorConfig(max_epochs=24),
         ),
-        agent=AgentStageConfig(dqn={"total_steps": 120_000}, seeds=(0, 1, 2)),
+        agent=AgentStageConfig(dqn={"total_steps": 120_000}, seeds=(0, 1, 2), cross_fit=True),
         sessions=SessionStageConfig(
             episodes=40, sweep_episodes=12, losses=(1e-5, 0.3), rhos=(0.6, 1.0)
         ),
@@ -93,7 +93,7 @@ PROFILES = {
             folds=5, executed_episodes=120, predictor=PredictorConfig(max_epochs=1000)
         ),
         agent=AgentStageConfig(
-            dqn={"total_steps": 300_000}, seeds=(0, 1, 2), other_mapping_seeds=3
+            dqn={"total_steps": 300_000}, seeds=(0, 1, 2), other_mapping_seeds=3, cross_fit=True
         ),
         sessions=SessionStageConfig(
             episodes=120,
@@ -110,8 +110,8 @@ STAGE_VERSIONS = {
     "dataset": 1,
     "intent": 3,
     "trajectory": 8,
-    "agent": 13,
-    "agent_other_mapping": 12,
+    "agent": 14,
+    "agent_other_mapping": 13,
     "sessions": 14,
 }
 

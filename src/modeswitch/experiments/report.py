@@ -149,7 +149,33 @@ def _agent_section(results: dict[str, Any], figures: dict[str, Path]) -> str:
             f"P_o = {dqn['task_completion_probability']:.3f}",
         )
         + f"; {100 * agent['dqn_vs_oracle_reduction']:.0f} % of the oracle's reduction.</p>"
+        + _cross_fit_table(agent.get("cross_fit"))
         + _other_mapping(results.get("agent_other_mapping"), agent)
+    )
+
+
+def _cross_fit_table(cross: dict[str, Any] | None) -> str:
+    """Every seed on every episode, each fold scored by the agent that held it out."""
+    if not cross:
+        return ""
+    rows = [
+        [
+            seed,
+            row["comm_load_reduction"],
+            f"{100 * row['vs_oracle_reduction']:.1f} %",
+            f"{row['task_success']:.3f} ± {row['task_success_se']:.3f}",
+            "yes" if row["task_success"] >= cross["psi"] else "no",
+        ]
+        for seed, row in cross["seeds"].items()
+    ]
+    oracle = cross["oracle"]
+    return (
+        f"<p>Cross-fitted: each seed trained once per held-out fold (folds {cross['folds']}) "
+        f"and scored on all {cross['episodes']} episodes; the oracle reaches "
+        f"{oracle['comm_load_reduction']:.3f} at task success {oracle['task_success']:.3f}.</p>"
+        + _table(
+            ["seed", "load reduction", "of the oracle's", "task success ± s.e.", "meets ψ"], rows
+        )
     )
 
 
@@ -162,6 +188,7 @@ def _other_mapping(other: dict[str, Any] | None, agent: dict[str, Any]) -> str:
     return (
         f"<h3>The same stage with the {html.escape(str(mapping))} eps_t</h3>"
         + _policy_table(other["policies"])
+        + _cross_fit_table(other.get("cross_fit"))
         + "<p>"
         + _verdict(
             dqn["task_completion_probability"] >= other["psi"],
