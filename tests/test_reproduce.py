@@ -117,6 +117,9 @@ def test_completion_results_name_both_criteria_and_the_floor(tiny_run):
         "slip_rejected",
         "swapped_rejected",
     }
+    judge = completion["judge"]
+    assert judge["slip_threshold"] > 0 and set(judge["thresholds"]) == set(judge["neighbours"])
+    assert judge["criterion"]["slip_percentile"] == 99
     for criterion in ("task", "strict"):
         assert set(completion[criterion]) == {"task_space", "lstm", "second_human", "pen_lifted"}
         assert set(completion[criterion]) >= {"pen_lifted"}

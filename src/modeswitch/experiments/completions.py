@@ -284,7 +284,12 @@ def run_completions(
         "duration_mae_pct_of_remaining": {
             name: duration_errors(p, dataset, study) for name, p in predictors.items()
         },
-        "judge": {"thresholds": judge.thresholds_, "criterion": vars(judge.criterion)},
+        "judge": {
+            "thresholds": judge.thresholds_,
+            "slip_threshold": judge.slip_threshold_,  # null without the change-point test
+            "neighbours": judge.neighbours_,
+            "criterion": vars(judge.criterion),
+        },
     }
     if beliefs is not None:
         job = (default, predictors[default], dataset, study, judge, train_idx, workers, progress)
