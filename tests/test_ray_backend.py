@@ -14,6 +14,7 @@ import pytest
 ray = pytest.importorskip("ray")
 
 from modeswitch import parallel  # noqa: E402
+from modeswitch.data import build  # noqa: E402
 from modeswitch.errors import ModeswitchError, ModeswitchWarning  # noqa: E402
 from modeswitch.experiments import reproduce as rep  # noqa: E402
 
@@ -66,6 +67,7 @@ def test_ray_run_records_every_task(both_runs):
     for stage in ("intent", "trajectory", "agent", "agent_other_mapping", "sessions"):
         assert summary[stage]["tasks"] >= 1 and summary[stage]["retries"] == 0
     assert summary["intent"]["tasks"] == 2  # the two folds
+    assert summary["dataset"]["tasks"] == 1  # 16 letters, one task of up to 25
     assert summary["sessions"]["tasks"] == 4  # main, loss sweep, rho sweep, threshold variant
     places = {t["where"] for b in tasks["stages"]["trajectory"]["batches"] for t in b["tasks"]}
     assert f"{socket.gethostname()}:{os.getpid()}" not in places  # in Ray's workers, not here
@@ -85,6 +87,20 @@ def test_a_ray_rerun_resumes_from_the_cache(both_runs):
     assert all(entry["cached"] for entry in tasks["summary"].values())
     again = json.loads((root / "ray" / "results.json").read_text())
     assert comparable(again) == comparable(first)
+
+
+def test_the_data_set_build_on_ray_equals_the_serial_build(local_ray, monkeypatch):
+    monkeypatch.setattr(build, "RAY_EPISODES_PER_TASK", 2)  # 3 tasks, the last one short
+    spec = build.BuildConfig(samples=5, seed=3)
+    serial = build.build_dataset(spec, workers=1, progress=False)
+    with parallel.recording() as batches, parallel.backend("ray"):
+        on_ray = build.build_dataset(spec, progress=False)
+    assert [len(b.tasks) for b in batches] == [3]
+    assert [e.seed for e in on_ray] == [e.seed for e in serial]
+    for a, b in zip(serial, on_ray, strict=True):
+        assert a.label == b.label
+        for name in ("k", "t", "ee", "pen_down"):
+            assert (getattr(a, name) == getattr(b, name)).all()
 
 
 def crash_once(job: tuple[str, int]) -> int:

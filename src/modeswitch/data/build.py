@@ -1,7 +1,9 @@
 """Build a data set by letting operator models write with the simulated Panda.
 
 Each episode is simulated in a fresh PyBullet world from its own seed, so an episode's arrays
-depend only on (task set, seed, episode index), not on which worker process ran it.
+depend only on (task set, seed, episode index), not on which worker process ran it. Inside
+``parallel.backend("ray")`` the episodes are Ray tasks of ``RAY_EPISODES_PER_TASK`` episodes each
+(one PyBullet writer per task), so the build spreads over a cluster like the later stages.
 """
 
 from __future__ import annotations
@@ -19,11 +21,15 @@ from tqdm import tqdm
 from modeswitch import __version__
 from modeswitch.data.format import FORMAT_VERSION, PANDA_CHANNELS, PANDA_UNITS, Dataset, Episode
 from modeswitch.errors import ModeswitchError, renamed_names
+from modeswitch.parallel import RAY, current_backend, iterate_jobs
 from modeswitch.testbed.panda import PandaWriter, TestbedConfig
 
 TASK_SETS = ("letters", "lasa")
 DEFAULT_SAMPLES = {"letters": 600}
 LASA_DEMOS_PER_SHAPE = 7
+# About 25 s of simulation a task here: far above Ray's per-task cost, and 24 tasks for the
+# 600 letters, enough to spread over many machines.
+RAY_EPISODES_PER_TASK = 25
 
 
 @dataclass(frozen=True)
@@ -136,7 +142,20 @@ def simulate_job(job: _Job) -> Episode:
     )
 
 
+def simulate_jobs(jobs: Sequence[_Job]) -> list[Episode]:
+    """One Ray task's episodes, in order."""
+    return [simulate_job(job) for job in jobs]
+
+
 def _run_jobs(jobs: Sequence[_Job], workers: int, progress: bool) -> Iterator[Episode]:
+    if current_backend() == RAY:
+        chunks = [
+            jobs[i : i + RAY_EPISODES_PER_TASK] for i in range(0, len(jobs), RAY_EPISODES_PER_TASK)
+        ]
+        desc = f"simulating {jobs[0].spec.task_set}"
+        for episodes in iterate_jobs(simulate_jobs, chunks, 1, desc, "task", progress):
+            yield from episodes
+        return
     bar = tqdm(
         total=len(jobs),
         desc=f"simulating {jobs[0].spec.task_set}",

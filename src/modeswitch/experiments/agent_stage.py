@@ -334,7 +334,8 @@ class _Weights:
         q = QNetwork(
             self.obs_dim, config.hidden_sizes, dueling=config.dueling, returns=self.returns
         )
-        q.load_state_dict({k: torch.from_numpy(v) for k, v in self.tensors.items()})
+        # arrays from a Ray worker are read-only; torch wants its own copy
+        q.load_state_dict({k: torch.from_numpy(v.copy()) for k, v in self.tensors.items()})
         return DQNPolicy(q, self.lagrange)
 
 
