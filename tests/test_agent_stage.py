@@ -142,7 +142,7 @@ def test_cross_fitted_seeds_are_scored_on_every_episode_by_agents_that_held_it_o
         # equal folds: the pooled success is the mean of the folds'
         assert row["task_success"] == pytest.approx(np.mean(list(row["folds"].values())))
         assert len(row["lagrange_multipliers"]) == 3
-        assert 0.0 <= row["task_success_se"] <= 0.5
+        assert 0.0 <= row["task_success_se"] <= 0.5 and 0.0 <= row["comm_load_reduction_se"] <= 0.5
     for k in (1, 2):  # one agent per seed and other held-out fold, each with its checkpoints
         for seed in (0, 1):
             assert any((tmp_path / "cross_fit" / f"fold{k}_seed{seed}").iterdir())

@@ -261,12 +261,12 @@ def _cross_fit(
         ]
         pooled = _pool(per_fold)
         summary = summarise(pooled, splits[0].env_config.psi)
-        success = pooled["task_success"]
         seeds[str(seed)] = {
             "comm_load_reduction": summary["comm_load_reduction"],
+            "comm_load_reduction_se": _standard_error(pooled["load_reduction"]),
             "task_completion_probability": summary["task_completion_probability"],
             "task_success": summary["task_success"],
-            "task_success_se": float(np.std(success, ddof=1) / np.sqrt(success.size)),
+            "task_success_se": _standard_error(pooled["task_success"]),
             "vs_oracle_reduction": summary["comm_load_reduction"] / max(oracle_reduction, 1e-12),
             "lagrange_multipliers": [
                 _multiplier(trained[k * n_seeds + i]) for k in range(len(splits))
@@ -287,6 +287,10 @@ def _cross_fit(
         "seeds": seeds,
         "seed_spread": _spread(seeds),
     }
+
+
+def _standard_error(per_episode: np.ndarray) -> float:
+    return float(np.std(per_episode, ddof=1) / np.sqrt(per_episode.size))
 
 
 def _pool(per_fold: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
