@@ -8,7 +8,9 @@ from modeswitch.completion import CompletionModel, ErrorCurve
 from modeswitch.errors import ModeswitchError
 from modeswitch.experiments.agent_stage import (
     AgentStageConfig,
+    _cross_fit,
     _SeedJob,
+    _split,
     _train_seed,
     run_agent_stage,
 )
@@ -16,7 +18,9 @@ from modeswitch.experiments.report import _cross_fit_table
 from modeswitch.experiments.reproduce import PROFILES
 from modeswitch.parallel import map_jobs
 from modeswitch.switching import EnvConfig, synthetic
+from modeswitch.switching.baselines import ThresholdPolicy, conventional_policy, oracle_results
 from modeswitch.switching.dqn import DQNConfig
+from modeswitch.switching.evaluate import rollout, summarise
 
 
 def test_seeds_on_two_processes_equal_the_serial_run(tmp_path):
@@ -165,3 +169,50 @@ def test_a_test_fold_outside_the_folds_is_refused(tmp_path):
     config = AgentStageConfig(dqn=TINY_DQN, test_fold=5, workers=1)
     with pytest.raises(ModeswitchError, match="test_fold 5"):
         run_agent_stage(table, fold, eps_c, eps_t, config, tmp_path, progress=False)
+
+
+def test_cross_fitting_scores_each_fold_with_that_folds_agent_model_and_environment():
+    """Policies that differ per (fold, seed): each fold's score must be that fold's policy
+    played on that fold's episodes, under that fold's completion model and environment."""
+    table, fold, eps_c, eps_t = _stage_inputs()
+    config = AgentStageConfig(dqn=TINY_DQN, seeds=(0, 1), cross_fit=True)
+    splits = [_split(table, fold, k, eps_c, eps_t, config) for k in (0, 1, 2)]
+    policies = {  # job order: fold by fold, seed by seed
+        (0, 0): conventional_policy,
+        (0, 1): ThresholdPolicy(0.0, 0.0, table.n_classes),  # switches at once
+        (1, 0): ThresholdPolicy(0.0, 0.0, table.n_classes),
+        (1, 1): ThresholdPolicy(0.6, 0.3, table.n_classes),
+        (2, 0): ThresholdPolicy(0.6, 0.3, table.n_classes),
+        (2, 1): conventional_policy,
+    }
+    trained = [policies[(k, i)] for k in (0, 1, 2) for i in (0, 1)]
+    main_oracle = oracle_results(splits[0].test_table, splits[0].model, splits[0].env_config)
+    cross = _cross_fit(splits, trained, main_oracle, config)
+    expected_reduction = {}
+    for i, seed in enumerate(("0", "1")):
+        per_fold = [
+            rollout(policies[(k, i)], s.test_table, s.model, s.env_config)
+            for k, s in enumerate(splits)
+        ]
+        for k, s in enumerate(splits):
+            assert cross["seeds"][seed]["folds"][str(k)] == pytest.approx(
+                summarise(per_fold[k], s.env_config.psi)["task_success"]
+            )
+        expected_reduction[seed] = np.mean(np.concatenate([r["load_reduction"] for r in per_fold]))
+        assert cross["seeds"][seed]["comm_load_reduction"] == pytest.approx(
+            expected_reduction[seed]
+        )
+    assert len({round(v, 9) for v in cross["seeds"]["0"]["folds"].values()}) == 3
+    oracles = [main_oracle] + [
+        oracle_results(s.test_table, s.model, s.env_config) for s in splits[1:]
+    ]
+    pooled_oracle = np.mean(np.concatenate([o["load_reduction"] for o in oracles]))
+    assert cross["oracle"]["comm_load_reduction"] == pytest.approx(pooled_oracle)
+    assert cross["seeds"]["1"]["vs_oracle_reduction"] == pytest.approx(
+        expected_reduction["1"] / pooled_oracle
+    )
+
+
+def test_a_seed_named_twice_is_refused():
+    with pytest.raises(ModeswitchError, match=r"agent\.seeds"):
+        AgentStageConfig(seeds=(0, 1, 0))

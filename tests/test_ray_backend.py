@@ -101,6 +101,7 @@ def test_the_data_set_build_on_ray_equals_the_serial_build(local_ray, monkeypatc
         assert a.label == b.label
         for name in ("k", "t", "ee", "pen_down"):
             assert (getattr(a, name) == getattr(b, name)).all()
+            assert getattr(b, name).flags.writeable
 
 
 def crash_once(job: tuple[str, int]) -> int:

@@ -12,7 +12,7 @@ import math
 import multiprocessing
 import os
 from collections.abc import Iterator, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -148,20 +148,18 @@ def simulate_jobs(jobs: Sequence[_Job]) -> list[Episode]:
 
 
 def _run_jobs(jobs: Sequence[_Job], workers: int, progress: bool) -> Iterator[Episode]:
+    desc = f"simulating {jobs[0].spec.task_set}"
+    bar = tqdm(total=len(jobs), desc=desc, unit="episode", disable=not progress)
     if current_backend() == RAY:
         chunks = [
             jobs[i : i + RAY_EPISODES_PER_TASK] for i in range(0, len(jobs), RAY_EPISODES_PER_TASK)
         ]
-        desc = f"simulating {jobs[0].spec.task_set}"
-        for episodes in iterate_jobs(simulate_jobs, chunks, 1, desc, "task", progress):
-            yield from episodes
+        for episodes in iterate_jobs(simulate_jobs, chunks, 1, desc, progress=False):
+            for episode in episodes:
+                yield _writable(episode)
+                bar.update()
+        bar.close()
         return
-    bar = tqdm(
-        total=len(jobs),
-        desc=f"simulating {jobs[0].spec.task_set}",
-        unit="episode",
-        disable=not progress,
-    )
     if workers <= 1:
         for job in jobs:
             yield simulate_job(job)
@@ -173,6 +171,15 @@ def _run_jobs(jobs: Sequence[_Job], workers: int, progress: bool) -> Iterator[Ep
                 yield episode
                 bar.update()
     bar.close()
+
+
+def _writable(episode: Episode) -> Episode:
+    """An episode with arrays of its own: those Ray hands back are read-only views."""
+    arrays = {
+        name: None if getattr(episode, name) is None else getattr(episode, name).copy()
+        for name in ("k", "t", "ee", "pen_down")
+    }
+    return replace(episode, **arrays)
 
 
 def build_dataset(spec: BuildConfig, workers: int | None = None, progress: bool = True) -> Dataset:

@@ -57,6 +57,11 @@ class AgentStageConfig:
     def __post_init__(self) -> None:
         """A typo in a profile's ``dqn`` or ``env`` overrides fails here, when the profile is
         read, not when the agent stage starts after the stages before it."""
+        if len(set(self.seeds)) != len(self.seeds):
+            raise ModeswitchError(
+                f"profile field agent.seeds: each seed once (they name the output folders), "
+                f"got {list(self.seeds)}"
+            )
         _check_keys("dqn", self.dqn, DQNConfig)
         _check_keys("env", self.env, EnvConfig)
         try:
@@ -189,7 +194,7 @@ def run_agent_stage(
         weights.policy(job.config) for job, (weights, _) in zip(jobs, trained_seeds, strict=True)
     ]
     seeds: dict[str, dict[str, float]] = {}
-    for job, policy_k in zip(jobs[: len(config.seeds)], trained, strict=False):
+    for job, policy_k in zip(jobs[: len(config.seeds)], trained[: len(config.seeds)], strict=True):
         held_out = evaluate_policies({"dqn": policy_k}, test_table, model, env_config)["dqn"]
         seeds[str(job.config.seed)] = _seed_row(held_out, policy_k, oracle)
     policy, log, dqn_config = trained[0], trained_seeds[0][1], jobs[0].config
@@ -241,7 +246,7 @@ def run_agent_stage(
 
 def _cross_fit(
     splits: list[_Split],
-    trained: list[DQNPolicy],
+    trained: list[Any],
     main_oracle: dict[str, np.ndarray],
     config: AgentStageConfig,
 ) -> dict[str, Any]:
@@ -297,8 +302,10 @@ def _pool(per_fold: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     return {key: np.concatenate([r[key] for r in per_fold]) for key in per_fold[0]}
 
 
-def _multiplier(policy: DQNPolicy) -> float:
-    return policy.lagrange if policy.lagrange is not None else float("nan")
+def _multiplier(policy: Any) -> float:
+    """A DQN's lambda; NaN for the paper's reward or a policy without one."""
+    lagrange = getattr(policy, "lagrange", None)
+    return float("nan") if lagrange is None else float(lagrange)
 
 
 @dataclass(frozen=True)

@@ -161,7 +161,7 @@ def _cross_fit_table(cross: dict[str, Any] | None) -> str:
     rows = [
         [
             seed,
-            row["comm_load_reduction"],
+            f"{row['comm_load_reduction']:.3f} ± {row['comm_load_reduction_se']:.3f}",
             f"{100 * row['vs_oracle_reduction']:.1f} %",
             f"{row['task_success']:.3f} ± {row['task_success_se']:.3f}",
             "yes" if row["task_success"] >= cross["psi"] else "no",
@@ -174,7 +174,14 @@ def _cross_fit_table(cross: dict[str, Any] | None) -> str:
         f"and scored on all {cross['episodes']} episodes; the oracle reaches "
         f"{oracle['comm_load_reduction']:.3f} at task success {oracle['task_success']:.3f}.</p>"
         + _table(
-            ["seed", "load reduction", "of the oracle's", "task success ± s.e.", "meets ψ"], rows
+            [
+                "seed",
+                "load reduction ± s.e.",
+                "of the oracle's",
+                "task success ± s.e.",
+                "task success ≥ ψ",
+            ],
+            rows,
         )
     )
 
@@ -188,7 +195,6 @@ def _other_mapping(other: dict[str, Any] | None, agent: dict[str, Any]) -> str:
     return (
         f"<h3>The same stage with the {html.escape(str(mapping))} eps_t</h3>"
         + _policy_table(other["policies"])
-        + _cross_fit_table(other.get("cross_fit"))
         + "<p>"
         + _verdict(
             dqn["task_completion_probability"] >= other["psi"],
@@ -199,6 +205,7 @@ def _other_mapping(other: dict[str, Any] | None, agent: dict[str, Any]) -> str:
         "waiting pays; the paper's reward pays its bonus per episode whenever that "
         "episode's P_o exceeds ψ, under which switching at once earns about as much as "
         "the threshold rule that meets ψ on average (docs/switching.md).</p>"
+        + _cross_fit_table(other.get("cross_fit"))
     )
 
 
