@@ -56,9 +56,21 @@ from modeswitch.testbed.lasa import lasa_shapes, load_lasa_shape
 
 SEED = 0
 SETS = ("GunPoint", "BasicMotions", "LASA-4/3", "LASA-3/4", "letters")
-METHODS = ("ours", "ours_rocket", "minirocket_per_length", "minirocket_streaming", "dtw_1nn")
-# the recognisers whose goals are checked: the default, and the feature recogniser beside it
-OURS = {"ours": IntentConfig(), "ours_rocket": IntentConfig(method="rocket")}
+METHODS = (
+    "ours",
+    "ours_rocket",
+    "ours_ensemble",
+    "minirocket_per_length",
+    "minirocket_streaming",
+    "dtw_1nn",
+)
+# the recognisers whose goals are checked: the default, the feature recogniser and the mean of
+# both beside it
+OURS = {
+    "ours": IntentConfig(),
+    "ours_rocket": IntentConfig(method="rocket"),
+    "ours_ensemble": IntentConfig(method="ensemble"),
+}
 LASA_STEP = 4
 LETTERS_STEP = 4
 LETTERS_FOLDS = 5
@@ -291,6 +303,10 @@ def ours_rocket(split: Split) -> Scored:
     return ours(split, OURS["ours_rocket"])
 
 
+def ours_ensemble(split: Split) -> Scored:
+    return ours(split, OURS["ours_ensemble"])
+
+
 BASELINES: dict[str, Callable[[Split], Scored]] = {
     "minirocket_per_length": minirocket_per_length,
     "minirocket_streaming": minirocket_streaming,
@@ -452,6 +468,7 @@ def run_set(
                 **BASELINES,
                 "ours": ours,
                 "ours_rocket": ours_rocket,
+                "ours_ensemble": ours_ensemble,
                 "dtw_1nn": DTW_VIA[dtw_via],
             }[method]
             folds = tqdm(splits, desc="split", leave=False, disable=len(splits) == 1)
@@ -468,11 +485,11 @@ def run_set(
         "length": [int(first.train.lengths.min()), int(first.train.lengths.max())],
         "methods": {m: methods[m] for m in METHODS if m in methods},
         "goals": goal_checks(methods, name),
-        **(
-            {"goals_rocket": goal_checks(methods, name, "ours_rocket")}
-            if "ours_rocket" in methods
-            else {}
-        ),
+        **{
+            f"goals_{which.removeprefix('ours_')}": goal_checks(methods, name, which)
+            for which in ("ours_rocket", "ours_ensemble")
+            if which in methods
+        },
         "wall_s": round(time.perf_counter() - started, 1),
         "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
@@ -504,7 +521,7 @@ def markdown(sets: dict[str, Any]) -> str:
         for method, row in result["methods"].items():
             cells = " | ".join(f"{a:.3f}" for a in row["accuracy"])
             lines.append(f"| {method} | {cells} | {row['fit_s']} |")
-        for key in ("goals", "goals_rocket"):
+        for key in ("goals", "goals_rocket", "goals_ensemble"):
             if key in result:
                 met = ", ".join(f"{goal}: {check['met']}" for goal, check in result[key].items())
                 lines.append(f"\n{key}: {met}")
