@@ -19,7 +19,7 @@ from modeswitch.trajectory.execution import (
     strict_judge,
     task_judge,
 )
-from modeswitch.trajectory.task_space import TaskSpaceCompletion, TaskSpaceConfig
+from modeswitch.trajectory.task_space import TaskSpaceCompletion, TaskSpaceConfig, pen_runs
 
 
 @pytest.fixture(scope="module")
@@ -232,3 +232,86 @@ def test_command_line_trains_and_judges_the_task_space_completion(letters, tmp_p
     assert curve["observation_pct"] == [0, *range(10, 100, 10), 100]
     assert curve["error_mean"][0] == 1.0 and curve["error_mean"][-1] == 0.0
     assert np.mean(curve["error_mean"][5:10]) <= 0.5
+
+
+class _PlaneKinematics:
+    """A robot whose joints 1-3 are the pen tip (x, y, height): plans are read back as they are."""
+
+    def tip_path(self, q):
+        return np.asarray(q, dtype=float)[:3]
+
+    def joint_path(self, tips, q_start):
+        return np.vstack([tips, np.zeros((4, tips.shape[1]))])
+
+
+def _two_lift_times(alignment):
+    """Two letters along the same straight line, lifting the pen for 20 slots of their last 80:
+    one from slot 40, the other from slot 60 (the lift 5 mm high)."""
+    x = np.linspace(0.0, 0.05, 100)
+    tips = []
+    for lift in (40, 60):
+        z = np.zeros(100)
+        z[lift : lift + 20] = 0.005
+        tips.append(np.vstack([x, np.zeros(100), z]))
+    channels = tuple(f"q{i}" for i in range(1, 8))
+    model = TaskSpaceCompletion(
+        TaskSpaceConfig(neighbours=2, alignment=alignment, phase_candidates=99),
+        kinematics=_PlaneKinematics(),
+    )._set_bank(tips, np.array([0, 0]), ("a",), channels, 0.01)
+    prefix = np.vstack([tips[0][:, :20], np.zeros((4, 20))])
+    return model.predict(prefix, "a", 80)[2]
+
+
+def test_pen_runs_join_short_runs_to_the_run_before():
+    down = np.array([1, 1, 0, 1, 1, 1, 0, 0, 0, 1], dtype=bool)
+    assert pen_runs(down) == [
+        (True, 0, 2),
+        (False, 2, 3),
+        (True, 3, 6),
+        (False, 6, 9),
+        (True, 9, 10),
+    ]
+    assert pen_runs(down, min_slots=2) == [(True, 0, 6), (False, 6, 10)]
+
+
+def test_stroke_alignment_lifts_the_pen_where_every_match_lifts_it():
+    by_time = _two_lift_times("time")
+    by_strokes = _two_lift_times("strokes")
+    # by time the two lifts overlap by half: the pen is never fully lifted, for about 40 slots
+    # half lifted
+    assert not np.any(by_time > 0.004) and np.sum(np.isclose(by_time, 0.0025)) >= 35
+    # by strokes: one lift of about 20 slots at the mean of the two (from the plan's 30th slot),
+    # the pen either down or fully lifted everywhere
+    lifted = np.flatnonzero(np.isclose(by_strokes, 0.005))
+    assert 19 <= lifted.size <= 21 and 29 <= lifted[0] <= 31
+    assert np.all(np.diff(lifted) == 1)
+    assert np.all(np.isclose(by_strokes, 0.0) | np.isclose(by_strokes, 0.005))
+
+
+def test_stroke_alignment_of_a_letter_with_itself_is_its_remainder(letters):
+    one = TaskSpaceCompletion(TaskSpaceConfig(neighbours=1, alignment="strokes"))
+    one.fit(letters, progress=False)
+    by_time = TaskSpaceCompletion(TaskSpaceConfig(neighbours=1)).fit(letters, progress=False)
+    episode = letters[2]
+    switch = episode.length // 2
+    prefix, horizon = episode.k[:, :switch], episode.length - switch
+    np.testing.assert_allclose(
+        one.predict(prefix, episode.label, horizon),
+        by_time.predict(prefix, episode.label, horizon),
+        atol=5e-3,
+    )
+    with pytest.raises(ModeswitchError, match="alignment"):
+        TaskSpaceConfig(alignment="arc")
+
+
+def test_a_model_file_from_before_the_stroke_alignment_keeps_averaging_on_time(
+    letters, model, tmp_path
+):
+    import json
+
+    folder = save_predictor(model, tmp_path / "old")
+    manifest = json.loads((folder / "model.json").read_text())
+    del manifest["config"]["alignment"]
+    (folder / "model.json").write_text(json.dumps(manifest))
+    assert load_predictor(folder).config.alignment == "time"
+    assert load_predictor(save_predictor(model, tmp_path / "new")).config.alignment == "strokes"

@@ -109,7 +109,7 @@ PROFILES = {
 STAGE_VERSIONS = {
     "dataset": 1,
     "intent": 3,
-    "trajectory": 9,
+    "trajectory": 10,
     "agent": 14,
     "agent_other_mapping": 13,
     "sessions": 14,

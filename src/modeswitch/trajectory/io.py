@@ -201,7 +201,9 @@ def _assemble_task_space(
     if np.any((labels < 0) | (labels >= len(classes))):
         raise ModelFileError(f"{path}: bank labels must index the {len(classes)} classes")
     bounds = np.concatenate([[0], np.cumsum(lengths)])
-    model = TaskSpaceCompletion(TaskSpaceConfig.from_dict(manifest["config"]))
+    # files written before the stroke alignment (session 12) averaged on remaining time
+    settings = {"alignment": "time", **manifest["config"]}
+    model = TaskSpaceCompletion(TaskSpaceConfig.from_dict(settings))
     return model._set_bank(
         [tips[:, a:b] for a, b in itertools.pairwise(bounds)],
         labels,

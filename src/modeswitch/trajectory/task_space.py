@@ -22,10 +22,14 @@ works on the pen path instead:
    and runtime as the joint-space predictors.
 
 The remainders of the best candidates of ``neighbours`` distinct letters are averaged (each
-scaled and moved, on normalised remaining time, its duration the mean of theirs, the pen's
-height with the path): 5 by default,
-chosen on an inner split of the training letters (``task`` failure at 10-90 % observed: 0-2.5 %
-with 5, 0-12.5 % with 1). See docs/trajectory.md.
+scaled and moved, its duration the mean of theirs, the pen's height with the path): 5 by
+default, chosen on an inner split of the training letters (``task`` failure at 10-90 % observed:
+0-2.5 % with 5, 0-12.5 % with 1). They are averaged stroke by stroke (``alignment="strokes"``):
+those that share the commonest sequence of pen-down and pen-up runs, each run on its own
+normalised time with its mean share of the remaining time, so that the pen lifts on the same
+slots in every one of them (on normalised remaining time, the old way, a lift that comes at
+different times in the matched letters became a half-lifted pen over the union of their
+lifts). See docs/trajectory.md.
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ from modeswitch.data import Dataset
 from modeswitch.errors import ModeswitchError
 
 JOINT_CHANNELS = tuple(f"q{i}" for i in range(1, 8))
+ALIGNMENTS = ("time", "strokes")
 
 
 class Kinematics(Protocol):
@@ -66,6 +71,14 @@ class TaskSpaceConfig:
     scale_range: tuple[float, float] = (0.7, 1.4)
     time_ratio_range: tuple[float, float] = (0.67, 1.5)
     neighbours: int = 5
+    # How the matched remainders are put on the plan's slots before they are averaged:
+    # "strokes", stroke by stroke (the pen-down and pen-up runs of the matches that share the
+    # commonest run pattern, each run on its own normalised time), so that every match lifts
+    # and lowers the pen on the same slots; "time", each on its own normalised remaining time
+    # (before session 12). Chosen on inner splits (benchmarks.completion_alignment).
+    alignment: str = "strokes"
+    lift_threshold_m: float = 0.002  # a pen tip this far above its lowest point is lifted
+    min_run_slots: int = 3  # shorter pen-down or pen-up runs join the run before them
 
     def __post_init__(self) -> None:
         if not (4 <= self.match_points <= 4096 and 2 <= self.phase_candidates <= 4096) or not (
@@ -82,6 +95,15 @@ class TaskSpaceConfig:
             low, high = getattr(self, name)
             if not 0 < low <= 1 <= high:
                 raise ModeswitchError(f"TaskSpaceConfig.{name} must satisfy 0 < low <= 1 <= high")
+        if self.alignment not in ALIGNMENTS:
+            raise ModeswitchError(
+                f"TaskSpaceConfig.alignment must be one of {list(ALIGNMENTS)}, "
+                f"got {self.alignment!r}"
+            )
+        if not (self.lift_threshold_m > 0 and self.min_run_slots >= 1):
+            raise ModeswitchError(
+                "TaskSpaceConfig needs lift_threshold_m > 0 and min_run_slots >= 1"
+            )
         object.__setattr__(self, "scale_range", tuple(float(v) for v in self.scale_range))
         object.__setattr__(self, "time_ratio_range", tuple(float(v) for v in self.time_ratio_range))
 
@@ -124,6 +146,22 @@ def _smooth(xy: np.ndarray, slots: float) -> np.ndarray:
 
 def _arc(xy: np.ndarray) -> np.ndarray:
     return np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(xy, axis=1), axis=0))]
+
+
+def pen_runs(down: np.ndarray, min_slots: int = 1) -> list[tuple[bool, int, int]]:
+    """(pen down, first slot, slot after the last) of each run of a pen state; a run shorter
+    than ``min_slots`` joins the one before it (the first run keeps whatever it starts with)."""
+    down = np.asarray(down, dtype=bool)
+    edges = np.flatnonzero(np.diff(down.astype(np.int8))) + 1
+    starts, stops = np.r_[0, edges], np.r_[edges, down.size]
+    runs: list[tuple[bool, int, int]] = []
+    for start, stop in zip(starts.tolist(), stops.tolist(), strict=True):
+        state = bool(down[start])
+        if runs and (stop - start < min_slots or runs[-1][0] == state):
+            runs[-1] = (runs[-1][0], runs[-1][1], stop)
+        else:
+            runs.append((state, start, stop))
+    return runs
 
 
 def _resample(xy: np.ndarray, arc: np.ndarray, end: int, points: int) -> np.ndarray:
@@ -198,6 +236,7 @@ class TaskSpaceCompletion:
         self.slot_period_s_ = slot_period_s
         self.mean_length_ = float(np.mean([t.shape[1] for t in self.tips_]))
         self._smoothed = [_smooth(t[:2], self.config.smoothing_slots) for t in self.tips_]
+        self._down = [t[2] <= t[2].min() + self.config.lift_threshold_m for t in self.tips_]
         self._candidates = {c: self._class_candidates(c) for c in range(len(self.classes_))}
         return self
 
@@ -295,20 +334,51 @@ class TaskSpaceCompletion:
         self, observed_tip: np.ndarray, matches: list[_Match], horizon: int
     ) -> np.ndarray:
         """World pen-tip targets (3, H): each match's remainder, scaled, moved to the robot's
-        pen and resampled to ``horizon`` slots, averaged over the matches, the pen's height
-        too: its lifts then fall where the averaged path is between strokes (taking the best
-        match's height instead put the pen down off the averaged stroke: docs/trajectory.md)."""
+        pen and put on ``horizon`` slots (``config.alignment``), averaged over the matches, the
+        pen's height too. Aligned by time, the lifts fall where the averaged path is between
+        strokes (taking the best match's height instead put the pen down off the averaged
+        stroke: docs/trajectory.md); aligned by strokes, every match lifts on the same slots."""
+        if self.config.alignment == "strokes":
+            matches, times = self._stroke_times(matches, horizon)
+        else:
+            times = [
+                m.cut + np.arange(horizon) * (self.tips_[m.letter].shape[1] - m.cut) / horizon
+                for m in matches
+            ]
         plans = []
-        for m in matches:
+        for m, where in zip(matches, times, strict=True):
             tip, xy = self.tips_[m.letter], self._smoothed[m.letter]
-            remaining = tip.shape[1] - m.cut
-            where = m.cut + np.arange(horizon) * remaining / horizon
             grid = np.arange(tip.shape[1])
             plan_xy = np.stack([np.interp(where, grid, xy[a]) for a in range(2)])
             anchor = np.stack([np.interp(m.cut - 1, grid, xy[a]) for a in range(2)])
             plan_xy = m.scale * (plan_xy - anchor[:, None]) + observed_tip[:2, -1:]
             plans.append(np.vstack([plan_xy, np.interp(where, grid, tip[2])[None]]))
         return np.mean(plans, axis=0)
+
+    def _stroke_times(
+        self, matches: list[_Match], horizon: int
+    ) -> tuple[list[_Match], list[np.ndarray]]:
+        """The matches whose remainders share the commonest pattern of pen-down and pen-up runs
+        (ties: the better match's), and for each the slot of its own letter at every plan slot:
+        run by run, the run's share of the plan the mean share of the remaining time, its
+        slots spread over the run's own first to last slot (never into the next run)."""
+        runs = [pen_runs(self._down[m.letter][m.cut :], self.config.min_run_slots) for m in matches]
+        patterns = [tuple(state for state, _, _ in r) for r in runs]
+        common = max(patterns, key=lambda p: (patterns.count(p), -patterns.index(p)))
+        kept = [i for i, p in enumerate(patterns) if p == common]
+        shares = np.mean(
+            [[(stop - start) / runs[i][-1][2] for _, start, stop in runs[i]] for i in kept], axis=0
+        )
+        edges = np.round(np.r_[0.0, np.cumsum(shares)] * horizon).astype(int)
+        edges[-1] = horizon
+        times = []
+        for i in kept:
+            where = [
+                matches[i].cut + np.linspace(start, stop - 1, b - a)
+                for (_, start, stop), a, b in zip(runs[i], edges[:-1], edges[1:], strict=True)
+            ]
+            times.append(np.concatenate(where))
+        return [matches[i] for i in kept], times
 
     def estimate_horizon(
         self, prefixes: Sequence[np.ndarray], labels: Sequence[int | str] | np.ndarray
