@@ -244,22 +244,30 @@ class _PlaneKinematics:
         return np.vstack([tips, np.zeros((4, tips.shape[1]))])
 
 
-def _two_lift_times(alignment):
-    """Two letters along the same straight line, lifting the pen for 20 slots of their last 80:
-    one from slot 40, the other from slot 60 (the lift 5 mm high)."""
+def _line_letters(lifts, alignment, horizon=80, axis=2):
+    """Letters along the same straight line (x from 0 to 50 mm), each lifting the pen 5 mm for
+    20 slots from the slot in ``lifts`` (None: never lifted); the first letter's first 20 slots
+    are observed, so the letters match in the order given. Returns the plan's pen height (its
+    x with ``axis=0``)."""
     x = np.linspace(0.0, 0.05, 100)
     tips = []
-    for lift in (40, 60):
+    for lift in lifts:
         z = np.zeros(100)
-        z[lift : lift + 20] = 0.005
+        if lift is not None:
+            z[lift : lift + 20] = 0.005
         tips.append(np.vstack([x, np.zeros(100), z]))
     channels = tuple(f"q{i}" for i in range(1, 8))
     model = TaskSpaceCompletion(
-        TaskSpaceConfig(neighbours=2, alignment=alignment, phase_candidates=99),
+        TaskSpaceConfig(neighbours=len(lifts), alignment=alignment, phase_candidates=99),
         kinematics=_PlaneKinematics(),
-    )._set_bank(tips, np.array([0, 0]), ("a",), channels, 0.01)
+    )._set_bank(tips, np.zeros(len(lifts), dtype=int), ("a",), channels, 0.01)
     prefix = np.vstack([tips[0][:, :20], np.zeros((4, 20))])
-    return model.predict(prefix, "a", 80)[2]
+    return model.predict(prefix, "a", horizon)[axis]
+
+
+def _two_lift_times(alignment):
+    """Two letters, one lifting from slot 40, the other from slot 60."""
+    return _line_letters((40, 60), alignment)
 
 
 def test_pen_runs_join_short_runs_to_the_run_before():
@@ -272,6 +280,12 @@ def test_pen_runs_join_short_runs_to_the_run_before():
         (True, 9, 10),
     ]
     assert pen_runs(down, min_slots=2) == [(True, 0, 6), (False, 6, 10)]
+    # a short first run (a cut just before a pen edge) joins the run after it
+    assert pen_runs(np.array([0, 1, 1, 1, 1, 1, 0, 0, 0, 0], dtype=bool), 3) == [
+        (True, 0, 6),
+        (False, 6, 10),
+    ]
+    assert pen_runs(np.zeros(0, dtype=bool)) == []
 
 
 def test_stroke_alignment_lifts_the_pen_where_every_match_lifts_it():
@@ -286,6 +300,24 @@ def test_stroke_alignment_lifts_the_pen_where_every_match_lifts_it():
     assert 19 <= lifted.size <= 21 and 29 <= lifted[0] <= 31
     assert np.all(np.diff(lifted) == 1)
     assert np.all(np.isclose(by_strokes, 0.0) | np.isclose(by_strokes, 0.005))
+
+
+def test_stroke_alignment_follows_the_commonest_pattern_of_strokes():
+    # the best match never lifts the pen; the two others do, both from slot 50
+    plan = _line_letters((None, 50, 50), "strokes")
+    lifted = np.flatnonzero(np.isclose(plan, 0.005))
+    assert 19 <= lifted.size <= 21 and np.all(np.diff(lifted) == 1)
+    # by time the pen-down letter is averaged in: a pen two thirds lifted, never fully
+    assert not np.any(_line_letters((None, 50, 50), "time") > 0.004)
+
+
+def test_a_short_horizon_still_starts_on_the_current_stroke():
+    # one slot left: the plan's only target is the next point of the stroke (the observed pen
+    # is at x = 9.6 mm, a slot is 0.5 mm), not a point of a later run
+    for alignment in ("strokes", "time"):
+        x = _line_letters((40,), alignment, horizon=1, axis=0)
+        assert x.shape == (1,) and abs(x[0] - 0.0096) < 0.002, (alignment, x)
+        assert _line_letters((40,), alignment, horizon=1).tolist() == [0.0]
 
 
 def test_stroke_alignment_of_a_letter_with_itself_is_its_remainder(letters):

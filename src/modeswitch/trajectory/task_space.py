@@ -150,8 +150,10 @@ def _arc(xy: np.ndarray) -> np.ndarray:
 
 def pen_runs(down: np.ndarray, min_slots: int = 1) -> list[tuple[bool, int, int]]:
     """(pen down, first slot, slot after the last) of each run of a pen state; a run shorter
-    than ``min_slots`` joins the one before it (the first run keeps whatever it starts with)."""
+    than ``min_slots`` joins the one before it, and a short first run the one after it."""
     down = np.asarray(down, dtype=bool)
+    if down.size == 0:
+        return []
     edges = np.flatnonzero(np.diff(down.astype(np.int8))) + 1
     starts, stops = np.r_[0, edges], np.r_[edges, down.size]
     runs: list[tuple[bool, int, int]] = []
@@ -159,6 +161,8 @@ def pen_runs(down: np.ndarray, min_slots: int = 1) -> list[tuple[bool, int, int]
         state = bool(down[start])
         if runs and (stop - start < min_slots or runs[-1][0] == state):
             runs[-1] = (runs[-1][0], runs[-1][1], stop)
+        elif len(runs) == 1 and runs[0][2] - runs[0][1] < min_slots:
+            runs[0] = (state, 0, stop)
         else:
             runs.append((state, start, stop))
     return runs
@@ -370,6 +374,7 @@ class TaskSpaceCompletion:
             [[(stop - start) / runs[i][-1][2] for _, start, stop in runs[i]] for i in kept], axis=0
         )
         edges = np.round(np.r_[0.0, np.cumsum(shares)] * horizon).astype(int)
+        edges[1:] = np.maximum(edges[1:], 1)  # the plan starts on the current run, at the cut
         edges[-1] = horizon
         times = []
         for i in kept:
