@@ -78,7 +78,7 @@ class TaskSpaceConfig:
     # (before session 12). Chosen on inner splits (benchmarks.completion_alignment).
     alignment: str = "strokes"
     lift_threshold_m: float = 0.002  # a pen tip this far above its lowest point is lifted
-    min_run_slots: int = 3  # shorter pen-down or pen-up runs join the run before them
+    min_run_slots: int = 3  # shorter runs join the run before them (a first run: the next)
 
     def __post_init__(self) -> None:
         if not (4 <= self.match_points <= 4096 and 2 <= self.phase_candidates <= 4096) or not (
