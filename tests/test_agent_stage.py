@@ -23,8 +23,8 @@ from modeswitch.switching.dqn import DQNConfig
 from modeswitch.switching.evaluate import rollout, summarise
 
 
-def test_seeds_on_two_processes_equal_the_serial_run(tmp_path):
-    table = synthetic.SyntheticBeliefs().table(16, seed=0)
+def _synthetic_curves():
+    """The synthetic module's realistic eps_c and the paper's eps_t (rrmse mapping)."""
     eps_c = ErrorCurve(
         "eps_c", np.array(synthetic.REALISTIC_EPS_C_PCT), np.array(synthetic.REALISTIC_EPS_C)
     )
@@ -34,6 +34,12 @@ def test_seeds_on_two_processes_equal_the_serial_run(tmp_path):
         np.array(synthetic.PAPER_EPS_T),
         mapping="rrmse",
     )
+    return eps_c, eps_t
+
+
+def test_seeds_on_two_processes_equal_the_serial_run(tmp_path):
+    table = synthetic.SyntheticBeliefs().table(16, seed=0)
+    eps_c, eps_t = _synthetic_curves()
     model = CompletionModel(eps_c, eps_t, eps_f=0.1)
     env = EnvConfig(reference_length=float(np.mean(np.diff(table.offsets))))
 
@@ -121,16 +127,7 @@ TINY_DQN = {
 def _stage_inputs():
     table = synthetic.SyntheticBeliefs().table(18, seed=1)
     fold = np.arange(table.n_episodes) % 3
-    eps_c = ErrorCurve(
-        "eps_c", np.array(synthetic.REALISTIC_EPS_C_PCT), np.array(synthetic.REALISTIC_EPS_C)
-    )
-    eps_t = ErrorCurve(
-        "eps_t",
-        np.array(synthetic.PAPER_EPS_T_PCT),
-        np.array(synthetic.PAPER_EPS_T),
-        mapping="rrmse",
-    )
-    return table, fold, eps_c, eps_t
+    return (table, fold, *_synthetic_curves())
 
 
 def test_cross_fitted_seeds_are_scored_on_every_episode_by_agents_that_held_it_out(tmp_path):
