@@ -184,7 +184,9 @@ def test_cross_fitting_scores_each_fold_with_that_folds_agent_model_and_environm
     }
     trained = [policies[(k, i)] for k in (0, 1, 2) for i in (0, 1)]
     main_oracle = oracle_results(splits[0].test_table, splits[0].model, splits[0].env_config)
-    cross = _cross_fit(splits, trained, main_oracle, config)
+    main = splits[0]  # the stage plays each seed's first-fold agent once and passes it in
+    main_runs = [rollout(p, main.test_table, main.model, main.env_config) for p in trained[:2]]
+    cross = _cross_fit(splits, trained, main_runs, main_oracle, config)
     expected_reduction = {}
     for i, seed in enumerate(("0", "1")):
         per_fold = [

@@ -193,13 +193,17 @@ def run_agent_stage(
     trained = [
         weights.policy(job.config) for job, (weights, _) in zip(jobs, trained_seeds, strict=True)
     ]
+    # every seed's held-out episodes played once: its row, the results' DQN (seed 0) and fold
+    # 0 of the cross-fit read the same per-episode results
+    main_policies = trained[: len(config.seeds)]
+    held_out_runs = [rollout(p, test_table, model, env_config) for p in main_policies]
     seeds: dict[str, dict[str, float]] = {}
-    for job, policy_k in zip(jobs[: len(config.seeds)], trained[: len(config.seeds)], strict=True):
-        held_out = evaluate_policies({"dqn": policy_k}, test_table, model, env_config)["dqn"]
-        seeds[str(job.config.seed)] = _seed_row(held_out, policy_k, oracle)
+    for seed, policy_k, run in zip(config.seeds, main_policies, held_out_runs, strict=True):
+        held_out = summarise(run, env_config.psi)
+        seeds[str(seed)] = _seed_row(held_out, policy_k, oracle)
     policy, log, dqn_config = trained[0], trained_seeds[0][1], jobs[0].config
     policies = {
-        "dqn": policy,
+        "dqn": held_out_runs[0],
         "conventional": conventional_policy,
         "threshold": ThresholdPolicy(fit.tau, fit.min_time, test_table.n_classes),
         "oracle": oracle,
@@ -237,7 +241,9 @@ def run_agent_stage(
         / max(oracle_reduction, 1e-12),
         "seeds": seeds,
         "seed_spread": _spread(seeds),
-        "cross_fit": _cross_fit(splits, trained, oracle, config) if config.cross_fit else None,
+        "cross_fit": (
+            _cross_fit(splits, trained, held_out_runs, oracle, config) if config.cross_fit else None
+        ),
         "dqn_config": dqn_config.to_dict(),
         "env_config": env_config.to_dict(),
         "threshold": {"tau": fit.tau, "min_time": fit.min_time},
@@ -247,11 +253,13 @@ def run_agent_stage(
 def _cross_fit(
     splits: list[_Split],
     trained: list[Any],
+    main_runs: list[dict[str, np.ndarray]],
     main_oracle: dict[str, np.ndarray],
     config: AgentStageConfig,
 ) -> dict[str, Any]:
     """Every seed scored on every episode, each episode by the agent that held its fold out:
-    the per-episode results of the folds pooled, and the oracle's the same way."""
+    the per-episode results of the folds pooled (``main_runs``: each seed's on the first,
+    already played), and the oracle's the same way."""
     oracles = [main_oracle] + [
         oracle_results(s.test_table, s.model, s.env_config) for s in splits[1:]
     ]
@@ -260,9 +268,9 @@ def _cross_fit(
     n_seeds = len(config.seeds)
     seeds: dict[str, dict[str, Any]] = {}
     for i, seed in enumerate(config.seeds):
-        per_fold = [
+        per_fold = [main_runs[i]] + [
             rollout(trained[k * n_seeds + i], s.test_table, s.model, s.env_config)
-            for k, s in enumerate(splits)
+            for k, s in enumerate(splits[1:], start=1)
         ]
         pooled = _pool(per_fold)
         summary = summarise(pooled, splits[0].env_config.psi)
