@@ -220,6 +220,36 @@ def test_vector_env_transitions_equal_scalar_envs(synthetic_table):
         assert finished >= 2 * n
 
 
+def test_vector_env_without_autoreset_plays_the_given_episodes_once(synthetic_table):
+    model, n = realistic_model(), 6
+    reference = ModeSwitchVectorEnv(synthetic_table, model, n)
+    reference.reset(seed=4)
+    episodes, uniforms = reference.episode.copy(), reference.uniforms.copy()
+    once = ModeSwitchVectorEnv(synthetic_table, model, n, autoreset=False)
+    assert once.metadata["autoreset_mode"] == gym.vector.AutoresetMode.DISABLED
+    once.reset(options={"episodes": episodes, "uniforms": uniforms})
+    np.testing.assert_array_equal(once.episode, episodes)
+    rng, done = np.random.default_rng(1), np.zeros(n, dtype=bool)
+    while not done.all():
+        actions = (rng.random(n) < 0.2).astype(np.int64)
+        _, r_ref, t_ref, _, i_ref = reference.step(actions)
+        t_before = once.t.copy()
+        _, r, t, _, info = once.step(actions)
+        live = ~done
+        np.testing.assert_array_equal(r[live], r_ref[live])
+        np.testing.assert_array_equal(t[live], t_ref[live])
+        for key in ("d", "P_o", "task_success", "load_reduction") if t.any() else ():
+            np.testing.assert_array_equal(info[key][t], i_ref[key][t])
+        # a finished sub-environment stays where it ended and is not reported again
+        assert not t[done].any() and not r[done].any()
+        np.testing.assert_array_equal(once.t[done], t_before[done])
+        done |= t
+    with pytest.raises(ValueError, match="episodes"):
+        once.reset(options={"episodes": np.zeros(n - 1), "uniforms": uniforms})
+    with pytest.raises(ValueError, match="uniforms"):
+        once.reset(options={"episodes": episodes, "uniforms": uniforms[:, :2]})
+
+
 def test_decision_interval_covers_k_slots_per_step_and_sums_their_rewards():
     config = EnvConfig(psi=0.0, slot_reward=1.0, bonus_scale=0.0, decision_interval=4)
     env = ModeSwitchEnv(

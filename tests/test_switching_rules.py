@@ -4,6 +4,8 @@ keeping psi where the paper's reward does not."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -255,6 +257,53 @@ def test_oracle_does_not_depend_on_the_observation_layout():
         assert runs[0][key].tolist() == runs[1][key].tolist()
     # constrained: the oracle only keeps switches whose task succeeds (never the wrong one)
     assert np.all(runs[1]["task_success"] > 0.85) and runs[1]["load_reduction"][0] > 0.5
+
+
+def brute_force_oracle(table: EpisodeTable, model: CompletionModel, config: EnvConfig):
+    """The oracle by its definition, one scalar episode per candidate: teleoperate until
+    decision s, then switch (keep: once; persist: whenever teleoperated), or never switch;
+    the largest load reduction that completes, ties to the surer completion."""
+    from modeswitch.switching import ModeSwitchEnv
+    from modeswitch.switching.baselines import episode_uniforms
+
+    config = replace(config, decision_interval=1, reference_length=table.mean_length)
+    uniforms = episode_uniforms(table.n_episodes, 0)
+    measure = "task_success" if config.reward == "constrained" else "success"
+    best = []
+    for i in range(table.n_episodes):
+        decisions = int(table.lengths[i]) - 1
+        outcomes = []
+        for s, persist in [(s, p) for p in (False, True) for s in range(decisions)] + [(-1, 0)]:
+            env = ModeSwitchEnv(table, model, config)
+            env.reset(seed=0, options={"episode": i})
+            env._uniforms = uniforms[i]
+            for t in range(decisions):
+                switch = s >= 0 and env._mode == TELE and (t == s or (persist and t > s))
+                *_, info = env.step(int(switch))
+            done = info[measure] > config.psi if measure == "task_success" else info[measure]
+            outcomes.append((s < 0 or done, info["load_reduction"], float(info[measure])))
+        best.append(max(o[1:] for o in outcomes if o[0]))
+    return np.array(best)
+
+
+@pytest.mark.parametrize("batch", [1, 1 << 16])
+@pytest.mark.parametrize(
+    "config, model",
+    [
+        (EnvConfig(reward="constrained", psi=0.8), flat_model(eps_t=0.05)),
+        # a caught wrong switch succeeds in the paper's form: switching straight back can win
+        (EnvConfig(outcome="sampled"), flat_model(eps_t=0.4, form="paper")),
+    ],
+)
+def test_oracle_is_the_best_candidate_played_one_by_one(monkeypatch, batch, config, model):
+    from modeswitch.switching import baselines
+
+    table = ambiguous_table(n=8, z=14, seed=2)
+    monkeypatch.setattr(baselines, "ORACLE_BATCH_ENVS", batch)  # one episode per batch, or all
+    oracle = baselines.oracle_results(table, model, config)
+    expected = brute_force_oracle(table, model, config)
+    np.testing.assert_array_equal(oracle["load_reduction"], expected[:, 0])
+    assert np.array_equal(oracle["episode"], np.arange(8)) and oracle["load_reduction"].max() > 0
 
 
 def ambiguous_table(n: int = 80, z: int = 40, seed: int = 0) -> EpisodeTable:

@@ -71,7 +71,7 @@ PROFILES = {
         trajectory=TrajectoryStageConfig(
             folds=3,
             executed_episodes=40,
-            executed_pct=(10, 30, 50, 70, 90),
+            executed_pct=(5, 10, 30, 50, 70, 90),
             predictor=PredictorConfig(max_epochs=24),
         ),
         agent=AgentStageConfig(dqn={"total_steps": 120_000}, seeds=(0, 1, 2), cross_fit=True),
@@ -124,7 +124,7 @@ DIFFERENCES = [
     "episode; the recogniser is one causal CNN for every prefix length.",
     "RRMSE is not defined in the paper; ours is the RMSE over the predicted horizon divided by "
     "each joint's range over the episode, averaged over the joint angles (docs/metrics.md).",
-    "eps_t below 50 % observation is not in the paper; we measure it down to 10 %.",
+    "eps_t below 50 % observation is not in the paper; we measure it down to 5 %.",
     "The paper does not give eps_f; we measure it from the recogniser's beliefs: the share of "
     "wrong-intention switches that error detection never catches.",
     "The agent is trained on out-of-fold beliefs and evaluated on a held-out fold.",

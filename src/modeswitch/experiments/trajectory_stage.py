@@ -42,7 +42,10 @@ class TrajectoryStageConfig:
     folds: int = 5
     seed: int = 0  # the folds, and each predictor's (which overrides ``predictor.seed``)
     executed_episodes: int = 40
-    executed_pct: tuple[int, ...] = (10, 20, 30, 40, 50, 60, 70, 80, 90)
+    # 5 %: a third of the agent's judged switches fall between 5 and 10 % of an episode (its
+    # time feature divides by the mean length), where a curve measured from 10 % would read the
+    # linear rise to 1 at 0 % (docs/runtime.md, "The analytic gap")
+    executed_pct: tuple[int, ...] = (5, 10, 20, 30, 40, 50, 60, 70, 80, 90)
     workers: int = 2
     # the completion the agent and the sessions use: chosen on session 4's held-out results
     # (docs/trajectory.md), fixed here so that this run's curve is not picked on itself

@@ -142,8 +142,10 @@ def _completion_measure(results: dict[str, np.ndarray], config: EnvConfig) -> np
     """What the constraint is on: task success for the constrained problem, else the paper's
     P_o (analytic) or sampled success."""
     if config.reward == "constrained":
-        return results["task_success"]
-    return results["P_o"] if config.outcome == "analytic" else results["success"]
+        measure = results["task_success"]
+    else:
+        measure = results["P_o"] if config.outcome == "analytic" else results["success"]
+    return np.asarray(measure, dtype=np.float64)  # sampled success is boolean
 
 
 def episode_uniforms(n_episodes: int, seed: int) -> np.ndarray:
@@ -181,31 +183,78 @@ def oracle_results(
     if config.reference_length is None:
         config = replace(config, reference_length=table.mean_length)
     uniforms = episode_uniforms(table.n_episodes, seed)
-    rows = [
-        _oracle_episode(table.subset([i]), completion, config, uniforms[i], i)
-        for i in tqdm(range(table.n_episodes), desc="oracle", disable=not progress)
-    ]
+    arrays = EnvArrays(table, completion, config)
+    rows: list[dict[str, float]] = []
+    with tqdm(total=table.n_episodes, desc="oracle", disable=not progress) as bar:
+        for chunk in _oracle_chunks(table.lengths):
+            rows.extend(_oracle_chunk(table, arrays, chunk, uniforms))
+            bar.update(chunk.size)
     return {key: np.array([row[key] for row in rows]) for key in rows[0]}
 
 
-def _oracle_episode(
-    episode: EpisodeTable, completion: CompletionLike, config: EnvConfig, u: np.ndarray, index: int
-) -> dict[str, float]:
-    decisions = int(episode.lengths[0]) - 1
-    first = np.concatenate([np.arange(decisions), np.arange(decisions), [decisions]])
-    persist = np.arange(first.size) >= decisions  # the last candidate never switches
-    envs = ModeSwitchVectorEnv(episode, completion, first.size, config)
-    envs.reset(seed=0)
-    envs.uniforms[:] = u
+# Sub-environments stepped at once by the oracle; bounds its memory, not its results.
+ORACLE_BATCH_ENVS = 1 << 16
+
+
+def _oracle_chunks(lengths: np.ndarray) -> list[np.ndarray]:
+    """Consecutive episodes whose candidates (2 Z - 1 each) fill about ORACLE_BATCH_ENVS."""
+    batch = ORACLE_BATCH_ENVS
+    sizes = 2 * np.asarray(lengths, dtype=np.int64) - 1
+    chunks, start, filled = [], 0, 0
+    for i, size in enumerate(sizes):
+        if filled and filled + size > batch:
+            chunks.append(np.arange(start, i))
+            start, filled = i, 0
+        filled += int(size)
+    chunks.append(np.arange(start, sizes.size))
+    return chunks
+
+
+def _oracle_chunk(
+    table: EpisodeTable, arrays: EnvArrays, episodes: np.ndarray, uniforms: np.ndarray
+) -> list[dict[str, float]]:
+    """Every candidate of every episode in ``episodes`` played side by side, one
+    sub-environment each: per episode, switch first at decision s for s = 0 .. Z-2 (keep),
+    the same (persist), and never; each sub-environment's result is read when its episode ends.
+    """
+    decisions = arrays.lengths[episodes].astype(np.int64) - 1
+    sizes = 2 * decisions + 1
+    episode = np.repeat(episodes, sizes)
+    local = np.arange(episode.size) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+    span = np.repeat(decisions, sizes)
+    first = np.where(local < span, local, np.minimum(local - span, span))
+    persist = local >= span  # the last candidate (first = Z-1) never switches
+    envs = ModeSwitchVectorEnv(
+        table, None, episode.size, arrays.config, arrays=arrays, autoreset=False
+    )
+    envs.reset(options={"episodes": episode, "uniforms": uniforms[episode]})
     results: dict[str, np.ndarray] = {}
-    returns = np.zeros(first.size)
-    for t in range(decisions):
+    returns = np.zeros(episode.size)
+    for t in range(int(decisions.max())):
         tele = envs.mode == TELE
         actions = (tele & ((first == t) | (persist & (first <= t)))).astype(np.int64)
-        _, rewards, terminated, _, infos = envs.step(actions)
+        _, rewards, ended, _, infos = envs.step(actions)
         returns += rewards
-        if terminated.all():
-            results = {key: np.asarray(infos[key]) for key in SUMMARY_KEYS}
+        if ended.any():
+            for key in SUMMARY_KEYS:
+                column = results.setdefault(key, np.zeros(episode.size, infos[key].dtype))
+                column[ended] = infos[key][ended]
+    ends = np.cumsum(sizes)
+    return [
+        _oracle_best(
+            {key: values[end - size : end] for key, values in results.items()},
+            returns[end - size : end],
+            arrays.config,
+            int(i),
+        )
+        for i, size, end in zip(episodes, sizes, ends, strict=True)
+    ]
+
+
+def _oracle_best(
+    results: dict[str, np.ndarray], returns: np.ndarray, config: EnvConfig, index: int
+) -> dict[str, float]:
+    """The candidate with the largest load reduction among those that complete the task."""
     measure = _completion_measure(results, config)
     good = (
         measure > config.psi

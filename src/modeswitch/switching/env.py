@@ -55,6 +55,7 @@ class EnvArrays:
         self.labels = table.labels
         self.n_classes = table.n_classes
         self.argmax = np.argmax(self.beliefs, axis=1)
+        self.leading = self.beliefs.max(axis=1)  # float32, as detection_fires computes it
         self.reference_length = float(config.reference_length or table.mean_length)
         self.rules = config.rules(self.reference_length)
         episode_of_slot = np.repeat(np.arange(table.n_episodes), self.lengths)

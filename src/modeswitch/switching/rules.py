@@ -124,17 +124,20 @@ class SwitchRules:
         return np.asarray(slot) % self.decision_interval == 0
 
     def detection_fires(
-        self, beliefs: np.ndarray, intention: np.ndarray, autonomous: np.ndarray
+        self,
+        beliefs: np.ndarray,
+        intention: np.ndarray,
+        autonomous: np.ndarray,
+        leading: np.ndarray | None = None,
     ) -> np.ndarray:
         """Where autonomous mode on ``intention`` must fall back (or re-plan) given beliefs
-        (n, K)."""
+        (n, K); ``leading``: their row maxima, when the caller has them already."""
         if not self.error_detection:
             return np.zeros(beliefs.shape[0], dtype=bool)
         rows = np.arange(beliefs.shape[0])
         held = beliefs[rows, np.maximum(intention, 0)]
-        return np.asarray(autonomous, dtype=bool) & (
-            beliefs.max(axis=1) - held > self.detection_margin
-        )
+        top = beliefs.max(axis=1) if leading is None else leading
+        return np.asarray(autonomous, dtype=bool) & (top - held > self.detection_margin)
 
 
 # The settings a training environment's EnvConfig carries and hands to SwitchRules by name (the

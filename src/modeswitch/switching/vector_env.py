@@ -6,6 +6,11 @@ same order, so the transitions are identical (tested). When a sub-environment fi
 returned observation is already the first one of its next episode; the last observation of the
 finished episode is in ``infos["final_obs"]`` and the finished episode's summary (the keys of
 ``episode_summary``) in ``infos`` as arrays, valid where ``infos["episode_done"]`` is True.
+
+With ``autoreset=False`` (Gymnasium's ``AutoresetMode.DISABLED``) a finished sub-environment
+stays as it ended until the next ``reset``: later steps neither move it nor report it again.
+``reset(options={"episodes": e, "uniforms": u})`` plays exactly episode e[i] with the draws
+u[i] in sub-environment i (no generator is drawn from), as the hindsight oracle needs.
 """
 
 from __future__ import annotations
@@ -50,6 +55,7 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
         config: EnvConfig | None = None,
         *,
         arrays: EnvArrays | None = None,
+        autoreset: bool = True,
         **options: Any,
     ) -> None:
         if num_envs < 1:
@@ -58,6 +64,9 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
         self.arrays = arrays if arrays is not None else EnvArrays(table, completion, config)
         self.config = self.arrays.config
         self.num_envs = num_envs
+        self.autoreset = autoreset
+        if not autoreset:
+            self.metadata = {**self.metadata, "autoreset_mode": AutoresetMode.DISABLED}
         self.single_observation_space = self.arrays.observation_space()
         self.single_action_space = gym.spaces.Discrete(2)
         self.observation_space = gym.vector.utils.batch_space(
@@ -75,6 +84,7 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
         self.anchor = np.full(n, -1, dtype=np.int64)
         self.uniforms = np.zeros((n, N_UNIFORMS))
         self.next_sequential = np.arange(n, dtype=np.int64)
+        self.finished = np.zeros(n, dtype=bool)  # ended, waiting for reset (autoreset off)
         for name in _COUNTERS:
             setattr(self, name, np.zeros(n, dtype=np.int64))
 
@@ -85,14 +95,19 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        if seed is not None or not self._rngs:
+        given = options is not None and "episodes" in options
+        if (seed is not None or not self._rngs) and (self.autoreset or not given):
             self._rngs = [
                 seeding.np_random(None if seed is None else seed + i)[0]
                 for i in range(self.num_envs)
             ]
         self.next_sequential = np.arange(self.num_envs, dtype=np.int64)
-        for i in range(self.num_envs):
-            self._reset_one(i)
+        self.finished[:] = False
+        if given:
+            self._reset_to(options)
+        else:
+            for i in range(self.num_envs):
+                self._reset_one(i)
         obs = self.arrays.observation(self.episode, self.t, self.mode, self.anchor, self.fallbacks)
         return obs, {"episode": self.episode.copy()}
 
@@ -110,6 +125,28 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
         for name in _COUNTERS:
             getattr(self, name)[i] = 0
 
+    def _reset_to(self, options: dict[str, Any]) -> None:
+        """Every sub-environment at the start of the given episode, with the given draws."""
+        episodes = np.asarray(options["episodes"], dtype=np.int64)
+        uniforms = np.asarray(options.get("uniforms"), dtype=np.float64)
+        if episodes.shape != (self.num_envs,) or np.any(
+            (episodes < 0) | (episodes >= self.n_episodes)
+        ):
+            raise ValueError(
+                f"options['episodes'] must be {self.num_envs} episode indices in "
+                f"[0, {self.n_episodes}), got shape {episodes.shape}"
+            )
+        if uniforms.shape != (self.num_envs, N_UNIFORMS):
+            raise ValueError(
+                f"options['uniforms'] must have shape ({self.num_envs}, {N_UNIFORMS}), "
+                f"got {uniforms.shape}"
+            )
+        self.episode[:], self.uniforms[:] = episodes, uniforms
+        self.t[:], self.mode[:], self.intention[:], self.d[:] = 0, TELE, -1, 1
+        self.last_switch[:], self.anchor[:] = -1, -1
+        for name in _COUNTERS:
+            getattr(self, name)[:] = 0
+
     def step(
         self, actions: Any
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
@@ -122,7 +159,7 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
         terminated = np.zeros(self.num_envs, dtype=bool)
         last_row = ar.beliefs.shape[0] - 1
         for sub in range(self.config.decision_interval):
-            live = ~terminated
+            live = ~(terminated | self.finished)
             j = ar.offsets[self.episode] + self.t
             self._apply_switches(np.where(live, a, 0) if sub == 0 else np.zeros_like(a), j, label)
             reward += live * (self.mode == AUTO) * self.config.slot_reward
@@ -134,13 +171,16 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
                 # a re-plan in the last slot still changes what the robot goes on to draw
                 last = ended & ~self.arrays.rules.replans
                 self._detect_errors(np.minimum(j + 1, last_row), label, ~live | last)
-            if terminated.all():
+            if (terminated | self.finished).all():
                 break
         obs = ar.observation(self.episode, self.t, self.mode, self.anchor, self.fallbacks)
         infos: dict[str, Any] = {"episode_done": terminated}
         if terminated.any():
             done = np.flatnonzero(terminated)
             reward[done] += self._finish(done, infos, obs)
+            if not self.autoreset:
+                self.finished |= terminated
+                return obs, reward, terminated, np.zeros(self.num_envs, dtype=bool), infos
             for i in done:
                 self._reset_one(int(i))
             obs[done] = ar.observation(
@@ -164,8 +204,9 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
         self.wrong_switches += on & (guess != label)
 
     def _detect_errors(self, j: np.ndarray, label: np.ndarray, skip: np.ndarray) -> None:
-        fire = self.arrays.rules.detection_fires(
-            self.arrays.beliefs[j], self.intention, (self.mode == AUTO) & ~skip
+        ar = self.arrays
+        fire = ar.rules.detection_fires(
+            ar.beliefs[j], self.intention, (self.mode == AUTO) & ~skip, ar.leading[j]
         )
         self.caught += fire & (self.intention != label)
         if self.arrays.rules.replans:  # a re-plan commits to an intention as a switch does
