@@ -18,7 +18,12 @@ from modeswitch.experiments.report import _cross_fit_table
 from modeswitch.experiments.reproduce import PROFILES
 from modeswitch.parallel import map_jobs
 from modeswitch.switching import EnvConfig, synthetic
-from modeswitch.switching.baselines import ThresholdPolicy, conventional_policy, oracle_results
+from modeswitch.switching.baselines import (
+    ThresholdPolicy,
+    conventional_policy,
+    fit_threshold,
+    oracle_results,
+)
 from modeswitch.switching.dqn import DQNConfig
 from modeswitch.switching.evaluate import rollout, summarise
 
@@ -148,6 +153,15 @@ def test_cross_fitted_seeds_are_scored_on_every_episode_by_agents_that_held_it_o
         for seed in (0, 1):
             assert any((tmp_path / "cross_fit" / f"fold{k}_seed{seed}").iterdir())
     assert cross["seed_spread"]["task_success"]["min"] <= cross["seeds"]["1"]["task_success"]
+    # the baselines ran beside the seeds: each split's oracle on its own held-out fold, the
+    # threshold rule fitted on the main split's training episodes
+    splits = [_split(table, fold, k, eps_c, eps_t, config) for k in (0, 1, 2)]
+    oracles = [oracle_results(s.test_table, s.model, s.env_config) for s in splits]
+    pooled = np.concatenate([o["load_reduction"] for o in oracles])
+    assert cross["oracle"]["comm_load_reduction"] == pytest.approx(pooled.mean())
+    main = splits[0]
+    fit = fit_threshold(main.train_table, main.model, main.env_config, seed=main.dqn_config.seed)
+    assert summary["threshold"] == {"tau": fit.tau, "min_time": fit.min_time}
     table_html = _cross_fit_table(cross)
     assert table_html.count("<tr>") == 3 and f"all {table.n_episodes} episodes" in table_html
 
@@ -183,10 +197,10 @@ def test_cross_fitting_scores_each_fold_with_that_folds_agent_model_and_environm
         (2, 1): conventional_policy,
     }
     trained = [policies[(k, i)] for k in (0, 1, 2) for i in (0, 1)]
-    main_oracle = oracle_results(splits[0].test_table, splits[0].model, splits[0].env_config)
+    oracles = [oracle_results(s.test_table, s.model, s.env_config) for s in splits]
     main = splits[0]  # the stage plays each seed's first-fold agent once and passes it in
     main_runs = [rollout(p, main.test_table, main.model, main.env_config) for p in trained[:2]]
-    cross = _cross_fit(splits, trained, main_runs, main_oracle, config)
+    cross = _cross_fit(splits, trained, main_runs, oracles, config)
     expected_reduction = {}
     for i, seed in enumerate(("0", "1")):
         per_fold = [
@@ -202,9 +216,6 @@ def test_cross_fitting_scores_each_fold_with_that_folds_agent_model_and_environm
             expected_reduction[seed]
         )
     assert len({round(v, 9) for v in cross["seeds"]["0"]["folds"].values()}) == 3
-    oracles = [main_oracle] + [
-        oracle_results(s.test_table, s.model, s.env_config) for s in splits[1:]
-    ]
     pooled_oracle = np.mean(np.concatenate([o["load_reduction"] for o in oracles]))
     assert cross["oracle"]["comm_load_reduction"] == pytest.approx(pooled_oracle)
     assert cross["seeds"]["1"]["vs_oracle_reduction"] == pytest.approx(

@@ -175,9 +175,7 @@ def run_agent_stage(
     main = splits[0]
     test_table, model, env_config = main.test_table, main.model, main.env_config
     agent_dir = work / "agent"
-    fit = fit_threshold(main.train_table, model, env_config, seed=main.dqn_config.seed)
-    oracle = oracle_results(test_table, model, env_config)
-    jobs = [
+    seed_jobs = [
         _SeedJob(
             replace(split.dqn_config, seed=seed),
             split.train_table,
@@ -189,9 +187,25 @@ def run_agent_stage(
         for split in splits
         for seed in config.seeds
     ]
-    trained_seeds = map_jobs(_train_seed, jobs, config.workers, "DQN seeds", "seed", progress)
+    # The baselines share the DQN seeds' workers: run after them, they fill the last round.
+    baseline_jobs = [
+        _ThresholdJob(main.train_table, main.model, main.env_config, main.dqn_config.seed)
+    ]
+    baseline_jobs += [_OracleJob(s.test_table, s.model, s.env_config) for s in splits]
+    done = map_jobs(
+        _agent_unit,
+        [*seed_jobs, *baseline_jobs],
+        config.workers,
+        "DQN seeds and baselines",
+        "unit",
+        progress,
+    )
+    n = len(seed_jobs)
+    trained_seeds, fit, oracles = done[:n], done[n], done[n + 1 :]
+    oracle = oracles[0]
     trained = [
-        weights.policy(job.config) for job, (weights, _) in zip(jobs, trained_seeds, strict=True)
+        weights.policy(job.config)
+        for job, (weights, _) in zip(seed_jobs, trained_seeds, strict=True)
     ]
     # every seed's held-out episodes played once: its row, the results' DQN (seed 0) and fold
     # 0 of the cross-fit read the same per-episode results
@@ -201,7 +215,7 @@ def run_agent_stage(
     for seed, policy_k, run in zip(config.seeds, main_policies, held_out_runs, strict=True):
         held_out = summarise(run, env_config.psi)
         seeds[str(seed)] = _seed_row(held_out, policy_k, oracle)
-    policy, log, dqn_config = trained[0], trained_seeds[0][1], jobs[0].config
+    policy, log, dqn_config = trained[0], trained_seeds[0][1], seed_jobs[0].config
     policies = {
         "dqn": held_out_runs[0],
         "conventional": conventional_policy,
@@ -242,7 +256,9 @@ def run_agent_stage(
         "seeds": seeds,
         "seed_spread": _spread(seeds),
         "cross_fit": (
-            _cross_fit(splits, trained, held_out_runs, oracle, config) if config.cross_fit else None
+            _cross_fit(splits, trained, held_out_runs, oracles, config)
+            if config.cross_fit
+            else None
         ),
         "dqn_config": dqn_config.to_dict(),
         "env_config": env_config.to_dict(),
@@ -254,15 +270,12 @@ def _cross_fit(
     splits: list[_Split],
     trained: list[Any],
     main_runs: list[dict[str, np.ndarray]],
-    main_oracle: dict[str, np.ndarray],
+    oracles: list[dict[str, np.ndarray]],
     config: AgentStageConfig,
 ) -> dict[str, Any]:
     """Every seed scored on every episode, each episode by the agent that held its fold out:
     the per-episode results of the folds pooled (``main_runs``: each seed's on the first,
-    already played), and the oracle's the same way."""
-    oracles = [main_oracle] + [
-        oracle_results(s.test_table, s.model, s.env_config) for s in splits[1:]
-    ]
+    already played), and the oracle's (one per split) the same way."""
     oracle = _pool(oracles)
     oracle_reduction = float(np.mean(oracle["load_reduction"]))
     n_seeds = len(config.seeds)
@@ -324,6 +337,30 @@ class _SeedJob:
     env_config: EnvConfig
     out_dir: Path
     progress: bool
+
+
+@dataclass(frozen=True)
+class _ThresholdJob:
+    train_table: EpisodeTable
+    model: CompletionModel
+    env_config: EnvConfig
+    seed: int
+
+
+@dataclass(frozen=True)
+class _OracleJob:
+    test_table: EpisodeTable
+    model: CompletionModel
+    env_config: EnvConfig
+
+
+def _agent_unit(job: _SeedJob | _ThresholdJob | _OracleJob) -> Any:
+    """One unit of the stage, in a worker: a DQN seed, the threshold fit or a split's oracle."""
+    if isinstance(job, _SeedJob):
+        return _train_seed(job)
+    if isinstance(job, _ThresholdJob):
+        return fit_threshold(job.train_table, job.model, job.env_config, seed=job.seed)
+    return oracle_results(job.test_table, job.model, job.env_config)
 
 
 def _train_seed(job: _SeedJob) -> tuple[_Weights, list[Any]]:
