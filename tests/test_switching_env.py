@@ -244,6 +244,24 @@ def test_vector_env_without_autoreset_plays_the_given_episodes_once(synthetic_ta
         assert not t[done].any() and not r[done].any()
         np.testing.assert_array_equal(once.t[done], t_before[done])
         done |= t
+    # a saved state keeps which sub-environments have finished
+    once.reset(options={"episodes": episodes, "uniforms": uniforms})
+    shortest = int(np.argmin(synthetic_table.lengths[episodes]))
+    for _ in range(int(synthetic_table.lengths[episodes[shortest]]) - 1):
+        once.step(np.zeros(n, dtype=np.int64))
+    assert once.finished[shortest] and not once.finished.all()
+    clone = ModeSwitchVectorEnv(synthetic_table, model, n, autoreset=False)
+    clone.set_state(once.get_state())
+    for _ in range(3):
+        np.testing.assert_array_equal(
+            clone.step(np.ones(n, dtype=np.int64))[1], once.step(np.ones(n, dtype=np.int64))[1]
+        )
+    np.testing.assert_array_equal(clone.t, once.t)
+    # Gymnasium's partial reset restarts only the masked sub-environments
+    t_before, mask = once.t.copy(), np.arange(n) == shortest
+    once.reset(options={"reset_mask": mask})
+    assert once.t[shortest] == 0 and not once.finished[shortest]
+    np.testing.assert_array_equal(once.t[~mask], t_before[~mask])
     with pytest.raises(ValueError, match="episodes"):
         once.reset(options={"episodes": np.zeros(n - 1), "uniforms": uniforms})
     with pytest.raises(ValueError, match="uniforms"):

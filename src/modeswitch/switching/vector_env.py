@@ -8,7 +8,8 @@ finished episode is in ``infos["final_obs"]`` and the finished episode's summary
 ``episode_summary``) in ``infos`` as arrays, valid where ``infos["episode_done"]`` is True.
 
 With ``autoreset=False`` (Gymnasium's ``AutoresetMode.DISABLED``) a finished sub-environment
-stays as it ended until the next ``reset``: later steps neither move it nor report it again.
+stays as it ended until the next ``reset`` (all of them, or those in
+``options["reset_mask"]``): later steps neither move it nor report it again.
 ``reset(options={"episodes": e, "uniforms": u})`` plays exactly episode e[i] with the draws
 u[i] in sub-environment i (no generator is drawn from), as the hindsight oracle needs.
 """
@@ -37,6 +38,7 @@ _STATE = (
     "anchor",
     "uniforms",
     "next_sequential",
+    "finished",
     *_COUNTERS,
 )
 
@@ -95,19 +97,30 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        given = options is not None and "episodes" in options
-        if (seed is not None or not self._rngs) and (self.autoreset or not given):
+        options = options or {}
+        given = "episodes" in options
+        # the oracle's explicit reset needs no generator: it makes none unless seeded
+        if seed is not None or (not self._rngs and (self.autoreset or not given)):
             self._rngs = [
                 seeding.np_random(None if seed is None else seed + i)[0]
                 for i in range(self.num_envs)
             ]
-        self.next_sequential = np.arange(self.num_envs, dtype=np.int64)
-        self.finished[:] = False
         if given:
+            self.next_sequential = np.arange(self.num_envs, dtype=np.int64)
             self._reset_to(options)
+            self.finished[:] = False
+        elif "reset_mask" in options:  # Gymnasium's partial reset, for autoreset off
+            mask = np.asarray(options["reset_mask"], dtype=bool)
+            if mask.shape != (self.num_envs,):
+                raise ValueError(f"options['reset_mask'] must have shape ({self.num_envs},)")
+            for i in np.flatnonzero(mask):
+                self._reset_one(int(i))
+            self.finished &= ~mask
         else:
+            self.next_sequential = np.arange(self.num_envs, dtype=np.int64)
             for i in range(self.num_envs):
                 self._reset_one(i)
+            self.finished[:] = False
         obs = self.arrays.observation(self.episode, self.t, self.mode, self.anchor, self.fallbacks)
         return obs, {"episode": self.episode.copy()}
 
@@ -268,8 +281,12 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
         }
 
     def set_state(self, state: dict[str, Any]) -> None:
+        arrays = state["arrays"]
         for name in _STATE:
-            setattr(self, name, np.array(state["arrays"][name]).copy())
+            if name == "finished" and name not in arrays:  # a checkpoint from before it
+                self.finished = np.zeros(self.num_envs, dtype=bool)
+                continue
+            setattr(self, name, np.array(arrays[name]).copy())
         self._rngs = []
         for rng_state in state["rngs"]:
             rng = np.random.Generator(np.random.PCG64())
