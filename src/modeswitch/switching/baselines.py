@@ -187,7 +187,7 @@ def oracle_results(
     rows: list[dict[str, float]] = []
     with tqdm(total=table.n_episodes, desc="oracle", disable=not progress) as bar:
         for chunk in _oracle_chunks(table.lengths):
-            rows.extend(_oracle_chunk(table, arrays, chunk, uniforms))
+            rows.extend(_oracle_chunk(arrays, chunk, uniforms))
             bar.update(chunk.size)
     return {key: np.array([row[key] for row in rows]) for key in rows[0]}
 
@@ -211,7 +211,7 @@ def _oracle_chunks(lengths: np.ndarray) -> list[np.ndarray]:
 
 
 def _oracle_chunk(
-    table: EpisodeTable, arrays: EnvArrays, episodes: np.ndarray, uniforms: np.ndarray
+    arrays: EnvArrays, episodes: np.ndarray, uniforms: np.ndarray
 ) -> list[dict[str, float]]:
     """Every candidate of every episode in ``episodes`` played side by side, one
     sub-environment each: per episode, switch first at decision s for s = 0 .. Z-2 (keep),
@@ -225,7 +225,7 @@ def _oracle_chunk(
     first = np.where(local < span, local, np.minimum(local - span, span))
     persist = local >= span  # the last candidate (first = Z-1) never switches
     envs = ModeSwitchVectorEnv(
-        table, None, episode.size, arrays.config, arrays=arrays, autoreset=False
+        arrays.table, None, episode.size, arrays.config, arrays=arrays, autoreset=False
     )
     envs.reset(options={"episodes": episode, "uniforms": uniforms[episode]})
     results: dict[str, np.ndarray] = {}

@@ -133,10 +133,14 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
         else:
             self.episode[i] = drawn
         self.uniforms[i] = rng.random(N_UNIFORMS)
-        self.t[i], self.mode[i], self.intention[i], self.d[i] = 0, TELE, -1, 1
-        self.last_switch[i], self.anchor[i] = -1, -1
+        self._clear(i)
+
+    def _clear(self, where: int | slice) -> None:
+        """The sub-environments at ``where`` at slot 0: teleoperated, nothing counted yet."""
+        self.t[where], self.mode[where], self.intention[where], self.d[where] = 0, TELE, -1, 1
+        self.last_switch[where], self.anchor[where] = -1, -1
         for name in _COUNTERS:
-            getattr(self, name)[i] = 0
+            getattr(self, name)[where] = 0
 
     def _reset_to(self, options: dict[str, Any]) -> None:
         """Every sub-environment at the start of the given episode, with the given draws."""
@@ -155,10 +159,7 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
                 f"got {uniforms.shape}"
             )
         self.episode[:], self.uniforms[:] = episodes, uniforms
-        self.t[:], self.mode[:], self.intention[:], self.d[:] = 0, TELE, -1, 1
-        self.last_switch[:], self.anchor[:] = -1, -1
-        for name in _COUNTERS:
-            getattr(self, name)[:] = 0
+        self._clear(slice(None))
 
     def step(
         self, actions: Any
