@@ -178,6 +178,8 @@ def test_rerun_skips_finished_stages_and_reruns_a_changed_one(tiny_run, monkeypa
 
     counting("run_agent_stage")
     counting("run_session_stage")
+    counting("start_cross_validation")  # what a run starts ahead: not for a cached stage
+    counting("AgentUnits")
     again = rep.reproduce("tiny", out, progress=False)
     assert calls == [] and again["stage_keys"] == first["stage_keys"]
     tiny = rep.PROFILES["tiny"]

@@ -11,17 +11,27 @@ on the local machine or on the cluster ``ray.init`` connects to. A task that fai
 worker is lost is submitted again, up to ``RAY_RETRIES`` times, each time with a warning that
 names it; one that still fails raises a ``ModeswitchError`` naming the job. ``recording()``
 collects the wall time of every job, the per-task breakdown of docs/benchmarks.md.
+
+Inside ``with shared_workers():`` (the pipeline runs in one) the serial backend's batches share
+one pool of worker processes for the whole block, started once, and ``submit_jobs`` hands a
+batch to it ahead of time: its jobs run on whatever worker the batches of ``map_jobs`` leave
+idle (they go first where both wait) and its results are collected later, by the stage that
+needs them. Outside that block a batch submitted ahead runs when it is collected.
 """
 
 from __future__ import annotations
 
 import functools
+import heapq
+import itertools
 import multiprocessing
 import os
 import socket
+import threading
 import time
 import warnings
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Future
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from typing import Any, TypeVar
@@ -55,8 +65,10 @@ class BatchRecord:
 
     desc: str
     backend: str
-    seconds: float = 0.0
+    seconds: float = 0.0  # from its collection's start to its last result
     tasks: list[TaskRecord] = field(default_factory=list)
+    # how long before its collection it was handed to the workers (``submit_jobs``)
+    ahead_s: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -66,6 +78,8 @@ class BatchRecord:
 class _State:
     backend: str = SERIAL
     recorders: list[list[BatchRecord]] = field(default_factory=list)
+    sharing: bool = False  # inside ``shared_workers()``
+    pool: _WorkerPool | None = None  # its pool, started by the first batch that needs one
 
 
 _STATE = _State()
@@ -173,27 +187,219 @@ def iterate_jobs(
     progress: bool = True,
 ) -> Iterator[Any]:
     """Like ``map_jobs``, yielding each result as soon as it and those before it are done."""
-    bar = tqdm(total=len(jobs), desc=desc, unit=unit, disable=not progress)
-    batch = BatchRecord(desc, _STATE.backend)
+    submission = _submit(func, jobs, workers, desc, _FOREGROUND)
+    yield from _collect(submission, len(jobs), desc, unit, progress, 0.0)
+
+
+class JobBatch:
+    """A batch of jobs handed to the workers now (``submit_jobs``), collected later."""
+
+    def __init__(
+        self,
+        func: Callable[[Job], Any],
+        jobs: Sequence[Job],
+        workers: int,
+        desc: str,
+        unit: str = "job",
+        progress: bool = True,
+    ) -> None:
+        self._size, self._desc, self._unit, self._progress = len(jobs), desc, unit, progress
+        self._submitted_at = time.perf_counter()
+        self._submission = _submit(func, jobs, workers, desc, _AHEAD)
+        self._collected = False
+
+    def results(self) -> Iterator[Any]:
+        """The results in the order of the jobs, each as soon as it and those before it are
+        done (once: a batch is collected by one consumer)."""
+        if self._collected:
+            raise ModeswitchError(f"{self._desc}: the batch's results were already collected")
+        self._collected = True
+        ahead = time.perf_counter() - self._submitted_at
+        yield from _collect(
+            self._submission, self._size, self._desc, self._unit, self._progress, ahead
+        )
+
+    def cancel(self) -> None:
+        """Drop the jobs that have not started (a consumer that will not collect them)."""
+        self._submission.cancel()
+
+
+def submit_jobs(
+    func: Callable[[Job], Any],
+    jobs: Sequence[Job],
+    workers: int,
+    desc: str,
+    unit: str = "job",
+    progress: bool = True,
+) -> JobBatch:
+    """``map_jobs``'s batch handed to the workers now and collected later, by
+    ``JobBatch.results()``: on the shared pool of ``shared_workers()`` (where its jobs wait for
+    a worker that ``map_jobs``'s batches leave idle) or as Ray tasks; elsewhere it runs when it
+    is collected."""
+    return JobBatch(func, jobs, workers, desc, unit, progress)
+
+
+@contextmanager
+def shared_workers() -> Iterator[None]:
+    """Inside the block, the serial backend's batches of more than one job share one pool of
+    worker processes (sized by the first that asks for one; a batch that asks for another
+    number of workers gets a pool of its own). Nested blocks share the outermost's."""
+    if _STATE.sharing:
+        yield
+        return
+    _STATE.sharing = True
+    finished = False
+    try:
+        yield
+        finished = True
+    finally:
+        pool, _STATE.pool, _STATE.sharing = _STATE.pool, None, False
+        if pool is not None:
+            pool.shut(finished)
+
+
+_FOREGROUND, _AHEAD = 0, 1  # a shared worker takes ``map_jobs``'s jobs first
+
+
+class _Submission:
+    """Jobs on their way: ``results(bar)`` yields (result, record) in the jobs' order."""
+
+    def results(self, bar: Any) -> Iterator[tuple[Any, TaskRecord]]:
+        raise NotImplementedError
+
+    def cancel(self) -> None:
+        """Drop the jobs not started."""
+
+
+class _AtCollection(_Submission):
+    """Jobs that run when collected: in this process, or on a pool of their own."""
+
+    def __init__(self, func: Callable[[Job], Any], jobs: Sequence[Job], workers: int) -> None:
+        self.func, self.jobs, self.workers = func, jobs, workers
+
+    def results(self, bar: Any) -> Iterator[tuple[Any, TaskRecord]]:
+        if self.workers <= 1 or len(self.jobs) <= 1:
+            return _in_process(self.func, self.jobs, bar)
+        return _on_pool(self.func, self.jobs, self.workers, bar)
+
+
+def _submit(
+    func: Callable[[Job], Any], jobs: Sequence[Job], workers: int, desc: str, priority: int
+) -> _Submission:
+    if _STATE.backend == RAY and jobs:
+        return _OnRay(func, jobs, desc)
+    pool = _shared_pool(workers) if workers > 1 and len(jobs) > 1 else None
+    if pool is not None:
+        return _OnSharedPool(pool, func, jobs, priority)
+    return _AtCollection(func, jobs, workers)
+
+
+def _collect(
+    submission: _Submission, size: int, desc: str, unit: str, progress: bool, ahead_s: float
+) -> Iterator[Any]:
+    bar = tqdm(total=size, desc=desc, unit=unit, disable=not progress)
+    batch = BatchRecord(desc, _STATE.backend, ahead_s=ahead_s)
     start = time.perf_counter()
     results: Iterator[tuple[Any, TaskRecord]] | None = None
     try:
-        if _STATE.backend == RAY and jobs:
-            results = _on_ray(func, jobs, desc, bar)
-        elif workers <= 1 or len(jobs) <= 1:
-            results = _in_process(func, jobs, bar)
-        else:
-            results = _on_pool(func, jobs, workers, bar)
+        results = submission.results(bar)
         for result, record in results:
             batch.tasks.append(record)
             yield result
     finally:
         if results is not None:
             results.close()  # a consumer that stopped early: stop the pool or cancel the tasks
+        submission.cancel()
         bar.close()
         batch.seconds = time.perf_counter() - start
         for recorder in _STATE.recorders:
             recorder.append(batch)
+
+
+def _shared_pool(workers: int) -> _WorkerPool | None:
+    if not _STATE.sharing or _STATE.backend != SERIAL:
+        return None
+    if _STATE.pool is None:
+        _STATE.pool = _WorkerPool(workers)
+    return _STATE.pool if _STATE.pool.size == workers else None
+
+
+class _WorkerPool:
+    """Spawned worker processes (one torch thread each) kept for a ``shared_workers()``
+    block. A job waits for an idle worker; of those waiting, the lowest priority number
+    goes first, then the first submitted."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self._pool = multiprocessing.get_context("spawn").Pool(size, initializer=one_torch_thread)
+        self._lock = threading.Lock()
+        self._waiting: list[tuple[int, int, Callable[..., Any], Any, Future[Any]]] = []
+        self._order = itertools.count()
+        self._busy = 0
+
+    def submit(self, func: Callable[[Job], Any], job: Job, priority: int) -> Future[Any]:
+        future: Future[Any] = Future()
+        with self._lock:
+            heapq.heappush(self._waiting, (priority, next(self._order), func, job, future))
+            self._dispatch()
+        return future
+
+    def _dispatch(self) -> None:  # the lock held
+        while self._busy < self.size and self._waiting:
+            *_, func, job, future = heapq.heappop(self._waiting)
+            if not future.set_running_or_notify_cancel():
+                continue  # cancelled while it waited
+            self._busy += 1
+            self._pool.apply_async(
+                _timed,
+                (func, job),
+                callback=functools.partial(self._finished, future),
+                error_callback=functools.partial(self._failed, future),
+            )
+
+    def _finished(self, future: Future[Any], result: Any) -> None:
+        self._release()
+        future.set_result(result)
+
+    def _failed(self, future: Future[Any], exc: BaseException) -> None:
+        self._release()
+        future.set_exception(exc)
+
+    def _release(self) -> None:
+        with self._lock:
+            self._busy -= 1
+            self._dispatch()
+
+    def shut(self, finished: bool) -> None:
+        """Close the pool: wait for its idle workers to exit after a finished block, stop
+        them at once after a failed one or while jobs still run."""
+        with self._lock:
+            idle = self._busy == 0
+            for *_, future in self._waiting:
+                future.cancel()
+            self._waiting.clear()
+        if finished and idle:
+            self._pool.close()  # terminating an idle pool leaks its semaphores
+        else:
+            self._pool.terminate()
+        self._pool.join()
+
+
+class _OnSharedPool(_Submission):
+    def __init__(
+        self, pool: _WorkerPool, func: Callable[[Job], Any], jobs: Sequence[Job], priority: int
+    ) -> None:
+        self.futures = [pool.submit(func, job, priority) for job in jobs]
+
+    def results(self, bar: Any) -> Iterator[tuple[Any, TaskRecord]]:
+        for index, future in enumerate(self.futures):
+            result, seconds, where = future.result()
+            bar.update()
+            yield result, TaskRecord(index, seconds, 1, where)
+
+    def cancel(self) -> None:
+        for future in self.futures:
+            future.cancel()
 
 
 def _timed(func: Callable[[Job], Any], job: Job) -> tuple[Any, float, str]:
@@ -243,35 +449,44 @@ def _remote_task() -> Any:
     return import_ray().remote(num_cpus=1, max_retries=0, retry_exceptions=False)(_ray_task)
 
 
-def _on_ray(
-    func: Callable[[Job], Any], jobs: Sequence[Job], desc: str, bar: Any
-) -> Iterator[tuple[Any, TaskRecord]]:
-    """Every job a Ray task; the bar moves as tasks finish, the results come in order."""
-    ray, task = import_ray(), _remote_task()
-    func_ref = ray.put(func)
-    attempts = [1] * len(jobs)
-    pending = {task.remote(func_ref, job): i for i, job in enumerate(jobs)}
-    done: dict[int, tuple[Any, TaskRecord]] = {}
-    next_index = 0
-    try:
-        while pending:
-            (ref,), _ = ray.wait(list(pending), num_returns=1)
-            index = pending.pop(ref)
-            try:
-                result, seconds, where = ray.get(ref)
-            except Exception as exc:
-                _retry_or_raise(exc, index, len(jobs), attempts, desc, func)
-                attempts[index] += 1
-                pending[task.remote(func_ref, jobs[index])] = index
-                continue
-            done[index] = (result, TaskRecord(index, seconds, attempts[index], where))
-            bar.update()
-            while next_index in done:
-                yield done.pop(next_index)
-                next_index += 1
-    finally:
-        for ref in pending:
-            ray.cancel(ref, force=True)
+class _OnRay(_Submission):
+    """Every job a Ray task, submitted now; the bar moves as tasks finish, the results come
+    in order, a failed task is submitted again (``_retry_or_raise``)."""
+
+    def __init__(self, func: Callable[[Job], Any], jobs: Sequence[Job], desc: str) -> None:
+        self.ray, self.task = import_ray(), _remote_task()
+        self.func, self.jobs, self.desc = func, jobs, desc
+        self.func_ref = self.ray.put(func)
+        self.attempts = [1] * len(jobs)
+        self.pending = {self.task.remote(self.func_ref, job): i for i, job in enumerate(jobs)}
+
+    def results(self, bar: Any) -> Iterator[tuple[Any, TaskRecord]]:
+        ray, pending, attempts = self.ray, self.pending, self.attempts
+        done: dict[int, tuple[Any, TaskRecord]] = {}
+        next_index = 0
+        try:
+            while pending:
+                (ref,), _ = ray.wait(list(pending), num_returns=1)
+                index = pending.pop(ref)
+                try:
+                    result, seconds, where = ray.get(ref)
+                except Exception as exc:
+                    _retry_or_raise(exc, index, len(self.jobs), attempts, self.desc, self.func)
+                    attempts[index] += 1
+                    pending[self.task.remote(self.func_ref, self.jobs[index])] = index
+                    continue
+                done[index] = (result, TaskRecord(index, seconds, attempts[index], where))
+                bar.update()
+                while next_index in done:
+                    yield done.pop(next_index)
+                    next_index += 1
+        finally:
+            self.cancel()
+
+    def cancel(self) -> None:
+        for ref in self.pending:
+            self.ray.cancel(ref, force=True)
+        self.pending.clear()
 
 
 def _retry_or_raise(

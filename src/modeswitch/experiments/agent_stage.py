@@ -8,6 +8,8 @@ episode, each by an agent that never saw it.
 
 from __future__ import annotations
 
+import shutil
+import tempfile
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -18,7 +20,7 @@ import torch
 from modeswitch.atomic import write_json
 from modeswitch.completion import CompletionModel, ErrorCurve
 from modeswitch.errors import ModeswitchError
-from modeswitch.parallel import map_jobs, out_of_process
+from modeswitch.parallel import out_of_process, submit_jobs
 from modeswitch.switching import EnvConfig, EpisodeTable, recipe
 from modeswitch.switching.baselines import (
     ThresholdPolicy,
@@ -160,6 +162,71 @@ def _seed_dir(work: Path, split: _Split, seed: int, config: AgentStageConfig) ->
     return work / "agent" if seed == config.seeds[0] else work / f"agent_seed{seed}"
 
 
+class AgentUnits:
+    """The stage's units (every split's DQN seeds, the threshold fit, every split's oracle),
+    handed to the workers when made (``parallel.submit_jobs``): a pipeline can start them
+    before the stage runs, on the workers other batches leave idle. The seeds write their
+    checkpoints into a scratch folder that ``collect`` moves into the stage's folder."""
+
+    def __init__(
+        self,
+        table: EpisodeTable,
+        fold: np.ndarray,
+        eps_c: ErrorCurve,
+        eps_t: ErrorCurve,
+        config: AgentStageConfig,
+        progress: bool = True,
+    ) -> None:
+        if not config.seeds:
+            raise ModeswitchError("AgentStageConfig.seeds must name at least one training seed")
+        self.splits = [
+            _split(table, fold, k, eps_c, eps_t, config) for k in _held_out_folds(fold, config)
+        ]
+        main = self.splits[0]
+        self._scratch = tempfile.TemporaryDirectory(prefix="modeswitch-agent-")
+        scratch = Path(self._scratch.name)
+        self.seed_jobs = [
+            _SeedJob(
+                replace(split.dqn_config, seed=seed),
+                split.train_table,
+                split.model,
+                split.env_config,
+                _seed_dir(scratch, split, seed, config),
+                progress and not out_of_process(config.workers),
+            )
+            for split in self.splits
+            for seed in config.seeds
+        ]
+        # The baselines share the DQN seeds' workers: run after them, they fill the last round.
+        baseline_jobs: list[Any] = [
+            _ThresholdJob(main.train_table, main.model, main.env_config, main.dqn_config.seed)
+        ]
+        baseline_jobs += [_OracleJob(s.test_table, s.model, s.env_config) for s in self.splits]
+        self._batch = submit_jobs(
+            _agent_unit,
+            [*self.seed_jobs, *baseline_jobs],
+            config.workers,
+            "DQN seeds and baselines",
+            "unit",
+            progress,
+        )
+
+    def collect(self, work: Path) -> list[Any]:
+        """Every unit's result, in order (the seeds, the threshold fit, the oracles); the seeds'
+        checkpoints moved into ``work``."""
+        try:
+            done = list(self._batch.results())
+            shutil.copytree(self._scratch.name, work, dirs_exist_ok=True)
+        finally:
+            self._scratch.cleanup()
+        return done
+
+    def cancel(self) -> None:
+        """Drop the units that have not started (a run that will not collect them)."""
+        self._batch.cancel()
+        self._scratch.cleanup()
+
+
 def run_agent_stage(
     table: EpisodeTable,
     fold: np.ndarray,
@@ -168,38 +235,15 @@ def run_agent_stage(
     config: AgentStageConfig,
     work: Path,
     progress: bool = True,
+    started: AgentUnits | None = None,
 ) -> dict[str, Any]:
-    if not config.seeds:
-        raise ModeswitchError("AgentStageConfig.seeds must name at least one training seed")
-    splits = [_split(table, fold, k, eps_c, eps_t, config) for k in _held_out_folds(fold, config)]
+    """``started``: this stage's units, when the caller made them (same arguments)."""
+    units = started or AgentUnits(table, fold, eps_c, eps_t, config, progress)
+    splits, seed_jobs = units.splits, units.seed_jobs
     main = splits[0]
     test_table, model, env_config = main.test_table, main.model, main.env_config
     agent_dir = work / "agent"
-    seed_jobs = [
-        _SeedJob(
-            replace(split.dqn_config, seed=seed),
-            split.train_table,
-            split.model,
-            split.env_config,
-            _seed_dir(work, split, seed, config),
-            progress and not out_of_process(config.workers),
-        )
-        for split in splits
-        for seed in config.seeds
-    ]
-    # The baselines share the DQN seeds' workers: run after them, they fill the last round.
-    baseline_jobs = [
-        _ThresholdJob(main.train_table, main.model, main.env_config, main.dqn_config.seed)
-    ]
-    baseline_jobs += [_OracleJob(s.test_table, s.model, s.env_config) for s in splits]
-    done = map_jobs(
-        _agent_unit,
-        [*seed_jobs, *baseline_jobs],
-        config.workers,
-        "DQN seeds and baselines",
-        "unit",
-        progress,
-    )
+    done = units.collect(work)
     n = len(seed_jobs)
     trained_seeds, fit, oracles = done[:n], done[n], done[n + 1 :]
     oracle = oracles[0]

@@ -251,7 +251,8 @@ def run_completions(
     judge = fit_letter_judge(dataset.subset(train_idx))
     calibration = calibrate(judge, dataset.subset(study.episodes), study.seed)
     runs = {**predictors, SECOND_HUMAN: None, PEN_LIFTED: None}
-    # one job per (run, observation length): the workers stay busy to the end
+    # one job per (run, observation length), the reruns with the recognised intention after
+    # them, all in one batch: the workers stay busy to the end
     jobs = {
         (name, pct): (
             name,
@@ -267,6 +268,17 @@ def run_completions(
         for name, p in runs.items()
         for pct in study.observation_pct
     }
+    schedules: dict[str, tuple[dict[tuple[int, int], str], dict[tuple[int, int], Any]]] = {}
+    if beliefs is not None:
+        schedules[f"{default}_recognised_intention"] = (
+            recognised_intentions(beliefs, dataset, study),
+            {},
+        )
+        schedules[f"{default}_replanned"] = replan_schedules(beliefs, dataset, study, replan_margin)
+    for run, (intentions, replans) in schedules.items():
+        base = (default, predictors[default], dataset, study, judge, train_idx)
+        for pct, args in _rerun_jobs(base, intentions, replans).items():
+            jobs[(run, pct)] = args
     done = _run_jobs(jobs, workers, progress)
     rows = {name: [r for pct in study.observation_pct for r in done[(name, pct)]] for name in runs}
     tables = {
@@ -292,14 +304,12 @@ def run_completions(
         },
     }
     if beliefs is not None:
-        job = (default, predictors[default], dataset, study, judge, train_idx, workers, progress)
-        recognised = _with_recognised_intention(
-            rows[default], recognised_intentions(beliefs, dataset, study), {}, job
-        )
+        reruns = {
+            run: [r for (name, _), found in done.items() if name == run for r in found]
+            for run in schedules
+        }
+        recognised, replanned = (_with_reruns(rows[default], reruns[run]) for run in schedules)
         rows[f"{default}_recognised_intention"] = recognised
-        replanned = _with_recognised_intention(
-            rows[default], *replan_schedules(beliefs, dataset, study, replan_margin), job
-        )
         rows[f"{default}_replanned"] = replanned
         ended_right = [r for r in replanned if final_intention(r) == r["intention_right"]]
         for c in ("task", "strict"):
@@ -310,28 +320,30 @@ def run_completions(
     return summary, rows
 
 
-def _with_recognised_intention(
-    right: list[dict[str, Any]],
+def _rerun_jobs(
+    base: tuple[Any, ...],
     intentions: dict[tuple[int, int], str],
     replans: dict[tuple[int, int], list[Replan]],
-    job: tuple[Any, ...],
-) -> list[dict[str, Any]]:
-    """The rows with the recogniser's intention (and, re-planning, its re-plans): where it is
-    the right one and nothing is re-planned the completion is the same as with the right
-    intention given, so only the others are executed. Each row keeps the right intention in
-    ``intention_right``."""
-    kind, predictor, dataset, study, judge, train_idx, workers, progress = job
-    wrong = [
-        (r["episode"], r["observation_pct"])
-        for r in right
-        if intentions[(r["episode"], r["observation_pct"])] != r["intention"]
-        or replans.get((r["episode"], r["observation_pct"]))
-    ]
+) -> dict[int, tuple[Any, ...]]:
+    """The jobs, one per observation length, that run the default method again with the
+    recogniser's intention (and, re-planning, its re-plans): where it is the right one and
+    nothing is re-planned the completion is the same as with the right intention given, so
+    only the others are executed. ``base``: (kind, predictor, data set, study, judge, training
+    indices)."""
+    kind, predictor, dataset, study, judge, train_idx = base
     jobs = {}
     for pct in study.observation_pct:
-        episodes = np.array([i for i, p in wrong if p == pct], dtype=np.int64)
+        episodes = np.array(
+            [
+                int(i)
+                for i in study.episodes
+                if intentions[(int(i), int(pct))] != dataset.episodes[int(i)].label
+                or replans.get((int(i), int(pct)))
+            ],
+            dtype=np.int64,
+        )
         if episodes.size:
-            jobs[pct] = (
+            jobs[int(pct)] = (
                 kind,
                 predictor,
                 dataset,
@@ -342,13 +354,15 @@ def _with_recognised_intention(
                 replans,
                 False,
             )
-    redone = {
-        (r["episode"], r["observation_pct"]): r
-        for rows in _run_jobs(jobs, workers, progress).values()
-        for r in rows
-    }
+    return jobs
+
+
+def _with_reruns(right: list[dict[str, Any]], redone: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The rows with the right intention given, those run again (``_rerun_jobs``) replaced by
+    their reruns; each row keeps the right intention in ``intention_right``."""
+    by_case = {(r["episode"], r["observation_pct"]): r for r in redone}
     return [
-        {**redone.get((r["episode"], r["observation_pct"]), r), "intention_right": r["intention"]}
+        {**by_case.get((r["episode"], r["observation_pct"]), r), "intention_right": r["intention"]}
         for r in right
     ]
 

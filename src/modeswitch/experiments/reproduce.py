@@ -29,6 +29,7 @@ from modeswitch.data.inspect import plot_dataset, summarise
 from modeswitch.errors import ModeswitchError, renamed_names
 from modeswitch.experiments.agent_stage import (
     AgentStageConfig,
+    AgentUnits,
     belief_table,
     run_agent_stage,
 )
@@ -48,12 +49,13 @@ from modeswitch.experiments.profiles import (
 )
 from modeswitch.experiments.report import write_report
 from modeswitch.experiments.session_stage import run_session_stage
-from modeswitch.experiments.stages import StageResult, run_stage
+from modeswitch.experiments.stages import StageResult, config_hash, run_stage, stage_finished
 from modeswitch.experiments.tasks import stage_tasks, task_report
-from modeswitch.experiments.trajectory_stage import run_trajectory_stage
-from modeswitch.parallel import SERIAL, BatchRecord, recording
-from modeswitch.switching import recipe
+from modeswitch.experiments.trajectory_stage import run_trajectory_stage, start_cross_validation
+from modeswitch.parallel import SERIAL, BatchRecord, recording, shared_workers
+from modeswitch.switching import EpisodeTable, recipe
 from modeswitch.switching.baselines import ThresholdPolicy
+from modeswitch.trajectory import CrossValidation
 
 __all__ = [
     "DIFFERENCES",
@@ -79,7 +81,7 @@ class _Run:
     def stage(
         self, name: str, config: dict[str, Any], inputs: tuple[str, ...], body: Any
     ) -> StageResult:
-        versioned = {**config, "stage_version": STAGE_VERSIONS[name], "modeswitch": __version__}
+        versioned = _versioned(name, config)
         batches: list[BatchRecord] = []
 
         def recorded(work: Path) -> dict[str, Any]:
@@ -94,6 +96,19 @@ class _Run:
         self.timings[name] = result.seconds
         self.tasks[name] = stage_tasks(result.seconds, result.cached, batches)
         return result
+
+    def finished(self, name: str, config: dict[str, Any], inputs: dict[str, str]) -> bool:
+        """Whether ``stage`` would take the stage from the cache; ``inputs``: the keys of its
+        inputs, by stage (those that have not run yet: ``key_of``)."""
+        return stage_finished(self.root, name, self.key_of(name, config, inputs))
+
+    def key_of(self, name: str, config: dict[str, Any], inputs: dict[str, str]) -> str:
+        """The key ``stage`` gives the stage, before it runs."""
+        return config_hash(_versioned(name, config), inputs)
+
+
+def _versioned(name: str, config: dict[str, Any]) -> dict[str, Any]:
+    return {**config, "stage_version": STAGE_VERSIONS[name], "modeswitch": __version__}
 
 
 def _dataset_stage(run: _Run, data: Path | None) -> tuple[StageResult, Path]:
@@ -166,7 +181,8 @@ def reproduce_profile(
     stages = tqdm(total=7, desc=f"reproduce ({profile.name})", unit="stage", disable=not progress)
     start = time.perf_counter()
     try:
-        results = _run_stages(run, profile, stages, data, out, progress)
+        with shared_workers():  # one pool of workers for every stage's batches
+            results = _run_stages(run, profile, stages, data, out, progress)
     finally:
         stages.close()
     total = time.perf_counter() - start + backend_start_s
@@ -200,58 +216,31 @@ def _run_stages(
     figures = {path.stem: path for path in plot_dataset(dataset, out / "figures")}
     stages.update()
 
-    intent = run.stage(
-        "intent",
-        asdict(profile.intent),
-        ("dataset",),
-        lambda work: run_intent_stage(dataset, profile.intent, work, progress),
-    )
-    figures["fig3"] = intent.folder / "fig3_accuracy_vs_observation.png"
-    stages.update()
+    intent_config = asdict(profile.intent)
+    ahead = _trajectory_cv_ahead(run, dataset, intent_config)
+    try:
+        intent = run.stage(
+            "intent",
+            intent_config,
+            ("dataset",),
+            lambda work: run_intent_stage(dataset, profile.intent, work, progress),
+        )
+        figures["fig3"] = intent.folder / "fig3_accuracy_vs_observation.png"
+        stages.update()
 
-    test_idx = fold_indices(dataset, profile.intent.folds, profile.intent.seed)[0]
-    trajectory = _trajectory(run, dataset, test_idx, intent.folder)
+        test_idx = fold_indices(dataset, profile.intent.folds, profile.intent.seed)[0]
+        trajectory = _trajectory(run, dataset, test_idx, intent.folder, ahead)
+    finally:
+        if ahead is not None:
+            ahead.cancel()  # nothing left to drop once the stage collected it
     if trajectory is not None:
         figures["fig_trajectory"] = trajectory.folder / "closed_loop_50pct.png"
         figures["fig_completion"] = trajectory.folder / "completion_failure.png"
     stages.update()
 
-    eps_c = ErrorCurve.load(intent.folder / "eps_c.json")
-    upstream = ("intent", "trajectory") if trajectory is not None else ("intent",)
-    mapping = profile.agent.eps_t_mapping
-    eps_t = (
-        ErrorCurve.load(trajectory.folder / eps_t_file(mapping, profile.agent))
-        if trajectory
-        else _paper_eps_t()
-    )
-    agent = run.stage(
-        "agent",
-        asdict(profile.agent),
-        upstream,
-        lambda work: _agent_body(work, intent.folder, eps_c, eps_t, profile, progress),
-    )
+    agent, other_agent = _agent_stages(run, intent, trajectory)
     figures["fig4"] = agent.folder / "fig4_dqn_training.png"
     figures["fig5"] = agent.folder / "fig5_task_example.png"
-    other_agent = None
-    if trajectory is not None:
-        other_mapping = "executed" if mapping == "rrmse" else "rrmse"
-        other_eps_t = ErrorCurve.load(trajectory.folder / eps_t_file(other_mapping, profile.agent))
-        other_profile = replace(
-            profile,
-            agent=replace(
-                profile.agent,
-                eps_t_mapping=other_mapping,
-                seeds=profile.agent.seeds[: max(profile.agent.other_mapping_seeds, 1)],
-            ),
-        )
-        other_agent = run.stage(
-            "agent_other_mapping",
-            asdict(other_profile.agent),
-            upstream,
-            lambda work: _agent_body(
-                work, intent.folder, eps_c, other_eps_t, other_profile, progress
-            ),
-        )
     stages.update()
 
     model = CompletionModel.from_description(agent.summary["completion"])
@@ -288,6 +277,7 @@ def _run_stages(
 
     start = time.perf_counter()
     paper_model = replace(model, form="paper", calibration=None)  # the paper's figs. 6-9
+    mapping = profile.agent.eps_t_mapping
     analytic = {mapping: analytic_results(paper_model)}
     if trajectory is not None:
         other = "executed" if mapping == "rrmse" else "rrmse"
@@ -318,23 +308,57 @@ def _browser_check(report: Path) -> dict[str, Any]:
         return {"checked": False, "reason": str(exc)}
 
 
-def _trajectory(
-    run: _Run, dataset: Dataset, test_idx: Any, intent_folder: Path
-) -> StageResult | None:
-    if not all(f"q{i}" in dataset.channels for i in range(1, 8)) or not dataset.has_ee:
-        return None  # executing on the Panda needs its joint angles and the pen path
-    profile = run.profile
+def _executes(dataset: Dataset) -> bool:
+    """Executing on the Panda needs its joint angles and the pen path."""
+    return all(f"q{i}" in dataset.channels for i in range(1, 8)) and dataset.has_ee
 
+
+def _trajectory_config(profile: ProfileConfig) -> dict[str, Any]:
     # the re-planned completions follow the agent's error-detection rule
     margin = recipe.detection_margin(profile.agent.reward, profile.agent.env)
+    return {**asdict(profile.trajectory), "replan_margin": margin}
+
+
+def _trajectory_cv_ahead(
+    run: _Run, dataset: Dataset, intent_config: dict[str, Any]
+) -> CrossValidation | None:
+    """The trajectory stage's cross-validation, started before the intent stage: it needs only
+    the data set, and its fits take the workers the intent folds leave idle. None where the
+    trajectory stage does not run or will come from the cache."""
+    if not _executes(dataset):
+        return None
+    keys = {"dataset": run.keys["dataset"]}
+    keys["intent"] = run.key_of("intent", intent_config, keys)
+    if run.finished("trajectory", _trajectory_config(run.profile), keys):
+        return None
+    return start_cross_validation(dataset, run.profile.trajectory, run.progress)
+
+
+def _trajectory(
+    run: _Run,
+    dataset: Dataset,
+    test_idx: Any,
+    intent_folder: Path,
+    started: CrossValidation | None = None,
+) -> StageResult | None:
+    if not _executes(dataset):
+        return None
+    profile = run.profile
+    config = _trajectory_config(profile)
 
     def body(work: Path) -> dict[str, Any]:
         beliefs = load_oof_beliefs(intent_folder / "oof_beliefs.npz")[0]
         return run_trajectory_stage(
-            dataset, test_idx, profile.trajectory, work, run.progress, beliefs, margin
+            dataset,
+            test_idx,
+            profile.trajectory,
+            work,
+            run.progress,
+            beliefs,
+            config["replan_margin"],
+            started,
         )
 
-    config = {**asdict(profile.trajectory), "replan_margin": margin}
     return run.stage("trajectory", config, ("dataset", "intent"), body)
 
 
@@ -361,17 +385,76 @@ def _paper_eps_t() -> ErrorCurve:
     )
 
 
+def _agent_stages(
+    run: _Run, intent: StageResult, trajectory: StageResult | None
+) -> tuple[StageResult, StageResult | None]:
+    """The agent on the profile's eps_t mapping and, with a trajectory stage, the agent on the
+    other one, whose units are started first: they take the workers the first one leaves
+    idle (its last round, its evaluation in this process)."""
+    profile = run.profile
+    eps_c = ErrorCurve.load(intent.folder / "eps_c.json")
+    upstream = ("intent", "trajectory") if trajectory is not None else ("intent",)
+    mapping = profile.agent.eps_t_mapping
+    eps_t = (
+        ErrorCurve.load(trajectory.folder / eps_t_file(mapping, profile.agent))
+        if trajectory
+        else _paper_eps_t()
+    )
+    other = None
+    if trajectory is not None:
+        other_mapping = "executed" if mapping == "rrmse" else "rrmse"
+        other_config = replace(
+            profile.agent,
+            eps_t_mapping=other_mapping,
+            seeds=profile.agent.seeds[: max(profile.agent.other_mapping_seeds, 1)],
+        )
+        other_eps_t = ErrorCurve.load(trajectory.folder / eps_t_file(other_mapping, profile.agent))
+        other = (other_config, other_eps_t)
+    ahead = None
+    if other is not None and not run.finished(
+        "agent_other_mapping", asdict(other[0]), {k: run.keys[k] for k in upstream}
+    ):
+        ahead = AgentUnits(*_agent_inputs(intent.folder), eps_c, other[1], other[0], run.progress)
+    try:
+        agent = run.stage(
+            "agent",
+            asdict(profile.agent),
+            upstream,
+            lambda work: _agent_body(work, intent.folder, eps_c, eps_t, profile.agent, run),
+        )
+        other_agent = None
+        if other is not None:
+            other_agent = run.stage(
+                "agent_other_mapping",
+                asdict(other[0]),
+                upstream,
+                lambda work: _agent_body(
+                    work, intent.folder, eps_c, other[1], other[0], run, ahead
+                ),
+            )
+    finally:
+        if ahead is not None:
+            ahead.cancel()  # nothing left to drop once the stage collected it
+    return agent, other_agent
+
+
+def _agent_inputs(intent_folder: Path) -> tuple[EpisodeTable, np.ndarray]:
+    """The agent's episodes (the out-of-fold beliefs) and the fold of each."""
+    beliefs, labels, fold, classes = load_oof_beliefs(intent_folder / "oof_beliefs.npz")
+    return belief_table(beliefs, labels, classes), fold
+
+
 def _agent_body(
     work: Path,
     intent_folder: Path,
     eps_c: ErrorCurve,
     eps_t: ErrorCurve,
-    profile: ProfileConfig,
-    progress: bool,
+    config: AgentStageConfig,
+    run: _Run,
+    started: AgentUnits | None = None,
 ) -> dict[str, Any]:
-    beliefs, labels, fold, classes = load_oof_beliefs(intent_folder / "oof_beliefs.npz")
-    table = belief_table(beliefs, labels, classes)
-    return run_agent_stage(table, fold, eps_c, eps_t, profile.agent, work, progress)
+    table, fold = _agent_inputs(intent_folder)
+    return run_agent_stage(table, fold, eps_c, eps_t, config, work, run.progress, started)
 
 
 def _results(

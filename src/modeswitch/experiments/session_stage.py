@@ -17,7 +17,7 @@ from modeswitch.completion import CompletionModel
 from modeswitch.data import Dataset
 from modeswitch.experiments.completions import fit_letter_judge
 from modeswitch.intent import IntentRecogniser
-from modeswitch.parallel import RAY, current_backend, map_jobs, out_of_process
+from modeswitch.parallel import map_jobs, out_of_process
 from modeswitch.runtime import OperatorSkill, RuntimeConfig
 from modeswitch.runtime.session import (
     PandaSessionExecutor,
@@ -70,11 +70,15 @@ def run_session_stage(
     runtime = RuntimeConfig.from_agent_meta(
         meta, stall_budget_s=float("inf"), slot_period_s=slot_period
     )
+    # The stage's session runs are independent: one job each, on the stage's workers (one
+    # process and one CPU each, or one Ray task each), runtime.session's own pool then left at
+    # one process; the longest (the main sessions and the variants) go first.
+    apart = out_of_process(config.workers)
     common = SessionSetup(
         runtime=runtime,
         completion=completion,
         seed=config.seed,
-        workers=1 if current_backend() == RAY else config.workers,
+        workers=1 if apart else config.workers,
         classifier=nearest_template_classifier(dataset.subset(train)),
         letters=fit_letter_judge(dataset.subset(train)),
     )
@@ -87,23 +91,21 @@ def run_session_stage(
         common,
         config,
         work,
-        progress and not out_of_process(1),
+        progress and not apart,
     )
-    # The stage's session runs are independent: in this process one after the other (each on
-    # its configured workers), or one Ray task each on one CPU (runtime.session's own pool is
-    # then left at one process).
-    units = [("main", None), ("loss", None), ("rho", None)]
+    units = [("main", None)]
     units += [("variant", variant) for variant in (variants or {}).values()]
+    units += [("loss", None), ("rho", None)]
     done = map_jobs(
         _run_unit,
         [_SessionUnit(kind, variant, inputs) for kind, variant in units],
-        1,
+        config.workers,
         "session runs",
         "run",
         progress,
     )
-    main, by_loss, by_rho = done[:3]
-    others = dict(zip((variants or {}), done[3:], strict=True))
+    main, by_loss, by_rho = done[0], done[-2], done[-1]
+    others = dict(zip((variants or {}), done[1:-2], strict=True))
     summary = {
         "summary": main,
         "success_vs_loss": by_loss,

@@ -90,6 +90,12 @@ def run_stage(
     return StageResult(name, key, folder, False, seconds, summary)
 
 
+def stage_finished(root: Path, name: str, key: str) -> bool:
+    """Whether ``run_stage`` would take the stage keyed ``key`` from the cache under ``root``."""
+    folder = root / "stages" / f"{name}-{key}"
+    return (folder / DONE_FILE).is_file() and _cached_record(folder)[0] is not None
+
+
 def _checksums(folder: Path) -> dict[str, str]:
     """SHA-256 of every file the stage wrote, by path relative to its folder."""
     return {

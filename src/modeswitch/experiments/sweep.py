@@ -97,7 +97,7 @@ def sweep(
         for seed in range(seeds)
     ]
     start = time.perf_counter()
-    with parallel.backend(backend, address):
+    with parallel.backend(backend, address), parallel.shared_workers():  # one pool for all
         rows = _run_all(profile_name, todo, out, progress)
     table = summarise(profile_name, grid, seeds, rows, backend, time.perf_counter() - start)
     write_table(table, out)

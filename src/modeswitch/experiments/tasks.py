@@ -6,6 +6,11 @@ threshold fit) followed by its batches of jobs, one batch after the other. On N 
 machines a batch takes the longest-processing-time-first schedule of its jobs; on as many
 machines as jobs, its longest job: the stage's critical path is the part outside its jobs plus
 the longest job of each batch. Scheduling and data transfer costs are not included.
+
+A batch the pipeline started ahead (``ahead_s`` > 0: the trajectory stage's cross-validation
+during the intent stage, the other mapping's agent units during the agent stage) ran, in part
+or whole, on the workers the stages before its own left idle; its ``seconds`` are what its
+stage still waited for it, its jobs are counted in its own stage.
 """
 
 from __future__ import annotations

@@ -26,9 +26,9 @@ from modeswitch.experiments.completions import (
 )
 from modeswitch.testbed.panda import PandaKinematics, PandaWriter
 from modeswitch.trajectory import (
+    CrossValidation,
     PredictorConfig,
     TrajectoryPredictor,
-    cross_validate,
     rrmse_curve,
     save_predictor,
 )
@@ -57,6 +57,27 @@ class TrajectoryStageConfig:
         return replace(self.predictor, arch=arch, seed=self.seed)
 
 
+def start_cross_validation(
+    dataset: Dataset, config: TrajectoryStageConfig, progress: bool = True
+) -> CrossValidation:
+    """The stage's cross-validation of the LSTM and the CNN (paper table II), handed to the
+    workers now: it needs only the data set, so a pipeline can start it before the stages the
+    rest of this one waits for."""
+    methods = {
+        arch: partial(TrajectoryPredictor, config.predictor_config(arch))
+        for arch in ("lstm", "cnn")
+    }
+    return CrossValidation(
+        dataset,
+        methods,
+        folds=config.folds,
+        seed=config.seed,
+        progress=progress,
+        keep=True,
+        workers=config.workers,
+    )
+
+
 def run_trajectory_stage(
     dataset: Dataset,
     test_idx: np.ndarray,
@@ -65,29 +86,19 @@ def run_trajectory_stage(
     progress: bool = True,
     beliefs: list[np.ndarray] | None = None,
     replan_margin: float = 0.0,
+    started: CrossValidation | None = None,
 ) -> dict[str, Any]:
     """``beliefs``: the recogniser's out-of-fold beliefs per episode (T, K), for the curves
     with the recognised intention (None: only with the right intention given);
-    ``replan_margin``: the agent's detection margin, which the re-planned completions follow."""
-    methods = {
-        arch: partial(TrajectoryPredictor, config.predictor_config(arch))
-        for arch in ("lstm", "cnn")
-    }
+    ``replan_margin``: the agent's detection margin, which the re-planned completions follow;
+    ``started``: this stage's ``start_cross_validation``, when the caller started it."""
     kept: dict[str, TrajectoryPredictor] = {}
 
     def keep_held_out_lstm(name: str, test: np.ndarray, predictor: Any) -> None:
         if name == "lstm" and np.array_equal(np.sort(test), np.sort(test_idx)):
             kept["lstm"] = predictor
 
-    cv = cross_validate(
-        dataset,
-        methods,
-        folds=config.folds,
-        seed=config.seed,
-        progress=progress,
-        on_fit=keep_held_out_lstm,
-        workers=config.workers,
-    )
+    cv = (started or start_cross_validation(dataset, config, progress)).collect(keep_held_out_lstm)
     write_json(work / "rrmse.json", cv)
     curve_rrmse = rrmse_curve(cv, "lstm")
     write_json(work / "eps_t_rrmse.json", curve_rrmse)

@@ -9,7 +9,6 @@ own estimate (``estimated``, as at run time), plus the duration error of that es
 
 from __future__ import annotations
 
-import functools
 import tempfile
 import time
 from collections.abc import Callable, Sequence
@@ -24,7 +23,7 @@ from modeswitch.atomic import write_json
 from modeswitch.data import Dataset
 from modeswitch.errors import ModeswitchError
 from modeswitch.intent.evaluate import stratified_folds
-from modeswitch.parallel import iterate_jobs, out_of_process
+from modeswitch.parallel import out_of_process, submit_jobs
 from modeswitch.trajectory.metrics import channel_scale, duration_error, rrmse
 
 OBSERVATION_PCT = (50, 60, 70, 80, 90)
@@ -191,6 +190,7 @@ class _FitJob:
     normaliser: str
     save_to: Path | None  # where a worker leaves the fitted predictor for ``on_fit``
     progress: bool
+    keep: bool = False  # whether ``on_fit`` wants the fitted predictor
 
 
 def _fit(job: _FitJob) -> tuple[Predictor, tuple[dict[str, list[float]], float, int | None]]:
@@ -211,14 +211,103 @@ def _fit(job: _FitJob) -> tuple[Predictor, tuple[dict[str, list[float]], float, 
     return predictor, (measured, fit_time, len(history.val_loss) if history is not None else None)
 
 
-def _fit_in_worker(job: _FitJob) -> tuple[dict[str, list[float]], float, int | None]:
-    """``_fit`` in a worker process: the predictor, when wanted, comes back as a model folder."""
+def _fit_job(job: _FitJob) -> tuple[tuple[dict[str, list[float]], float, int | None], Any]:
+    """``_fit``, and the predictor when it is wanted: in a worker process it comes back as a
+    model folder (``job.save_to``), in this process as itself."""
     predictor, result = _fit(job)
     if job.save_to is not None:
         from modeswitch.trajectory.io import save_predictor
 
         save_predictor(predictor, job.save_to)
-    return result
+        return result, None
+    return result, predictor if job.keep else None
+
+
+class CrossValidation:
+    """``cross_validate``'s fits, handed to the workers when it is made
+    (``parallel.submit_jobs``: they run on the workers other batches leave idle) and collected
+    by ``collect``. The arguments are ``cross_validate``'s; ``keep``: whether ``collect``'s
+    ``on_fit`` will want the fitted predictors."""
+
+    def __init__(
+        self,
+        dataset: Dataset,
+        methods: dict[str, Callable[[], Predictor]],
+        *,
+        folds: int = 5,
+        seed: int = 0,
+        observation_pct: Sequence[int] = OBSERVATION_PCT,
+        curve_pct: Sequence[int] = CURVE_PCT,
+        normaliser: str = "episode_range",
+        progress: bool = True,
+        keep: bool = False,
+        workers: int = 1,
+    ) -> None:
+        self.names = list(methods)
+        self.settings = {
+            "observation_pct": list(observation_pct),
+            "curve_pct": list(curve_pct),
+            "folds": folds,
+            "seed": seed,
+            "normaliser": normaliser,
+            "episodes": len(dataset),
+        }
+        in_workers = out_of_process(workers)  # more than one worker, or Ray tasks
+        self._scratch = tempfile.TemporaryDirectory(prefix="modeswitch-trajectory-cv-")
+        self.jobs = [
+            _FitJob(
+                dataset,
+                name,
+                make,
+                train,
+                test,
+                tuple(observation_pct),
+                tuple(curve_pct),
+                normaliser,
+                Path(self._scratch.name) / f"fold{f}-{name}" if keep and in_workers else None,
+                progress and not in_workers,
+                keep,
+            )
+            for f, (train, test) in enumerate(kfold_splits(dataset.labels, folds, seed))
+            for name, make in methods.items()
+        ]
+        self._batch = submit_jobs(_fit_job, self.jobs, workers, "cross-validation", "fit", progress)
+
+    def collect(
+        self, on_fit: Callable[[str, np.ndarray, Predictor], None] | None = None
+    ) -> dict[str, Any]:
+        """The RRMSE results (``cross_validate``'s); ``on_fit(method, test_indices, predictor)``
+        sees every fitted predictor (made with ``keep``)."""
+        per_method: dict[str, list[dict[str, list[float]]]] = {name: [] for name in self.names}
+        fit_times: dict[str, list[float]] = {name: [] for name in self.names}
+        epochs: dict[str, list[int | None]] = {name: [] for name in self.names}
+        try:
+            for job, (result, predictor) in zip(self.jobs, self._batch.results(), strict=True):
+                measured, fit_time, n_epochs = result
+                per_method[job.name].append(measured)
+                fit_times[job.name].append(fit_time)
+                epochs[job.name].append(n_epochs)
+                if on_fit is not None and job.keep:
+                    if predictor is None:
+                        from modeswitch.trajectory.io import load_predictor
+
+                        predictor = load_predictor(job.save_to)
+                    on_fit(job.name, job.test, predictor)
+        finally:
+            self._scratch.cleanup()
+        return {
+            **self.settings,
+            "methods": {
+                name: _summarise(per_method[name], fit_times[name], epochs[name])
+                for name in self.names
+            },
+            "paper_rrmse_pct": PAPER_RRMSE_PCT,
+        }
+
+    def cancel(self) -> None:
+        """Drop the fits that have not started (a run that will not collect them)."""
+        self._batch.cancel()
+        self._scratch.cleanup()
 
 
 def cross_validate(
@@ -241,60 +330,18 @@ def cross_validate(
     factories must then be picklable (``functools.partial(TrajectoryPredictor, config)``, not
     a lambda) and the predictors savable, and the caller's script needs the
     ``if __name__ == "__main__":`` guard that process pools ask for."""
-    splits = kfold_splits(dataset.labels, folds, seed)
-    per_method: dict[str, list[dict[str, list[float]]]] = {name: [] for name in methods}
-    fit_times: dict[str, list[float]] = {name: [] for name in methods}
-    epochs: dict[str, list[int | None]] = {name: [] for name in methods}
-    in_workers = out_of_process(workers)  # more than one worker, or Ray tasks
-    with tempfile.TemporaryDirectory(prefix="modeswitch-trajectory-cv-") as scratch:
-        jobs = [
-            _FitJob(
-                dataset,
-                name,
-                make,
-                train,
-                test,
-                tuple(observation_pct),
-                tuple(curve_pct),
-                normaliser,
-                Path(scratch) / f"fold{f}-{name}" if on_fit and in_workers else None,
-                progress and not in_workers,
-            )
-            for f, (train, test) in enumerate(splits)
-            for name, make in methods.items()
-        ]
-        # in this process ``on_fit`` sees the fitted predictor itself; workers save it instead
-        run = _fit_in_worker if in_workers else functools.partial(_fit_in_process, on_fit=on_fit)
-        results = iterate_jobs(run, jobs, workers, "cross-validation", "fit", progress)
-        for job, (measured, fit_time, n_epochs) in zip(jobs, results, strict=True):
-            per_method[job.name].append(measured)
-            fit_times[job.name].append(fit_time)
-            epochs[job.name].append(n_epochs)
-            if on_fit is not None and job.save_to is not None:
-                from modeswitch.trajectory.io import load_predictor
-
-                on_fit(job.name, job.test, load_predictor(job.save_to))
-    return {
-        "observation_pct": list(observation_pct),
-        "curve_pct": list(curve_pct),
-        "folds": folds,
-        "seed": seed,
-        "normaliser": normaliser,
-        "episodes": len(dataset),
-        "methods": {
-            name: _summarise(per_method[name], fit_times[name], epochs[name]) for name in methods
-        },
-        "paper_rrmse_pct": PAPER_RRMSE_PCT,
-    }
-
-
-def _fit_in_process(
-    job: _FitJob, on_fit: Callable[[str, np.ndarray, Predictor], None] | None
-) -> tuple[dict[str, list[float]], float, int | None]:
-    predictor, result = _fit(job)
-    if on_fit is not None:
-        on_fit(job.name, job.test, predictor)
-    return result
+    return CrossValidation(
+        dataset,
+        methods,
+        folds=folds,
+        seed=seed,
+        observation_pct=observation_pct,
+        curve_pct=curve_pct,
+        normaliser=normaliser,
+        progress=progress,
+        keep=on_fit is not None,
+        workers=workers,
+    ).collect(on_fit)
 
 
 def rrmse_curve(results: dict[str, Any], method: str = "lstm", source: str = "") -> dict[str, Any]:
