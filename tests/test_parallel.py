@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import time
+from concurrent.futures.process import BrokenProcessPool
 
 import pytest
 
@@ -17,6 +18,13 @@ def _start_and_hold(job: tuple[str, float]) -> tuple[str, float, float, int]:
     start = time.monotonic()
     time.sleep(hold)
     return name, start, time.monotonic(), os.getpid()
+
+
+def _exit_worker(x: int) -> int:
+    if x == 1:
+        os._exit(3)  # a worker that dies: killed, out of memory, a crash in a C extension
+    time.sleep(0.2)
+    return x
 
 
 def _fail_on_odd(x: int) -> int:
@@ -54,6 +62,32 @@ def test_a_failed_job_is_raised_when_collected_and_the_pool_serves_the_next_batc
         assert parallel.map_jobs(_fail_on_odd, [0, 2, 4], 2, "even", progress=False) == [0, 2, 4]
         with pytest.raises(ModeswitchError, match="already collected"):
             list(failing.results())
+
+
+def test_a_batch_being_collected_goes_before_one_submitted_ahead_earlier():
+    with parallel.shared_workers():
+        other = parallel.submit_jobs(
+            _start_and_hold, [(f"other{i}", 0.3) for i in range(6)], 2, "other", progress=False
+        )
+        own = parallel.submit_jobs(
+            _start_and_hold, [("own0", 0.0), ("own1", 0.0)], 2, "own", progress=False
+        )
+        mine = list(own.results())
+        theirs = list(other.results())
+    # the two of ``other`` that took the idle workers finish; then ``own`` (being collected)
+    assert all(r[1] >= min(t[2] for t in theirs[:2]) for r in mine)
+    assert all(t[1] >= min(r[2] for r in mine) for t in theirs[2:])
+
+
+def test_a_dead_worker_fails_the_batch_instead_of_hanging_and_a_late_collection_is_an_error():
+    with pytest.raises(BrokenProcessPool), parallel.shared_workers():
+        parallel.map_jobs(_exit_worker, [0, 1, 2, 3], 2, "dying", progress=False)
+    with parallel.shared_workers():
+        late = parallel.submit_jobs(_start_and_hold, [("late", 5.0)] * 3, 2, "late", progress=False)
+    started = time.monotonic()
+    with pytest.raises(ModeswitchError, match="ended before this batch was collected"):
+        list(late.results())
+    assert time.monotonic() - started < 1.0  # the workers were stopped, not waited for
 
 
 def test_without_a_shared_pool_a_batch_submitted_ahead_runs_when_collected():

@@ -79,6 +79,24 @@ def temporary_folder_beside(target: Path) -> Path:
     return folder
 
 
+class Scratch:
+    """A folder for a computation's intermediate files: ``folder`` (the caller's: made when
+    missing, never removed here) or, when None, a new temporary one that ``remove`` deletes
+    (also when a job still writes into it: what it leaves is ignored)."""
+
+    def __init__(self, folder: Path | None, prefix: str) -> None:
+        self._own = None
+        if folder is None:
+            self._own = tempfile.TemporaryDirectory(prefix=prefix, ignore_cleanup_errors=True)
+            folder = Path(self._own.name)
+        folder.mkdir(parents=True, exist_ok=True)
+        self.path = folder
+
+    def remove(self) -> None:
+        if self._own is not None:
+            self._own.cleanup()
+
+
 @contextlib.contextmanager
 def atomic_open(target: str | Path, mode: str = "w") -> Iterator[IO[Any]]:
     """Open a temporary file for writing; it replaces ``target`` only if the block succeeds."""

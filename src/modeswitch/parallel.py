@@ -14,9 +14,10 @@ collects the wall time of every job, the per-task breakdown of docs/benchmarks.m
 
 Inside ``with shared_workers():`` (the pipeline runs in one) the serial backend's batches share
 one pool of worker processes for the whole block, started once, and ``submit_jobs`` hands a
-batch to it ahead of time: its jobs run on whatever worker the batches of ``map_jobs`` leave
-idle (they go first where both wait) and its results are collected later, by the stage that
-needs them. Outside that block a batch submitted ahead runs when it is collected.
+batch to it ahead of time: its jobs start on the workers that are idle, and where jobs wait for
+a worker, those of ``map_jobs`` and of a batch being collected go first (a running job is never
+stopped for another). Its results are collected later, by the stage that needs them. Outside
+that block a batch submitted ahead runs when it is collected.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ import threading
 import time
 import warnings
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import Future
+from concurrent.futures import Future, ProcessPoolExecutor
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from typing import Any, TypeVar
@@ -61,7 +62,8 @@ class TaskRecord:
 
 @dataclass
 class BatchRecord:
-    """One call of ``map_jobs``/``iterate_jobs``: its wall time and its jobs."""
+    """One batch (a call of ``map_jobs``/``iterate_jobs``, or a ``JobBatch`` collected): its
+    wall time and its jobs."""
 
     desc: str
     backend: str
@@ -172,8 +174,9 @@ def map_jobs(
     or as Ray tasks inside ``with backend("ray")``.
 
     ``func`` must be a module-level function (it is sent to the workers by reference). The
-    results come back in the order of ``jobs``; an exception in a job stops the pool and is
-    raised here (on Ray, after ``RAY_RETRIES`` more tries, as a ``ModeswitchError``).
+    results come back in the order of ``jobs``; an exception in a job is raised here (on Ray,
+    after ``RAY_RETRIES`` more tries, as a ``ModeswitchError``) and the batch's jobs not
+    started are dropped (a pool of the batch's own is stopped; a shared one runs on).
     """
     return list(iterate_jobs(func, jobs, workers, desc, unit, progress))
 
@@ -210,14 +213,13 @@ class JobBatch:
 
     def results(self) -> Iterator[Any]:
         """The results in the order of the jobs, each as soon as it and those before it are
-        done (once: a batch is collected by one consumer)."""
+        done (once: a batch is collected by one consumer). Its jobs still waiting for a worker
+        go first from now on."""
         if self._collected:
             raise ModeswitchError(f"{self._desc}: the batch's results were already collected")
         self._collected = True
         ahead = time.perf_counter() - self._submitted_at
-        yield from _collect(
-            self._submission, self._size, self._desc, self._unit, self._progress, ahead
-        )
+        return _collect(self._submission, self._size, self._desc, self._unit, self._progress, ahead)
 
     def cancel(self) -> None:
         """Drop the jobs that have not started (a consumer that will not collect them)."""
@@ -233,9 +235,9 @@ def submit_jobs(
     progress: bool = True,
 ) -> JobBatch:
     """``map_jobs``'s batch handed to the workers now and collected later, by
-    ``JobBatch.results()``: on the shared pool of ``shared_workers()`` (where its jobs wait for
-    a worker that ``map_jobs``'s batches leave idle) or as Ray tasks; elsewhere it runs when it
-    is collected."""
+    ``JobBatch.results()``: on the shared pool of ``shared_workers()`` (its jobs start on idle
+    workers; those that wait let ``map_jobs``'s go first) or as Ray tasks; elsewhere it runs
+    when it is collected."""
     return JobBatch(func, jobs, workers, desc, unit, progress)
 
 
@@ -326,72 +328,101 @@ def _shared_pool(workers: int) -> _WorkerPool | None:
 
 class _WorkerPool:
     """Spawned worker processes (one torch thread each) kept for a ``shared_workers()``
-    block. A job waits for an idle worker; of those waiting, the lowest priority number
-    goes first, then the first submitted."""
+    block. A job waits here until a worker is idle; of those waiting, the lowest priority
+    number goes first, then the first submitted. A worker that dies breaks the pool: every job
+    not finished then fails with ``BrokenProcessPool``, none hangs."""
 
     def __init__(self, size: int) -> None:
         self.size = size
-        self._pool = multiprocessing.get_context("spawn").Pool(size, initializer=one_torch_thread)
+        self._executor = ProcessPoolExecutor(
+            size, mp_context=multiprocessing.get_context("spawn"), initializer=one_torch_thread
+        )
         self._lock = threading.Lock()
         self._waiting: list[tuple[int, int, Callable[..., Any], Any, Future[Any]]] = []
+        self._running: set[Future[Any]] = set()
         self._order = itertools.count()
-        self._busy = 0
+        self._ended: ModeswitchError | None = None  # set by ``shut``
 
     def submit(self, func: Callable[[Job], Any], job: Job, priority: int) -> Future[Any]:
         future: Future[Any] = Future()
         with self._lock:
             heapq.heappush(self._waiting, (priority, next(self._order), func, job, future))
-            self._dispatch()
+            started = self._start_waiting()
+        self._watch(started)
         return future
 
-    def _dispatch(self) -> None:  # the lock held
-        while self._busy < self.size and self._waiting:
+    def promote(self, futures: Sequence[Future[Any]]) -> None:
+        """Give those of ``futures`` still waiting the first priority (a batch being
+        collected: its consumer waits for it now)."""
+        wanted = set(futures)
+        with self._lock:
+            self._waiting = [
+                (_FOREGROUND if entry[-1] in wanted else entry[0], *entry[1:])
+                for entry in self._waiting
+            ]
+            heapq.heapify(self._waiting)
+
+    def _start_waiting(self) -> list[tuple[Future[Any], Future[Any]]]:
+        """Hand waiting jobs to idle workers (the lock held); the callbacks that settle them
+        are added after the lock is released (a job already done runs its callback at once)."""
+        started = []
+        while len(self._running) < self.size and self._waiting:
             *_, func, job, future = heapq.heappop(self._waiting)
             if not future.set_running_or_notify_cancel():
                 continue  # cancelled while it waited
-            self._busy += 1
-            self._pool.apply_async(
-                _timed,
-                (func, job),
-                callback=functools.partial(self._finished, future),
-                error_callback=functools.partial(self._failed, future),
-            )
+            try:
+                started.append((future, self._executor.submit(_timed, func, job)))
+            except Exception as exc:  # a broken or shut pool
+                future.set_exception(exc)
+                continue
+            self._running.add(future)
+        return started
 
-    def _finished(self, future: Future[Any], result: Any) -> None:
-        self._release()
-        future.set_result(result)
+    def _watch(self, started: list[tuple[Future[Any], Future[Any]]]) -> None:
+        for future, in_worker in started:
+            in_worker.add_done_callback(functools.partial(self._settle, future))
 
-    def _failed(self, future: Future[Any], exc: BaseException) -> None:
-        self._release()
-        future.set_exception(exc)
-
-    def _release(self) -> None:
+    def _settle(self, future: Future[Any], in_worker: Future[Any]) -> None:
+        if not future.done():
+            if self._ended is not None or in_worker.cancelled():
+                future.set_exception(self._ended or ModeswitchError("the pool was shut"))
+            elif in_worker.exception() is not None:
+                future.set_exception(in_worker.exception())  # type: ignore[arg-type]
+            else:
+                future.set_result(in_worker.result())
         with self._lock:
-            self._busy -= 1
-            self._dispatch()
+            self._running.discard(future)
+            started = self._start_waiting()
+        self._watch(started)
 
     def shut(self, finished: bool) -> None:
-        """Close the pool: wait for its idle workers to exit after a finished block, stop
-        them at once after a failed one or while jobs still run."""
+        """Close the pool at the block's end: its idle workers exit; after a failed block, or
+        while jobs still run, they are stopped at once. A batch collected after this fails
+        with a clear error instead of waiting for ever."""
+        ended = ModeswitchError("the shared_workers() block ended before this batch was collected")
         with self._lock:
-            idle = self._busy == 0
-            for *_, future in self._waiting:
-                future.cancel()
+            self._ended = ended
+            unfinished = [entry[-1] for entry in self._waiting] + list(self._running)
             self._waiting.clear()
-        if finished and idle:
-            self._pool.close()  # terminating an idle pool leaks its semaphores
-        else:
-            self._pool.terminate()
-        self._pool.join()
+            self._running.clear()
+        if not (finished and not unfinished):
+            for process in list(getattr(self._executor, "_processes", {}).values()):
+                process.terminate()  # ProcessPoolExecutor cannot stop a running job itself
+        self._executor.shutdown(wait=True, cancel_futures=True)
+        for future in unfinished:
+            if not future.done():
+                future.set_exception(ended)
 
 
 class _OnSharedPool(_Submission):
     def __init__(
         self, pool: _WorkerPool, func: Callable[[Job], Any], jobs: Sequence[Job], priority: int
     ) -> None:
+        self.pool = pool
         self.futures = [pool.submit(func, job, priority) for job in jobs]
 
     def results(self, bar: Any) -> Iterator[tuple[Any, TaskRecord]]:
+        self.pool.promote(self.futures)
         for index, future in enumerate(self.futures):
             result, seconds, where = future.result()
             bar.update()

@@ -9,7 +9,6 @@ episode, each by an agent that never saw it.
 from __future__ import annotations
 
 import shutil
-import tempfile
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -17,7 +16,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from modeswitch.atomic import write_json
+from modeswitch.atomic import Scratch, write_json
 from modeswitch.completion import CompletionModel, ErrorCurve
 from modeswitch.errors import ModeswitchError
 from modeswitch.parallel import out_of_process, submit_jobs
@@ -165,8 +164,8 @@ def _seed_dir(work: Path, split: _Split, seed: int, config: AgentStageConfig) ->
 class AgentUnits:
     """The stage's units (every split's DQN seeds, the threshold fit, every split's oracle),
     handed to the workers when made (``parallel.submit_jobs``): a pipeline can start them
-    before the stage runs, on the workers other batches leave idle. The seeds write their
-    checkpoints into a scratch folder that ``collect`` moves into the stage's folder."""
+    before the stage runs. The seeds write their checkpoints into ``scratch`` (default: a
+    temporary folder), whose contents ``collect`` moves into the stage's folder."""
 
     def __init__(
         self,
@@ -176,6 +175,7 @@ class AgentUnits:
         eps_t: ErrorCurve,
         config: AgentStageConfig,
         progress: bool = True,
+        scratch: Path | None = None,
     ) -> None:
         if not config.seeds:
             raise ModeswitchError("AgentStageConfig.seeds must name at least one training seed")
@@ -183,15 +183,15 @@ class AgentUnits:
             _split(table, fold, k, eps_c, eps_t, config) for k in _held_out_folds(fold, config)
         ]
         main = self.splits[0]
-        self._scratch = tempfile.TemporaryDirectory(prefix="modeswitch-agent-")
-        scratch = Path(self._scratch.name)
+        self.config = config
+        self._scratch = Scratch(scratch, "modeswitch-agent-")
         self.seed_jobs = [
             _SeedJob(
                 replace(split.dqn_config, seed=seed),
                 split.train_table,
                 split.model,
                 split.env_config,
-                _seed_dir(scratch, split, seed, config),
+                _seed_dir(self._scratch.path, split, seed, config),
                 progress and not out_of_process(config.workers),
             )
             for split in self.splits
@@ -216,15 +216,17 @@ class AgentUnits:
         checkpoints moved into ``work``."""
         try:
             done = list(self._batch.results())
-            shutil.copytree(self._scratch.name, work, dirs_exist_ok=True)
+            if self._scratch.path.resolve() != work.resolve():
+                for written in self._scratch.path.iterdir():
+                    shutil.move(written, work / written.name)
         finally:
-            self._scratch.cleanup()
+            self._scratch.remove()
         return done
 
     def cancel(self) -> None:
         """Drop the units that have not started (a run that will not collect them)."""
         self._batch.cancel()
-        self._scratch.cleanup()
+        self._scratch.remove()
 
 
 def run_agent_stage(
@@ -238,7 +240,11 @@ def run_agent_stage(
     started: AgentUnits | None = None,
 ) -> dict[str, Any]:
     """``started``: this stage's units, when the caller made them (same arguments)."""
-    units = started or AgentUnits(table, fold, eps_c, eps_t, config, progress)
+    if started is not None and started.config != config:
+        raise ModeswitchError(
+            "run_agent_stage: the units started ahead are another configuration's"
+        )
+    units = started or AgentUnits(table, fold, eps_c, eps_t, config, progress, scratch=work)
     splits, seed_jobs = units.splits, units.seed_jobs
     main = splits[0]
     test_table, model, env_config = main.test_table, main.model, main.env_config

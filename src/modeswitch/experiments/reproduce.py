@@ -10,6 +10,7 @@ and stage versions are in ``experiments.profiles``.
 from __future__ import annotations
 
 import platform
+import shutil
 import subprocess
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -77,6 +78,7 @@ class _Run:
     timings: dict[str, float] = field(default_factory=dict)
     keys: dict[str, str] = field(default_factory=dict)
     tasks: dict[str, dict[str, Any]] = field(default_factory=dict)
+    ahead: list[Path] = field(default_factory=list)  # the folders of batches started ahead
 
     def stage(
         self, name: str, config: dict[str, Any], inputs: tuple[str, ...], body: Any
@@ -101,6 +103,16 @@ class _Run:
         """Whether ``stage`` would take the stage from the cache; ``inputs``: the keys of its
         inputs, by stage (those that have not run yet: ``key_of``)."""
         return stage_finished(self.root, name, self.key_of(name, config, inputs))
+
+    def ahead_folder(self, name: str, config: dict[str, Any], inputs: dict[str, str]) -> Path:
+        """An empty folder, beside the stage's, for what its batch started ahead writes: on the
+        file system of the stage cache, emptied by the next run that starts it, removed at the
+        run's end."""
+        folder = self.root / "stages" / f".{name}-{self.key_of(name, config, inputs)}.ahead"
+        shutil.rmtree(folder, ignore_errors=True)
+        folder.mkdir(parents=True)
+        self.ahead.append(folder)
+        return folder
 
     def key_of(self, name: str, config: dict[str, Any], inputs: dict[str, str]) -> str:
         """The key ``stage`` gives the stage, before it runs."""
@@ -185,6 +197,8 @@ def reproduce_profile(
             results = _run_stages(run, profile, stages, data, out, progress)
     finally:
         stages.close()
+        for folder in run.ahead:  # the workers have stopped: nothing writes there any more
+            shutil.rmtree(folder, ignore_errors=True)
     total = time.perf_counter() - start + backend_start_s
     write_json(out / "tasks.json", task_report(run.tasks, total, backend_start_s))
     return results
@@ -323,15 +337,18 @@ def _trajectory_cv_ahead(
     run: _Run, dataset: Dataset, intent_config: dict[str, Any]
 ) -> CrossValidation | None:
     """The trajectory stage's cross-validation, started before the intent stage: it needs only
-    the data set, and its fits take the workers the intent folds leave idle. None where the
+    the data set: its first fits start on the idle workers, the rest take those the intent
+    folds leave idle (3 or 5 folds on 2 workers). None where the
     trajectory stage does not run or will come from the cache."""
     if not _executes(dataset):
         return None
     keys = {"dataset": run.keys["dataset"]}
     keys["intent"] = run.key_of("intent", intent_config, keys)
-    if run.finished("trajectory", _trajectory_config(run.profile), keys):
+    config = _trajectory_config(run.profile)
+    if run.finished("trajectory", config, keys):
         return None
-    return start_cross_validation(dataset, run.profile.trajectory, run.progress)
+    scratch = run.ahead_folder("trajectory", config, keys)
+    return start_cross_validation(dataset, run.profile.trajectory, run.progress, scratch)
 
 
 def _trajectory(
@@ -389,8 +406,9 @@ def _agent_stages(
     run: _Run, intent: StageResult, trajectory: StageResult | None
 ) -> tuple[StageResult, StageResult | None]:
     """The agent on the profile's eps_t mapping and, with a trajectory stage, the agent on the
-    other one, whose units are started first: they take the workers the first one leaves
-    idle (its last round, its evaluation in this process)."""
+    other one, whose units are started first: its first units start on the idle workers, the
+    rest take those the first stage leaves idle (its last round, its evaluation in this
+    process)."""
     profile = run.profile
     eps_c = ErrorCurve.load(intent.folder / "eps_c.json")
     upstream = ("intent", "trajectory") if trajectory is not None else ("intent",)
@@ -411,10 +429,11 @@ def _agent_stages(
         other_eps_t = ErrorCurve.load(trajectory.folder / eps_t_file(other_mapping, profile.agent))
         other = (other_config, other_eps_t)
     ahead = None
-    if other is not None and not run.finished(
-        "agent_other_mapping", asdict(other[0]), {k: run.keys[k] for k in upstream}
-    ):
-        ahead = AgentUnits(*_agent_inputs(intent.folder), eps_c, other[1], other[0], run.progress)
+    inputs = {k: run.keys[k] for k in upstream}
+    if other is not None and not run.finished("agent_other_mapping", asdict(other[0]), inputs):
+        scratch = run.ahead_folder("agent_other_mapping", asdict(other[0]), inputs)
+        table, fold = _agent_inputs(intent.folder)
+        ahead = AgentUnits(table, fold, eps_c, other[1], other[0], run.progress, scratch)
     try:
         agent = run.stage(
             "agent",

@@ -72,7 +72,7 @@ def run_session_stage(
     )
     # The stage's session runs are independent: one job each, on the stage's workers (one
     # process and one CPU each, or one Ray task each), runtime.session's own pool then left at
-    # one process; the longest (the main sessions and the variants) go first.
+    # one process; the longest (by the number of sessions they run) go first.
     apart = out_of_process(config.workers)
     common = SessionSetup(
         runtime=runtime,
@@ -93,17 +93,20 @@ def run_session_stage(
         work,
         progress and not apart,
     )
-    units = [("main", None)]
-    units += [("variant", variant) for variant in (variants or {}).values()]
-    units += [("loss", None), ("rho", None)]
-    done = map_jobs(
+    swept = len(inputs.swept)
+    units = [("main", None, len(chosen))]
+    units += [("variant", v, len(chosen)) for v in (variants or {}).values()]
+    units += [("loss", None, swept * len(config.losses)), ("rho", None, swept * len(config.rhos))]
+    order = sorted(range(len(units)), key=lambda i: -units[i][2])  # stable: ties keep order
+    done_in_order = map_jobs(
         _run_unit,
-        [_SessionUnit(kind, variant, inputs) for kind, variant in units],
+        [_SessionUnit(units[i][0], units[i][1], inputs) for i in order],
         config.workers,
         "session runs",
         "run",
         progress,
     )
+    done = [done_in_order[order.index(i)] for i in range(len(units))]
     main, by_loss, by_rho = done[0], done[-2], done[-1]
     others = dict(zip((variants or {}), done[1:-2], strict=True))
     summary = {

@@ -18,6 +18,7 @@ import numpy as np
 
 from modeswitch.atomic import save_figure, write_json
 from modeswitch.data import Dataset
+from modeswitch.errors import ModeswitchError
 from modeswitch.experiments.completions import (
     PEN_LIFTED,
     SECOND_HUMAN,
@@ -58,11 +59,14 @@ class TrajectoryStageConfig:
 
 
 def start_cross_validation(
-    dataset: Dataset, config: TrajectoryStageConfig, progress: bool = True
+    dataset: Dataset,
+    config: TrajectoryStageConfig,
+    progress: bool = True,
+    scratch: Path | None = None,
 ) -> CrossValidation:
     """The stage's cross-validation of the LSTM and the CNN (paper table II), handed to the
     workers now: it needs only the data set, so a pipeline can start it before the stages the
-    rest of this one waits for."""
+    rest of this one waits for. ``scratch``: where the workers leave the fitted predictors."""
     methods = {
         arch: partial(TrajectoryPredictor, config.predictor_config(arch))
         for arch in ("lstm", "cnn")
@@ -75,6 +79,7 @@ def start_cross_validation(
         progress=progress,
         keep=True,
         workers=config.workers,
+        scratch=scratch,
     )
 
 
@@ -92,6 +97,12 @@ def run_trajectory_stage(
     with the recognised intention (None: only with the right intention given);
     ``replan_margin``: the agent's detection margin, which the re-planned completions follow;
     ``started``: this stage's ``start_cross_validation``, when the caller started it."""
+    expected = {"folds": config.folds, "seed": config.seed, "episodes": len(dataset)}
+    if started is not None and {k: started.settings[k] for k in expected} != expected:
+        raise ModeswitchError(
+            f"run_trajectory_stage: the cross-validation started ahead is another one's "
+            f"({ {k: started.settings[k] for k in expected} }, expected {expected})"
+        )
     kept: dict[str, TrajectoryPredictor] = {}
 
     def keep_held_out_lstm(name: str, test: np.ndarray, predictor: Any) -> None:

@@ -9,7 +9,6 @@ own estimate (``estimated``, as at run time), plus the duration error of that es
 
 from __future__ import annotations
 
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -19,7 +18,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from modeswitch import paper
-from modeswitch.atomic import write_json
+from modeswitch.atomic import Scratch, write_json
 from modeswitch.data import Dataset
 from modeswitch.errors import ModeswitchError
 from modeswitch.intent.evaluate import stratified_folds
@@ -225,9 +224,11 @@ def _fit_job(job: _FitJob) -> tuple[tuple[dict[str, list[float]], float, int | N
 
 class CrossValidation:
     """``cross_validate``'s fits, handed to the workers when it is made
-    (``parallel.submit_jobs``: they run on the workers other batches leave idle) and collected
+    (``parallel.submit_jobs``: they start on idle workers, the rest wait for those that other
+    batches leave idle) and collected
     by ``collect``. The arguments are ``cross_validate``'s; ``keep``: whether ``collect``'s
-    ``on_fit`` will want the fitted predictors."""
+    ``on_fit`` will want the fitted predictors; ``scratch``: where the workers leave them
+    (default: a temporary folder)."""
 
     def __init__(
         self,
@@ -242,6 +243,7 @@ class CrossValidation:
         progress: bool = True,
         keep: bool = False,
         workers: int = 1,
+        scratch: Path | None = None,
     ) -> None:
         self.names = list(methods)
         self.settings = {
@@ -253,7 +255,7 @@ class CrossValidation:
             "episodes": len(dataset),
         }
         in_workers = out_of_process(workers)  # more than one worker, or Ray tasks
-        self._scratch = tempfile.TemporaryDirectory(prefix="modeswitch-trajectory-cv-")
+        self._scratch = Scratch(scratch, "modeswitch-trajectory-cv-")
         self.jobs = [
             _FitJob(
                 dataset,
@@ -264,7 +266,7 @@ class CrossValidation:
                 tuple(observation_pct),
                 tuple(curve_pct),
                 normaliser,
-                Path(self._scratch.name) / f"fold{f}-{name}" if keep and in_workers else None,
+                self._scratch.path / f"fold{f}-{name}" if keep and in_workers else None,
                 progress and not in_workers,
                 keep,
             )
@@ -278,6 +280,8 @@ class CrossValidation:
     ) -> dict[str, Any]:
         """The RRMSE results (``cross_validate``'s); ``on_fit(method, test_indices, predictor)``
         sees every fitted predictor (made with ``keep``)."""
+        if on_fit is not None and not self.jobs[0].keep:
+            raise ModeswitchError("CrossValidation.collect(on_fit) needs one made with keep=True")
         per_method: dict[str, list[dict[str, list[float]]]] = {name: [] for name in self.names}
         fit_times: dict[str, list[float]] = {name: [] for name in self.names}
         epochs: dict[str, list[int | None]] = {name: [] for name in self.names}
@@ -294,7 +298,7 @@ class CrossValidation:
                         predictor = load_predictor(job.save_to)
                     on_fit(job.name, job.test, predictor)
         finally:
-            self._scratch.cleanup()
+            self._scratch.remove()
         return {
             **self.settings,
             "methods": {
@@ -307,7 +311,7 @@ class CrossValidation:
     def cancel(self) -> None:
         """Drop the fits that have not started (a run that will not collect them)."""
         self._batch.cancel()
-        self._scratch.cleanup()
+        self._scratch.remove()
 
 
 def cross_validate(
