@@ -2,13 +2,19 @@
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
+RUN_STAMP := $(VENV)/.installed-run
 STAMP := $(VENV)/.installed
 BENCH_STAMP := $(VENV)/.installed-bench
 
 .PHONY: reproduce test bench lint clean-venv
 
-$(STAMP): pyproject.toml
+# reproduce needs only the package's own dependencies; the tests also need the dev extra
+$(RUN_STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet -e .
+	touch $(RUN_STAMP)
+
+$(STAMP): $(RUN_STAMP)
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
@@ -16,7 +22,7 @@ $(BENCH_STAMP): $(STAMP)
 	$(BIN)/python -m pip install --quiet -e '.[dev,bench]'
 	touch $(BENCH_STAMP)
 
-reproduce: $(STAMP)
+reproduce: $(RUN_STAMP)
 	$(BIN)/modeswitch reproduce --profile quick --out runs/quick
 
 # Lint first (seconds), then the suite on two processes; each test file stays on one process,
