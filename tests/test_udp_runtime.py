@@ -304,7 +304,16 @@ def test_real_time_session_reports_its_clock_and_equals_simulation_when_on_time(
     timing = op.clock.summary()
     assert timing["lateness"]["slots"] >= 80 and timing["processing"]["budget_ms"] == 20.0
     assert robot.clock.summary()["lateness"]["slots"] == len(robot.q_targets)
-    if robot.late == 0:  # a datagram can only miss the robot's deadline on an overloaded machine
+    # on an overloaded machine a datagram misses the robot's deadline, or one side's slot runs
+    # over its period: then the two may differ; on time they must not
+    robot_timing = robot.clock.summary()
+    on_time = (
+        robot.late == 0
+        and timing["processing"]["over_budget"] == 0
+        and robot_timing["processing"].get("over_budget", 0) == 0
+        and max(timing["lateness"]["max_ms"], robot_timing["lateness"]["max_ms"]) < 1e3 * PERIOD
+    )
+    if on_time:
         assert compare(sim, udp)["equal"]
 
 
