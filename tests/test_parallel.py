@@ -80,14 +80,27 @@ def test_a_batch_being_collected_goes_before_one_submitted_ahead_earlier():
 
 
 def test_a_dead_worker_fails_the_batch_instead_of_hanging_and_a_late_collection_is_an_error():
-    with pytest.raises(BrokenProcessPool), parallel.shared_workers():
+    dying = pytest.raises(ModeswitchError, match="dying: a worker process died")
+    with dying as died, parallel.shared_workers():
         parallel.map_jobs(_exit_worker, [0, 1, 2, 3], 2, "dying", progress=False)
+    assert isinstance(died.value.__cause__, BrokenProcessPool)
     with parallel.shared_workers():
         late = parallel.submit_jobs(_start_and_hold, [("late", 5.0)] * 3, 2, "late", progress=False)
     started = time.monotonic()
     with pytest.raises(ModeswitchError, match="ended before this batch was collected"):
         list(late.results())
     assert time.monotonic() - started < 1.0  # the workers were stopped, not waited for
+
+
+def test_when_workers_stop_waits_for_the_outermost_block():
+    called = []
+    with parallel.shared_workers():
+        with parallel.shared_workers():
+            parallel.when_workers_stop(lambda: called.append("inner"))
+        assert called == []
+    assert called == ["inner"]
+    parallel.when_workers_stop(lambda: called.append("now"))
+    assert called == ["inner", "now"]
 
 
 def test_without_a_shared_pool_a_batch_submitted_ahead_runs_when_collected():

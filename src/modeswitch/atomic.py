@@ -82,7 +82,7 @@ def temporary_folder_beside(target: Path) -> Path:
 class Scratch:
     """A folder for a computation's intermediate files: ``folder`` (the caller's: made when
     missing, never removed here) or, when None, a new temporary one that ``remove`` deletes
-    (also when a job still writes into it: what it leaves is ignored)."""
+    (what a job still running writes into it after that stays on disk)."""
 
     def __init__(self, folder: Path | None, prefix: str) -> None:
         self._own = None

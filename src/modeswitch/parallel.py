@@ -33,6 +33,7 @@ import time
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from typing import Any, TypeVar
@@ -82,6 +83,7 @@ class _State:
     recorders: list[list[BatchRecord]] = field(default_factory=list)
     sharing: bool = False  # inside ``shared_workers()``
     pool: _WorkerPool | None = None  # its pool, started by the first batch that needs one
+    at_end: list[Callable[[], None]] = field(default_factory=list)  # ``when_workers_stop``
 
 
 _STATE = _State()
@@ -219,6 +221,7 @@ class JobBatch:
             raise ModeswitchError(f"{self._desc}: the batch's results were already collected")
         self._collected = True
         ahead = time.perf_counter() - self._submitted_at
+        self._submission.promote()
         return _collect(self._submission, self._size, self._desc, self._unit, self._progress, ahead)
 
     def cancel(self) -> None:
@@ -258,6 +261,19 @@ def shared_workers() -> Iterator[None]:
         pool, _STATE.pool, _STATE.sharing = _STATE.pool, None, False
         if pool is not None:
             pool.shut(finished)
+        callbacks, _STATE.at_end = _STATE.at_end, []
+        for callback in callbacks:
+            callback()
+
+
+def when_workers_stop(callback: Callable[[], None]) -> None:
+    """Call ``callback`` once no worker of a shared pool can run any more: at the end of the
+    outermost ``shared_workers()`` block, or now outside one (to remove the folders jobs that
+    may still run write into)."""
+    if _STATE.sharing:
+        _STATE.at_end.append(callback)
+    else:
+        callback()
 
 
 _FOREGROUND, _AHEAD = 0, 1  # a shared worker takes ``map_jobs``'s jobs first
@@ -271,6 +287,9 @@ class _Submission:
 
     def cancel(self) -> None:
         """Drop the jobs not started."""
+
+    def promote(self) -> None:
+        """Let the jobs still waiting go first (their consumer waits for them now)."""
 
 
 class _AtCollection(_Submission):
@@ -292,7 +311,7 @@ def _submit(
         return _OnRay(func, jobs, desc)
     pool = _shared_pool(workers) if workers > 1 and len(jobs) > 1 else None
     if pool is not None:
-        return _OnSharedPool(pool, func, jobs, priority)
+        return _OnSharedPool(pool, func, jobs, priority, desc)
     return _AtCollection(func, jobs, workers)
 
 
@@ -383,6 +402,9 @@ class _WorkerPool:
             in_worker.add_done_callback(functools.partial(self._settle, future))
 
     def _settle(self, future: Future[Any], in_worker: Future[Any]) -> None:
+        with self._lock:
+            self._running.discard(future)  # before its consumer can see it done
+            started = self._start_waiting()
         if not future.done():
             if self._ended is not None or in_worker.cancelled():
                 future.set_exception(self._ended or ModeswitchError("the pool was shut"))
@@ -390,9 +412,6 @@ class _WorkerPool:
                 future.set_exception(in_worker.exception())  # type: ignore[arg-type]
             else:
                 future.set_result(in_worker.result())
-        with self._lock:
-            self._running.discard(future)
-            started = self._start_waiting()
         self._watch(started)
 
     def shut(self, finished: bool) -> None:
@@ -406,8 +425,9 @@ class _WorkerPool:
             self._waiting.clear()
             self._running.clear()
         if not (finished and not unfinished):
-            for process in list(getattr(self._executor, "_processes", {}).values()):
-                process.terminate()  # ProcessPoolExecutor cannot stop a running job itself
+            # ProcessPoolExecutor cannot stop a running job itself (before Python 3.14)
+            for process in list(self._executor._processes.values()):
+                process.terminate()
         self._executor.shutdown(wait=True, cancel_futures=True)
         for future in unfinished:
             if not future.done():
@@ -416,15 +436,29 @@ class _WorkerPool:
 
 class _OnSharedPool(_Submission):
     def __init__(
-        self, pool: _WorkerPool, func: Callable[[Job], Any], jobs: Sequence[Job], priority: int
+        self,
+        pool: _WorkerPool,
+        func: Callable[[Job], Any],
+        jobs: Sequence[Job],
+        priority: int,
+        desc: str,
     ) -> None:
-        self.pool = pool
+        self.pool, self.desc = pool, desc
         self.futures = [pool.submit(func, job, priority) for job in jobs]
 
-    def results(self, bar: Any) -> Iterator[tuple[Any, TaskRecord]]:
+    def promote(self) -> None:
         self.pool.promote(self.futures)
+
+    def results(self, bar: Any) -> Iterator[tuple[Any, TaskRecord]]:
         for index, future in enumerate(self.futures):
-            result, seconds, where = future.result()
+            try:
+                result, seconds, where = future.result()
+            except BrokenProcessPool as exc:
+                raise ModeswitchError(
+                    f"{self.desc}: a worker process died (killed, out of memory or a crash in "
+                    f"native code) while job {index + 1} of {len(self.futures)} was running or "
+                    "waiting; the run stops"
+                ) from exc
             bar.update()
             yield result, TaskRecord(index, seconds, 1, where)
 

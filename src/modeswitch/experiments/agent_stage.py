@@ -218,6 +218,8 @@ class AgentUnits:
             done = list(self._batch.results())
             if self._scratch.path.resolve() != work.resolve():
                 for written in self._scratch.path.iterdir():
+                    if (work / written.name).exists():
+                        raise ModeswitchError(f"{work / written.name} exists: cannot move it in")
                     shutil.move(written, work / written.name)
         finally:
             self._scratch.remove()

@@ -9,6 +9,7 @@ and stage versions are in ``experiments.profiles``.
 
 from __future__ import annotations
 
+import functools
 import platform
 import shutil
 import subprocess
@@ -53,7 +54,7 @@ from modeswitch.experiments.session_stage import run_session_stage
 from modeswitch.experiments.stages import StageResult, config_hash, run_stage, stage_finished
 from modeswitch.experiments.tasks import stage_tasks, task_report
 from modeswitch.experiments.trajectory_stage import run_trajectory_stage, start_cross_validation
-from modeswitch.parallel import SERIAL, BatchRecord, recording, shared_workers
+from modeswitch.parallel import SERIAL, BatchRecord, recording, shared_workers, when_workers_stop
 from modeswitch.switching import EpisodeTable, recipe
 from modeswitch.switching.baselines import ThresholdPolicy
 from modeswitch.trajectory import CrossValidation
@@ -110,7 +111,7 @@ class _Run:
         run's end."""
         folder = self.root / "stages" / f".{name}-{self.key_of(name, config, inputs)}.ahead"
         shutil.rmtree(folder, ignore_errors=True)
-        folder.mkdir(parents=True)
+        folder.mkdir(parents=True, exist_ok=True)
         self.ahead.append(folder)
         return folder
 
@@ -197,8 +198,8 @@ def reproduce_profile(
             results = _run_stages(run, profile, stages, data, out, progress)
     finally:
         stages.close()
-        for folder in run.ahead:  # the workers have stopped: nothing writes there any more
-            shutil.rmtree(folder, ignore_errors=True)
+        for folder in run.ahead:  # once no job started ahead can write there any more
+            when_workers_stop(functools.partial(shutil.rmtree, folder, ignore_errors=True))
     total = time.perf_counter() - start + backend_start_s
     write_json(out / "tasks.json", task_report(run.tasks, total, backend_start_s))
     return results
