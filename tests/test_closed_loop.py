@@ -53,3 +53,12 @@ def test_wrong_letter_prediction_fails(letters):
     check = _complete(letters, episode, remainder)
     assert not check.success
     assert check.max_deviation_m > check.tolerance_m
+
+
+def test_the_path_classifier_pickles_to_a_worker_process(letters):
+    import pickle
+
+    classify = nearest_template_classifier(letters)
+    again = pickle.loads(pickle.dumps(classify))  # the session runs' workers get it so
+    assert [again(e.ee) for e in letters] == [classify(e.ee) for e in letters]
+    assert [classify(e.ee) for e in letters] == [e.label for e in letters]

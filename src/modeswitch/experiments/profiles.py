@@ -43,7 +43,6 @@ PROFILES = {
             folds=2,
             executed_episodes=4,
             executed_pct=(50, 80),
-            workers=1,
             predictor=PredictorConfig(max_epochs=2),
         ),
         agent=AgentStageConfig(
@@ -56,7 +55,8 @@ PROFILES = {
                 "batch_size": 32,
             }
         ),
-        sessions=SessionStageConfig(episodes=2, losses=(1e-5, 0.5), rhos=(0.85,), workers=1),
+        # two workers wherever the other profiles have them: the suite runs their paths
+        sessions=SessionStageConfig(episodes=2, losses=(1e-5, 0.5), rhos=(0.85,)),
     ),
     "quick": ProfileConfig(
         "quick",

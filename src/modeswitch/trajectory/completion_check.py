@@ -208,21 +208,37 @@ def nearest_template_classifier(
     ``points`` on normalised time, start and size removed) is nearest in the writing plane."""
     if not dataset.has_ee:
         raise ModeswitchError("a path classifier needs a data set with end-effector paths")
-
-    def shape(path: np.ndarray) -> np.ndarray:
-        grid = np.linspace(0, path.shape[1] - 1, points)
-        xy = np.stack([np.interp(grid, np.arange(path.shape[1]), path[a]) for a in plane_axes])
-        xy = xy - xy[:, :1]
-        return xy / max(float(np.max(np.ptp(xy, axis=1))), 1e-9)
-
+    shape = _PathShape(points, plane_axes)
     means = {
         c: np.mean([shape(e.ee) for e in dataset if e.label == c], axis=0)
         for c in dataset.classes
         if any(e.label == c for e in dataset)
     }
+    return _NearestTemplate(shape, means)
 
-    def classify(path: np.ndarray) -> str:
-        s = shape(np.asarray(path, dtype=np.float64))
-        return min(means, key=lambda c: float(np.sum((means[c] - s) ** 2)))
 
-    return classify
+@dataclass(frozen=True)
+class _PathShape:
+    """A pen path resampled to ``points`` on normalised time, its start and size removed."""
+
+    points: int
+    plane_axes: tuple[int, int]
+
+    def __call__(self, path: np.ndarray) -> np.ndarray:
+        grid = np.linspace(0, path.shape[1] - 1, self.points)
+        xy = np.stack([np.interp(grid, np.arange(path.shape[1]), path[a]) for a in self.plane_axes])
+        xy = xy - xy[:, :1]
+        return xy / max(float(np.max(np.ptp(xy, axis=1))), 1e-9)
+
+
+@dataclass(frozen=True)
+class _NearestTemplate:
+    """``nearest_template_classifier``'s classifier (an object, so that it pickles to worker
+    processes)."""
+
+    shape: _PathShape
+    means: dict[str, np.ndarray]
+
+    def __call__(self, path: np.ndarray) -> str:
+        s = self.shape(np.asarray(path, dtype=np.float64))
+        return min(self.means, key=lambda c: float(np.sum((self.means[c] - s) ** 2)))
