@@ -100,16 +100,18 @@ class _Run:
         self.tasks[name] = stage_tasks(result.seconds, result.cached, batches)
         return result
 
-    def finished(self, name: str, config: dict[str, Any], inputs: dict[str, str]) -> bool:
-        """Whether ``stage`` would take the stage from the cache; ``inputs``: the keys of its
-        inputs, by stage (those that have not run yet: ``key_of``)."""
-        return stage_finished(self.root, name, self.key_of(name, config, inputs))
-
-    def ahead_folder(self, name: str, config: dict[str, Any], inputs: dict[str, str]) -> Path:
-        """An empty folder, beside the stage's, for what its batch started ahead writes: on the
-        file system of the stage cache, emptied by the next run that starts it, removed at the
-        run's end."""
-        folder = self.root / "stages" / f".{name}-{self.key_of(name, config, inputs)}.ahead"
+    def ahead_folder(
+        self, name: str, config: dict[str, Any], inputs: dict[str, str]
+    ) -> Path | None:
+        """An empty folder, beside the stage's, for what a batch of it started ahead writes (on
+        the file system of the stage cache, emptied by the next run that starts it, removed at
+        the run's end); None when ``stage`` will take the stage from the cache, so nothing is
+        to start. ``inputs``: the keys of its inputs, by stage (those that have not run yet:
+        ``key_of``)."""
+        key = self.key_of(name, config, inputs)
+        if stage_finished(self.root, name, key):
+            return None
+        folder = self.root / "stages" / f".{name}-{key}.ahead"
         shutil.rmtree(folder, ignore_errors=True)
         folder.mkdir(parents=True, exist_ok=True)
         self.ahead.append(folder)
@@ -345,10 +347,9 @@ def _trajectory_cv_ahead(
         return None
     keys = {"dataset": run.keys["dataset"]}
     keys["intent"] = run.key_of("intent", intent_config, keys)
-    config = _trajectory_config(run.profile)
-    if run.finished("trajectory", config, keys):
+    scratch = run.ahead_folder("trajectory", _trajectory_config(run.profile), keys)
+    if scratch is None:
         return None
-    scratch = run.ahead_folder("trajectory", config, keys)
     return start_cross_validation(dataset, run.profile.trajectory, run.progress, scratch)
 
 
@@ -419,7 +420,7 @@ def _agent_stages(
         if trajectory
         else _paper_eps_t()
     )
-    other = None
+    ahead = None
     if trajectory is not None:
         other_mapping = "executed" if mapping == "rrmse" else "rrmse"
         other_config = replace(
@@ -428,13 +429,11 @@ def _agent_stages(
             seeds=profile.agent.seeds[: max(profile.agent.other_mapping_seeds, 1)],
         )
         other_eps_t = ErrorCurve.load(trajectory.folder / eps_t_file(other_mapping, profile.agent))
-        other = (other_config, other_eps_t)
-    ahead = None
-    inputs = {k: run.keys[k] for k in upstream}
-    if other is not None and not run.finished("agent_other_mapping", asdict(other[0]), inputs):
-        scratch = run.ahead_folder("agent_other_mapping", asdict(other[0]), inputs)
-        table, fold = _agent_inputs(intent.folder)
-        ahead = AgentUnits(table, fold, eps_c, other[1], other[0], run.progress, scratch)
+        inputs = {k: run.keys[k] for k in upstream}
+        scratch = run.ahead_folder("agent_other_mapping", asdict(other_config), inputs)
+        if scratch is not None:
+            table, fold = _agent_inputs(intent.folder)
+            ahead = AgentUnits(table, fold, eps_c, other_eps_t, other_config, run.progress, scratch)
     try:
         agent = run.stage(
             "agent",
@@ -443,13 +442,13 @@ def _agent_stages(
             lambda work: _agent_body(work, intent.folder, eps_c, eps_t, profile.agent, run),
         )
         other_agent = None
-        if other is not None:
+        if trajectory is not None:
             other_agent = run.stage(
                 "agent_other_mapping",
-                asdict(other[0]),
+                asdict(other_config),
                 upstream,
                 lambda work: _agent_body(
-                    work, intent.folder, eps_c, other[1], other[0], run, ahead
+                    work, intent.folder, eps_c, other_eps_t, other_config, run, ahead
                 ),
             )
     finally:
