@@ -107,6 +107,52 @@ def test_n_step_window_sums_rewards_within_episodes_only():
     assert len(emitted) == len(expected)
 
 
+def _loop_window_push(window, obs, actions, rewards, next_obs, terminated):
+    """The n-step window written entry by entry (age by age, reward by reward): the reference
+    the vectorised ``NStepWindow.push`` must equal bit for bit, in the same order."""
+    n, h = window.n, window.head
+    window.obs[h], window.actions[h] = obs, actions
+    window.rewards[h] = np.asarray(rewards, dtype=np.float64).reshape(window.rewards.shape[1:])
+    window.pending += 1
+    window.head = (h + 1) % n
+    rows = []
+    for age in range(n):
+        for env in range(len(terminated)):
+            if window.pending[env] > age and (terminated[env] or age == n - 1):
+                slot = (h - age) % n
+                total = np.zeros(window.rewards.shape[2])
+                for k in range(age + 1):
+                    total = total + window.gamma**k * window.rewards[(slot + k) % n, env]
+                done = float(terminated[env])
+                discount = 0.0 if done else window.gamma ** (age + 1)
+                rows.append((window.obs[slot, env].copy(), total, next_obs[env], done, discount))
+    window.pending = np.where(terminated, 0, np.minimum(window.pending, n - 1))
+    return rows
+
+
+@pytest.mark.parametrize(("n", "gamma", "returns"), [(64, 1.0, 2), (5, 0.9, 1), (3, 0.97, 2)])
+def test_n_step_window_equals_the_entry_by_entry_sums(n, gamma, returns):
+    rng = np.random.default_rng(n)
+    envs = 7
+    fast = NStepWindow(n, envs, 2, gamma, returns)
+    slow = NStepWindow(n, envs, 2, gamma, returns)
+    for step in range(4 * n):
+        obs = rng.normal(size=(envs, 2)).astype(np.float32)
+        rewards = rng.normal(size=(envs, returns)) * rng.random((envs, 1))
+        ends = rng.random(envs) < 0.04
+        actions = rng.integers(0, 2, envs)
+        o, _, ret, n_obs, done, disc = fast.push(obs, actions, rewards, obs + 1, ends)
+        expected = _loop_window_push(slow, obs, actions, rewards, obs + 1, ends)
+        assert len(o) == len(expected), step
+        for i, (e_obs, e_ret, e_next, e_done, e_disc) in enumerate(expected):
+            np.testing.assert_array_equal(o[i], e_obs)
+            np.testing.assert_array_equal(
+                np.atleast_1d(ret[i]), e_ret.astype(np.float32), err_msg=f"step {step}"
+            )
+            np.testing.assert_array_equal(n_obs[i], e_next)
+            assert (done[i], disc[i]) == (np.float32(e_done), np.float32(e_disc))
+
+
 def test_one_step_window_passes_transitions_through():
     window = NStepWindow(1, 3, 2, 0.9)
     obs = np.arange(6, dtype=np.float32).reshape(3, 2)

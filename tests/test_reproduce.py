@@ -228,3 +228,14 @@ def test_paper_eps_t_is_the_papers_lstm_testing_rrmse_row():
     assert curve.error_mean.tolist() == [0.1093, 0.0984, 0.0748, 0.0493, 0.0242, 0.0]
     assert synthetic.PAPER_EPS_T == tuple(curve.error_mean[:-1].tolist()) == paper.LSTM_EPS_T
     assert tuple(curve.observation_pct[:-1].tolist()) == synthetic.PAPER_EPS_T_PCT
+
+
+def test_completion_references_are_checked_when_the_profile_is_read():
+    from modeswitch.experiments.trajectory_stage import TrajectoryStageConfig
+
+    assert TrajectoryStageConfig(references=["second_human"]).references == ("second_human",)
+    for bad in (("pen_lifted",), ("second_human", "robot")):
+        with pytest.raises(rep.ModeswitchError, match=r"trajectory\.references"):
+            TrajectoryStageConfig(references=bad)
+    assert rep.resolve_profile("quick").trajectory.references == ("second_human",)
+    assert rep.resolve_profile("paper").trajectory.references == ("second_human", "pen_lifted")

@@ -50,6 +50,7 @@ from modeswitch.trajectory.replan import Replan
 SWAP_FRACTIONS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7)
 SECOND_HUMAN = "second_human"
 PEN_LIFTED = "pen_lifted"
+REFERENCES = (SECOND_HUMAN, PEN_LIFTED)
 
 
 @dataclass(frozen=True)
@@ -237,20 +238,28 @@ def run_completions(
     workers: int = 2,
     progress: bool = True,
     replan_margin: float = 0.0,
+    references: Sequence[str] = REFERENCES,
 ) -> tuple[dict[str, Any], dict[str, list[dict[str, Any]]]]:
-    """Every method's curves under both criteria, the second-human floor, a pen lifted at the
-    hand-over (what the criteria credit a robot that does nothing with), the calibration and
-    the ``default`` method with the recognised intention. The default is fixed in advance, not
-    picked on these held-out letters (that would bias its curve, which the agent trains on);
-    ``default_is_best`` says whether these letters agree (lowest mean ``task`` failure from 50 %
-    observed). Returns the summary for results.json and every judged row, by run."""
+    """Every method's curves under both criteria, the ``references`` (the second-human floor; a
+    pen lifted at the hand-over: what the criteria credit a robot that does nothing with), the
+    calibration and the ``default`` method with the recognised intention. The default is fixed
+    in advance, not picked on these held-out letters (that would bias its curve, which the
+    agent trains on); ``default_is_best`` says whether these letters agree (lowest mean ``task``
+    failure from 50 % observed). Returns the summary for results.json and every judged row, by
+    run."""
     if default not in predictors:
         raise ModeswitchError(
             f"the default completion {default!r} is not one of the methods {list(predictors)}"
         )
+    unknown = sorted(set(references) - set(REFERENCES))
+    if unknown or SECOND_HUMAN not in references:
+        raise ModeswitchError(
+            f"completion references {list(references)}: expected {SECOND_HUMAN!r} (the floor "
+            f"of strict) and any of {list(REFERENCES)}"
+        )
     judge = fit_letter_judge(dataset.subset(train_idx))
     calibration = calibrate(judge, dataset.subset(study.episodes), study.seed)
-    runs = {**predictors, SECOND_HUMAN: None, PEN_LIFTED: None}
+    runs = {**predictors, **{name: None for name in REFERENCES if name in references}}
     # one job per (run, observation length), the reruns with the recognised intention after
     # them, all in one batch: the workers stay busy to the end
     jobs = {

@@ -58,23 +58,34 @@ PROFILES = {
         # two workers wherever the other profiles have them: the suite runs their paths
         sessions=SessionStageConfig(episodes=2, losses=(1e-5, 0.5), rhos=(0.85,)),
     ),
+    # Against session 14's quick profile: the FCN at half the paper's width (64 filters: 0.4 x
+    # the time per epoch, and 36 epochs instead of 24 at equal or better accuracy), 60k DQN steps
+    # and no pen-lifted reference, which together pay for the other mapping's 3 seeds
+    # (docs/benchmarks.md, "Session 15"). The LSTM keeps its 128 cells: its RRMSE is the paper's
+    # eps_t mapping, and at 64 it rose by 10 %, which put that agent below psi.
     "quick": ProfileConfig(
         "quick",
         samples=600,
         intent=IntentStageConfig(
             folds=3,
             model=IntentConfig(
-                network=FCNConfig(filters=128),
-                training=TrainingConfig(max_epochs=24, patience=8),
+                network=FCNConfig(filters=64),
+                training=TrainingConfig(max_epochs=36, patience=8),
             ),
         ),
         trajectory=TrajectoryStageConfig(
             folds=3,
             executed_episodes=40,
             executed_pct=(5, 10, 30, 50, 70, 90),
+            references=("second_human",),
             predictor=PredictorConfig(max_epochs=24),
         ),
-        agent=AgentStageConfig(dqn={"total_steps": 120_000}, seeds=(0, 1, 2), cross_fit=True),
+        agent=AgentStageConfig(
+            dqn={"total_steps": 60_000},
+            seeds=(0, 1, 2),
+            other_mapping_seeds=3,
+            cross_fit=True,
+        ),
         sessions=SessionStageConfig(
             episodes=40, sweep_episodes=12, losses=(1e-5, 0.3), rhos=(0.6, 1.0)
         ),

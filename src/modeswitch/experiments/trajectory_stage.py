@@ -21,6 +21,7 @@ from modeswitch.data import Dataset
 from modeswitch.errors import ModeswitchError
 from modeswitch.experiments.completions import (
     PEN_LIFTED,
+    REFERENCES,
     SECOND_HUMAN,
     CompletionStudy,
     run_completions,
@@ -51,8 +52,19 @@ class TrajectoryStageConfig:
     # the completion the agent and the sessions use: chosen on session 4's held-out results
     # (docs/trajectory.md), fixed here so that this run's curve is not picked on itself
     completion: str = "task_space"
+    # the reference runs beside the methods: the second human (the floor of strict) and the pen
+    # lifted at the hand-over (what the criteria credit a robot that does nothing with)
+    references: tuple[str, ...] = REFERENCES
     # what each fold's LSTM and CNN train with (the arch is each method's)
     predictor: PredictorConfig = field(default_factory=PredictorConfig)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "references", tuple(self.references))
+        if SECOND_HUMAN not in self.references or set(self.references) - set(REFERENCES):
+            raise ModeswitchError(
+                f"profile field trajectory.references: expected {SECOND_HUMAN!r} (the floor of "
+                f"strict) and any of {list(REFERENCES)}, got {list(self.references)}"
+            )
 
     def predictor_config(self, arch: str) -> PredictorConfig:
         return replace(self.predictor, arch=arch, seed=self.seed)
@@ -135,6 +147,7 @@ def run_trajectory_stage(
         config.workers,
         progress,
         replan_margin,
+        config.references,
     )
     default = completion["default_method"]
     save_predictor(methods[default], work / "completion_model")

@@ -101,19 +101,23 @@ class NStepWindow:
         self.rewards[h] = np.asarray(rewards, dtype=np.float64).reshape(self.rewards.shape[1:])
         self.pending += 1
         self.head = (h + 1) % n
-        out_env, out_age = [], []
-        for age in range(n):  # age 0: the entry just pushed
-            ready = (self.pending > age) & (terminated | ((age == n - 1) & ~terminated))
-            envs = np.flatnonzero(ready)
-            out_env.append(envs)
-            out_age.append(np.full(envs.shape, age))
-        env = np.concatenate(out_env)
-        age = np.concatenate(out_age)
+        # The entries that complete, ordered by age (0: the one just pushed), then by env: every
+        # pending entry of an env whose episode ended, the oldest of a full window otherwise.
+        ages = np.arange(n)[:, None]
+        ready = (self.pending[None, :] > ages) & (terminated[None, :] | (ages == n - 1))
+        age, env = np.nonzero(ready)
         slot = (h - age) % n
-        returns = np.zeros((env.shape[0], self.rewards.shape[2]), dtype=np.float64)
-        for k in range(n):  # the reward k slots after each entry, while within its age
-            within = (k <= age)[:, None]
-            returns += np.where(within, self.gamma**k * self.rewards[(slot + k) % n, env], 0.0)
+        # The reward k slots after each entry while within its age, summed in order of k (an
+        # accumulate, not a pairwise sum: the same floats as adding them one by one).
+        k = np.arange(n)
+        later = self.rewards[(slot[:, None] + k[None, :]) % n, env[:, None]]  # (m, n, returns)
+        discount = np.array([self.gamma**i for i in range(n)])[:, None]
+        terms = np.where((k[None, :] <= age[:, None])[:, :, None], discount * later, 0.0)
+        returns = (
+            np.add.accumulate(terms, axis=1)[:, -1]
+            if terms.shape[0]
+            else np.zeros((0, self.rewards.shape[2]))
+        )
         dones = terminated[env].astype(np.float32)
         discounts = np.where(dones > 0, 0.0, self.gamma ** (age + 1)).astype(np.float32)
         self.pending = np.where(terminated, 0, np.minimum(self.pending, n - 1))

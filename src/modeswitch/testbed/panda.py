@@ -242,16 +242,16 @@ class PandaWriter:
             q = self.inverse_kinematics(self._tip_command(above))
             self._reset_arm(q)
         n_settle = max(1, round(cfg.settle_s / cfg.slot_period_s))
+        self._command_arm(q)  # a motor command holds until the next one
         for _ in range(n_settle * cfg.substeps):
-            self._command_arm(q)
             self._step_physics()
         n_approach = max(1, round(cfg.approach_s / cfg.slot_period_s))
         for s in _min_jerk(n_approach):
             q = self.inverse_kinematics(
                 self._tip_command(above + s * (start_xyz - above), s * press)
             )
+            self._command_arm(q)
             for _ in range(cfg.substeps):
-                self._command_arm(q)
                 self._step_physics()
 
     def write(
@@ -291,8 +291,8 @@ class PandaWriter:
         _, v_prev, _, _, hand_v_prev, _ = self._read()
         for i in range(n):
             q_target = target_at(i)
+            self._command_arm(q_target)
             for _ in range(cfg.substeps):
-                self._command_arm(q_target)
                 self._step_physics()
             q, v, wrench, force, hand_v, rotation = self._read()
             hand_a = (hand_v - hand_v_prev) / cfg.slot_period_s
