@@ -181,6 +181,39 @@ def test_same_network_draws_for_both_systems_and_deterministic(data, recogniser)
         assert np.array_equal(c.delivered[both], p.delivered[both])  # same fate, same slot
 
 
+def test_the_proposed_system_alone_equals_its_run_beside_the_conventional(data, recogniser):
+    kwargs = dict(
+        network=channel_config(0.3),
+        skill=OperatorSkill(rho=0.5),
+        runtime=runtime(),
+        seed=7,
+        progress=False,
+    )
+    both = run_sessions(
+        data, range(6), models(data, recogniser, switch_at(0.5)), fk_executor, **kwargs
+    )
+    alone = run_sessions(
+        data,
+        range(6),
+        models(data, recogniser, switch_at(0.5)),
+        fk_executor,
+        systems=("proposed",),
+        **kwargs,
+    )
+    assert set(alone.runs) == set(alone.summary["systems"]) == {"proposed"}
+    assert "cell" not in alone.summary and "load_reduction" not in alone.summary
+    assert alone.summary["systems"]["proposed"] == both.summary["systems"]["proposed"]
+    with pytest.raises(SessionError, match="systems must be some of"):
+        run_sessions(
+            data,
+            range(6),
+            models(data, recogniser, switch_at(0.5)),
+            fk_executor,
+            systems=("teleoperation",),
+            **kwargs,
+        )
+
+
 def test_operator_error_reaching_the_robot_fails_the_task(data, recogniser):
     report = run_sessions(
         data,

@@ -59,10 +59,11 @@ PROFILES = {
         sessions=SessionStageConfig(episodes=2, losses=(1e-5, 0.5), rhos=(0.85,)),
     ),
     # Against session 14's quick profile: the FCN at half the paper's width (64 filters: 0.4 x
-    # the time per epoch, and 36 epochs instead of 24 at equal or better accuracy), 60k DQN steps
-    # and no pen-lifted reference, which together pay for the other mapping's 3 seeds
-    # (docs/benchmarks.md, "Session 15"). The LSTM keeps its 128 cells: its RRMSE is the paper's
-    # eps_t mapping, and at 64 it rose by 10 %, which put that agent below psi.
+    # the time per epoch, and 36 epochs instead of 24 at equal or better accuracy), the CNN at 64
+    # filters, 60k DQN steps and no pen-lifted reference, which together pay for the other
+    # mapping's 3 seeds (docs/benchmarks.md, "Session 15"). The LSTM keeps its 128 cells: its
+    # RRMSE is the paper's eps_t mapping, and at 64 it rose by 10 %, which put that agent below
+    # psi.
     "quick": ProfileConfig(
         "quick",
         samples=600,
@@ -79,6 +80,7 @@ PROFILES = {
             executed_pct=(5, 10, 30, 50, 70, 90),
             references=("second_human",),
             predictor=PredictorConfig(max_epochs=24),
+            cnn_hidden=64,
         ),
         agent=AgentStageConfig(
             dqn={"total_steps": 60_000},

@@ -20,6 +20,7 @@ from modeswitch.intent import IntentRecogniser
 from modeswitch.parallel import map_jobs, out_of_process
 from modeswitch.runtime import OperatorSkill, RuntimeConfig
 from modeswitch.runtime.session import (
+    SYSTEMS,
     PandaSessionExecutor,
     SessionModels,
     SessionSetup,
@@ -183,6 +184,8 @@ def _run_unit(unit: _SessionUnit) -> dict[str, Any]:
             skill=OperatorSkill(rho=config.rho),
             progress=i.progress,
         ),
+        # a variant's conventional sessions are the main run's (the same operators and draws)
+        systems=("proposed",) if unit.variant is not None else SYSTEMS,
     )
     if unit.variant is not None:
         return report.summary["systems"]["proposed"]

@@ -57,6 +57,9 @@ class TrajectoryStageConfig:
     references: tuple[str, ...] = REFERENCES
     # what each fold's LSTM and CNN train with (the arch is each method's)
     predictor: PredictorConfig = field(default_factory=PredictorConfig)
+    # the CNN's filters, when not ``predictor.hidden`` (the CNN only enters table II; the LSTM's
+    # RRMSE is also the paper's eps_t mapping)
+    cnn_hidden: int | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "references", tuple(self.references))
@@ -65,9 +68,16 @@ class TrajectoryStageConfig:
                 f"profile field trajectory.references: expected {SECOND_HUMAN!r} (the floor of "
                 f"strict) and any of {list(REFERENCES)}, got {list(self.references)}"
             )
+        if self.cnn_hidden is not None and self.cnn_hidden < 1:
+            raise ModeswitchError(
+                f"profile field trajectory.cnn_hidden: expected None or >= 1, got {self.cnn_hidden}"
+            )
 
     def predictor_config(self, arch: str) -> PredictorConfig:
-        return replace(self.predictor, arch=arch, seed=self.seed)
+        config = replace(self.predictor, arch=arch, seed=self.seed)
+        return (
+            replace(config, hidden=self.cnn_hidden) if arch == "cnn" and self.cnn_hidden else config
+        )
 
 
 def start_cross_validation(

@@ -41,12 +41,17 @@ def run_sessions(
     models: SessionModels,
     executor: SessionExecutor,
     setup: SessionSetup | None = None,
+    systems: Sequence[str] = SYSTEMS,
     **options: Any,
 ) -> SessionReport:
     """Sessions of both systems on episodes ``indices`` of ``dataset`` (module docstring).
 
-    ``setup``: how they run (``SessionSetup``); ``options``: fields of it to replace, by name
-    (``network=``, ``skill=``, ``seed=`` ...)."""
+    ``setup``: how they run (``SessionSetup``); ``systems``: which of them (only the proposed
+    one: a variant whose conventional sessions another run has made, on the same operators and
+    network draws); ``options``: fields of ``setup`` to replace, by name (``network=``,
+    ``skill=``, ``seed=`` ...)."""
+    if not systems or any(s not in SYSTEMS for s in systems) or len(set(systems)) < len(systems):
+        raise SessionError(f"systems must be some of {list(SYSTEMS)}, got {list(systems)}")
     index = _check_inputs(dataset, indices, models)
     setup = SessionSetup.of(setup, **options).resolved()
     assert setup.network is not None and setup.skill is not None and setup.runtime is not None
@@ -57,9 +62,14 @@ def run_sessions(
     ]
     seeds = [episode_seed(setup.seed, int(i)) for i in index]
     cache: dict[tuple[int, str], Execution] = {}
-    bar = tqdm(total=2 * len(episodes), desc="sessions", unit="session", disable=not setup.progress)
+    bar = tqdm(
+        total=len(systems) * len(episodes),
+        desc="sessions",
+        unit="session",
+        disable=not setup.progress,
+    )
     runs = {}
-    for system in SYSTEMS:
+    for system in (s for s in SYSTEMS if s in systems):
         policy = conventional_policy if system == "conventional" else models.policy
         results = _control(
             operators,

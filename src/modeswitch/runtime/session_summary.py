@@ -28,17 +28,11 @@ def summarise(report: SessionReport, setup: SessionSetup) -> dict[str, Any]:
     for name, run in report.runs.items():
         systems[name] = _system_summary(report, run, setup.bits_per_slot)
         systems[name]["analytic_p_o"] = _analytic(name, run, completion, skill.rho, eps_d, eps_q)
-    conv, prop = systems["conventional"], systems["proposed"]
-    pools = {name: _trace_pool(run.results) for name, run in report.runs.items()}
-    cell = analyse_cell(
-        pools["proposed"], pools["conventional"], total_bandwidth_hz=setup.cell_bandwidth_hz
-    ).to_dict()
-    cell.update(_successful_operators(cell, conv["success_rate"], prop["success_rate"]))
-    return {
+    summary = {
         "episodes": len(report.episodes),
         "indices": report.indices.tolist(),
         "seed": setup.seed,
-        "criterion": report.runs["proposed"].criterion,
+        "criterion": next(iter(report.runs.values())).criterion,
         "rho": skill.rho,
         "operator_failures": int(report.errors.failed.sum()),
         "network": {
@@ -50,6 +44,22 @@ def summarise(report: SessionReport, setup: SessionSetup) -> dict[str, Any]:
             "eps_q": eps_q,
         },
         "systems": systems,
+    }
+    if set(systems) == {"conventional", "proposed"}:
+        summary.update(_comparison(report, setup, systems["conventional"], systems["proposed"]))
+    return summary
+
+
+def _comparison(
+    report: SessionReport, setup: SessionSetup, conv: dict[str, Any], prop: dict[str, Any]
+) -> dict[str, Any]:
+    """The proposed system against the conventional one: the load saved and the cell."""
+    pools = {name: _trace_pool(run.results) for name, run in report.runs.items()}
+    cell = analyse_cell(
+        pools["proposed"], pools["conventional"], total_bandwidth_hz=setup.cell_bandwidth_hz
+    ).to_dict()
+    cell.update(_successful_operators(cell, conv["success_rate"], prop["success_rate"]))
+    return {
         "load_reduction": 1.0 - prop["comm_load"] / conv["comm_load"] if conv["comm_load"] else 0.0,
         "cell": cell,
     }
