@@ -160,14 +160,19 @@ def test_measured_load_equals_packets_sent_and_channel_counts(data, recogniser):
             assert np.array_equal(r.sent, (r.mode == 0) | (repeats & (r.mode == 1)))
 
 
-def test_same_network_draws_for_both_systems_and_deterministic(data, recogniser):
-    kwargs = dict(
+def lossy_setup():
+    """A lossy network and slipping operators, seeded: the sessions' options."""
+    return dict(
         network=channel_config(0.3),
         skill=OperatorSkill(rho=0.5),
         runtime=runtime(),
         seed=7,
         progress=False,
     )
+
+
+def test_same_network_draws_for_both_systems_and_deterministic(data, recogniser):
+    kwargs = lossy_setup()
     first = run_sessions(
         data, range(6), models(data, recogniser, switch_at(0.5)), fk_executor, **kwargs
     )
@@ -182,13 +187,7 @@ def test_same_network_draws_for_both_systems_and_deterministic(data, recogniser)
 
 
 def test_the_proposed_system_alone_equals_its_run_beside_the_conventional(data, recogniser):
-    kwargs = dict(
-        network=channel_config(0.3),
-        skill=OperatorSkill(rho=0.5),
-        runtime=runtime(),
-        seed=7,
-        progress=False,
-    )
+    kwargs = lossy_setup()
     both = run_sessions(
         data, range(6), models(data, recogniser, switch_at(0.5)), fk_executor, **kwargs
     )
