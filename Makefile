@@ -9,13 +9,13 @@ BENCH_STAMP := $(VENV)/.installed-bench
 .PHONY: reproduce test bench lint clean-venv
 
 # reproduce needs only the package's own dependencies; the tests also need the dev extra.
-# pip compiles every installed file on one core (40 s of the 73 s install); compileall does
-# the same on every core afterwards (failures in files nothing imports are pip's to ignore too).
-SITE = $$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')
+# pip compiles every installed file on one core (73 s install against 49 s this way, measured
+# in session 15); compileall does the same on every core afterwards (a file that does not
+# compile is one nothing imports, which pip ignores too).
 $(RUN_STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --no-compile -e .
-	$(BIN)/python -m compileall -q -j 0 $(SITE) > /dev/null || true
+	$(BIN)/python -m compileall -q -j 0 $(VENV)/lib > /dev/null || true
 	touch $(RUN_STAMP)
 
 $(STAMP): $(RUN_STAMP)

@@ -21,7 +21,8 @@ first reaches 95 % of the better final feasible reduction (None: never).
 Inputs: MODESWITCH_BENCH_OOF (an intent stage folder; default the one the last quick reproduce
 used, from runs/quick/results.json), MODESWITCH_BENCH_EPS_T (default that run's trajectory
 stage's eps_t_executed_replan.json, the curve of the recipe's re-planning agent),
-MODESWITCH_BENCH_STEPS (default 120000, the quick profile's).
+MODESWITCH_BENCH_STEPS (default 120000, the steps every earlier measurement of this benchmark used;
+the quick profile trains 60k since session 15).
 """
 
 from __future__ import annotations

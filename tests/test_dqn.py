@@ -125,7 +125,16 @@ def _loop_window_push(window, obs, actions, rewards, next_obs, terminated):
                     total = total + window.gamma**k * window.rewards[(slot + k) % n, env]
                 done = float(terminated[env])
                 discount = 0.0 if done else window.gamma ** (age + 1)
-                rows.append((window.obs[slot, env].copy(), total, next_obs[env], done, discount))
+                rows.append(
+                    (
+                        window.obs[slot, env].copy(),
+                        window.actions[slot, env],
+                        total,
+                        next_obs[env],
+                        done,
+                        discount,
+                    )
+                )
     window.pending = np.where(terminated, 0, np.minimum(window.pending, n - 1))
     return rows
 
@@ -139,17 +148,16 @@ def test_n_step_window_equals_the_entry_by_entry_sums(n, gamma, returns):
     for step in range(4 * n):
         obs = rng.normal(size=(envs, 2)).astype(np.float32)
         rewards = rng.normal(size=(envs, returns)) * rng.random((envs, 1))
+        rewards[rng.random((envs, returns)) < 0.2] = -0.0  # a sum from +0.0 gives +0.0
         ends = rng.random(envs) < 0.04
         actions = rng.integers(0, 2, envs)
-        o, _, ret, n_obs, done, disc = fast.push(obs, actions, rewards, obs + 1, ends)
+        o, a, ret, n_obs, done, disc = fast.push(obs, actions, rewards, obs + 1, ends)
         expected = _loop_window_push(slow, obs, actions, rewards, obs + 1, ends)
         assert len(o) == len(expected), step
-        for i, (e_obs, e_ret, e_next, e_done, e_disc) in enumerate(expected):
-            np.testing.assert_array_equal(o[i], e_obs)
-            np.testing.assert_array_equal(
-                np.atleast_1d(ret[i]), e_ret.astype(np.float32), err_msg=f"step {step}"
-            )
-            np.testing.assert_array_equal(n_obs[i], e_next)
+        for i, (e_obs, e_action, e_ret, e_next, e_done, e_disc) in enumerate(expected):
+            assert o[i].tobytes() == e_obs.tobytes() and a[i] == e_action
+            assert np.atleast_1d(ret[i]).tobytes() == e_ret.astype(np.float32).tobytes(), step
+            assert n_obs[i].tobytes() == e_next.tobytes()
             assert (done[i], disc[i]) == (np.float32(e_done), np.float32(e_disc))
 
 

@@ -95,9 +95,13 @@ def run_session_stage(
         progress and not apart,
     )
     swept = len(inputs.swept)
-    units = [("main", None, len(chosen))]
+    # each weighed by the sessions it runs: a variant runs only the proposed system
+    units = [("main", None, 2 * len(chosen))]
     units += [("variant", v, len(chosen)) for v in (variants or {}).values()]
-    units += [("loss", None, swept * len(config.losses)), ("rho", None, swept * len(config.rhos))]
+    units += [
+        ("loss", None, 2 * swept * len(config.losses)),
+        ("rho", None, 2 * swept * len(config.rhos)),
+    ]
     order = sorted(range(len(units)), key=lambda i: -units[i][2])  # stable: ties keep order
     done_in_order = map_jobs(
         _run_unit,

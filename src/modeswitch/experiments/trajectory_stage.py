@@ -62,12 +62,14 @@ class TrajectoryStageConfig:
     cnn_hidden: int | None = None
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "references", tuple(self.references))
-        if SECOND_HUMAN not in self.references or set(self.references) - set(REFERENCES):
+        given = list(self.references)
+        if SECOND_HUMAN not in given or set(given) - set(REFERENCES):
             raise ModeswitchError(
                 f"profile field trajectory.references: expected {SECOND_HUMAN!r} (the floor of "
-                f"strict) and any of {list(REFERENCES)}, got {list(self.references)}"
+                f"strict) and any of {list(REFERENCES)}, got {given}"
             )
+        # one spelling per set of runs (the stage's cache key): in REFERENCES' order, once each
+        object.__setattr__(self, "references", tuple(r for r in REFERENCES if r in given))
         if self.cnn_hidden is not None and self.cnn_hidden < 1:
             raise ModeswitchError(
                 f"profile field trajectory.cnn_hidden: expected None or >= 1, got {self.cnn_hidden}"

@@ -50,6 +50,7 @@ def run_sessions(
     one: a variant whose conventional sessions another run has made, on the same operators and
     network draws); ``options``: fields of ``setup`` to replace, by name (``network=``,
     ``skill=``, ``seed=`` ...)."""
+    systems = tuple(systems)
     if not systems or any(s not in SYSTEMS for s in systems) or len(set(systems)) < len(systems):
         raise SessionError(f"systems must be some of {list(SYSTEMS)}, got {list(systems)}")
     index = _check_inputs(dataset, indices, models)

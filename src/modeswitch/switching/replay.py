@@ -113,11 +113,7 @@ class NStepWindow:
         later = self.rewards[(slot[:, None] + k[None, :]) % n, env[:, None]]  # (m, n, returns)
         discount = np.array([self.gamma**i for i in range(n)])[:, None]
         terms = np.where((k[None, :] <= age[:, None])[:, :, None], discount * later, 0.0)
-        returns = (
-            np.add.accumulate(terms, axis=1)[:, -1]
-            if terms.shape[0]
-            else np.zeros((0, self.rewards.shape[2]))
-        )
+        returns = np.add.accumulate(terms, axis=1)[:, -1] + 0.0  # + 0.0: a sum from +0.0
         dones = terminated[env].astype(np.float32)
         discounts = np.where(dones > 0, 0.0, self.gamma ** (age + 1)).astype(np.float32)
         self.pending = np.where(terminated, 0, np.minimum(self.pending, n - 1))
