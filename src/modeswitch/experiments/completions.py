@@ -53,6 +53,18 @@ PEN_LIFTED = "pen_lifted"
 REFERENCES = (SECOND_HUMAN, PEN_LIFTED)
 
 
+def checked_references(references: Sequence[str], where: str) -> tuple[str, ...]:
+    """The reference runs in REFERENCES' order, once each; a ModeswitchError naming ``where``
+    unless they hold the second human (the floor of strict) and nothing unknown."""
+    given = list(references)
+    if SECOND_HUMAN not in given or set(given) - set(REFERENCES):
+        raise ModeswitchError(
+            f"{where}: expected {SECOND_HUMAN!r} (the floor of strict) and any of "
+            f"{list(REFERENCES)}, got {given}"
+        )
+    return tuple(r for r in REFERENCES if r in given)
+
+
 @dataclass(frozen=True)
 class CompletionStudy:
     """What to run: held-out episodes and observation lengths, the seed of the calibration
@@ -251,15 +263,10 @@ def run_completions(
         raise ModeswitchError(
             f"the default completion {default!r} is not one of the methods {list(predictors)}"
         )
-    unknown = sorted(set(references) - set(REFERENCES))
-    if unknown or SECOND_HUMAN not in references:
-        raise ModeswitchError(
-            f"completion references {list(references)}: expected {SECOND_HUMAN!r} (the floor "
-            f"of strict) and any of {list(REFERENCES)}"
-        )
+    references = checked_references(references, "run_completions references")
     judge = fit_letter_judge(dataset.subset(train_idx))
     calibration = calibrate(judge, dataset.subset(study.episodes), study.seed)
-    runs = {**predictors, **{name: None for name in REFERENCES if name in references}}
+    runs = {**predictors, **{name: None for name in references}}
     # one job per (run, observation length), the reruns with the recognised intention after
     # them, all in one batch: the workers stay busy to the end
     jobs = {

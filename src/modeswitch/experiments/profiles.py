@@ -60,11 +60,10 @@ PROFILES = {
     ),
     # Against session 14's quick profile: the FCN at half the paper's width (64 filters: 0.4 x
     # the time per epoch, and 36 epochs instead of 24, within one or two of 200 test letters at
-    # every length on fold 0 and better over the 3 folds), the CNN at 64
-    # filters, 60k DQN steps and no pen-lifted reference, which together pay for the other
-    # mapping's 3 seeds (docs/benchmarks.md, "Session 15"). The LSTM keeps its 128 cells: its
-    # RRMSE is the paper's eps_t mapping, and at 64 it rose by 10 %, which put that agent below
-    # psi.
+    # every length on fold 0 and better over the 3 folds), the CNN at 64 filters, 60k DQN steps
+    # and no pen-lifted reference, which together pay for the other mapping's 3 seeds
+    # (docs/benchmarks.md, "Session 15"). The LSTM keeps its 128 cells: its RRMSE is the
+    # paper's eps_t mapping, and at 64 it rose by 10 %, which put that agent below psi.
     "quick": ProfileConfig(
         "quick",
         samples=600,

@@ -24,6 +24,7 @@ from modeswitch.experiments.completions import (
     REFERENCES,
     SECOND_HUMAN,
     CompletionStudy,
+    checked_references,
     run_completions,
 )
 from modeswitch.testbed.panda import PandaKinematics, PandaWriter
@@ -62,14 +63,9 @@ class TrajectoryStageConfig:
     cnn_hidden: int | None = None
 
     def __post_init__(self) -> None:
-        given = list(self.references)
-        if SECOND_HUMAN not in given or set(given) - set(REFERENCES):
-            raise ModeswitchError(
-                f"profile field trajectory.references: expected {SECOND_HUMAN!r} (the floor of "
-                f"strict) and any of {list(REFERENCES)}, got {given}"
-            )
-        # one spelling per set of runs (the stage's cache key): in REFERENCES' order, once each
-        object.__setattr__(self, "references", tuple(r for r in REFERENCES if r in given))
+        # one spelling per set of runs (the stage's cache key)
+        references = checked_references(self.references, "profile field trajectory.references")
+        object.__setattr__(self, "references", references)
         if self.cnn_hidden is not None and self.cnn_hidden < 1:
             raise ModeswitchError(
                 f"profile field trajectory.cnn_hidden: expected None or >= 1, got {self.cnn_hidden}"
