@@ -87,6 +87,8 @@ class NStepWindow:
         self.rewards = np.zeros((n, num_envs, returns), dtype=np.float64)
         self.pending = np.zeros(num_envs, dtype=np.int64)  # entries waiting, <= n - 1 between steps
         self.head = 0  # ring slot the next push writes
+        self._k = np.arange(n)  # reward offsets within a window
+        self._discount = np.array([gamma**i for i in range(n)])[:, None]  # gamma^k per offset
 
     def push(
         self,
@@ -109,10 +111,9 @@ class NStepWindow:
         slot = (h - age) % n
         # The reward k slots after each entry while within its age, summed in order of k (an
         # accumulate, not a pairwise sum: the same floats as adding them one by one).
-        k = np.arange(n)
+        k = self._k
         later = self.rewards[(slot[:, None] + k[None, :]) % n, env[:, None]]  # (m, n, returns)
-        discount = np.array([self.gamma**i for i in range(n)])[:, None]
-        terms = np.where((k[None, :] <= age[:, None])[:, :, None], discount * later, 0.0)
+        terms = np.where((k[None, :] <= age[:, None])[:, :, None], self._discount * later, 0.0)
         returns = np.add.accumulate(terms, axis=1)[:, -1] + 0.0  # + 0.0: a sum from +0.0
         dones = terminated[env].astype(np.float32)
         discounts = np.where(dones > 0, 0.0, self.gamma ** (age + 1)).astype(np.float32)
