@@ -64,9 +64,12 @@ PROFILES = {
     # and no pen-lifted reference, which together pay for the other mapping's 3 seeds
     # (docs/benchmarks.md, "Session 15"). The LSTM keeps its 128 cells: its RRMSE is the
     # paper's eps_t mapping, and at 64 it rose by 10 %, which put that agent below psi.
+    # Session 16: 480 letters instead of 600 (0.78 x the work, the same three folds: with two,
+    # each agent trains on one recogniser's beliefs and two of three seeds fell below psi on the
+    # other fold).
     "quick": ProfileConfig(
         "quick",
-        samples=600,
+        samples=480,
         intent=IntentStageConfig(
             folds=3,
             model=IntentConfig(

@@ -56,7 +56,10 @@ def rollout(
     if arrays is not None and arrays.config != config:
         arrays = None
     n = table.n_episodes
-    envs = ModeSwitchVectorEnv(table, completion, n * copies, config, arrays=arrays)
+    # without auto-reset a finished environment stops: nothing plays the episodes after its one
+    envs = ModeSwitchVectorEnv(
+        table, completion, n * copies, config, arrays=arrays, autoreset=False
+    )
     obs, _ = envs.reset(seed=seed)
     finished = np.zeros(n * copies, dtype=bool)
     returns = np.zeros(n * copies)

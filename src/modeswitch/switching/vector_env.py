@@ -172,14 +172,17 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
         reward = np.zeros(self.num_envs)
         terminated = np.zeros(self.num_envs, dtype=bool)
         last_row = ar.beliefs.shape[0] - 1
+        # an episode does not change within a step: where it starts and ends, looked up once
+        first_row, last_slot = ar.offsets[self.episode], ar.lengths[self.episode] - 1
         for sub in range(self.config.decision_interval):
             live = ~(terminated | self.finished)
-            j = ar.offsets[self.episode] + self.t
-            self._apply_switches(np.where(live, a, 0) if sub == 0 else np.zeros_like(a), j, label)
+            j = first_row + self.t
+            if sub == 0:  # the action applies to the first slot; "stay" changes nothing after
+                self._apply_switches(np.where(live, a, 0), j, label)
             reward += live * (self.mode == AUTO) * self.config.slot_reward
             self.d += live & (self.mode == TELE)
             self.t += live
-            ended = live & (self.t == ar.lengths[self.episode] - 1)
+            ended = live & (self.t == last_slot)
             terminated |= ended
             if self.config.error_detection:
                 # a re-plan in the last slot still changes what the robot goes on to draw
@@ -219,9 +222,10 @@ class ModeSwitchVectorEnv(gym.vector.VectorEnv):
 
     def _detect_errors(self, j: np.ndarray, label: np.ndarray, skip: np.ndarray) -> None:
         ar = self.arrays
-        fire = ar.rules.detection_fires(
-            ar.beliefs[j], self.intention, (self.mode == AUTO) & ~skip, ar.leading[j]
-        )
+        watched = (self.mode == AUTO) & ~skip
+        if not watched.any():  # nothing autonomous: nothing can fire
+            return
+        fire = ar.rules.detection_fires(ar.beliefs[j], self.intention, watched, ar.leading[j])
         self.caught += fire & (self.intention != label)
         if self.arrays.rules.replans:  # a re-plan commits to an intention as a switch does
             self.intention = np.where(fire, self.arrays.argmax[j], self.intention)
