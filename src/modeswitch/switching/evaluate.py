@@ -56,25 +56,23 @@ def rollout(
     if arrays is not None and arrays.config != config:
         arrays = None
     n = table.n_episodes
-    # without auto-reset a finished environment stops: nothing plays the episodes after its one
+    # Without auto-reset a finished environment stops: it reports its episode once and earns
+    # nothing after, and no environment plays the episodes after its own.
     envs = ModeSwitchVectorEnv(
         table, completion, n * copies, config, arrays=arrays, autoreset=False
     )
     obs, _ = envs.reset(seed=seed)
-    finished = np.zeros(n * copies, dtype=bool)
     returns = np.zeros(n * copies)
     results = {
         key: np.zeros(n * copies, dtype=bool if key == "success" else np.float64)
         for key in SUMMARY_KEYS
     }
-    while not finished.all():
+    while not envs.finished.all():
         obs, rewards, terminated, _, infos = envs.step(policy(obs))
-        returns += np.where(finished, 0.0, rewards)
-        first = terminated & ~finished
-        if first.any():
+        returns += rewards
+        if terminated.any():
             for key in SUMMARY_KEYS:
-                results[key][first] = infos[key][first]
-        finished |= terminated
+                results[key][terminated] = infos[key][terminated]
     results["return"] = returns
     return {k: v.reshape(copies, n) if copies > 1 else v for k, v in results.items()}
 
