@@ -22,7 +22,7 @@ from modeswitch.intent import (
 )
 from modeswitch.intent.evaluate import correct_at_observation
 from modeswitch.intent.rocket_features import RocketConfig, dilation_grid
-from test_intent_io import _flat
+from test_intent_io import _flat, _rewrite
 
 ROCKET = IntentConfig(method="rocket", rocket=RocketConfig(rocket_features=600))
 
@@ -158,6 +158,7 @@ def test_same_seed_same_model() -> None:
         ({"rocket": {"rocket_features": 10}}, "rocket_features"),
         ({"rocket": {"rocket_recent": 0}}, "rocket_recent"),
         ({"rocket": {"rocket_min_prefix_fraction": 1.5}}, "rocket_min_prefix_fraction"),
+        ({"rocket": {"rocket_padding": "reflect"}}, "rocket_padding"),
     ],
 )
 def test_bad_settings_are_refused(changes: dict, message: str) -> None:
@@ -208,3 +209,66 @@ def test_a_file_from_before_the_methods_loads_as_the_fcn(tmp_path: Path) -> None
     loaded = IntentRecogniser.load(path)
     assert loaded.params.method == "fcn" and loaded.rocket_ is None
     np.testing.assert_array_equal(loaded.predict_proba(data), fcn.predict_proba(data))
+
+
+def two_levels(n: int, offset: int, length: int = 40) -> Dataset:
+    """Univariate episodes of the same noise about +1 (a) or -1 (b): only the level differs."""
+    rng = np.random.default_rng(offset)
+    episodes = []
+    for i in range(n):
+        label = "ab"[i % 2]
+        t = np.arange(length) * 0.01
+        k = ((1.0 if label == "a" else -1.0) + rng.normal(0, 0.5, length))[None, :]
+        episodes.append(Episode(label, k, t, 0.01, operator="u", seed=offset + i))
+    return Dataset(episodes, ("x",), ("a", "b"))
+
+
+def test_zero_padding_sees_where_a_series_starts_and_edge_padding_cannot() -> None:
+    """The kernels sum to zero, so with the first slot repeated before slot 0 every feature is
+    blind to a constant offset; with the training mean (zero) before slot 0 the step to the
+    first slots shows the level."""
+    train, test = two_levels(30, 0), two_levels(40, 100)
+    accuracy = {}
+    for padding in ("zero", "edge"):
+        params = dataclasses.replace(
+            ROCKET, rocket=dataclasses.replace(ROCKET.rocket, rocket_padding=padding)
+        )
+        fitted = IntentRecogniser(params).fit(train, seed=0)
+        assert fitted.rocket_ is not None and fitted.rocket_.features.padding == padding
+        beliefs = fitted.belief_trajectories(test)
+        accuracy[padding] = correct_at_observation(beliefs, test.labels, [50, 100]).mean(0)
+    assert accuracy["zero"].min() >= 0.9
+    assert accuracy["edge"].max() <= 0.75
+
+
+def test_edge_padding_streams_as_its_batch_beliefs() -> None:
+    params = dataclasses.replace(
+        ROCKET, rocket=dataclasses.replace(ROCKET.rocket, rocket_padding="edge")
+    )
+    edge = IntentRecogniser(params).fit(wiggles(), seed=0)
+    data = wiggles(seed=3).subset([2, 11])
+    beliefs = edge.belief_trajectories(data)
+    stream = edge.stream(n_streams=2)
+    for t in range(min(len(b) for b in beliefs)):
+        out = stream.update(np.stack([e.k[:, t] for e in data.episodes]))
+        np.testing.assert_allclose(out, np.stack([b[t] for b in beliefs]), atol=1e-5)
+
+
+def test_a_file_from_before_the_padding_setting_loads_with_edge_padding(tmp_path: Path) -> None:
+    params = dataclasses.replace(
+        ROCKET, rocket=dataclasses.replace(ROCKET.rocket, rocket_padding="edge")
+    )
+    edge = IntentRecogniser(params).fit(wiggles(), seed=0)
+    path = tmp_path / "edge.safetensors"
+    edge.save(path)
+
+    def forget_the_padding(meta: dict) -> None:
+        del meta["rocket"]["padding"]
+        del meta["params"]["rocket"]["rocket_padding"]
+
+    _rewrite(path, edit_meta=forget_the_padding)
+    loaded = IntentRecogniser.load(path)
+    assert loaded.rocket_ is not None and loaded.rocket_.features.padding == "edge"
+    assert loaded.params.rocket.rocket_padding == "edge"
+    data = wiggles(seed=2)
+    np.testing.assert_array_equal(loaded.predict_proba(data), edge.predict_proba(data))

@@ -9,6 +9,7 @@ causal FCN (``method="fcn"``), the streaming MiniRocket-style feature recogniser
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 from typing import Any
@@ -198,6 +199,10 @@ class IntentRecogniser:
             )
         if params.uses_rocket:
             model.rocket_ = rocket_from_file(path, tensors, meta, len(channels), len(classes))
+            # files written before the padding was a setting say nothing of it: edge padding
+            padding = model.rocket_.features.padding
+            rocket = dataclasses.replace(params.rocket, rocket_padding=padding)
+            model.params = dataclasses.replace(params, rocket=rocket)
         training = meta.get("training")
         model.training_info_ = dict(training) if isinstance(training, dict) else {}
         return model

@@ -3,13 +3,18 @@ prefixes: every feature is a running mean, so it updates in O(1) per slot.
 
 Features. The 84 kernels of length 9 with weights -1 and 2 (three positions at 2, summing to
 zero), at dilations spaced exponentially up to the longest training episode, are applied
-*causally* (the output at slot t uses slots t - 8d ... t; before slot 0 the first slot is
-repeated). Each (kernel, dilation) pair convolves one *view*: the sum of a random subset of the
-channels (a sum of convolutions is the convolution of the sum, so this is MiniRocket's channel
-combination). Each pair has a few biases, quantiles of its outputs on a training episode; a
-feature is the proportion of slots so far whose output exceeds its bias (PPV), and optionally
-beside it an exponential moving average of the same indicator (``rocket_recent``: time
-constant in slots, 0 off), which lets a recent event weigh more than 1/t.
+*causally* (the output at slot t uses slots t - 8d ... t). Before slot 0 the signal is taken to
+sit at zero, the training mean of every channel (``rocket_padding="zero"``, MiniRocket's
+padding): the kernels are zero-sum, so only the step from that mean to the first slots lets them
+see where a series starts, which on recordings whose classes start at different places (LASA) is
+what the first slots tell. Model files written before this choice repeat the first slot
+(``"edge"``), which hides the starting level. Each (kernel, dilation) pair convolves one *view*:
+the sum of a random subset of the channels (a sum of convolutions is the convolution of the sum,
+so this is MiniRocket's channel combination). Each pair has a few biases, quantiles of its
+outputs on a training episode; a feature is the proportion of slots so far whose output exceeds
+its bias (PPV), and optionally beside it an exponential moving average of the same indicator
+(``rocket_recent``: time constant in slots, 0 off), which lets a recent event weigh more than
+1/t.
 
 The classifier on these features is in ``intent/rocket.py``, slot-by-slot inference in
 ``intent/rocket_stream.py``.
@@ -39,6 +44,7 @@ MAX_TRAINING_ROWS = 6000
 # running mean of the indicators (PPV); their running count over a reference length, with the
 # elapsed slots over the same length beside it; their exponential moving average
 POOLINGS = ("mean", "sum", "recent")  # prefixes in the classifier's design matrix (memory and time)
+PADDINGS = ("zero", "edge")  # the signal before slot 0: the training mean, or the first slot
 
 
 @dataclass(frozen=True)
@@ -56,6 +62,7 @@ class RocketConfig:
     rocket_alphas: tuple[float, ...] = tuple(float(a) for a in np.logspace(-2, 4, 13))
     rocket_cv_folds: int = 3  # folds of that cross-validation, grouped by episode
     rocket_min_prefix_fraction: float = 0.05  # shortest training prefix, of its episode
+    rocket_padding: str = "zero"  # before slot 0: "zero" (the training mean) or "edge"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "rocket_pooling", tuple(str(p) for p in self.rocket_pooling))
@@ -85,6 +92,10 @@ class RocketConfig:
         alphas = self.rocket_alphas
         if not alphas or not all(a > 0 and math.isfinite(a) for a in alphas):
             raise ConfigError(f"rocket_alphas must be positive numbers, got {list(alphas)}")
+        if self.rocket_padding not in PADDINGS:
+            raise ConfigError(
+                f"rocket_padding must be one of {list(PADDINGS)}, got {self.rocket_padding!r}"
+            )
         if self.rocket_cv_folds < 2:
             raise ConfigError(f"rocket_cv_folds must be >= 2, got {self.rocket_cv_folds}")
         if not 0.0 <= self.rocket_min_prefix_fraction <= 1.0:
@@ -118,6 +129,7 @@ class RocketFeatures:
     reference_length: int = 1  # "sum": counts and elapsed slots are divided by it
     recent: int = 16  # "recent": the moving average's time constant in slots
     gates: int = 1  # classifiers blended by the elapsed slots (see gate_weights)
+    padding: str = "edge"  # before slot 0: "zero" or the first slot repeated ("edge")
 
     @property
     def n_indicators(self) -> int:
@@ -150,8 +162,9 @@ class RocketFeatures:
         """Causal convolution outputs (pairs, time) of one normalised episode (channels, time)."""
         views = self.views @ x.astype(np.float64)  # (G, time)
         pad = self.reach - 1
-        padded = np.concatenate([np.repeat(views[:, :1], pad, axis=1), views], axis=1)
         n_views, time = views.shape
+        past = np.zeros((n_views, pad)) if self.padding == "zero" else views[:, :1]
+        padded = np.concatenate([np.broadcast_to(past, (n_views, pad)), views], axis=1)
         out = np.empty((len(self.dilations), N_KERNELS, n_views, time))
         for i, d in enumerate(self.dilations.tolist()):
             # tap j lags (8 - j) * d slots
@@ -218,7 +231,9 @@ def fit_features(
     n_pairs = N_KERNELS * len(dilations) * len(views)
     per_pair = max(1, params.rocket_features // n_pairs)
     levels = ((np.arange(1, n_pairs * per_pair + 1) * _GOLDEN) % 1.0).reshape(n_pairs, per_pair)
-    unfitted = RocketFeatures(views, dilations, np.zeros((n_pairs, per_pair)))
+    unfitted = RocketFeatures(
+        views, dilations, np.zeros((n_pairs, per_pair)), padding=params.rocket_padding
+    )
     source = rng.integers(0, len(episodes), n_pairs)
     biases = np.empty((n_pairs, per_pair))
     for e in np.unique(source):
@@ -233,6 +248,7 @@ def fit_features(
         int(np.median(lengths)),
         params.rocket_recent,
         params.rocket_gates,
+        params.rocket_padding,
     )
 
 

@@ -13,6 +13,7 @@ from modeswitch.intent.rocket import RocketModel, softmax
 from modeswitch.intent.rocket_features import (
     KERNEL_LENGTH,
     N_KERNELS,
+    PADDINGS,
     POOLINGS,
     WEIGHTS,
     RocketFeatures,
@@ -63,6 +64,7 @@ class RocketStream:
         self._pooled = np.zeros((self.n_streams, n_gates, len(f.pooling), k))
         self._count = np.zeros(self.n_streams, dtype=np.int64)
         self._fresh = True  # some stream has seen no slot since its reset
+        self._zero_past = f.padding == "zero"
 
     @property
     def slots_seen(self) -> np.ndarray:
@@ -101,11 +103,12 @@ class RocketStream:
         return (WEIGHTS @ taps).reshape(n, -1, 1)  # (n, D, 84, G) in pair order
 
     def _write(self, x: np.ndarray) -> None:
-        """Append one slot of views; a stream's first slot also fills its past (edge padding)."""
+        """Append one slot of views; a stream's first slot also fills its past: zeros, or the
+        slot itself (edge padding)."""
         self._position = (self._position + 1) % self._reach
         if self._fresh:
             fresh = self._count == 0
-            self._buffer[fresh] = x[fresh, None, :]
+            self._buffer[fresh] = 0.0 if self._zero_past else x[fresh, None, :]
             self._fresh = False
         self._buffer[:, self._position] = x
         self._buffer[:, self._position + self._reach] = x
@@ -135,6 +138,7 @@ def rocket_description(model: RocketModel) -> dict[str, Any]:
         "reference_length": f.reference_length,
         "recent": f.recent,
         "gates": f.gates,
+        "padding": f.padding,
     }
 
 
@@ -161,6 +165,8 @@ def rocket_from_file(
             int(description["reference_length"]),
             int(description["recent"]),
             int(description["gates"]),
+            # files written before the choice repeated the first slot
+            str(description.get("padding", "edge")),
         )
         model = RocketModel(features, arrays["coef"].astype(np.float64), arrays["intercept"])
         _check_rocket(model, channels, classes)
@@ -186,6 +192,8 @@ def _check_rocket(model: RocketModel, channels: int, classes: int) -> None:
         raise ValueError(f"'pooling' must name some of {list(POOLINGS)}, got {list(f.pooling)}")
     if f.dilations.ndim != 1 or len(f.dilations) == 0 or f.dilations.min() < 1:
         raise ValueError("'rocket.dilations' must be positive integers")
+    if f.padding not in PADDINGS:
+        raise ValueError(f"'padding' must be one of {list(PADDINGS)}, got {f.padding!r}")
     if f.reference_length < 1 or f.recent < 1 or gates < 1:
         raise ValueError("'reference_length', 'recent' and 'gates' must be >= 1")
     for name, value in (("biases", f.biases), ("coef", model.coef)):
