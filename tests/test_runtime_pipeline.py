@@ -497,6 +497,30 @@ def test_real_panda_executes_a_short_teleoperated_session():
     assert np.ptp(execution.ee, axis=1).max() > 0.01  # the arm followed the commands
 
 
+def test_the_session_executor_runs_on_the_testbed_that_recorded_the_data_set():
+    pytest.importorskip("pybullet")
+    from modeswitch.data import Dataset, Episode
+    from modeswitch.data.format import PANDA_CHANNELS as names
+    from modeswitch.errors import ModeswitchError
+    from modeswitch.runtime import PandaSessionExecutor
+    from modeswitch.testbed.panda import REST_POSE, TestbedConfig
+
+    length = 12
+    q = np.repeat(np.asarray(REST_POSE)[:, None], length, axis=1)
+    k = np.concatenate([q, np.zeros((20, length))])
+    episode = Episode("a", k, np.arange(length) * 0.01, 0.01)
+    recorded = {"press_depth_m": 0.001, "pen_preload_m": 0.003, "substeps": 4}
+    dataset = Dataset([episode], names, ("a",), {"testbed": recorded})
+    executor = PandaSessionExecutor.for_dataset(dataset)
+    assert executor.testbed == TestbedConfig(**recorded)
+    executor(episode, q.T)
+    assert executor._writer.config == TestbedConfig(**recorded)
+    with pytest.raises(ModeswitchError, match=r"testbed\.substeps"):
+        PandaSessionExecutor.for_dataset(
+            Dataset([episode], names, ("a",), {"testbed": {"substeps": 2.5}})
+        )
+
+
 def test_agent_meta_with_a_feature_the_runtime_lacks_is_rejected():
     from modeswitch.runtime.pipeline import RuntimeConfig, RuntimeParameterError
 

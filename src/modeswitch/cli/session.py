@@ -240,7 +240,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         dataset,
         index,
         models,
-        PandaSessionExecutor(dataset.channels),
+        PandaSessionExecutor.for_dataset(dataset),
         SessionSetup(
             network=channel_config(loss, args.burst, args.latency, args.jitter, args.delay_bound),
             skill=OperatorSkill(rho=args.rho),

@@ -320,7 +320,7 @@ def _plot(args: argparse.Namespace) -> int:
         indices,
         args.observation / 100,
         args.out,
-        fk=_panda_fk(predictor.channels_),
+        fk=_panda_fk(predictor.channels_, dataset),
         oracle_horizon=not args.estimated_horizon,
         executed=executed,
     )
@@ -408,18 +408,18 @@ def _panda_writer(dataset: Any, channels: tuple[str, ...]) -> Any:
         )
     from modeswitch.testbed.panda import PandaWriter, TestbedConfig
 
-    return PandaWriter(TestbedConfig.from_metadata(dataset.metadata.get("testbed"), "the data set"))
+    return PandaWriter(TestbedConfig.of_dataset(dataset))
 
 
-def _panda_fk(channels: tuple[str, ...]) -> Any:
+def _panda_fk(channels: tuple[str, ...], dataset: Any) -> Any:
     """The Panda's pen-tip forward kinematics when the model predicts its 7 joint angles."""
     if channels != tuple(f"q{i}" for i in range(1, 8)):
         return None
     try:
-        from modeswitch.testbed.panda import PandaKinematics
+        from modeswitch.testbed.panda import PandaKinematics, TestbedConfig
     except ImportError:
         return None
-    return PandaKinematics().tip_path
+    return PandaKinematics(TestbedConfig.of_dataset(dataset)).tip_path
 
 
 def _check_fits(predictor: Any, dataset: Any, args: argparse.Namespace) -> None:

@@ -30,7 +30,7 @@ from modeswitch.errors import ModeswitchError
 from modeswitch.parallel import map_jobs
 from modeswitch.runtime.operators import OperatorSkill, slip
 from modeswitch.switching.rules import SwitchRules
-from modeswitch.testbed.panda import PandaKinematics, PandaWriter
+from modeswitch.testbed.panda import PandaKinematics, PandaWriter, TestbedConfig
 from modeswitch.trajectory.criteria import LetterJudge, calibration_table, swapped_letters
 from modeswitch.trajectory.evaluate import prefix_length
 from modeswitch.trajectory.execution import (
@@ -191,9 +191,10 @@ def _job(args: tuple[Any, ...]) -> list[dict[str, Any]]:
     kind, predictor, dataset, study, judge_letters, train_idx, intentions, replans, progress = args
     classifier = nearest_template_classifier(dataset.subset(train_idx))
     judges = {"task": task_judge(judge_letters), "strict": strict_judge(classifier)}
-    with PandaWriter() as writer:
+    testbed = TestbedConfig.of_dataset(dataset)
+    with PandaWriter(testbed) as writer:
         if kind in (SECOND_HUMAN, PEN_LIFTED):
-            kinematics = PandaKinematics()
+            kinematics = PandaKinematics(testbed)
             try:
                 return _reference_rows(kind, dataset, study, judges, writer, kinematics, progress)
             finally:

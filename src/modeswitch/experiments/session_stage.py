@@ -88,7 +88,7 @@ def run_session_stage(
         chosen,
         chosen[: config.sweep_episodes],
         models,
-        PandaSessionExecutor(dataset.channels),
+        PandaSessionExecutor.for_dataset(dataset),
         common,
         config,
         work,

@@ -27,7 +27,7 @@ from modeswitch.experiments.completions import (
     checked_references,
     run_completions,
 )
-from modeswitch.testbed.panda import PandaKinematics, PandaWriter
+from modeswitch.testbed.panda import PandaKinematics, PandaWriter, TestbedConfig
 from modeswitch.trajectory import (
     CrossValidation,
     PredictorConfig,
@@ -252,14 +252,15 @@ def _closed_loop_figure(
     from modeswitch.trajectory.evaluate import prefix_length
 
     executed = {}
-    with PandaWriter() as writer:
+    testbed = TestbedConfig.of_dataset(dataset)
+    with PandaWriter(testbed) as writer:
         execute = panda_executor(writer, dataset.channels)
         for i in indices:
             episode = dataset.episodes[int(i)]
             switch = prefix_length(episode.length, fraction)
             predicted = predictor.predict(episode.k[:, :switch], episode.label)
             executed[int(i)] = execute(episode, switch, predicted, predictor.channels_).ee
-    kinematics = PandaKinematics()
+    kinematics = PandaKinematics(testbed)
     try:
         plot_predictions(
             predictor,

@@ -83,6 +83,11 @@ class TestbedConfig:
         except ValueError as exc:
             raise ModeswitchError(f"{where}: metadata field 'testbed': {exc}") from None
 
+    @classmethod
+    def of_dataset(cls, dataset: Any) -> TestbedConfig:
+        """The testbed that recorded ``dataset`` (a modeswitch Dataset): its metadata's."""
+        return cls.from_metadata(dataset.metadata.get("testbed"), "the data set")
+
     @property
     def physics_dt(self) -> float:
         return self.slot_period_s / self.substeps
