@@ -101,8 +101,10 @@ def _add_training_options(parser: argparse.ArgumentParser) -> None:
         "--method",
         choices=("fcn", "rocket", "ensemble"),
         default=None,
-        help="fcn: the causal CNN (default); rocket: the streaming MiniRocket-style feature "
-        "recogniser (fits in seconds, suits a few dozen short recordings); ensemble: both",
+        help="fcn: the causal CNN (default, the paper's); rocket: the streaming MiniRocket-style "
+        "feature recogniser (fits in seconds, suits a few dozen short recordings); ensemble: the "
+        "mean of both (the most accurate of the three on the open benchmark's real recordings, "
+        "docs/intent.md; about 3x the FCN's per-slot cost, no ONNX export)",
     )
     for block in _BLOCKS:
         add_settings_options(group, block, aliases=_OLD_FLAGS)

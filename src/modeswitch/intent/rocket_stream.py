@@ -49,7 +49,9 @@ class RocketStream:
         self._coef = model.indicator_coef()  # (F, gates * poolings * classes)
         self._intercept = model.intercept
         self._elapsed = model.elapsed_coef()
-        self._gate_weights = f.gate_weights
+        # the gates' weights by elapsed slots; from the reference length on they stay put
+        self._gate_table = f.gate_weights(np.arange(f.reference_length + 1))
+        self._last_gated = f.reference_length
         recent = np.array([name == "recent" for name in f.pooling])
         self._decay = np.where(recent, 1.0 - f.ema_rate, 1.0)[:, None]
         self._gain = np.where(recent, f.ema_rate, 1.0)[:, None]  # (poolings, 1)
@@ -61,6 +63,7 @@ class RocketStream:
             ]
         )
         self._is_mean = np.array([name == "mean" for name in f.pooling], dtype=np.float64)
+        self._has_mean = bool(self._is_mean.any())
         self._pooled = np.zeros((self.n_streams, n_gates, len(f.pooling), k))
         self._count = np.zeros(self.n_streams, dtype=np.int64)
         self._fresh = True  # some stream has seen no slot since its reset
@@ -88,11 +91,15 @@ class RocketStream:
         share *= self._gain
         self._pooled += share
         self._count += 1
-        scale = self._scale + np.outer(1.0 / self._count, self._is_mean)  # (n, poolings)
-        logits = np.einsum("np,nmpk->nmk", scale, self._pooled)
+        if self._has_mean:
+            scale = self._scale + np.outer(1.0 / self._count, self._is_mean)  # (n, poolings)
+            logits = np.einsum("np,nmpk->nmk", scale, self._pooled)
+        else:
+            logits = np.einsum("p,nmpk->nmk", self._scale, self._pooled)
         logits += self._intercept
         logits += np.multiply.outer(self._count, self._elapsed)
-        blended = np.einsum("nm,nmk->nk", self._gate_weights(self._count), logits)
+        gates = self._gate_table[np.minimum(self._count, self._last_gated)]
+        blended = np.einsum("nm,nmk->nk", gates, logits)
         return softmax(blended).astype(np.float32)
 
     def _convolutions(self) -> np.ndarray:
