@@ -27,16 +27,21 @@ from test_intent_io import _flat, _rewrite
 ROCKET = IntentConfig(method="rocket", rocket=RocketConfig(rocket_features=600))
 
 
-def two_slopes(n: int, offset: int, length: int = 60) -> Dataset:
-    """Univariate episodes rising (a) or falling (b) under noise."""
+def two_classes(n: int, offset: int, signal, length: int = 60) -> Dataset:
+    """Univariate episodes of two classes: ``signal(sign, t, rng)`` with sign +1 (a) or -1 (b)."""
     rng = np.random.default_rng(offset)
     episodes = []
     for i in range(n):
         label = "ab"[i % 2]
         t = np.arange(length) * 0.01
-        k = ((1.0 if label == "a" else -1.0) * t * 3 + rng.normal(0, 0.3, length))[None, :]
+        k = signal(1.0 if label == "a" else -1.0, t, rng)[None, :]
         episodes.append(Episode(label, k, t, 0.01, operator="u", seed=offset + i))
     return Dataset(episodes, ("x",), ("a", "b"))
+
+
+def two_slopes(n: int, offset: int) -> Dataset:
+    """Rising (a) or falling (b) under noise."""
+    return two_classes(n, offset, lambda sign, t, rng: sign * t * 3 + rng.normal(0, 0.3, len(t)))
 
 
 def wiggles(n_per_class: int = 8, seed: int = 0) -> Dataset:
@@ -211,16 +216,9 @@ def test_a_file_from_before_the_methods_loads_as_the_fcn(tmp_path: Path) -> None
     np.testing.assert_array_equal(loaded.predict_proba(data), fcn.predict_proba(data))
 
 
-def two_levels(n: int, offset: int, length: int = 40) -> Dataset:
-    """Univariate episodes of the same noise about +1 (a) or -1 (b): only the level differs."""
-    rng = np.random.default_rng(offset)
-    episodes = []
-    for i in range(n):
-        label = "ab"[i % 2]
-        t = np.arange(length) * 0.01
-        k = ((1.0 if label == "a" else -1.0) + rng.normal(0, 0.5, length))[None, :]
-        episodes.append(Episode(label, k, t, 0.01, operator="u", seed=offset + i))
-    return Dataset(episodes, ("x",), ("a", "b"))
+def two_levels(n: int, offset: int) -> Dataset:
+    """The same noise about +1 (a) or -1 (b): only the level differs."""
+    return two_classes(n, offset, lambda sign, t, rng: sign + rng.normal(0, 0.5, len(t)), 40)
 
 
 def test_zero_padding_sees_where_a_series_starts_and_edge_padding_cannot() -> None:
