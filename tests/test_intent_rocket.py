@@ -71,6 +71,29 @@ def test_a_few_dozen_univariate_episodes_with_an_obvious_difference_are_learned(
 
 
 def test_streaming_equals_batch_on_every_slot_across_resets(model: IntentRecogniser) -> None:
+    assert_streams_as_batch(model)
+
+
+@pytest.mark.parametrize(
+    ("padding", "pooling", "gates"),
+    [
+        ("edge", ("mean",), 1),
+        ("zero", ("mean", "sum", "recent"), 3),
+        ("edge", ("sum", "recent"), 5),
+    ],
+)
+def test_every_padding_and_pooling_streams_as_its_batch_beliefs(
+    padding: str, pooling: tuple[str, ...], gates: int
+) -> None:
+    rocket = dataclasses.replace(
+        ROCKET.rocket, rocket_padding=padding, rocket_pooling=pooling, rocket_gates=gates
+    )
+    fitted = IntentRecogniser(dataclasses.replace(ROCKET, rocket=rocket)).fit(wiggles(), seed=0)
+    assert_streams_as_batch(fitted)
+
+
+def assert_streams_as_batch(model: IntentRecogniser) -> None:
+    """Two streams, each restarted on fresh episodes, then one alone mid-run."""
     data = wiggles(seed=1)
     beliefs = model.belief_trajectories(data)
     stream = model.stream(n_streams=2)
@@ -237,19 +260,6 @@ def test_zero_padding_sees_where_a_series_starts_and_edge_padding_cannot() -> No
         accuracy[padding] = correct_at_observation(beliefs, test.labels, [50, 100]).mean(0)
     assert accuracy["zero"].min() >= 0.9
     assert accuracy["edge"].max() <= 0.75
-
-
-def test_edge_padding_streams_as_its_batch_beliefs() -> None:
-    params = dataclasses.replace(
-        ROCKET, rocket=dataclasses.replace(ROCKET.rocket, rocket_padding="edge")
-    )
-    edge = IntentRecogniser(params).fit(wiggles(), seed=0)
-    data = wiggles(seed=3).subset([2, 11])
-    beliefs = edge.belief_trajectories(data)
-    stream = edge.stream(n_streams=2)
-    for t in range(min(len(b) for b in beliefs)):
-        out = stream.update(np.stack([e.k[:, t] for e in data.episodes]))
-        np.testing.assert_allclose(out, np.stack([b[t] for b in beliefs]), atol=1e-5)
 
 
 def test_a_file_from_before_the_padding_setting_loads_with_edge_padding(tmp_path: Path) -> None:

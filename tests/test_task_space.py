@@ -3,6 +3,8 @@ remainder (both criteria pass), saves and loads, and a failing completion is a f
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -106,6 +108,31 @@ def test_save_and_load_give_the_same_completion(letters, model, tmp_path):
     weights.write_bytes(bytes(data))
     with pytest.raises(ModelFileError, match="checksum"):
         load_predictor(folder)
+
+
+def test_the_bank_and_the_plans_use_the_testbed_that_recorded_the_letters(letters, model, tmp_path):
+    from modeswitch.data import Dataset
+    from modeswitch.testbed.panda_model import TestbedConfig
+
+    recorded = {**letters.metadata.get("testbed", {}), "pen_length_m": 0.14}
+    other = Dataset(
+        letters.episodes,
+        letters.channels,
+        letters.classes,
+        {**letters.metadata, "testbed": recorded},
+    )
+    longer = TaskSpaceCompletion(TaskSpaceConfig(neighbours=1)).fit(other, progress=False)
+    assert longer.testbed_ == TestbedConfig.of_dataset(other) != model.testbed_
+    assert longer.kinematics.config == longer.testbed_
+    # the same joint angles put a longer pen's tip elsewhere
+    assert np.abs(longer.tips_[0] - model.tips_[0]).max() > 0.005
+    folder = save_predictor(longer, tmp_path / "longer")
+    assert load_predictor(folder).testbed_ == longer.testbed_
+    manifest = folder / "model.json"
+    saved = json.loads(manifest.read_text())
+    del saved["testbed"]  # a file from before the testbed was kept
+    manifest.write_text(json.dumps(saved))
+    assert load_predictor(folder).testbed_ == TestbedConfig()
 
 
 class _NaNPredictor:

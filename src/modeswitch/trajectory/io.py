@@ -9,6 +9,7 @@ raises ``ModelFileError`` naming the file and what was expected.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import itertools
 import json
@@ -25,6 +26,7 @@ from safetensors.torch import save as save_safetensors
 
 from modeswitch.atomic import temporary_folder_beside, write_bytes, write_json
 from modeswitch.errors import ModelFileError, ModeswitchError
+from modeswitch.testbed.panda_model import TestbedConfig
 from modeswitch.trajectory.models import build_network
 from modeswitch.trajectory.task_space import JOINT_CHANNELS as TASK_SPACE_JOINTS
 from modeswitch.trajectory.task_space import TaskSpaceCompletion, TaskSpaceConfig
@@ -166,6 +168,7 @@ def _write_task_space(model: TaskSpaceCompletion, folder: Path) -> None:
             "classes": list(model.classes_),
             "slot_period_s": model.slot_period_s_,
             "mean_length": model.mean_length_,
+            "testbed": None if model.testbed_ is None else dataclasses.asdict(model.testbed_),
             "weights_sha256": _sha256(folder / WEIGHTS),
         },
     )
@@ -204,6 +207,11 @@ def _assemble_task_space(
     # files written before the stroke alignment (session 12) averaged on remaining time
     settings = {"alignment": "time", **manifest["config"]}
     model = TaskSpaceCompletion(TaskSpaceConfig.from_dict(settings))
+    # files written before the testbed was kept planned on the default Panda
+    try:
+        model.testbed_ = TestbedConfig.from_metadata(manifest.get("testbed"), str(path))
+    except ModeswitchError as exc:
+        raise ModelFileError(str(exc)) from None
     return model._set_bank(
         [tips[:, a:b] for a, b in itertools.pairwise(bounds)],
         labels,

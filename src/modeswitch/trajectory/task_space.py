@@ -44,6 +44,7 @@ from tqdm import tqdm
 
 from modeswitch.data import Dataset
 from modeswitch.errors import ModeswitchError
+from modeswitch.testbed.panda_model import TestbedConfig
 
 JOINT_CHANNELS = tuple(f"q{i}" for i in range(1, 8))
 ALIGNMENTS = ("time", "strokes")
@@ -189,6 +190,7 @@ class TaskSpaceCompletion:
 
     def __post_init__(self) -> None:
         self.channels_ = JOINT_CHANNELS
+        self.testbed_: TestbedConfig | None = None  # the robot that recorded the bank
 
     def __getstate__(self) -> dict[str, Any]:
         """Picklable for worker processes: the robot model is rebuilt there on first use."""
@@ -199,7 +201,7 @@ class TaskSpaceCompletion:
         if self.kinematics is None:
             from modeswitch.testbed.panda import PandaKinematics
 
-            self.kinematics = PandaKinematics()
+            self.kinematics = PandaKinematics(self.testbed_)
         return self.kinematics
 
     def fit(self, dataset: Dataset, progress: bool = True) -> TaskSpaceCompletion:
@@ -210,6 +212,10 @@ class TaskSpaceCompletion:
                 f"the pen path; the data set lacks {missing}"
             )
         rows = dataset.channel_rows(JOINT_CHANNELS, "the task-space completion")
+        self.testbed_ = TestbedConfig.of_dataset(dataset)
+        if getattr(self.kinematics, "config", self.testbed_) != self.testbed_:
+            self.kinematics.close()  # type: ignore[union-attr]  # a Panda of another testbed
+            self.kinematics = None
         robot = self._robot()
         tips = [
             robot.tip_path(e.k[rows])
