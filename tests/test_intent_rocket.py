@@ -160,6 +160,21 @@ def test_a_corrupt_feature_description_is_refused(model: IntentRecogniser, tmp_p
         IntentRecogniser.load(path)
 
 
+@pytest.mark.parametrize("padding", [None, "reflect", 0])
+def test_a_model_file_with_an_unknown_padding_is_refused(
+    model: IntentRecogniser, tmp_path: Path, padding: object
+) -> None:
+    path = tmp_path / "rocket.safetensors"
+    model.save(path)
+
+    def set_padding(meta: dict) -> None:
+        meta["rocket"]["padding"] = padding
+
+    _rewrite(path, edit_meta=set_padding)
+    with pytest.raises(ModelFileError, match=f"'padding' must be one of .*got {padding!r}"):
+        IntentRecogniser.load(path)
+
+
 def test_predict_proba_is_the_last_belief_of_each_prefix(model: IntentRecogniser) -> None:
     data = wiggles(seed=3)
     X, lengths = data.padded()

@@ -173,7 +173,7 @@ def rocket_from_file(
             int(description["recent"]),
             int(description["gates"]),
             # files written before the choice repeated the first slot
-            str(description.get("padding", "edge")),
+            description.get("padding", "edge"),
         )
         model = RocketModel(features, arrays["coef"].astype(np.float64), arrays["intercept"])
         _check_rocket(model, channels, classes)
