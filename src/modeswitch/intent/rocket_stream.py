@@ -51,7 +51,6 @@ class RocketStream:
         self._elapsed = model.elapsed_coef()
         # the gates' weights by elapsed slots; from the reference length on they stay put
         self._gate_table = f.gate_weights(np.arange(f.reference_length + 1))
-        self._last_gated = f.reference_length
         recent = np.array([name == "recent" for name in f.pooling])
         self._decay = np.where(recent, 1.0 - f.ema_rate, 1.0)[:, None]
         self._gain = np.where(recent, f.ema_rate, 1.0)[:, None]  # (poolings, 1)
@@ -98,7 +97,7 @@ class RocketStream:
             logits = np.einsum("p,nmpk->nmk", self._scale, self._pooled)
         logits += self._intercept
         logits += np.multiply.outer(self._count, self._elapsed)
-        gates = self._gate_table[np.minimum(self._count, self._last_gated)]
+        gates = self._gate_table[np.minimum(self._count, len(self._gate_table) - 1)]
         blended = np.einsum("nm,nmk->nk", gates, logits)
         return softmax(blended).astype(np.float32)
 

@@ -36,7 +36,9 @@ class PandaSessionExecutor:
         self._writer: Any = None
 
     @classmethod
-    def for_dataset(cls, dataset: Dataset, contact_threshold_n: float = 0.5) -> Any:
+    def for_dataset(
+        cls, dataset: Dataset, contact_threshold_n: float = 0.5
+    ) -> PandaSessionExecutor:
         """An executor on the testbed that recorded ``dataset`` (its metadata's)."""
         testbed = TestbedConfig.of_dataset(dataset)
         return cls(dataset.channels, contact_threshold_n, testbed)
