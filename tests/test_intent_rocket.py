@@ -119,6 +119,25 @@ def assert_streams_as_batch(model: IntentRecogniser) -> None:
     np.testing.assert_allclose(out[1 - going], beliefs[5][0], atol=1e-5)
 
 
+def test_a_long_stream_follows_its_flipped_indicators_exactly(model: IntentRecogniser) -> None:
+    """The stream adds or removes only the coefficients of the indicators that flipped; after
+    thousands of slots its running share is still the sum over all indicators, and its
+    beliefs the batch ones."""
+    data = wiggles(seed=2)
+    long = np.hstack([e.k for e in data.episodes])[None]  # one stream of ~1200 slots
+    beliefs = model.belief_trajectories(long)[0]
+    stream = model.stream()
+    for t in range(long.shape[2]):
+        out = stream.update(long[0, :, t])
+        np.testing.assert_allclose(out[0], beliefs[t], atol=1e-5)
+    features = model.rocket_.features
+    x = (long[0] - model.mean_[:, None]) / model.std_[:, None]
+    last = features.indicators(x.astype(np.float32))[-1]
+    np.testing.assert_array_equal(stream._indicators[0], last.astype(bool))
+    direct = last @ model.rocket_.indicator_coef().astype(np.float64)
+    np.testing.assert_allclose(stream._share[0], direct, rtol=0, atol=1e-9)
+
+
 @pytest.mark.filterwarnings("ignore:the validation split holds")
 def test_the_ensemble_streams_the_mean_of_both(model: IntentRecogniser) -> None:
     params = dataclasses.replace(

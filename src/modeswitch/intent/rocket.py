@@ -42,7 +42,8 @@ class RocketModel:
         time = len(ind)
         steps = np.arange(1, time + 1, dtype=np.float64)
         gates, classes = self.intercept.shape
-        shares = (ind @ self.indicator_coef()).reshape(time, gates, len(f.pooling), classes)
+        coef = self.indicator_coef().astype(np.float64)
+        shares = (ind @ coef).reshape(time, gates, len(f.pooling), classes)
         logits = np.broadcast_to(self.intercept, (time, gates, classes)).copy()
         for i, name in enumerate(f.pooling):
             share = shares[:, :, i]
@@ -57,10 +58,11 @@ class RocketModel:
         return softmax(blended).astype(np.float32)
 
     def indicator_coef(self) -> np.ndarray:
-        """(F, gates * poolings * classes): the indicators' coefficients, gate-major."""
+        """(F, gates * poolings * classes) float32: the indicators' coefficients, gate-major.
+        Float32 halves the memory a slot reads (batch inference uses the same values)."""
         n, pools = self.features.n_indicators, len(self.features.pooling)
         blocks = self.coef[:, : n * pools].reshape(len(self.coef), pools, n, -1)
-        return np.ascontiguousarray(blocks.transpose(2, 0, 1, 3).reshape(n, -1))
+        return np.ascontiguousarray(blocks.transpose(2, 0, 1, 3).reshape(n, -1), np.float32)
 
     def elapsed_coef(self) -> np.ndarray:
         """(gates, classes): the logits per elapsed slot (the "sum" pooling's last feature)."""

@@ -9,16 +9,16 @@ import torch
 
 from modeswitch.errors import ModeswitchError
 from modeswitch.intent.inputs import check_slot, stream_selection
-from modeswitch.intent.rocket import RocketModel, softmax
+from modeswitch.intent.rocket import RocketModel
 from modeswitch.intent.rocket_features import (
-    KERNEL_LENGTH,
     N_KERNELS,
     PADDINGS,
     POOLINGS,
-    WEIGHTS,
+    TRIPLES,
     RocketFeatures,
     causal_lags,
 )
+from modeswitch.intent.stream_kernels import rocket_step
 
 
 # ------------------------------------------------------------------------------- streaming
@@ -34,7 +34,7 @@ class RocketStream:
         self.n_streams = int(n_streams)
         self.n_channels = int(f.views.shape[1])
         self._mean, self._std = mean.astype(np.float32), std.astype(np.float32)
-        self._views_t = np.ascontiguousarray(f.views.T)
+        self._views = np.ascontiguousarray(f.views, dtype=np.float64)
         self._reach = f.reach
         # Every value is written at p and p + reach, so the last `reach` slots are always one
         # contiguous run ending at p + reach; tap rows are fixed offsets back from there.
@@ -43,29 +43,29 @@ class RocketStream:
         lags = np.concatenate([causal_lags(int(d)) for d in f.dilations])  # dilation-major
         # the buffer rows of every tap, for each write position p (newest slot at p + reach)
         self._rows = np.arange(self._reach)[:, None] + self._reach - lags[None, :]
-        self._n_dilations = len(f.dilations)
-        self._biases = f.biases
+        self._biases = np.ascontiguousarray(f.biases, dtype=np.float64)
         n_gates, k = model.intercept.shape
-        self._coef = model.indicator_coef()  # (F, gates * poolings * classes)
-        self._intercept = model.intercept
-        self._elapsed = model.elapsed_coef()
+        self._coef = model.indicator_coef()  # (F, gates * poolings * classes) float32
+        self._intercept = np.ascontiguousarray(model.intercept, dtype=np.float64)
+        self._elapsed = np.ascontiguousarray(model.elapsed_coef(), dtype=np.float64)
         # the gates' weights by elapsed slots; from the reference length on they stay put
         self._gate_table = f.gate_weights(np.arange(f.reference_length + 1))
-        recent = np.array([name == "recent" for name in f.pooling])
-        self._decay = np.where(recent, 1.0 - f.ema_rate, 1.0)[:, None]
-        self._gain = np.where(recent, f.ema_rate, 1.0)[:, None]  # (poolings, 1)
-        # each pooling's pooled contributions are scaled by 1/t ("mean"), 1/L ("sum") or 1
-        self._scale = np.array(
-            [
-                1.0 / f.reference_length if n == "sum" else 0.0 if n == "mean" else 1.0
-                for n in f.pooling
-            ]
-        )
-        self._is_mean = np.array([name == "mean" for name in f.pooling], dtype=np.float64)
-        self._has_mean = bool(self._is_mean.any())
-        self._pooled = np.zeros((self.n_streams, n_gates, len(f.pooling), k))
+
+        # each column's pooling (columns gate-major, then pooling, then class): the moving
+        # average decays, and the pooled sums are scaled by 1/t ("mean"), 1/L ("sum") or 1
+        def by_column(values: list[float]) -> np.ndarray:
+            return np.tile(np.repeat(np.array(values, dtype=np.float64), k), n_gates)
+
+        rate = f.ema_rate
+        self._decay = by_column([1.0 - rate if p == "recent" else 1.0 for p in f.pooling])
+        self._gain = by_column([rate if p == "recent" else 1.0 for p in f.pooling])
+        per_pooling = {"sum": 1.0 / f.reference_length, "mean": 0.0, "recent": 1.0}
+        self._scale = by_column([per_pooling[p] for p in f.pooling])
+        self._is_mean = by_column([1.0 if p == "mean" else 0.0 for p in f.pooling])
+        self._pooled = np.zeros((self.n_streams, self._coef.shape[1]))
+        self._indicators = np.zeros((self.n_streams, len(self._coef)), dtype=np.bool_)
+        self._share = np.zeros_like(self._pooled)
         self._count = np.zeros(self.n_streams, dtype=np.int64)
-        self._fresh = True  # some stream has seen no slot since its reset
         self._zero_past = f.padding == "zero"
 
     @property
@@ -76,48 +76,20 @@ class RocketStream:
         index = stream_selection(stream_index, self.n_streams)
         self._pooled[index] = 0.0
         self._count[index] = 0
-        self._fresh = True
 
     def update(self, k_t: Any) -> np.ndarray:
         """Feed one slot (n_streams, channels); return L(t) as (n_streams, classes) float32."""
-        x = check_slot(k_t, self.n_streams, self.n_channels)
-        self._write(((x - self._mean) / self._std).astype(np.float64) @ self._views_t)
-        ind = self._convolutions() > self._biases  # (n, pairs, biases per pair)
-        share = (ind.reshape(self.n_streams, -1).astype(np.float64) @ self._coef).reshape(
-            self._pooled.shape
-        )
-        self._pooled *= self._decay
-        share *= self._gain
-        self._pooled += share
-        self._count += 1
-        if self._has_mean:
-            scale = self._scale + np.outer(1.0 / self._count, self._is_mean)  # (n, poolings)
-            logits = np.einsum("np,nmpk->nmk", scale, self._pooled)
-        else:
-            logits = np.einsum("p,nmpk->nmk", self._scale, self._pooled)
-        logits += self._intercept
-        logits += np.multiply.outer(self._count, self._elapsed)
-        gates = self._gate_table[np.minimum(self._count, len(self._gate_table) - 1)]
-        blended = np.einsum("nm,nmk->nk", gates, logits)
-        return softmax(blended).astype(np.float32)
-
-    def _convolutions(self) -> np.ndarray:
-        """(n_streams, pairs, 1): every pair's output at the newest slot."""
-        n = self.n_streams
-        taps = self._buffer[:, self._rows[self._position]]  # (n, D * 9, G)
-        taps = taps.reshape(n, self._n_dilations, KERNEL_LENGTH, -1)
-        return (WEIGHTS @ taps).reshape(n, -1, 1)  # (n, D, 84, G) in pair order
-
-    def _write(self, x: np.ndarray) -> None:
-        """Append one slot of views; a stream's first slot also fills its past: zeros, or the
-        slot itself (edge padding)."""
+        x = np.ascontiguousarray(check_slot(k_t, self.n_streams, self.n_channels))
         self._position = (self._position + 1) % self._reach
-        if self._fresh:
-            fresh = self._count == 0
-            self._buffer[fresh] = 0.0 if self._zero_past else x[fresh, None, :]
-            self._fresh = False
-        self._buffer[:, self._position] = x
-        self._buffer[:, self._position + self._reach] = x
+        out = np.empty((self.n_streams, self._intercept.shape[1]), dtype=np.float32)
+        rocket_step(
+            x, self._mean, self._std, self._views, self._buffer, self._position,
+            self._rows[self._position], TRIPLES, self._biases, self._coef, self._indicators,
+            self._share, self._pooled,
+            self._decay, self._gain, self._scale, self._is_mean, self._count, self._zero_past,
+            self._intercept, self._elapsed, self._gate_table, out,
+        )  # fmt: skip
+        return out
 
 
 # ------------------------------------------------------------------------------ model files

@@ -2,8 +2,9 @@
 
 Each causal convolution keeps the last (kernel - 1) * dilation inputs of its stream; the global
 average pooling is a running float64 sum and a count. An update is a handful of small matrix
-products, independent of how many slots the stream has seen. Pure numpy: for one stream it is
-several times faster than a torch call.
+products, independent of how many slots the stream has seen, compiled into one call
+(``intent/stream_kernels.py``): for one stream it is several times faster than a torch call or
+the same products as numpy calls.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import numpy as np
 
 from modeswitch.errors import ModeswitchError, renamed_names
 from modeswitch.intent.inputs import check_slot, stream_selection
+from modeswitch.intent.stream_kernels import fcn_step
 
 
 @dataclass(frozen=True)
@@ -44,20 +46,17 @@ class StreamingRecogniser:
         self._w = weights
         self.n_streams = int(n_streams)
         self.n_channels = int(weights.mean.shape[0])
-        widths = [self.n_channels] + [int(b.shape[0]) for b in weights.conv_b]
-        self._windows = [
-            np.zeros((self.n_streams, (k - 1) * d + 1, widths[i]), dtype=np.float32)
-            for i, (k, d) in enumerate(zip(weights.kernels, weights.dilations, strict=True))
-        ]
-        self._sum = np.zeros((self.n_streams, widths[-1]), dtype=np.float64)
+        self._layers, self._weights, window_size = _packed_layers(weights, self.n_channels)
+        self._windows = np.zeros((self.n_streams, window_size), dtype=np.float32)
+        filters = int(weights.conv_b[-1].shape[0])
+        self._sum = np.zeros((self.n_streams, filters), dtype=np.float64)
         self._count = np.zeros(self.n_streams, dtype=np.int64)
         # The last W features of every stream and their sum, for the recent-window mean. Every
         # update feeds all streams one slot, so one ring position serves them all; a reset
         # stream's zeroed entries subtract nothing until they are overwritten.
-        self._ring = np.zeros((weights.recent_window, self.n_streams, widths[-1]))
+        self._ring = np.zeros((weights.recent_window, self.n_streams, filters))
         self._ring_position = 0
-        self._recent_sum = np.zeros((self.n_streams, widths[-1]), dtype=np.float64)
-        self._pooled = np.zeros((self.n_streams, weights.dense_w.shape[0]), dtype=np.float32)
+        self._recent_sum = np.zeros((self.n_streams, filters), dtype=np.float64)
 
     @property
     def slots_seen(self) -> np.ndarray:
@@ -67,8 +66,7 @@ class StreamingRecogniser:
     def reset(self, stream_index: Any = None) -> None:
         """Forget the history of one stream, a list of streams, or (None) all of them."""
         index = stream_selection(stream_index, self.n_streams)
-        for window in self._windows:
-            window[index] = 0.0
+        self._windows[index] = 0.0
         self._sum[index] = 0.0
         self._count[index] = 0
         self._ring[:, index] = 0.0
@@ -77,41 +75,35 @@ class StreamingRecogniser:
     def update(self, k_t: Any) -> np.ndarray:
         """Feed one slot (n_streams, channels); return L(t) as (n_streams, classes) float32."""
         w = self._w
-        h = (check_slot(k_t, self.n_streams, self.n_channels) - w.mean) * w.scale
-        for window, cw, cb, d in zip(self._windows, w.conv_w, w.conv_b, w.dilations, strict=True):
-            window[:, :-1] = window[:, 1:]
-            window[:, -1] = h
-            taps = window if d == 1 else window[:, ::d]
-            h = taps.reshape(self.n_streams, -1) @ cw
-            h += cb
-            h = np.maximum(h, w.negative_slope * h)
-        self._sum += h
-        self._count += 1
-        pooled, filters = self._pooled, h.shape[1]
-        np.divide(self._sum, self._count[:, None], out=pooled[:, :filters], casting="same_kind")
+        x = np.ascontiguousarray(check_slot(k_t, self.n_streams, self.n_channels))
+        out = np.empty((self.n_streams, w.head_b.shape[0]), dtype=np.float32)
+        fcn_step(
+            x, w.mean, w.scale, self._layers, self._weights, self._windows, self._sum,
+            self._count, self._ring, self._ring_position, self._recent_sum, w.dense_w,
+            w.dense_b, w.head_w, w.head_b, w.negative_slope, out,
+        )  # fmt: skip
         if w.recent_window:
-            self._recent_mean(h, out=pooled[:, filters:])
-        z = pooled @ w.dense_w
-        z += w.dense_b
-        z = np.maximum(z, w.negative_slope * z)
-        logits = z @ w.head_w
-        logits += w.head_b
-        logits -= logits.max(axis=1, keepdims=True)
-        np.exp(logits, out=logits)
-        logits /= logits.sum(axis=1, keepdims=True)
-        return logits
+            self._ring_position = (self._ring_position + 1) % w.recent_window
+        return out
 
-    def _recent_mean(self, h: np.ndarray, out: np.ndarray) -> None:
-        """Mean of each stream's last W features (all of them while fewer were seen)."""
-        window = self._w.recent_window
-        oldest = self._ring[self._ring_position]
-        self._recent_sum += h
-        self._recent_sum -= oldest
-        oldest[:] = h
-        self._ring_position = (self._ring_position + 1) % window
-        np.divide(
-            self._recent_sum, np.minimum(self._count, window)[:, None], out=out, casting="same_kind"
-        )
+
+def _packed_layers(weights: StreamWeights, n_channels: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """The convolution layers for ``fcn_step``: a table of (kernel, dilation, in, out, weight
+    offset, bias offset, window offset) rows, every weight and bias in one float32 array, and
+    the size of one stream's windows."""
+    rows, blocks = [], []
+    at, window_at, width_in = 0, 0, n_channels
+    for cw, cb, k, d in zip(
+        weights.conv_w, weights.conv_b, weights.kernels, weights.dilations, strict=True
+    ):
+        width_out = int(cb.shape[0])
+        rows.append((k, d, width_in, width_out, at, at + cw.size, window_at))
+        blocks += [cw.ravel(), cb]
+        at += cw.size + cb.size
+        window_at += ((k - 1) * d + 1) * width_in
+        width_in = width_out
+    table = np.array(rows, dtype=np.int64)
+    return table, np.concatenate(blocks).astype(np.float32), window_at
 
 
 # The names before #18 (one suffix, one spelling) still work, warning that they moved.

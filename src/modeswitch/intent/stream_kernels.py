@@ -1,0 +1,216 @@
+"""The per-slot updates of both recognisers, compiled (numba, as MiniRocket's reference code).
+
+A slot's update is a few hundred thousand multiply-adds; written as numpy calls it took ~40
+calls of ~1 us overhead each, which cost more than the arithmetic. Here an update is one call:
+
+- the network: each layer's window shifts by one slot, then one BLAS product per tap (numba's
+  own loops there were five times slower), LeakyReLU, the running and recent-window means, the
+  dense layers and the softmax, in float32 as the numpy version (the sums in another order);
+- the feature recogniser: the convolutions in float64 from the same float32 inputs with weights
+  -1 and 2 (exact in any order, so the indicators equal the batch ones). Each stream keeps its
+  last indicators and their coefficient sum (the share); a slot flips a few per cent of them
+  (letters: ~8 %), so the share follows by adding or removing just those rows instead of
+  summing all. It then differs from the batch sum by rounding only (~1e-15 relative).
+
+The state lives in the caller's arrays; the functions read the weights and update the state.
+``cache=True`` keeps the compiled code beside this file, so it is compiled once per install.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from modeswitch.intent.rocket_features import KERNEL_LENGTH
+
+
+@njit(cache=True)
+def rocket_step(
+    x: np.ndarray,  # (n, channels) float32, raw
+    mean: np.ndarray,  # (channels,) float32
+    std: np.ndarray,  # (channels,) float32
+    views: np.ndarray,  # (G, channels) float64, 0/1
+    buffer: np.ndarray,  # (n, 2 * reach, G) float64: every slot at p and p + reach
+    position: int,  # where this slot is written
+    rows: np.ndarray,  # (D * 9,) buffer rows of the taps, for this position
+    triples: np.ndarray,  # (84, 3) the weight-2 taps of each kernel
+    biases: np.ndarray,  # (pairs, B)
+    coef: np.ndarray,  # (pairs * B, M) float32, M = gates * poolings * classes, gate-major
+    indicators: np.ndarray,  # (n, pairs * B) bool: the last slot's
+    share: np.ndarray,  # (n, M) float64: the last slot's indicators @ coef
+    pooled: np.ndarray,  # (n, M) float64
+    decay: np.ndarray,  # (M,) each column's pooling: 1 - rate ("recent") or 1
+    gain: np.ndarray,  # (M,) rate ("recent") or 1
+    scale: np.ndarray,  # (M,) 1 / L ("sum"), 1 ("recent") or 0 ("mean": 1 / t instead)
+    is_mean: np.ndarray,  # (M,) 1.0 where the column's pooling is "mean"
+    count: np.ndarray,  # (n,) int64, slots seen; incremented here
+    zero_past: bool,  # a fresh stream's past is zero (else its first slot)
+    intercept: np.ndarray,  # (gates, classes)
+    elapsed: np.ndarray,  # (gates, classes) logits per elapsed slot
+    gate_table: np.ndarray,  # (L + 1, gates) the gates' weights by elapsed slots
+    out: np.ndarray,  # (n, classes) float32: L(t)
+) -> None:
+    n, channels = x.shape
+    n_views = views.shape[0]
+    reach = buffer.shape[1] // 2
+    n_dilations = rows.shape[0] // KERNEL_LENGTH
+    n_kernels = triples.shape[0]
+    per_pair = biases.shape[1]
+    n_gates, n_classes = intercept.shape
+    width = coef.shape[1]
+    normalised = np.empty(channels, dtype=np.float32)
+    slot = np.empty(n_views)
+    taps = np.empty((KERNEL_LENGTH, n_views))
+    everything = np.empty(n_views)
+    logits = np.empty((n_gates, n_classes))
+    for s in range(n):
+        for c in range(channels):
+            normalised[c] = (x[s, c] - mean[c]) / std[c]
+        for g in range(n_views):
+            total = 0.0
+            for c in range(channels):
+                total += views[g, c] * np.float64(normalised[c])
+            slot[g] = total
+        if count[s] == 0:
+            for r in range(2 * reach):
+                for g in range(n_views):
+                    buffer[s, r, g] = 0.0 if zero_past else slot[g]
+            indicators[s, :] = False
+            share[s, :] = 0.0
+        for g in range(n_views):
+            buffer[s, position, g] = slot[g]
+            buffer[s, position + reach, g] = slot[g]
+        for d in range(n_dilations):
+            for j in range(KERNEL_LENGTH):
+                for g in range(n_views):
+                    taps[j, g] = buffer[s, rows[d * KERNEL_LENGTH + j], g]
+            for g in range(n_views):
+                total = 0.0
+                for j in range(KERNEL_LENGTH):
+                    total += taps[j, g]
+                everything[g] = total
+            for k in range(n_kernels):
+                a, b, c3 = triples[k, 0], triples[k, 1], triples[k, 2]
+                for g in range(n_views):
+                    picked = taps[a, g] + taps[b, g] + taps[c3, g]
+                    value = 3.0 * picked - everything[g]  # 2 * picked - (everything - picked)
+                    pair = (d * n_kernels + k) * n_views + g
+                    for q in range(per_pair):
+                        # the share follows the indicators that changed (a few per cent a slot)
+                        row = pair * per_pair + q
+                        now = value > biases[pair, q]
+                        if now != indicators[s, row]:
+                            indicators[s, row] = now
+                            sign = 1.0 if now else -1.0
+                            for m in range(width):
+                                share[s, m] += sign * coef[row, m]
+        count[s] += 1
+        t = count[s]
+        for m in range(width):
+            pooled[s, m] = pooled[s, m] * decay[m] + gain[m] * share[s, m]
+        m = 0
+        for gate in range(n_gates):
+            for k in range(n_classes):
+                logits[gate, k] = intercept[gate, k] + t * elapsed[gate, k]
+        poolings = width // (n_gates * n_classes)
+        for gate in range(n_gates):
+            for p in range(poolings):
+                for k in range(n_classes):
+                    m = (gate * poolings + p) * n_classes + k
+                    weight = scale[m] + is_mean[m] / t
+                    logits[gate, k] += weight * pooled[s, m]
+        row_of_gates = min(t, gate_table.shape[0] - 1)
+        best = -np.inf
+        blended = np.zeros(n_classes)
+        for k in range(n_classes):
+            for gate in range(n_gates):
+                blended[k] += gate_table[row_of_gates, gate] * logits[gate, k]
+            best = max(best, blended[k])
+        total = 0.0
+        for k in range(n_classes):
+            blended[k] = np.exp(blended[k] - best)
+            total += blended[k]
+        for k in range(n_classes):
+            out[s, k] = blended[k] / total
+
+
+@njit(cache=True)
+def fcn_step(
+    x: np.ndarray,  # (n, channels) float32, raw
+    mean: np.ndarray,  # (channels,) float32
+    scale: np.ndarray,  # (channels,) float32: 1 / std
+    layers: np.ndarray,  # (layers, 7) int64: kernel, dilation, in, out; weight, bias, window at
+    weights: np.ndarray,  # float32: each layer's (kernel * in, out) tap-major block, its biases
+    windows: np.ndarray,  # (n, total) float32: each layer's last (kernel - 1) * dilation + 1 inputs
+    total: np.ndarray,  # (n, filters) float64: running sum of the last layer's features
+    count: np.ndarray,  # (n,) int64; incremented here
+    ring: np.ndarray,  # (W, n, filters) float64: the last W features (W = 0: no recent pooling)
+    ring_position: int,
+    recent_total: np.ndarray,  # (n, filters) float64
+    dense_w: np.ndarray,  # (pooled, units) float32
+    dense_b: np.ndarray,
+    head_w: np.ndarray,  # (units, classes) float32
+    head_b: np.ndarray,
+    negative_slope: float,
+    out: np.ndarray,  # (n, classes) float32: L(t)
+) -> None:
+    n, channels = x.shape
+    slope = np.float32(negative_slope)
+    widest = max(channels, layers[:, 3].max())
+    h = np.empty(widest, dtype=np.float32)
+    h_next = np.empty(widest, dtype=np.float32)
+    filters = total.shape[1]
+    recent = ring.shape[0]
+    pooled = np.empty(dense_w.shape[0], dtype=np.float32)
+    z = np.empty(dense_w.shape[1], dtype=np.float32)
+    for s in range(n):
+        for c in range(channels):
+            h[c] = (x[s, c] - mean[c]) * scale[c]
+        for layer in range(layers.shape[0]):
+            kernel, dilation = layers[layer, 0], layers[layer, 1]
+            width_in, width_out = layers[layer, 2], layers[layer, 3]
+            w_at, b_at, win_at = layers[layer, 4], layers[layer, 5], layers[layer, 6]
+            span = (kernel - 1) * dilation + 1
+            for i in range((span - 1) * width_in):  # drop the oldest slot, append h
+                windows[s, win_at + i] = windows[s, win_at + width_in + i]
+            newest = win_at + (span - 1) * width_in
+            for i in range(width_in):
+                windows[s, newest + i] = h[i]
+            h_next[:width_out] = 0.0
+            for tap in range(kernel):  # BLAS: numba's own loops here were 5x slower
+                row = win_at + tap * dilation * width_in
+                base = w_at + tap * width_in * width_out
+                block = weights[base : base + width_in * width_out].reshape(width_in, width_out)
+                h_next[:width_out] += np.dot(windows[s, row : row + width_in], block)
+            for o in range(width_out):
+                value = h_next[o] + weights[b_at + o]
+                h[o] = value if value > 0 else slope * value
+        count[s] += 1
+        for f in range(filters):
+            total[s, f] += h[f]
+            pooled[f] = total[s, f] / count[s]
+        if recent:
+            seen = min(count[s], recent)
+            for f in range(filters):
+                recent_total[s, f] += h[f]
+                recent_total[s, f] -= ring[ring_position, s, f]
+                ring[ring_position, s, f] = h[f]
+                pooled[filters + f] = recent_total[s, f] / seen
+        z[:] = np.dot(pooled, dense_w)
+        for u in range(dense_w.shape[1]):
+            value = z[u] + dense_b[u]
+            z[u] = value if value > 0 else slope * value
+        n_classes = head_w.shape[1]
+        best = -np.inf
+        for k in range(n_classes):
+            logit = head_b[k]
+            for u in range(head_w.shape[0]):
+                logit += z[u] * head_w[u, k]
+            out[s, k] = logit
+            best = max(best, logit)
+        norm = 0.0
+        for k in range(n_classes):
+            out[s, k] = np.exp(out[s, k] - best)
+            norm += out[s, k]
+        for k in range(n_classes):
+            out[s, k] /= norm
