@@ -3,9 +3,10 @@
 A slot's update is a few hundred thousand multiply-adds; written as numpy calls it took ~40
 calls of ~1 us overhead each, which cost more than the arithmetic. Here an update is one call:
 
-- the network: each layer's window shifts by one slot, then one BLAS product per tap (numba's
-  own loops there were five times slower), LeakyReLU, the running and recent-window means, the
-  dense layers and the softmax, in float32 as the numpy version (the sums in another order);
+- the network: each layer's ring of recent inputs takes the new slot, then one BLAS product of
+  every stream's taps with the layer's weights (numba's own loops there were five times slower),
+  LeakyReLU, the running and recent-window means, the dense layers and the softmax, in float32
+  as the numpy version (the same products, summed in another order);
 - the feature recogniser: the convolutions in float64 from the same float32 inputs with weights
   -1 and 2 (exact in any order, so the indicators equal the batch ones). Each stream keeps its
   last indicators and their coefficient sum (the share); a slot flips a few per cent of them
@@ -141,7 +142,8 @@ def fcn_step(
     scale: np.ndarray,  # (channels,) float32: 1 / std
     layers: np.ndarray,  # (layers, 7) int64: kernel, dilation, in, out; weight, bias, window at
     weights: np.ndarray,  # float32: each layer's (kernel * in, out) tap-major block, its biases
-    windows: np.ndarray,  # (n, total) float32: each layer's last (kernel - 1) * dilation + 1 inputs
+    windows: np.ndarray,  # (n, total) float32: each layer's ring of its last inputs
+    positions: np.ndarray,  # (layers,) int64: where each ring wrote last (every stream alike)
     total: np.ndarray,  # (n, filters) float64: running sum of the last layer's features
     count: np.ndarray,  # (n,) int64; incremented here
     ring: np.ndarray,  # (W, n, filters) float64: the last W features (W = 0: no recent pooling)
@@ -156,61 +158,65 @@ def fcn_step(
 ) -> None:
     n, channels = x.shape
     slope = np.float32(negative_slope)
-    widest = max(channels, layers[:, 3].max())
-    h = np.empty(widest, dtype=np.float32)
-    h_next = np.empty(widest, dtype=np.float32)
-    filters = total.shape[1]
-    recent = ring.shape[0]
-    pooled = np.empty(dense_w.shape[0], dtype=np.float32)
-    z = np.empty(dense_w.shape[1], dtype=np.float32)
+    h = np.empty((n, channels), dtype=np.float32)
     for s in range(n):
         for c in range(channels):
-            h[c] = (x[s, c] - mean[c]) * scale[c]
-        for layer in range(layers.shape[0]):
-            kernel, dilation = layers[layer, 0], layers[layer, 1]
-            width_in, width_out = layers[layer, 2], layers[layer, 3]
-            w_at, b_at, win_at = layers[layer, 4], layers[layer, 5], layers[layer, 6]
-            span = (kernel - 1) * dilation + 1
-            for i in range((span - 1) * width_in):  # drop the oldest slot, append h
-                windows[s, win_at + i] = windows[s, win_at + width_in + i]
-            newest = win_at + (span - 1) * width_in
-            for i in range(width_in):
-                windows[s, newest + i] = h[i]
-            h_next[:width_out] = 0.0
-            for tap in range(kernel):  # BLAS: numba's own loops here were 5x slower
-                row = win_at + tap * dilation * width_in
-                base = w_at + tap * width_in * width_out
-                block = weights[base : base + width_in * width_out].reshape(width_in, width_out)
-                h_next[:width_out] += np.dot(windows[s, row : row + width_in], block)
+            h[s, c] = (x[s, c] - mean[c]) * scale[c]
+    for layer in range(layers.shape[0]):
+        kernel, dilation = layers[layer, 0], layers[layer, 1]
+        width_in, width_out = layers[layer, 2], layers[layer, 3]
+        w_at, b_at, win_at = layers[layer, 4], layers[layer, 5], layers[layer, 6]
+        span = (kernel - 1) * dilation + 1
+        # a ring of 2 * span slots, each written at p and p + span: the last span slots are
+        # always the contiguous run p + 1 ... p + span, oldest first
+        p = (positions[layer] + 1) % span
+        positions[layer] = p
+        first, second = win_at + p * width_in, win_at + (p + span) * width_in
+        taps = np.empty((n, kernel * width_in), dtype=np.float32)
+        for s in range(n):
+            window = windows[s]
+            window[first : first + width_in] = h[s, :width_in]
+            window[second : second + width_in] = h[s, :width_in]
+            for tap in range(kernel):
+                row = win_at + (p + 1 + tap * dilation) * width_in
+                taps[s, tap * width_in : (tap + 1) * width_in] = window[row : row + width_in]
+        # one BLAS product for every stream (numba's own loops here were 5x slower)
+        block = weights[w_at:b_at].reshape(kernel * width_in, width_out)
+        h = np.dot(taps, block)
+        for s in range(n):
             for o in range(width_out):
-                value = h_next[o] + weights[b_at + o]
-                h[o] = value if value > 0 else slope * value
+                value = h[s, o] + weights[b_at + o]
+                h[s, o] = max(value, slope * value)  # LeakyReLU, slope in [0, 1)
+    filters = total.shape[1]
+    recent = ring.shape[0]
+    pooled = np.empty((n, dense_w.shape[0]), dtype=np.float32)
+    for s in range(n):
         count[s] += 1
         for f in range(filters):
-            total[s, f] += h[f]
-            pooled[f] = total[s, f] / count[s]
+            total[s, f] += h[s, f]
+            pooled[s, f] = total[s, f] / count[s]
         if recent:
             seen = min(count[s], recent)
             for f in range(filters):
-                recent_total[s, f] += h[f]
+                recent_total[s, f] += h[s, f]
                 recent_total[s, f] -= ring[ring_position, s, f]
-                ring[ring_position, s, f] = h[f]
-                pooled[filters + f] = recent_total[s, f] / seen
-        z[:] = np.dot(pooled, dense_w)
+                ring[ring_position, s, f] = h[s, f]
+                pooled[s, filters + f] = recent_total[s, f] / seen
+    z = np.dot(pooled, dense_w)
+    for s in range(n):
         for u in range(dense_w.shape[1]):
-            value = z[u] + dense_b[u]
-            z[u] = value if value > 0 else slope * value
-        n_classes = head_w.shape[1]
+            value = z[s, u] + dense_b[u]
+            z[s, u] = max(value, slope * value)
+    logits = np.dot(z, head_w)
+    n_classes = head_w.shape[1]
+    for s in range(n):
         best = -np.inf
         for k in range(n_classes):
-            logit = head_b[k]
-            for u in range(head_w.shape[0]):
-                logit += z[u] * head_w[u, k]
-            out[s, k] = logit
-            best = max(best, logit)
+            logits[s, k] += head_b[k]
+            best = max(best, logits[s, k])
         norm = 0.0
         for k in range(n_classes):
-            out[s, k] = np.exp(out[s, k] - best)
+            out[s, k] = np.exp(logits[s, k] - best)
             norm += out[s, k]
         for k in range(n_classes):
             out[s, k] /= norm

@@ -48,6 +48,7 @@ class StreamingRecogniser:
         self.n_channels = int(weights.mean.shape[0])
         self._layers, self._weights, window_size = _packed_layers(weights, self.n_channels)
         self._windows = np.zeros((self.n_streams, window_size), dtype=np.float32)
+        self._positions = np.zeros(len(self._layers), dtype=np.int64)
         filters = int(weights.conv_b[-1].shape[0])
         self._sum = np.zeros((self.n_streams, filters), dtype=np.float64)
         self._count = np.zeros(self.n_streams, dtype=np.int64)
@@ -78,7 +79,8 @@ class StreamingRecogniser:
         x = np.ascontiguousarray(check_slot(k_t, self.n_streams, self.n_channels))
         out = np.empty((self.n_streams, w.head_b.shape[0]), dtype=np.float32)
         fcn_step(
-            x, w.mean, w.scale, self._layers, self._weights, self._windows, self._sum,
+            x, w.mean, w.scale, self._layers, self._weights, self._windows, self._positions,
+            self._sum,
             self._count, self._ring, self._ring_position, self._recent_sum, w.dense_w,
             w.dense_b, w.head_w, w.head_b, w.negative_slope, out,
         )  # fmt: skip
@@ -100,7 +102,7 @@ def _packed_layers(weights: StreamWeights, n_channels: int) -> tuple[np.ndarray,
         rows.append((k, d, width_in, width_out, at, at + cw.size, window_at))
         blocks += [cw.ravel(), cb]
         at += cw.size + cb.size
-        window_at += ((k - 1) * d + 1) * width_in
+        window_at += 2 * ((k - 1) * d + 1) * width_in  # a ring: see fcn_step
         width_in = width_out
     table = np.array(rows, dtype=np.int64)
     return table, np.concatenate(blocks).astype(np.float32), window_at
