@@ -48,7 +48,7 @@ def _single_thread() -> Any:
 
 def default_model(n_channels: int = 27, n_classes: int = 4, seed: int = 0) -> IntentRecogniser:
     """The default architecture, untrained, with unit normalisation."""
-    model = IntentRecogniser(IntentConfig())
+    model = IntentRecogniser(IntentConfig(method="fcn"))  # the exported method
     torch.manual_seed(seed)
     model.network_ = CausalFCN(model.params.architecture(n_channels, n_classes)).eval()
     model.classes_ = tuple(f"class{i}" for i in range(n_classes))

@@ -9,10 +9,12 @@ test series' own length (``modeswitch.intent.evaluate.prefix_lengths``). Sets:
   1000 samples; demonstrations 0-3 of every shape train and 4-6 test, and the reverse;
 - ``letters``: the project's letter data set, 5 stratified folds by episode (seed 0). Ours is read
   from an intent cross-validation result (``--letters-ours``, by default the quick reproduce
-  stage: 3 folds, 24-epoch cap) unless ``--letters-ours train`` runs the 5-fold CV here; the
-  baselines see every 4th slot (25 Hz), which keeps 1-NN DTW to minutes.
+  stage: 3 folds, the FCN as the profile pins it) and stands in the row of its method, unless
+  ``--letters-ours train`` runs the default's 5-fold CV here; the baselines see every 4th slot
+  (25 Hz), which keeps 1-NN DTW to minutes.
 
-Methods: ``ours`` (``IntentRecogniser`` with its defaults, one model for every prefix);
+Methods: ``ours`` (``IntentRecogniser`` with its defaults, one model for every prefix: the
+ensemble), ``ours_fcn`` and ``ours_rocket`` (its two members alone);
 ``minirocket_per_length`` (one aeon MiniRocket per observation percentage, trained on the
 training series cut at that percentage: it knows the prefix length; at 100 % it is MiniRocket
 on the full series); ``minirocket_streaming`` (one MiniRocket trained on 5 prefixes per
@@ -58,18 +60,18 @@ SEED = 0
 SETS = ("GunPoint", "BasicMotions", "LASA-4/3", "LASA-3/4", "letters")
 METHODS = (
     "ours",
+    "ours_fcn",
     "ours_rocket",
-    "ours_ensemble",
     "minirocket_per_length",
     "minirocket_streaming",
     "dtw_1nn",
 )
-# the recognisers whose goals are checked: the default, the feature recogniser and the mean of
-# both beside it
+# the recognisers whose goals are checked: the default (the ensemble since session 18), and
+# its two members alone beside it
 OURS = {
     "ours": IntentConfig(),
+    "ours_fcn": IntentConfig(method="fcn"),
     "ours_rocket": IntentConfig(method="rocket"),
-    "ours_ensemble": IntentConfig(method="ensemble"),
 }
 LASA_STEP = 4
 LETTERS_STEP = 4
@@ -299,12 +301,17 @@ def ours(split: Split, params: IntentConfig | None = None) -> Scored:
     return Scored(correct, fit_s, time.perf_counter() - started, info)
 
 
+def method_row(method: str) -> str:
+    """The row of a recogniser's method: ``ours`` for the default, ``ours_<method>`` else."""
+    return "ours" if method == IntentConfig().method else f"ours_{method}"
+
+
 def ours_rocket(split: Split) -> Scored:
     return ours(split, OURS["ours_rocket"])
 
 
-def ours_ensemble(split: Split) -> Scored:
-    return ours(split, OURS["ours_ensemble"])
+def ours_fcn(split: Split) -> Scored:
+    return ours(split, OURS["ours_fcn"])
 
 
 BASELINES: dict[str, Callable[[Split], Scored]] = {
@@ -343,6 +350,8 @@ def ours_from_file(path: Path, dataset: Dataset) -> dict[str, Any]:
         raise SystemExit(f"{path}: observation grid {saved['observation_pct']}, expected {PCT}")
     params = saved.get("params", {})
     return {
+        # results written before the choice are the FCN's
+        "method": params.get("method", "fcn"),
         "accuracy": rounded(saved["accuracy_mean"]),
         "accuracy_per_split": [rounded(row) for row in saved["accuracy_per_fold"]],
         "fit_s": saved.get("train_seconds_total"),
@@ -366,6 +375,7 @@ def ours_cross_validated(dataset: Dataset) -> dict[str, Any]:
     started = time.perf_counter()
     result = cross_validate(dataset, IntentConfig(), LETTERS_FOLDS, SEED, PCT, progress=True)
     return {
+        "method": IntentConfig().method,
         "accuracy": rounded(result.accuracy_mean),
         "accuracy_per_split": [rounded(row) for row in result.accuracy],
         "fit_s": round(time.perf_counter() - started, 1),
@@ -459,16 +469,21 @@ def run_set(
     started = time.perf_counter()
     splits = set_splits(name, letters)
     methods: dict[str, dict[str, Any]] = dict((previous or {}).get("methods", {}))
+    # a letters CV read from a file stands in the row of its method
+    given = None if ours_letters is None else method_row(ours_letters["method"])
     for method in wanted:
         bar.set_description(f"{name} {method}")
-        if method == "ours" and ours_letters is not None:
+        if method == given:
             methods[method] = ours_letters
+        elif ours_letters is not None and method in OURS:
+            bar.update(1)
+            continue  # the other recognisers' letters CV: --letters-ours train or a file
         else:
             runner = {
                 **BASELINES,
                 "ours": ours,
+                "ours_fcn": ours_fcn,
                 "ours_rocket": ours_rocket,
-                "ours_ensemble": ours_ensemble,
                 "dtw_1nn": DTW_VIA[dtw_via],
             }[method]
             folds = tqdm(splits, desc="split", leave=False, disable=len(splits) == 1)
@@ -484,10 +499,11 @@ def run_set(
         "classes": len(first.train.classes),
         "length": [int(first.train.lengths.min()), int(first.train.lengths.max())],
         "methods": {m: methods[m] for m in METHODS if m in methods},
-        "goals": goal_checks(methods, name),
         **{
-            f"goals_{which.removeprefix('ours_')}": goal_checks(methods, name, which)
-            for which in ("ours_rocket", "ours_ensemble")
+            "goals" if which == "ours" else f"goals_{which.removeprefix('ours_')}": goal_checks(
+                methods, name, which
+            )
+            for which in OURS
             if which in methods
         },
         "wall_s": round(time.perf_counter() - started, 1),
@@ -521,7 +537,7 @@ def markdown(sets: dict[str, Any]) -> str:
         for method, row in result["methods"].items():
             cells = " | ".join(f"{a:.3f}" for a in row["accuracy"])
             lines.append(f"| {method} | {cells} | {row['fit_s']} |")
-        for key in ("goals", "goals_rocket", "goals_ensemble"):
+        for key in ("goals", "goals_fcn", "goals_rocket"):
             if key in result:
                 met = ", ".join(f"{goal}: {check['met']}" for goal, check in result[key].items())
                 lines.append(f"\n{key}: {met}")

@@ -1,10 +1,11 @@
 """Per-slot cost of every recogniser's stream: the FCN, the feature recogniser, the ensemble.
 
-``OMP_NUM_THREADS=1 python -m benchmarks.bench_stream [--data PATH] [--fcn-widths 128,64]``
-writes runs/bench/stream_latency.json. Each method is fitted on 120 episodes of the data set (the
-network for one epoch: an update costs the same whatever its weights; the feature recogniser
-fully, since its features are drawn from the data), then timed as ``bench_intent.latency``: one
-stream, one thread, per-slot ``update`` around 100 and 1000 observed slots, p50 / p99, and
+``OMP_NUM_THREADS=1 python -m benchmarks.bench_stream [--data PATH] [--fcn-widths 96,64]``
+writes runs/bench/stream_latency.json (data: runs/data/letters.npz, else the quick reproduce's
+letters). Each method is fitted on 120 episodes of the data set (the network for one epoch: an
+update costs the same whatever its weights; the feature recogniser fully, since its features
+are drawn from the data), then timed as ``bench_intent.latency``: one stream, one thread,
+per-slot ``update`` around 100 and 1000 observed slots, p50 / p99, and
 ``bench_intent.throughput`` for 1, 64 and 1024 streams per call. ``--fcn-widths`` adds
 ensembles whose network has fewer filters and dense units (the default network has 128).
 """
@@ -21,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.bench_intent import DEFAULT_DATA, _single_thread, latency, throughput
+from benchmarks.bench_open_intent import LETTERS_DATA, first_match
 from benchmarks.common import write_result
 from modeswitch.data import Dataset, load_dataset
 from modeswitch.intent import FCNConfig, IntentConfig, IntentRecogniser, TrainingConfig
@@ -70,7 +72,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA)
     parser.add_argument("--fcn-widths", default="", help="ensembles with narrower networks")
     parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args(argv)
+    args = parser.parse_args(argv or [])
+    if not args.data.is_file() and args.data == DEFAULT_DATA:
+        args.data = first_match(LETTERS_DATA) or args.data  # the quick reproduce's letters
     if not args.data.is_file():
         raise SystemExit(
             f"{args.data}: no data set; build it first with "
@@ -90,4 +94,6 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    main(sys.argv[1:])

@@ -166,6 +166,7 @@ def test_a_file_from_before_the_new_fields_loads_as_trained(tmp_path: Path) -> N
     newer = ("recent_window", "lr_patience", "lr_factor", "prefix_weight_power", "weight_ema")
     legacy = IntentRecogniser(
         IntentConfig(
+            method="fcn",
             network=FCNConfig(filters=4, dense_units=4, recent_window=0),
             training=TrainingConfig(max_epochs=1, prefix_weight_power=0.0),
         )

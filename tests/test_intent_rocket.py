@@ -228,6 +228,17 @@ def test_bad_settings_are_refused(changes: dict, message: str) -> None:
         IntentConfig.from_dict(changes)
 
 
+def test_the_default_is_the_ensemble_and_the_profiles_keep_the_papers_fcn() -> None:
+    from modeswitch.experiments.profiles import PROFILES
+
+    assert IntentConfig().method == "ensemble"
+    assert {name: p.intent.model.method for name, p in PROFILES.items()} == {
+        name: "fcn" for name in PROFILES
+    }
+    # settings and files from before the choice are the FCN's
+    assert IntentConfig.from_dict({"network": {"filters": 8}}).method == "fcn"
+
+
 def test_the_feature_recogniser_settings_are_their_own_block() -> None:
     assert IntentConfig().rocket == RocketConfig()
     flat = IntentConfig.from_dict({"method": "rocket", "min_prefix_fraction": 0.3})
@@ -250,6 +261,7 @@ def test_a_file_from_before_the_methods_loads_as_the_fcn(tmp_path: Path) -> None
     data = wiggles()
     fcn = IntentRecogniser(
         IntentConfig(
+            method="fcn",
             network=FCNConfig(filters=4, dense_units=4, recent_window=0),
             training=TrainingConfig(max_epochs=1),
         )

@@ -38,6 +38,7 @@ def data():
 @pytest.fixture(scope="module")
 def recogniser(data):
     params = IntentConfig(
+        method="fcn",  # the method ONNX export covers
         network=FCNConfig(
             filters=8, kernel_sizes=(4, 3), dilations=(1, 2), dense_units=8, recent_window=5
         ),
@@ -89,7 +90,7 @@ def test_the_default_architecture_exports_too(data):
     """128 filters, kernels 8-5-3, recent window 16 (random weights, as the benchmark)."""
     from modeswitch.intent.network import CausalFCN
 
-    model = IntentRecogniser(IntentConfig())
+    model = IntentRecogniser(IntentConfig(method="fcn"))
     torch.manual_seed(0)
     model.network_ = CausalFCN(model.params.architecture(data.n_channels, 3)).eval()
     model.classes_, model.channels_ = tuple(data.classes), tuple(data.channels)

@@ -49,6 +49,7 @@ def test_the_flat_intent_params_and_their_error_still_work():
     with pytest.warns(DeprecationWarning, match="IntentParams was renamed IntentConfig"):
         old = intent.IntentParams(filters=8, max_epochs=3, min_prefix_fraction=0.2)
     assert old == intent.IntentConfig(
+        method="fcn",  # what IntentParams trained
         network=intent.FCNConfig(filters=8),
         training=intent.TrainingConfig(max_epochs=3, min_prefix_fraction=0.2),
         rocket=intent.RocketConfig(rocket_min_prefix_fraction=0.2),

@@ -101,10 +101,10 @@ def _add_training_options(parser: argparse.ArgumentParser) -> None:
         "--method",
         choices=("fcn", "rocket", "ensemble"),
         default=None,
-        help="fcn: the causal CNN (default, the paper's); rocket: the streaming MiniRocket-style "
-        "feature recogniser (fits in seconds, suits a few dozen short recordings); ensemble: the "
-        "mean of both (the most accurate of the three on the open benchmark's real recordings, "
-        "docs/intent.md; about 3x the FCN's per-slot cost, no ONNX export)",
+        help="ensemble (default): the mean of the causal CNN and the feature recogniser, the "
+        "most accurate of the three on the open benchmark's real recordings (docs/intent.md); "
+        "fcn: the causal CNN alone (the paper's; the one ONNX export covers); rocket: the "
+        "streaming MiniRocket-style feature recogniser alone (fits in seconds)",
     )
     for block in _BLOCKS:
         add_settings_options(group, block, aliases=_OLD_FLAGS)

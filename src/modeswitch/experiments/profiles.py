@@ -35,6 +35,7 @@ PROFILES = {
         intent=IntentStageConfig(
             folds=2,
             model=IntentConfig(
+                method="fcn",
                 network=FCNConfig(filters=8),
                 training=TrainingConfig(max_epochs=2, patience=2),
             ),
@@ -73,6 +74,7 @@ PROFILES = {
         intent=IntentStageConfig(
             folds=3,
             model=IntentConfig(
+                method="fcn",
                 network=FCNConfig(filters=64),
                 training=TrainingConfig(max_epochs=36, patience=8),
             ),
@@ -101,6 +103,7 @@ PROFILES = {
         intent=IntentStageConfig(
             folds=5,
             model=IntentConfig(
+                method="fcn",
                 network=FCNConfig(filters=128),
                 training=TrainingConfig(max_epochs=200, patience=10),
             ),

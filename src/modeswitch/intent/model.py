@@ -20,7 +20,7 @@ import torch
 from modeswitch.data import Dataset
 from modeswitch.errors import ConfigError, ModelFileError, ModeswitchError, renamed_names
 from modeswitch.intent.config import IntentConfig, IntentConfigError, config_from_flat
-from modeswitch.intent.inputs import as_batch, check_dataset_matches
+from modeswitch.intent.inputs import as_batch, check_dataset_matches, check_slot
 from modeswitch.intent.io import (
     check_state_dict,
     float_vector,
@@ -313,7 +313,11 @@ class EnsembleStream:
         self._rocket.reset(stream_index)
 
     def update(self, k_t: Any) -> np.ndarray:
-        return (self._fcn.update(k_t) + self._rocket.update(k_t)) / 2
+        x = np.ascontiguousarray(check_slot(k_t, self.n_streams, self._fcn.n_channels))
+        out = self._fcn.step(x)
+        out += self._rocket.step(x)
+        out *= 0.5
+        return out
 
 
 # The names before #18 (one suffix, one spelling) still work, warning that they moved.

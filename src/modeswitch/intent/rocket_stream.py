@@ -79,7 +79,10 @@ class RocketStream:
 
     def update(self, k_t: Any) -> np.ndarray:
         """Feed one slot (n_streams, channels); return L(t) as (n_streams, classes) float32."""
-        x = np.ascontiguousarray(check_slot(k_t, self.n_streams, self.n_channels))
+        return self.step(np.ascontiguousarray(check_slot(k_t, self.n_streams, self.n_channels)))
+
+    def step(self, x: np.ndarray) -> np.ndarray:
+        """``update`` on a slot already checked: C-contiguous float32 (n_streams, channels)."""
         self._position = (self._position + 1) % self._reach
         out = np.empty((self.n_streams, self._intercept.shape[1]), dtype=np.float32)
         rocket_step(

@@ -75,13 +75,15 @@ class StreamingRecogniser:
 
     def update(self, k_t: Any) -> np.ndarray:
         """Feed one slot (n_streams, channels); return L(t) as (n_streams, classes) float32."""
+        return self.step(np.ascontiguousarray(check_slot(k_t, self.n_streams, self.n_channels)))
+
+    def step(self, x: np.ndarray) -> np.ndarray:
+        """``update`` on a slot already checked: C-contiguous float32 (n_streams, channels)."""
         w = self._w
-        x = np.ascontiguousarray(check_slot(k_t, self.n_streams, self.n_channels))
         out = np.empty((self.n_streams, w.head_b.shape[0]), dtype=np.float32)
         fcn_step(
             x, w.mean, w.scale, self._layers, self._weights, self._windows, self._positions,
-            self._sum,
-            self._count, self._ring, self._ring_position, self._recent_sum, w.dense_w,
+            self._sum, self._count, self._ring, self._ring_position, self._recent_sum, w.dense_w,
             w.dense_b, w.head_w, w.head_b, w.negative_slope, out,
         )  # fmt: skip
         if w.recent_window:
