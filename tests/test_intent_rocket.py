@@ -138,6 +138,35 @@ def test_a_long_stream_follows_its_flipped_indicators_exactly(model: IntentRecog
     np.testing.assert_allclose(stream._share[0], direct, rtol=0, atol=1e-9)
 
 
+@pytest.mark.parametrize("padding", ["zero", "edge"])
+def test_inputs_spanning_twelve_decades_give_the_stream_the_batch_indicators(padding: str) -> None:
+    """Channels mixing 1e4 and 1e-8 make float64 round inside the convolutions; summed in one
+    order, stream and batch still agree bit for bit, ties with the biases included (episodes
+    repeat a pattern exactly, so outputs equal the quantiles they were cut at)."""
+    rng = np.random.default_rng(1)
+    patterns = []
+    for c in range(3):
+        half = rng.choice([1e4, 1.0, 1e-4, 1e-8], (12, 5 + 2 * c)) * rng.uniform(0.5, 2, (12, 1))
+        patterns.append(np.concatenate([half, -half], axis=1))
+    episodes = []
+    for i in range(12):
+        k = np.tile(patterns[i % 3], (1, 3 + i % 3))
+        episodes.append(Episode(f"c{i % 3}", k, np.arange(k.shape[1]) * 0.01, 0.01))
+    data = Dataset(episodes, tuple(f"ch{i}" for i in range(12)), ("c0", "c1", "c2"))
+    rocket = dataclasses.replace(ROCKET.rocket, rocket_padding=padding)
+    model = IntentRecogniser(dataclasses.replace(ROCKET, rocket=rocket)).fit(data, seed=0)
+    features = model.rocket_.features
+    for episode in data.episodes[:3]:
+        x = (episode.k.astype(np.float32) - model.mean_[:, None]) / model.std_[:, None]
+        batch = features.indicators(x.astype(np.float32)).astype(bool)
+        beliefs = model.belief_trajectories(episode.k[None])[0]
+        stream = model.stream()
+        for t in range(episode.length):
+            out = stream.update(episode.k[:, t])
+            np.testing.assert_array_equal(stream._indicators[0], batch[t])
+            np.testing.assert_allclose(out[0], beliefs[t], atol=1e-6)
+
+
 @pytest.mark.filterwarnings("ignore:the validation split holds")
 def test_the_ensemble_streams_the_mean_of_both(model: IntentRecogniser) -> None:
     params = dataclasses.replace(

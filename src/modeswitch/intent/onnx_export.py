@@ -142,7 +142,8 @@ def export_intent(model: IntentRecogniser, source: dict[str, Any] | None = None)
     if model.params.method != "fcn":
         raise ModeswitchError(
             f"ONNX export supports the FCN recogniser only; this model's method is "
-            f"{model.params.method!r} (train with method 'fcn' to export it)"
+            f"{model.params.method!r} (the default is the ensemble; train with "
+            "'modeswitch intent train --method fcn' or IntentConfig(method='fcn') to export it)"
         )
     weights = model._stream_weights()
     layout = state_layout(weights)

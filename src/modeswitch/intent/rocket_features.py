@@ -20,8 +20,9 @@ The classifier on these features is in ``intent/rocket.py``, slot-by-slot infere
 ``intent/rocket_stream.py``.
 
 Exactness. Views and convolutions are computed in float64 from float32 inputs with small
-integer weights, so batch and streaming get the same convolution outputs and the same
-indicators; they differ only in the rounding of the final sums (~1e-12).
+integer weights, summed in the same order in batch and streaming, so both get the same
+convolution outputs and the same indicators; they differ only in the rounding of the
+classifier's sums (~1e-12).
 """
 
 from __future__ import annotations
@@ -106,14 +107,6 @@ class RocketConfig:
 
 
 # ---------------------------------------------------------------------------- the features
-def kernel_weights() -> np.ndarray:
-    """(84, 9): weight 2 at each kernel's three positions, -1 at the other six."""
-    weights = -np.ones((N_KERNELS, KERNEL_LENGTH))
-    np.put_along_axis(weights, TRIPLES, 2.0, axis=1)
-    return weights
-
-
-WEIGHTS = kernel_weights()
 
 
 @dataclass(frozen=True)
@@ -159,8 +152,13 @@ class RocketFeatures:
         return np.maximum(0.0, 1.0 - np.abs(u[:, None] * (self.gates - 1) - centres))
 
     def convolutions(self, x: np.ndarray) -> np.ndarray:
-        """Causal convolution outputs (pairs, time) of one normalised episode (channels, time)."""
-        views = self.views @ x.astype(np.float64)  # (G, time)
+        """Causal convolution outputs (pairs, time) of one normalised episode (channels, time).
+
+        Summed in one fixed order, the streaming kernel's (``intent/stream_kernels.py``): each
+        view channel by channel, each output as 3 (x_a + x_b + x_c) - (x_0 + ... + x_8) over
+        its taps. So both get the same bits even where float64 rounds (inputs spanning more
+        than ~2^25 in magnitude), and an output that ties its bias compares alike."""
+        views = self.channel_sums(x)  # (G, time)
         pad = self.reach - 1
         n_views, time = views.shape
         past = np.zeros((n_views, pad)) if self.padding == "zero" else views[:, :1]
@@ -169,8 +167,20 @@ class RocketFeatures:
         for i, d in enumerate(self.dilations.tolist()):
             # tap j lags (8 - j) * d slots
             taps = np.stack([padded[:, pad - lag : pad - lag + time] for lag in causal_lags(d)])
-            out[i] = (WEIGHTS @ taps.reshape(KERNEL_LENGTH, -1)).reshape(N_KERNELS, n_views, time)
+            everything = taps[0].copy()
+            for tap in taps[1:]:
+                everything += tap
+            picked = taps[TRIPLES[:, 0]] + taps[TRIPLES[:, 1]] + taps[TRIPLES[:, 2]]
+            out[i] = 3.0 * picked - everything
         return out.reshape(-1, time)
+
+    def channel_sums(self, x: np.ndarray) -> np.ndarray:
+        """(G, time) float64: each view's channels added in channel order."""
+        x64 = x.astype(np.float64)
+        views = np.zeros((len(self.views), x64.shape[1]))
+        for c in range(x64.shape[0]):
+            views += self.views[:, c : c + 1] * x64[c]
+        return views
 
     def indicators(self, x: np.ndarray) -> np.ndarray:
         """(time, F) float64: does each feature's convolution exceed its bias at each slot."""
