@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from modeswitch.data import Dataset, Episode
-from modeswitch.errors import ModelFileError, ModeswitchError
+from modeswitch.errors import ModelFileError
 from modeswitch.intent import (
     FCNConfig,
     IntentConfig,
@@ -272,13 +272,6 @@ def test_the_feature_recogniser_settings_are_their_own_block() -> None:
     assert IntentConfig().rocket == RocketConfig()
     flat = IntentConfig.from_dict({"method": "rocket", "min_prefix_fraction": 0.3})
     assert flat.rocket.rocket_min_prefix_fraction == flat.training.min_prefix_fraction == 0.3
-
-
-def test_onnx_export_names_the_method_it_cannot_export(model: IntentRecogniser) -> None:
-    from modeswitch.intent.onnx_export import export_intent
-
-    with pytest.raises(ModeswitchError, match="method is 'rocket'"):
-        export_intent(model)
 
 
 def test_dilations_grow_with_the_longest_training_episode() -> None:

@@ -15,6 +15,7 @@ from modeswitch.cli import main
 from modeswitch.errors import ModelFileError
 from modeswitch.intent import FCNConfig, IntentConfig, IntentRecogniser, TrainingConfig
 from modeswitch.intent.onnx_export import OnnxIntentModel, export_intent
+from modeswitch.intent.rocket_features import POOLINGS, RocketConfig
 from modeswitch.onnx_support import write_exports
 from modeswitch.trajectory import TrajectoryPredictor, prefix_cases, save_predictor
 from modeswitch.trajectory.onnx_export import (
@@ -102,6 +103,55 @@ def test_the_default_architecture_exports_too(data):
     for i, n in enumerate(lengths):
         assert np.abs(theirs[i, :n] - ours[i, :n]).max() < 1e-5
         assert np.abs(theirs[i, :n] - batch[i]).max() < 1e-5
+
+
+FEATURES = RocketConfig(rocket_features=600)
+
+
+@pytest.mark.filterwarnings("ignore:the validation split holds")
+@pytest.mark.parametrize(
+    "params",
+    [
+        IntentConfig(method="rocket", rocket=FEATURES),
+        IntentConfig(
+            method="rocket",
+            rocket=RocketConfig(
+                rocket_features=600, rocket_padding="edge", rocket_pooling=POOLINGS, rocket_gates=1
+            ),
+        ),
+        IntentConfig(
+            network=FCNConfig(filters=8, kernel_sizes=(4, 3), dilations=(1, 2), dense_units=8),
+            training=TrainingConfig(max_epochs=2),
+            rocket=FEATURES,
+        ),  # the default method: the ensemble
+    ],
+    ids=["rocket", "rocket-edge-every-pooling", "ensemble"],
+)
+def test_the_feature_recogniser_and_the_ensemble_export_too(data, params, tmp_path):
+    model = IntentRecogniser(params).fit(data.subset(TRAIN), seed=0)
+    write_exports(tmp_path, [export_intent(model)])
+    onnx_model = OnnxIntentModel.load(tmp_path)
+    assert onnx_model.sidecar["method"] == params.method
+    assert ("rocket" in onnx_model.sidecar) and (
+        ("architecture" in onnx_model.sidecar) == (params.method == "ensemble")
+    )
+    held_out = data.subset(HELD_OUT)
+    ours, theirs, lengths = _streams(model, onnx_model, held_out)
+    batch = model.belief_trajectories(held_out)
+    for i, n in enumerate(lengths):
+        assert np.abs(theirs[i, :n] - ours[i, :n]).max() < 1e-6
+        assert np.abs(theirs[i, :n] - batch[i]).max() < 1e-5
+    assert ours.std(axis=1).min() > 1e-4
+    # one session restarted: it starts over, the other goes on
+    X, _ = held_out.padded()
+    stream = onnx_model.stream(2)
+    for t in range(12):
+        stream.update(X[:2, :, t])
+    stream.reset(1)
+    assert stream.slots_seen.tolist() == [12, 0]
+    outs = [stream.update(np.stack([X[0, :, 12 + t], X[1, :, t]])) for t in range(8)]
+    np.testing.assert_allclose([o[1] for o in outs], batch[1][:8], atol=1e-5)
+    np.testing.assert_allclose([o[0] for o in outs], batch[0][12:20], atol=1e-5)
 
 
 def test_onnx_stream_reset_restarts_one_session_only(data, recogniser, exported):

@@ -103,7 +103,7 @@ def _add_training_options(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="ensemble (default): the mean of the causal CNN and the feature recogniser, the "
         "most accurate of the three on the open benchmark's real recordings (docs/intent.md); "
-        "fcn: the causal CNN alone (the paper's; the one ONNX export covers); rocket: the "
+        "fcn: the causal CNN alone (the paper's, the fastest per slot); rocket: the "
         "streaming MiniRocket-style feature recogniser alone (fits in seconds)",
     )
     for block in _BLOCKS:

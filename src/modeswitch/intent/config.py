@@ -42,10 +42,10 @@ class IntentConfigError(ConfigError):
 class IntentConfig:
     """``method``: ``"ensemble"`` (the default: the paper's causal CNN and the streaming
     MiniRocket-style feature recogniser, probabilities averaged; the most accurate of the three
-    on the open benchmark's real recordings), ``"fcn"`` (the CNN alone, as the paper, and the
-    one ONNX export covers) or ``"rocket"`` (the feature recogniser alone: fits in seconds);
-    each block holds the settings of one part, validated when it is built. Model files and
-    flat settings written before the choice existed are the FCN's."""
+    on the open benchmark's real recordings), ``"fcn"`` (the CNN alone, as the paper) or
+    ``"rocket"`` (the feature recogniser alone: fits in seconds); each block holds the
+    settings of one part, validated when it is built. Model files and flat settings written
+    before the choice existed are the FCN's."""
 
     method: str = "ensemble"
     network: FCNConfig = field(default_factory=FCNConfig)

@@ -1,13 +1,15 @@
 """The streaming recogniser's per-slot step as an ONNX graph, and a recogniser running it.
 
-``export_intent(model)`` re-expresses one ``StreamingRecogniser.update`` as a torch module
-(``StreamStep``) over the trained weights and exports it: inputs ``k_t`` (sessions, channels)
-raw commands and every state tensor, outputs ``beliefs`` (sessions, classes) and the next
-state. The state is explicit, so a robot computer runs the graph slot by slot with nothing
-but onnxruntime: feed each ``<name>_next`` output back as ``<name>`` at the next slot, start
-from zeros, and zero a session's rows to restart it. The math is the streaming update's:
-float32 convolutions over ring buffers of the last inputs, float64 running sums for the
-global and the recent-window means.
+``export_intent(model)`` re-expresses one ``update`` of the model's stream as a torch module
+over the trained weights (``StreamStep`` for the network, ``RocketStep`` for the feature
+recogniser, ``EnsembleStep`` for the mean of both: ``intent/rocket_onnx.py``) and exports
+it: inputs ``k_t`` (sessions, channels) raw commands and every state tensor, outputs
+``beliefs`` (sessions, classes) and the next state. The state is explicit, so a robot
+computer runs the graph slot by slot with nothing but onnxruntime: feed each ``<name>_next``
+output back as ``<name>`` at the next slot, start from zeros, and zero a session's rows to
+restart it. The math is the streaming update's: for the network float32 convolutions over
+ring buffers of the last inputs and float64 running sums for the global and the
+recent-window means; for the feature recogniser float64 throughout.
 
 ``OnnxIntentModel`` (from a saved export or from a recogniser) has ``stream(n)`` like
 ``IntentRecogniser``; its ``OnnxStreamingRecogniser`` has the ``update``/``reset`` protocol
@@ -28,6 +30,8 @@ from modeswitch import __version__
 from modeswitch.errors import ModelFileError, ModeswitchError, renamed, renamed_names
 from modeswitch.intent.inputs import check_slot, stream_selection
 from modeswitch.intent.model import IntentRecogniser
+from modeswitch.intent.rocket_onnx import EnsembleStep, RocketStep, rocket_state_layout
+from modeswitch.intent.rocket_stream import rocket_description
 from modeswitch.intent.streaming import StreamWeights
 from modeswitch.onnx_support import (
     OPSET,
@@ -139,14 +143,7 @@ def initial_state(layout: list[dict[str, Any]], n_sessions: int) -> dict[str, np
 
 def export_intent(model: IntentRecogniser, source: dict[str, Any] | None = None) -> GraphExport:
     """The streaming step of a fitted recogniser as ``intent_step.onnx`` + its sidecar."""
-    if model.params.method != "fcn":
-        raise ModeswitchError(
-            f"ONNX export supports the FCN recogniser only; this model's method is "
-            f"{model.params.method!r} (the default is the ensemble; train with "
-            "'modeswitch intent train --method fcn' or IntentConfig(method='fcn') to export it)"
-        )
-    weights = model._stream_weights()
-    layout = state_layout(weights)
+    step, layout = step_module(model)
     names = [s["name"] for s in layout]
     example = (
         torch.zeros(2, len(model.channels_)),
@@ -154,8 +151,25 @@ def export_intent(model: IntentRecogniser, source: dict[str, Any] | None = None)
     )
     outputs = ["beliefs", *(f"{n}_next" for n in names)]
     dynamic = {n: {0: SESSIONS} for n in ["k_t", *names, *outputs]}
-    graph = export_module(StreamStep(weights), example, ["k_t", *names], outputs, dynamic)
+    graph = export_module(step, example, ["k_t", *names], outputs, dynamic)
     return sealed(STEM, graph, _sidecar(model, layout, source or {}))
+
+
+def step_module(model: IntentRecogniser) -> tuple[nn.Module, list[dict[str, Any]]]:
+    """The step of the model's method (the network's, the feature recogniser's or the mean
+    of both) and its state layout."""
+    model._require_fitted()
+    parts: list[tuple[nn.Module, list[dict[str, Any]]]] = []
+    if model.network_ is not None:
+        weights = model._stream_weights()
+        parts.append((StreamStep(weights), state_layout(weights)))
+    if model.rocket_ is not None:
+        rocket = RocketStep(model.rocket_, model.mean_, model.std_)
+        parts.append((rocket, rocket_state_layout(model.rocket_)))
+    if len(parts) == 1:
+        return parts[0]
+    (network, first), (rocket, second) = parts
+    return EnsembleStep(network, rocket, len(first)), first + second  # type: ignore[arg-type]
 
 
 def signature(
@@ -177,7 +191,6 @@ def _sidecar(
     model: IntentRecogniser, layout: list[dict[str, Any]], source: dict[str, Any]
 ) -> dict[str, Any]:
     inputs, outputs = signature(len(model.channels_), len(model.classes_), layout)
-    arch = model._require_network().arch
     return {
         "format": FORMAT,
         "format_version": 1,
@@ -197,14 +210,8 @@ def _sidecar(
             "std": model.std_.tolist(),
             "applied_in_graph": True,
         },
-        "architecture": {
-            "filters": arch.filters,
-            "kernel_sizes": list(arch.kernel_sizes),
-            "dilations": list(arch.dilations),
-            "dense_units": arch.dense_units,
-            "negative_slope": arch.negative_slope,
-            "recent_window": arch.recent_window,
-        },
+        "method": model.params.method,
+        **_descriptions(model),
         "inputs": inputs,
         "outputs": outputs,
         "state": [
@@ -219,6 +226,25 @@ def _sidecar(
         ],
         "source": source,
     }
+
+
+def _descriptions(model: IntentRecogniser) -> dict[str, Any]:
+    """What the sidecar says of the parts: the network's architecture, the feature
+    recogniser's settings."""
+    out: dict[str, Any] = {}
+    if model.network_ is not None:
+        arch = model.network_.arch
+        out["architecture"] = {
+            "filters": arch.filters,
+            "kernel_sizes": list(arch.kernel_sizes),
+            "dilations": list(arch.dilations),
+            "dense_units": arch.dense_units,
+            "negative_slope": arch.negative_slope,
+            "recent_window": arch.recent_window,
+        }
+    if model.rocket_ is not None:
+        out["rocket"] = rocket_description(model.rocket_)
+    return out
 
 
 class OnnxIntentModel:
@@ -304,7 +330,8 @@ class OnnxStreamingRecogniser:
     @property
     def slots_seen(self) -> np.ndarray:
         """How many slots each stream has received since its last reset."""
-        return self._buffers[self._turn]["count"].copy()
+        state = self._buffers[self._turn]
+        return state["count" if "count" in state else "rocket_count"].copy()
 
     def reset(self, stream_index: Any = None) -> None:
         """Forget the history of one stream, a list of streams, or (None) all of them."""
