@@ -1,5 +1,6 @@
-"""Per-slot latency of the recogniser on both backends: ours (numpy streaming, ``--backend
-torch``) against the exported step on onnxruntime (``--backend onnx``), one thread.
+"""Per-slot latency of the recogniser on both backends: ours (the compiled stream, ``--backend
+torch``; key ``numpy`` in the JSON, as before session 18) against the exported step on
+onnxruntime (``--backend onnx``), one thread.
 
 ``OMP_NUM_THREADS=1 python -m benchmarks.bench_onnx [--model MODEL] [--slots 2000]`` writes
 runs/bench/onnx_latency.json. Without ``--model`` the recogniser is the default architecture
@@ -24,12 +25,7 @@ import torch
 from benchmarks.common import write_result
 from modeswitch.intent import IntentConfig, IntentRecogniser
 from modeswitch.intent.network import CausalFCN
-from modeswitch.intent.onnx_export import (
-    OnnxIntentModel,
-    StreamStep,
-    initial_state,
-    state_layout,
-)
+from modeswitch.intent.onnx_export import OnnxIntentModel, initial_state, step_module
 from modeswitch.onnx_support import export_module, inference_session
 from modeswitch.trajectory.models import N_HORIZON_FEATURES, LSTMPredictorNet
 
@@ -60,9 +56,9 @@ def default_model(n_channels: int = 27, n_classes: int = 4, seed: int = 0) -> In
 
 def _torch_step(model: IntentRecogniser, n: int) -> Callable[[np.ndarray], np.ndarray]:
     """The exported module itself, run by torch, carrying its state like the graph."""
-    weights = model._stream_weights()
-    step = StreamStep(weights).eval()
-    state = [torch.from_numpy(a) for a in initial_state(state_layout(weights), n).values()]
+    step, layout = step_module(model)
+    step.eval()
+    state = [torch.from_numpy(a) for a in initial_state(layout, n).values()]
 
     def update(k: np.ndarray) -> np.ndarray:
         nonlocal state
