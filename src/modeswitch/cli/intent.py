@@ -95,7 +95,9 @@ def register(subparsers: Any) -> None:
 
 
 def _add_training_options(parser: argparse.ArgumentParser) -> None:
-    group = parser.add_argument_group("training (defaults: the paper's settings)")
+    group = parser.add_argument_group(
+        "training (defaults: the ensemble; the network's settings are the paper's)"
+    )
     group.add_argument("--seed", type=arguments.seed, default=0)
     group.add_argument(
         "--method",
