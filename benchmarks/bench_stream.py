@@ -5,7 +5,8 @@ writes runs/bench/stream_latency.json (data: runs/data/letters.npz, else the qui
 letters). Each method is fitted on 120 episodes of the data set (the network for one epoch: an
 update costs the same whatever its weights; the feature recogniser fully, since its features
 are drawn from the data), then timed as ``bench_intent.latency``: one stream, one thread,
-per-slot ``update`` around 100 and 1000 observed slots, p50 / p99, and
+per-slot ``update`` around 100 and 1000 observed slots, p50 / p99, on a recorded episode and
+on white noise around the channel means (the feature recogniser's worst case), and
 ``bench_intent.throughput`` for 1, 64 and 1024 streams per call. ``--fcn-widths`` adds
 ensembles whose network has fewer filters and dense units (the default network has 128).
 """
@@ -58,12 +59,16 @@ def measure(dataset: Dataset, configs: dict[str, IntentConfig], seed: int) -> di
             warnings.simplefilter("ignore")  # one epoch: the validation warnings say so
             model = IntentRecogniser(config).fit(train, seed=seed)
             start = time.perf_counter()
+            noise = rng.standard_normal(x.shape).astype(np.float32) * model.std_ + model.mean_
             timings = {
                 "latency_us": latency(model, x, reps=REPS),
+                # white noise around the channel means flips about half the feature
+                # recogniser's indicators every slot: its worst case
+                "latency_us_on_noise": latency(model, noise, reps=REPS),
                 "throughput_slot_updates_per_s": throughput(model, dataset.n_channels),
             }
             out[name] = {**timings, "timed_s": round(time.perf_counter() - start, 1)}
-        print(name, out[name]["latency_us"], flush=True)
+        print(name, out[name]["latency_us"], out[name]["latency_us_on_noise"], flush=True)
     return out
 
 
