@@ -70,6 +70,29 @@ class RocketModel:
             return np.zeros(self.intercept.shape)
         return self.coef[:, -1] / self.features.reference_length
 
+    def column_pooling(self) -> dict[str, np.ndarray]:
+        """Per column of ``indicator_coef`` (gate-major, then pooling, then class), float64:
+        ``decay`` and ``gain`` of the pooled sum (1 - rate and rate for "recent", else 1),
+        ``scale`` of it in the logits (1/L for "sum", 1 for "recent", 0 for "mean", which is
+        scaled by 1/t instead) and ``is_mean``; for the per-slot updates."""
+        f = self.features
+        n_gates, n_classes = self.intercept.shape
+        rate = f.ema_rate
+        per_pooling = {
+            "decay": {"mean": 1.0, "sum": 1.0, "recent": 1.0 - rate},
+            "gain": {"mean": 1.0, "sum": 1.0, "recent": rate},
+            "scale": {"mean": 0.0, "sum": 1.0 / f.reference_length, "recent": 1.0},
+            "is_mean": {"mean": 1.0, "sum": 0.0, "recent": 0.0},
+        }
+        return {
+            name: np.tile(np.repeat([values[p] for p in f.pooling], n_classes), n_gates)
+            for name, values in per_pooling.items()
+        }
+
+    def gate_table(self) -> np.ndarray:
+        """(L + 1, gates): the gates' weights by elapsed slots (from L on they stay put)."""
+        return self.features.gate_weights(np.arange(self.features.reference_length + 1))
+
 
 def softmax(logits: np.ndarray) -> np.ndarray:
     z = logits - logits.max(axis=-1, keepdims=True)

@@ -43,11 +43,6 @@ class RocketStep(nn.Module):
         def constant(name: str, array: np.ndarray, dtype: Any = np.float64) -> None:
             self.register_buffer(name, torch.from_numpy(np.array(array, dtype=dtype)))
 
-        def by_column(per_pooling: dict[str, float]) -> np.ndarray:
-            values = np.array([per_pooling[p] for p in f.pooling])
-            return np.tile(np.repeat(values, n_classes), n_gates)
-
-        rate = f.ema_rate
         constant("mean", mean, np.float32)
         constant("std", std, np.float32)
         constant("views", f.views)
@@ -57,13 +52,11 @@ class RocketStep(nn.Module):
         constant("triples", TRIPLES, np.int64)
         constant("biases", f.biases)
         constant("coef", model.indicator_coef())  # float32 values, summed in float64
-        constant("decay", by_column({"mean": 1.0, "sum": 1.0, "recent": 1.0 - rate}))
-        constant("gain", by_column({"mean": 1.0, "sum": 1.0, "recent": rate}))
-        constant("scale", by_column({"mean": 0.0, "sum": 1.0 / f.reference_length, "recent": 1}))
-        constant("is_mean", by_column({"mean": 1.0, "sum": 0.0, "recent": 0.0}))
+        for name, values in model.column_pooling().items():
+            constant(name, values)
         constant("intercept", model.intercept)
         constant("elapsed", model.elapsed_coef())
-        constant("gate_table", f.gate_weights(np.arange(f.reference_length + 1)))
+        constant("gate_table", model.gate_table())
         self.zero_past = f.padding == "zero"
         self.shape = (n_gates, len(f.pooling), n_classes)
         self.n_dilations = len(f.dilations)

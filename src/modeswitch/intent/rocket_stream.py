@@ -44,24 +44,13 @@ class RocketStream:
         # the buffer rows of every tap, for each write position p (newest slot at p + reach)
         self._rows = np.arange(self._reach)[:, None] + self._reach - lags[None, :]
         self._biases = np.ascontiguousarray(f.biases, dtype=np.float64)
-        n_gates, k = model.intercept.shape
         self._coef = model.indicator_coef()  # (F, gates * poolings * classes) float32
         self._intercept = np.ascontiguousarray(model.intercept, dtype=np.float64)
         self._elapsed = np.ascontiguousarray(model.elapsed_coef(), dtype=np.float64)
-        # the gates' weights by elapsed slots; from the reference length on they stay put
-        self._gate_table = f.gate_weights(np.arange(f.reference_length + 1))
-
-        # each column's pooling (columns gate-major, then pooling, then class): the moving
-        # average decays, and the pooled sums are scaled by 1/t ("mean"), 1/L ("sum") or 1
-        def by_column(values: list[float]) -> np.ndarray:
-            return np.tile(np.repeat(np.array(values, dtype=np.float64), k), n_gates)
-
-        rate = f.ema_rate
-        self._decay = by_column([1.0 - rate if p == "recent" else 1.0 for p in f.pooling])
-        self._gain = by_column([rate if p == "recent" else 1.0 for p in f.pooling])
-        per_pooling = {"sum": 1.0 / f.reference_length, "mean": 0.0, "recent": 1.0}
-        self._scale = by_column([per_pooling[p] for p in f.pooling])
-        self._is_mean = by_column([1.0 if p == "mean" else 0.0 for p in f.pooling])
+        self._gate_table = model.gate_table()
+        columns = model.column_pooling()
+        self._decay, self._gain = columns["decay"], columns["gain"]
+        self._scale, self._is_mean = columns["scale"], columns["is_mean"]
         self._pooled = np.zeros((self.n_streams, self._coef.shape[1]))
         self._indicators = np.zeros((self.n_streams, len(self._coef)), dtype=np.bool_)
         self._share = np.zeros_like(self._pooled)

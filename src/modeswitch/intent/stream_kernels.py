@@ -109,7 +109,6 @@ def rocket_step(
         t = count[s]
         for m in range(width):
             pooled[s, m] = pooled[s, m] * decay[m] + gain[m] * share[s, m]
-        m = 0
         for gate in range(n_gates):
             for k in range(n_classes):
                 logits[gate, k] = intercept[gate, k] + t * elapsed[gate, k]
