@@ -371,6 +371,39 @@ def test_a_model_file_from_before_the_stroke_alignment_keeps_averaging_on_time(
     folder = save_predictor(model, tmp_path / "old")
     manifest = json.loads((folder / "model.json").read_text())
     del manifest["config"]["alignment"]
+    del manifest["config"]["height_tolerance_m"]
     (folder / "model.json").write_text(json.dumps(manifest))
-    assert load_predictor(folder).config.alignment == "time"
-    assert load_predictor(save_predictor(model, tmp_path / "new")).config.alignment == "strokes"
+    old = load_predictor(folder).config
+    assert old.alignment == "time" and old.height_tolerance_m is None
+    new = load_predictor(save_predictor(model, tmp_path / "new")).config
+    assert new.alignment == "strokes" and new.height_tolerance_m == 0.002
+
+
+def _pause_or_rise(height_tolerance_m):
+    """Two letters with the same pen path, which stops at slot 60: the first lifts the pen from
+    slot 62, the second rests until slot 80, then lifts. 70 slots of the second are observed
+    (the pen resting); returns the plan's pen height for the 30 slots left."""
+    x = np.r_[np.linspace(0.0, 0.03, 60), np.full(40, 0.03)]
+    rising, resting = np.zeros(100), np.zeros(100)
+    rising[62:] = 0.005
+    resting[80:] = 0.005
+    tips = [np.vstack([x, np.zeros(100), z]) for z in (rising, resting)]
+    channels = tuple(f"q{i}" for i in range(1, 8))
+    model = TaskSpaceCompletion(
+        TaskSpaceConfig(neighbours=1, phase_candidates=99, height_tolerance_m=height_tolerance_m),
+        kinematics=_PlaneKinematics(),
+    )._set_bank(tips, np.zeros(2, dtype=int), ("a",), channels, 0.01)
+    prefix = np.vstack([tips[1][:, :70], np.zeros((4, 70))])
+    return model.predict(prefix, "a", 30)[2]
+
+
+def test_the_pen_at_rest_is_matched_to_a_pen_at_rest_not_to_one_already_lifting():
+    # the same pen path so far: only the pen's height tells the pause from the lift
+    resting = _pause_or_rise(0.002)
+    assert np.all(resting[:9] == 0.0) and np.all(resting[11:] == 0.005)
+    # without the height the first letter (the earlier one, on a tie) is taken: lifted at once
+    assert np.all(_pause_or_rise(None) == 0.005)
+    with pytest.raises(ModeswitchError, match="height_tolerance_m"):
+        TaskSpaceConfig(height_tolerance_m=0.0)
+    with pytest.raises(ModeswitchError, match="height_tolerance_m"):
+        TaskSpaceConfig(height_tolerance_m="2 mm")

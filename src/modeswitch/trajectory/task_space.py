@@ -72,6 +72,10 @@ class TaskSpaceConfig:
     scale_range: tuple[float, float] = (0.7, 1.4)
     time_ratio_range: tuple[float, float] = (0.67, 1.5)
     neighbours: int = 5
+    # The pen's height at the cut against the robot's pen at the hand-over (metres; None: not
+    # compared, before session 19): a pen resting in a pause and one already rising have the
+    # same pen path. Chosen on inner splits (benchmarks.completion_alignment).
+    height_tolerance_m: float | None = 0.002
     # How the matched remainders are put on the plan's slots before they are averaged:
     # "strokes", stroke by stroke (the pen-down and pen-up runs of the matches that share the
     # commonest run pattern, each run on its own normalised time), so that every match lifts
@@ -92,6 +96,14 @@ class TaskSpaceConfig:
         for name in ("shape_tolerance", "length_tolerance", "time_tolerance", "scale_tolerance"):
             if not getattr(self, name) > 0:
                 raise ModeswitchError(f"TaskSpaceConfig.{name} must be > 0")
+        height = self.height_tolerance_m
+        if height is not None and (
+            isinstance(height, bool) or not isinstance(height, int | float) or not height > 0
+        ):
+            raise ModeswitchError(
+                f"TaskSpaceConfig.height_tolerance_m must be > 0 or None, "
+                f"got {self.height_tolerance_m!r}"
+            )
         for name in ("scale_range", "time_ratio_range"):
             low, high = getattr(self, name)
             if not 0 < low <= 1 <= high:
@@ -130,6 +142,7 @@ class _Candidates:
     cut: np.ndarray
     length: np.ndarray
     size: np.ndarray
+    height: np.ndarray  # the pen tip's height in the last slot before the cut
 
 
 @dataclass
@@ -251,7 +264,7 @@ class TaskSpaceCompletion:
         return self
 
     def _class_candidates(self, label: int) -> _Candidates | None:
-        shapes, letter, cut, length, size = [], [], [], [], []
+        shapes, letter, cut, length, size, height = [], [], [], [], [], []
         for j in np.flatnonzero(self.labels_ == label):
             xy = self._smoothed[j]
             arc = _arc(xy)
@@ -264,6 +277,7 @@ class TaskSpaceCompletion:
                 cut.append(m)
                 length.append(arc[m - 1])
                 size.append(extent)
+                height.append(self.tips_[j][2, m - 1])
         if not shapes:
             return None
         return _Candidates(
@@ -272,6 +286,7 @@ class TaskSpaceCompletion:
             np.asarray(cut),
             np.asarray(length),
             np.asarray(size),
+            np.asarray(height),
         )
 
     def _check_fitted(self) -> None:
@@ -300,12 +315,12 @@ class TaskSpaceCompletion:
             )
         return prefix[[self.input_channels_.index(c) for c in JOINT_CHANNELS]]
 
-    def _matches(self, observed_xy: np.ndarray, label: int) -> list[_Match]:
+    def _matches(self, observed_tip: np.ndarray, label: int) -> list[_Match]:
         """The best candidate of each of the ``neighbours`` best letters, best first."""
         c, cfg = self._candidates.get(label), self.config
         if c is None:
             raise ModeswitchError(f"no training letters of class {self.classes_[label]!r}")
-        xy = _smooth(observed_xy, cfg.smoothing_slots)
+        xy = _smooth(observed_tip[:2], cfg.smoothing_slots)
         arc = _arc(xy)
         slots = xy.shape[1]
         observed = _resample(xy, arc, slots, cfg.match_points)
@@ -324,8 +339,10 @@ class TaskSpaceCompletion:
             + (time_err / cfg.time_tolerance) ** 2
             + (np.log(scale) / cfg.scale_tolerance) ** 2
         )
+        if cfg.height_tolerance_m is not None:
+            cost = cost + ((observed_tip[2, -1] - c.height) / cfg.height_tolerance_m) ** 2
         out: list[_Match] = []
-        for i in np.argsort(cost):
+        for i in np.argsort(cost, kind="stable"):  # ties: the earlier letter of the bank
             if any(m.letter == c.letter[i] for m in out):
                 continue
             ratio = float(np.clip(slots / c.cut[i], *cfg.time_ratio_range))
@@ -400,7 +417,7 @@ class TaskSpaceCompletion:
         out = []
         for prefix, label in zip(prefixes, labels, strict=True):
             tip = robot.tip_path(self._joint_prefix(prefix))
-            out.append(self._horizon(self._matches(tip[:2], self._label_index(label))))
+            out.append(self._horizon(self._matches(tip, self._label_index(label))))
         return np.asarray(out, dtype=np.int64)
 
     def predict_many(
@@ -418,7 +435,7 @@ class TaskSpaceCompletion:
         for i, (prefix, label) in enumerate(zip(prefixes, labels, strict=True)):
             q = self._joint_prefix(prefix)
             tip = robot.tip_path(q)
-            matches = self._matches(tip[:2], self._label_index(label))
+            matches = self._matches(tip, self._label_index(label))
             horizon = self._horizon(matches) if horizons is None else int(horizons[i])
             if horizon < 1:
                 raise ModeswitchError(f"horizon must be at least 1 slot, got {horizon}")
