@@ -4,11 +4,14 @@ Fold 0 of the paper profile's 5 folds (seed 0); the task-space completion and th
 fitted on the other 480 episodes; 120 held-out letters at 10..90 % observed; the second human
 beside it; the calibration table and the duration error. ``python -m
 benchmarks.completion_paper_fold`` after ``modeswitch dataset build --task-set letters --samples
-600 --seed 0 --out runs/data/letters.npz``; writes runs/bench/completion_paper_fold.json.
+600 --seed 0 --out runs/data/letters.npz`` (or ``--data`` a reproduce run's
+``stages/dataset-*/dataset.npz``; ``--no-second-human`` leaves out the floor, which does not
+depend on the completion: half the time); writes runs/bench/completion_paper_fold.json.
 """
 
 from __future__ import annotations
 
+import argparse
 import time
 
 import numpy as np
@@ -30,14 +33,18 @@ from modeswitch.trajectory.task_space import TaskSpaceCompletion
 PCT = (10, 20, 30, 40, 50, 60, 70, 80, 90)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", default="runs/data/letters.npz")
+    parser.add_argument("--no-second-human", action="store_true")
+    args = parser.parse_args(argv)
     start = time.perf_counter()
-    dataset = load_dataset("runs/data/letters.npz")
+    dataset = load_dataset(args.data)
     test = fold_indices(dataset, 5, 0)[0]
     train = np.setdiff1d(np.arange(len(dataset)), test)
     model = TaskSpaceCompletion().fit(dataset.subset(train), progress=False)
     judge = fit_letter_judge(dataset.subset(train))
-    runs = {"task_space": model, SECOND_HUMAN: None}
+    runs = {"task_space": model, **({} if args.no_second_human else {SECOND_HUMAN: None})}
     jobs = {
         # a worker's job: kind, predictor, data, study, judge, training episodes, intentions,
         # re-plans (None: the right intention, nothing re-planned), progress
@@ -57,6 +64,7 @@ def main() -> None:
     }
     done = _run_jobs(jobs, 2, True)
     out = {
+        "data": args.data,
         "calibration": calibrate(judge, dataset.subset(test), 0),
         "episodes": len(test),
         "duration_mae_pct_of_remaining": duration_errors(

@@ -315,9 +315,10 @@ def test_pen_runs_join_short_runs_to_the_run_before():
     assert pen_runs(np.zeros(0, dtype=bool)) == []
 
 
-def test_stroke_alignment_lifts_the_pen_where_every_match_lifts_it():
+@pytest.mark.parametrize("strokes", ["strokes", "strokes_arc"])
+def test_stroke_alignment_lifts_the_pen_where_every_match_lifts_it(strokes):
     by_time = _two_lift_times("time")
-    by_strokes = _two_lift_times("strokes")
+    by_strokes = _two_lift_times(strokes)
     # by time the two lifts overlap by half: the pen is never fully lifted, for about 40 slots
     # half lifted
     assert not np.any(by_time > 0.004) and np.sum(np.isclose(by_time, 0.0025)) >= 35
@@ -329,9 +330,10 @@ def test_stroke_alignment_lifts_the_pen_where_every_match_lifts_it():
     assert np.all(np.isclose(by_strokes, 0.0) | np.isclose(by_strokes, 0.005))
 
 
-def test_stroke_alignment_follows_the_commonest_pattern_of_strokes():
+@pytest.mark.parametrize("strokes", ["strokes", "strokes_arc"])
+def test_stroke_alignment_follows_the_commonest_pattern_of_strokes(strokes):
     # the best match never lifts the pen; the two others do, both from slot 50
-    plan = _line_letters((None, 50, 50), "strokes")
+    plan = _line_letters((None, 50, 50), strokes)
     lifted = np.flatnonzero(np.isclose(plan, 0.005))
     assert 19 <= lifted.size <= 21 and np.all(np.diff(lifted) == 1)
     # by time the pen-down letter is averaged in: a pen two thirds lifted, never fully
@@ -341,14 +343,15 @@ def test_stroke_alignment_follows_the_commonest_pattern_of_strokes():
 def test_a_short_horizon_still_starts_on_the_current_stroke():
     # one slot left: the plan's only target is the next point of the stroke (the observed pen
     # is at x = 9.6 mm, a slot is 0.5 mm), not a point of a later run
-    for alignment in ("strokes", "time"):
+    for alignment in ("strokes", "strokes_arc", "time"):
         x = _line_letters((40,), alignment, horizon=1, axis=0)
         assert x.shape == (1,) and abs(x[0] - 0.0096) < 0.002, (alignment, x)
         assert _line_letters((40,), alignment, horizon=1).tolist() == [0.0]
 
 
-def test_stroke_alignment_of_a_letter_with_itself_is_its_remainder(letters):
-    one = TaskSpaceCompletion(TaskSpaceConfig(neighbours=1, alignment="strokes"))
+@pytest.mark.parametrize("strokes", ["strokes", "strokes_arc"])
+def test_stroke_alignment_of_a_letter_with_itself_is_its_remainder(letters, strokes):
+    one = TaskSpaceCompletion(TaskSpaceConfig(neighbours=1, alignment=strokes))
     one.fit(letters, progress=False)
     by_time = TaskSpaceCompletion(TaskSpaceConfig(neighbours=1)).fit(letters, progress=False)
     episode = letters[2]
@@ -376,7 +379,7 @@ def test_a_model_file_from_before_the_stroke_alignment_keeps_averaging_on_time(
     old = load_predictor(folder).config
     assert old.alignment == "time" and old.height_tolerance_m is None
     new = load_predictor(save_predictor(model, tmp_path / "new")).config
-    assert new.alignment == "strokes" and new.height_tolerance_m == 0.002
+    assert new.alignment == "strokes_arc" and new.height_tolerance_m == 0.002
 
 
 def _pause_or_rise(height_tolerance_m):
@@ -407,3 +410,33 @@ def test_the_pen_at_rest_is_matched_to_a_pen_at_rest_not_to_one_already_lifting(
         TaskSpaceConfig(height_tolerance_m=0.0)
     with pytest.raises(ModeswitchError, match="height_tolerance_m"):
         TaskSpaceConfig(height_tolerance_m="2 mm")
+
+
+def _bowls(alignment):
+    """Two letters: the same 30-slot lead-in along x, then the same half circle (radius 20 mm,
+    centre (30 mm, 20 mm)) in 70 slots, one fast at first, the other fast at the end; 20 slots
+    of the lead-in are observed. Returns the plan's distance from the centre on the half circle
+    (its last 60 slots)."""
+    lead = np.linspace(0.0, 0.03, 31)[:-1]
+    tips = []
+    for power in (0.5, 2.0):
+        angle = np.pi * np.linspace(0.0, 1.0, 70) ** power - np.pi / 2
+        x = np.r_[lead, 0.03 + 0.02 * np.cos(angle)]
+        y = np.r_[np.zeros(30), 0.02 + 0.02 * np.sin(angle)]
+        tips.append(np.vstack([x, y, np.zeros(100)]))
+    channels = tuple(f"q{i}" for i in range(1, 8))
+    model = TaskSpaceCompletion(
+        TaskSpaceConfig(neighbours=2, alignment=alignment, phase_candidates=99),
+        kinematics=_PlaneKinematics(),
+    )._set_bank(tips, np.zeros(2, dtype=int), ("a",), channels, 0.01)
+    prefix = np.vstack([tips[0][:, :20], np.zeros((4, 20))])
+    plan = model.predict(prefix, "a", 80)
+    return np.hypot(plan[0, 20:] - 0.03, plan[1, 20:] - 0.02)
+
+
+def test_equal_arc_alignment_averages_a_bowl_drawn_at_two_speeds_point_by_point():
+    # at equal times the two letters are at different points of the half circle: their mean
+    # cuts the bowl short by millimetres; at equal fractions of the path it stays on the circle
+    # (within the bank's low-pass over 3 slots, which rounds the fast end of the second letter)
+    assert np.min(_bowls("strokes")) < 0.016
+    assert np.all(np.abs(_bowls("strokes_arc") - 0.02) < 1e-3)

@@ -204,8 +204,8 @@ def _assemble_task_space(
     if np.any((labels < 0) | (labels >= len(classes))):
         raise ModelFileError(f"{path}: bank labels must index the {len(classes)} classes")
     bounds = np.concatenate([[0], np.cumsum(lengths)])
-    # files written before the stroke alignment (session 12) averaged on remaining time, and
-    # before session 19 matched without the pen's height
+    # files written before the stroke alignment (session 12) averaged on remaining time; those
+    # of sessions 12-18 have their alignment but matched without the pen's height
     settings = {"alignment": "time", "height_tolerance_m": None, **manifest["config"]}
     model = TaskSpaceCompletion(TaskSpaceConfig.from_dict(settings))
     # files written before the testbed was kept planned on the default Panda

@@ -29,11 +29,15 @@ those that share the commonest sequence of pen-down and pen-up runs, each run on
 normalised time with its mean share of the remaining time, so that the pen lifts on the same
 slots in every one of them (on normalised remaining time, the old way, a lift that comes at
 different times in the matched letters became a half-lifted pen over the union of their
-lifts). See docs/trajectory.md.
+lifts). On a pen-down run each match is taken where it has drawn the same fraction of the
+run's path (``alignment="strokes_arc"``, session 19): averaged at equal times, letters drawn at
+different speeds met at different points of a bowl, and the mean cut it short. See
+docs/trajectory.md.
 """
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
@@ -47,7 +51,7 @@ from modeswitch.errors import ModeswitchError
 from modeswitch.testbed.panda_model import TestbedConfig
 
 JOINT_CHANNELS = tuple(f"q{i}" for i in range(1, 8))
-ALIGNMENTS = ("time", "strokes")
+ALIGNMENTS = ("time", "strokes", "strokes_arc")
 
 
 class Kinematics(Protocol):
@@ -79,9 +83,12 @@ class TaskSpaceConfig:
     # How the matched remainders are put on the plan's slots before they are averaged:
     # "strokes", stroke by stroke (the pen-down and pen-up runs of the matches that share the
     # commonest run pattern, each run on its own normalised time), so that every match lifts
-    # and lowers the pen on the same slots; "time", each on its own normalised remaining time
+    # and lowers the pen on the same slots; "strokes_arc" (session 19), the same runs, but on a
+    # pen-down run every match is taken where it has drawn the same fraction of the run's path
+    # (the mean fraction at that slot), so that a bowl drawn at different speeds is averaged
+    # point by point instead of cut short; "time", each on its own normalised remaining time
     # (before session 12). Chosen on inner splits (benchmarks.completion_alignment).
-    alignment: str = "strokes"
+    alignment: str = "strokes_arc"
     lift_threshold_m: float = 0.002  # a pen tip this far above its lowest point is lifted
     min_run_slots: int = 3  # shorter runs join the run before them (a first run: the next)
 
@@ -365,7 +372,7 @@ class TaskSpaceCompletion:
         pen's height too. Aligned by time, the lifts fall where the averaged path is between
         strokes (taking the best match's height instead put the pen down off the averaged
         stroke: docs/trajectory.md); aligned by strokes, every match lifts on the same slots."""
-        if self.config.alignment == "strokes":
+        if self.config.alignment.startswith("strokes"):
             matches, times = self._stroke_times(matches, horizon)
         else:
             times = [
@@ -399,14 +406,38 @@ class TaskSpaceCompletion:
         edges = np.round(np.r_[0.0, np.cumsum(shares)] * horizon).astype(int)
         edges[1:] = np.maximum(edges[1:], 1)  # the plan starts on the current run, at the cut
         edges[-1] = horizon
-        times = []
-        for i in kept:
-            where = [
-                matches[i].cut + np.linspace(start, stop - 1, b - a)
-                for (_, start, stop), a, b in zip(runs[i], edges[:-1], edges[1:], strict=True)
-            ]
-            times.append(np.concatenate(where))
-        return [matches[i] for i in kept], times
+        times = [[] for _ in kept]
+        for r, (a, b) in enumerate(itertools.pairwise(edges)):
+            spans = [(matches[i].cut + runs[i][r][1], matches[i].cut + runs[i][r][2]) for i in kept]
+            where = [np.linspace(start, stop - 1, b - a) for start, stop in spans]
+            if self.config.alignment == "strokes_arc" and common[r]:
+                letters = [matches[i].letter for i in kept]
+                where = self._equal_arc(letters, spans, b - a) or where
+            for k, w in enumerate(where):
+                times[k].append(w)
+        return [matches[i] for i in kept], [np.concatenate(t) for t in times]
+
+    def _equal_arc(
+        self, letters: list[int], spans: list[tuple[int, int]], slots: int
+    ) -> list[np.ndarray] | None:
+        """For a pen-down run of each matched letter (its slots ``spans``): the slots where each
+        has come the same fraction of its run's path, the mean fraction at each of ``slots``
+        equal steps of time, so that the average is taken over the same point of the stroke
+        (None where a run draws no path)."""
+        fractions = []
+        for j, (start, stop) in zip(letters, spans, strict=True):
+            arc = _arc(self._smoothed[j][:, start:stop])
+            if arc[-1] <= 1e-9:
+                return None
+            fractions.append(arc / arc[-1])
+        steps = np.linspace(0.0, 1.0, slots)
+        progress = [np.interp(steps * (len(f) - 1), np.arange(len(f)), f) for f in fractions]
+        mean = np.mean(progress, axis=0)
+        out = []
+        for (start, _), f in zip(spans, fractions, strict=True):
+            keep = np.r_[True, np.diff(f) > 0]
+            out.append(start + np.interp(mean, f[keep], np.flatnonzero(keep)))
+        return out
 
     def estimate_horizon(
         self, prefixes: Sequence[np.ndarray], labels: Sequence[int | str] | np.ndarray
