@@ -5,16 +5,19 @@ split; ``--folds 5``: the paper profile's) are cut 2/3 : 1/3
 (``benchmarks.judge_selection.inner_splits``): the completions and the ``task`` judge are
 fitted on the bank, ``--letters`` letters of the other third are completed at 10, 30, 50, 70
 and 90 % observed with the right intention and the estimated horizon, on the simulated Panda,
-once per ``TaskSpaceConfig.alignment``. The held-out fold is never read. ``python -m
-benchmarks.completion_alignment [--data PATH] [--letters N] [--folds N --fold K]``; writes
-runs/bench/completion_alignment_<folds>folds_fold<fold>.json (failure rates of both criteria
-per alignment, and the reasons of the ``strict`` failures). About 2-3 minutes on two cores for
-60 letters.
+once per ``TaskSpaceConfig.alignment`` (the other settings the defaults), or once per
+variant of ``--variants``, a JSON list of ``TaskSpaceConfig`` settings over the defaults
+(``'[{"height_tolerance_m": null}, {}]'``). The held-out fold is never read. ``python -m
+benchmarks.completion_alignment [--data PATH] [--letters N] [--folds N --fold K] [--variants
+JSON]``; writes runs/bench/completion_alignment_<folds>folds_fold<fold>.json (failure rates of
+both criteria per variant, and the reasons of the ``strict`` failures). About 1-3 minutes on
+two cores per variant of 60 letters.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import re
 import time
 from collections import Counter
@@ -48,7 +51,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--folds", type=int, default=QUICK_FOLDS, help="3: quick, 5: paper")
     parser.add_argument("--fold", type=int, default=0)
+    parser.add_argument("--variants", default=None, help="JSON list of TaskSpaceConfig settings")
     args = parser.parse_args(argv)
+    variants = (
+        {json.dumps(v, sort_keys=True): v for v in json.loads(args.variants)}
+        if args.variants
+        else {a: {"alignment": a} for a in ALIGNMENTS}
+    )
     start = time.perf_counter()
     dataset = load_dataset(args.data)
     _folds, _fold, bank, judged = next(
@@ -60,11 +69,21 @@ def main(argv: list[str] | None = None) -> None:
     judge = fit_letter_judge(train)
     base = TaskSpaceConfig()
     models = {
-        a: TaskSpaceCompletion(replace(base, alignment=a)).fit(train, progress=False)
-        for a in ALIGNMENTS
+        name: TaskSpaceCompletion(replace(base, **settings)).fit(train, progress=False)
+        for name, settings in variants.items()
     }
     jobs = {
-        (a, p): (a, m, dataset, CompletionStudy(letters, (p,), 0), judge, bank, None, None, False)
+        (a, p): (
+            "task_space",
+            m,
+            dataset,
+            CompletionStudy(letters, (p,), 0),
+            judge,
+            bank,
+            None,
+            None,
+            False,
+        )
         for a, m in models.items()
         for p in PCT
     }
@@ -76,7 +95,7 @@ def main(argv: list[str] | None = None) -> None:
         "letters": len(letters),
         "observation_pct": list(PCT),
     }
-    for a in ALIGNMENTS:
+    for a in variants:
         rows = [r for p in PCT for r in done[(a, p)]]
         out[a] = {
             **{c: failure_table(rows, c) for c in ("task", "strict")},
