@@ -351,17 +351,21 @@ def test_a_short_horizon_still_starts_on_the_current_stroke():
 
 @pytest.mark.parametrize("strokes", ["strokes", "strokes_arc"])
 def test_stroke_alignment_of_a_letter_with_itself_is_its_remainder(letters, strokes):
-    one = TaskSpaceCompletion(TaskSpaceConfig(neighbours=1, alignment=strokes))
-    one.fit(letters, progress=False)
-    by_time = TaskSpaceCompletion(TaskSpaceConfig(neighbours=1)).fit(letters, progress=False)
+    def fitted(alignment):
+        config = TaskSpaceConfig(neighbours=1, alignment=alignment)
+        return TaskSpaceCompletion(config).fit(letters, progress=False)
+
     episode = letters[2]
     switch = episode.length // 2
     prefix, horizon = episode.k[:, :switch], episode.length - switch
+    plan = fitted(strokes).predict(prefix, episode.label, horizon)
     np.testing.assert_allclose(
-        one.predict(prefix, episode.label, horizon),
-        by_time.predict(prefix, episode.label, horizon),
-        atol=5e-3,
+        plan, fitted("time").predict(prefix, episode.label, horizon), atol=5e-3
     )
+    if strokes == "strokes_arc":
+        # one letter drawn at its own pace: the same fraction of the path is the same slot
+        by_run_time = fitted("strokes").predict(prefix, episode.label, horizon)
+        np.testing.assert_allclose(plan, by_run_time, atol=1e-9)
     with pytest.raises(ModeswitchError, match="alignment"):
         TaskSpaceConfig(alignment="arc")
 
@@ -382,10 +386,10 @@ def test_a_model_file_from_before_the_stroke_alignment_keeps_averaging_on_time(
     assert new.alignment == "strokes_arc" and new.height_tolerance_m == 0.002
 
 
-def _pause_or_rise(height_tolerance_m):
+def _pause_or_rise(height_tolerance_m, observed=1, slots=70):
     """Two letters with the same pen path, which stops at slot 60: the first lifts the pen from
-    slot 62, the second rests until slot 80, then lifts. 70 slots of the second are observed
-    (the pen resting); returns the plan's pen height for the 30 slots left."""
+    slot 62, the second rests until slot 80, then lifts. ``slots`` slots of letter ``observed``
+    are observed (by default the pen resting); returns the plan's pen height for the rest."""
     x = np.r_[np.linspace(0.0, 0.03, 60), np.full(40, 0.03)]
     rising, resting = np.zeros(100), np.zeros(100)
     rising[62:] = 0.005
@@ -396,20 +400,29 @@ def _pause_or_rise(height_tolerance_m):
         TaskSpaceConfig(neighbours=1, phase_candidates=99, height_tolerance_m=height_tolerance_m),
         kinematics=_PlaneKinematics(),
     )._set_bank(tips, np.zeros(2, dtype=int), ("a",), channels, 0.01)
-    prefix = np.vstack([tips[1][:, :70], np.zeros((4, 70))])
-    return model.predict(prefix, "a", 30)[2]
+    prefix = np.vstack([tips[observed][:, :slots], np.zeros((4, slots))])
+    return model.predict(prefix, "a", 100 - slots)[2]
 
 
-def test_the_pen_at_rest_is_matched_to_a_pen_at_rest_not_to_one_already_lifting():
+def test_the_pen_at_rest_is_matched_to_a_pen_at_rest_not_to_one_already_lifting(model):
+    # a candidate's height is its letter's in the last slot before its cut
+    c = model._candidates[0]
+    heights = [model.tips_[j][2, m - 1] for j, m in zip(c.letter, c.cut, strict=True)]
+    assert np.array_equal(c.height, heights)
     # the same pen path so far: only the pen's height tells the pause from the lift
     resting = _pause_or_rise(0.002)
     assert np.all(resting[:9] == 0.0) and np.all(resting[11:] == 0.005)
     # without the height the first letter (the earlier one, on a tie) is taken: lifted at once
     assert np.all(_pause_or_rise(None) == 0.005)
+    # the height compared is the pen's in the last observed slot: the first letter seen up to
+    # its first lifted slot goes on lifted, though the slot before it was still resting
+    assert np.all(_pause_or_rise(0.002, observed=0, slots=63) == 0.005)
     with pytest.raises(ModeswitchError, match="height_tolerance_m"):
         TaskSpaceConfig(height_tolerance_m=0.0)
-    with pytest.raises(ModeswitchError, match="height_tolerance_m"):
-        TaskSpaceConfig(height_tolerance_m="2 mm")
+    for bad in ("2 mm", True, -0.002, float("nan"), float("inf")):
+        with pytest.raises(ModeswitchError, match="height_tolerance_m"):
+            TaskSpaceConfig(height_tolerance_m=bad)
+    assert TaskSpaceConfig(height_tolerance_m=np.float32(0.002)).height_tolerance_m > 0
 
 
 def _bowls(alignment):

@@ -40,6 +40,7 @@ from __future__ import annotations
 import itertools
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
+from numbers import Real
 from typing import Any, Protocol
 
 import numpy as np
@@ -105,7 +106,7 @@ class TaskSpaceConfig:
                 raise ModeswitchError(f"TaskSpaceConfig.{name} must be > 0")
         height = self.height_tolerance_m
         if height is not None and (
-            isinstance(height, bool) or not isinstance(height, int | float) or not height > 0
+            isinstance(height, bool) or not isinstance(height, Real) or not 0 < height < np.inf
         ):
             raise ModeswitchError(
                 f"TaskSpaceConfig.height_tolerance_m must be > 0 or None, "
@@ -187,6 +188,16 @@ def pen_runs(down: np.ndarray, min_slots: int = 1) -> list[tuple[bool, int, int]
         else:
             runs.append((state, start, stop))
     return runs
+
+
+def _slot_at_fraction(fraction: np.ndarray, wanted: np.ndarray) -> np.ndarray:
+    """The (fractional) slot where a non-decreasing ``fraction`` per slot first reaches each of
+    ``wanted``, linear within the slot it is reached in (a rest, where it stays flat, is passed
+    at its first slot, and the move after it starts at its last)."""
+    after = np.clip(np.searchsorted(fraction, wanted, side="left"), 1, len(fraction) - 1)
+    low, high = fraction[after - 1], fraction[after]
+    step = np.where(high > low, (wanted - low) / np.where(high > low, high - low, 1.0), 0.0)
+    return after - 1 + np.clip(step, 0.0, 1.0)
 
 
 def _resample(xy: np.ndarray, arc: np.ndarray, end: int, points: int) -> np.ndarray:
@@ -346,7 +357,7 @@ class TaskSpaceCompletion:
             + (time_err / cfg.time_tolerance) ** 2
             + (np.log(scale) / cfg.scale_tolerance) ** 2
         )
-        if cfg.height_tolerance_m is not None:
+        if cfg.height_tolerance_m is not None and np.isfinite(observed_tip[2, -1]):
             cost = cost + ((observed_tip[2, -1] - c.height) / cfg.height_tolerance_m) ** 2
         out: list[_Match] = []
         for i in np.argsort(cost, kind="stable"):  # ties: the earlier letter of the bank
@@ -433,11 +444,8 @@ class TaskSpaceCompletion:
         steps = np.linspace(0.0, 1.0, slots)
         progress = [np.interp(steps * (len(f) - 1), np.arange(len(f)), f) for f in fractions]
         mean = np.mean(progress, axis=0)
-        out = []
-        for (start, _), f in zip(spans, fractions, strict=True):
-            keep = np.r_[True, np.diff(f) > 0]
-            out.append(start + np.interp(mean, f[keep], np.flatnonzero(keep)))
-        return out
+        starts = [start for start, _ in spans]
+        return [s + _slot_at_fraction(f, mean) for s, f in zip(starts, fractions, strict=True)]
 
     def estimate_horizon(
         self, prefixes: Sequence[np.ndarray], labels: Sequence[int | str] | np.ndarray
