@@ -128,7 +128,7 @@ PROFILES = {
 STAGE_VERSIONS = {
     "dataset": 1,
     "intent": 3,
-    "trajectory": 10,
+    "trajectory": 11,
     "agent": 14,
     "agent_other_mapping": 13,
     "sessions": 14,
