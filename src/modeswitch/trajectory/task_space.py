@@ -195,8 +195,8 @@ def _slot_at_fraction(fraction: np.ndarray, wanted: np.ndarray) -> np.ndarray:
     ``wanted``, linear within the slot it is reached in (a rest, where it stays flat, is passed
     at its first slot, and the move after it starts at its last)."""
     after = np.clip(np.searchsorted(fraction, wanted, side="left"), 1, len(fraction) - 1)
-    low, high = fraction[after - 1], fraction[after]
-    step = np.where(high > low, (wanted - low) / np.where(high > low, high - low, 1.0), 0.0)
+    low, gap = fraction[after - 1], fraction[after] - fraction[after - 1]
+    step = np.divide(wanted - low, gap, out=np.zeros_like(gap), where=gap > 0)
     return after - 1 + np.clip(step, 0.0, 1.0)
 
 
@@ -417,12 +417,12 @@ class TaskSpaceCompletion:
         edges = np.round(np.r_[0.0, np.cumsum(shares)] * horizon).astype(int)
         edges[1:] = np.maximum(edges[1:], 1)  # the plan starts on the current run, at the cut
         edges[-1] = horizon
+        letters = [matches[i].letter for i in kept]
         times = [[] for _ in kept]
         for r, (a, b) in enumerate(itertools.pairwise(edges)):
             spans = [(matches[i].cut + runs[i][r][1], matches[i].cut + runs[i][r][2]) for i in kept]
             where = [np.linspace(start, stop - 1, b - a) for start, stop in spans]
             if self.config.alignment == "strokes_arc" and common[r]:
-                letters = [matches[i].letter for i in kept]
                 where = self._equal_arc(letters, spans, b - a) or where
             for k, w in enumerate(where):
                 times[k].append(w)
