@@ -48,9 +48,9 @@ from tqdm import tqdm
 
 from benchmarks.bench_small_sets import PCT, aeon_dataset
 from benchmarks.common import BENCH_DIR, write_result
-from modeswitch.atomic import atomic_open
+from modeswitch.atomic import atomic_open, write_json
 from modeswitch.data import Dataset, Episode, load_dataset
-from modeswitch.intent import IntentConfig, IntentRecogniser, cross_validate
+from modeswitch.intent import IntentConfig, IntentRecogniser
 from modeswitch.intent.baselines import padded_prefixes, random_prefix_lengths
 from modeswitch.intent.evaluate import correct_at_observation, prefix_lengths, stratified_folds
 from modeswitch.intent.model import channel_statistics
@@ -175,10 +175,10 @@ def normalised(split: Split) -> tuple[list[np.ndarray], list[np.ndarray]]:
     return norm(split.train), norm(split.test)
 
 
-def minirocket() -> Any:
+def minirocket(seed: int) -> Any:
     from aeon.classification.convolution_based import MiniRocketClassifier
 
-    return MiniRocketClassifier(random_state=SEED, n_jobs=1)
+    return MiniRocketClassifier(random_state=seed, n_jobs=1)
 
 
 def padded(series: list[np.ndarray], cuts: np.ndarray, length: int) -> np.ndarray:
@@ -186,7 +186,7 @@ def padded(series: list[np.ndarray], cuts: np.ndarray, length: int) -> np.ndarra
     return padded_prefixes(series, cuts, max(length, MINIROCKET_MIN_LENGTH)).astype(np.float64)
 
 
-def minirocket_per_length(split: Split) -> Scored:
+def minirocket_per_length(split: Split, seed: int = SEED) -> Scored:
     train, test = normalised(split)
     train_cuts = prefix_lengths(split.train.lengths, PCT)
     test_cuts = prefix_lengths(split.test.lengths, PCT)
@@ -195,7 +195,9 @@ def minirocket_per_length(split: Split) -> Scored:
     for j in range(len(PCT)):
         length = int(max(train_cuts[:, j].max(), test_cuts[:, j].max()))
         started = time.perf_counter()
-        clf = minirocket().fit(padded(train, train_cuts[:, j : j + 1], length), split.train.labels)
+        clf = minirocket(seed).fit(
+            padded(train, train_cuts[:, j : j + 1], length), split.train.labels
+        )
         fit_s += time.perf_counter() - started
         started = time.perf_counter()
         predicted = clf.predict(padded(test, test_cuts[:, j : j + 1], length))
@@ -204,16 +206,16 @@ def minirocket_per_length(split: Split) -> Scored:
     return Scored(correct, fit_s, score_s, {"models": len(PCT)})
 
 
-def minirocket_streaming(split: Split) -> Scored:
+def minirocket_streaming(split: Split, seed: int = SEED) -> Scored:
     train, test = normalised(split)
     train_cuts = random_prefix_lengths(
-        split.train.lengths, STREAMING_PREFIXES, SEED, STREAMING_MIN_FRACTION
+        split.train.lengths, STREAMING_PREFIXES, seed, STREAMING_MIN_FRACTION
     )
     test_cuts = prefix_lengths(split.test.lengths, PCT)
     length = int(max(split.train.lengths.max(), split.test.lengths.max()))
     started = time.perf_counter()
     labels = np.repeat(split.train.labels, STREAMING_PREFIXES)
-    clf = minirocket().fit(padded(train, train_cuts, length), labels)
+    clf = minirocket(seed).fit(padded(train, train_cuts, length), labels)
     fit_s = time.perf_counter() - started
     started = time.perf_counter()
     predicted = clf.predict(padded(test, test_cuts, length)).reshape(test_cuts.shape)
@@ -222,7 +224,7 @@ def minirocket_streaming(split: Split) -> Scored:
     return Scored(correct, fit_s, score_s, {"training_prefixes": int(train_cuts.size)})
 
 
-def dtw_1nn(split: Split) -> Scored:
+def dtw_1nn(split: Split, seed: int = SEED) -> Scored:
     """1-NN DTW (full window) at every percentage from one DTW cost matrix per pair.
 
     With a full window, entry (n - 1, m - 1) of the accumulated cost matrix of two series is
@@ -247,7 +249,7 @@ def dtw_1nn(split: Split) -> Scored:
     return Scored(correct, 0.0, score_s, {"window": "full", "via": "aeon dtw_cost_matrix"})
 
 
-def dtw_1nn_knn(split: Split) -> Scored:
+def dtw_1nn_knn(split: Split, seed: int = SEED) -> Scored:
     """The same 1-NN DTW with aeon's classifier, one per percentage (the reference)."""
     from aeon.classification.distance_based import KNeighborsTimeSeriesClassifier
 
@@ -281,17 +283,18 @@ def one_thread() -> None:
     torch.set_num_threads(1)
 
 
-def ours(split: Split, params: IntentConfig | None = None) -> Scored:
+def ours(split: Split, seed: int = SEED, params: IntentConfig | None = None) -> Scored:
     one_thread()
     started = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        model = IntentRecogniser(params or IntentConfig()).fit(split.train, seed=SEED)
+        model = IntentRecogniser(params or IntentConfig()).fit(split.train, seed=seed)
     fit_s = time.perf_counter() - started
     started = time.perf_counter()
     correct = correct_at_observation(model.belief_trajectories(split.test), split.test.labels, PCT)
     info = {
         "method": model.params.method,
+        "seed": seed,
         "epochs": model.training_info_.get("epochs"),
         "best_epoch": model.training_info_.get("best_epoch"),
         "rocket": model.training_info_.get("rocket"),
@@ -306,20 +309,27 @@ def method_row(method: str) -> str:
     return "ours" if method == IntentConfig().method else f"ours_{method}"
 
 
-def ours_rocket(split: Split) -> Scored:
-    return ours(split, OURS["ours_rocket"])
+def ours_rocket(split: Split, seed: int = SEED) -> Scored:
+    return ours(split, seed, OURS["ours_rocket"])
 
 
-def ours_fcn(split: Split) -> Scored:
-    return ours(split, OURS["ours_fcn"])
+def ours_fcn(split: Split, seed: int = SEED) -> Scored:
+    return ours(split, seed, OURS["ours_fcn"])
 
 
-BASELINES: dict[str, Callable[[Split], Scored]] = {
+Runner = Callable[[Split, int], Scored]
+BASELINES: dict[str, Runner] = {
     "minirocket_per_length": minirocket_per_length,
     "minirocket_streaming": minirocket_streaming,
     "dtw_1nn": dtw_1nn,
 }
-DTW_VIA = {"cost-matrix": dtw_1nn, "classifier": dtw_1nn_knn}
+DTW_VIA: dict[str, Runner] = {"cost-matrix": dtw_1nn, "classifier": dtw_1nn_knn}
+RUNNERS: dict[str, Runner] = {
+    **BASELINES,
+    "ours": ours,
+    "ours_fcn": ours_fcn,
+    "ours_rocket": ours_rocket,
+}
 
 
 # ----------------------------------------------------------------------------- summarising
@@ -327,17 +337,28 @@ def rounded(values: Sequence[float] | np.ndarray, digits: int = 4) -> list[float
     return [round(float(v), digits) for v in values]
 
 
-def summary(rows: Sequence[Scored]) -> dict[str, Any]:
-    """Accuracy per percentage (mean over splits), per split, and the summed times."""
-    per_split = np.array([r.correct.mean(axis=0) for r in rows])
+def summary(runs: dict[int, list[Scored]]) -> dict[str, Any]:
+    """Accuracy per percentage: the mean over seeds of the mean over splits; beside it each
+    seed's, their range, each split's (mean over seeds), and the summed times."""
+    per_seed = {k: np.array([r.correct.mean(axis=0) for r in rows]) for k, rows in runs.items()}
+    seed_means = np.array([a.mean(axis=0) for a in per_seed.values()])
+    every = [r for rows in runs.values() for r in rows]
     out: dict[str, Any] = {
-        "accuracy": rounded(per_split.mean(axis=0)),
-        "fit_s": round(sum(r.fit_s for r in rows), 1),
-        "score_s": round(sum(r.score_s for r in rows), 1),
+        "accuracy": rounded(seed_means.mean(axis=0)),
+        "fit_s": round(sum(r.fit_s for r in every), 1),
+        "score_s": round(sum(r.score_s for r in every), 1),
+        "seeds": list(runs),
     }
-    if len(rows) > 1:
-        out["accuracy_per_split"] = [rounded(a) for a in per_split]
-    out["info"] = [r.info for r in rows] if len(rows) > 1 else rows[0].info
+    if len(runs) > 1:
+        out["accuracy_per_seed"] = {
+            str(k): rounded(a) for k, a in zip(runs, seed_means, strict=True)
+        }
+        out["accuracy_min_over_seeds"] = rounded(seed_means.min(axis=0))
+        out["accuracy_max_over_seeds"] = rounded(seed_means.max(axis=0))
+    first = next(iter(runs.values()))
+    if len(first) > 1:
+        out["accuracy_per_split"] = [rounded(a) for a in np.mean(list(per_seed.values()), axis=0)]
+    out["info"] = [r.info for r in first] if len(first) > 1 else first[0].info
     return out
 
 
@@ -365,27 +386,6 @@ def ours_from_file(path: Path, dataset: Dataset) -> dict[str, Any]:
             "max_epochs": params.get("training", params).get("max_epochs"),
             "patience": params.get("training", params).get("patience"),
             "fold_details": saved.get("fold_details", []),
-        },
-    }
-
-
-def ours_cross_validated(dataset: Dataset) -> dict[str, Any]:
-    """Our 5-fold CV on the full-rate letters, as ``modeswitch intent eval --folds 5``."""
-    one_thread()
-    started = time.perf_counter()
-    result = cross_validate(dataset, IntentConfig(), LETTERS_FOLDS, SEED, PCT, progress=True)
-    return {
-        "method": IntentConfig().method,
-        "accuracy": rounded(result.accuracy_mean),
-        "accuracy_per_split": [rounded(row) for row in result.accuracy],
-        "fit_s": round(time.perf_counter() - started, 1),
-        "score_s": None,
-        "info": {
-            "source": "trained here",
-            "folds": LETTERS_FOLDS,
-            "seed": SEED,
-            "full_rate": True,
-            "fold_details": result.info["fold_details"],
         },
     }
 
@@ -457,37 +457,99 @@ def letters_goal(ours_result: dict[str, Any]) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------------- driver
+UNITS_DIR = BENCH_DIR / "intent_open_units"
+DETERMINISTIC = ("dtw_1nn",)  # one run serves every seed
+
+
+def fit_seed(method: str, seed: int, split: int) -> int:
+    """The seed one fit uses. Seed 0 is the benchmark's seed as before: our recogniser trains
+    fold f with seed + f, as ``intent eval --folds`` does, and the baselines use it for every
+    fold. Seed k adds 1000 k."""
+    return SEED + 1000 * seed + (split if method in OURS else 0)
+
+
+def unit_key(name: str, method: str, seed: int, split: int, dtw_via: str) -> dict[str, Any]:
+    """What one fit's result depends on, the code aside: a cached unit is reused only when its
+    key is equal."""
+    key: dict[str, Any] = {
+        "set": name,
+        "method": method,
+        "split": split,
+        "fit_seed": fit_seed(method, seed, split),
+        "settings": static_settings(),
+    }
+    if method in OURS:
+        key["params"] = OURS[method].to_dict()
+    if method == "dtw_1nn":
+        key["dtw_via"] = dtw_via
+    return key
+
+
+def unit_path(key: dict[str, Any]) -> Path:
+    folder = key["set"].replace("/", "-")
+    return UNITS_DIR / folder / key["method"] / f"seed{key['fit_seed']}-split{key['split']}.json"
+
+
+def run_unit(runner: Runner, split: Split, key: dict[str, Any], resume: bool) -> Scored:
+    """One fit and its scores; from the unit cache when ``resume`` finds the same key there.
+    Each new unit is written at once (atomically), so an interrupted run resumes."""
+    path = unit_path(key)
+    if resume and path.is_file():
+        saved = json.loads(path.read_text())
+        if saved.get("key") == key:
+            correct = np.array(saved["correct"], dtype=bool)
+            return Scored(correct, saved["fit_s"], saved["score_s"], saved["info"])
+    scored = runner(split, key["fit_seed"])
+    write_json(
+        path,
+        {
+            "key": key,
+            "correct": scored.correct.astype(int).tolist(),
+            "fit_s": scored.fit_s,
+            "score_s": scored.score_s,
+            "info": scored.info,
+        },
+    )
+    return scored
+
+
+def run_method(
+    name: str, method: str, splits: list[Split], args: argparse.Namespace
+) -> dict[str, Any]:
+    runner = DTW_VIA[args.dtw_via] if method == "dtw_1nn" else RUNNERS[method]
+    runs: dict[int, list[Scored]] = {}
+    for seed in args.seeds[:1] if method in DETERMINISTIC else args.seeds:
+        units = tqdm(list(enumerate(splits)), desc=f"seed {seed}", leave=False)
+        runs[seed] = [
+            run_unit(runner, split, unit_key(name, method, seed, f, args.dtw_via), args.resume)
+            for f, split in units
+        ]
+    return summary(runs)
+
+
 def run_set(
     name: str,
-    letters: Dataset | None,
-    ours_letters: dict[str, Any] | None,
-    dtw_via: str,
+    letters: Letters | None,
+    args: argparse.Namespace,
     bar: tqdm,
-    wanted: Sequence[str] = METHODS,
     previous: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     started = time.perf_counter()
-    splits = set_splits(name, letters)
+    splits = set_splits(name, letters.dataset if letters else None)
     methods: dict[str, dict[str, Any]] = dict((previous or {}).get("methods", {}))
-    # a letters CV read from a file stands in the row of its method
-    given = None if ours_letters is None else method_row(ours_letters["method"])
-    for method in wanted:
+    from_file = letters.from_file if letters else None
+    given = None if from_file is None else method_row(from_file["method"])
+    for method in args.wanted:
         bar.set_description(f"{name} {method}")
         if method == given:
-            methods[method] = ours_letters
-        elif ours_letters is not None and method in OURS:
+            methods[method] = from_file
+        elif from_file is not None and method in OURS:
             bar.update(1)
             continue  # the other recognisers' letters CV: --letters-ours train or a file
         else:
-            runner = {
-                **BASELINES,
-                "ours": ours,
-                "ours_fcn": ours_fcn,
-                "ours_rocket": ours_rocket,
-                "dtw_1nn": DTW_VIA[dtw_via],
-            }[method]
-            folds = tqdm(splits, desc="split", leave=False, disable=len(splits) == 1)
-            methods[method] = summary([runner(split) for split in folds])
+            # our recogniser trains on the full-rate letters, the baselines on every 4th slot
+            mine = letters.full_rate if letters and method in OURS else splits
+            methods[method] = run_method(name, method, mine, args)
         bar.update(1)
         tqdm.write(f"{name:>12} {method:<22} {methods[method]['accuracy']}")
     first = splits[0]
@@ -506,22 +568,51 @@ def run_set(
             for which in OURS
             if which in methods
         },
+        "goals_per_seed": goals_per_seed(methods, name),
         "wall_s": round(time.perf_counter() - started, 1),
         "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
 
 
-def load_letters(args: argparse.Namespace) -> tuple[Dataset, dict[str, Any]]:
+def goals_per_seed(methods: dict[str, dict[str, Any]], name: str) -> dict[str, Any]:
+    """The default's goals met (True/False) with each seed's accuracy of every method (a
+    method with one run, or none for that seed, stands with its own)."""
+    seeds = sorted({k for row in methods.values() for k in row.get("accuracy_per_seed", {})})
+    if "ours" not in methods or not seeds:
+        return {}
+    out = {}
+    for seed in seeds:
+        one = {
+            m: {**row, "accuracy": row.get("accuracy_per_seed", {}).get(seed, row["accuracy"])}
+            for m, row in methods.items()
+        }
+        checks = goal_checks(one, name, "ours")
+        out[seed] = {goal: check["met"] for goal, check in checks.items()}
+    return out
+
+
+@dataclass(frozen=True)
+class Letters:
+    """Our letters: the data set, its full-rate folds (our recogniser's), and our row when it
+    is read from a cross-validation file instead of trained here."""
+
+    dataset: Dataset
+    full_rate: list[Split]
+    from_file: dict[str, Any] | None
+
+
+def load_letters(args: argparse.Namespace) -> Letters:
     data = args.letters_data or first_match(LETTERS_DATA)
     if data is None or not Path(data).is_file():
         raise SystemExit(f"no letters data set at {args.letters_data or LETTERS_DATA}")
     dataset = load_dataset(data)
+    full_rate = fold_splits(dataset, LETTERS_FOLDS, SEED)
     if args.letters_ours == "train":
-        return dataset, ours_cross_validated(dataset)
+        return Letters(dataset, full_rate, None)
     source = Path(args.letters_ours) if args.letters_ours else first_match(LETTERS_OURS)
     if source is None or not source.is_file():
         raise SystemExit(f"no intent result at {args.letters_ours or LETTERS_OURS}")
-    return dataset, ours_from_file(source, dataset)
+    return Letters(dataset, full_rate, ours_from_file(source, dataset))
 
 
 def markdown(sets: dict[str, Any]) -> str:
@@ -531,16 +622,37 @@ def markdown(sets: dict[str, Any]) -> str:
             f"**{name}** ({result['train_series']} / {result['test_series']} series, "
             f"{result['splits']} split(s))",
             "",
-            "| method | " + " | ".join(f"{p} %" for p in PCT) + " | fit s |",
-            "|---" * (len(PCT) + 2) + "|",
+            "| method | " + " | ".join(f"{p} %" for p in PCT) + " | seeds | fit s |",
+            "|---" * (len(PCT) + 3) + "|",
         ]
         for method, row in result["methods"].items():
             cells = " | ".join(f"{a:.3f}" for a in row["accuracy"])
-            lines.append(f"| {method} | {cells} | {row['fit_s']} |")
+            seeds = len(row.get("seeds", [0]))
+            lines.append(f"| {method} | {cells} | {seeds} | {row['fit_s']} |")
+        spread = {
+            m: [
+                round(hi - lo, 3)
+                for hi, lo in zip(
+                    r["accuracy_max_over_seeds"], r["accuracy_min_over_seeds"], strict=True
+                )
+            ]
+            for m, r in result["methods"].items()
+            if "accuracy_max_over_seeds" in r
+        }
+        if spread:
+            lines.append("\nrange over seeds (max - min), 10..100 %:")
+            lines += [
+                f"- {m}: {' '.join(f'{v:.3f}' for v in values)}" for m, values in spread.items()
+            ]
         for key in ("goals", "goals_fcn", "goals_rocket"):
             if key in result:
                 met = ", ".join(f"{goal}: {check['met']}" for goal, check in result[key].items())
                 lines.append(f"\n{key}: {met}")
+        per_seed = result.get("goals_per_seed") or {}
+        if len(per_seed) > 1:
+            lines.append("\ngoals of ours with each seed's accuracies:")
+            for seed, met in per_seed.items():
+                lines.append(f"- seed {seed}: " + ", ".join(f"{g}: {m}" for g, m in met.items()))
         lines.append("")
     return "\n".join(lines)
 
@@ -585,7 +697,25 @@ def parse(argv: list[str]) -> argparse.Namespace:
         "--letters-ours",
         help=f"an intent CV accuracy.json, or 'train' (default: first of {LETTERS_OURS})",
     )
-    return parser.parse_args(argv)
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        default=1,
+        help="fit every seeded method with seeds 0..N-1 and report the mean (default 1: seed 0 "
+        "only); 1-NN DTW is deterministic and runs once",
+    )
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help=f"reuse the fits already in {UNITS_DIR} whose set, method, seed, split and "
+        "settings are the same (not checked: the code)",
+    )
+    args = parser.parse_args(argv)
+    if args.seeds < 1:
+        parser.error(f"--seeds must be >= 1, got {args.seeds}")
+    args.seeds = list(range(args.seeds))
+    args.wanted = selected_methods(args.methods)
+    return args
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -595,16 +725,17 @@ def main(argv: list[str] | None = None) -> None:
     if not args.sets and not args.letters_data and first_match(LETTERS_DATA) is None:
         print("letters skipped: no quick-profile data set yet (run 'make reproduce' first)")
         names.remove("letters")
-    letters, ours_letters = load_letters(args) if "letters" in names else (None, None)
+    letters = load_letters(args) if "letters" in names else None
     path = BENCH_DIR / "intent_open.json"
-    previous = json.loads(path.read_text()).get("sets", {}) if path.is_file() else {}
-    sets = {n: previous[n] for n in SETS if n in previous and n not in names}
-    wanted = selected_methods(args.methods)
-    with tqdm(total=len(names) * len(wanted), unit="method") as bar:
+    previous = read_sets(path)
+    done = {}
+    with tqdm(total=len(names) * len(args.wanted), unit="method") as bar:
         for name in names:
-            mine = ours_letters if name == "letters" else None
             old = previous.get(name) if args.methods else None
-            sets[name] = run_set(name, letters, mine, args.dtw_via, bar, wanted, old)
+            mine = letters if name == "letters" else None
+            done[name] = run_set(name, mine, args, bar, old)
+    # read again: a run on other sets beside this one may have written its sets meanwhile
+    sets = {**read_sets(path), **done}
     sets = {n: sets[n] for n in SETS if n in sets}
     result = {"observation_pct": list(PCT), "settings": settings(args), "sets": sets}
     write_result("intent_open", result)
@@ -613,7 +744,15 @@ def main(argv: list[str] | None = None) -> None:
     print(markdown(sets))
 
 
+def read_sets(path: Path) -> dict[str, Any]:
+    return json.loads(path.read_text()).get("sets", {}) if path.is_file() else {}
+
+
 def settings(args: argparse.Namespace) -> dict[str, Any]:
+    return {**static_settings(), "dtw_via": args.dtw_via, "seeds": args.seeds}
+
+
+def static_settings() -> dict[str, Any]:
     return {
         "seed": SEED,
         "lasa_step": LASA_STEP,
@@ -623,7 +762,6 @@ def settings(args: argparse.Namespace) -> dict[str, Any]:
         "streaming_min_fraction": STREAMING_MIN_FRACTION,
         "minirocket_padding": "right-padded with the last value",
         "dtw_window": "full (aeon default)",
-        "dtw_via": args.dtw_via,
         "normalisation": "z-score per channel, training split statistics",
     }
 
