@@ -26,14 +26,14 @@ series cut at the same fraction). Baseline inputs are z-normalised with the trai
 channel statistics; MiniRocket needs equal lengths (at least 9 samples), so each prefix is
 right-padded with its last value to the longest series it is compared with.
 
-Seeds: ``--seeds N`` fits every seeded method (ours, both MiniRocket baselines) N times, with
-seeds 0, 1000, ..., and reports the mean over seeds beside each seed's row and their range;
-the goals are checked on the means and, beside them, with each seed's accuracies. One seed
-moves these accuracies by one or two series of 150 (GunPoint's streaming MiniRocket reads
-0.973 to 1.000 at 90 % over five seeds), as much as most gaps the goals measure. Every fit
-is written to ``runs/bench/intent_open_units/`` as it finishes; ``--resume`` reuses the ones
-whose set, method, seed, split and settings are the same (the code is not checked: after a
-change to the recogniser, run without it).
+Seeds: ``--seeds N`` fits every seeded method (ours and its members, both MiniRocket baselines)
+N times, with seeds 0, 1000, ..., and reports the mean over seeds beside each seed's row and
+their range; the goals are checked on the means and, beside them, with each seed's
+accuracies. One seed moves these accuracies by one or two series of 150 (GunPoint's streaming
+MiniRocket reads 0.973 to 1.000 at 90 % over five seeds), as much as most gaps the goals
+measure. Every fit is written to ``runs/bench/intent_open_units/`` as it finishes; ``--resume``
+reuses the ones whose set, method, seed, split, data (a digest) and settings are the same (the
+code is not checked: after a change to the recogniser, run without it).
 
     OMP_NUM_THREADS=1 .venv/bin/python -m benchmarks.bench_open_intent [--sets GunPoint,LASA]
         [--seeds 5] [--resume]
