@@ -492,7 +492,7 @@ def fit_seed(method: str, seed: int, split: int) -> int:
 
 
 def unit_key(
-    name: str, method: str, seed: int, split: int, data: Split, dtw_via: str
+    name: str, method: str, seed: int, split: int, data: str, dtw_via: str
 ) -> dict[str, Any]:
     """What one fit's result depends on, the code aside: a cached unit is reused only when its
     key is equal."""
@@ -500,7 +500,7 @@ def unit_key(
         "set": name,
         "method": method,
         "split": split,
-        "data": split_digest(data),
+        "data": data,
         "fit_seed": fit_seed(method, seed, split),
         "settings": static_settings(),
     }
@@ -566,6 +566,7 @@ def run_method(
     name: str, method: str, splits: list[Split], args: argparse.Namespace
 ) -> dict[str, Any]:
     runner = DTW_VIA[args.dtw_via] if method == "dtw_1nn" else RUNNERS[method]
+    digests = [split_digest(split) for split in splits]  # once, not once per seed
     runs: dict[int, list[Scored]] = {}
     for seed in args.seeds[:1] if method in DETERMINISTIC else args.seeds:
         units = tqdm(
@@ -573,7 +574,10 @@ def run_method(
         )
         runs[seed] = [
             run_unit(
-                runner, split, unit_key(name, method, seed, f, split, args.dtw_via), args.resume
+                runner,
+                split,
+                unit_key(name, method, seed, f, digests[f], args.dtw_via),
+                args.resume,
             )
             for f, split in units
         ]
