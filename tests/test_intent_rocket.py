@@ -6,13 +6,14 @@ from __future__ import annotations
 import dataclasses
 import json
 import struct
+import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from modeswitch.data import Dataset, Episode
-from modeswitch.errors import ModelFileError
+from modeswitch.errors import ModelFileError, ModeswitchError
 from modeswitch.intent import (
     FCNConfig,
     IntentConfig,
@@ -22,6 +23,8 @@ from modeswitch.intent import (
 )
 from modeswitch.intent.evaluate import correct_at_observation
 from modeswitch.intent.rocket_features import RocketConfig, dilation_grid
+from modeswitch.intent.rocket_stream import RocketStream
+from modeswitch.intent.streaming import StreamingRecogniser
 from test_intent_io import _flat, _rewrite
 
 ROCKET = IntentConfig(method="rocket", rocket=RocketConfig(rocket_features=600))
@@ -167,21 +170,59 @@ def test_inputs_spanning_twelve_decades_give_the_stream_the_batch_indicators(pad
             np.testing.assert_allclose(out[0], beliefs[t], atol=1e-6)
 
 
-@pytest.mark.filterwarnings("ignore:the validation split holds")
-def test_the_ensemble_streams_the_mean_of_both(model: IntentRecogniser) -> None:
+@pytest.fixture(scope="module")
+def ensemble() -> IntentRecogniser:
     params = dataclasses.replace(
         ROCKET,
         method="ensemble",
         network=FCNConfig(filters=8, dense_units=8, recent_window=4),
         training=TrainingConfig(max_epochs=3),
     )
-    data = wiggles()
-    both = IntentRecogniser(params).fit(data, seed=0)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "the validation split holds")
+        return IntentRecogniser(params).fit(wiggles(), seed=0)
+
+
+def test_the_ensemble_streams_the_mean_of_both(ensemble: IntentRecogniser) -> None:
+    both, data = ensemble, wiggles()
     beliefs = both.belief_trajectories(data.subset([4]))[0]
     stream = both.stream()
     for t, k_t in enumerate(data.episodes[4].k.T):
         np.testing.assert_allclose(stream.update(k_t[None]), beliefs[t][None], atol=1e-5)
     assert both.network_ is not None and both.rocket_ is not None
+
+
+@pytest.mark.parametrize("member", ["ensemble", "fcn", "rocket"])
+@pytest.mark.parametrize("bad", [np.nan, np.inf, 1e39])  # 1e39: beyond float32
+def test_a_slot_that_is_not_finite_is_refused_and_moves_no_state(
+    ensemble: IntentRecogniser, member: str, bad: float
+) -> None:
+    streams = {
+        "ensemble": ensemble.stream,
+        "fcn": lambda n: StreamingRecogniser(ensemble._stream_weights(), n),
+        "rocket": lambda n: RocketStream(ensemble.rocket_, ensemble.mean_, ensemble.std_, n),
+    }
+    k = wiggles().episodes[3].k.T  # (time, channels)
+    hit, clean = streams[member](2), streams[member](2)
+    for t in range(20):
+        slot = np.stack([k[t], k[t + 1]])
+        hit.update(slot)
+        clean.update(slot)
+        if t == 9:
+            spoiled = slot.astype(np.float64)
+            spoiled[1, 2] = bad
+            with pytest.raises(ModeswitchError, match="NaN or infinite"):
+                hit.update(spoiled)
+            for ours, theirs in zip(kernel_state(hit), kernel_state(clean), strict=True):
+                np.testing.assert_array_equal(ours, theirs)
+    np.testing.assert_array_equal(hit.update(k[20:22]), clean.update(k[20:22]))
+
+
+def kernel_state(stream) -> list:
+    """Every array a stream's compiled step reads or writes (the probabilities saturate, so
+    equal outputs alone would not show equal states)."""
+    members = (stream._fcn, stream._rocket) if hasattr(stream, "_fcn") else (stream,)
+    return [v for m in members for v in m.kernel_state]
 
 
 def test_save_and_load_round_trip(model: IntentRecogniser, tmp_path: Path) -> None:

@@ -58,11 +58,16 @@ def _lengths(lengths: Any | None, cases: int, time: int) -> np.ndarray:
     return lens
 
 
-def check_slot(x: Any, n_streams: int, n_channels: int) -> np.ndarray:
+NON_FINITE_SLOT = "a slot holds NaN or infinite values (or values beyond float32)"
+
+
+def check_slot(x: Any, n_streams: int, n_channels: int, finite: bool = True) -> np.ndarray:
     """One slot for every stream: (n_streams, channels) finite reals -> float32.
 
     Runs every slot, so the usual case is kept to a few cheap operations: one float64 sum is
     finite exactly when every value is (float32 values cannot overflow a float64 sum).
+    ``finite=False`` leaves that test to the caller (the compiled steps make it themselves,
+    before they move any state).
     """
     arr = x if isinstance(x, np.ndarray) else np.asarray(x)
     if arr.shape != (n_streams, n_channels):
@@ -77,8 +82,8 @@ def check_slot(x: Any, n_streams: int, n_channels: int) -> np.ndarray:
         raise ModeswitchError(f"a slot must hold real numbers, got dtype {arr.dtype}")
     if arr.dtype != np.float32:
         arr = arr.astype(np.float32)
-    if not math.isfinite(float(arr.sum(dtype=np.float64))):
-        raise ModeswitchError("a slot holds NaN or infinite values (or values beyond float32)")
+    if finite and not math.isfinite(float(arr.sum(dtype=np.float64))):
+        raise ModeswitchError(NON_FINITE_SLOT)
     return arr
 
 

@@ -20,7 +20,12 @@ import torch
 from modeswitch.data import Dataset
 from modeswitch.errors import ConfigError, ModelFileError, ModeswitchError, renamed_names
 from modeswitch.intent.config import IntentConfig, IntentConfigError, config_from_flat
-from modeswitch.intent.inputs import as_batch, check_dataset_matches, check_slot
+from modeswitch.intent.inputs import (
+    NON_FINITE_SLOT,
+    as_batch,
+    check_dataset_matches,
+    check_slot,
+)
 from modeswitch.intent.io import (
     check_state_dict,
     float_vector,
@@ -37,6 +42,7 @@ from modeswitch.intent.rocket_stream import (
     rocket_from_file,
     rocket_tensors,
 )
+from modeswitch.intent.stream_kernels import ensemble_step
 from modeswitch.intent.streaming import StreamingRecogniser, StreamWeights
 from modeswitch.intent.train import History, train_network
 
@@ -303,6 +309,7 @@ class EnsembleStream:
     def __init__(self, fcn: StreamingRecogniser, rocket: RocketStream) -> None:
         self._fcn, self._rocket = fcn, rocket
         self.n_streams = fcn.n_streams
+        self._member_out = np.empty((self.n_streams, rocket.n_classes), dtype=np.float32)
 
     @property
     def slots_seen(self) -> np.ndarray:
@@ -313,10 +320,12 @@ class EnsembleStream:
         self._rocket.reset(stream_index)
 
     def update(self, k_t: Any) -> np.ndarray:
-        x = np.ascontiguousarray(check_slot(k_t, self.n_streams, self._fcn.n_channels))
-        out = self._fcn.step(x)
-        out += self._rocket.step(x)
-        out *= 0.5
+        """Feed one slot (n_streams, channels); return L(t) as (n_streams, classes) float32."""
+        x = check_slot(k_t, self.n_streams, self._fcn.n_channels, finite=False)
+        out = np.empty_like(self._member_out)
+        state = self._fcn.kernel_state, self._rocket.kernel_state
+        if not ensemble_step(np.ascontiguousarray(x), *state, self._member_out, out):
+            raise ModeswitchError(NON_FINITE_SLOT)
         return out
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from modeswitch.errors import ModeswitchError
-from modeswitch.intent.inputs import check_slot, stream_selection
+from modeswitch.intent.inputs import NON_FINITE_SLOT, check_slot, stream_selection
 from modeswitch.intent.rocket import RocketModel
 from modeswitch.intent.rocket_features import (
     N_KERNELS,
@@ -39,13 +39,14 @@ class RocketStream:
         # Every value is written at p and p + reach, so the last `reach` slots are always one
         # contiguous run ending at p + reach; tap rows are fixed offsets back from there.
         self._buffer = np.zeros((self.n_streams, 2 * self._reach, len(f.views)))
-        self._position = 0
+        self._position = np.zeros(1, dtype=np.int64)
         lags = np.concatenate([causal_lags(int(d)) for d in f.dilations])  # dilation-major
         # the buffer rows of every tap, for each write position p (newest slot at p + reach)
         self._rows = np.arange(self._reach)[:, None] + self._reach - lags[None, :]
         self._biases = np.ascontiguousarray(f.biases, dtype=np.float64)
         self._coef = model.indicator_coef()  # (F, gates * poolings * classes) float32
         self._intercept = np.ascontiguousarray(model.intercept, dtype=np.float64)
+        self.n_classes = int(self._intercept.shape[1])
         self._elapsed = np.ascontiguousarray(model.elapsed_coef(), dtype=np.float64)
         self._gate_table = model.gate_table()
         columns = model.column_pooling()
@@ -56,6 +57,13 @@ class RocketStream:
         self._share = np.zeros_like(self._pooled)
         self._count = np.zeros(self.n_streams, dtype=np.int64)
         self._zero_past = f.padding == "zero"
+        # rocket_step's arguments between the slot and the output: the same arrays every slot
+        self.kernel_state = (
+            self._mean, self._std, self._views, self._buffer, self._position, self._rows,
+            TRIPLES, self._biases, self._coef, self._indicators, self._share, self._pooled,
+            self._decay, self._gain, self._scale, self._is_mean, self._count, self._zero_past,
+            self._intercept, self._elapsed, self._gate_table,
+        )  # fmt: skip
 
     @property
     def slots_seen(self) -> np.ndarray:
@@ -68,19 +76,10 @@ class RocketStream:
 
     def update(self, k_t: Any) -> np.ndarray:
         """Feed one slot (n_streams, channels); return L(t) as (n_streams, classes) float32."""
-        return self.step(np.ascontiguousarray(check_slot(k_t, self.n_streams, self.n_channels)))
-
-    def step(self, x: np.ndarray) -> np.ndarray:
-        """``update`` on a slot already checked: C-contiguous float32 (n_streams, channels)."""
-        self._position = (self._position + 1) % self._reach
-        out = np.empty((self.n_streams, self._intercept.shape[1]), dtype=np.float32)
-        rocket_step(
-            x, self._mean, self._std, self._views, self._buffer, self._position,
-            self._rows[self._position], TRIPLES, self._biases, self._coef, self._indicators,
-            self._share, self._pooled,
-            self._decay, self._gain, self._scale, self._is_mean, self._count, self._zero_past,
-            self._intercept, self._elapsed, self._gate_table, out,
-        )  # fmt: skip
+        x = check_slot(k_t, self.n_streams, self.n_channels, finite=False)
+        out = np.empty((self.n_streams, self.n_classes), dtype=np.float32)
+        if not rocket_step(np.ascontiguousarray(x), *self.kernel_state, out):
+            raise ModeswitchError(NON_FINITE_SLOT)
         return out
 
 

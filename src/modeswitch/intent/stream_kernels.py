@@ -13,6 +13,10 @@ calls of ~1 us overhead each, which cost more than the arithmetic. Here an updat
   (letters: ~8 %), so the share follows by adding or removing just those rows instead of
   summing all. It then differs from the batch sum by rounding only (~1e-15 relative).
 
+The ensemble's ``ensemble_step`` runs both steps and their mean in one call: one dispatch and no
+numpy temporaries (a fifth of its cost, ~10 us, had been the two calls, their checks and the
+mean). Each step first tests that the slot is finite and returns False, moving nothing, if not.
+
 The state lives in the caller's arrays; the functions read the weights and update the state.
 ``cache=True`` keeps the compiled code beside this file, so it is compiled once per install.
 """
@@ -26,14 +30,44 @@ from modeswitch.intent.rocket_features import KERNEL_LENGTH
 
 
 @njit(cache=True)
+def all_finite(x: np.ndarray) -> bool:
+    """Whether every value of a slot (n, channels) is finite; the steps check it first, so a
+    slot they refuse moves no state."""
+    for s in range(x.shape[0]):
+        for c in range(x.shape[1]):
+            if not np.isfinite(x[s, c]):
+                return False
+    return True
+
+
+@njit(cache=True)
+def ensemble_step(
+    x: np.ndarray,  # (n, channels) float32, raw
+    fcn_state: tuple,  # fcn_step's arguments between x and out
+    rocket_state: tuple,  # rocket_step's arguments between x and out
+    member_out: np.ndarray,  # (n, classes) float32: scratch for the network's L(t)
+    out: np.ndarray,  # (n, classes) float32: the mean of both members' L(t)
+) -> bool:
+    """Both members' steps and their mean in one call (one dispatch, no numpy temporaries)."""
+    if not fcn_step(x, *fcn_state, member_out):
+        return False
+    rocket_step(x, *rocket_state, out)
+    half = np.float32(0.5)
+    for s in range(out.shape[0]):
+        for k in range(out.shape[1]):
+            out[s, k] = (member_out[s, k] + out[s, k]) * half
+    return True
+
+
+@njit(cache=True)
 def rocket_step(
     x: np.ndarray,  # (n, channels) float32, raw
     mean: np.ndarray,  # (channels,) float32
     std: np.ndarray,  # (channels,) float32
     views: np.ndarray,  # (G, channels) float64, 0/1
     buffer: np.ndarray,  # (n, 2 * reach, G) float64: every slot at p and p + reach
-    position: int,  # where this slot is written
-    rows: np.ndarray,  # (D * 9,) buffer rows of the taps, for this position
+    position: np.ndarray,  # (1,) int64: where the last slot was written; advanced here
+    row_table: np.ndarray,  # (reach, D * 9) buffer rows of the taps, for each position
     triples: np.ndarray,  # (84, 3) the weight-2 taps of each kernel
     biases: np.ndarray,  # (pairs, B)
     coef: np.ndarray,  # (pairs * B, M) float32, M = gates * poolings * classes, gate-major
@@ -50,10 +84,15 @@ def rocket_step(
     elapsed: np.ndarray,  # (gates, classes) logits per elapsed slot
     gate_table: np.ndarray,  # (L + 1, gates) the gates' weights by elapsed slots
     out: np.ndarray,  # (n, classes) float32: L(t)
-) -> None:
+) -> bool:
+    if not all_finite(x):
+        return False
     n, channels = x.shape
     n_views = views.shape[0]
     reach = buffer.shape[1] // 2
+    position[0] = (position[0] + 1) % reach
+    write_at = position[0]
+    rows = row_table[write_at]
     n_dilations = rows.shape[0] // KERNEL_LENGTH
     n_kernels = triples.shape[0]
     per_pair = biases.shape[1]
@@ -79,8 +118,8 @@ def rocket_step(
             indicators[s, :] = False
             share[s, :] = 0.0
         for g in range(n_views):
-            buffer[s, position, g] = slot[g]
-            buffer[s, position + reach, g] = slot[g]
+            buffer[s, write_at, g] = slot[g]
+            buffer[s, write_at + reach, g] = slot[g]
         for d in range(n_dilations):
             for j in range(KERNEL_LENGTH):
                 for g in range(n_views):
@@ -132,6 +171,7 @@ def rocket_step(
             total += blended[k]
         for k in range(n_classes):
             out[s, k] = blended[k] / total
+    return True
 
 
 @njit(cache=True)
@@ -146,7 +186,7 @@ def fcn_step(
     total: np.ndarray,  # (n, filters) float64: running sum of the last layer's features
     count: np.ndarray,  # (n,) int64; incremented here
     ring: np.ndarray,  # (W, n, filters) float64: the last W features (W = 0: no recent pooling)
-    ring_position: int,
+    ring_position: np.ndarray,  # (1,) int64: where this slot's features go; advanced here
     recent_total: np.ndarray,  # (n, filters) float64
     dense_w: np.ndarray,  # (pooled, units) float32
     dense_b: np.ndarray,
@@ -154,7 +194,9 @@ def fcn_step(
     head_b: np.ndarray,
     negative_slope: float,
     out: np.ndarray,  # (n, classes) float32: L(t)
-) -> None:
+) -> bool:
+    if not all_finite(x):
+        return False
     n, channels = x.shape
     slope = np.float32(negative_slope)
     h = np.empty((n, channels), dtype=np.float32)
@@ -188,6 +230,7 @@ def fcn_step(
                 h[s, o] = max(value, slope * value)  # LeakyReLU, slope in [0, 1)
     filters = total.shape[1]
     recent = ring.shape[0]
+    at = ring_position[0]
     pooled = np.empty((n, dense_w.shape[0]), dtype=np.float32)
     for s in range(n):
         count[s] += 1
@@ -198,8 +241,8 @@ def fcn_step(
             seen = min(count[s], recent)
             for f in range(filters):
                 recent_total[s, f] += h[s, f]
-                recent_total[s, f] -= ring[ring_position, s, f]
-                ring[ring_position, s, f] = h[s, f]
+                recent_total[s, f] -= ring[at, s, f]
+                ring[at, s, f] = h[s, f]
                 pooled[s, filters + f] = recent_total[s, f] / seen
     z = np.dot(pooled, dense_w)
     for s in range(n):
@@ -219,3 +262,6 @@ def fcn_step(
             norm += out[s, k]
         for k in range(n_classes):
             out[s, k] /= norm
+    if recent:
+        ring_position[0] = (at + 1) % recent
+    return True

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from modeswitch.errors import ModeswitchError, renamed_names
-from modeswitch.intent.inputs import check_slot, stream_selection
+from modeswitch.intent.inputs import NON_FINITE_SLOT, check_slot, stream_selection
 from modeswitch.intent.stream_kernels import fcn_step
 
 
@@ -56,8 +56,15 @@ class StreamingRecogniser:
         # update feeds all streams one slot, so one ring position serves them all; a reset
         # stream's zeroed entries subtract nothing until they are overwritten.
         self._ring = np.zeros((weights.recent_window, self.n_streams, filters))
-        self._ring_position = 0
+        self._ring_position = np.zeros(1, dtype=np.int64)
         self._recent_sum = np.zeros((self.n_streams, filters), dtype=np.float64)
+        w = weights
+        # fcn_step's arguments between the slot and the output: the same arrays every slot
+        self.kernel_state = (
+            w.mean, w.scale, self._layers, self._weights, self._windows, self._positions,
+            self._sum, self._count, self._ring, self._ring_position, self._recent_sum, w.dense_w,
+            w.dense_b, w.head_w, w.head_b, float(w.negative_slope),
+        )  # fmt: skip
 
     @property
     def slots_seen(self) -> np.ndarray:
@@ -75,19 +82,10 @@ class StreamingRecogniser:
 
     def update(self, k_t: Any) -> np.ndarray:
         """Feed one slot (n_streams, channels); return L(t) as (n_streams, classes) float32."""
-        return self.step(np.ascontiguousarray(check_slot(k_t, self.n_streams, self.n_channels)))
-
-    def step(self, x: np.ndarray) -> np.ndarray:
-        """``update`` on a slot already checked: C-contiguous float32 (n_streams, channels)."""
-        w = self._w
-        out = np.empty((self.n_streams, w.head_b.shape[0]), dtype=np.float32)
-        fcn_step(
-            x, w.mean, w.scale, self._layers, self._weights, self._windows, self._positions,
-            self._sum, self._count, self._ring, self._ring_position, self._recent_sum, w.dense_w,
-            w.dense_b, w.head_w, w.head_b, w.negative_slope, out,
-        )  # fmt: skip
-        if w.recent_window:
-            self._ring_position = (self._ring_position + 1) % w.recent_window
+        x = check_slot(k_t, self.n_streams, self.n_channels, finite=False)
+        out = np.empty((self.n_streams, self._w.head_b.shape[0]), dtype=np.float32)
+        if not fcn_step(np.ascontiguousarray(x), *self.kernel_state, out):
+            raise ModeswitchError(NON_FINITE_SLOT)
         return out
 
 
