@@ -193,7 +193,8 @@ def test_the_ensemble_streams_the_mean_of_both(ensemble: IntentRecogniser) -> No
 
 
 @pytest.mark.parametrize("member", ["ensemble", "fcn", "rocket"])
-@pytest.mark.parametrize("bad", [np.nan, np.inf, 1e39])  # 1e39: beyond float32
+# 1e39: beyond float32; 3e38: within it, beyond it once normalised (channel r's std is 0.2)
+@pytest.mark.parametrize("bad", [np.nan, np.inf, 1e39, 3e38])
 def test_a_slot_that_is_not_finite_is_refused_and_moves_no_state(
     ensemble: IntentRecogniser, member: str, bad: float
 ) -> None:

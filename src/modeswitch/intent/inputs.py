@@ -58,16 +58,18 @@ def _lengths(lengths: Any | None, cases: int, time: int) -> np.ndarray:
     return lens
 
 
-NON_FINITE_SLOT = "a slot holds NaN or infinite values (or values beyond float32)"
+NON_FINITE_SLOT = (
+    "a slot holds NaN or infinite values (or values beyond float32, as given or once normalised)"
+)
 
 
 def check_slot(x: Any, n_streams: int, n_channels: int, finite: bool = True) -> np.ndarray:
-    """One slot for every stream: (n_streams, channels) finite reals -> float32.
+    """One slot for every stream: (n_streams, channels) reals -> float32, finite ones unless
+    ``finite=False``, which leaves that test to the caller (the compiled steps make it
+    themselves, on the normalised values too, before they move any state).
 
     Runs every slot, so the usual case is kept to a few cheap operations: one float64 sum is
     finite exactly when every value is (float32 values cannot overflow a float64 sum).
-    ``finite=False`` leaves that test to the caller (the compiled steps make it themselves,
-    before they move any state).
     """
     arr = x if isinstance(x, np.ndarray) else np.asarray(x)
     if arr.shape != (n_streams, n_channels):

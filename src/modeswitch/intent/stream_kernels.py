@@ -30,12 +30,16 @@ from modeswitch.intent.rocket_features import KERNEL_LENGTH
 
 
 @njit(cache=True)
-def all_finite(x: np.ndarray) -> bool:
-    """Whether every value of a slot (n, channels) is finite; the steps check it first, so a
-    slot they refuse moves no state."""
+def normalises_finitely(x: np.ndarray, mean: np.ndarray, spread: np.ndarray, divide: bool) -> bool:
+    """Whether every value of a slot (n, channels) and its normalised value are finite, the
+    latter computed as the step does: (x - mean) / spread or (x - mean) * spread in float32
+    (a finite value far out can overflow there). The steps test it first, so a slot they
+    refuse moves no state."""
     for s in range(x.shape[0]):
         for c in range(x.shape[1]):
-            if not np.isfinite(x[s, c]):
+            shifted = x[s, c] - mean[c]
+            value = shifted / spread[c] if divide else shifted * spread[c]
+            if not np.isfinite(value):
                 return False
     return True
 
@@ -48,9 +52,13 @@ def ensemble_step(
     member_out: np.ndarray,  # (n, classes) float32: scratch for the network's L(t)
     out: np.ndarray,  # (n, classes) float32: the mean of both members' L(t)
 ) -> bool:
-    """Both members' steps and their mean in one call (one dispatch, no numpy temporaries)."""
-    if not fcn_step(x, *fcn_state, member_out):
+    """Both members' steps and their mean in one call (one dispatch, no numpy temporaries).
+    Both members' tests come before either step, so neither moves unless both will."""
+    if not normalises_finitely(x, fcn_state[0], fcn_state[1], False):
         return False
+    if not normalises_finitely(x, rocket_state[0], rocket_state[1], True):
+        return False
+    fcn_step(x, *fcn_state, member_out)
     rocket_step(x, *rocket_state, out)
     half = np.float32(0.5)
     for s in range(out.shape[0]):
@@ -85,7 +93,7 @@ def rocket_step(
     gate_table: np.ndarray,  # (L + 1, gates) the gates' weights by elapsed slots
     out: np.ndarray,  # (n, classes) float32: L(t)
 ) -> bool:
-    if not all_finite(x):
+    if not normalises_finitely(x, mean, std, True):
         return False
     n, channels = x.shape
     n_views = views.shape[0]
@@ -195,7 +203,7 @@ def fcn_step(
     negative_slope: float,
     out: np.ndarray,  # (n, classes) float32: L(t)
 ) -> bool:
-    if not all_finite(x):
+    if not normalises_finitely(x, mean, scale, False):
         return False
     n, channels = x.shape
     slope = np.float32(negative_slope)
