@@ -136,7 +136,7 @@ def test_a_long_stream_follows_its_flipped_indicators_exactly(model: IntentRecog
     features = model.rocket_.features
     x = (long[0] - model.mean_[:, None]) / model.std_[:, None]
     last = features.indicators(x.astype(np.float32))[-1]
-    np.testing.assert_array_equal(stream._indicators[0], last.astype(bool))
+    np.testing.assert_array_equal(stream.indicators[0], last.astype(bool))
     direct = last @ model.rocket_.indicator_coef().astype(np.float64)
     np.testing.assert_allclose(stream._share[0], direct, rtol=0, atol=1e-9)
 
@@ -166,7 +166,7 @@ def test_inputs_spanning_twelve_decades_give_the_stream_the_batch_indicators(pad
         stream = model.stream()
         for t in range(episode.length):
             out = stream.update(episode.k[:, t])
-            np.testing.assert_array_equal(stream._indicators[0], batch[t])
+            np.testing.assert_array_equal(stream.indicators[0], batch[t])
             np.testing.assert_allclose(out[0], beliefs[t], atol=1e-6)
 
 

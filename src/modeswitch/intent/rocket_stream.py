@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from typing import Any
 
 import numpy as np
@@ -30,6 +31,8 @@ class RocketStream:
     ) -> None:
         if int(n_streams) < 1:
             raise ModeswitchError(f"n_streams must be >= 1, got {n_streams}")
+        if sys.byteorder != "little":
+            raise ModeswitchError("the feature recogniser's stream needs a little-endian machine")
         f = model.features
         self.n_streams = int(n_streams)
         self.n_channels = int(f.views.shape[1])
@@ -53,7 +56,8 @@ class RocketStream:
         self._decay, self._gain = columns["decay"], columns["gain"]
         self._scale, self._is_mean = columns["scale"], columns["is_mean"]
         self._pooled = np.zeros((self.n_streams, self._coef.shape[1]))
-        self._indicators = np.zeros((self.n_streams, len(self._coef)), dtype=np.bool_)
+        # whole 8-byte words per stream: follow_flips reads them 8 indicators at a time
+        self._indicators = np.zeros((self.n_streams, -(-len(self._coef) // 8) * 8), np.bool_)
         self._share = np.zeros_like(self._pooled)
         self._count = np.zeros(self.n_streams, dtype=np.int64)
         self._zero_past = f.padding == "zero"
@@ -68,6 +72,11 @@ class RocketStream:
     @property
     def slots_seen(self) -> np.ndarray:
         return self._count.copy()
+
+    @property
+    def indicators(self) -> np.ndarray:
+        """(n_streams, features) bool: each stream's indicators at its last slot."""
+        return self._indicators[:, : len(self._coef)].copy()
 
     def reset(self, stream_index: Any = None) -> None:
         index = stream_selection(stream_index, self.n_streams)

@@ -11,7 +11,8 @@ calls of ~1 us overhead each, which cost more than the arithmetic. Here an updat
   -1 and 2 (exact in any order, so the indicators equal the batch ones). Each stream keeps its
   last indicators and their coefficient sum (the share); a slot flips a few per cent of them
   (letters: ~8 %), so the share follows by adding or removing just those rows instead of
-  summing all. It then differs from the batch sum by rounding only (~1e-15 relative).
+  summing all (``follow_flips`` finds them 8 at a time). It then differs from the batch sum by
+  rounding only (~1e-15 relative).
 
 The ensemble's ``ensemble_step`` runs both steps and their mean in one call: one dispatch and no
 numpy temporaries (a fifth of its cost, ~10 us, had been the two calls, their checks and the
@@ -79,7 +80,7 @@ def rocket_step(
     triples: np.ndarray,  # (84, 3) the weight-2 taps of each kernel
     biases: np.ndarray,  # (pairs, B)
     coef: np.ndarray,  # (pairs * B, M) float32, M = gates * poolings * classes, gate-major
-    indicators: np.ndarray,  # (n, pairs * B) bool: the last slot's
+    indicators: np.ndarray,  # (n, pairs * B rounded up to 8) bool: the last slot's, then False
     share: np.ndarray,  # (n, M) float64: the last slot's indicators @ coef
     pooled: np.ndarray,  # (n, M) float64
     decay: np.ndarray,  # (M,) each column's pooling: 1 - rate ("recent") or 1
@@ -111,6 +112,10 @@ def rocket_step(
     taps = np.empty((KERNEL_LENGTH, n_views))
     everything = np.empty(n_views)
     logits = np.empty((n_gates, n_classes))
+    n_words = indicators.shape[1] // 8
+    fresh = np.zeros(n_words * 8, dtype=np.bool_)  # this slot's indicators; the tail stays False
+    fresh_words = fresh.view(np.uint64)
+    flat_biases = biases.ravel()
     for s in range(n):
         for c in range(channels):
             normalised[c] = (x[s, c] - mean[c]) / std[c]
@@ -139,19 +144,21 @@ def rocket_step(
                 everything[g] = total
             for k in range(n_kernels):
                 a, b, c3 = triples[k, 0], triples[k, 1], triples[k, 2]
+                first_pair = (d * n_kernels + k) * n_views
+                if per_pair == 1:  # the usual case, and a loop the compiler vectorises
+                    for g in range(n_views):
+                        picked = taps[a, g] + taps[b, g] + taps[c3, g]
+                        value = 3.0 * picked - everything[g]  # 2 picked - (everything - picked)
+                        fresh[first_pair + g] = value > flat_biases[first_pair + g]
+                    continue
                 for g in range(n_views):
                     picked = taps[a, g] + taps[b, g] + taps[c3, g]
-                    value = 3.0 * picked - everything[g]  # 2 * picked - (everything - picked)
-                    pair = (d * n_kernels + k) * n_views + g
+                    value = 3.0 * picked - everything[g]
+                    pair = first_pair + g
                     for q in range(per_pair):
-                        # the share follows the indicators that changed (a few per cent a slot)
-                        row = pair * per_pair + q
-                        now = value > biases[pair, q]
-                        if now != indicators[s, row]:
-                            indicators[s, row] = now
-                            sign = 1.0 if now else -1.0
-                            for m in range(width):
-                                share[s, m] += sign * coef[row, m]
+                        fresh[pair * per_pair + q] = value > biases[pair, q]
+        follow_flips(fresh_words, indicators[s].view(np.uint64), coef, share[s])
+        indicators[s, :] = fresh
         count[s] += 1
         t = count[s]
         for m in range(width):
@@ -180,6 +187,42 @@ def rocket_step(
         for k in range(n_classes):
             out[s, k] = blended[k] / total
     return True
+
+
+def _lowest_bit_table(de_bruijn: int) -> np.ndarray:
+    """The index of a power of two p's bit, at ((p * de_bruijn) mod 2**64) >> 58."""
+    table = np.zeros(64, dtype=np.int64)
+    for bit in range(64):
+        table[(((1 << bit) * de_bruijn) % 2**64) >> 58] = bit
+    return table
+
+
+_LOWEST_BIT = _lowest_bit_table(0x03F79D71B4CB0A89)
+_DE_BRUIJN = np.uint64(0x03F79D71B4CB0A89)
+
+
+@njit(cache=True)
+def follow_flips(
+    fresh: np.ndarray,  # (words,) uint64: this slot's indicators, 8 per word (one per byte)
+    last: np.ndarray,  # (words,) uint64: the last slot's
+    coef: np.ndarray,  # (rows, M) float32
+    share: np.ndarray,  # (M,) float64: last @ coef, becomes fresh @ coef
+) -> None:
+    """Add the coefficients of the indicators that turned on and subtract those that turned
+    off, in row order (as a test per row would). A slot flips a few per cent of them (letters:
+    ~8 %); a branch per row mispredicted on each flip and cost a third of the update, so the
+    flips are found 8 rows at a time from the XOR of the words, each set byte's row from its
+    lowest bit (little-endian bytes: the lowest bit is the first row)."""
+    width = coef.shape[1]
+    for w in range(fresh.shape[0]):
+        changed = fresh[w] ^ last[w]
+        while changed != 0:
+            lowest = changed & (~changed + np.uint64(1))
+            row = w * 8 + (_LOWEST_BIT[(lowest * _DE_BRUIJN) >> np.uint64(58)] >> 3)
+            sign = 2.0 * np.float64((fresh[w] & lowest) != 0) - 1.0  # no branch to mispredict
+            for m in range(width):
+                share[m] += sign * coef[row, m]
+            changed ^= lowest
 
 
 @njit(cache=True)
