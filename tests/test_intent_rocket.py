@@ -141,6 +141,29 @@ def test_a_long_stream_follows_its_flipped_indicators_exactly(model: IntentRecog
     np.testing.assert_allclose(stream._share[0], direct, rtol=0, atol=1e-9)
 
 
+@pytest.mark.parametrize("features", [84, 252])  # rows 84 and 252: not whole 8-byte words
+def test_indicators_that_do_not_fill_whole_words_stream_as_the_batch_ones(features: int) -> None:
+    params = IntentConfig(
+        method="rocket", rocket=RocketConfig(rocket_features=features, rocket_max_dilations=1)
+    )
+    data = two_slopes(20, 0)
+    model = IntentRecogniser(params).fit(data, seed=0)
+    coef = model.rocket_.indicator_coef().astype(np.float64)
+    assert len(coef) == features and features % 8
+    episodes = [data.episodes[0], data.episodes[1]]
+    x = [(e.k - model.mean_[:, None]) / model.std_[:, None] for e in episodes]
+    batch = [model.rocket_.features.indicators(v.astype(np.float32)).astype(bool) for v in x]
+    beliefs = model.belief_trajectories(data.subset([0, 1]))
+    stream = model.stream(2)
+    for t in range(episodes[0].k.shape[1]):
+        out = stream.update(np.stack([e.k[:, t] for e in episodes]))
+        for i in range(2):
+            np.testing.assert_array_equal(stream.indicators[i], batch[i][t])
+            np.testing.assert_allclose(out[i], beliefs[i][t], atol=1e-6)
+            np.testing.assert_allclose(stream._share[i], batch[i][t] @ coef, atol=1e-9)
+        assert not stream._indicators[:, features:].any()  # the words' tails stay False
+
+
 @pytest.mark.parametrize("padding", ["zero", "edge"])
 def test_inputs_spanning_twelve_decades_give_the_stream_the_batch_indicators(padding: str) -> None:
     """Channels mixing 1e4 and 1e-8 make float64 round inside the convolutions; summed in one

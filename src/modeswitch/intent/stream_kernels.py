@@ -94,6 +94,8 @@ def rocket_step(
     gate_table: np.ndarray,  # (L + 1, gates) the gates' weights by elapsed slots
     out: np.ndarray,  # (n, classes) float32: L(t)
 ) -> bool:
+    if indicators.shape[1] % 8 or indicators.shape[1] < coef.shape[0]:
+        raise ValueError("rocket_step: indicators must be whole 8-byte words, one per row")
     if not normalises_finitely(x, mean, std, True):
         return False
     n, channels = x.shape
