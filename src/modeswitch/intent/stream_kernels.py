@@ -16,7 +16,8 @@ calls of ~1 us overhead each, which cost more than the arithmetic. Here an updat
 
 The ensemble's ``ensemble_step`` runs both steps and their mean in one call: one dispatch and no
 numpy temporaries (a fifth of its cost, ~10 us, had been the two calls, their checks and the
-mean). Each step first tests that the slot is finite and returns False, moving nothing, if not.
+mean). Each step first tests that the slot and its normalised values are finite and returns
+False, moving nothing, if not.
 
 The state lives in the caller's arrays; the functions read the weights and update the state.
 ``cache=True`` keeps the compiled code beside this file, so it is compiled once per install.
@@ -199,8 +200,9 @@ def _lowest_bit_table(de_bruijn: int) -> np.ndarray:
     return table
 
 
-_LOWEST_BIT = _lowest_bit_table(0x03F79D71B4CB0A89)
-_DE_BRUIJN = np.uint64(0x03F79D71B4CB0A89)
+_DE_BRUIJN_SEQUENCE = 0x03F79D71B4CB0A89
+_LOWEST_BIT = _lowest_bit_table(_DE_BRUIJN_SEQUENCE)
+_DE_BRUIJN = np.uint64(_DE_BRUIJN_SEQUENCE)
 
 
 @njit(cache=True)
