@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -87,6 +88,23 @@ def check_slot(x: Any, n_streams: int, n_channels: int, finite: bool = True) -> 
     if finite and not math.isfinite(float(arr.sum(dtype=np.float64))):
         raise ModeswitchError(NON_FINITE_SLOT)
     return arr
+
+
+def step_streams(
+    step: Callable[..., bool],
+    k_t: Any,
+    n_streams: int,
+    n_channels: int,
+    n_classes: int,
+    state: tuple,
+) -> np.ndarray:
+    """One slot through a compiled step: L(t) as (n_streams, classes) float32. The step tests
+    the slot's values itself, before it moves any state, and returns False to refuse them."""
+    x = np.ascontiguousarray(check_slot(k_t, n_streams, n_channels, finite=False))
+    out = np.empty((n_streams, n_classes), dtype=np.float32)
+    if not step(x, *state, out):
+        raise ModeswitchError(NON_FINITE_SLOT)
+    return out
 
 
 def check_dataset_matches(

@@ -20,12 +20,7 @@ import torch
 from modeswitch.data import Dataset
 from modeswitch.errors import ConfigError, ModelFileError, ModeswitchError, renamed_names
 from modeswitch.intent.config import IntentConfig, IntentConfigError, config_from_flat
-from modeswitch.intent.inputs import (
-    NON_FINITE_SLOT,
-    as_batch,
-    check_dataset_matches,
-    check_slot,
-)
+from modeswitch.intent.inputs import as_batch, check_dataset_matches, step_streams
 from modeswitch.intent.io import (
     check_state_dict,
     float_vector,
@@ -321,12 +316,11 @@ class EnsembleStream:
 
     def update(self, k_t: Any) -> np.ndarray:
         """Feed one slot (n_streams, channels); return L(t) as (n_streams, classes) float32."""
-        x = check_slot(k_t, self.n_streams, self._fcn.n_channels, finite=False)
-        out = np.empty_like(self._member_out)
-        state = self._fcn.kernel_state, self._rocket.kernel_state
-        if not ensemble_step(np.ascontiguousarray(x), *state, self._member_out, out):
-            raise ModeswitchError(NON_FINITE_SLOT)
-        return out
+        state = (self._fcn.kernel_state, self._rocket.kernel_state, self._member_out)
+        n_classes = self._member_out.shape[1]
+        return step_streams(
+            ensemble_step, k_t, self.n_streams, self._fcn.n_channels, n_classes, state
+        )
 
 
 # The names before #18 (one suffix, one spelling) still work, warning that they moved.

@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from modeswitch.errors import ModeswitchError
-from modeswitch.intent.inputs import NON_FINITE_SLOT, check_slot, stream_selection
+from modeswitch.intent.inputs import step_streams, stream_selection
 from modeswitch.intent.rocket import RocketModel
 from modeswitch.intent.rocket_features import (
     N_KERNELS,
@@ -85,11 +85,9 @@ class RocketStream:
 
     def update(self, k_t: Any) -> np.ndarray:
         """Feed one slot (n_streams, channels); return L(t) as (n_streams, classes) float32."""
-        x = check_slot(k_t, self.n_streams, self.n_channels, finite=False)
-        out = np.empty((self.n_streams, self.n_classes), dtype=np.float32)
-        if not rocket_step(np.ascontiguousarray(x), *self.kernel_state, out):
-            raise ModeswitchError(NON_FINITE_SLOT)
-        return out
+        return step_streams(
+            rocket_step, k_t, self.n_streams, self.n_channels, self.n_classes, self.kernel_state
+        )
 
 
 # ------------------------------------------------------------------------------ model files

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from modeswitch.errors import ModeswitchError, renamed_names
-from modeswitch.intent.inputs import NON_FINITE_SLOT, check_slot, stream_selection
+from modeswitch.intent.inputs import step_streams, stream_selection
 from modeswitch.intent.stream_kernels import fcn_step
 
 
@@ -82,11 +82,10 @@ class StreamingRecogniser:
 
     def update(self, k_t: Any) -> np.ndarray:
         """Feed one slot (n_streams, channels); return L(t) as (n_streams, classes) float32."""
-        x = check_slot(k_t, self.n_streams, self.n_channels, finite=False)
-        out = np.empty((self.n_streams, self._w.head_b.shape[0]), dtype=np.float32)
-        if not fcn_step(np.ascontiguousarray(x), *self.kernel_state, out):
-            raise ModeswitchError(NON_FINITE_SLOT)
-        return out
+        classes = self._w.head_b.shape[0]
+        return step_streams(
+            fcn_step, k_t, self.n_streams, self.n_channels, classes, self.kernel_state
+        )
 
 
 def _packed_layers(weights: StreamWeights, n_channels: int) -> tuple[np.ndarray, np.ndarray, int]:
