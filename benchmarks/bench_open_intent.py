@@ -58,6 +58,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from scipy.stats import binomtest
 from tqdm import tqdm
 
 from benchmarks.bench_small_sets import PCT, aeon_dataset
@@ -564,7 +565,8 @@ def read_unit(path: Path) -> dict[str, Any] | None:
 
 def run_method(
     name: str, method: str, splits: list[Split], args: argparse.Namespace
-) -> dict[str, Any]:
+) -> dict[int, list[Scored]]:
+    """Every seed's fits of one method, one per split (from the unit cache with ``--resume``)."""
     runner = DTW_VIA[args.dtw_via] if method == "dtw_1nn" else RUNNERS[method]
     digests = [split_digest(split) for split in splits]  # once, not once per seed
     runs: dict[int, list[Scored]] = {}
@@ -581,7 +583,45 @@ def run_method(
             )
             for f, split in units
         ]
-    return summary(runs)
+    return runs
+
+
+def paired_with_streaming(
+    ours: dict[int, list[Scored]], streaming: dict[int, list[Scored]]
+) -> dict[str, Any] | None:
+    """A paired comparison with streaming MiniRocket from 30 %, by test series: each series'
+    score is how many (seed, length) pairs ours gets right and the baseline wrong, less the
+    reverse, over the seeds both ran (ours fitted with seed s against the baseline fitted with
+    seed s). The two-sided sign test on the series whose score is not zero (exact binomial)
+    asks whether either wins on more series than chance would give; a test series counts once
+    however many seeds and lengths it spans. None where the two share no seed."""
+    seeds = [s for s in ours if s in streaming]
+    if not seeds:
+        return None
+    from_index = PCT.index(GOAL_STREAMING_FROM_PCT)
+
+    def stacked(runs: dict[int, list[Scored]]) -> np.ndarray:
+        # (seeds, test series of every split, lengths from 30 %)
+        return np.array(
+            [np.concatenate([r.correct for r in runs[s]])[:, from_index:] for s in seeds], int
+        )
+
+    difference = stacked(ours) - stacked(streaming)
+    score = difference.sum(axis=(0, 2))
+    better, worse = int((score > 0).sum()), int((score < 0).sum())
+    return {
+        "seeds": seeds,
+        "from_pct": GOAL_STREAMING_FROM_PCT,
+        "series": int(score.size),
+        "series_ours_better": better,
+        "series_streaming_better": worse,
+        "series_level": int(score.size - better - worse),
+        "pairs_only_ours_right": int((difference > 0).sum()),
+        "pairs_only_streaming_right": int((difference < 0).sum()),
+        "sign_test_p": round(float(binomtest(better, better + worse).pvalue), 4)
+        if better + worse
+        else 1.0,
+    }
 
 
 def run_set(
@@ -594,6 +634,7 @@ def run_set(
     started = time.perf_counter()
     splits = set_splits(name, letters.dataset if letters else None)
     methods: dict[str, dict[str, Any]] = dict((previous or {}).get("methods", {}))
+    scored: dict[str, dict[int, list[Scored]]] = {}
     from_file = letters.from_file if letters else None
     given = None if from_file is None else method_row(from_file["method"])
     for method in args.wanted:
@@ -606,7 +647,8 @@ def run_set(
         else:
             # our recogniser trains on the full-rate letters, the baselines on every 4th slot
             mine = letters.full_rate if letters and method in OURS else splits
-            methods[method] = run_method(name, method, mine, args)
+            scored[method] = run_method(name, method, mine, args)
+            methods[method] = summary(scored[method])
         bar.update(1)
         tqdm.write(f"{name:>12} {method:<22} {methods[method]['accuracy']}")
     first = splits[0]
@@ -626,6 +668,11 @@ def run_set(
             if which in methods
         },
         "goals_per_seed": goals_per_seed(methods, name),
+        "paired_with_streaming": {
+            which: paired_with_streaming(scored[which], scored["minirocket_streaming"])
+            for which in OURS
+            if which in scored and "minirocket_streaming" in scored
+        },
         "wall_s": round(time.perf_counter() - started, 1),
         "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
@@ -737,6 +784,17 @@ def markdown(sets: dict[str, Any]) -> str:
             if key in result:
                 met = ", ".join(f"{goal}: {check['met']}" for goal, check in result[key].items())
                 lines.append(f"\n{key}: {met}")
+        for which, paired in (result.get("paired_with_streaming") or {}).items():
+            if paired:
+                lines.append(
+                    f"\n{which} against streaming MiniRocket from {paired['from_pct']} %, "
+                    f"{paired['series']} test series, seeds {paired['seeds']}: better on "
+                    f"{paired['series_ours_better']}, worse on "
+                    f"{paired['series_streaming_better']}, level on {paired['series_level']} "
+                    f"(sign test p = {paired['sign_test_p']}); (seed, series, length) right "
+                    f"only for {which}: {paired['pairs_only_ours_right']}, only for the "
+                    f"baseline: {paired['pairs_only_streaming_right']}"
+                )
         per_seed = result.get("goals_per_seed") or {}
         if len(per_seed) > 1:
             lines.append("\ngoals of ours with each seed's accuracies:")
