@@ -87,3 +87,35 @@ def test_every_help_text_renders(capsys):
             main(argv)
         assert stop.value.code == 0
     assert "observed % of the task" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["intent", "train", "--data", "{a}", "--out", "{a}"], "--out '{a}' is the file --data"),
+        # the same file under another name
+        (
+            ["intent", "eval", "--data", "{b}", "--model", "{a}", "--curve-out", "{a_other}"],
+            "--curve-out '{a_other}' is the file --model",
+        ),
+        (
+            ["intent", "eval", "--data", "{a}", "--out", "{c}", "--curve-out", "{c}"],
+            "--out '{c}' is the file --curve-out names (an output",
+        ),
+        (["dataset", "inspect", "{a}", "--json"], None),  # an input alone is fine
+    ],
+)
+def test_no_output_is_one_of_the_commands_inputs(argv, message, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "sub").mkdir()
+    a, b = tmp_path / "a.npz", tmp_path / "b.npz"
+    a.write_bytes(b"the user's file")
+    b.write_bytes(b"another")
+    names = {"a": str(a), "b": str(b), "a_other": "sub/../a.npz", "c": str(tmp_path / "c.json")}
+    code = main([part.format(**names) for part in argv])
+    err = capsys.readouterr().err
+    if message is None:
+        assert "is the file" not in err
+        return
+    assert code == 2 and message.format(**names) in err
+    assert a.read_bytes() == b"the user's file" and not (tmp_path / "c.json").exists()

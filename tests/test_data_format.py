@@ -77,8 +77,18 @@ def test_foreign_npz_names_the_missing_field(tmp_path):
 
 def test_not_a_zip_is_rejected(tmp_path):
     (tmp_path / "text.npz").write_text("hello")
-    with pytest.raises(DataError, match="truncated or foreign"):
+    with pytest.raises(DataError, match="truncated or foreign") as raised:
         load_dataset(tmp_path / "text.npz")
+    # numpy's own reason (a pickle it refuses, which the user could load 'unsafely') is not it
+    assert "not an NPZ archive" in str(raised.value) and "pickle" not in str(raised.value)
+
+
+def test_a_single_array_file_or_a_folder_is_not_a_data_set(tmp_path):
+    np.save(tmp_path / "x.npy", np.zeros((2, 1, 9)))
+    with pytest.raises(DataError, match=r"x\.npy: not a readable .* not an NPZ archive"):
+        load_dataset(tmp_path / "x.npy")
+    with pytest.raises(DataError, match=r"is a folder; expected a data set file .*dataset import"):
+        load_dataset(tmp_path)
 
 
 def _rewrite(path, **changes):

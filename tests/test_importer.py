@@ -176,3 +176,26 @@ def test_cli_load_error_for_a_truncated_file(tmp_path):
     )
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert "bad.npz" in proc.stderr
+
+
+def test_a_label_column_named_by_the_user_must_be_there(folder):
+    # the folder's files label themselves by sub-folder, which a named column must not replace
+    expect_error(folder, r"circle.*three\.csv, column 'lab': no column 'lab'", label_column="lab")
+    header = ["time", "lab", "x"]
+    write_csv(folder.parent / "own" / "f.csv", header, [[0.01 * i, "z", i] for i in range(5)])
+    dataset = import_csv_folder(folder.parent / "own", ImportConfig(label_column="lab"))
+    assert dataset.classes == ("z",) and dataset.channels == ("x",)
+
+
+def test_a_column_of_labels_under_another_name_points_to_the_option(tmp_path):
+    rows = [[0.01 * i, "a", i] for i in range(5)]
+    write_csv(tmp_path / "r" / "x.csv", ["time", "Label", "x"], rows)
+    expect_error(tmp_path / "r", r"column 'Label': 'a' is not a number.*--label-column Label")
+
+
+def test_cli_import_refuses_to_write_over_one_of_the_recordings(folder, capsys):
+    target = folder / "wave" / "one.csv"
+    before = target.read_bytes()
+    assert main(["dataset", "import", str(folder), "--out", str(target)]) == 2
+    assert "is one of the recordings in" in capsys.readouterr().err
+    assert target.read_bytes() == before

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 
 from modeswitch.cli import main
-from modeswitch.data import Dataset, Episode
+from modeswitch.data import Dataset, Episode, load_dataset
 
 FAST = ["--filters", "8", "--batch-size", "8", "--epochs", "3", "--quiet"]
 
@@ -38,6 +39,15 @@ def test_train_then_eval_the_model(
     result = json.loads(capsys.readouterr().out)
     assert result["mode"] == "model" and len(result["accuracy_mean"]) == 10
     assert all(0.0 <= a <= 1.0 for a in result["accuracy_mean"])
+    # the same recordings with their channels swapped: the error names both files and the order
+    dataset = load_dataset(data_file)
+    swapped = tmp_path / "swapped.npz"
+    flipped = [dataclasses.replace(e, k=e.k[::-1]) for e in dataset.episodes]
+    Dataset(flipped, ("w", "u"), dataset.classes).save(swapped)
+    assert main(["intent", "eval", "--data", str(swapped), "--model", str(model)]) == 2
+    err = capsys.readouterr().err
+    assert f"model {model} on {swapped}: the data set's channels ['w', 'u']" in err
+    assert "in another order" in err
 
 
 def test_cross_validation_writes_results_curve_and_plot(data_file: Path, tmp_path: Path) -> None:

@@ -385,3 +385,40 @@ def test_the_settings_are_composed_of_one_block_per_part() -> None:
         IntentConfigError, match=r"unknown intent hyper-parameter\(s\) \['filter'\]"
     ):
         IntentConfig.from_dict({"network": {"filter": 3}})
+
+
+def slopes(n: int, length: int = 24) -> Dataset:
+    """``n`` short univariate episodes, alternately rising and falling."""
+    t = np.arange(length) * 0.01
+    return Dataset(
+        [
+            Episode(label="ab"[i % 2], k=((-1) ** i * t)[None, :], t=t, slot_period_s=0.01)
+            for i in range(n)
+        ],
+        ("x",),
+        ("a", "b"),
+    )
+
+
+def test_a_validation_fraction_that_takes_every_episode_of_a_class_is_refused() -> None:
+    params = IntentConfig(
+        method="fcn", training=TrainingConfig(max_epochs=1, validation_fraction=0.99)
+    )
+    with pytest.raises(ConfigError, match="holds out every episode of every class"):
+        IntentRecogniser(params).fit(slopes(24), progress=False)
+
+
+def test_an_empty_validation_split_is_warned_of_as_a_small_one() -> None:
+    from modeswitch.intent.train import SmallValidationWarning
+
+    # one episode per class: none can be held out, so training monitors its own loss
+    params = IntentConfig(method="fcn", training=TrainingConfig(max_epochs=2))
+    with pytest.warns(SmallValidationWarning, match="holds no episode .* training on all 2"):
+        model = IntentRecogniser(params).fit(slopes(2), progress=False)
+    assert model.training_info_["epochs"] == 2
+
+
+def test_a_fit_on_one_class_names_the_class() -> None:
+    one = slopes(4).subset([0, 2])
+    with pytest.raises(ModeswitchError, match=r"at least two classes, got episodes of \['a'\]"):
+        IntentRecogniser(IntentConfig(method="rocket")).fit(one)

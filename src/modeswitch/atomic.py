@@ -10,6 +10,7 @@ import json
 import math
 import os
 import tempfile
+import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
@@ -143,6 +144,9 @@ def save_npz(target: str | Path, **arrays: np.ndarray) -> None:
 def load_npz(source: str | Path) -> dict[str, np.ndarray]:
     """Every array of an NPZ file (``save_npz``'s), read without unpickling; a damaged or
     foreign file raises what numpy and zipfile raise (OSError, ValueError, BadZipFile, ...)."""
+    if not zipfile.is_zipfile(source):
+        # else numpy reads a .npy as one array, and any other file as a pickle it refuses
+        raise ValueError("not an NPZ archive (a .npz file is a zip archive of arrays)")
     with np.load(source, allow_pickle=False) as npz:
         return {key: npz[key] for key in npz.files}
 

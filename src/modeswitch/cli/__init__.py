@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from typing import TextIO
 
 from modeswitch import __version__
+from modeswitch.cli import arguments
 from modeswitch.errors import ModeswitchError, ModeswitchWarning
 
 # Each module exposes ``register(subparsers)``; its parsers set ``func`` to a handler(args) -> int.
@@ -44,6 +45,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        arguments.outputs_apart(args, positional_dests(parser))
         with warnings.catch_warnings():
             warnings.showwarning = _show_warning
             return int(args.func(args) or 0)
@@ -56,6 +58,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("modeswitch: interrupted", file=sys.stderr)
         return 130
+
+
+def positional_dests(parser: argparse.ArgumentParser) -> frozenset[str]:
+    """The destinations of every argument given without an option, in every subcommand."""
+    found: set[str] = set()
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                found |= positional_dests(sub)
+        elif not action.option_strings:
+            found.add(action.dest)
+    return frozenset(found)
 
 
 def _show_warning(

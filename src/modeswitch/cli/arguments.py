@@ -131,16 +131,54 @@ def input_file(text: str) -> Path:
     return path
 
 
+class OutputFile(type(Path())):  # type: ignore[misc]
+    """The path an output-file argument names, marked so that ``outputs_apart`` finds it."""
+
+
 def output_file(text: str) -> Path:
     """A file the command will write: not a folder, inside a folder it may create and write in.
 
     Checked when the arguments are read, so that a bad target fails before any work is done.
     """
-    path = Path(text)
+    path = OutputFile(text)
     if path.is_dir() or text.endswith(("/", "\\")):
         raise argparse.ArgumentTypeError(f"{text!r} is a folder; expected a file name")
     _check_writable_parent(path, text)
     return path
+
+
+def outputs_apart(args: argparse.Namespace, positional: frozenset[str] = frozenset()) -> None:
+    """No file the command writes is a file it reads, or a file another of its outputs names:
+    writing it would replace the input (or the other output) under the user's feet.
+    ``positional``: the destinations given without an option (named as such)."""
+    named = [
+        (name, value)
+        for name, given in vars(args).items()
+        for value in (given if isinstance(given, list) else [given])
+        if isinstance(value, (str, Path))
+    ]
+    outputs = [(name, value) for name, value in named if isinstance(value, OutputFile)]
+    for out_name, out in outputs:
+        for name, value in named:
+            if name != out_name and _same_file(
+                out, value if isinstance(value, Path) else Path(value)
+            ):
+                what = "an output" if isinstance(value, OutputFile) else "an input"
+                given = name.upper() if name in positional else _option(name)
+                raise ModeswitchError(
+                    f"{_option(out_name)} {str(out)!r} is the file {given} names "
+                    f"({what} of the same command); expected another file name"
+                )
+
+
+def _same_file(out: Path, other: Path) -> bool:
+    if out.exists() and other.is_file():
+        return os.path.samefile(out, other)
+    return out.absolute() == other.absolute() and isinstance(other, OutputFile)
+
+
+def _option(dest: str) -> str:
+    return f"--{dest.replace('_', '-')}"
 
 
 def output_dir(text: str) -> Path:

@@ -52,14 +52,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     build.set_defaults(func=_build)
 
     imp = commands.add_parser(
-        "import", help="import a folder of CSV recordings, or ROS bags and MCAP files"
+        "import",
+        help="import a folder of CSV recordings, an NPZ of arrays (aeon's layout), or ROS bags "
+        "and MCAP files",
     )
     imp.add_argument(
         "sources",
         nargs="*",
         type=Path,
         metavar="SOURCE",
-        help="a folder of CSV files, or recordings: rosbag2 folders, .bag, .mcap or .db3 files",
+        help="a folder of CSV files; an .npz of arrays X (cases, channels, time) and y (labels); "
+        "or recordings: rosbag2 folders, .bag, .mcap or .db3 files",
     )
     imp.add_argument("--out", type=arguments.output_file, required=True, help="output .npz file")
     imp.add_argument(
@@ -68,8 +71,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="comma-separated allowed labels (default: every label found)",
     )
     csv = imp.add_argument_group("CSV folders")
-    csv.add_argument("--time-column", default=None)
-    csv.add_argument("--label-column", default=None, help="(default: label)")
+    csv.add_argument(
+        "--time-column",
+        default=None,
+        help="column of each row's time in seconds (default: the first of time, t, timestamp, "
+        "time_s)",
+    )
+    csv.add_argument(
+        "--label-column",
+        default=None,
+        help="column of each file's label, the same in every row (default: a 'label' column "
+        "where a file has one, else the name of the sub-folder the file sits in)",
+    )
     ros = imp.add_argument_group("ROS bags and MCAP files (docs/data-format.md)")
     ros.add_argument(
         "--bag", type=Path, action="append", default=[], help="a recording (repeatable)"
@@ -97,7 +110,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--slot-period",
         type=arguments.positive_float,
         default=None,
-        help="seconds per slot of the grid the topics are resampled onto (default: 0.01)",
+        help="seconds per slot: of the grid the topics are resampled onto, or of an NPZ's time "
+        "steps (default: 0.01)",
     )
     ros.add_argument(
         "--max-gap",
@@ -150,6 +164,7 @@ _CSV_OPTIONS = ("time_column", "label_column")
 
 
 def _import(args: argparse.Namespace) -> int:
+    from modeswitch.data.arrays import is_array_file
     from modeswitch.data.inspect import format_summary, summarise
     from modeswitch.data.rosbag import check_bag_folder, recording_kind
 
@@ -159,7 +174,17 @@ def _import(args: argparse.Namespace) -> int:
             "dataset import needs a folder of CSV files or one or more recordings "
             "(rosbag2 folders, .bag, .mcap or .db3 files)"
         )
-    if args.bag or all(recording_kind(p) is not None for p in sources):
+    for folder in (p for p in sources if p.is_dir()):
+        # the CSV importer reads every *.csv under its folder (data/importer.py)
+        inside = args.out.resolve().is_relative_to(folder.resolve())
+        if inside and args.out.is_file() and args.out.suffix.lower() == ".csv":
+            raise ModeswitchError(
+                f"--out {str(args.out)!r} is one of the recordings in {str(folder)!r}, which "
+                "is being imported; expected an output that is not a recording"
+            )
+    if len(sources) == 1 and not args.bag and is_array_file(sources[0]):
+        dataset = _import_arrays(args, sources[0])
+    elif args.bag or all(recording_kind(p) is not None for p in sources):
         dataset = _import_bags(args, sources)
     elif len(sources) == 1:
         check_bag_folder(sources[0])
@@ -180,8 +205,23 @@ def _given(args: argparse.Namespace, names: tuple[str, ...]) -> list[str]:
     return [f"--{n.replace('_', '-')}" for n in names if getattr(args, n) is not None]
 
 
+def _import_arrays(args: argparse.Namespace, path: Path) -> Dataset:
+    from modeswitch.data.arrays import DEFAULT_SLOT_PERIOD_S, ArrayImportConfig, import_arrays
+
+    others = tuple(name for name in (*_BAG_OPTIONS, *_CSV_OPTIONS) if name != "slot_period")
+    if wrong := _given(args, others):
+        raise ModeswitchError(
+            f"{', '.join(wrong)}: not for an NPZ of arrays like {str(path)!r} (X, y; "
+            "docs/data-format.md), which takes --slot-period and --classes"
+        )
+    options = ArrayImportConfig(
+        slot_period_s=args.slot_period or DEFAULT_SLOT_PERIOD_S, classes=_split(args.classes)
+    )
+    return import_arrays(path, options)
+
+
 def _import_csv(args: argparse.Namespace, folder: Path) -> Dataset:
-    from modeswitch.data.importer import LABEL_COLUMN, ImportConfig, import_csv_folder
+    from modeswitch.data.importer import ImportConfig, import_csv_folder
 
     if wrong := _given(args, _BAG_OPTIONS):
         raise ModeswitchError(
@@ -190,7 +230,7 @@ def _import_csv(args: argparse.Namespace, folder: Path) -> Dataset:
         )
     options = ImportConfig(
         time_column=args.time_column,
-        label_column=args.label_column or LABEL_COLUMN,
+        label_column=args.label_column,
         classes=_split(args.classes),
     )
     return import_csv_folder(folder, options)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import time
+import warnings
 from typing import Any
 
 from modeswitch.atomic import json_text, write_json
@@ -21,7 +22,7 @@ from modeswitch.cli.settings_options import (
     settings_overrides,
     warn_unused,
 )
-from modeswitch.errors import ModeswitchError
+from modeswitch.errors import ModeswitchError, ModeswitchWarning
 from modeswitch.intent import FCNConfig, IntentConfig, RocketConfig, TrainingConfig
 from modeswitch.intent.config import IntentConfigError
 
@@ -153,7 +154,11 @@ def _train(args: argparse.Namespace) -> int:
 
     _set_threads(args)
     dataset = load_dataset(args.data)
-    model = IntentRecogniser(_params(args)).fit(dataset, seed=args.seed, progress=not args.quiet)
+    params = _params(args)
+    try:
+        model = IntentRecogniser(params).fit(dataset, seed=args.seed, progress=not args.quiet)
+    except ModeswitchError as exc:
+        raise ModeswitchError(f"training on {args.data}: {exc}") from None
     model.save(args.out)
     info = model.training_info_
     trained = (
@@ -179,8 +184,19 @@ def _eval(args: argparse.Namespace) -> int:
     if args.fold is not None and model is not None and args.folds is None:
         raise ModeswitchError("--fold picks folds of a cross-validation: give --folds too")
     if model is not None and args.folds is None:
-        warn_unused(args, _BLOCKS, "--model without --folds evaluates that model as trained")
-        result = evaluate_model(model, dataset, source=f"model {args.model} on {args.data}")
+        as_trained = "--model without --folds evaluates that model as trained"
+        warn_unused(args, _BLOCKS, as_trained)
+        if args.method is not None and args.method != model.params.method:
+            warnings.warn(
+                f"--method {args.method} ignored: {as_trained} (method {model.params.method})",
+                ModeswitchWarning,
+                stacklevel=1,
+            )
+        source = f"model {args.model} on {args.data}"
+        try:
+            result = evaluate_model(model, dataset, source=source)
+        except ModeswitchError as exc:
+            raise ModeswitchError(f"{source}: {exc}") from None
     else:
         folds = 5 if args.folds is None else args.folds
         params = _params(args, model.params if model is not None else None)

@@ -275,6 +275,12 @@ def load_dataset(path: str | Path) -> Dataset:
     Raises DataError naming the file and the field for anything truncated, foreign or invalid.
     """
     path = Path(path)
+    if path.is_dir():
+        raise DataError(
+            path,
+            "is a folder; expected a data set file (.npz); a folder of recordings becomes one "
+            "with 'modeswitch dataset import'",
+        )
     if not path.is_file():
         raise DataError(path, "no such data set file")
     try:
@@ -282,12 +288,17 @@ def load_dataset(path: str | Path) -> Dataset:
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
         raise DataError(
             path,
-            f"not a readable modeswitch data set (truncated or foreign file: "
-            f"{exc.__class__.__name__}: {exc})",
+            f"not a readable modeswitch data set (truncated or foreign file: {exc}); "
+            "'modeswitch dataset build' and 'dataset import' write one (docs/data-format.md)",
         ) from None
     for key in _REQUIRED:
         if key not in arrays:
-            raise DataError(path, "missing; this is not a modeswitch data set", field=key)
+            raise DataError(
+                path,
+                "missing; this is not a modeswitch data set (docs/data-format.md); "
+                "'modeswitch dataset import' turns recordings into one",
+                field=key,
+            )
     check_fields(arrays, _KINDS, path)
     version = int(arrays["format_version"])
     if version > FORMAT_VERSION:

@@ -28,7 +28,9 @@ PEN_COLUMN = "pen_down"
 @dataclass(frozen=True)
 class ImportConfig:
     time_column: str | None = None  # None: the first of TIME_COLUMNS present
-    label_column: str = LABEL_COLUMN
+    # None: a "label" column where a file has one, else the file's sub-folder; a column named
+    # here must be in every file
+    label_column: str | None = None
     classes: tuple[str, ...] | None = None  # None: every label found is a class
 
     def __post_init__(self) -> None:
@@ -93,7 +95,13 @@ def parse_number(table: _Table, text: str, row: int, column: str) -> float:
     try:
         value = float(text)
     except ValueError:
-        raise DataError(table.path, f"{text!r} is not a number", row=row, column=column) from None
+        raise DataError(
+            table.path,
+            f"{text!r} is not a number; a channel column holds numbers (a column of labels is "
+            f"named as the label column: --label-column {column})",
+            row=row,
+            column=column,
+        ) from None
     if not math.isfinite(value):
         raise DataError(
             table.path,
@@ -128,15 +136,26 @@ def _numeric_block(table: _Table, columns: Sequence[str]) -> np.ndarray:
     return out
 
 
+def label_column(options: ImportConfig) -> str:
+    return options.label_column or LABEL_COLUMN
+
+
 def _label(table: _Table, root: Path, options: ImportConfig) -> str:
-    if options.label_column in table.header:
-        col = table.header.index(options.label_column)
+    name = label_column(options)
+    if options.label_column is not None and name not in table.header:
+        raise DataError(
+            table.path,
+            f"no column {name!r}, given as the label column; its columns are {table.header}",
+            column=name,
+        )
+    if name in table.header:
+        col = table.header.index(name)
         values = {cells[col].strip() for cells in table.rows if len(cells) > col}
         if len(values) != 1 or "" in values:
             raise DataError(
                 table.path,
                 f"expected one non-empty label in every row, found {sorted(values)}",
-                column=options.label_column,
+                column=name,
             )
         label = values.pop()
     else:
@@ -144,7 +163,7 @@ def _label(table: _Table, root: Path, options: ImportConfig) -> str:
         if len(relative.parts) < 2:
             raise DataError(
                 table.path,
-                f"missing label: add a {options.label_column!r} column "
+                f"missing label: add a {name!r} column "
                 "or put the file in a sub-folder named after its label",
             )
         label = relative.parts[0]
@@ -152,7 +171,7 @@ def _label(table: _Table, root: Path, options: ImportConfig) -> str:
         raise DataError(
             table.path,
             f"unknown label {label!r}; expected one of {list(options.classes)}",
-            column=options.label_column,
+            column=name,
         )
     return label
 
@@ -192,7 +211,7 @@ def _episode(table: _Table, root: Path, options: ImportConfig, channels: list[st
 
 
 def _channel_columns(table: _Table, time_name: str, options: ImportConfig) -> list[str]:
-    reserved = {time_name, options.label_column, *EE_COLUMNS, PEN_COLUMN}
+    reserved = {time_name, label_column(options), *EE_COLUMNS, PEN_COLUMN}
     channels = [c for c in table.header if c not in reserved]
     if not channels:
         found = sorted(reserved & set(table.header))

@@ -112,9 +112,10 @@ def check_dataset_matches(
 ) -> None:
     """The data set must have the model's channels (same names, same order) and known classes."""
     if tuple(dataset.channels) != tuple(channels):
+        order = " in another order" if sorted(dataset.channels) == sorted(channels) else ""
         raise ModeswitchError(
             f"the data set's channels {list(dataset.channels)} differ from the "
-            f"model's {list(channels)}"
+            f"model's {list(channels)}{order}; expected the model's channels, in its order"
         )
     if classes is not None:
         unknown = sorted(set(dataset.classes) - set(classes))

@@ -66,7 +66,10 @@ class IntentRecogniser:
         if not isinstance(dataset, Dataset):
             raise ModeswitchError(f"fit needs a modeswitch Dataset, got {type(dataset).__name__}")
         if len(set(dataset.labels.tolist())) < 2:
-            raise ModeswitchError("fit needs episodes of at least two classes")
+            only = [dataset.classes[i] for i in sorted(set(dataset.labels.tolist()))]
+            raise ModeswitchError(
+                f"fit needs episodes of at least two classes, got episodes of {only} only"
+            )
         started = time.perf_counter()
         X, lengths = dataset.padded(np.float32)
         self.classes_, self.channels_ = tuple(dataset.classes), tuple(dataset.channels)

@@ -84,6 +84,28 @@ class SmallValidationWarning(ModeswitchWarning):
     """The validation split is too small to stop early on; training monitors its own loss."""
 
 
+def small_validation_message(held_out: int, episodes: int) -> str:
+    held = {0: "no episode", 1: "1 episode"}.get(held_out, f"{held_out} episodes")
+    return (
+        f"the validation split holds {held} (fewer than {MIN_VALIDATION_EPISODES}), too few "
+        f"to stop early on: training on all {episodes} episodes and stopping when the "
+        "training loss stops falling"
+    )
+
+
+def require_every_class_trains(y: np.ndarray, train_idx: np.ndarray, fraction: float) -> None:
+    """A validation fraction that holds out every episode of a class leaves the network
+    nothing to learn it from."""
+    classes = np.unique(y)
+    missing = np.setdiff1d(classes, y[train_idx])
+    if missing.size:
+        which = "every class" if missing.size == classes.size else f"classes {missing.tolist()}"
+        raise ConfigError(
+            f"validation_fraction {fraction} holds out every episode of {which} (by index), "
+            "leaving none to train on; expected a smaller fraction"
+        )
+
+
 def batch_size_for(n_train: int, batch_size: int) -> int:
     """The batch size, smaller on a few dozen episodes so that an epoch makes at least
     MIN_STEPS_PER_EPOCH updates (with 45 episodes and batches of 64, an epoch is one step and
@@ -171,15 +193,11 @@ def train_network(
     """Train ``net`` in place on normalised inputs; returns the loss history."""
     rng = np.random.default_rng(seed)
     train_idx, val_idx = stratified_split(y, params.validation_fraction, rng)
-    if 0 < len(val_idx) < MIN_VALIDATION_EPISODES:
-        warnings.warn(
-            f"the validation split holds {len(val_idx)} episodes (fewer than "
-            f"{MIN_VALIDATION_EPISODES}), too few to stop early on: training on all "
-            f"{len(y)} episodes and stopping when the training loss stops falling",
-            SmallValidationWarning,
-            stacklevel=2,
-        )
+    if params.validation_fraction > 0 and len(val_idx) < MIN_VALIDATION_EPISODES:
+        message = small_validation_message(len(val_idx), len(y))
+        warnings.warn(message, SmallValidationWarning, stacklevel=2)
         train_idx, val_idx = np.arange(len(y)), np.array([], dtype=np.int64)
+    require_every_class_trains(y, train_idx, params.validation_fraction)
     batch_size = batch_size_for(len(train_idx), params.batch_size)
     xt, lt, yt = (torch.from_numpy(a) for a in (x, lengths, y))
     optimiser = torch.optim.Adam(net.parameters(), lr=params.learning_rate)
@@ -229,12 +247,13 @@ def train_network(
                 averaged.update_parameters(net)
             losses.append(float(loss.detach()) * len(batch))
         history.train_loss.append(sum(losses) / len(train_idx))
-        monitor_idx = val_idx if len(val_idx) else train_idx
+        monitor_idx, monitor_name = (val_idx, "val") if len(val_idx) else (train_idx, "monitored")
         monitor = _mean_loss(monitored, xt[monitor_idx], lt[monitor_idx], yt[monitor_idx], params)
         history.val_loss.append(monitor)
         if scheduler is not None:
             scheduler.step(monitor)
-        bar.set_postfix(loss=f"{history.train_loss[-1]:.4f}", val=f"{monitor:.4f}")
+        # with no validation split the monitored loss is the training loss itself
+        bar.set_postfix({"loss": f"{history.train_loss[-1]:.4f}", monitor_name: f"{monitor:.4f}"})
         stopper.update(epoch, monitor, monitored)
         if stopper.should_stop:
             break
