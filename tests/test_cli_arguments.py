@@ -98,11 +98,34 @@ def test_every_help_text_renders(capsys):
             ["intent", "eval", "--data", "{b}", "--model", "{a}", "--curve-out", "{a_other}"],
             "--curve-out '{a_other}' is the file --model",
         ),
+        # two outputs, neither there yet, one named through a folder and '..'
         (
-            ["intent", "eval", "--data", "{a}", "--out", "{c}", "--curve-out", "{c}"],
-            "--out '{c}' is the file --curve-out names (an output",
+            ["intent", "eval", "--data", "{a}", "--out", "sub/../c.json", "--curve-out", "c.json"],
+            "--out 'sub/../c.json' is the file --curve-out names (an output",
         ),
-        (["dataset", "inspect", "{a}", "--json"], None),  # an input alone is fine
+        # the input is a link to the file the output names: the write would replace its target
+        (["intent", "train", "--data", "link_to_a.npz", "--out", "{a}"], "is the file --data"),
+        (["dataset", "import", "{a}", "--out", "{a}"], "is the file SOURCE names"),
+        # not paths: a subcommand's name, a method, a class list that happen to name a file
+        (["dataset", "import", "{a}", "--out", "import"], None),
+        (
+            [
+                "intent",
+                "eval",
+                "--data",
+                "{b}",
+                "--model",
+                "{a}",
+                "--method",
+                "fcn",
+                "--out",
+                "fcn",
+            ],
+            None,
+        ),
+        (["dataset", "import", "{a}", "--classes", "fcn", "--out", "fcn"], None),
+        # an output that is a link to an input replaces the link, not the input
+        (["intent", "train", "--data", "{a}", "--out", "link_to_a.npz"], None),
     ],
 )
 def test_no_output_is_one_of_the_commands_inputs(argv, message, tmp_path, capsys, monkeypatch):
@@ -111,11 +134,15 @@ def test_no_output_is_one_of_the_commands_inputs(argv, message, tmp_path, capsys
     a, b = tmp_path / "a.npz", tmp_path / "b.npz"
     a.write_bytes(b"the user's file")
     b.write_bytes(b"another")
-    names = {"a": str(a), "b": str(b), "a_other": "sub/../a.npz", "c": str(tmp_path / "c.json")}
+    (tmp_path / "link_to_a.npz").symlink_to(a)
+    for name in ("import", "fcn"):
+        (tmp_path / name).write_bytes(b"a file by that name")
+    names = {"a": str(a), "b": str(b), "a_other": "sub/../a.npz"}
     code = main([part.format(**names) for part in argv])
     err = capsys.readouterr().err
-    if message is None:
-        assert "is the file" not in err
+    assert a.read_bytes() == b"the user's file"
+    if message is None:  # refused for what the file holds, not for its name
+        assert code == 2 and "is the file" not in err and "not a readable" in err
         return
     assert code == 2 and message.format(**names) in err
-    assert a.read_bytes() == b"the user's file" and not (tmp_path / "c.json").exists()
+    assert not (tmp_path / "c.json").exists()

@@ -83,6 +83,19 @@ def test_not_a_zip_is_rejected(tmp_path):
     assert "not an NPZ archive" in str(raised.value) and "pickle" not in str(raised.value)
 
 
+def test_load_npz_reads_arrays_only(tmp_path):
+    import zipfile
+
+    from modeswitch.atomic import load_npz
+
+    with pytest.raises(FileNotFoundError):  # an OSError, as the callers expect
+        load_npz(tmp_path / "none.npz")
+    with zipfile.ZipFile(tmp_path / "raw.npz", "w") as archive:
+        archive.writestr("X", b"not an array")  # numpy would hand this back as bytes
+    with pytest.raises(ValueError, match="member 'X' is not a numpy array"):
+        load_npz(tmp_path / "raw.npz")
+
+
 def test_a_single_array_file_or_a_folder_is_not_a_data_set(tmp_path):
     np.save(tmp_path / "x.npy", np.zeros((2, 1, 9)))
     with pytest.raises(DataError, match=r"x\.npy: not a readable .* not an NPZ archive"):

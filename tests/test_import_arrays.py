@@ -64,10 +64,19 @@ def test_one_channel_cases_may_drop_the_channel_axis(tmp_path):
         ({"X": cases()[0, 0], "y": np.arange(4)}, r"field 'X': shape \(12,\)"),
         ({"X": cases(), "y": np.array([0.5, 1, 0, 1])}, "whole numbers"),
         ({"X": np.where(np.arange(12) == 3, np.nan, cases()), "y": np.arange(4)}, "NaN at slot 3"),
-        ({"X": cases(time=3), "y": np.arange(4)}, "case 0: 3 slots, expected 4 to 3"),
+        ({"X": cases(time=12), "y": np.arange(4), "lengths": [5, 3, 5, 5]}, "case 1: 3 slots"),
         ({"X": cases(), "y": np.arange(4), "lengths": [5, 6, 7, 13]}, "case 3: 13 slots"),
         ({"X": np.full((4, 2, 12), np.inf), "y": np.arange(4)}, "infinite values"),
         ({"X": cases(), "y": np.arange(4), "channels": np.array(["a"])}, "field 'channels'"),
+        ({"X": np.zeros((4, 2, 0)), "y": np.arange(4)}, r"shape \(4, 2, 0\): expected .*4 time"),
+        ({"X": cases() * 1j, "y": np.arange(4)}, "complex128, expected .* real numbers"),
+        ({"X": cases(), "y": np.array([b"\xff", b"a", b"a", b"a"])}, "not UTF-8 text"),
+        ({"X": cases(), "y": np.array([1e300, 1, 0, 1])}, "whole numbers"),
+        ({"X": cases(), "y": np.array(["a", " ", "a", "b"])}, "case 1: an empty label"),
+        (
+            {"X": cases(), "y": np.arange(4), "lengths": np.array([2**64 - 5, 5, 5, 5], np.uint64)},
+            f"case 0: {2**64 - 5} slots, expected 4 to 12",
+        ),
     ],
 )
 def test_bad_arrays_name_the_file_and_the_field(tmp_path, arrays, pattern):
@@ -103,3 +112,26 @@ def test_cli_imports_arrays_and_refuses_the_csv_options(tmp_path, capsys):
     assert main([*argv, "--label-column", "y"]) == 2
     assert "--label-column: not for an NPZ of arrays" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_labels_and_channel_names_are_read_as_the_csv_importer_reads_them(tmp_path):
+    path = saved(
+        tmp_path,
+        X=cases(),
+        y=np.array(["a ", " a", "--3", "01"]),
+        channels=np.array([b"p", b"q"]),
+    )
+    dataset = import_arrays(path)
+    assert dataset.channels == ("p", "q")  # bytes decoded
+    # stripped; the whole numbers first, and '--3' is text, not a number
+    assert dataset.classes == ("01", "--3", "a")
+    assert [dataset.classes[i] for i in dataset.labels] == ["a", "a", "--3", "01"]
+    ties = import_arrays(saved(tmp_path, "t.npz", X=cases(), y=np.array(["1", "01", "1", "01"])))
+    assert ties.classes == ("01", "1")  # equal as numbers, ordered as text
+
+
+def test_a_data_set_file_is_not_imported_again(tmp_path):
+    path = saved(tmp_path, X=cases(), y=np.arange(4) % 2)
+    import_arrays(path).save(tmp_path / "set.npz")
+    with pytest.raises(DataError, match="is a modeswitch data set already"):
+        import_arrays(tmp_path / "set.npz")

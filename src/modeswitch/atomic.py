@@ -144,11 +144,16 @@ def save_npz(target: str | Path, **arrays: np.ndarray) -> None:
 def load_npz(source: str | Path) -> dict[str, np.ndarray]:
     """Every array of an NPZ file (``save_npz``'s), read without unpickling; a damaged or
     foreign file raises what numpy and zipfile raise (OSError, ValueError, BadZipFile, ...)."""
-    if not zipfile.is_zipfile(source):
-        # else numpy reads a .npy as one array, and any other file as a pickle it refuses
-        raise ValueError("not an NPZ archive (a .npz file is a zip archive of arrays)")
+    with open(source, "rb") as handle:  # a missing or unreadable file raises OSError here
+        if not zipfile.is_zipfile(handle):
+            # else numpy reads a .npy as one array, and any other file as a pickle it refuses
+            raise ValueError("not an NPZ archive (a .npz file is a zip archive of arrays)")
     with np.load(source, allow_pickle=False) as npz:
-        return {key: npz[key] for key in npz.files}
+        arrays = {key: npz[key] for key in npz.files}
+    for key, value in arrays.items():
+        if not isinstance(value, np.ndarray):  # numpy hands a member that is no .npy as bytes
+            raise ValueError(f"member {key!r} is not a numpy array")
+    return arrays
 
 
 def save_figure(fig: Any, target: str | Path, dpi: int = 120) -> None:

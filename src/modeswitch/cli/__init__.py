@@ -60,16 +60,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
 
 
-def positional_dests(parser: argparse.ArgumentParser) -> frozenset[str]:
-    """The destinations of every argument given without an option, in every subcommand."""
-    found: set[str] = set()
+def positional_dests(parser: argparse.ArgumentParser) -> dict[str, str]:
+    """The metavar of every argument given without an option, by destination, in every
+    subcommand."""
+    found: dict[str, str] = {}
     for action in parser._actions:
         if isinstance(action, argparse._SubParsersAction):
             for sub in action.choices.values():
                 found |= positional_dests(sub)
         elif not action.option_strings:
-            found.add(action.dest)
-    return frozenset(found)
+            found[action.dest] = str(action.metavar or action.dest.upper())
+    return found
 
 
 def _show_warning(

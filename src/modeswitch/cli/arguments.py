@@ -147,34 +147,40 @@ def output_file(text: str) -> Path:
     return path
 
 
-def outputs_apart(args: argparse.Namespace, positional: frozenset[str] = frozenset()) -> None:
+def outputs_apart(args: argparse.Namespace, positional: dict[str, str] | None = None) -> None:
     """No file the command writes is a file it reads, or a file another of its outputs names:
-    writing it would replace the input (or the other output) under the user's feet.
-    ``positional``: the destinations given without an option (named as such)."""
-    named = [
+    writing it would replace the input (or the other output) under the user's feet. Compared
+    are the arguments parsed as paths (``type=Path``, ``input_file``, the output types), by the
+    directory entry a write replaces: an output that is a symbolic or hard link to an input
+    replaces the link, not the input, and passes. ``positional``: the metavar of each
+    destination given without an option."""
+    paths = [
         (name, value)
         for name, given in vars(args).items()
         for value in (given if isinstance(given, list) else [given])
-        if isinstance(value, (str, Path))
+        if isinstance(value, Path)
     ]
-    outputs = [(name, value) for name, value in named if isinstance(value, OutputFile)]
-    for out_name, out in outputs:
-        for name, value in named:
-            if name != out_name and _same_file(
-                out, value if isinstance(value, Path) else Path(value)
-            ):
-                what = "an output" if isinstance(value, OutputFile) else "an input"
-                given = name.upper() if name in positional else _option(name)
-                raise ModeswitchError(
-                    f"{_option(out_name)} {str(out)!r} is the file {given} names "
-                    f"({what} of the same command); expected another file name"
-                )
+    for out_name, out in paths:
+        if not isinstance(out, OutputFile):
+            continue
+        entry = _entry(out)
+        for name, value in paths:
+            # an input through a link: what the write replaces is the file the link names
+            if name == out_name or entry not in (_entry(value), os.path.realpath(value)):
+                continue
+            if not isinstance(value, OutputFile) and not os.path.lexists(value):
+                continue
+            given = (positional or {}).get(name) or _option(name)
+            what = "an output" if isinstance(value, OutputFile) else "an input"
+            raise ModeswitchError(
+                f"{_option(out_name)} {str(out)!r} is the file {given} names ({what} of the "
+                "same command); expected another file name"
+            )
 
 
-def _same_file(out: Path, other: Path) -> bool:
-    if out.exists() and other.is_file():
-        return os.path.samefile(out, other)
-    return out.absolute() == other.absolute() and isinstance(other, OutputFile)
+def _entry(path: Path) -> str:
+    """The directory entry a write to ``path`` replaces (its folder resolved, not the name)."""
+    return os.path.join(os.path.realpath(path.parent), path.name)
 
 
 def _option(dest: str) -> str:

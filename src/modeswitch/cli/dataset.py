@@ -175,12 +175,13 @@ def _import(args: argparse.Namespace) -> int:
             "(rosbag2 folders, .bag, .mcap or .db3 files)"
         )
     for folder in (p for p in sources if p.is_dir()):
-        # the CSV importer reads every *.csv under its folder (data/importer.py)
+        # the CSV importer reads every *.csv under its folder (data/importer.py): an output
+        # there would replace a recording, or be read as one next time
         inside = args.out.resolve().is_relative_to(folder.resolve())
-        if inside and args.out.is_file() and args.out.suffix.lower() == ".csv":
+        if inside and args.out.suffix.lower() == ".csv":
             raise ModeswitchError(
-                f"--out {str(args.out)!r} is one of the recordings in {str(folder)!r}, which "
-                "is being imported; expected an output that is not a recording"
+                f"--out {str(args.out)!r} is a CSV file in {str(folder)!r}, the folder of "
+                "recordings being imported; expected an .npz outside the recordings"
             )
     if len(sources) == 1 and not args.bag and is_array_file(sources[0]):
         dataset = _import_arrays(args, sources[0])
@@ -193,7 +194,7 @@ def _import(args: argparse.Namespace) -> int:
         others = [str(p) for p in sources if recording_kind(p) is None]
         raise ModeswitchError(
             f"{others} are not recordings (rosbag2 folders, .bag, .mcap or .db3 files); "
-            "a CSV folder is imported on its own"
+            "a CSV folder or an NPZ of arrays is imported on its own"
         )
     dataset.save(args.out)
     print(f"wrote {args.out}")

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import time
 import warnings
+from pathlib import Path
 from typing import Any
 
 from modeswitch.atomic import json_text, write_json
@@ -42,7 +43,7 @@ def register(subparsers: Any) -> None:
     commands.required = True
 
     train = commands.add_parser("train", help="train on a data set and write a model file")
-    train.add_argument("--data", required=True, help="data set NPZ")
+    train.add_argument("--data", type=Path, required=True, help="data set NPZ")
     train.add_argument(
         "--out",
         type=arguments.output_file,
@@ -55,8 +56,10 @@ def register(subparsers: Any) -> None:
     evaluate = commands.add_parser(
         "eval", help="accuracy per observation length (CV, or a trained model on a data set)"
     )
-    evaluate.add_argument("--data", required=True, help="data set NPZ")
-    evaluate.add_argument("--model", help="evaluate this trained model on --data (no retraining)")
+    evaluate.add_argument("--data", type=Path, required=True, help="data set NPZ")
+    evaluate.add_argument(
+        "--model", type=Path, help="evaluate this trained model on --data (no retraining)"
+    )
     evaluate.add_argument(
         "--folds",
         type=arguments.positive_int,
@@ -87,6 +90,7 @@ def register(subparsers: Any) -> None:
     plot = commands.add_parser("plot", help="accuracy vs observation length PNG")
     plot.add_argument(
         "--results",
+        type=Path,
         required=True,
         nargs="+",
         help="result JSON(s) of 'intent eval --out' or eps_c curves",
@@ -223,7 +227,7 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cv_source(folds: int, only: list[int] | None, data: str) -> str:
+def _cv_source(folds: int, only: list[int] | None, data: Path) -> str:
     picked = "" if only is None else f" (fold {', '.join(map(str, sorted(set(only))))})"
     return f"{folds}-fold CV{picked} on {data}"
 

@@ -14,6 +14,7 @@ to do instead. See docs/data-format.md.
 
 from __future__ import annotations
 
+import re
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -72,9 +73,10 @@ def import_arrays(path: str | Path, options: ArrayImportConfig | None = None) ->
 
 
 def _label_order(label: str) -> tuple[int, int, str]:
-    """Whole-number labels in numeric order (2 before 10), before any other, sorted as text."""
-    whole = label.lstrip("-").isdigit()
-    return (0, int(label), "") if whole else (1, 0, label)
+    """Whole-number labels in numeric order (2 before 10), before any other, sorted as text;
+    the text breaks ties ("01" and "1")."""
+    whole = re.fullmatch(r"-?[0-9]+", label) is not None
+    return (0, int(label), label) if whole else (1, 0, label)
 
 
 def is_array_file(path: Path) -> bool:
@@ -99,6 +101,12 @@ def _read(path: Path) -> dict[str, np.ndarray]:
 
 
 def _cases(arrays: dict[str, np.ndarray], path: Path) -> np.ndarray:
+    if "X" not in arrays and "format_version" in arrays:
+        raise DataError(
+            path,
+            "is a modeswitch data set already (no import needed: pass it as --data); "
+            "expected arrays X and y to import",
+        )
     if "X" not in arrays:
         raise DataError(
             path,
@@ -108,12 +116,18 @@ def _cases(arrays: dict[str, np.ndarray], path: Path) -> np.ndarray:
     X = arrays["X"]
     if X.ndim == 2:  # (cases, time): one channel
         X = X[:, None, :]
-    if X.ndim != 3 or not np.issubdtype(X.dtype, np.number):
+    if X.ndim != 3 or X.dtype.kind not in "iuf":
         raise DataError(
-            path, f"shape {X.shape} {X.dtype}, expected (cases, channels, time) numbers", field="X"
+            path,
+            f"shape {X.shape} {X.dtype}, expected (cases, channels, time) real numbers",
+            field="X",
         )
-    if X.shape[0] == 0 or X.shape[1] == 0:
-        raise DataError(path, f"shape {X.shape}: expected at least one case and channel", field="X")
+    if X.shape[0] == 0 or X.shape[1] == 0 or X.shape[2] < MIN_SLOTS:
+        raise DataError(
+            path,
+            f"shape {X.shape}: expected at least one case, one channel and {MIN_SLOTS} time steps",
+            field="X",
+        )
     X = X.astype(np.float64)
     if np.isinf(X).any() or (np.abs(np.nan_to_num(X)) > FLOAT32_MAX).any():
         raise DataError(path, "holds infinite values or values beyond float32", field="X")
@@ -128,34 +142,45 @@ def _labels(arrays: dict[str, np.ndarray], path: Path, cases: int) -> list[str]:
         raise DataError(
             path, f"shape {y.shape}, expected ({cases},): one label per case", field="y"
         )
-    if np.issubdtype(y.dtype, np.floating):
-        if not np.all(np.isfinite(y)) or not np.all(y == np.round(y)):
+    if y.dtype.kind == "f":
+        exact = np.isfinite(y) & (y == np.round(y)) & (np.abs(y) <= 2.0**53)
+        if not exact.all():
             raise DataError(path, "expected strings or whole numbers as labels", field="y")
         y = y.astype(np.int64)
-    if not (np.issubdtype(y.dtype, np.integer) or y.dtype.kind in "US"):
+    if y.dtype.kind not in "iuUS":
         raise DataError(path, f"dtype {y.dtype}, expected strings or integers", field="y")
-    labels = [v.decode() if isinstance(v, bytes) else str(v) for v in y.tolist()]
+    labels = [_text(v, path, "y").strip() for v in y.tolist()]  # as the CSV importer's
     if "" in labels:
         raise DataError(path, f"case {labels.index('')}: an empty label", field="y")
     return labels
+
+
+def _text(value: object, path: Path, field: str) -> str:
+    if not isinstance(value, bytes):
+        return str(value)
+    try:
+        return value.decode()
+    except UnicodeDecodeError:
+        raise DataError(path, f"{value!r} is not UTF-8 text", field=field) from None
 
 
 def _lengths(arrays: dict[str, np.ndarray], path: Path, X: np.ndarray) -> np.ndarray:
     cases, _, time = X.shape
     finite = ~np.isnan(X).any(axis=1)  # (cases, time)
     if "lengths" in arrays:
-        lengths = arrays["lengths"]
-        if lengths.shape != (cases,) or not np.issubdtype(lengths.dtype, np.integer):
+        given = arrays["lengths"]
+        if given.shape != (cases,) or given.dtype.kind not in "iu":
             raise DataError(
                 path,
-                f"shape {lengths.shape} {lengths.dtype}, expected ({cases},) integers",
+                f"shape {given.shape} {given.dtype}, expected ({cases},) integers",
                 field="lengths",
             )
-        lengths = lengths.astype(np.int64)
+        lengths = given.tolist()  # exact Python integers, whatever their dtype
     else:
         # NaN padding: a case ends at its last slot without a NaN (an all-NaN case has none)
-        lengths = np.where(finite.any(axis=1), time - np.argmax(finite[:, ::-1], axis=1), 0)
-    for i, n in enumerate(lengths.tolist()):
+        ends = np.where(finite.any(axis=1), time - np.argmax(finite[:, ::-1], axis=1), 0)
+        lengths = ends.tolist()
+    for i, n in enumerate(lengths):
         if not MIN_SLOTS <= n <= time:
             raise DataError(
                 path,
@@ -165,7 +190,7 @@ def _lengths(arrays: dict[str, np.ndarray], path: Path, X: np.ndarray) -> np.nda
         if not finite[i, :n].all():
             slot = int(np.argmin(finite[i, :n]))
             raise DataError(path, f"case {i}: NaN at slot {slot} of its {n}", field="X")
-    return lengths
+    return np.array(lengths, dtype=np.int64)
 
 
 def _channel_names(arrays: dict[str, np.ndarray], path: Path, count: int) -> tuple[str, ...]:
@@ -176,7 +201,7 @@ def _channel_names(arrays: dict[str, np.ndarray], path: Path, count: int) -> tup
         raise DataError(
             path, f"shape {names.shape} {names.dtype}, expected ({count},) names", field="channels"
         )
-    out = tuple(str(n) for n in names.tolist())
+    out = tuple(_text(n, path, "channels").strip() for n in names.tolist())
     if len(set(out)) != count or "" in out:
         raise DataError(
             path, f"expected unique, non-empty names, got {list(out)}", field="channels"

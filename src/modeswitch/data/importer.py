@@ -35,6 +35,9 @@ class ImportConfig:
 
     def __post_init__(self) -> None:
         check_classes(self.classes)
+        for name in ("time_column", "label_column"):
+            if getattr(self, name) is not None and not getattr(self, name).strip():
+                raise DataError(None, "expected a column name, got an empty one", field=name)
 
 
 def check_classes(classes: Sequence[str] | None) -> None:
@@ -91,16 +94,12 @@ def _time_column(table: _Table, options: ImportConfig) -> str:
     )
 
 
-def parse_number(table: _Table, text: str, row: int, column: str) -> float:
+def parse_number(table: _Table, text: str, row: int, column: str, hint: str = "") -> float:
     try:
         value = float(text)
     except ValueError:
         raise DataError(
-            table.path,
-            f"{text!r} is not a number; a channel column holds numbers (a column of labels is "
-            f"named as the label column: --label-column {column})",
-            row=row,
-            column=column,
+            table.path, f"{text!r} is not a number{hint}", row=row, column=column
         ) from None
     if not math.isfinite(value):
         raise DataError(
@@ -120,7 +119,7 @@ def parse_number(table: _Table, text: str, row: int, column: str) -> float:
     return value
 
 
-def _numeric_block(table: _Table, columns: Sequence[str]) -> np.ndarray:
+def _numeric_block(table: _Table, columns: Sequence[str], channels: bool = False) -> np.ndarray:
     index = [table.header.index(c) for c in columns]
     out = np.empty((len(table.rows), len(columns)))
     for r, cells in enumerate(table.rows):
@@ -132,7 +131,10 @@ def _numeric_block(table: _Table, columns: Sequence[str]) -> np.ndarray:
                 row=line,
             )
         for c, (col, name) in enumerate(zip(index, columns, strict=True)):
-            out[r, c] = parse_number(table, cells[col].strip(), line, name)
+            # every column but the reserved ones is a channel: a column of labels under another
+            # name than the label column's lands here
+            hint = f" (a column of labels is named with --label-column {name})" if channels else ""
+            out[r, c] = parse_number(table, cells[col].strip(), line, name, hint)
     return out
 
 
@@ -195,7 +197,7 @@ def _episode(table: _Table, root: Path, options: ImportConfig, channels: list[st
         raise DataError(
             table.path, f"an end-effector path needs all of {list(EE_COLUMNS)}, found {extra}"
         )
-    k = _numeric_block(table, channels).T
+    k = _numeric_block(table, channels, channels=True).T
     ee = _numeric_block(table, list(EE_COLUMNS)).T if extra else None
     pen = _numeric_block(table, [PEN_COLUMN])[:, 0] > 0.5 if PEN_COLUMN in table.header else None
     return Episode(

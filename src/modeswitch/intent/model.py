@@ -99,7 +99,14 @@ class IntentRecogniser:
             torch.manual_seed(seed)
             self.network_ = CausalFCN(arch)
         self.history_ = train_network(
-            self.network_, X, lengths, dataset.labels, self.params.training, seed, progress
+            self.network_,
+            X,
+            lengths,
+            dataset.labels,
+            self.params.training,
+            seed,
+            progress,
+            class_names=dataset.classes,
         )
         self.training_info_.update(
             epochs=self.history_.epochs,

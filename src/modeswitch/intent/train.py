@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 import math
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -93,16 +94,22 @@ def small_validation_message(held_out: int, episodes: int) -> str:
     )
 
 
-def require_every_class_trains(y: np.ndarray, train_idx: np.ndarray, fraction: float) -> None:
+def require_every_class_trains(
+    y: np.ndarray,
+    train_idx: np.ndarray,
+    fraction: float,
+    class_names: Sequence[str] | None = None,
+) -> None:
     """A validation fraction that holds out every episode of a class leaves the network
     nothing to learn it from."""
     classes = np.unique(y)
-    missing = np.setdiff1d(classes, y[train_idx])
-    if missing.size:
-        which = "every class" if missing.size == classes.size else f"classes {missing.tolist()}"
+    missing = np.setdiff1d(classes, y[train_idx]).tolist()
+    if missing:
+        names = [class_names[i] for i in missing] if class_names is not None else missing
+        which = "every class" if len(missing) == classes.size else f"the classes {names}"
         raise ConfigError(
-            f"validation_fraction {fraction} holds out every episode of {which} (by index), "
-            "leaving none to train on; expected a smaller fraction"
+            f"validation_fraction (--validation-fraction) {fraction} holds out every episode "
+            f"of {which}, leaving none to train on; expected a smaller fraction"
         )
 
 
@@ -189,15 +196,17 @@ def train_network(
     params: TrainingConfig,
     seed: int,
     progress: bool = True,
+    class_names: Sequence[str] | None = None,
 ) -> History:
-    """Train ``net`` in place on normalised inputs; returns the loss history."""
+    """Train ``net`` in place on normalised inputs; returns the loss history. ``class_names``
+    (by label index) name the classes in errors."""
     rng = np.random.default_rng(seed)
     train_idx, val_idx = stratified_split(y, params.validation_fraction, rng)
     if params.validation_fraction > 0 and len(val_idx) < MIN_VALIDATION_EPISODES:
         message = small_validation_message(len(val_idx), len(y))
         warnings.warn(message, SmallValidationWarning, stacklevel=2)
         train_idx, val_idx = np.arange(len(y)), np.array([], dtype=np.int64)
-    require_every_class_trains(y, train_idx, params.validation_fraction)
+    require_every_class_trains(y, train_idx, params.validation_fraction, class_names)
     batch_size = batch_size_for(len(train_idx), params.batch_size)
     xt, lt, yt = (torch.from_numpy(a) for a in (x, lengths, y))
     optimiser = torch.optim.Adam(net.parameters(), lr=params.learning_rate)
