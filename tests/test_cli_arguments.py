@@ -126,11 +126,17 @@ def test_every_help_text_renders(capsys):
         (["dataset", "import", "{a}", "--classes", "fcn", "--out", "fcn"], None),
         # an output that is a link to an input replaces the link, not the input
         (["intent", "train", "--data", "{a}", "--out", "link_to_a.npz"], None),
+        # a file inside a folder the command reads (here a model folder)
+        (
+            ["trajectory", "plot", "--data", "{b}", "--model", "sub", "--out", "sub/model.json"],
+            "--out 'sub/model.json' is a file inside the folder --model names ('sub'",
+        ),
     ],
 )
 def test_no_output_is_one_of_the_commands_inputs(argv, message, tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "model.json").write_text("{}")
     a, b = tmp_path / "a.npz", tmp_path / "b.npz"
     a.write_bytes(b"the user's file")
     b.write_bytes(b"another")
@@ -146,3 +152,23 @@ def test_no_output_is_one_of_the_commands_inputs(argv, message, tmp_path, capsys
         return
     assert code == 2 and message.format(**names) in err
     assert not (tmp_path / "c.json").exists()
+    assert (tmp_path / "sub" / "model.json").read_text() == "{}"
+
+
+def test_a_picture_or_a_new_file_may_go_into_a_folder_the_command_reads(tmp_path) -> None:
+    import argparse
+    from pathlib import Path
+
+    from modeswitch.cli.arguments import output_file, outputs_apart
+    from modeswitch.errors import ModeswitchError
+
+    model = tmp_path / "model"
+    model.mkdir()
+    for name in ("model.json", "old.png"):
+        (model / name).write_text("held")
+    for passes in ("old.png", "new.json"):
+        outputs_apart(argparse.Namespace(model=Path(model), out=output_file(str(model / passes))))
+    with pytest.raises(ModeswitchError, match="inside the folder --model names"):
+        outputs_apart(
+            argparse.Namespace(model=Path(model), out=output_file(str(model / "model.json")))
+        )

@@ -197,7 +197,7 @@ def test_cli_import_refuses_to_write_over_one_of_the_recordings(folder, capsys):
     target = folder / "wave" / "one.csv"
     before = target.read_bytes()
     assert main(["dataset", "import", str(folder), "--out", str(target)]) == 2
-    assert "is a CSV file in" in capsys.readouterr().err
+    assert "is a file inside the folder SOURCE names" in capsys.readouterr().err
     assert target.read_bytes() == before
     # a new CSV file there would be read as a recording by the next import
     fresh = folder / "wave" / "new.csv"

@@ -38,7 +38,9 @@ def test_train_eval_plot(data_path, tmp_path, capsys):
         == 0
     )
     assert (model / "model.json").is_file()
-    capsys.readouterr()
+    # the file counts epochs from 0, the message from 1
+    best = json.loads((model / "model.json").read_text())["training"]["best_epoch"]
+    assert f"(best {best + 1}, " in capsys.readouterr().out
     curve = tmp_path / "eps_t.json"
     assert (
         main(

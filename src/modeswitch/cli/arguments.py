@@ -135,6 +135,11 @@ class OutputFile(type(Path())):  # type: ignore[misc]
     """The path an output-file argument names, marked so that ``outputs_apart`` finds it."""
 
 
+class OutputFolder(type(Path())):  # type: ignore[misc]
+    """The path an output-folder argument names: ``outputs_apart`` does not take it for a
+    folder the command reads."""
+
+
 def output_file(text: str) -> Path:
     """A file the command will write: not a folder, inside a folder it may create and write in.
 
@@ -153,7 +158,9 @@ def outputs_apart(args: argparse.Namespace, positional: dict[str, str] | None = 
     are the arguments parsed as paths (``type=Path``, ``input_file``, the output types), by the
     directory entry a write replaces: an output that is a symbolic or hard link to an input
     replaces the link, not the input, and passes. ``positional``: the metavar of each
-    destination given without an option."""
+    destination given without an option. An output that would replace a data or model file
+    (``_READ_IN_FOLDERS``) inside a folder the command reads (a model folder, a folder of
+    recordings) is refused too."""
     paths = [
         (name, value)
         for name, given in vars(args).items()
@@ -165,17 +172,39 @@ def outputs_apart(args: argparse.Namespace, positional: dict[str, str] | None = 
             continue
         entry = _entry(out)
         for name, value in paths:
+            given = (positional or {}).get(name) or _option(name)
+            if name != out_name and _replaces_a_file_inside(out, value):
+                raise ModeswitchError(
+                    f"{_option(out_name)} {str(out)!r} is a file inside the folder {given} "
+                    f"names ({str(value)!r}, an input of the same command); expected a file "
+                    "outside that folder"
+                )
             # an input through a link: what the write replaces is the file the link names
             if name == out_name or entry not in (_entry(value), os.path.realpath(value)):
                 continue
             if not isinstance(value, OutputFile) and not os.path.lexists(value):
                 continue
-            given = (positional or {}).get(name) or _option(name)
             what = "an output" if isinstance(value, OutputFile) else "an input"
             raise ModeswitchError(
                 f"{_option(out_name)} {str(out)!r} is the file {given} names ({what} of the "
                 "same command); expected another file name"
             )
+
+
+# what the folders a command reads hold (model folders, recordings); a picture passes
+_READ_IN_FOLDERS = (".json", ".safetensors", ".npz", ".npy", ".csv", ".yaml", ".db3", ".mcap")
+
+
+def _replaces_a_file_inside(out: Path, value: Path) -> bool:
+    """Whether writing ``out`` replaces an existing data or model file under ``value``, a
+    folder the command reads."""
+    if isinstance(value, (OutputFile, OutputFolder)) or not value.is_dir():
+        return False
+    if not os.path.lexists(out) or os.path.isdir(out):
+        return False
+    if out.suffix.lower() not in _READ_IN_FOLDERS:
+        return False
+    return Path(_entry(out)).is_relative_to(os.path.realpath(value))
 
 
 def _entry(path: Path) -> str:
@@ -189,7 +218,7 @@ def _option(dest: str) -> str:
 
 def output_dir(text: str) -> Path:
     """A folder the command will create or write into."""
-    path = Path(text)
+    path = OutputFolder(text)
     if path.exists() and not path.is_dir():
         raise argparse.ArgumentTypeError(f"{text!r} is a file; expected a folder")
     if path.is_dir():

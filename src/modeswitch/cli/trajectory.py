@@ -170,7 +170,7 @@ def _train(args: argparse.Namespace) -> int:
     save_predictor(predictor, args.out)
     h = predictor.history_
     print(
-        f"wrote {args.out}: {args.model}, {len(h.val_loss)} epochs (best {h.best_epoch}, "
+        f"wrote {args.out}: {args.model}, {len(h.val_loss)} epochs (best {h.best_epoch + 1}, "
         f"validation MSE {min(h.val_loss):.5f}) in {h.train_time_s:.1f} s"
     )
     return 0

@@ -52,7 +52,9 @@ PADDINGS = ("zero", "edge")  # the signal before slot 0: the training mean, or t
 class RocketConfig:
     """The feature recogniser's settings (``IntentConfig.rocket``)."""
 
-    rocket_features: int = 4_000  # pooled convolution features in all
+    # thresholds in all (each kernel, dilation and view gets this share, rounded down, at
+    # least 1); each pooling makes one classifier input of every threshold
+    rocket_features: int = 4_000
     rocket_max_dilations: int = 8  # dilations per kernel at most
     rocket_views: int = 8  # channel combinations the kernels see
     rocket_pooling: tuple[str, ...] = ("sum", "recent")  # design matrix: of "mean", "sum", "recent"
