@@ -172,3 +172,36 @@ def test_a_picture_or_a_new_file_may_go_into_a_folder_the_command_reads(tmp_path
         outputs_apart(
             argparse.Namespace(model=Path(model), out=output_file(str(model / "model.json")))
         )
+
+
+def test_an_output_folder_and_an_output_file_stay_apart(tmp_path, capsys) -> None:
+    curves = tmp_path / "curves"
+    argv = ["agent", "synth-beliefs", "--episodes", "20"]
+    for out, folder in (
+        (curves / "eps_c.json", curves),  # a file the folder's writer writes
+        (curves, curves),  # the same name for both
+        (tmp_path / "t", tmp_path / "t" / "sub"),  # the folder would go below the file
+    ):
+        assert main([*argv, "--out", str(out), "--curves", str(folder)]) == 2
+        assert "expected another file name" in capsys.readouterr().err
+        assert not out.exists() and not folder.exists()
+    assert main([*argv, "--out", str(tmp_path / "b.npz"), "--curves", str(curves)]) == 0
+    assert sorted(p.name for p in curves.iterdir()) == ["eps_c.json", "eps_t.json"]
+
+
+def test_a_path_with_a_nul_byte_or_an_output_through_a_link_loop(tmp_path, capsys) -> None:
+    from modeswitch.data import load_dataset
+    from test_importer import good_rows, write_csv
+
+    assert main(["dataset", "import", "a\0.npz", "--out", str(tmp_path / "o.npz")]) == 2
+    assert "SOURCE 'a\\x00.npz' holds a NUL byte" in capsys.readouterr().err
+    recordings = tmp_path / "recs"
+    for label in ("a", "b"):
+        for i in range(2):
+            write_csv(recordings / label / f"{i}.csv", ["time", "x", "y"], good_rows(6, i))
+    loop = tmp_path / "loop.npz"
+    loop.symlink_to(tmp_path / "other.npz")
+    (tmp_path / "other.npz").symlink_to(loop)
+    # the write replaces the link, as for any output that is a link
+    assert main(["dataset", "import", str(recordings), "--out", str(loop)]) == 0
+    assert not loop.is_symlink() and load_dataset(loop).classes == ("a", "b")

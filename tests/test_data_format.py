@@ -2,6 +2,7 @@
 
 import json
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -154,3 +155,56 @@ def test_metadata_is_plain_json(tmp_path):
 def test_dataset_rejects_unknown_labels():
     with pytest.raises(DataError, match="label 'z'"):
         Dataset([Episode("z", np.zeros((1, 5)), np.arange(5.0), 0.01)], ("c",), ("a",))
+
+
+def _zip_patched(source: Path, target: Path, patch) -> Path:
+    """``source``'s bytes with ``patch(bytearray)`` applied, written to ``target``."""
+    data = bytearray(source.read_bytes())
+    patch(data)
+    target.write_bytes(bytes(data))
+    return target
+
+
+def test_load_npz_refuses_damaged_members_and_sizes_it_cannot_hold(tmp_path):
+    import struct
+    import zipfile
+
+    from modeswitch.atomic import load_npz
+
+    good = tmp_path / "good.npz"
+    np.savez_compressed(good, X=np.arange(4096, dtype=np.float64))
+    with zipfile.ZipFile(good) as archive:
+        info = archive.getinfo("X.npy")
+    name_len, extra_len = struct.unpack("<HH", good.read_bytes()[26:30])
+    data_at = info.header_offset + 30 + name_len + extra_len
+
+    def flip_data(data):  # the deflated stream no longer inflates
+        for i in range(data_at + 40, data_at + 80):
+            data[i] ^= 0xFF
+
+    def method_99(data):  # a compression method zipfile does not know
+        for at in (4 + 4, data.rindex(b"PK\x01\x02") + 10):
+            data[at : at + 2] = struct.pack("<H", 99)
+
+    def encrypted(data):  # the "encrypted" flag, in both headers
+        for at in (6, data.rindex(b"PK\x01\x02") + 8):
+            data[at] |= 0x01
+
+    for patch in (flip_data, method_99, encrypted):
+        bad = _zip_patched(good, tmp_path / f"{patch.__name__}.npz", patch)
+        with pytest.raises((ValueError, zipfile.BadZipFile)):
+            load_npz(bad)
+        with pytest.raises(DataError, match="not a readable"):
+            load_dataset(bad)
+    # a header that declares far more data than the member holds: numpy would allocate it
+    header = {"descr": "<f8", "fortran_order": False, "shape": (10**6, 10**6, 100)}
+    member = tmp_path / "X.npy"
+    with open(member, "wb") as handle:
+        np.lib.format.write_array_header_1_0(handle, header)
+        handle.write(b"\0" * 8)
+    with zipfile.ZipFile(tmp_path / "huge.npz", "w") as archive:
+        archive.write(member, "X.npy")
+    with pytest.raises(
+        ValueError, match=r"member 'X.npy' declares shape \(1000000, 1000000, 100\)"
+    ):
+        load_npz(tmp_path / "huge.npz")

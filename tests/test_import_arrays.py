@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -135,3 +136,16 @@ def test_a_data_set_file_is_not_imported_again(tmp_path):
     import_arrays(path).save(tmp_path / "set.npz")
     with pytest.raises(DataError, match="is a modeswitch data set already"):
         import_arrays(tmp_path / "set.npz")
+
+
+def test_a_missing_source_or_a_period_that_overflows_is_a_clear_error(tmp_path, capsys):
+    out = tmp_path / "d.npz"
+    assert main(["dataset", "import", str(tmp_path / "nosuch.npz"), "--out", str(out)]) == 2
+    assert "nosuch.npz: no such file or folder" in capsys.readouterr().err
+    path = saved(tmp_path, X=cases(), y=np.array([0, 1, 0, 1]))
+    with pytest.raises(DataError, match=r"slot_period_s.*makes the last of 12 timestamps overflow"):
+        import_arrays(path, ArrayImportConfig(slot_period_s=1e308))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no numpy overflow warning on the way
+        code = main(["dataset", "import", str(path), "--out", str(out), "--slot-period", "1e308"])
+    assert code == 2 and "overflow" in capsys.readouterr().err and not out.exists()

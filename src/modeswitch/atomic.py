@@ -11,6 +11,7 @@ import math
 import os
 import tempfile
 import zipfile
+import zlib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
@@ -142,18 +143,55 @@ def save_npz(target: str | Path, **arrays: np.ndarray) -> None:
 
 
 def load_npz(source: str | Path) -> dict[str, np.ndarray]:
-    """Every array of an NPZ file (``save_npz``'s), read without unpickling; a damaged or
-    foreign file raises what numpy and zipfile raise (OSError, ValueError, BadZipFile, ...)."""
-    with open(source, "rb") as handle:  # a missing or unreadable file raises OSError here
+    """Every array of an NPZ file (``save_npz``'s), read without unpickling. A missing or
+    unreadable file raises OSError; a damaged or foreign one ValueError (or what zipfile
+    raises for a damaged archive: BadZipFile, EOFError)."""
+    with open(source, "rb") as handle:
         if not zipfile.is_zipfile(handle):
             # else numpy reads a .npy as one array, and any other file as a pickle it refuses
             raise ValueError("not an NPZ archive (a .npz file is a zip archive of arrays)")
-    with np.load(source, allow_pickle=False) as npz:
-        arrays = {key: npz[key] for key in npz.files}
+        _check_member_sizes(handle)
+    try:
+        with np.load(source, allow_pickle=False) as npz:
+            arrays = {key: npz[key] for key in npz.files}
+    # a member compressed by an unknown method, encrypted, or whose data do not inflate
+    except (zlib.error, NotImplementedError, RuntimeError) as exc:
+        raise ValueError(f"a damaged member ({exc})") from None
     for key, value in arrays.items():
         if not isinstance(value, np.ndarray):  # numpy hands a member that is no .npy as bytes
             raise ValueError(f"member {key!r} is not a numpy array")
     return arrays
+
+
+_HEADER_READERS = {
+    (1, 0): np.lib.format.read_array_header_1_0,
+    (2, 0): np.lib.format.read_array_header_2_0,
+}
+
+
+def _check_member_sizes(handle: IO[bytes]) -> None:
+    """Each .npy member's header declares no more data than the member holds: numpy would
+    allocate the declared size before it reads a byte."""
+    with zipfile.ZipFile(handle) as archive:
+        for info in archive.infolist():
+            if not info.filename.endswith(".npy"):
+                continue
+            try:
+                with archive.open(info) as member:
+                    version = np.lib.format.read_magic(member)
+                    read_header = _HEADER_READERS.get(version)
+                    if read_header is None:
+                        continue  # a newer header: numpy checks it
+                    shape, _, dtype = read_header(member)
+                    declared = math.prod(shape) * dtype.itemsize
+                    header = member.tell()
+            except (ValueError, OSError, EOFError, zlib.error, NotImplementedError, RuntimeError):
+                continue  # not a .npy, or damaged: the read below says so
+            if declared > info.file_size - header:
+                raise ValueError(
+                    f"member {info.filename!r} declares shape {shape} ({declared} bytes) but "
+                    f"holds {info.file_size - header} bytes of data"
+                )
 
 
 def save_figure(fig: Any, target: str | Path, dpi: int = 120) -> None:

@@ -396,9 +396,19 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+_CURVES = ("eps_c", "eps_t")  # the error curves synth-beliefs writes into --curves
+
+
 def cmd_synth(args: argparse.Namespace) -> int:
     from modeswitch.switching import synthetic
 
+    curve_files = [] if args.curves is None else [args.curves / f"{n}.json" for n in _CURVES]
+    for curve in curve_files:
+        if arguments.written_entry(curve) == arguments.written_entry(args.out):
+            raise ModeswitchError(
+                f"--out {str(args.out)!r} is the file {str(curve)!r} that --curves writes; "
+                "expected another file name"
+            )
     synthetic.SyntheticBeliefs().table(args.episodes, args.seed).save(args.out)
     if args.curves is not None:
         ErrorCurve(
@@ -406,13 +416,13 @@ def cmd_synth(args: argparse.Namespace) -> int:
             np.array(synthetic.REALISTIC_EPS_C_PCT),
             np.array(synthetic.REALISTIC_EPS_C),
             source="synthetic",
-        ).save(args.curves / "eps_c.json")
+        ).save(curve_files[0])
         ErrorCurve(
             "eps_t",
             np.array(synthetic.PAPER_EPS_T_PCT),
             np.array(synthetic.PAPER_EPS_T),
             mapping="rrmse",
             source="paper table (LSTM testing RRMSE)",
-        ).save(args.curves / "eps_t.json")
+        ).save(curve_files[1])
     print(f"wrote {args.out}")
     return 0

@@ -167,28 +167,44 @@ def outputs_apart(args: argparse.Namespace, positional: dict[str, str] | None = 
         for value in (given if isinstance(given, list) else [given])
         if isinstance(value, Path)
     ]
+    for name, value in paths:
+        if "\0" in str(value):  # the operating system takes no such name
+            raise ModeswitchError(f"{_named(name, positional)} {str(value)!r} holds a NUL byte")
     for out_name, out in paths:
         if not isinstance(out, OutputFile):
             continue
-        entry = _entry(out)
         for name, value in paths:
-            given = (positional or {}).get(name) or _option(name)
-            if name != out_name and _replaces_a_file_inside(out, value):
-                raise ModeswitchError(
-                    f"{_option(out_name)} {str(out)!r} is a file inside the folder {given} "
-                    f"names ({str(value)!r}, an input of the same command); expected a file "
-                    "outside that folder"
-                )
-            # an input through a link: what the write replaces is the file the link names
-            if name == out_name or entry not in (_entry(value), os.path.realpath(value)):
-                continue
-            if not isinstance(value, OutputFile) and not os.path.lexists(value):
-                continue
-            what = "an output" if isinstance(value, OutputFile) else "an input"
-            raise ModeswitchError(
-                f"{_option(out_name)} {str(out)!r} is the file {given} names ({what} of the "
-                "same command); expected another file name"
+            if name != out_name and (clash := _clash(out, value, _named(name, positional))):
+                raise ModeswitchError(f"{_option(out_name)} {str(out)!r} {clash}")
+
+
+def _clash(out: Path, value: Path, given: str) -> str | None:
+    """How writing the output file ``out`` would harm ``value``, another path the command
+    takes (``given``: as its option or metavar), or None where it would not."""
+    if isinstance(value, OutputFolder):
+        if Path(written_entry(value)).is_relative_to(written_entry(out)):
+            return (
+                f"is the folder {given} names or a folder above it (an output of the same "
+                "command); expected another file name"
             )
+        return None
+    if _replaces_a_file_inside(out, value):
+        return (
+            f"is a file inside the folder {given} names ({str(value)!r}, an input of the same "
+            "command); expected a file outside that folder"
+        )
+    # an input through a link: what the write replaces is the file the link names
+    if written_entry(out) not in (written_entry(value), os.path.realpath(value)):
+        return None
+    if not isinstance(value, OutputFile) and not os.path.lexists(value):
+        return None
+    what = "an output" if isinstance(value, OutputFile) else "an input"
+    return f"is the file {given} names ({what} of the same command); expected another file name"
+
+
+def _named(dest: str, positional: dict[str, str] | None) -> str:
+    """How the user gave the argument of ``dest``: its metavar, or its option."""
+    return (positional or {}).get(dest) or _option(dest)
 
 
 # what the folders a command reads hold (model folders, recordings); a picture passes
@@ -198,16 +214,16 @@ _READ_IN_FOLDERS = (".json", ".safetensors", ".npz", ".npy", ".csv", ".yaml", ".
 def _replaces_a_file_inside(out: Path, value: Path) -> bool:
     """Whether writing ``out`` replaces an existing data or model file under ``value``, a
     folder the command reads."""
-    if isinstance(value, (OutputFile, OutputFolder)) or not value.is_dir():
+    if isinstance(value, OutputFile) or not value.is_dir():
         return False
     if not os.path.lexists(out) or os.path.isdir(out):
         return False
     if out.suffix.lower() not in _READ_IN_FOLDERS:
         return False
-    return Path(_entry(out)).is_relative_to(os.path.realpath(value))
+    return Path(written_entry(out)).is_relative_to(os.path.realpath(value))
 
 
-def _entry(path: Path) -> str:
+def written_entry(path: Path) -> str:
     """The directory entry a write to ``path`` replaces (its folder resolved, not the name)."""
     return os.path.join(os.path.realpath(path.parent), path.name)
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -177,12 +178,17 @@ def _import(args: argparse.Namespace) -> int:
     for folder in (p for p in sources if p.is_dir()):
         # the CSV importer reads every *.csv under its folder (data/importer.py): an output
         # there would replace a recording, or be read as one next time
-        inside = args.out.resolve().is_relative_to(folder.resolve())
+        inside = Path(arguments.written_entry(args.out)).is_relative_to(os.path.realpath(folder))
         if inside and args.out.suffix.lower() == ".csv":
             raise ModeswitchError(
                 f"--out {str(args.out)!r} is a CSV file in {str(folder)!r}, the folder of "
                 "recordings being imported; expected an .npz outside the recordings"
             )
+    if missing := [str(p) for p in sources if not p.exists()]:
+        raise ModeswitchError(
+            f"{', '.join(missing)}: no such file or folder; expected a folder of CSV files, an "
+            ".npz of arrays, or recordings (rosbag2 folders, .bag, .mcap or .db3 files)"
+        )
     if len(sources) == 1 and not args.bag and is_array_file(sources[0]):
         dataset = _import_arrays(args, sources[0])
     elif args.bag or all(recording_kind(p) is not None for p in sources):

@@ -14,6 +14,7 @@ to do instead. See docs/data-format.md.
 
 from __future__ import annotations
 
+import math
 import re
 import zipfile
 from dataclasses import dataclass
@@ -58,6 +59,13 @@ def import_arrays(path: str | Path, options: ArrayImportConfig | None = None) ->
     if unknown := sorted(set(labels) - set(classes)):
         raise DataError(path, f"unknown labels {unknown}; expected {list(classes)}", field="y")
     period = options.slot_period_s
+    if not math.isfinite(period * (X.shape[2] - 1)):
+        raise DataError(
+            path,
+            f"a slot period of {period} s makes the last of {X.shape[2]} timestamps overflow; "
+            "expected a period in seconds that keeps them finite",
+            field="slot_period_s",
+        )
     episodes = [
         Episode(
             label=label,
