@@ -134,6 +134,18 @@ def test_corrupt_json(saved: Path) -> None:
         (lambda m: m["params"]["training"].update(bogus=1), "'params' is not valid"),
         (lambda m: m["params"].update(bogus=1), "'params' is not valid"),
         (lambda m: m.update(channels=["x", "y"]), "n_channels"),
+        (
+            lambda m: m["params"]["network"].update(recent_window=True),
+            "recent_window must be a whole number, got True",
+        ),
+        (
+            lambda m: m["params"]["network"].update(kernel_sizes="853"),
+            "kernel_sizes must be a list of whole numbers",
+        ),
+        (
+            lambda m: m["params"]["network"].update(kernel_sizes=[8.7, 5, 3]),
+            r"kernel_sizes must be whole numbers, got \[8\.7, 5, 3\]",
+        ),
     ],
 )
 def test_mismatched_description(saved: Path, edit, message: str) -> None:

@@ -413,3 +413,48 @@ def test_a_file_from_before_the_padding_setting_loads_with_edge_padding(tmp_path
     assert loaded.params.rocket.rocket_padding == "edge"
     data = wiggles(seed=2)
     np.testing.assert_array_equal(loaded.predict_proba(data), edge.predict_proba(data))
+
+
+def _set(key: str, value: object):
+    def edit(meta: dict) -> None:
+        meta["rocket"][key] = value
+
+    return edit
+
+
+def _tensor(name: str, change):
+    def edit(tensors: dict) -> None:
+        tensors[f"rocket.{name}"] = change(tensors[f"rocket.{name}"].clone())
+
+    return edit
+
+
+def _first(value: float):
+    def change(t):
+        t.view(-1)[0] = value
+        return t
+
+    return change
+
+
+@pytest.mark.parametrize(
+    ("edit_meta", "edit_tensors", "message"),
+    [
+        (_set("reference_length", float("inf")), None, "'reference_length' must be a whole"),
+        (_set("reference_length", 3.7), None, r"'reference_length' must be a whole .* got 3\.7"),
+        (_set("gates", "5"), None, "'gates' must be a whole number in"),
+        (_set("recent", 10**12), None, "'recent' must be a whole number in"),
+        (None, _tensor("dilations", _first(10**12)), "'rocket.dilations' must be at most"),
+        (None, _tensor("views", _first(float("nan"))), "'rocket.views' must be rows of 0 and 1"),
+        (None, _tensor("views", _first(1e308)), "'rocket.views' must be rows of 0 and 1"),
+        (None, _tensor("intercept", _first(float("nan"))), "'rocket.intercept' holds NaN"),
+    ],
+)
+def test_a_feature_description_out_of_its_range_is_refused_before_any_work(
+    model: IntentRecogniser, tmp_path: Path, edit_meta, edit_tensors, message: str
+) -> None:
+    path = tmp_path / "rocket.safetensors"
+    model.save(path)
+    _rewrite(path, edit_meta=edit_meta, edit_tensors=edit_tensors)
+    with pytest.raises(ModelFileError, match=message):
+        IntentRecogniser.load(path)

@@ -395,7 +395,20 @@ def test_an_accuracy_file_with_text_is_a_clear_error(tmp_path):
 
     path = tmp_path / "acc.json"
     path.write_text(json.dumps({"observation_pct": [10, 20], "accuracy_mean": ["a", 0.5]}))
-    with pytest.raises(ModeswitchError, match="'accuracy_mean' must be a list of finite numbers"):
+    with pytest.raises(ModeswitchError, match=r"'accuracy_mean' must be a non-empty list of numb"):
+        read_accuracy_json(path)
+    # out of range, beyond float, empty, nested past the parser's depth
+    for text, field in (
+        ('{"observation_pct": [10, 20], "accuracy_mean": [57.0, 0.5]}', "accuracy_mean"),
+        ('{"observation_pct": [10, -500], "accuracy_mean": [0.4, 0.5]}', "observation_pct"),
+        ('{"observation_pct": [10, 20], "accuracy_mean": [1%s, 0.5]}' % ("0" * 400), "accuracy"),
+        ('{"observation_pct": [], "accuracy_mean": []}', "accuracy_mean"),
+    ):
+        path.write_text(text)
+        with pytest.raises(ModeswitchError, match=f"'{field}.*in \\["):
+            read_accuracy_json(path)
+    path.write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(ModeswitchError, match="not valid JSON"):
         read_accuracy_json(path)
 
 
@@ -437,7 +450,7 @@ def test_non_finite_accuracies_and_float64_giants_are_refused(tmp_path):
 
     path = tmp_path / "eps_c.json"
     path.write_text('{"observation_pct": [10, 20], "error_mean": [NaN, 0.1]}')
-    with pytest.raises(ModeswitchError, match="finite numbers"):
+    with pytest.raises(ModeswitchError, match=r"'error_mean' must be .* numbers in \[0, 1\]"):
         read_accuracy_json(path)
     data = tmp_path / "d.npz"
     make_dataset().save(data)

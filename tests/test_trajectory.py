@@ -163,6 +163,18 @@ def test_bad_parameters_and_inputs_are_rejected(fitted, data):
         fitted.predict(data.episodes[0].k[:, :10], "z", 5)
     with pytest.raises(ModeswitchError, match="not fitted"):
         TrajectoryPredictor().predict(data.episodes[0].k[:, :10], "a", 5)
+    # each message says what was expected; an even kernel would not keep the prefix's length
+    for bad, expected in (
+        ({"kernel_size": 4}, r"kernel_size = 4, expected odd, in \[1, prefix_points = 40\]"),
+        ({"kernel_size": 41}, "kernel_size = 41, expected odd"),
+        ({"hidden": -1}, r"hidden = -1, expected in \[1, 8192\]"),
+        ({"horizon_scaling": float("nan")}, r"horizon_scaling = nan, expected in \[0, 1\]"),
+    ):
+        with pytest.raises(ModeswitchError, match=expected):
+            PredictorConfig(**bad)
+    # one episode per class leaves nothing to stop early on
+    with pytest.raises(ModeswitchError, match=r"the validation split .* is empty"):
+        TrajectoryPredictor(max_epochs=1).fit(synthetic_dataset(n_per_class=1, seed=0))
 
 
 def test_cross_validation_on_two_processes_equals_the_serial_run(data):

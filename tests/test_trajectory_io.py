@@ -143,3 +143,59 @@ def test_missing_folder_or_weights_are_rejected(model_dir, tmp_path):
     (target / WEIGHTS).unlink()
     with pytest.raises(ModelFileError, match="missing weights"):
         load_predictor(target)
+
+
+def _edit_manifest(target, edit) -> None:
+    manifest = json.loads((target / MANIFEST).read_text())
+    edit(manifest)
+    (target / MANIFEST).write_text(json.dumps(manifest))
+
+
+@pytest.mark.parametrize(
+    "edit, match",
+    [
+        (
+            lambda m: m["config"].update(output_points=32.5),
+            r"field 'config' in model\.json: .*output_points = 32\.5, expected a whole number",
+        ),
+        (lambda m: m["config"].update(recent_slots=True), "recent_slots = True, expected a whole"),
+        (
+            lambda m: m["config"].update(horizon_scaling=float("nan")),
+            r"field 'config' in model\.json: .*horizon_scaling = nan",
+        ),
+        (lambda m: m.update(training=[1]), "field 'training' in model.json must be an object"),
+        (lambda m: m["training"].update(best_epoch="x"), "'training.best_epoch' .* whole number"),
+    ],
+)
+def test_a_manifest_field_out_of_its_range_names_the_field(model_dir, tmp_path, edit, match):
+    target = _copy(model_dir[0], tmp_path)
+    _edit_manifest(target, edit)
+    with pytest.raises(ModelFileError, match=match):
+        load_predictor(target)
+
+
+@pytest.mark.parametrize(
+    "key, value, match",
+    [
+        ("norm.std", 0.0, "'norm.std' must be positive"),
+        ("norm.std", float("nan"), "'norm.std' holds NaN"),
+        ("net.", float("nan"), "holds NaN or infinite values"),
+    ],
+)
+def test_weights_that_are_not_finite_or_scales_that_are_not_positive(
+    model_dir, tmp_path, key, value, match
+):
+    import hashlib
+
+    from safetensors.torch import load_file, save_file
+
+    target = _copy(model_dir[0], tmp_path)
+    tensors = load_file(str(target / WEIGHTS))
+    name = next(k for k in tensors if k.startswith(key))
+    tensors[name] = tensors[name].clone()
+    tensors[name].view(-1)[0] = value
+    save_file(tensors, str(target / WEIGHTS))
+    digest = hashlib.sha256((target / WEIGHTS).read_bytes()).hexdigest()
+    _edit_manifest(target, lambda m: m.update(weights_sha256=digest))
+    with pytest.raises(ModelFileError, match=match):
+        load_predictor(target)

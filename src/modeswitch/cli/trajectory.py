@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -45,9 +46,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ev.add_argument("--data", type=Path, required=True)
     ev.add_argument(
         "--model",
+        type=_kind_or_folder,
         default="both",
         help="lstm, cnn or both: cross-validate (default both); or a trained model "
-        "folder: measure it on every episode of --data",
+        "folder: measure it on every episode of --data (./lstm for a folder named lstm)",
     )
     ev.add_argument("--folds", type=arguments.positive_int, default=5)
     ev.add_argument(
@@ -176,17 +178,32 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+_KINDS = ("lstm", "cnn", "both")
+
+
+def _kind_or_folder(text: str) -> str | Path:
+    """A model kind to cross-validate, as given; anything else is the path of a model folder
+    (a Path, so that no output of the command may replace a file in it)."""
+    return text if text in _KINDS else Path(text)
+
+
 def _eval(args: argparse.Namespace) -> int:
     from modeswitch.data import load_dataset
     from modeswitch.errors import ModeswitchError
     from modeswitch.trajectory import rrmse_curve, write_curve
 
-    if args.executed_curve_out is not None and args.model in ("lstm", "cnn", "both"):
+    if args.model in _KINDS and Path(args.model).is_dir():
+        warnings.warn(
+            f"--model {args.model}: cross-validating the model kind; for the folder of that "
+            f"name, write --model ./{args.model}",
+            stacklevel=1,
+        )
+    if args.executed_curve_out is not None and args.model in _KINDS:
         raise ModeswitchError("--executed-curve-out needs --model MODEL_FOLDER")
     _set_threads(args.threads)
     dataset = load_dataset(args.data)
     start = time.perf_counter()
-    if args.model in ("lstm", "cnn", "both"):
+    if args.model in _KINDS:
         results = _cross_validate(args, dataset)
         curve_method = "lstm" if "lstm" in results["methods"] else args.model
     elif Path(args.model).is_dir() or Path(args.model).exists():
@@ -194,7 +211,10 @@ def _eval(args: argparse.Namespace) -> int:
         results = _measure_model(args, dataset)
         curve_method = "model"
     else:
-        raise ModeswitchError(f"--model {args.model!r}: expected lstm, cnn, both or a model folder")
+        raise ModeswitchError(
+            f"--model {str(args.model)!r}: no such folder; expected lstm, cnn, both or a "
+            "model folder"
+        )
     curve = _executed_curve(args, dataset) if args.executed_curve_out is not None else None
     results["wall_time_s"] = round(time.perf_counter() - start, 1)
     results["torch_threads"] = args.threads

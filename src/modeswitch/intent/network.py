@@ -8,6 +8,8 @@ one forward pass over a whole episode yields the class logits for every prefix l
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from numbers import Integral
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -34,12 +36,25 @@ class FCNConfig:
     recent_window: int = 16  # also pool the features of the last W slots (0: global mean only)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "kernel_sizes", tuple(int(k) for k in self.kernel_sizes))
-        object.__setattr__(self, "dilations", tuple(int(d) for d in self.dilations))
+        object.__setattr__(self, "kernel_sizes", whole_numbers("kernel_sizes", self.kernel_sizes))
+        object.__setattr__(self, "dilations", whole_numbers("dilations", self.dilations))
         self.architecture(1, 2)  # the checks at the door
 
     def architecture(self, n_channels: int, n_classes: int) -> Architecture:
         return Architecture(n_channels, n_classes, **asdict(self))
+
+
+def whole_numbers(name: str, values: Any) -> tuple[int, ...]:
+    """``values`` as ints, each a whole number already (not 8.7, not True, not text)."""
+    if isinstance(values, str | bytes) or not isinstance(values, list | tuple):
+        raise ConfigError(f"{name} must be a list of whole numbers, got {values!r}")
+    if not all(_is_whole(v) for v in values):
+        raise ConfigError(f"{name} must be whole numbers, got {list(values)!r}")
+    return tuple(int(v) for v in values)
+
+
+def _is_whole(value: Any) -> bool:
+    return isinstance(value, Integral) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True)
@@ -56,8 +71,11 @@ class Architecture:
     recent_window: int = FCNConfig.recent_window
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "kernel_sizes", tuple(int(k) for k in self.kernel_sizes))
-        object.__setattr__(self, "dilations", tuple(int(d) for d in self.dilations))
+        object.__setattr__(self, "kernel_sizes", whole_numbers("kernel_sizes", self.kernel_sizes))
+        object.__setattr__(self, "dilations", whole_numbers("dilations", self.dilations))
+        for name in ("n_channels", "n_classes", "filters", "dense_units", "recent_window"):
+            if not _is_whole(getattr(self, name)):
+                raise ConfigError(f"{name} must be a whole number, got {getattr(self, name)!r}")
         if self.n_channels < 1 or self.n_classes < 2:
             raise ConfigError(
                 f"need at least 1 channel and 2 classes, got {self.n_channels} "

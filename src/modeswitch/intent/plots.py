@@ -11,14 +11,27 @@ import numpy as np
 from modeswitch.atomic import save_figure
 from modeswitch.errors import ModeswitchError
 
+# what each field holds: fractions, and observation lengths in per cent of the task
+_RANGES = {"observation_pct": (0.0, 100.0), "accuracy_mean": (0.0, 1.0), "error_mean": (0.0, 1.0)}
+
 
 def _numbers(data: dict[str, Any], key: str, path: Path) -> np.ndarray:
+    low, high = _RANGES.get(key, (0.0, 1.0))
     values = data[key]
-    if not isinstance(values, list) or not all(
-        isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v) for v in values
-    ):
-        raise ModeswitchError(f"{path}: field {key!r} must be a list of finite numbers")
+    if not isinstance(values, list) or not values or not all(_within(v, low, high) for v in values):
+        raise ModeswitchError(
+            f"{path}: field {key!r} must be a non-empty list of numbers in [{low:g}, {high:g}]"
+        )
     return np.asarray(values, dtype=float)
+
+
+def _within(value: Any, low: float, high: float) -> bool:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return False
+    try:
+        return low <= float(value) <= high  # NaN fails; an integer beyond float overflows
+    except OverflowError:
+        return False
 
 
 def read_accuracy_json(path: str | Path) -> dict[str, Any]:
@@ -30,6 +43,8 @@ def read_accuracy_json(path: str | Path) -> dict[str, Any]:
         raise ModeswitchError(f"{path}: no such results file") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ModeswitchError(f"{path}: not valid JSON ({exc})") from None
+    except RecursionError:
+        raise ModeswitchError(f"{path}: not valid JSON (nested too deeply)") from None
     if not isinstance(data, dict) or "observation_pct" not in data:
         raise ModeswitchError(
             f"{path}: field 'observation_pct' is missing; expected the output "

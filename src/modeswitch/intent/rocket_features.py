@@ -42,6 +42,7 @@ TRIPLES = np.array(list(itertools.combinations(range(KERNEL_LENGTH), 3)), dtype=
 N_KERNELS = len(TRIPLES)  # 84
 _GOLDEN = (math.sqrt(5.0) + 1.0) / 2.0
 MAX_TRAINING_ROWS = 6000
+MAX_DILATION = 2**17  # a kernel spans at most about a million slots (its history is kept)
 # running mean of the indicators (PPV); their running count over a reference length, with the
 # elapsed slots over the same length beside it; their exponential moving average
 POOLINGS = ("mean", "sum", "recent")  # prefixes in the classifier's design matrix (memory and time)
@@ -216,6 +217,7 @@ def exponential_average(values: np.ndarray, rate: float) -> np.ndarray:
 def dilation_grid(reference_length: int, max_dilations: int) -> np.ndarray:
     """MiniRocket's dilations: 2^u for u evenly spaced in [0, log2((L - 1) / 8)], floored."""
     top = max(0.0, math.log2(max(reference_length - 1, 1) / (KERNEL_LENGTH - 1)))
+    top = min(top, math.log2(MAX_DILATION))
     return np.unique(np.floor(2.0 ** np.linspace(0.0, top, max_dilations)).astype(np.int64))
 
 

@@ -12,6 +12,7 @@ from modeswitch.errors import ModeswitchError
 from modeswitch.intent.inputs import step_streams, stream_selection
 from modeswitch.intent.rocket import RocketModel
 from modeswitch.intent.rocket_features import (
+    MAX_DILATION,
     N_KERNELS,
     PADDINGS,
     POOLINGS,
@@ -138,17 +139,28 @@ def rocket_from_file(
             np.asarray(arrays["dilations"], dtype=np.int64),
             np.asarray(arrays["biases"], dtype=np.float64),
             tuple(str(p) for p in description["pooling"]),
-            int(description["reference_length"]),
-            int(description["recent"]),
-            int(description["gates"]),
+            _whole(description, "reference_length", _MOST_SLOTS),
+            _whole(description, "recent", _MOST_SLOTS),
+            _whole(description, "gates", 16),
             # files written before the choice repeated the first slot
             description.get("padding", "edge"),
         )
         model = RocketModel(features, arrays["coef"].astype(np.float64), arrays["intercept"])
         _check_rocket(model, channels, classes)
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, OverflowError) as exc:
         raise ModelFileError(f"{path}: the feature recogniser is not valid ({exc})") from None
     return model
+
+
+_MOST_SLOTS = 10**8  # a longer reference or moving average is no trained model's
+
+
+def _whole(description: dict[str, Any], key: str, most: int) -> int:
+    """The whole number in [1, ``most``] at ``key`` (JSON's integers only, no text or 3.7)."""
+    value = description[key]
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= most:
+        raise ValueError(f"'{key}' must be a whole number in [1, {most}], got {value!r}")
+    return value
 
 
 def _check_rocket(model: RocketModel, channels: int, classes: int) -> None:
@@ -168,10 +180,12 @@ def _check_rocket(model: RocketModel, channels: int, classes: int) -> None:
         raise ValueError(f"'pooling' must name some of {list(POOLINGS)}, got {list(f.pooling)}")
     if f.dilations.ndim != 1 or len(f.dilations) == 0 or f.dilations.min() < 1:
         raise ValueError("'rocket.dilations' must be positive integers")
+    if not np.isin(f.views, (0.0, 1.0)).all() or not f.views.any(axis=1).all():
+        raise ValueError("'rocket.views' must be rows of 0 and 1, each with a 1 (channel subsets)")
+    if f.dilations.max() > MAX_DILATION:
+        raise ValueError(f"'rocket.dilations' must be at most {MAX_DILATION}")
     if f.padding not in PADDINGS:
         raise ValueError(f"'padding' must be one of {list(PADDINGS)}, got {f.padding!r}")
-    if f.reference_length < 1 or f.recent < 1 or gates < 1:
-        raise ValueError("'reference_length', 'recent' and 'gates' must be >= 1")
-    for name, value in (("biases", f.biases), ("coef", model.coef)):
+    for name, value in (("biases", f.biases), ("coef", model.coef), ("intercept", model.intercept)):
         if not np.all(np.isfinite(value)):
             raise ValueError(f"'rocket.{name}' holds NaN or infinite values")

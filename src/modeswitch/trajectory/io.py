@@ -292,7 +292,9 @@ def load_predictor(path: str | Path) -> TrajectoryPredictor | TaskSpaceCompletio
     try:
         tensors = load_file(str(weights_path))
         config = None if task_space else PredictorConfig.from_dict(manifest["config"])
-    except (SafetensorError, OSError, ValueError, TypeError, KeyError) as exc:
+    except ModeswitchError as exc:
+        raise ModelFileError(f"{path}: field 'config' in {MANIFEST}: {exc}") from None
+    except (SafetensorError, OSError, ValueError, TypeError, KeyError, AttributeError) as exc:
         raise ModelFileError(
             f"{path}: unreadable model ({exc.__class__.__name__}: {exc})"
         ) from None
@@ -341,6 +343,7 @@ def _assemble(
                 raise ModelFileError(
                     f"{path}: tensor {key!r} has shape {tuple(actual[key])}, expected {shape}"
                 )
+        _check_values(path, tensors)
         predictor.templates_ = ClassTemplates(templates, mean_length, predictor.std_)
         net = build_network(
             config.arch,
@@ -360,12 +363,40 @@ def _assemble(
             f"({str(exc).splitlines()[0]})"
         ) from None
     predictor.net_ = net.eval()
-    training = manifest.get("training", {})
-    predictor.history_ = TrainingHistory(
-        best_epoch=int(training.get("best_epoch", 0)),
-        train_time_s=float(training.get("train_time_s", 0.0)),
-    )
+    predictor.history_ = _history(path, manifest.get("training", {}))
     return predictor
+
+
+def _check_values(path: Path, tensors: dict[str, torch.Tensor]) -> None:
+    """The network's tensors float32 and the others float64 (as saved), all finite, and the
+    channels' scales positive."""
+    for key, tensor in tensors.items():
+        want = torch.float32 if key.startswith("net.") else torch.float64
+        if tensor.dtype != want:
+            raise ModelFileError(f"{path}: tensor {key!r} is {tensor.dtype}, expected {want}")
+        if not bool(torch.isfinite(tensor).all()):
+            raise ModelFileError(f"{path}: tensor {key!r} holds NaN or infinite values")
+    for key in ("norm.std", "norm.scale"):
+        if not bool((tensors[key] > 0).all()):
+            raise ModelFileError(f"{path}: tensor {key!r} must be positive in every channel")
+
+
+def _history(path: Path, training: Any) -> TrainingHistory:
+    """The training summary of a model folder's manifest (missing fields: zero)."""
+    if not isinstance(training, dict):
+        raise ModelFileError(f"{path}: field 'training' in {MANIFEST} must be an object")
+    best, seconds = training.get("best_epoch", 0), training.get("train_time_s", 0.0)
+    if isinstance(best, bool) or not isinstance(best, int) or best < 0:
+        raise ModelFileError(
+            f"{path}: field 'training.best_epoch' in {MANIFEST} must be a whole number >= 0, "
+            f"got {best!r}"
+        )
+    if isinstance(seconds, bool) or not isinstance(seconds, int | float) or not seconds >= 0:
+        raise ModelFileError(
+            f"{path}: field 'training.train_time_s' in {MANIFEST} must be seconds >= 0, "
+            f"got {seconds!r}"
+        )
+    return TrainingHistory(best_epoch=best, train_time_s=float(seconds))
 
 
 def check_fits(predictor: Any, dataset: Any, model_path: str | Path, data_path: str | Path) -> None:

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
+from numbers import Integral, Real
 from typing import Any
 
 import numpy as np
@@ -36,12 +37,14 @@ from modeswitch.trajectory.features import (
 from modeswitch.trajectory.models import build_network
 from modeswitch.trajectory.templates import ClassTemplates
 
+_KIND_WORDS = {"int": "a whole number", "float": "a number", "bool": "true or false", "str": "text"}
+
 
 @dataclass(frozen=True)
 class PredictorConfig:
     arch: str = "lstm"  # "lstm" or "cnn"
     hidden: int = 128  # LSTM cells or CNN filters
-    kernel_size: int = 5  # CNN only
+    kernel_size: int = 5  # CNN only; odd, at most prefix_points
     batch_size: int = 128  # prefixes per gradient step
     learning_rate: float = 1e-3  # Adam
     max_epochs: int = 1000  # epochs at most
@@ -60,35 +63,68 @@ class PredictorConfig:
     seed: int = 0  # initialisation, prefixes and the validation split
 
     def __post_init__(self) -> None:
-        checks = {
-            "arch": self.arch in ("lstm", "cnn"),
-            "hidden": self.hidden >= 1,
-            "kernel_size": self.kernel_size >= 1,
-            "batch_size": self.batch_size >= 1,
-            "learning_rate": self.learning_rate > 0,
-            "max_epochs": self.max_epochs >= 1,
-            "patience": self.patience >= 1,
-            "lr_patience": self.lr_patience >= 1,
-            "min_improvement": 0 <= self.min_improvement < 1,
-            "prefix_points": self.prefix_points >= self.recent_slots + 2,
-            "recent_slots": self.recent_slots >= 0,
-            "output_points": self.output_points >= 2,
-            "observation_range": len(self.observation_range) == 2
-            and 0 < self.observation_range[0] <= self.observation_range[1] < 1,
-            "residual_to_template": isinstance(self.residual_to_template, bool),
-            "horizon_scaling": 0 <= self.horizon_scaling <= 1,
-            "prefixes_per_episode": self.prefixes_per_episode >= 1,
-            "validation_fraction": 0 < self.validation_fraction < 1,
+        self._check_types()
+        r = self.observation_range
+        checks = {  # name: (holds, what is expected)
+            "arch": (self.arch in ("lstm", "cnn"), "'lstm' or 'cnn'"),
+            "hidden": (1 <= self.hidden <= 8192, "in [1, 8192]"),
+            # odd: the convolution's symmetric padding keeps prefix_points outputs
+            "kernel_size": (
+                1 <= self.kernel_size <= self.prefix_points and self.kernel_size % 2 == 1,
+                f"odd, in [1, prefix_points = {self.prefix_points}]",
+            ),
+            "batch_size": (self.batch_size >= 1, ">= 1"),
+            "learning_rate": (self.learning_rate > 0, "> 0"),
+            "max_epochs": (self.max_epochs >= 1, ">= 1"),
+            "patience": (self.patience >= 1, ">= 1"),
+            "lr_patience": (self.lr_patience >= 1, ">= 1"),
+            "min_improvement": (0 <= self.min_improvement < 1, "in [0, 1)"),
+            "recent_slots": (self.recent_slots >= 0, ">= 0"),
+            "prefix_points": (
+                self.prefix_points >= self.recent_slots + 2,
+                f">= recent_slots + 2 = {self.recent_slots + 2}",
+            ),
+            "output_points": (self.output_points >= 2, ">= 2"),
+            "observation_range": (
+                len(r) == 2 and 0 < r[0] <= r[1] < 1,
+                "two fractions 0 < low <= high < 1",
+            ),
+            "residual_to_template": (isinstance(self.residual_to_template, bool), "true or false"),
+            "horizon_scaling": (0 <= self.horizon_scaling <= 1, "in [0, 1]"),
+            "prefixes_per_episode": (self.prefixes_per_episode >= 1, ">= 1"),
+            "validation_fraction": (0 < self.validation_fraction < 1, "in (0, 1)"),
         }
-        bad = [name for name, ok in checks.items() if not ok]
+        bad = {name: expected for name, (ok, expected) in checks.items() if not ok}
         if bad:
             raise ModeswitchError(
-                f"invalid trajectory predictor parameter(s) {bad}: "
-                f"{ {name: getattr(self, name) for name in bad} }"
+                "invalid trajectory predictor parameter(s): "
+                + "; ".join(f"{n} = {getattr(self, n)!r}, expected {e}" for n, e in bad.items())
             )
         object.__setattr__(self, "observation_range", tuple(self.observation_range))
         if self.channels is not None:
             object.__setattr__(self, "channels", tuple(self.channels))
+
+    def _check_types(self) -> None:
+        """Whole numbers where the settings count, numbers where they measure, a flag where
+        they choose (a model file's JSON can hold anything)."""
+        kinds = {"int": Integral, "float": Real, "bool": bool, "str": str}
+        wrong = {
+            f.name: f.type
+            for f in fields(self)
+            if f.type in kinds
+            and (
+                not isinstance(getattr(self, f.name), kinds[f.type])
+                or (f.type != "bool" and isinstance(getattr(self, f.name), bool))
+            )
+        }
+        if wrong:
+            raise ModeswitchError(
+                "invalid trajectory predictor parameter(s): "
+                + "; ".join(
+                    f"{name} = {getattr(self, name)!r}, expected {_KIND_WORDS[kind]}"
+                    for name, kind in wrong.items()
+                )
+            )
 
     def to_dict(self) -> dict[str, Any]:
         out = asdict(self)
@@ -159,6 +195,11 @@ class TrajectoryPredictor:
                 cfg.kernel_size,
             )
         fit_idx, val_idx = stratified_split(labels, cfg.validation_fraction, rng, keep_one=True)
+        if len(val_idx) == 0:
+            raise ModeswitchError(
+                f"{len(labels)} training episodes, no class with two: the validation split that "
+                "stops training early is empty; expected at least two episodes of some class"
+            )
         self.history_ = self._train(series, labels, fit_idx, val_idx, rng, progress)
         return self
 
