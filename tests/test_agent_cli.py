@@ -69,6 +69,29 @@ def test_train_eval_plot_round_trip(tmp_path, capsys):
     )
     assert main(["agent", "plot", "--agent", str(agent), "--out", str(tmp_path / "png")]) == 0
     assert sorted(p.suffix for p in (tmp_path / "png").iterdir()) == [".png", ".png"]
+    _damaged_agent_files_are_refused(agent, tmp_path / "bad", capsys)
+
+
+def _damaged_agent_files_are_refused(agent, bad, capsys):
+    """The agent.json fields every reader takes on trust are checked when it loads."""
+    import shutil
+
+    cases = [
+        (["eval"], lambda m: m.update(completion=[]), "field 'completion' must be an object"),
+        (["eval"], lambda m: m["env"].update(psi=float("nan")), "agent.json: field 'env': "),
+        (["eval"], lambda m: m.update(lagrange_multiplier=-1), "'lagrange_multiplier' must be"),
+        (["eval"], lambda m: m.update(classes=["w", "x"]), "trained on the classes ['w', 'x']"),
+        # plot takes no --beliefs: it says so
+        (["plot"], lambda m: m["inputs"].update(beliefs="gone.npz"), "put it back"),
+    ]
+    for command, edit, message in cases:
+        shutil.rmtree(bad, ignore_errors=True)
+        shutil.copytree(agent, bad)
+        meta = json.loads((bad / "agent.json").read_text())
+        edit(meta)
+        (bad / "agent.json").write_text(json.dumps(meta))
+        assert main(["agent", *command, "--agent", str(bad)]) == 2
+        assert message in capsys.readouterr().err
 
 
 def _reductions_from_slot_modes(agent):

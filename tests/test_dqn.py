@@ -247,9 +247,17 @@ def test_resume_refuses_a_checkpoint_of_another_problem(tmp_path, tables):
     for table, model, env in others:
         with pytest.raises(ModeswitchError, match="another problem"):
             train(short, table, model, env, out_dir=out, progress=False)
+    # fewer steps than the checkpoint holds would write an agent its file misdescribes
+    fewer = DQNConfig(**{**short.to_dict(), "total_steps": 2_000})
+    with pytest.raises(ModeswitchError, match="at step 4000, past the 2000 steps asked for"):
+        train(fewer, train_t, MODEL, config, out_dir=out, progress=False)
     train(short, train_t, MODEL, config, out_dir=out, progress=False)  # the same: resumes
     # and --no-resume starts afresh on the new problem
     train(short, train_t, MODEL, others[0][2], out_dir=out, progress=False, resume=False)
+    # latest.json names a checkpoint inside its folder, nothing else
+    (out / "checkpoints" / "latest.json").write_text('{"checkpoint": "../../elsewhere"}')
+    with pytest.raises(ModelFileError, match="expected step-<N>"):
+        train(short, train_t, MODEL, config, out_dir=out, progress=False)
 
 
 def test_agent_file_round_trip_and_bad_files(tmp_path, tables):

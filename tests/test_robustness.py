@@ -325,11 +325,17 @@ def test_a_training_log_with_text_is_a_clear_error(tmp_path):
     from modeswitch.errors import ModeswitchError
 
     path = tmp_path / "training_log.json"
-    path.write_text(json.dumps([{"step": 1, "P_o": "x"}]))
-    with pytest.raises(ModeswitchError, match=r"row 0 .*\['P_o'\]"):
+    row = {"step": 1, "P_o": "x", "load_reduction": 0.5, "epsilon": 0.1}
+    path.write_text(json.dumps([row]))
+    with pytest.raises(ModeswitchError, match=r"row 0 .*not numbers \['P_o'\]"):
         _read_log(path)
-    path.write_text(json.dumps([{"step": 1, "P_o": None}]))
-    assert _read_log(path) == [{"step": 1, "P_o": None}]
+    path.write_text(json.dumps([{**row, "P_o": None}]))
+    assert _read_log(path) == [{**row, "P_o": None}]
+    # the curve plots these fields; an empty log plots nothing
+    for log, match in (([{"step": 1}], r"missing \['P_o', 'load_reduction'"), ([], "non-empty")):
+        path.write_text(json.dumps(log))
+        with pytest.raises(ModeswitchError, match=match):
+            _read_log(path)
 
 
 def test_a_damaged_checkpoint_archive_is_a_clear_error(tmp_path):
@@ -561,3 +567,32 @@ def test_reproduce_refuses_own_data_it_cannot_cross_validate_before_writing(tmp_
     assert main(["reproduce", "--profile", "tiny", "--data", str(data), "--out", str(out)]) == 2
     assert "needs two classes or more" in capsys.readouterr().err
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "values, message",
+    [
+        ({"buffer_size": 99_999_999_999}, r"buffer_size must be in \[1, 10000000\]"),
+        ({"n_step": 100_000_000}, r"n_step must be in \[1, 10000\]"),
+        ({"torch_threads": 100_000}, r"torch_threads must be in \[1, 512\]"),
+        ({"hidden_sizes": (64, -1)}, r"hidden_sizes must be widths in \[1, 8192\], got \[64, -1\]"),
+        ({"hidden_sizes": (0,)}, "hidden_sizes must be widths"),
+        ({"max_grad_norm": -1.0}, "max_grad_norm must be > 0"),
+        ({"learning_starts": -1}, "learning_starts must be >= 0"),
+        ({"eval_interval": -1}, "eval_interval must be >= 0"),
+    ],
+)
+def test_dqn_sizes_that_would_exhaust_the_machine_are_refused(values, message):
+    from modeswitch.errors import ModeswitchError
+    from modeswitch.switching.dqn_config import DQNConfig
+
+    with pytest.raises(ModeswitchError, match=message):
+        DQNConfig(**values)
+
+
+def test_a_reward_scale_that_overflows_an_episode_is_refused():
+    from modeswitch.errors import ModeswitchError
+    from modeswitch.switching import EnvConfig
+
+    with pytest.raises(ModeswitchError, match=r"slot_reward and miss_penalty must be in \[0, 1e"):
+        EnvConfig(slot_reward=1e308)

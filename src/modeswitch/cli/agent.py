@@ -17,6 +17,7 @@ from modeswitch.cli.settings_options import add_settings_options, settings_overr
 from modeswitch.completion import FORMS, CompletionModel, ErrorCurve
 from modeswitch.errors import ModeswitchError
 from modeswitch.switching import EnvConfig, EpisodeTable, recipe
+from modeswitch.switching.agent_files import check_agent_classes
 from modeswitch.switching.baselines import (
     ThresholdPolicy,
     conventional_policy,
@@ -271,15 +272,15 @@ def _recorded_beliefs(agent: Path, recorded: str) -> Path | None:
     return as_recorded if as_recorded.is_file() else agent / recorded
 
 
-def _agent_context(agent: Path, beliefs: Path | None):
+def _agent_context(agent: Path, beliefs: Path | None, can_pass_beliefs: bool = True):
     policy, meta = load_agent(agent)
     path = beliefs or _recorded_beliefs(Path(agent), meta.get("inputs", {}).get("beliefs", ""))
     if path is None or not path.is_file():
         where = f"is not at {str(path)!r}" if path else "is not named in agent.json"
-        raise ModeswitchError(
-            f"{agent}: pass --beliefs NPZ (the table the agent trained on {where})"
-        )
+        todo = "pass --beliefs NPZ" if can_pass_beliefs else "put it back"
+        raise ModeswitchError(f"{agent}: {todo} (the table the agent trained on {where})")
     table = EpisodeTable.load(path)
+    check_agent_classes(agent, meta, table.classes, path)
     try:
         split = meta["split"]
         if "test_episodes" in split:  # the reproduce pipeline's held-out fold
@@ -288,7 +289,7 @@ def _agent_context(agent: Path, beliefs: Path | None):
             _, test_table = table.split(float(split["test_fraction"]), int(split["seed"]))
         model = CompletionModel.from_description(meta["completion"])
         env_config = EnvConfig.from_dict(meta["env"])
-    except (KeyError, TypeError, ValueError, IndexError) as exc:
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
         raise ModeswitchError(
             f"{Path(agent) / 'agent.json'}: fields 'split', 'completion' and "
             f"'env' are missing or malformed ({exc.__class__.__name__}: "
@@ -316,15 +317,20 @@ def _read_log(path: Path) -> list[dict[str, float]]:
         log = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ModeswitchError(f"{path}: not a readable training log ({exc})") from None
-    if not isinstance(log, list) or not all(isinstance(row, dict) for row in log):
-        raise ModeswitchError(f"{path}: expected a JSON list of log rows")
+    if not isinstance(log, list) or not log or not all(isinstance(row, dict) for row in log):
+        raise ModeswitchError(f"{path}: expected a non-empty JSON list of log rows")
     for i, row in enumerate(log):
         bad = [k for k, v in row.items() if not (v is None or isinstance(v, int | float))]
-        if bad or "step" not in row:
+        missing = [k for k in _LOG_FIELDS if k not in row]
+        if bad or missing:
             raise ModeswitchError(
-                f"{path}: row {i} needs a 'step' and numbers only (fields {bad or ['step']})"
+                f"{path}: row {i} needs the fields {list(_LOG_FIELDS)}, numbers only "
+                f"(missing {missing}, not numbers {bad})"
             )
     return log
+
+
+_LOG_FIELDS = ("step", "P_o", "load_reduction", "epsilon")  # what the training curve plots
 
 
 def evaluate_agent(agent: Path, beliefs: Path | None = None) -> dict[str, Any]:
@@ -382,7 +388,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 def cmd_plot(args: argparse.Namespace) -> int:
     from modeswitch.switching.plots import plot_task_example, plot_training_curve
 
-    policy, _, test_table, model, env_config = _agent_context(args.agent, None)
+    policy, _, test_table, model, env_config = _agent_context(args.agent, None, False)
     out = args.out or arguments.checked(arguments.output_dir, args.agent)
     log_path = args.agent / "training_log.json"
     if not log_path.is_file():

@@ -25,7 +25,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     build.add_argument("--task-set", choices=("letters", "lasa"), default="letters")
     build.add_argument(
         "--samples",
-        type=arguments.positive_int,
+        # a simulated letter takes about 0.5 s of one core (480 in 127 s on two): 10^6, a week
+        type=arguments.bounded_int(1, 1_000_000, "episodes"),
         default=None,
         help="episodes (letters: default 600, equal per letter; lasa: default "
         "every demonstration of every shape)",

@@ -32,6 +32,7 @@ def session_inputs(args: argparse.Namespace) -> dict[str, Any]:
     from modeswitch.runtime import OperatorSkill, RuntimeConfig, default_loss_probability
     from modeswitch.runtime.operators import EpisodeOperator
     from modeswitch.runtime.session import channel_config, episode_seed
+    from modeswitch.switching.agent_files import check_agent_classes
     from modeswitch.switching.dqn import load_agent
 
     args.workers = 1
@@ -41,6 +42,7 @@ def session_inputs(args: argparse.Namespace) -> dict[str, Any]:
     if tuple(recogniser.channels_) != tuple(dataset.channels):
         raise ModeswitchError(f"{args.intent}: the recogniser's channels differ from {args.data}'s")
     policy, meta = load_agent(args.agent)
+    check_agent_classes(args.agent, meta, dataset.classes, args.data)
     if args.policy == "threshold":
         policy = threshold_policy(meta, args.agent, len(dataset.classes))
     args.episodes, args.episodes_from = None, None

@@ -202,6 +202,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         plot_timeline,
         run_sessions,
     )
+    from modeswitch.switching.agent_files import check_agent_classes
     from modeswitch.switching.dqn import load_agent
     from modeswitch.trajectory import load_predictor, nearest_template_classifier
     from modeswitch.trajectory.io import check_fits
@@ -211,6 +212,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     predictor = load_predictor(args.trajectory)
     check_fits(predictor, dataset, args.trajectory, args.data)
     policy, meta = load_agent(args.agent)
+    check_agent_classes(args.agent, meta, dataset.classes, args.data)
     if args.policy == "threshold":
         policy = threshold_policy(meta, args.agent, len(dataset.classes))
     if tuple(recogniser.channels_) != tuple(dataset.channels):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -74,6 +75,7 @@ def load_agent(path: str | Path) -> tuple[DQNPolicy, dict[str, Any]]:
             f"{meta_path}: field 'format' is {meta.get('format')!r}, expected "
             f"'modeswitch-dqn-agent'"
         )
+    _check_description(meta_path, meta)
     expected = meta.get("q_network_sha256")  # absent in agents saved before it was recorded
     if (
         expected is not None
@@ -108,3 +110,52 @@ def load_agent(path: str | Path) -> tuple[DQNPolicy, dict[str, Any]]:
             f"agent.json ({exc.__class__.__name__}: {exc})"
         ) from None
     return policy, meta
+
+
+def _check_description(meta_path: Path, meta: dict[str, Any]) -> None:
+    """The fields every reader of an agent folder takes on trust: the switching options, the
+    completion model, the classes and the multiplier."""
+    from modeswitch.completion import CompletionModel
+
+    readers = {  # the completion's reader fills in the paper's defaults where they are missing
+        "env": lambda: EnvConfig.from_dict(meta["env"]),
+        "completion": lambda: CompletionModel.from_agent_meta(meta),
+    }
+    for key, read in readers.items():
+        if meta.get(key) is None:
+            continue
+        if not isinstance(meta[key], dict):
+            raise ModelFileError(f"{meta_path}: field {key!r} must be an object")
+        try:
+            read()
+        except (ModeswitchError, KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise ModelFileError(f"{meta_path}: field {key!r}: {exc}") from None
+    classes = meta.get("classes")
+    if classes is not None and not (
+        isinstance(classes, list)
+        and len(classes) >= 2
+        and all(isinstance(c, str) for c in classes)
+        and len(set(classes)) == len(classes)
+    ):
+        raise ModelFileError(f"{meta_path}: field 'classes' must list two or more distinct names")
+    multiplier = meta.get("lagrange_multiplier")
+    if multiplier is not None and not (
+        isinstance(multiplier, int | float)
+        and not isinstance(multiplier, bool)
+        and 0 <= multiplier < math.inf
+    ):
+        raise ModelFileError(
+            f"{meta_path}: field 'lagrange_multiplier' must be a finite number >= 0 or null, "
+            f"got {multiplier!r}"
+        )
+
+
+def check_agent_classes(agent: str | Path, meta: dict[str, Any], classes: Any, source: Any) -> None:
+    """The agent was trained on the classes ``source`` holds, in their order (agents saved
+    before agent.json named them pass)."""
+    trained = meta.get("classes")
+    if trained is not None and tuple(trained) != tuple(classes):
+        raise ModelFileError(
+            f"{Path(agent) / 'agent.json'}: the agent was trained on the classes {trained}; "
+            f"{source} has {list(classes)}"
+        )

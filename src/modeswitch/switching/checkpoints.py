@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import shutil
 import zipfile
 from dataclasses import dataclass, field
@@ -194,6 +195,8 @@ def _read_checkpoint(ckpt_dir: Path) -> _CheckpointFiles:
     """The files of the checkpoint ``latest.json`` names."""
     try:
         latest = json.loads((ckpt_dir / "latest.json").read_text(encoding="utf-8"))
+        if not re.fullmatch(r"step-[0-9]+", str(latest["checkpoint"])):  # nothing outside
+            raise ValueError(f"'checkpoint' is {latest['checkpoint']!r}, expected step-<N>")
         folder = ckpt_dir / latest["checkpoint"]
         meta = json.loads((folder / "state.json").read_text(encoding="utf-8"))
         nets = load_file(str(folder / "networks.safetensors"))

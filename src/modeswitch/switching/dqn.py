@@ -52,6 +52,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from modeswitch.errors import ModeswitchError
 from modeswitch.switching.agent_files import AGENT_VERSION, load_agent, save_agent
 from modeswitch.switching.checkpoints import (
     CHECKPOINT_VERSION,
@@ -156,6 +157,12 @@ def train(
     problem = problem_key(table, completion, env_config) if ckpt_dir is not None else None
     if ckpt_dir is not None and resume and (ckpt_dir / "latest.json").is_file():
         obs = load_checkpoint(ckpt_dir, config, run, problem=problem)
+        if state.env_steps > config.total_steps:  # the agent would not be what its file says
+            raise ModeswitchError(
+                f"{ckpt_dir}: the latest checkpoint is at step {state.env_steps}, past the "
+                f"{config.total_steps} steps asked for (--steps); ask for at least that many, "
+                "or start afresh (--no-resume)"
+            )
     evaluator = _make_evaluator(eval_table, completion, env_config, envs.arrays)
     n = config.num_envs
     bar = tqdm(

@@ -8,6 +8,15 @@ from typing import Any
 from modeswitch.errors import ModeswitchError
 
 LOSSES = ("mse", "huber")
+# upper bounds of what allocates: the replay buffer, the n-step window, the batches, threads
+_MOST = {
+    "buffer_size": 10**7,
+    "n_step": 10_000,
+    "num_envs": 2**16,
+    "batch_size": 2**16,
+    "torch_threads": 512,
+}
+_MOST_WIDTH = 8192  # a Q network's hidden layer
 
 
 @dataclass(frozen=True)
@@ -54,6 +63,7 @@ class DQNConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+        self._check_sizes()
         positive = (
             "total_steps",
             "num_envs",
@@ -98,6 +108,25 @@ class DQNConfig:
         if self.learning_rate <= 0 or self.reward_scale <= 0 or not self.hidden_sizes:
             raise ModeswitchError(
                 "DQNConfig.learning_rate and reward_scale must be > 0 and hidden_sizes non-empty"
+            )
+
+    def _check_sizes(self) -> None:
+        """The sizes that allocate memory or threads, and the counts that may be zero."""
+        for name, most in _MOST.items():
+            value = getattr(self, name)
+            if not 1 <= value <= most:
+                raise ModeswitchError(f"DQNConfig.{name} must be in [1, {most}], got {value}")
+        if not all(1 <= h <= _MOST_WIDTH for h in self.hidden_sizes):
+            raise ModeswitchError(
+                f"DQNConfig.hidden_sizes must be widths in [1, {_MOST_WIDTH}], "
+                f"got {list(self.hidden_sizes)}"
+            )
+        for name in ("learning_starts", "eval_interval"):
+            if getattr(self, name) < 0:
+                raise ModeswitchError(f"DQNConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if self.max_grad_norm is not None and not 0 < self.max_grad_norm < float("inf"):
+            raise ModeswitchError(
+                f"DQNConfig.max_grad_norm must be > 0 (or None), got {self.max_grad_norm}"
             )
 
     @classmethod

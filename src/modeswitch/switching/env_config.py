@@ -34,6 +34,9 @@ class CompletionLike(Protocol):
     ) -> Any: ...
 
 
+_MOST_REWARD = 1e6  # a reward scale beyond this overflows a return summed over an episode
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     """Environment options; defaults follow the paper where it says something."""
@@ -84,9 +87,11 @@ class EnvConfig:
             self.rules(self.reference_length if self.reference_length is not None else 1.0)
         except ModeswitchError as exc:
             raise ModeswitchError(f"EnvConfig.{exc}") from None
-        if min(self.bonus_scale, self.slot_reward, self.miss_penalty) < 0:
+        rewards = (self.bonus_scale, self.slot_reward, self.miss_penalty)
+        if not all(0 <= r <= _MOST_REWARD for r in rewards):
             raise ModeswitchError(
-                "EnvConfig.bonus_scale, slot_reward and miss_penalty must be >= 0"
+                f"EnvConfig.bonus_scale, slot_reward and miss_penalty must be in [0, "
+                f"{_MOST_REWARD:g}], got {list(rewards)}"
             )
 
     def rules(self, reference_length: float) -> SwitchRules:
