@@ -81,6 +81,7 @@ def _damaged_agent_files_are_refused(agent, bad, capsys):
         (["eval"], lambda m: m["env"].update(psi=float("nan")), "agent.json: field 'env': "),
         (["eval"], lambda m: m.update(lagrange_multiplier=-1), "'lagrange_multiplier' must be"),
         (["eval"], lambda m: m.update(classes=["w", "x"]), "trained on the classes ['w', 'x']"),
+        (["eval"], lambda m: m.update(obs_dim="7"), "field 'obs_dim' must be a whole number"),
         # plot takes no --beliefs: it says so
         (["plot"], lambda m: m["inputs"].update(beliefs="gone.npz"), "put it back"),
     ]

@@ -126,6 +126,7 @@ def test_corrupt_json(saved: Path) -> None:
     "edit,message",
     [
         (lambda m: m.update(format_version=99), "newer"),
+        (lambda m: m.update(format_version=True), "'format_version' True is not valid"),
         (lambda m: m.update(format="something-else"), "format"),
         (lambda m: m.pop("classes"), "'classes' is missing"),
         (lambda m: m["normalisation"].update(mean=[0.0, 1.0]), "'mean' must hold 3"),

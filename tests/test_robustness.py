@@ -306,8 +306,9 @@ def test_intent_windows_and_widths_are_bounded():
     ("meta", "message"),
     [
         ({}, "field 'threshold'"),
-        ({"threshold": {"tau": "0.9", "min_time": 0.2}}, "finite numbers"),
-        ({"threshold": {"tau": 0.9, "min_time": None}}, "finite numbers"),
+        ({"threshold": {"tau": "0.9", "min_time": 0.2}}, r"'tau' must be a belief in \[0, 1\]"),
+        ({"threshold": {"tau": 0.9, "min_time": None}}, "'min_time' a finite number >= 0"),
+        ({"threshold": {"tau": -1, "min_time": 0.1}}, r"got \[-1, 0\.1\]"),
     ],
 )
 def test_threshold_rules_in_agent_json_are_checked(meta, message):

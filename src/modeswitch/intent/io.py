@@ -88,7 +88,7 @@ def _read_meta(path: Path, data: bytes) -> dict[str, Any]:
             f"{path}: field 'format' must be {MODEL_FORMAT!r}; this is not an intent model"
         )
     version = meta.get("format_version")
-    if not isinstance(version, int) or version < 1:
+    if isinstance(version, bool) or not isinstance(version, int) or version < 1:
         raise ModelFileError(f"{path}: field 'format_version' {version!r} is not valid")
     if version > MODEL_FORMAT_VERSION:
         raise ModelFileError(

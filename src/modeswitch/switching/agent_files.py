@@ -130,6 +130,9 @@ def _check_description(meta_path: Path, meta: dict[str, Any]) -> None:
             read()
         except (ModeswitchError, KeyError, TypeError, ValueError, AttributeError) as exc:
             raise ModelFileError(f"{meta_path}: field {key!r}: {exc}") from None
+    obs_dim = meta.get("obs_dim")
+    if isinstance(obs_dim, bool) or not isinstance(obs_dim, int) or obs_dim < 1:
+        raise ModelFileError(f"{meta_path}: field 'obs_dim' must be a whole number >= 1")
     classes = meta.get("classes")
     if classes is not None and not (
         isinstance(classes, list)

@@ -56,11 +56,11 @@ class ThresholdPolicy:
             )
         values = [rule["tau"], rule["min_time"]]
         if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in values) or not (
-            np.all(np.isfinite(values))
+            np.all(np.isfinite(values)) and 0 <= values[0] <= 1 and values[1] >= 0
         ):
             raise ModeswitchError(
-                f"{where}: field 'threshold': 'tau' and 'min_time' must be finite numbers, got "
-                f"{values}"
+                f"{where}: field 'threshold': 'tau' must be a belief in [0, 1] and 'min_time' "
+                f"a finite number >= 0, got {values}"
             )
         return cls(float(rule["tau"]), float(rule["min_time"]), n_classes)
 

@@ -369,14 +369,14 @@ def _assemble(
 
 def _check_values(path: Path, tensors: dict[str, torch.Tensor]) -> None:
     """The network's tensors float32 and the others float64 (as saved), all finite, and the
-    channels' scales positive."""
+    channels' scales and the classes' mean lengths positive."""
     for key, tensor in tensors.items():
         want = torch.float32 if key.startswith("net.") else torch.float64
         if tensor.dtype != want:
             raise ModelFileError(f"{path}: tensor {key!r} is {tensor.dtype}, expected {want}")
         if not bool(torch.isfinite(tensor).all()):
             raise ModelFileError(f"{path}: tensor {key!r} holds NaN or infinite values")
-    for key in ("norm.std", "norm.scale"):
+    for key in ("norm.std", "norm.scale", "templates.mean_length"):
         if not bool((tensors[key] > 0).all()):
             raise ModelFileError(f"{path}: tensor {key!r} must be positive in every channel")
 
