@@ -406,6 +406,7 @@ def test_cli_threshold_policy_switches_where_its_rule_says(model_files, capsys):
         (b"[true]", "found True"),
         (b"\xff\xfe1, 2", "not a UTF-8 text file"),
         (b"1, two", "found 'two'"),
+        (b"[1, 1, 1, 2]", r"episodes \[1\] are listed more than once"),
     ],
 )
 def test_episode_index_files_hold_integers_only(tmp_path, content, message):

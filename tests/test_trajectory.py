@@ -157,6 +157,8 @@ def test_bad_parameters_and_inputs_are_rejected(fitted, data):
         TrajectoryPredictor(batch_size=0)
     with pytest.raises(ModeswitchError, match="not in the data set"):
         select_channels(data.channels, ["q9"])
+    with pytest.raises(ModeswitchError, match=r"channels \['q1'\] are named twice"):
+        select_channels(data.channels, ["q1", "q1"])
     with pytest.raises(ModeswitchError, match="shape"):
         fitted.predict(np.zeros((2, 10)), "a", 5)
     with pytest.raises(ModeswitchError, match="label"):

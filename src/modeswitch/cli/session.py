@@ -114,7 +114,13 @@ def read_indices(path: Path) -> list[int]:
         raise ModeswitchError(f"{path}: expected a list of integer episode indices, found {bad!r}")
     if not out:
         raise ModeswitchError(f"{path}: holds no episode indices")
-    return [int(v) for v in out if v is not None]
+    indices = [int(v) for v in out if v is not None]
+    if repeated := sorted({v for v in indices if indices.count(v) > 1}):
+        raise ModeswitchError(
+            f"{path}: episodes {repeated} are listed more than once; expected each once "
+            "(a repeat would count twice in the success rate)"
+        )
+    return indices
 
 
 def _index(value: Any) -> int | None:
@@ -154,7 +160,8 @@ def held_out(
     bad = index[(index < 0) | (index >= len(dataset))]
     if bad.size:
         raise ModeswitchError(
-            f"episode index {int(bad[0])} is outside the data set's 0..{len(dataset) - 1}"
+            f"episode index {int(bad[0])} ({how}) is outside the data set's "
+            f"0..{len(dataset) - 1} ({args.data})"
         )
     return index.astype(np.int64), how
 

@@ -29,6 +29,8 @@ def select_channels(all_channels: Sequence[str], wanted: Sequence[str] | None = 
         )
     if not wanted:
         raise ModeswitchError("at least one channel must be predicted")
+    if repeated := sorted({c for c in wanted if list(wanted).count(c) > 1}):
+        raise ModeswitchError(f"channels {repeated} are named twice; expected each once")
     return list(wanted)
 
 
