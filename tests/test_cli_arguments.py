@@ -164,9 +164,9 @@ def test_a_picture_or_a_new_file_may_go_into_a_folder_the_command_reads(tmp_path
 
     model = tmp_path / "model"
     model.mkdir()
-    for name in ("model.json", "old.png"):
+    for name in ("model.json", "old.png", "eval.json"):
         (model / name).write_text("held")
-    for passes in ("old.png", "new.json"):
+    for passes in ("old.png", "new.json", "eval.json"):  # results of an earlier run, a picture
         outputs_apart(argparse.Namespace(model=Path(model), out=output_file(str(model / passes))))
     with pytest.raises(ModeswitchError, match="inside the folder --model names"):
         outputs_apart(

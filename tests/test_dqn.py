@@ -247,6 +247,12 @@ def test_resume_refuses_a_checkpoint_of_another_problem(tmp_path, tables):
     for table, model, env in others:
         with pytest.raises(ModeswitchError, match="another problem"):
             train(short, table, model, env, out_dir=out, progress=False)
+    # a finished run that ended past its steps (blocks of 16) is run again from its checkpoint
+    odd = DQNConfig(**{**short.to_dict(), "total_steps": 1_000, "checkpoint_interval": 1_000})
+    train(odd, train_t, MODEL, config, out_dir=tmp_path / "odd", progress=False)
+    latest = tmp_path / "odd" / "checkpoints" / "latest.json"
+    assert json.loads(latest.read_text())["step"] == 1008
+    train(odd, train_t, MODEL, config, out_dir=tmp_path / "odd", progress=False)
     # fewer steps than the checkpoint holds would write an agent its file misdescribes
     fewer = DQNConfig(**{**short.to_dict(), "total_steps": 2_000})
     with pytest.raises(ModeswitchError, match="at step 4000, past the 2000 steps asked for"):

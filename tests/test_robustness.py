@@ -309,6 +309,7 @@ def test_intent_windows_and_widths_are_bounded():
         ({"threshold": {"tau": "0.9", "min_time": 0.2}}, r"'tau' must be a belief in \[0, 1\]"),
         ({"threshold": {"tau": 0.9, "min_time": None}}, "'min_time' a finite number >= 0"),
         ({"threshold": {"tau": -1, "min_time": 0.1}}, r"got \[-1, 0\.1\]"),
+        ({"threshold": {"tau": 10**400, "min_time": 0.1}}, "'tau' must be a belief"),
     ],
 )
 def test_threshold_rules_in_agent_json_are_checked(meta, message):
@@ -581,6 +582,8 @@ def test_reproduce_refuses_own_data_it_cannot_cross_validate_before_writing(tmp_
         ({"max_grad_norm": -1.0}, "max_grad_norm must be > 0"),
         ({"learning_starts": -1}, "learning_starts must be >= 0"),
         ({"eval_interval": -1}, "eval_interval must be >= 0"),
+        ({"buffer_size": "100000"}, "buffer_size = '100000', expected a whole number"),
+        ({"double_dqn": 1}, "double_dqn = 1, expected true or false"),
     ],
 )
 def test_dqn_sizes_that_would_exhaust_the_machine_are_refused(values, message):
@@ -597,3 +600,20 @@ def test_a_reward_scale_that_overflows_an_episode_is_refused():
 
     with pytest.raises(ModeswitchError, match=r"slot_reward and miss_penalty must be in \[0, 1e"):
         EnvConfig(slot_reward=1e308)
+
+
+def test_a_belief_table_with_repeated_class_names_is_refused():
+    from modeswitch.errors import DataError
+    from modeswitch.switching import EpisodeTable
+
+    beliefs = [np.full((12, 2), 0.5), np.full((12, 2), 0.5)]
+    with pytest.raises(DataError, match=r"class names repeat: \['a', 'a'\]"):
+        EpisodeTable.from_trajectories(beliefs, [0, 1], ("a", "a"))
+
+
+def test_the_feature_recogniser_trains_only_what_its_file_can_hold():
+    from modeswitch.errors import ConfigError
+    from modeswitch.intent import RocketConfig
+
+    with pytest.raises(ConfigError, match=r"rocket_recent must be in \[1, 100000000\]"):
+        RocketConfig(rocket_recent=2 * 10**8)

@@ -167,13 +167,14 @@ def test_bad_parameters_and_inputs_are_rejected(fitted, data):
         TrajectoryPredictor().predict(data.episodes[0].k[:, :10], "a", 5)
     # each message says what was expected; an even kernel would not keep the prefix's length
     for bad, expected in (
-        ({"kernel_size": 4}, r"kernel_size = 4, expected odd, in \[1, prefix_points = 40\]"),
-        ({"kernel_size": 41}, "kernel_size = 41, expected odd"),
+        ({"arch": "cnn", "kernel_size": 4}, r"kernel_size = 4, expected >= 1, and odd for the CNN"),
+        ({"output_points": 32.5}, "output_points = 32.5, expected a whole number"),
         ({"hidden": -1}, r"hidden = -1, expected in \[1, 8192\]"),
         ({"horizon_scaling": float("nan")}, r"horizon_scaling = nan, expected in \[0, 1\]"),
     ):
         with pytest.raises(ModeswitchError, match=expected):
             PredictorConfig(**bad)
+    PredictorConfig(arch="lstm", kernel_size=4, prefix_points=4, recent_slots=0)  # no kernel
     # one episode per class leaves nothing to stop early on
     with pytest.raises(ModeswitchError, match=r"the validation split .* is empty"):
         TrajectoryPredictor(max_epochs=1).fit(synthetic_dataset(n_per_class=1, seed=0))

@@ -158,9 +158,9 @@ def outputs_apart(args: argparse.Namespace, positional: dict[str, str] | None = 
     are the arguments parsed as paths (``type=Path``, ``input_file``, the output types), by the
     directory entry a write replaces: an output that is a symbolic or hard link to an input
     replaces the link, not the input, and passes. ``positional``: the metavar of each
-    destination given without an option. An output that would replace a data or model file
-    (``_READ_IN_FOLDERS``) inside a folder the command reads (a model folder, a folder of
-    recordings) is refused too."""
+    destination given without an option. An output that would replace a file of a model or
+    agent folder, or a recording (``_READ_IN_FOLDERS``, ``_RECORDINGS``), inside a folder the
+    command reads is refused too."""
     paths = [
         (name, value)
         for name, given in vars(args).items()
@@ -207,18 +207,23 @@ def _named(dest: str, positional: dict[str, str] | None) -> str:
     return (positional or {}).get(dest) or _option(dest)
 
 
-# what the folders a command reads hold (model folders, recordings); a picture passes
-_READ_IN_FOLDERS = (".json", ".safetensors", ".npz", ".npy", ".csv", ".yaml", ".db3", ".mcap")
+# what the folders a command reads hold: the files of model and agent folders (trajectory/io.py,
+# switching/agent_files.py, cli/agent.py) and recordings; results, pictures and new files pass
+_READ_IN_FOLDERS = frozenset(
+    {"model.json", "weights.safetensors", "agent.json", "q_network.safetensors", "beliefs.npz"}
+    | {"training_log.json", "metadata.yaml", "latest.json", "state.json"}
+)
+_RECORDINGS = (".csv", ".db3", ".mcap", ".bag")
 
 
 def _replaces_a_file_inside(out: Path, value: Path) -> bool:
-    """Whether writing ``out`` replaces an existing data or model file under ``value``, a
-    folder the command reads."""
+    """Whether writing ``out`` replaces an existing model-folder file or recording under
+    ``value``, a folder the command reads."""
     if isinstance(value, OutputFile) or not value.is_dir():
         return False
     if not os.path.lexists(out) or os.path.isdir(out):
         return False
-    if out.suffix.lower() not in _READ_IN_FOLDERS:
+    if out.name not in _READ_IN_FOLDERS and out.suffix.lower() not in _RECORDINGS:
         return False
     return Path(written_entry(out)).is_relative_to(os.path.realpath(value))
 

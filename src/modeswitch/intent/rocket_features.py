@@ -43,6 +43,7 @@ N_KERNELS = len(TRIPLES)  # 84
 _GOLDEN = (math.sqrt(5.0) + 1.0) / 2.0
 MAX_TRAINING_ROWS = 6000
 MAX_DILATION = 2**17  # a kernel spans at most about a million slots (its history is kept)
+MAX_SLOTS = 10**8  # a longer moving average or reference length is no series' (years of slots)
 # running mean of the indicators (PPV); their running count over a reference length, with the
 # elapsed slots over the same length beside it; their exponential moving average
 POOLINGS = ("mean", "sum", "recent")  # prefixes in the classifier's design matrix (memory and time)
@@ -85,8 +86,10 @@ class RocketConfig:
                 f"rocket_pooling must be distinct names out of {list(POOLINGS)}, "
                 f"got {list(pooling)}"
             )
-        if self.rocket_recent < 1:
-            raise ConfigError(f"rocket_recent must be >= 1 slot, got {self.rocket_recent}")
+        if not 1 <= self.rocket_recent <= MAX_SLOTS:
+            raise ConfigError(
+                f"rocket_recent must be in [1, {MAX_SLOTS}] slots, got {self.rocket_recent}"
+            )
         if not 1 <= self.rocket_views <= 64:
             raise ConfigError(f"rocket_views must be in [1, 64], got {self.rocket_views}")
         if not 1 <= self.rocket_gates <= 16:

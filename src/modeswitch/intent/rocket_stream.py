@@ -13,6 +13,7 @@ from modeswitch.intent.inputs import step_streams, stream_selection
 from modeswitch.intent.rocket import RocketModel
 from modeswitch.intent.rocket_features import (
     MAX_DILATION,
+    MAX_SLOTS,
     N_KERNELS,
     PADDINGS,
     POOLINGS,
@@ -139,8 +140,8 @@ def rocket_from_file(
             np.asarray(arrays["dilations"], dtype=np.int64),
             np.asarray(arrays["biases"], dtype=np.float64),
             tuple(str(p) for p in description["pooling"]),
-            _whole(description, "reference_length", _MOST_SLOTS),
-            _whole(description, "recent", _MOST_SLOTS),
+            _whole(description, "reference_length", MAX_SLOTS),
+            _whole(description, "recent", MAX_SLOTS),
             _whole(description, "gates", 16),
             # files written before the choice repeated the first slot
             description.get("padding", "edge"),
@@ -150,9 +151,6 @@ def rocket_from_file(
     except (KeyError, TypeError, ValueError, OverflowError) as exc:
         raise ModelFileError(f"{path}: the feature recogniser is not valid ({exc})") from None
     return model
-
-
-_MOST_SLOTS = 10**8  # a longer reference or moving average is no trained model's
 
 
 def _whole(description: dict[str, Any], key: str, most: int) -> int:

@@ -34,6 +34,11 @@ def conventional_policy(obs: np.ndarray) -> np.ndarray:
     return np.zeros(obs.shape[0], dtype=np.int64)
 
 
+def _fits_float(value: object) -> bool:
+    """An integer (not a flag) a float holds: JSON's integers have no bound."""
+    return isinstance(value, int) and not isinstance(value, bool) and abs(value) < 2**1023
+
+
 @dataclass(frozen=True)
 class ThresholdPolicy:
     """Switch to autonomy when the leading belief >= tau after observation length >= min_time.
@@ -55,7 +60,8 @@ class ThresholdPolicy:
                 f"agent with 'modeswitch agent train' to tune one"
             )
         values = [rule["tau"], rule["min_time"]]
-        if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in values) or not (
+        numbers = all(isinstance(v, float) or _fits_float(v) for v in values)
+        if not numbers or not (
             np.all(np.isfinite(values)) and 0 <= values[0] <= 1 and values[1] >= 0
         ):
             raise ModeswitchError(

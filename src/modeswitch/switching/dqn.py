@@ -157,7 +157,8 @@ def train(
     problem = problem_key(table, completion, env_config) if ckpt_dir is not None else None
     if ckpt_dir is not None and resume and (ckpt_dir / "latest.json").is_file():
         obs = load_checkpoint(ckpt_dir, config, run, problem=problem)
-        if state.env_steps > config.total_steps:  # the agent would not be what its file says
+        # a run ends on the first block of num_envs steps that reaches total_steps
+        if state.env_steps >= config.total_steps + config.num_envs:
             raise ModeswitchError(
                 f"{ckpt_dir}: the latest checkpoint is at step {state.env_steps}, past the "
                 f"{config.total_steps} steps asked for (--steps); ask for at least that many, "

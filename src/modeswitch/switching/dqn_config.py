@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 from modeswitch.errors import ModeswitchError
+from modeswitch.typed_fields import wrong_field_types
 
 LOSSES = ("mse", "huber")
 # upper bounds of what allocates: the replay buffer, the n-step window, the batches, threads
@@ -62,6 +63,11 @@ class DQNConfig:
     constraint_confidence: float = 0.95
 
     def __post_init__(self) -> None:
+        if wrong := wrong_field_types(self):
+            raise ModeswitchError(
+                "DQNConfig: "
+                + "; ".join(f"{n} = {getattr(self, n)!r}, expected {e}" for n, e in wrong.items())
+            )
         object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
         self._check_sizes()
         positive = (

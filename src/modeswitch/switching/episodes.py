@@ -213,6 +213,8 @@ def _check_table(table: EpisodeTable) -> None:
         raise DataError(
             None, f"{len(table.classes)} names for {b.shape[1]} classes", field="classes"
         )
+    if len(set(table.classes)) != len(table.classes):
+        raise DataError(None, f"class names repeat: {list(table.classes)}", field="classes")
     if (table.completion_ok is None) != (table.completion_grid is None):
         raise DataError(
             None, "completion_grid and completion_ok go together", field="completion_ok"

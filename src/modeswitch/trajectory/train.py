@@ -9,8 +9,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, fields
-from numbers import Integral, Real
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -36,15 +35,14 @@ from modeswitch.trajectory.features import (
 )
 from modeswitch.trajectory.models import build_network
 from modeswitch.trajectory.templates import ClassTemplates
-
-_KIND_WORDS = {"int": "a whole number", "float": "a number", "bool": "true or false", "str": "text"}
+from modeswitch.typed_fields import wrong_field_types
 
 
 @dataclass(frozen=True)
 class PredictorConfig:
     arch: str = "lstm"  # "lstm" or "cnn"
     hidden: int = 128  # LSTM cells or CNN filters
-    kernel_size: int = 5  # CNN only; odd, at most prefix_points
+    kernel_size: int = 5  # CNN only; odd
     batch_size: int = 128  # prefixes per gradient step
     learning_rate: float = 1e-3  # Adam
     max_epochs: int = 1000  # epochs at most
@@ -68,10 +66,10 @@ class PredictorConfig:
         checks = {  # name: (holds, what is expected)
             "arch": (self.arch in ("lstm", "cnn"), "'lstm' or 'cnn'"),
             "hidden": (1 <= self.hidden <= 8192, "in [1, 8192]"),
-            # odd: the convolution's symmetric padding keeps prefix_points outputs
+            # odd: the CNN's symmetric padding keeps prefix_points outputs (the LSTM has none)
             "kernel_size": (
-                1 <= self.kernel_size <= self.prefix_points and self.kernel_size % 2 == 1,
-                f"odd, in [1, prefix_points = {self.prefix_points}]",
+                self.kernel_size >= 1 and (self.arch != "cnn" or self.kernel_size % 2 == 1),
+                ">= 1, and odd for the CNN",
             ),
             "batch_size": (self.batch_size >= 1, ">= 1"),
             "learning_rate": (self.learning_rate > 0, "> 0"),
@@ -105,25 +103,10 @@ class PredictorConfig:
             object.__setattr__(self, "channels", tuple(self.channels))
 
     def _check_types(self) -> None:
-        """Whole numbers where the settings count, numbers where they measure, a flag where
-        they choose (a model file's JSON can hold anything)."""
-        kinds = {"int": Integral, "float": Real, "bool": bool, "str": str}
-        wrong = {
-            f.name: f.type
-            for f in fields(self)
-            if f.type in kinds
-            and (
-                not isinstance(getattr(self, f.name), kinds[f.type])
-                or (f.type != "bool" and isinstance(getattr(self, f.name), bool))
-            )
-        }
-        if wrong:
+        if wrong := wrong_field_types(self):
             raise ModeswitchError(
                 "invalid trajectory predictor parameter(s): "
-                + "; ".join(
-                    f"{name} = {getattr(self, name)!r}, expected {_KIND_WORDS[kind]}"
-                    for name, kind in wrong.items()
-                )
+                + "; ".join(f"{n} = {getattr(self, n)!r}, expected {e}" for n, e in wrong.items())
             )
 
     def to_dict(self) -> dict[str, Any]:
