@@ -111,3 +111,12 @@ def test_bad_model_folder_is_a_clear_error(data_path, tmp_path, capsys):
     )
     assert "not valid JSON" in capsys.readouterr().err
     assert not (tmp_path / "x.png").exists()
+
+
+@pytest.mark.parametrize("channels", ["", "q1,,q2", " "])
+def test_an_empty_channel_list_is_refused(data_path, tmp_path, capsys, channels):
+    argv = ["trajectory", "train", "--data", str(data_path), "--model", "lstm"]
+    out = tmp_path / "m"
+    assert main([*argv, "--out", str(out), "--channels", channels, *QUICK]) == 2
+    assert "expected channel names separated by commas" in capsys.readouterr().err
+    assert not out.exists()

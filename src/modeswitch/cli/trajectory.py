@@ -16,6 +16,7 @@ from modeswitch.cli.settings_options import (
     settings_overrides,
     warn_unused,
 )
+from modeswitch.errors import ModeswitchError
 from modeswitch.trajectory.train import PredictorConfig
 
 ARCHS = ("lstm", "cnn")
@@ -132,7 +133,11 @@ def _add_training_options(parser: argparse.ArgumentParser) -> None:
 
 
 def _config(args: argparse.Namespace, arch: str) -> Any:
-    channels = tuple(c.strip() for c in args.channels.split(",")) if args.channels else None
+    channels = None if args.channels is None else tuple(c.strip() for c in args.channels.split(","))
+    if channels is not None and not all(channels):
+        raise ModeswitchError(
+            f"--channels {args.channels!r}: expected channel names separated by commas"
+        )
     return apply_settings(
         PredictorConfig,
         None,
@@ -189,7 +194,6 @@ def _kind_or_folder(text: str) -> str | Path:
 
 def _eval(args: argparse.Namespace) -> int:
     from modeswitch.data import load_dataset
-    from modeswitch.errors import ModeswitchError
     from modeswitch.trajectory import rrmse_curve, write_curve
 
     if args.model in _KINDS and Path(args.model).is_dir():
@@ -419,7 +423,6 @@ def _executed_curve(args: argparse.Namespace, dataset: Any) -> dict[str, Any]:
 
 def _panda_writer(dataset: Any, channels: tuple[str, ...]) -> Any:
     """The simulated Panda, configured as the one that recorded the data set."""
-    from modeswitch.errors import ModeswitchError
 
     if channels != tuple(f"q{i}" for i in range(1, 8)):
         raise ModeswitchError(
