@@ -15,6 +15,11 @@ _KINDS: dict[str, tuple[type, str]] = {
 }
 
 
+def is_whole(value: Any) -> bool:
+    """A whole number as JSON or Python holds it: no flag (True), no 3.0, no text."""
+    return isinstance(value, Integral) and not isinstance(value, bool)
+
+
 def wrong_field_types(settings: Any) -> dict[str, str]:
     """What each plainly annotated field (int, float, bool, str) of the dataclass instance
     ``settings`` should hold, for the fields that hold something else (a flag is no number)."""

@@ -20,6 +20,7 @@ from safetensors.torch import save as save_safetensors
 
 from modeswitch.atomic import write_bytes
 from modeswitch.errors import ModelFileError
+from modeswitch.typed_fields import is_whole
 
 MODEL_FORMAT = "modeswitch-intent"
 MODEL_FORMAT_VERSION = 1
@@ -88,7 +89,7 @@ def _read_meta(path: Path, data: bytes) -> dict[str, Any]:
             f"{path}: field 'format' must be {MODEL_FORMAT!r}; this is not an intent model"
         )
     version = meta.get("format_version")
-    if isinstance(version, bool) or not isinstance(version, int) or version < 1:
+    if not is_whole(version) or version < 1:
         raise ModelFileError(f"{path}: field 'format_version' {version!r} is not valid")
     if version > MODEL_FORMAT_VERSION:
         raise ModelFileError(

@@ -8,7 +8,6 @@ one forward pass over a whole episode yields the class logits for every prefix l
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from numbers import Integral
 from typing import Any
 
 import torch
@@ -16,6 +15,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from modeswitch.errors import ConfigError
+from modeswitch.typed_fields import is_whole
 
 # Bounds far above any sensible network, so that a typo fails here and not in the allocator.
 MAX_WINDOW = 100_000
@@ -48,13 +48,9 @@ def whole_numbers(name: str, values: Any) -> tuple[int, ...]:
     """``values`` as ints, each a whole number already (not 8.7, not True, not text)."""
     if isinstance(values, str | bytes) or not isinstance(values, list | tuple):
         raise ConfigError(f"{name} must be a list of whole numbers, got {values!r}")
-    if not all(_is_whole(v) for v in values):
+    if not all(is_whole(v) for v in values):
         raise ConfigError(f"{name} must be whole numbers, got {list(values)!r}")
     return tuple(int(v) for v in values)
-
-
-def _is_whole(value: Any) -> bool:
-    return isinstance(value, Integral) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True)
@@ -74,7 +70,7 @@ class Architecture:
         object.__setattr__(self, "kernel_sizes", whole_numbers("kernel_sizes", self.kernel_sizes))
         object.__setattr__(self, "dilations", whole_numbers("dilations", self.dilations))
         for name in ("n_channels", "n_classes", "filters", "dense_units", "recent_window"):
-            if not _is_whole(getattr(self, name)):
+            if not is_whole(getattr(self, name)):
                 raise ConfigError(f"{name} must be a whole number, got {getattr(self, name)!r}")
         if self.n_channels < 1 or self.n_classes < 2:
             raise ConfigError(

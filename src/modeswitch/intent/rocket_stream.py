@@ -22,6 +22,7 @@ from modeswitch.intent.rocket_features import (
     causal_lags,
 )
 from modeswitch.intent.stream_kernels import rocket_step
+from modeswitch.typed_fields import is_whole
 
 
 # ------------------------------------------------------------------------------- streaming
@@ -156,7 +157,7 @@ def rocket_from_file(
 def _whole(description: dict[str, Any], key: str, most: int) -> int:
     """The whole number in [1, ``most``] at ``key`` (JSON's integers only, no text or 3.7)."""
     value = description[key]
-    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= most:
+    if not is_whole(value) or not 1 <= value <= most:
         raise ValueError(f"'{key}' must be a whole number in [1, {most}], got {value!r}")
     return value
 

@@ -18,6 +18,7 @@ from modeswitch.errors import ModelFileError, ModeswitchError
 from modeswitch.switching.dqn_config import DQNConfig
 from modeswitch.switching.env import EnvConfig
 from modeswitch.switching.qnetwork import DQNPolicy, QNetwork
+from modeswitch.typed_fields import is_whole
 
 AGENT_VERSION = 3  # the layout of an agent folder's agent.json
 
@@ -131,7 +132,7 @@ def _check_description(meta_path: Path, meta: dict[str, Any]) -> None:
         except (ModeswitchError, KeyError, TypeError, ValueError, AttributeError) as exc:
             raise ModelFileError(f"{meta_path}: field {key!r}: {exc}") from None
     obs_dim = meta.get("obs_dim")
-    if isinstance(obs_dim, bool) or not isinstance(obs_dim, int) or obs_dim < 1:
+    if not is_whole(obs_dim) or obs_dim < 1:
         raise ModelFileError(f"{meta_path}: field 'obs_dim' must be a whole number >= 1")
     classes = meta.get("classes")
     if classes is not None and not (

@@ -32,6 +32,7 @@ from modeswitch.trajectory.task_space import JOINT_CHANNELS as TASK_SPACE_JOINTS
 from modeswitch.trajectory.task_space import TaskSpaceCompletion, TaskSpaceConfig
 from modeswitch.trajectory.templates import ClassTemplates
 from modeswitch.trajectory.train import PredictorConfig, TrainingHistory, TrajectoryPredictor
+from modeswitch.typed_fields import is_whole
 
 FORMAT_NAME = "modeswitch-trajectory-predictor"
 FORMAT_VERSION = 1
@@ -386,7 +387,7 @@ def _history(path: Path, training: Any) -> TrainingHistory:
     if not isinstance(training, dict):
         raise ModelFileError(f"{path}: field 'training' in {MANIFEST} must be an object")
     best, seconds = training.get("best_epoch", 0), training.get("train_time_s", 0.0)
-    if isinstance(best, bool) or not isinstance(best, int) or best < 0:
+    if not is_whole(best) or best < 0:
         raise ModelFileError(
             f"{path}: field 'training.best_epoch' in {MANIFEST} must be a whole number >= 0, "
             f"got {best!r}"
