@@ -20,6 +20,11 @@ def is_whole(value: Any) -> bool:
     return isinstance(value, Integral) and not isinstance(value, bool)
 
 
+def describe_fields(settings: Any, expected: dict[str, str]) -> str:
+    """ "name = value, expected what" for each field of ``expected``, for an error message."""
+    return "; ".join(f"{n} = {getattr(settings, n)!r}, expected {e}" for n, e in expected.items())
+
+
 def wrong_field_types(settings: Any) -> dict[str, str]:
     """What each plainly annotated field (int, float, bool, str) of the dataclass instance
     ``settings`` should hold, for the fields that hold something else (a flag is no number)."""

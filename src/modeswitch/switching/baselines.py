@@ -27,6 +27,7 @@ from modeswitch.switching.env import N_UNIFORMS, TELE, CompletionLike, EnvArrays
 from modeswitch.switching.episodes import EpisodeTable
 from modeswitch.switching.evaluate import SUMMARY_KEYS, rollout, summarise
 from modeswitch.switching.vector_env import ModeSwitchVectorEnv
+from modeswitch.typed_fields import is_whole
 
 
 def conventional_policy(obs: np.ndarray) -> np.ndarray:
@@ -35,8 +36,8 @@ def conventional_policy(obs: np.ndarray) -> np.ndarray:
 
 
 def _fits_float(value: object) -> bool:
-    """An integer (not a flag) a float holds: JSON's integers have no bound."""
-    return isinstance(value, int) and not isinstance(value, bool) and abs(value) < 2**1023
+    """A whole number a float holds: JSON's integers have no bound."""
+    return is_whole(value) and abs(value) < 2**1023
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 from modeswitch.errors import ModeswitchError
-from modeswitch.typed_fields import wrong_field_types
+from modeswitch.typed_fields import describe_fields, wrong_field_types
 
 LOSSES = ("mse", "huber")
 # upper bounds of what allocates: the replay buffer, the n-step window, the batches, threads
@@ -64,10 +64,7 @@ class DQNConfig:
 
     def __post_init__(self) -> None:
         if wrong := wrong_field_types(self):
-            raise ModeswitchError(
-                "DQNConfig: "
-                + "; ".join(f"{n} = {getattr(self, n)!r}, expected {e}" for n, e in wrong.items())
-            )
+            raise ModeswitchError(f"DQNConfig: {describe_fields(self, wrong)}")
         object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
         self._check_sizes()
         positive = (

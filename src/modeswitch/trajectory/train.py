@@ -35,7 +35,7 @@ from modeswitch.trajectory.features import (
 )
 from modeswitch.trajectory.models import build_network
 from modeswitch.trajectory.templates import ClassTemplates
-from modeswitch.typed_fields import wrong_field_types
+from modeswitch.typed_fields import describe_fields, wrong_field_types
 
 
 @dataclass(frozen=True)
@@ -61,7 +61,10 @@ class PredictorConfig:
     seed: int = 0  # initialisation, prefixes and the validation split
 
     def __post_init__(self) -> None:
-        self._check_types()
+        if wrong := wrong_field_types(self):
+            raise ModeswitchError(
+                f"invalid trajectory predictor parameter(s): {describe_fields(self, wrong)}"
+            )
         r = self.observation_range
         checks = {  # name: (holds, what is expected)
             "arch": (self.arch in ("lstm", "cnn"), "'lstm' or 'cnn'"),
@@ -95,19 +98,11 @@ class PredictorConfig:
         bad = {name: expected for name, (ok, expected) in checks.items() if not ok}
         if bad:
             raise ModeswitchError(
-                "invalid trajectory predictor parameter(s): "
-                + "; ".join(f"{n} = {getattr(self, n)!r}, expected {e}" for n, e in bad.items())
+                f"invalid trajectory predictor parameter(s): {describe_fields(self, bad)}"
             )
         object.__setattr__(self, "observation_range", tuple(self.observation_range))
         if self.channels is not None:
             object.__setattr__(self, "channels", tuple(self.channels))
-
-    def _check_types(self) -> None:
-        if wrong := wrong_field_types(self):
-            raise ModeswitchError(
-                "invalid trajectory predictor parameter(s): "
-                + "; ".join(f"{n} = {getattr(self, n)!r}, expected {e}" for n, e in wrong.items())
-            )
 
     def to_dict(self) -> dict[str, Any]:
         out = asdict(self)
