@@ -92,11 +92,14 @@ def test_every_help_text_renders(capsys):
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["intent", "train", "--data", "{a}", "--out", "{a}"], "--out '{a}' is the file --data"),
+        (
+            ["trajectory", "eval", "--data", "{j}", "--model", "sub", "--out", "{j}"],
+            "--out '{j}' is the file --data",
+        ),
         # the same file under another name
         (
-            ["intent", "eval", "--data", "{b}", "--model", "{a}", "--curve-out", "{a_other}"],
-            "--curve-out '{a_other}' is the file --model",
+            ["intent", "eval", "--data", "{b}", "--model", "{j}", "--curve-out", "{j_other}"],
+            "--curve-out '{j_other}' is the file --model",
         ),
         # two outputs, neither there yet, one named through a folder and '..'
         (
@@ -104,31 +107,22 @@ def test_every_help_text_renders(capsys):
             "--out 'sub/../c.json' is the file --curve-out names (an output",
         ),
         # the input is a link to the file the output names: the write would replace its target
-        (["intent", "train", "--data", "link_to_a.npz", "--out", "{a}"], "is the file --data"),
-        (["dataset", "import", "{a}", "--out", "{a}"], "is the file SOURCE names"),
-        # not paths: a subcommand's name, a method, a class list that happen to name a file
-        (["dataset", "import", "{a}", "--out", "import"], None),
         (
-            [
-                "intent",
-                "eval",
-                "--data",
-                "{b}",
-                "--model",
-                "{a}",
-                "--method",
-                "fcn",
-                "--out",
-                "fcn",
-            ],
-            None,
+            ["trajectory", "eval", "--data", "link_to_j.json", "--model", "sub", "--out", "{j}"],
+            "is the file --data",
         ),
-        (["dataset", "import", "{a}", "--classes", "fcn", "--out", "fcn"], None),
+        (["dataset", "import", "{a}", "--out", "{a}"], "is the file SOURCE names"),
+        # not paths: a class list that happens to name a file
+        (["dataset", "import", "{a}", "--classes", "fcn.npz", "--out", "fcn.npz"], None),
         # an output that is a link to an input replaces the link, not the input
-        (["intent", "train", "--data", "{a}", "--out", "link_to_a.npz"], None),
+        (["dataset", "import", "{a}", "--out", "link_to_a.npz"], None),
         # a file inside a folder the command reads (here a model folder)
         (
-            ["trajectory", "plot", "--data", "{b}", "--model", "sub", "--out", "sub/model.json"],
+            ["trajectory", "plot", "--data", "{b}", "--model", "sub", "--out", "sub/model.png"],
+            None,
+        ),
+        (
+            ["trajectory", "eval", "--data", "{b}", "--model", "sub", "--out", "sub/model.json"],
             "--out 'sub/model.json' is a file inside the folder --model names ('sub'",
         ),
     ],
@@ -137,18 +131,20 @@ def test_no_output_is_one_of_the_commands_inputs(argv, message, tmp_path, capsys
     monkeypatch.chdir(tmp_path)
     (tmp_path / "sub").mkdir()
     (tmp_path / "sub" / "model.json").write_text("{}")
-    a, b = tmp_path / "a.npz", tmp_path / "b.npz"
+    a, b, j = tmp_path / "a.npz", tmp_path / "b.npz", tmp_path / "r.json"
     a.write_bytes(b"the user's file")
     b.write_bytes(b"another")
+    j.write_bytes(b"the user's results")
     (tmp_path / "link_to_a.npz").symlink_to(a)
-    for name in ("import", "fcn"):
-        (tmp_path / name).write_bytes(b"a file by that name")
-    names = {"a": str(a), "b": str(b), "a_other": "sub/../a.npz"}
+    (tmp_path / "link_to_j.json").symlink_to(j)
+    (tmp_path / "fcn.npz").write_bytes(b"a file by that name")
+    names = {"a": str(a), "b": str(b), "j": str(j), "j_other": "sub/../r.json"}
     code = main([part.format(**names) for part in argv])
     err = capsys.readouterr().err
     assert a.read_bytes() == b"the user's file"
+    assert j.read_bytes() == b"the user's results"
     if message is None:  # refused for what the file holds, not for its name
-        assert code == 2 and "is the file" not in err and "not a readable" in err
+        assert code == 2 and "is the file" not in err and "not a readable" in err, err
         return
     assert code == 2 and message.format(**names) in err
     assert not (tmp_path / "c.json").exists()
@@ -178,9 +174,8 @@ def test_an_output_folder_and_an_output_file_stay_apart(tmp_path, capsys) -> Non
     curves = tmp_path / "curves"
     argv = ["agent", "synth-beliefs", "--episodes", "20"]
     for out, folder in (
-        (curves / "eps_c.json", curves),  # a file the folder's writer writes
-        (curves, curves),  # the same name for both
-        (tmp_path / "t", tmp_path / "t" / "sub"),  # the folder would go below the file
+        (tmp_path / "c.npz", tmp_path / "c.npz"),  # the same name for both
+        (tmp_path / "t.npz", tmp_path / "t.npz" / "sub"),  # the folder would go below the file
     ):
         assert main([*argv, "--out", str(out), "--curves", str(folder)]) == 2
         assert "expected another file name" in capsys.readouterr().err

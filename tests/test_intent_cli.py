@@ -39,6 +39,11 @@ def test_train_then_eval_the_model(
     result = json.loads(capsys.readouterr().out)
     assert result["mode"] == "model" and len(result["accuracy_mean"]) == 10
     assert all(0.0 <= a <= 1.0 for a in result["accuracy_mean"])
+    # one model: its accuracy alone, no std column of zeros
+    assert main(["intent", "eval", "--data", str(data_file), "--model", str(model)]) == 0
+    table = capsys.readouterr().out.splitlines()
+    assert table[1] == "observation %  accuracy" and len(table) == 12
+    assert table[2].split() == ["10", f"{result['accuracy_mean'][0]:.4f}"]
     # the same recordings with their channels swapped: the error names both files and the order
     dataset = load_dataset(data_file)
     swapped = tmp_path / "swapped.npz"
@@ -50,7 +55,9 @@ def test_train_then_eval_the_model(
     assert "in another order" in err
 
 
-def test_cross_validation_writes_results_curve_and_plot(data_file: Path, tmp_path: Path) -> None:
+def test_cross_validation_writes_results_curve_and_plot(
+    data_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     results, curve, png = tmp_path / "r.json", tmp_path / "eps_c.json", tmp_path / "acc.png"
     assert (
         main(
@@ -72,6 +79,7 @@ def test_cross_validation_writes_results_curve_and_plot(data_file: Path, tmp_pat
     )
     saved = json.loads(results.read_text())
     assert saved["mode"] == "cross-validation" and len(saved["accuracy_per_fold"]) == 3
+    assert "observation %  accuracy mean  std (3 folds)" in capsys.readouterr().out
     eps_c = json.loads(curve.read_text())
     assert eps_c["name"] == "eps_c" and len(eps_c["error_std"]) == 10
     assert main(["intent", "plot", "--results", str(results), str(curve), "--out", str(png)]) == 0

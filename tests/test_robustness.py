@@ -56,6 +56,40 @@ def test_an_existing_folder_where_a_file_is_expected_is_refused(argv, tmp_path, 
     assert "is a folder; expected a file name" in err
 
 
+@pytest.mark.parametrize(
+    ("argv", "name", "expected"),
+    [
+        (["dataset", "build", "--out"], "d.txt", "'.npz'"),
+        (["dataset", "import", "rec", "--out"], "d.npy", "'.npz'"),
+        (["intent", "train", "--data", "d.npz", "--out"], "m.pt", "'.safetensors'"),
+        (["intent", "eval", "--data", "d.npz", "--out"], "r.txt", "'.json'"),
+        (["intent", "eval", "--data", "d.npz", "--curve-out"], "c", "'.json'"),
+        (["intent", "plot", "r.json", "--out"], "f.pdf", "'.png'"),
+        (["trajectory", "eval", "--data", "d.npz", "--out"], "r.yaml", "'.json'"),
+        (["trajectory", "plot", "--data", "d.npz", "--model", "m", "--out"], "f.jpg", "'.png'"),
+        (["agent", "synth-beliefs", "--out"], "b.json", "'.npz'"),
+        (
+            ["session", "run", "--intent", "i", "--trajectory", "t", "--agent", "a", "--timeline"],
+            "t.svg",
+            "'.png'",
+        ),
+    ],
+    ids=lambda value: " ".join(value[:2]) if isinstance(value, list) else value,
+)
+def test_an_output_named_for_another_format_is_refused(argv, name, expected, tmp_path, capsys):
+    """Each output has one format: a name that says another (m.pt for safetensors, f.pdf
+    for a PNG) is refused before any work, and nothing is written."""
+    err = _argparse_error([*argv, str(tmp_path / name)], capsys)
+    assert f"expected a file name ending in {expected}" in err
+    assert not (tmp_path / name).exists()
+
+
+def test_an_output_suffix_is_matched_whatever_its_case(tmp_path):
+    from modeswitch.cli import arguments
+
+    assert arguments.output_file_of(".png")(str(tmp_path / "F.PNG")).name == "F.PNG"
+
+
 def test_an_output_below_a_regular_file_is_refused(recordings, tmp_path, capsys):
     blocker = tmp_path / "notes.txt"
     blocker.write_text("mine")

@@ -65,7 +65,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_plot)
     p = sub.add_parser("synth-beliefs", help="a synthetic belief table and error curves")
     p.add_argument(
-        "--out", required=True, type=arguments.output_file, help="belief table NPZ to write"
+        "--out",
+        required=True,
+        type=arguments.output_file_of(".npz"),
+        help="belief table NPZ to write",
     )
     p.add_argument(
         "--episodes", type=arguments.bounded_int(1, 1_000_000, "synthetic episodes"), default=600
@@ -408,13 +411,8 @@ _CURVES = ("eps_c", "eps_t")  # the error curves synth-beliefs writes into --cur
 def cmd_synth(args: argparse.Namespace) -> int:
     from modeswitch.switching import synthetic
 
+    # --out ends in .npz, so it is never one of the curves' files
     curve_files = [] if args.curves is None else [args.curves / f"{n}.json" for n in _CURVES]
-    for curve in curve_files:
-        if arguments.written_entry(curve) == arguments.written_entry(args.out):
-            raise ModeswitchError(
-                f"--out {str(args.out)!r} is the file {str(curve)!r} that --curves writes; "
-                "expected another file name"
-            )
     synthetic.SyntheticBeliefs().table(args.episodes, args.seed).save(args.out)
     if args.curves is not None:
         ErrorCurve(

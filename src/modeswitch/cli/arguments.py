@@ -152,6 +152,24 @@ def output_file(text: str) -> Path:
     return path
 
 
+def output_file_of(*suffixes: str) -> Callable[[str], Path]:
+    """An ``output_file`` whose name ends in one of ``suffixes`` (case-insensitive): the file's
+    format is fixed, and a name that says otherwise (``m.pt`` for a safetensors model, ``f.pdf``
+    for a PNG) would mislead whoever opens it."""
+
+    def parse(text: str) -> Path:
+        path = output_file(text)
+        if not text.lower().endswith(suffixes):
+            expected = " or ".join(repr(s) for s in suffixes)
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: expected a file name ending in {expected} (the format it is written in)"
+            )
+        return path
+
+    parse.__name__ = output_file.__name__  # argparse names the type in its messages
+    return parse
+
+
 def outputs_apart(args: argparse.Namespace, positional: dict[str, str] | None = None) -> None:
     """No file the command writes is a file it reads, or a file another of its outputs names:
     writing it would replace the input (or the other output) under the user's feet. Compared

@@ -49,7 +49,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="processes (default: all cores)",
     )
-    build.add_argument("--out", type=arguments.output_file, required=True, help="output .npz file")
+    build.add_argument(
+        "--out", type=arguments.output_file_of(".npz"), required=True, help="output .npz file"
+    )
     arguments.add_quiet(build)
     build.set_defaults(func=_build)
 
@@ -66,7 +68,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="a folder of CSV files; an .npz of arrays X (cases, channels, time) and y (labels); "
         "or recordings: rosbag2 folders, .bag, .mcap or .db3 files",
     )
-    imp.add_argument("--out", type=arguments.output_file, required=True, help="output .npz file")
+    imp.add_argument(
+        "--out", type=arguments.output_file_of(".npz"), required=True, help="output .npz file"
+    )
     imp.add_argument(
         "--classes",
         default=None,

@@ -46,7 +46,7 @@ def register(subparsers: Any) -> None:
     train.add_argument("--data", type=Path, required=True, help="data set NPZ")
     train.add_argument(
         "--out",
-        type=arguments.output_file,
+        type=arguments.output_file_of(".safetensors"),
         required=True,
         help="model file to write (.safetensors)",
     )
@@ -78,11 +78,13 @@ def register(subparsers: Any) -> None:
     evaluate.add_argument("--json", action="store_true", help="print the result as JSON")
     evaluate.add_argument(
         "--out",
-        type=arguments.output_file,
+        type=arguments.output_file_of(".json"),
         help="write the result JSON here (input of 'intent plot')",
     )
     evaluate.add_argument(
-        "--curve-out", type=arguments.output_file, help="write the error curve eps_c(x) JSON here"
+        "--curve-out",
+        type=arguments.output_file_of(".json"),
+        help="write the error curve eps_c(x) JSON here",
     )
     _add_training_options(evaluate)
     evaluate.set_defaults(func=_eval)
@@ -95,7 +97,9 @@ def register(subparsers: Any) -> None:
         nargs="+",
         help="result JSON(s) of 'intent eval --out' or eps_c curves",
     )
-    plot.add_argument("--out", type=arguments.output_file, required=True, help="PNG to write")
+    plot.add_argument(
+        "--out", type=arguments.output_file_of(".png"), required=True, help="PNG to write"
+    )
     plot.set_defaults(func=_plot)
 
 

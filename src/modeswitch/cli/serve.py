@@ -59,7 +59,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     robot.add_argument(
         "--out",
-        type=arguments.output_file,
+        type=arguments.output_file_of(".json"),
         default=None,
         help="JSON file of every session's robot record (written at exit)",
     )

@@ -83,7 +83,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--json", action="store_true", help="print the full report as JSON")
     p.add_argument(
-        "--timeline", type=arguments.output_file, default=None, help="PNG timeline of one session"
+        "--timeline",
+        type=arguments.output_file_of(".png"),
+        default=None,
+        help="PNG timeline of one session",
     )
     p.add_argument("--timeline-episode", type=arguments.nonnegative_int, default=0)
     arguments.add_quiet(p)
@@ -308,6 +311,8 @@ def _print(summary: dict[str, Any]) -> None:
         f"{cell['conventional']['max_operators']} conventional / "
         f"{cell['switching']['max_operators']} switching operators at 1 - 1e-5"
     )
+    if "timeline" in summary:
+        print(f"wrote {summary['timeline']}")
 
 
 def add_network_arguments(p: argparse.ArgumentParser) -> None:

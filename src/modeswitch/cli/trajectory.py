@@ -60,17 +60,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     ev.add_argument("--json", action="store_true", help="print the results as JSON")
     ev.add_argument(
-        "--out", type=arguments.output_file, default=None, help="write the full results JSON here"
+        "--out",
+        type=arguments.output_file_of(".json"),
+        default=None,
+        help="write the full results JSON here",
     )
     ev.add_argument(
         "--curve-out",
-        type=arguments.output_file,
+        type=arguments.output_file_of(".json"),
         default=None,
         help="write eps_t(x) (mapping rrmse) of the LSTM (or the model) here",
     )
     ev.add_argument(
         "--executed-curve-out",
-        type=arguments.output_file,
+        type=arguments.output_file_of(".json"),
         default=None,
         help="with a model folder: execute its completions of every episode of "
         "--data (held-out data) on the simulated Panda and write eps_t(x) "
@@ -95,7 +98,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     plot = commands.add_parser("plot", help="PNG: observed, predicted and true parts")
     plot.add_argument("--data", type=Path, required=True)
     plot.add_argument("--model", type=Path, required=True, help="trained model folder")
-    plot.add_argument("--out", type=arguments.output_file, required=True, help="output PNG")
+    plot.add_argument(
+        "--out", type=arguments.output_file_of(".png"), required=True, help="output PNG"
+    )
     plot.add_argument("--episodes", type=arguments.positive_int, default=4)
     plot.add_argument(
         "--observation",

@@ -141,7 +141,15 @@ class IntentEvaluation:
         }
 
     def table(self) -> str:
-        rows = ["observation %  accuracy mean  std"]
+        """Accuracy per observation length; mean and std over folds, or one model's alone."""
+        if len(self.accuracy) < 2:
+            rows = ["observation %  accuracy"]
+            rows += [
+                f"{p:>12g}  {m:>8.4f}"
+                for p, m in zip(self.observation_pct, self.accuracy_mean, strict=True)
+            ]
+            return "\n".join(rows)
+        rows = [f"observation %  accuracy mean  std ({len(self.accuracy)} folds)"]
         rows += [
             f"{p:>12g}  {m:>13.4f}  {s:.4f}"
             for p, m, s in zip(
