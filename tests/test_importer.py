@@ -196,11 +196,8 @@ def test_a_column_of_labels_under_another_name_points_to_the_option(tmp_path):
 def test_cli_import_refuses_to_write_over_one_of_the_recordings(folder, capsys):
     target = folder / "wave" / "one.csv"
     before = target.read_bytes()
-    assert main(["dataset", "import", str(folder), "--out", str(target)]) == 2
-    assert "is a file inside the folder SOURCE names" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as stopped:  # only an .npz may be written: never a CSV
+        main(["dataset", "import", str(folder), "--out", str(target)])
+    assert stopped.value.code == 2
+    assert "expected a file name ending in '.npz'" in capsys.readouterr().err
     assert target.read_bytes() == before
-    # a new CSV file there would be read as a recording by the next import
-    fresh = folder / "wave" / "new.csv"
-    assert main(["dataset", "import", str(folder), "--out", str(fresh)]) == 2
-    assert "the folder of recordings being imported" in capsys.readouterr().err
-    assert not fresh.exists()

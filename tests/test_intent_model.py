@@ -21,7 +21,7 @@ from modeswitch.intent import (
     stratified_folds,
 )
 from modeswitch.intent.network import Architecture, CausalFCN
-from modeswitch.intent.train import prefix_loss
+from modeswitch.intent.train import SmallValidationWarning, prefix_loss
 
 SMALL = IntentConfig(
     network=FCNConfig(filters=16, dense_units=16),
@@ -422,3 +422,51 @@ def test_a_fit_on_one_class_names_the_class() -> None:
     one = slopes(4).subset([0, 2])
     with pytest.raises(ModeswitchError, match=r"at least two classes, got episodes of \['a'\]"):
         IntentRecogniser(IntentConfig(method="rocket")).fit(one)
+
+
+def test_augmentation_perturbs_a_copy_of_each_batch_within_its_bounds() -> None:
+    from modeswitch.intent.train import augmented
+
+    x = torch.zeros(3, 2, 40)
+    lengths = torch.tensor([40, 25, 10])
+    for i, n in enumerate(lengths.tolist()):
+        x[i, :, :n] = torch.linspace(-1, 1, n)
+    before = x.clone()
+    params = TrainingConfig(augment_scale=0.2, augment_noise=0.1, augment_warp=0.25)
+    out, out_lengths = augmented(x, lengths, params, np.random.default_rng(0))
+    assert torch.equal(x, before)  # the batch itself is left as it was
+    assert ((out_lengths >= (lengths * 0.75).floor()) & (out_lengths <= lengths * 1.25)).all()
+    assert out.shape == (3, 2, int(out_lengths.max()))
+    for i, n in enumerate(out_lengths.tolist()):
+        assert torch.all(out[i, :, n:] == 0)  # padding stays padding
+        assert 0.5 < float(out[i, :, n - 1].abs().mean()) < 2  # the end is still near +1
+    again, _ = augmented(x, lengths, params, np.random.default_rng(0))
+    assert torch.equal(out, again)
+    # each kind alone: only gains keep the shape and the zero crossings
+    gains, same = augmented(x, lengths, TrainingConfig(augment_scale=0.2), np.random.default_rng(1))
+    assert torch.equal(same, lengths) and torch.equal(torch.sign(gains), torch.sign(x))
+    assert not torch.equal(gains, x)
+    with pytest.raises(ConfigError, match="augment_warp must be in"):
+        TrainingConfig(augment_warp=0.5)
+    with pytest.raises(ConfigError, match="augment_noise must be in"):
+        TrainingConfig(augment_noise=-0.1)
+
+
+def test_training_with_augmentation_is_seeded_and_still_learns() -> None:
+    params = IntentConfig(
+        method="fcn",
+        network=FCNConfig(filters=8, dense_units=8),
+        training=TrainingConfig(
+            max_epochs=30, augment_scale=0.1, augment_noise=0.05, augment_warp=0.1
+        ),
+    )
+    data = slopes(24)
+    with pytest.warns(SmallValidationWarning):
+        first = IntentRecogniser(params).fit(data, seed=3, progress=False)
+    with pytest.warns(SmallValidationWarning):
+        second = IntentRecogniser(params).fit(data, seed=3, progress=False)
+    beliefs = first.belief_trajectories(data)
+    np.testing.assert_array_equal(beliefs[0], second.belief_trajectories(data)[0])
+    assert (
+        np.mean([np.argmax(b[-1]) == y for b, y in zip(beliefs, data.labels, strict=True)]) == 1.0
+    )

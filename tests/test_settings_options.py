@@ -88,7 +88,7 @@ def test_the_intent_options_build_the_blocks_and_keep_the_old_names(tmp_path: Pa
 
     given = ["--epochs", "3", "--kernels", "4,3", "--rocket-gates", "2", "--weight-ema", "0.5"]
     args = build_parser().parse_args(
-        ["intent", "train", "--data", "d", "--out", "m", "--method", "ensemble", *given]
+        ["intent", "train", "--data", "d", "--out", "m.safetensors", "--method", "ensemble", *given]
     )
     params = _params(args)
     assert params == IntentConfig(
@@ -99,7 +99,8 @@ def test_the_intent_options_build_the_blocks_and_keep_the_old_names(tmp_path: Pa
     )
     base = IntentConfig(network=FCNConfig(filters=8), training=TrainingConfig(patience=2))
     again = _params(
-        build_parser().parse_args(["intent", "train", "--data", "d", "--out", "m"]), base
+        build_parser().parse_args(["intent", "train", "--data", "d", "--out", "m.safetensors"]),
+        base,
     )
     assert again == base
 
@@ -156,7 +157,16 @@ def test_a_fixed_length_setting_takes_exactly_its_values(capsys) -> None:
 def test_the_shortest_prefix_option_sets_both_recognisers_unless_told_apart() -> None:
     from modeswitch.cli.intent import _params
 
-    base = ["intent", "train", "--data", "d", "--out", "m", "--min-prefix-fraction", "0.3"]
+    base = [
+        "intent",
+        "train",
+        "--data",
+        "d",
+        "--out",
+        "m.safetensors",
+        "--min-prefix-fraction",
+        "0.3",
+    ]
     both = _params(build_parser().parse_args(base))
     assert both.training.min_prefix_fraction == both.rocket.rocket_min_prefix_fraction == 0.3
     apart = _params(build_parser().parse_args([*base, "--rocket-min-prefix-fraction", "0.1"]))

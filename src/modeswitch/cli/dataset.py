@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -180,15 +179,7 @@ def _import(args: argparse.Namespace) -> int:
             "dataset import needs a folder of CSV files or one or more recordings "
             "(rosbag2 folders, .bag, .mcap or .db3 files)"
         )
-    for folder in (p for p in sources if p.is_dir()):
-        # the CSV importer reads every *.csv under its folder (data/importer.py): an output
-        # there would replace a recording, or be read as one next time
-        inside = Path(arguments.written_entry(args.out)).is_relative_to(os.path.realpath(folder))
-        if inside and args.out.suffix.lower() == ".csv":
-            raise ModeswitchError(
-                f"--out {str(args.out)!r} is a CSV file in {str(folder)!r}, the folder of "
-                "recordings being imported; expected an .npz outside the recordings"
-            )
+    # --out ends in .npz, so it never replaces a CSV recording nor is read as one next time
     if missing := [str(p) for p in sources if not p.exists()]:
         raise ModeswitchError(
             f"{', '.join(missing)}: no such file or folder; expected a folder of CSV files, an "

@@ -38,6 +38,10 @@ class TrainingConfig:
     lr_factor: float = 0.5  # the learning rate's factor when it falls
     prefix_weight_power: float = 2.0  # a prefix of t of L slots weighs (t/L) ** this in the loss
     weight_ema: float = 0.0  # exponential average of the weights kept (0: off)
+    # Augmentation of every training batch (all off: none helped on the open benchmark's sets).
+    augment_scale: float = 0.0  # std of a random gain per episode and channel, 1 + N(0, this)
+    augment_noise: float = 0.0  # std of white noise added to the normalised inputs
+    augment_warp: float = 0.0  # resample each episode to L * U[1 - this, 1 + this] slots
 
     def __post_init__(self) -> None:
         if self.batch_size < 1 or self.max_epochs < 1 or self.patience < 1:
@@ -64,6 +68,15 @@ class TrainingConfig:
             raise ConfigError(f"weight_ema must be in [0, 1) (0: off), got {self.weight_ema}")
         if not 0.0 < self.lr_factor < 1.0:
             raise ConfigError(f"lr_factor must be in (0, 1), got {self.lr_factor}")
+        for name in ("augment_scale", "augment_noise"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"{name} must be in [0, 1] (0: off), got {getattr(self, name)}")
+        if not 0.0 <= self.augment_warp < 0.5:
+            raise ConfigError(f"augment_warp must be in [0, 0.5) (0: off), got {self.augment_warp}")
+
+    @property
+    def augments(self) -> bool:
+        return bool(self.augment_scale or self.augment_noise or self.augment_warp)
 
 
 @dataclass
@@ -167,6 +180,31 @@ def length_batches(
     return [batches[i] for i in rng.permutation(len(batches))]
 
 
+def augmented(
+    x: torch.Tensor, lengths: torch.Tensor, params: TrainingConfig, rng: np.random.Generator
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """A perturbed copy of a batch of normalised episodes (batch, channels, time) and their
+    lengths: each episode resampled to a random length (a faster or slower operator), each
+    channel of each episode scaled by a random gain, white noise added; padding stays zero."""
+    if params.augment_warp:
+        factors = rng.uniform(1 - params.augment_warp, 1 + params.augment_warp, len(lengths))
+        warped_lengths = np.maximum(2, np.rint(lengths.numpy() * factors)).astype(np.int64)
+        warped = torch.zeros(x.shape[0], x.shape[1], int(warped_lengths.max()), dtype=x.dtype)
+        for i, (old, new) in enumerate(zip(lengths.tolist(), warped_lengths.tolist(), strict=True)):
+            warped[i, :, :new] = F.interpolate(
+                x[i : i + 1, :, :old], size=new, mode="linear", align_corners=True
+            )[0]
+        x, lengths = warped, torch.from_numpy(warped_lengths).to(lengths.dtype)
+    inside = (torch.arange(x.shape[2])[None, :] < lengths[:, None])[:, None, :]
+    if params.augment_scale:
+        gain = 1 + params.augment_scale * rng.standard_normal((x.shape[0], x.shape[1], 1))
+        x = x * torch.from_numpy(gain).to(x.dtype)
+    if params.augment_noise:
+        noise = torch.from_numpy(params.augment_noise * rng.standard_normal(x.shape))
+        x = x + noise.to(x.dtype) * inside
+    return x, lengths
+
+
 def _mean_loss(
     net: CausalFCN, x: torch.Tensor, lengths: torch.Tensor, y: torch.Tensor, params: TrainingConfig
 ) -> float:
@@ -241,10 +279,13 @@ def train_network(
         losses = []
         for batch_idx in length_batches(train_idx, lengths, batch_size, rng):
             batch = torch.from_numpy(batch_idx)
+            xb, lb = xt[batch], lt[batch]
+            if params.augments:
+                xb, lb = augmented(xb, lb, params, rng)
             loss = prefix_loss(
                 net,
-                xt[batch],
-                lt[batch],
+                xb,
+                lb,
                 yt[batch],
                 params.min_prefix_fraction,
                 params.prefix_weight_power,
