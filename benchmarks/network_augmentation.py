@@ -8,12 +8,15 @@ network's probabilities with the feature recogniser's (the default ensemble's ru
 them streaming MiniRocket, fitted with the same seeds. Writes
 ``runs/bench/network_augmentation.json``: per set and row, the mean accuracy over seeds and
 the lengths from 30 % where it is below streaming MiniRocket (issue 15's goal). Every fit's
-beliefs are kept in ``runs/bench/network_augmentation_units/`` and reused by the next run.
+beliefs are kept in ``runs/bench/network_augmentation_units/``, named by a digest of the
+member, seed, settings and data; ``--resume`` reuses those whose name matches.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
 import time
 import warnings
 from pathlib import Path
@@ -59,8 +62,15 @@ def fit_member(
     return beliefs_at_cuts(model, split)
 
 
-def unit(path: Path, make: Any) -> np.ndarray:
-    if path.is_file():
+def unit_name(member: str, seed: int, settings: dict[str, Any], data: str) -> str:
+    """A unit's file name: what its fit depends on, the code aside (the member, the seed, the
+    complete settings and a digest of the split's series)."""
+    key = json.dumps({"member": member, "seed": seed, "settings": settings, "data": data})
+    return f"{member}.{seed}.{hashlib.sha1(key.encode()).hexdigest()[:12]}.npz"
+
+
+def unit(path: Path, make: Any, resume: bool) -> np.ndarray:
+    if resume and path.is_file():
         with np.load(path, allow_pickle=False) as saved:
             return saved["a"]
     array = np.asarray(make())
@@ -79,31 +89,43 @@ def shortfall(accuracy: np.ndarray, baseline: np.ndarray) -> dict[str, float]:
     }
 
 
-def run_set(name: str, variants: list[str], seeds: list[int], bar: tqdm) -> dict[str, Any]:
+def member_settings(method: str, training: dict[str, float]) -> dict[str, Any]:
+    return IntentConfig(method=method, training=TrainingConfig(**training)).to_dict()
+
+
+def run_set(
+    name: str, variants: list[str], seeds: list[int], bar: tqdm, resume: bool
+) -> dict[str, Any]:
     split = open_bench.set_splits(name, None)[0]
     labels = split.test.labels[:, None]
     folder = UNITS / name.replace("/", "_")
+    data = open_bench.split_digest(split)
 
     def accuracy(beliefs: list[np.ndarray]) -> np.ndarray:
         return np.mean([b.argmax(-1) == labels for b in beliefs], axis=0).mean(axis=0)
 
-    def fitted(key: str, make: Any) -> np.ndarray:
-        out = unit(folder / f"{key}.npz", make)
+    def fitted(member: str, seed: int, settings: dict[str, Any], make: Any) -> np.ndarray:
+        out = unit(folder / unit_name(member, seed, settings, data), make, resume)
         bar.update()
         return out
 
+    smr = open_bench.static_settings()
     streaming = [
-        fitted(f"smr.{s}", lambda s=s: open_bench.minirocket_streaming(split, s).correct)
+        fitted("smr", s, smr, lambda s=s: open_bench.minirocket_streaming(split, s).correct)
         for s in seeds
     ]
-    rocket = [fitted(f"rocket.{s}", lambda s=s: fit_member(split, "rocket", s, {})) for s in seeds]
+    rocket_settings = member_settings("rocket", {})
+    rocket = [
+        fitted("rocket", s, rocket_settings, lambda s=s: fit_member(split, "rocket", s, {}))
+        for s in seeds
+    ]
     baseline = np.mean(streaming, axis=0).mean(axis=0)
     rows = {"streaming MiniRocket": baseline, "feature recogniser": accuracy(rocket)}
     for variant in variants:
+        settings = member_settings("fcn", VARIANTS[variant])
         network = [
             fitted(
-                f"fcn_{variant}.{s}",
-                lambda s=s, v=variant: fit_member(split, "fcn", s, VARIANTS[v]),
+                "fcn", s, settings, lambda s=s, v=variant: fit_member(split, "fcn", s, VARIANTS[v])
             )
             for s in seeds
         ]
@@ -122,6 +144,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--sets", default="GunPoint,LASA-4/3")
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--variants", default=",".join(VARIANTS))
+    parser.add_argument(
+        "--resume", action="store_true", help="reuse the units whose settings and data are the same"
+    )
     args = parser.parse_args(argv)
     sets, variants = args.sets.split(","), args.variants.split(",")
     unknown = sorted(set(variants) - set(VARIANTS))
@@ -130,7 +155,7 @@ def main(argv: list[str] | None = None) -> None:
     seeds = [s * 1000 for s in range(args.seeds)]
     started = time.perf_counter()
     with tqdm(total=len(sets) * len(seeds) * (2 + len(variants)), desc="fits", unit="fit") as bar:
-        results = {name: run_set(name, variants, seeds, bar) for name in sets}
+        results = {name: run_set(name, variants, seeds, bar, args.resume) for name in sets}
     for name, result in results.items():
         for row, acc in result["rows"].items():
             short = result["short_of_streaming"][row]

@@ -132,7 +132,7 @@ def test_corrupt_json(saved: Path) -> None:
         (lambda m: m["normalisation"].update(mean=[0.0, 1.0]), "'mean' must hold 3"),
         (lambda m: m["normalisation"].update(std=[1.0, 0.0, 1.0]), "'std' must be positive"),
         (lambda m: m["params"]["network"].update(filters=8), "weight .* has shape"),
-        (lambda m: m["params"]["training"].update(bogus=1), "'params' is not valid"),
+        (lambda m: m["params"]["training"].update(bogus=1), "not valid .*newer modeswitch"),
         (lambda m: m["params"].update(bogus=1), "'params' is not valid"),
         (lambda m: m.update(channels=["x", "y"]), "n_channels"),
         (

@@ -448,6 +448,8 @@ def test_augmentation_perturbs_a_copy_of_each_batch_within_its_bounds() -> None:
     assert not torch.equal(gains, x)
     with pytest.raises(ConfigError, match="augment_warp must be in"):
         TrainingConfig(augment_warp=0.5)
+    with pytest.raises(ConfigError, match=r"augment_scale must be in \[0, 0.3\]"):
+        TrainingConfig(augment_scale=0.5)  # a gain below zero would flip a channel
     with pytest.raises(ConfigError, match="augment_noise must be in"):
         TrainingConfig(augment_noise=-0.1)
 

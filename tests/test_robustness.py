@@ -84,10 +84,14 @@ def test_an_output_named_for_another_format_is_refused(argv, name, expected, tmp
     assert not (tmp_path / name).exists()
 
 
-def test_an_output_suffix_is_matched_whatever_its_case(tmp_path):
+def test_an_output_suffix_is_matched_whatever_its_case_and_needs_a_name(tmp_path):
+    import argparse
+
     from modeswitch.cli import arguments
 
     assert arguments.output_file_of(".png")(str(tmp_path / "F.PNG")).name == "F.PNG"
+    with pytest.raises(argparse.ArgumentTypeError, match=r"ending in '\.npz'"):
+        arguments.output_file_of(".npz")(str(tmp_path / ".npz"))  # a hidden file, no name
 
 
 def test_an_output_below_a_regular_file_is_refused(recordings, tmp_path, capsys):

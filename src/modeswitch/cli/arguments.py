@@ -159,7 +159,8 @@ def output_file_of(*suffixes: str) -> Callable[[str], Path]:
 
     def parse(text: str) -> Path:
         path = output_file(text)
-        if not text.lower().endswith(suffixes):
+        name = path.name.lower()
+        if not any(name.endswith(s) and len(name) > len(s) for s in suffixes):
             expected = " or ".join(repr(s) for s in suffixes)
             raise argparse.ArgumentTypeError(
                 f"{text!r}: expected a file name ending in {expected} (the format it is written in)"

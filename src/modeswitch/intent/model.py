@@ -176,7 +176,8 @@ class IntentRecogniser:
         try:
             params = IntentConfig.from_dict(require(meta, "params", dict, path))
         except (IntentConfigError, TypeError) as exc:
-            raise ModelFileError(f"{path}: field 'params' is not valid ({exc})") from None
+            newer = "; written by a newer modeswitch? upgrade" if "unknown" in str(exc) else ""
+            raise ModelFileError(f"{path}: field 'params' is not valid ({exc}){newer}") from None
         classes = [str(c) for c in require(meta, "classes", list, path)]
         channels = [str(c) for c in require(meta, "channels", list, path)]
         norm = require(meta, "normalisation", dict, path)

@@ -39,7 +39,9 @@ class TrainingConfig:
     prefix_weight_power: float = 2.0  # a prefix of t of L slots weighs (t/L) ** this in the loss
     weight_ema: float = 0.0  # exponential average of the weights kept (0: off)
     # Augmentation of every training batch (all off: none helped on the open benchmark's sets).
-    augment_scale: float = 0.0  # std of a random gain per episode and channel, 1 + N(0, this)
+    augment_scale: float = (
+        0.0  # std s of a gain 1 + N(0, s) on each channel's deviation from its mean
+    )
     augment_noise: float = 0.0  # std of white noise added to the normalised inputs
     augment_warp: float = 0.0  # resample each episode to L * U[1 - this, 1 + this] slots
 
@@ -68,9 +70,13 @@ class TrainingConfig:
             raise ConfigError(f"weight_ema must be in [0, 1) (0: off), got {self.weight_ema}")
         if not 0.0 < self.lr_factor < 1.0:
             raise ConfigError(f"lr_factor must be in (0, 1), got {self.lr_factor}")
-        for name in ("augment_scale", "augment_noise"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ConfigError(f"{name} must be in [0, 1] (0: off), got {getattr(self, name)}")
+        # at 0.3 a gain 1 + N(0, s) is negative (a channel flipped) once in 2 500 episodes
+        if not 0.0 <= self.augment_scale <= 0.3:
+            raise ConfigError(
+                f"augment_scale must be in [0, 0.3] (0: off), got {self.augment_scale}"
+            )
+        if not 0.0 <= self.augment_noise <= 1.0:
+            raise ConfigError(f"augment_noise must be in [0, 1] (0: off), got {self.augment_noise}")
         if not 0.0 <= self.augment_warp < 0.5:
             raise ConfigError(f"augment_warp must be in [0, 0.5) (0: off), got {self.augment_warp}")
 
