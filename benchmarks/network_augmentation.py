@@ -51,11 +51,12 @@ def beliefs_at_cuts(model: IntentRecogniser, split: open_bench.Split) -> np.ndar
     )
 
 
-def fit_member(
-    split: open_bench.Split, method: str, seed: int, training: dict[str, float]
-) -> np.ndarray:
+def member(method: str, training: dict[str, float]) -> IntentConfig:
+    return IntentConfig(method=method, training=TrainingConfig(**training))
+
+
+def fit_member(split: open_bench.Split, params: IntentConfig, seed: int) -> np.ndarray:
     open_bench.one_thread()
-    params = IntentConfig(method=method, training=TrainingConfig(**training))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the small validation split's, on GunPoint
         model = IntentRecogniser(params).fit(split.train, seed=seed)
@@ -89,10 +90,6 @@ def shortfall(accuracy: np.ndarray, baseline: np.ndarray) -> dict[str, float]:
     }
 
 
-def member_settings(method: str, training: dict[str, float]) -> dict[str, Any]:
-    return IntentConfig(method=method, training=TrainingConfig(**training)).to_dict()
-
-
 def run_set(
     name: str, variants: list[str], seeds: list[int], bar: tqdm, resume: bool
 ) -> dict[str, Any]:
@@ -104,31 +101,26 @@ def run_set(
     def accuracy(beliefs: list[np.ndarray]) -> np.ndarray:
         return np.mean([b.argmax(-1) == labels for b in beliefs], axis=0).mean(axis=0)
 
-    def fitted(member: str, seed: int, settings: dict[str, Any], make: Any) -> np.ndarray:
-        out = unit(folder / unit_name(member, seed, settings, data), make, resume)
+    def fitted(name: str, seed: int, settings: dict[str, Any], make: Any) -> np.ndarray:
+        out = unit(folder / unit_name(name, seed, settings, data), make, resume)
         bar.update()
         return out
+
+    def fitted_member(params: IntentConfig, seed: int) -> np.ndarray:
+        return fitted(
+            params.method, seed, params.to_dict(), lambda: fit_member(split, params, seed)
+        )
 
     smr = open_bench.static_settings()
     streaming = [
         fitted("smr", s, smr, lambda s=s: open_bench.minirocket_streaming(split, s).correct)
         for s in seeds
     ]
-    rocket_settings = member_settings("rocket", {})
-    rocket = [
-        fitted("rocket", s, rocket_settings, lambda s=s: fit_member(split, "rocket", s, {}))
-        for s in seeds
-    ]
+    rocket = [fitted_member(member("rocket", {}), s) for s in seeds]
     baseline = np.mean(streaming, axis=0).mean(axis=0)
     rows = {"streaming MiniRocket": baseline, "feature recogniser": accuracy(rocket)}
     for variant in variants:
-        settings = member_settings("fcn", VARIANTS[variant])
-        network = [
-            fitted(
-                "fcn", s, settings, lambda s=s, v=variant: fit_member(split, "fcn", s, VARIANTS[v])
-            )
-            for s in seeds
-        ]
+        network = [fitted_member(member("fcn", VARIANTS[variant]), s) for s in seeds]
         rows[f"network, {variant}"] = accuracy(network)
         rows[f"ensemble, {variant}"] = accuracy(
             [(n + r) / 2 for n, r in zip(network, rocket, strict=True)]
