@@ -39,9 +39,7 @@ class TrainingConfig:
     prefix_weight_power: float = 2.0  # a prefix of t of L slots weighs (t/L) ** this in the loss
     weight_ema: float = 0.0  # exponential average of the weights kept (0: off)
     # Augmentation of every training batch (all off: none helped on the open benchmark's sets).
-    augment_scale: float = (
-        0.0  # std s of a gain 1 + N(0, s) on each channel's deviation from its mean
-    )
+    augment_scale: float = 0.0  # std s of a gain 1 + N(0, s) on each normalised channel
     augment_noise: float = 0.0  # std of white noise added to the normalised inputs
     augment_warp: float = 0.0  # resample each episode to L * U[1 - this, 1 + this] slots
 
@@ -201,12 +199,12 @@ def augmented(
                 x[i : i + 1, :, :old], size=new, mode="linear", align_corners=True
             )[0]
         x, lengths = warped, torch.from_numpy(warped_lengths).to(lengths.dtype)
-    inside = (torch.arange(x.shape[2])[None, :] < lengths[:, None])[:, None, :]
     if params.augment_scale:
         gain = 1 + params.augment_scale * rng.standard_normal((x.shape[0], x.shape[1], 1))
         x = x * torch.from_numpy(gain).to(x.dtype)
     if params.augment_noise:
         noise = torch.from_numpy(params.augment_noise * rng.standard_normal(x.shape))
+        inside = (torch.arange(x.shape[2])[None, :] < lengths[:, None])[:, None, :]
         x = x + noise.to(x.dtype) * inside
     return x, lengths
 
